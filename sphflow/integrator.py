@@ -1,0 +1,258 @@
+"""Time integration: kick-drift-kick (velocity Verlet) with an adaptive step.
+
+One step from ``t`` to ``t + dt``::
+
+    v += dt/2 a(t);  rho += dt/2 drho(t)          (fluid rows; walls keep their velocity)
+    x += dt v                                      (walls translate with their velocity)
+    sort by cell, wall state (Adami 2012), pass A, pass B   -> a(t + dt), drho(t + dt)
+    v += dt/2 a(t + dt);  rho += dt/2 drho(t + dt)
+
+one evaluation of the rates per step. The rates at ``t + dt`` use the half-step velocity
+and density, the usual velocity-Verlet treatment of velocity-dependent forces.
+
+The step is the smallest of three limits (Morris et al. 1997; Monaghan 1992)::
+
+    sound    dt <= cfl h / (c0 + |v|max)
+    viscous  dt <= viscous_dt_factor h^2 rho0 / eta_max      (largest fluid viscosity now)
+    force    dt <= force_dt_factor sqrt(h / |a|max)
+
+shortened to land exactly on the next frame time. Which limit governed is counted.
+
+After every step the fluid is checked: a non-finite position, velocity or density, a
+density deviation beyond ``max_density_deviation``, a speed above the sound speed
+(weak compressibility has broken down) or a particle outside the domain stops the run
+with the row, the step and the limit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sphflow._jit import jit, pjit, prange
+from sphflow.boundary import wall_state
+from sphflow.forces import accelerations, density_rate_and_stress, pressure_morris1997
+from sphflow.neighbours import bin_particles, counting_sort
+from sphflow.particles import FLUID
+
+# advance() outcomes
+REACHED_TARGET = 0
+CHUNK_DONE = 1
+NON_FINITE = 2
+DENSITY_LIMIT = 3
+SPEED_LIMIT = 4
+LEFT_DOMAIN = 5
+STEP_BUDGET = 6
+
+# time-step limits, indices into the counters
+LIMIT_SOUND = 0
+LIMIT_VISCOUS = 1
+LIMIT_FORCE = 2
+LIMIT_NAMES = ("sound", "viscous", "force")
+
+
+@pjit
+def kick(vel, acc, rho, drho, kind, half_dt):
+    """``v += dt/2 a``, ``rho += dt/2 drho/dt`` on fluid rows."""
+    for i in prange(vel.shape[0]):
+        if kind[i] == FLUID:
+            vel[i, 0] += half_dt * acc[i, 0]
+            vel[i, 1] += half_dt * acc[i, 1]
+            vel[i, 2] += half_dt * acc[i, 2]
+            rho[i] += half_dt * drho[i]
+
+
+@pjit
+def drift(pos, vel, dt, lo, length, periodic):
+    """``x += dt v`` for every row, then wrap periodic axes into ``[lo, lo + L)``."""
+    for i in prange(pos.shape[0]):
+        for a in range(3):
+            x = pos[i, a] + dt * vel[i, a]
+            if periodic[a]:
+                x = lo[a] + (x - lo[a]) % length[a]
+            pos[i, a] = x
+
+
+@pjit
+def _permute_rows(a, order, tmp):
+    for i in prange(order.size):
+        for k in range(a.shape[1]):
+            tmp[i, k] = a[order[i], k]
+    for i in prange(order.size):
+        for k in range(a.shape[1]):
+            a[i, k] = tmp[i, k]
+
+
+@jit
+def _permute(a, order, tmp):
+    for i in range(order.size):
+        tmp[i] = a[order[i]]
+    a[:] = tmp
+
+
+@jit
+def sort_by_cell(
+    pos, vel, rho, mass, kind, pid, to_surface, cell_of, cell_start, order, tmp_vec, tmp_f, tmp_i,
+    lo, inv_cell, ncell,
+):
+    """Bin, counting-sort and permute the state into cell order; returns a bad row or -1."""
+    bad = bin_particles(pos, lo, inv_cell, ncell, cell_of)
+    if bad >= 0:
+        return bad
+    counting_sort(cell_of, cell_start.size - 1, cell_start, order)
+    _permute_rows(pos, order, tmp_vec)
+    _permute_rows(vel, order, tmp_vec)
+    _permute_rows(to_surface, order, tmp_vec)
+    _permute(rho, order, tmp_f)
+    _permute(mass, order, tmp_f)
+    _permute(cell_of, order, tmp_i)
+    _permute(pid, order, tmp_i)
+    for i in range(order.size):
+        tmp_i[i] = kind[order[i]]
+    for i in range(order.size):
+        kind[i] = tmp_i[i]
+    return -1
+
+
+@jit
+def evaluate_rates(
+    pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, eta, shear_rate,
+    cell_of, cell_start, lo, inv_cell, ncell, periodic, length, run_first, run_last, run_shift, run_count,
+    h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
+    morris, alpha, diffusion, with_gradient,
+):
+    """EOS, wall state, pass A and pass B at the current (sorted) state."""
+    pressure_morris1997(rho, kind, rho0, c0, p)
+    wall_state(
+        pos, vel, rho, p, mass, kind, to_surface, cell_of, cell_start, run_first, run_last, run_shift,
+        run_count, lo, inv_cell, ncell, periodic, length, h, kid, dim, gravity, rho0, c0, vvisc,
+    )
+    density_rate_and_stress(
+        pos, vel, vvisc, rho, mass, kind, cell_of, cell_start, run_first, run_last, run_shift, run_count,
+        h, grad_sigma, kid, dim, law, law_params, diffusion, c0, with_gradient, drho, stress, eta, shear_rate,
+    )
+    accelerations(
+        pos, vel, vvisc, rho, p, mass, kind, stress, eta, cell_of, cell_start, run_first, run_last,
+        run_shift, run_count, h, grad_sigma, kid, dim, gravity, morris, alpha, c0, acc,
+    )
+
+
+@pjit
+def scan_fluid(pos, vel, acc, rho, eta, kind, rho0):
+    """Reductions over fluid rows: max speed, max |a|, max eta, max |rho/rho0 - 1|, non-finite count."""
+    vmax = 0.0
+    amax = 0.0
+    emax = 0.0
+    dmax = 0.0
+    bad = 0
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            continue
+        v = math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2)
+        a = math.sqrt(acc[i, 0] ** 2 + acc[i, 1] ** 2 + acc[i, 2] ** 2)
+        d = abs(rho[i] / rho0 - 1.0)
+        s = v + a + d + pos[i, 0] + pos[i, 1] + pos[i, 2] + eta[i]
+        if not math.isfinite(s):
+            bad += 1
+        else:
+            vmax = max(vmax, v)
+            amax = max(amax, a)
+            emax = max(emax, eta[i])
+            dmax = max(dmax, d)
+    return vmax, amax, emax, dmax, bad
+
+
+@jit
+def find_offender(pos, vel, acc, rho, eta, kind, rho0, max_dev, c0):
+    """First fluid row that breaks a check, and which check (serial; only after a failure)."""
+    for i in range(pos.shape[0]):
+        if kind[i] != FLUID:
+            continue
+        s = vel[i, 0] + vel[i, 1] + vel[i, 2] + acc[i, 0] + acc[i, 1] + acc[i, 2]
+        s += rho[i] + pos[i, 0] + pos[i, 1] + pos[i, 2] + eta[i]
+        if not math.isfinite(s):
+            return i, NON_FINITE
+    for i in range(pos.shape[0]):
+        if kind[i] == FLUID and abs(rho[i] / rho0 - 1.0) > max_dev:
+            return i, DENSITY_LIMIT
+    for i in range(pos.shape[0]):
+        if kind[i] == FLUID and math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2) > c0:
+            return i, SPEED_LIMIT
+    return -1, 0
+
+
+@jit
+def time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor):
+    """The governing limit and its step."""
+    dt = cfl * h / (c0 + vmax)
+    limit = LIMIT_SOUND
+    if emax > 0.0:
+        dv = visc_factor * h * h * rho0 / emax
+        if dv < dt:
+            dt = dv
+            limit = LIMIT_VISCOUS
+    if amax > 0.0:
+        df = force_factor * math.sqrt(h / amax)
+        if df < dt:
+            dt = df
+            limit = LIMIT_FORCE
+    return dt, limit
+
+
+@jit
+def advance(
+    pos, vel, rho, mass, kind, pid, to_surface, acc, drho, p, vvisc, stress, eta, shear_rate,
+    cell_of, cell_start, order, tmp_vec, tmp_f, tmp_i,
+    lo, length, inv_cell, ncell, periodic, run_first, run_last, run_shift, run_count,
+    h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
+    morris, alpha, diffusion, gradient_always,
+    cfl, visc_factor, force_factor, max_dev,
+    t, t_target, max_chunk, steps_left, limit_counts, dt_stats,
+):
+    """Step from ``t`` until ``t_target``, ``max_chunk`` steps, or a failure.
+
+    Expects the rates of the current state in ``acc``/``drho``. Returns
+    ``(t, steps, status, row)``; ``row`` is the offending row on failure, else -1.
+    ``dt_stats`` holds (last dt, smallest dt, limit of the smallest dt).
+    """
+    steps = 0
+    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0)
+    while t < t_target:
+        if steps >= max_chunk:
+            return t, steps, CHUNK_DONE, -1
+        if steps >= steps_left:
+            return t, steps, STEP_BUDGET, -1
+        dt, limit = time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor)
+        limit_counts[limit] += 1
+        if dt < dt_stats[1]:
+            dt_stats[1] = dt
+            dt_stats[2] = limit
+        last = t + dt >= t_target * (1.0 - 1e-14)
+        if last:
+            dt = t_target - t
+        dt_stats[0] = dt
+        kick(vel, acc, rho, drho, kind, 0.5 * dt)
+        drift(pos, vel, dt, lo, length, periodic)
+        row = sort_by_cell(
+            pos, vel, rho, mass, kind, pid, to_surface, cell_of, cell_start, order, tmp_vec, tmp_f, tmp_i,
+            lo, inv_cell, ncell,
+        )
+        if row >= 0:
+            return t, steps, LEFT_DOMAIN, row
+        # (Numba cannot take a conditional expression inside a long argument list)
+        with_gradient = gradient_always or last
+        evaluate_rates(
+            pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, eta, shear_rate,
+            cell_of, cell_start, lo, inv_cell, ncell, periodic, length, run_first, run_last, run_shift, run_count,
+            h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
+            morris, alpha, diffusion, with_gradient,
+        )
+        kick(vel, acc, rho, drho, kind, 0.5 * dt)
+        t = t_target if last else t + dt
+        steps += 1
+        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0)
+        if bad > 0 or dmax > max_dev or vmax > c0:
+            row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, max_dev, c0)
+            return t, steps, status, row
+    return t, steps, REACHED_TARGET, -1

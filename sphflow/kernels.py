@@ -1,0 +1,120 @@
+"""Smoothing kernels, all written with compact support radius ``h``.
+
+sphflow follows the seed paper's convention: ``h`` is the radius at which the kernel
+vanishes, for every kernel, so ``h/dx`` fixes the neighbour count whatever the kernel
+(the usual spline and Wendland formulas use a support of ``2 h_std``; here
+``h = 2 h_std``). With ``q = r / h``::
+
+    W(r, h)      = sigma_d / h**d * f(q)            (q <= 1, zero beyond)
+    grad_i W_ij  = sigma_d / h**(d + 2) * g(q) * r_ij,      g(q) = f'(q) / q
+
+so the gradient needs no division by ``r`` and is finite at ``r = 0``.
+
+Kernels:
+
+* ``sextic``: the seed's ``(1 - q^2)^3`` (Paiva et al.; Mueller's poly6), with
+  ``sigma_1 = 35/32``, ``sigma_2 = 4/pi``, ``sigma_3 = 315/(64 pi)``. Its gradient
+  vanishes at ``r -> 0``, which lets particles pair up under compression.
+* ``wendland_c2``: Wendland (1995) C2, ``(1 - q)^4 (1 + 4 q)`` in 2D and 3D and
+  ``(1 - q)^3 (1 + 3 q)`` in 1D (Dehnen & Aly 2012, table 1).
+* ``cubic_spline``: Monaghan & Lattanzio (1985) M4 B-spline, written on ``s = 2 q``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sphflow._jit import jit
+
+SEXTIC = 0
+WENDLAND_C2 = 1
+CUBIC_SPLINE = 2
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """A registered kernel: its integer id in compiled code and ``sigma_d`` per dimension."""
+
+    name: str
+    kid: int
+    sigma: tuple[float, float, float]  # normalisation for d = 1, 2, 3 at h = 1
+
+    def normalisation(self, dim: int, h: float) -> float:
+        """``sigma_d / h**d``: the factor in front of ``f(q)``."""
+        return self.sigma[dim - 1] / h**dim
+
+    def gradient_normalisation(self, dim: int, h: float) -> float:
+        """``sigma_d / h**(d + 2)``: the factor in front of ``g(q) * r_ij``."""
+        return self.sigma[dim - 1] / h ** (dim + 2)
+
+
+KERNELS: dict[str, Kernel] = {
+    "sextic": Kernel("sextic", SEXTIC, (35.0 / 32.0, 4.0 / math.pi, 315.0 / (64.0 * math.pi))),
+    "wendland_c2": Kernel("wendland_c2", WENDLAND_C2, (5.0 / 4.0, 7.0 / math.pi, 21.0 / (2.0 * math.pi))),
+    "cubic_spline": Kernel(
+        "cubic_spline", CUBIC_SPLINE, (4.0 / 3.0, 40.0 / (7.0 * math.pi), 8.0 / math.pi)
+    ),
+}
+
+
+@jit
+def kernel_shape(kid, dim, q):
+    """``f(q)``, the kernel shape on ``q = r/h`` (zero for ``q >= 1``)."""
+    if q >= 1.0:
+        return 0.0
+    if kid == SEXTIC:
+        a = 1.0 - q * q
+        return a * a * a
+    if kid == WENDLAND_C2:
+        a = 1.0 - q
+        if dim == 1:
+            return a * a * a * (1.0 + 3.0 * q)
+        return a * a * a * a * (1.0 + 4.0 * q)
+    # cubic spline on s = 2q in [0, 2)
+    s = 2.0 * q
+    if s < 1.0:
+        return 1.0 - 1.5 * s * s + 0.75 * s * s * s
+    b = 2.0 - s
+    return 0.25 * b * b * b
+
+
+@jit
+def kernel_gradient_shape(kid, dim, q):
+    """``g(q) = f'(q) / q``, finite at ``q = 0`` (zero for ``q >= 1``)."""
+    if q >= 1.0:
+        return 0.0
+    if kid == SEXTIC:
+        a = 1.0 - q * q
+        return -6.0 * a * a
+    if kid == WENDLAND_C2:
+        a = 1.0 - q
+        if dim == 1:
+            return -12.0 * a * a
+        return -20.0 * a * a * a
+    s = 2.0 * q
+    if s < 1.0:
+        # d/dq [1 - 1.5 s^2 + 0.75 s^3] = -12 q + 18 q^2
+        return -12.0 + 18.0 * q
+    b = 2.0 - s
+    # d/dq [0.25 (2 - 2q)^3] = -1.5 (2 - 2q)^2 ; q >= 0.5 here
+    return -1.5 * b * b / q
+
+
+def kernel_value(name: str, dim: int, r: np.ndarray, h: float) -> np.ndarray:
+    """``W(r, h)`` for an array of distances (a NumPy convenience for tests and analysis)."""
+    k = KERNELS[name]
+    q = np.asarray(r, dtype=np.float64) / h
+    f = np.array([kernel_shape(k.kid, dim, float(qq)) for qq in q.ravel()]).reshape(q.shape)
+    return k.normalisation(dim, h) * f
+
+
+def kernel_gradient(name: str, dim: int, r_vec: np.ndarray, h: float) -> np.ndarray:
+    """``grad_i W`` for displacement vectors ``r_vec = x_i - x_j`` of shape (n, dim)."""
+    k = KERNELS[name]
+    r_vec = np.asarray(r_vec, dtype=np.float64)
+    q = np.linalg.norm(r_vec, axis=-1) / h
+    g = np.array([kernel_gradient_shape(k.kid, dim, float(qq)) for qq in q.ravel()]).reshape(q.shape)
+    return k.gradient_normalisation(dim, h) * g[..., None] * r_vec

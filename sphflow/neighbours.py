@@ -1,0 +1,220 @@
+"""Cell-linked list (a sorted hash grid): O(N) neighbour search per step.
+
+The domain is cut into cells at least ``h`` wide, so every neighbour of a particle
+lies in its own cell or the adjacent ones. Each step the particles are counting-sorted
+by cell (x fastest), the state arrays are permuted into that order, and
+``cell_start[c] : cell_start[c + 1]`` is the contiguous row range of cell ``c``. A
+particle then visits its neighbour cells as a few contiguous runs (three adjacent
+cells along x merge into one run), which keeps memory access streaming.
+
+Periodic axes wrap the cell index; every run carries the shift (a multiple of the
+domain length) that turns its particles into the nearest periodic image, so the pair
+loops need no minimum-image branch. A periodic axis must hold at least three cells,
+or one particle would be seen twice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sphflow._jit import jit
+
+OUTSIDE = -1
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Cell geometry and the per-cell table of neighbour runs."""
+
+    lo: np.ndarray  # (3,) lower corner [m]
+    length: np.ndarray  # (3,) domain length [m]
+    ncell: np.ndarray  # (3,) int64 cells per axis
+    inv_cell: np.ndarray  # (3,) 1 / cell size [1/m]
+    periodic: np.ndarray  # (3,) bool
+    run_first: np.ndarray  # (ncells, max_runs) int64 first cell of the run
+    run_last: np.ndarray  # (ncells, max_runs) int64 last cell of the run
+    run_shift: np.ndarray  # (ncells, max_runs, 3) image shift [m]
+    run_count: np.ndarray  # (ncells,) int64
+
+    @property
+    def ncells(self) -> int:
+        return int(np.prod(self.ncell))
+
+
+def make_grid(lo, hi, periodic, h: float, dim: int) -> Grid:
+    """Cells of size ``>= h`` tiling ``[lo, hi]`` exactly (needed on periodic axes)."""
+    lo3 = np.zeros(3)
+    hi3 = np.ones(3)
+    per3 = np.zeros(3, bool)
+    lo3[:dim], hi3[:dim], per3[:dim] = lo, hi, periodic
+    length = hi3 - lo3
+    ncell = np.maximum(1, np.floor(length / h * (1.0 + 1e-12)).astype(np.int64))
+    ncell[dim:] = 1
+    if np.any(per3 & (ncell < 3)):
+        raise ValueError("a periodic axis needs at least three cells of size h")
+    inv_cell = ncell / length
+    first, last, shift, count = _run_table(ncell, per3, length)
+    return Grid(lo3, length, ncell, inv_cell, per3, first, last, shift, count)
+
+
+@jit
+def _run_table(ncell, periodic, length):
+    """For every cell, the runs of adjacent cells (merged along x) and their image shift."""
+    nx, ny, nz = ncell[0], ncell[1], ncell[2]
+    max_runs = 2 * 9
+    ncells = nx * ny * nz
+    first = np.zeros((ncells, max_runs), np.int64)
+    last = np.zeros((ncells, max_runs), np.int64)
+    shift = np.zeros((ncells, max_runs, 3))
+    count = np.zeros(ncells, np.int64)
+    for cz in range(nz):
+        for cy in range(ny):
+            for cx in range(nx):
+                c = cx + nx * (cy + ny * cz)
+                k = 0
+                for dz in range(-1, 2):
+                    jz, sz = _wrap(cz + dz, nz, periodic[2], length[2])
+                    if jz < 0:
+                        continue
+                    for dy in range(-1, 2):
+                        jy, sy = _wrap(cy + dy, ny, periodic[1], length[1])
+                        if jy < 0:
+                            continue
+                        open_run = False
+                        for dxc in range(-1, 2):
+                            jx, sx = _wrap(cx + dxc, nx, periodic[0], length[0])
+                            if jx < 0:
+                                continue
+                            cell = jx + nx * (jy + ny * jz)
+                            if (
+                                open_run
+                                and cell == last[c, k - 1] + 1
+                                and shift[c, k - 1, 0] == sx
+                            ):
+                                last[c, k - 1] = cell
+                            else:
+                                first[c, k] = cell
+                                last[c, k] = cell
+                                shift[c, k, 0] = sx
+                                shift[c, k, 1] = sy
+                                shift[c, k, 2] = sz
+                                k += 1
+                                open_run = True
+                count[c] = k
+    return first, last, shift, count
+
+
+@jit
+def _wrap(j, n, periodic, length):
+    """Cell index along one axis after wrapping, and the image shift; -1 if off the grid."""
+    if j < 0:
+        if periodic and n >= 3:
+            return j + n, -length
+        return -1, 0.0
+    if j >= n:
+        if periodic and n >= 3:
+            return j - n, length
+        return -1, 0.0
+    return j, 0.0
+
+
+@jit
+def bin_particles(pos, lo, inv_cell, ncell, cell_of):
+    """Cell index of every particle; returns the first row outside the grid, or -1."""
+    nx, ny, nz = ncell[0], ncell[1], ncell[2]
+    for i in range(pos.shape[0]):
+        fx = (pos[i, 0] - lo[0]) * inv_cell[0]
+        fy = (pos[i, 1] - lo[1]) * inv_cell[1]
+        fz = (pos[i, 2] - lo[2]) * inv_cell[2]
+        # the comparisons are written so that NaN fails them; a particle on the upper
+        # face (within round-off) belongs to the last cell
+        if not (fx >= 0.0 and fy >= 0.0 and fz >= 0.0):
+            return i
+        if not (fx <= nx * (1.0 + 1e-12) and fy <= ny * (1.0 + 1e-12) and fz <= nz * (1.0 + 1e-12)):
+            return i
+        cx = min(int(fx), nx - 1)
+        cy = min(int(fy), ny - 1)
+        cz = min(int(fz), nz - 1)
+        cell_of[i] = cx + nx * (cy + ny * cz)
+    return -1
+
+
+@jit
+def counting_sort(cell_of, ncells, cell_start, order):
+    """Stable counting sort by cell: ``order`` lists rows cell by cell, ``cell_start`` has ncells + 1 entries."""
+    cell_start[:] = 0
+    for i in range(cell_of.size):
+        cell_start[cell_of[i] + 1] += 1
+    for c in range(ncells):
+        cell_start[c + 1] += cell_start[c]
+    fill = cell_start[:-1].copy()
+    for i in range(cell_of.size):
+        c = cell_of[i]
+        order[fill[c]] = i
+        fill[c] += 1
+
+
+@jit
+def neighbour_pairs(pos, h, cell_of, cell_start, run_first, run_last, run_shift, run_count):
+    """All pairs ``(i, j)``, ``i != j``, closer than ``h``, as two arrays (rows of sorted state).
+
+    Used by tests (against brute force) and analysis; the engine's pair loops walk the
+    same runs inline.
+    """
+    h2 = h * h
+    n = pos.shape[0]
+    cnt = 0
+    for sweep in range(2):
+        if sweep == 1:
+            out_i = np.empty(cnt, np.int64)
+            out_j = np.empty(cnt, np.int64)
+            cnt = 0
+        for i in range(n):
+            c = cell_of[i]
+            for k in range(run_count[c]):
+                sx = run_shift[c, k, 0]
+                sy = run_shift[c, k, 1]
+                sz = run_shift[c, k, 2]
+                for j in range(cell_start[run_first[c, k]], cell_start[run_last[c, k] + 1]):
+                    rx = pos[i, 0] - pos[j, 0] - sx
+                    ry = pos[i, 1] - pos[j, 1] - sy
+                    rz = pos[i, 2] - pos[j, 2] - sz
+                    if j != i and rx * rx + ry * ry + rz * rz < h2:
+                        if sweep == 1:
+                            out_i[cnt] = i
+                            out_j[cnt] = j
+                        cnt += 1
+    return out_i, out_j
+
+
+def find_pairs(pos: np.ndarray, grid: Grid, h: float) -> set[tuple[int, int]]:
+    """Neighbour pairs of unsorted positions, as original row indices (a test helper)."""
+    pos = np.ascontiguousarray(pos, dtype=np.float64)
+    n = len(pos)
+    cell_of = np.empty(n, np.int64)
+    bad = bin_particles(pos, grid.lo, grid.inv_cell, grid.ncell, cell_of)
+    if bad >= 0:
+        raise ValueError(f"particle {bad} lies outside the grid")
+    cell_start = np.empty(grid.ncells + 1, np.int64)
+    order = np.empty(n, np.int64)
+    counting_sort(cell_of, grid.ncells, cell_start, order)
+    sorted_pos = pos[order]
+    sorted_cell = cell_of[order]
+    pi, pj = neighbour_pairs(
+        sorted_pos, h, sorted_cell, cell_start, grid.run_first, grid.run_last, grid.run_shift, grid.run_count
+    )
+    return set(zip(order[pi].tolist(), order[pj].tolist()))
+
+
+def brute_force_pairs(pos: np.ndarray, h: float, lo, length, periodic) -> set[tuple[int, int]]:
+    """O(N^2) reference with minimum-image distances."""
+    pos = np.asarray(pos, dtype=np.float64)
+    d = pos[:, None, :] - pos[None, :, :]
+    for a in range(pos.shape[1]):
+        if periodic[a]:
+            d[..., a] -= length[a] * np.round(d[..., a] / length[a])
+    r2 = np.einsum("ijk,ijk->ij", d, d)
+    i, j = np.nonzero(r2 < h * h)
+    return {(a, b) for a, b in zip(i.tolist(), j.tolist()) if a != b}

@@ -1,0 +1,349 @@
+"""Running a scenario: state set-up, the frame loop, trajectory output and failure reports."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numba
+import numpy as np
+import xarray as xr
+
+from sphflow import __version__
+from sphflow.derived import Derived, derive
+from sphflow.integrator import (
+    CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_NAMES, NON_FINITE, REACHED_TARGET,
+    SPEED_LIMIT, STEP_BUDGET, advance, evaluate_rates, sort_by_cell,
+)
+from sphflow.neighbours import Grid, make_grid
+from sphflow.particles import FLUID, KIND_MEANINGS, ParticleState, build_particles
+from sphflow.spec import Scenario
+from sphflow.trajectory import TrajectoryWriter, frame_variables, open_run
+
+
+class SimulationError(RuntimeError):
+    """A run that stopped on a numerical failure; frames written before it are kept."""
+
+    def __init__(self, reason: str, *, step: int, time: float, particle: int | None, limit: str):
+        super().__init__(reason)
+        self.reason = reason
+        self.step = step
+        self.time = time
+        self.particle = particle
+        self.limit = limit
+
+
+@dataclass
+class Progress:
+    """What a progress callback receives after every chunk of steps."""
+
+    time: float
+    t_end: float
+    steps: int
+    wall_time: float
+    frames: int
+
+    @property
+    def fraction(self) -> float:
+        return min(1.0, self.time / self.t_end)
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.steps / self.wall_time if self.wall_time > 0 else 0.0
+
+    @property
+    def eta_seconds(self) -> float:
+        f = self.fraction
+        return self.wall_time * (1.0 - f) / f if f > 0 else math.inf
+
+
+@dataclass
+class RunSummary:
+    """Counters of a finished or failed run."""
+
+    steps: int = 0
+    wall_time: float = 0.0
+    limit_counts: dict = field(default_factory=dict)
+    smallest_dt: float = math.inf
+    smallest_dt_limit: str = ""
+    frames: int = 0
+    status: str = "running"
+    failure_reason: str = ""
+
+    def as_attributes(self) -> dict:
+        out = {
+            "status": self.status,
+            "failure_reason": self.failure_reason,
+            "steps": self.steps,
+            "wall_time_s": self.wall_time,
+            "frames": self.frames,
+            "smallest_dt_s": self.smallest_dt if math.isfinite(self.smallest_dt) else -1.0,
+            "smallest_dt_limit": self.smallest_dt_limit,
+        }
+        for name, count in self.limit_counts.items():
+            out[f"steps_limited_by_{name}"] = count
+        return out
+
+
+class Simulation:
+    """A scenario's particles, grid and compiled stepping, advanced frame by frame."""
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self.derived: Derived = derive(scenario)
+        s, d = scenario, self.derived
+        self.state: ParticleState = build_particles(s, d)
+        self.grid: Grid = make_grid(s.domain.lo, s.domain.hi, s.periodic_axes(), d.h, s.dim)
+        n = self.state.n
+        self.cell_of = np.zeros(n, np.int64)
+        self.cell_start = np.zeros(self.grid.ncells + 1, np.int64)
+        self.order = np.zeros(n, np.int64)
+        self.tmp_vec = np.zeros((n, 3))
+        self.tmp_f = np.zeros(n)
+        self.tmp_i = np.zeros(n, np.int64)
+        self.gravity = s.body_force()
+        self.law_params = np.array(d.law_parameters)
+        num = s.numerics
+        self.morris = num.viscous_scheme == "morris"
+        # The velocity gradient is needed every step unless the viscosity is constant
+        # and the Morris term (which does not use S) carries it; then only frames need it.
+        self.gradient_always = not (self.morris and s.material.rheology.model == "newtonian")
+        self.limit_counts = np.zeros(len(LIMIT_NAMES), np.int64)
+        self.dt_stats = np.array([0.0, np.inf, -1.0])
+        self.t = 0.0
+        self.steps = 0
+        row = sort_by_cell(*self._sort_args())
+        if row >= 0:
+            raise ValueError(f"particle {self.state.pid[row]} starts outside the domain")
+        self._evaluate(with_gradient=True)
+
+    # ------------------------------------------------------------ compiled-call plumbing
+
+    def _sort_args(self):
+        st, g = self.state, self.grid
+        return (st.pos, st.vel, st.rho, st.mass, st.kind, st.pid, st.to_surface, self.cell_of, self.cell_start,
+                self.order, self.tmp_vec, self.tmp_f, self.tmp_i, g.lo, g.inv_cell, g.ncell)
+
+    def _physics_args(self):
+        s, d, num = self.scenario, self.derived, self.scenario.numerics
+        return (d.h, d.kernel_gradient_sigma, d.kernel_id, s.dim, d.law_id, self.law_params,
+                s.material.rho0, d.sound_speed, self.gravity, self.morris,
+                num.artificial_viscosity, num.density_diffusion)
+
+    def _evaluate(self, with_gradient: bool):
+        st, g = self.state, self.grid
+        evaluate_rates(
+            st.pos, st.vel, st.rho, st.mass, st.kind, st.to_surface, st.acc, st.drho, st.p, st.vvisc,
+            st.stress, st.eta, st.shear_rate, self.cell_of, self.cell_start, g.lo, g.inv_cell, g.ncell,
+            g.periodic, g.length, g.run_first, g.run_last, g.run_shift, g.run_count,
+            *self._physics_args(), with_gradient,
+        )
+
+    def advance(self, t_target: float, max_chunk: int) -> tuple[int, int]:
+        """Step towards ``t_target`` (at most ``max_chunk`` steps); returns (status, row)."""
+        st, g, num = self.state, self.grid, self.scenario.numerics
+        t, steps, status, row = advance(
+            st.pos, st.vel, st.rho, st.mass, st.kind, st.pid, st.to_surface, st.acc, st.drho, st.p,
+            st.vvisc, st.stress, st.eta, st.shear_rate, self.cell_of, self.cell_start, self.order,
+            self.tmp_vec, self.tmp_f, self.tmp_i, g.lo, g.length, g.inv_cell, g.ncell, g.periodic,
+            g.run_first, g.run_last, g.run_shift, g.run_count, *self._physics_args(),
+            self.gradient_always, num.cfl, num.viscous_dt_factor, num.force_dt_factor,
+            num.max_density_deviation, self.t, t_target, max_chunk, num.max_steps - self.steps,
+            self.limit_counts, self.dt_stats,
+        )
+        self.t = t
+        self.steps += steps
+        return status, row
+
+    # ------------------------------------------------------------ frames
+
+    def frame(self) -> dict:
+        """The current state in particle-id order, as the trajectory's frame variables."""
+        s, st = self.scenario, self.state
+        fluid = st.kind == FLUID
+        speed2 = np.einsum("ij,ij->i", st.vel, st.vel)
+        frame = {
+            "time": self.t,
+            "step": self.steps,
+            "dt": self.dt_stats[0],
+            "kinetic_energy": float(0.5 * np.sum(st.mass[fluid] * speed2[fluid])),
+            "max_speed": float(np.sqrt(speed2[fluid].max())) if fluid.any() else 0.0,
+        }
+        # fluid pressure from the EOS at the full-step density (walls keep their extrapolated value)
+        c2 = self.derived.sound_speed**2
+        pressure = np.where(fluid, c2 * (st.rho - s.material.rho0), st.p)
+        order = np.argsort(st.pid)
+        columns = {
+            "x": st.pos[:, 0], "y": st.pos[:, 1], "z": st.pos[:, 2],
+            "vx": st.vel[:, 0], "vy": st.vel[:, 1], "vz": st.vel[:, 2],
+            "density": st.rho, "pressure": pressure, "viscosity": st.eta, "shear_rate": st.shear_rate,
+        }
+        for name in frame_variables(s.dim, s.output_fields):
+            frame[name] = columns[name][order]
+        return frame
+
+    def describe_failure(self, status: int, row: int) -> tuple[str, str, int | None]:
+        """A sentence naming the particle, the step and the limit; the limit's name; the particle id."""
+        st, s = self.state, self.scenario
+        where = ""
+        pid = None
+        if row >= 0:
+            pid = int(st.pid[row])
+            kind = KIND_MEANINGS[int(st.kind[row])]
+            pos = ", ".join(f"{v:.6g}" for v in st.pos[row, : s.dim])
+            where = f"{kind} particle {pid} at ({pos}) m"
+        at = f"at step {self.steps}, t = {self.t:.6g} s"
+        rho0, c0 = s.material.rho0, self.derived.sound_speed
+        if status == NON_FINITE:
+            return f"non-finite position, velocity or density of {where} {at}", "non_finite", pid
+        if status == DENSITY_LIMIT:
+            dev = st.rho[row] / rho0 - 1.0
+            lim = s.numerics.max_density_deviation
+            return (f"density of {where} is {st.rho[row]:.6g} kg/m3, {100 * dev:+.1f}% from rho0 "
+                    f"(limit {100 * lim:.0f}%) {at}"), "max_density_deviation", pid
+        if status == SPEED_LIMIT:
+            v = float(np.linalg.norm(st.vel[row]))
+            return (f"speed of {where} is {v:.6g} m/s, above the sound speed {c0:.6g} m/s {at}; "
+                    "raise the sound speed or lower the time-step factors"), "sound_speed", pid
+        if status == LEFT_DOMAIN:
+            return f"{where} left the domain {at}", "domain", pid
+        if status == STEP_BUDGET:
+            return (f"step budget of {s.numerics.max_steps} steps exhausted {at} "
+                    f"(t_end = {s.t_end:g} s)"), "max_steps", pid
+        return f"unknown failure {status} {at}", "unknown", pid
+
+    def summary_counts(self) -> dict:
+        return {name: int(c) for name, c in zip(LIMIT_NAMES, self.limit_counts)}
+
+
+def _frame_times(t_end: float, interval: float) -> list[float]:
+    """Frame times ``k * interval`` up to ``t_end``, which is always the last one."""
+    count = int(math.floor(t_end / interval + 1e-9))
+    times = [k * interval for k in range(1, count + 1)]
+    if times and abs(times[-1] - t_end) <= 1e-9 * t_end:
+        times[-1] = t_end
+    elif not times or times[-1] < t_end:
+        times.append(t_end)
+    return times
+
+
+def _progress_bar(t_end: float):
+    from tqdm import tqdm
+
+    bar = tqdm(total=t_end, unit="s", unit_scale=False, dynamic_ncols=True,
+               bar_format="{l_bar}{bar}| t={n:.4g}/{total:.4g} s [{elapsed}<{remaining}{postfix}]")
+
+    def update(p: Progress):
+        bar.n = p.time
+        bar.set_postfix_str(f"{p.steps_per_second:,.0f} steps/s, step {p.steps}", refresh=False)
+        bar.refresh()
+
+    return update, bar.close
+
+
+def run(
+    scenario: Scenario | dict | str,
+    output: str | Path | None = None,
+    progress: bool | Callable[[Progress], None] = False,
+) -> xr.Dataset:
+    """Run a scenario; return its trajectory as an :class:`xarray.Dataset`.
+
+    ``scenario`` is a :class:`Scenario`, a dict or a JSON string. With ``output`` the
+    trajectory is written there as it goes (NetCDF); otherwise to a temporary file that
+    is read back and removed. ``progress`` is ``True`` for a terminal progress bar or a
+    callable receiving :class:`Progress` after every chunk of steps (it may raise to
+    stop the run; the frames so far are kept).
+
+    Raises :class:`SimulationError` when the run blows up; the file keeps every frame
+    written before, with ``status = "failed"`` and the reason in its attributes.
+    """
+    import tempfile
+
+    if isinstance(scenario, str):
+        scenario = Scenario.model_validate_json(scenario)
+    elif isinstance(scenario, dict):
+        scenario = Scenario.model_validate(scenario)
+    if output is None:
+        with tempfile.TemporaryDirectory(prefix="sphflow-") as tmp:
+            path = Path(tmp) / "trajectory.nc"
+            _run_to_file(scenario, path, progress)
+            return open_run(path)
+    _run_to_file(scenario, Path(output), progress)
+    return open_run(output)
+
+
+def _run_to_file(scenario: Scenario, path: Path, progress) -> RunSummary:
+    threads = scenario.numerics.threads
+    previous_threads = numba.get_num_threads()
+    if threads is not None:
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    close_bar = None
+    if progress is True:
+        progress, close_bar = _progress_bar(scenario.t_end)
+    try:
+        return _frame_loop(scenario, path, progress or None)
+    finally:
+        numba.set_num_threads(previous_threads)
+        if close_bar is not None:
+            close_bar()
+
+
+def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
+    wall0 = time.perf_counter()
+    sim = Simulation(scenario)
+    st = sim.state
+    attributes = {
+        "title": f"sphflow run: {scenario.name}",
+        "sphflow_version": __version__,
+        "scenario": scenario.model_dump_json(),
+        "particles_fluid": int(np.sum(st.kind == FLUID)),
+        "particles_wall": int(np.sum(st.kind != FLUID)),
+        **sim.derived.as_attributes(),
+    }
+    writer = TrajectoryWriter(path, dim=scenario.dim, fields=scenario.output_fields,
+                              kind=sim.state.by_id("kind"), mass=sim.state.by_id("mass"),
+                              attributes=attributes)
+    summary = RunSummary()
+    pending = [sim.frame()]
+    last_flush = time.perf_counter()
+    chunk = 20
+    try:
+        for t_frame in _frame_times(scenario.t_end, scenario.frame_interval()):
+            while True:
+                tick = time.perf_counter()
+                status, row = sim.advance(t_frame, chunk)
+                elapsed = time.perf_counter() - tick
+                # aim at about a quarter of a second per compiled call
+                if elapsed > 0:
+                    chunk = int(min(max(chunk * 0.25 / elapsed, 1), 1_000_000))
+                if progress is not None:
+                    progress(Progress(sim.t, scenario.t_end, sim.steps, time.perf_counter() - wall0,
+                                      writer.frames_written + len(pending)))
+                if status == REACHED_TARGET:
+                    break
+                if status != CHUNK_DONE:
+                    reason, limit, pid = sim.describe_failure(status, row)
+                    raise SimulationError(reason, step=sim.steps, time=sim.t, particle=pid, limit=limit)
+            pending.append(sim.frame())
+            if time.perf_counter() - last_flush > 1.0:
+                writer.append(pending)
+                pending = []
+                last_flush = time.perf_counter()
+        summary.status = "succeeded"
+    except BaseException as exc:
+        summary.status = "failed"
+        summary.failure_reason = exc.reason if isinstance(exc, SimulationError) else f"{type(exc).__name__}: {exc}"
+        raise
+    finally:
+        writer.append(pending)
+        summary.steps = sim.steps
+        summary.wall_time = time.perf_counter() - wall0
+        summary.limit_counts = sim.summary_counts()
+        summary.smallest_dt = float(sim.dt_stats[1])
+        summary.smallest_dt_limit = LIMIT_NAMES[int(sim.dt_stats[2])] if sim.dt_stats[2] >= 0 else ""
+        summary.frames = writer.frames_written
+        writer.finish(summary.as_attributes())
+    return summary

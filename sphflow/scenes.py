@@ -1,0 +1,240 @@
+"""Built-in scenes: functions returning a :class:`~sphflow.spec.Scenario`.
+
+All lengths are in metres, ``dx`` is the particle spacing, gravity points along -y in
+2D and -z in 3D. Every scene also takes ``t_end``, ``output_interval``, ``dim``,
+``output_fields`` and every :class:`~sphflow.spec.Numerics` field (``kernel``,
+``h_over_dx``, ``sound_speed``, ``mach``, ``cfl``, ...) as keywords.
+
+Walls are ``ceil(h/dx)`` particle layers thick, so every fluid particle near a wall
+has a full kernel support.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+from sphflow.spec import FluidBlock, MendesDutra, Newtonian, Numerics, Scenario, WallBlock
+
+_NUMERICS_FIELDS = set(Numerics.model_fields)
+_COMMON = {"t_end", "output_interval", "output_fields", "dim", "name"}
+
+SCENES: dict[str, Callable[..., Scenario]] = {}
+
+
+def _register(fn):
+    SCENES[fn.__name__] = fn
+    return fn
+
+
+def _split(kwargs: dict[str, Any], scene: str) -> tuple[dict, dict]:
+    """Numerics keywords and the common ones; anything else is an error naming the key."""
+    numerics, common = {}, {}
+    for k, v in kwargs.items():
+        if k in _NUMERICS_FIELDS:
+            numerics[k] = v
+        elif k in _COMMON:
+            common[k] = v
+        else:
+            raise TypeError(f"{scene}() got an unexpected keyword argument {k!r}")
+    return numerics, common
+
+
+def _rheology(rheology):
+    if rheology is None:
+        return Newtonian(viscosity=1e-3)
+    if isinstance(rheology, dict):
+        return {"newtonian": Newtonian, "mendes_dutra": MendesDutra}[rheology.get("model", "newtonian")](**rheology)
+    return rheology
+
+
+def _layers(numerics: dict, dx: float) -> float:
+    """Wall thickness: whole particle layers covering the kernel radius."""
+    h_over_dx = numerics.get("h_over_dx", Numerics.model_fields["h_over_dx"].default)
+    return math.ceil(h_over_dx - 1e-9) * dx
+
+
+def _vec(dim: int, **axes: float) -> list[float]:
+    out = [0.0] * dim
+    for name, value in axes.items():
+        out["xyz".index(name)] = value
+    return out
+
+
+def _scenario(name: str, dim: int, common: dict, numerics: dict, **fields) -> Scenario:
+    out = dict(name=common.get("name", name), dim=dim, numerics=Numerics(**numerics), **fields)
+    for k in ("t_end", "output_interval", "output_fields"):
+        if k in common:
+            out[k] = common[k]
+    return Scenario(**out)
+
+
+def _periodic_length(dx: float, numerics: dict, columns: int | None) -> float:
+    """Length of a periodic strip: at least 3 kernel radii, a whole number of columns."""
+    h_over_dx = numerics.get("h_over_dx", Numerics.model_fields["h_over_dx"].default)
+    n = columns if columns is not None else int(math.ceil(3 * h_over_dx + 1))
+    return n * dx
+
+
+@_register
+def hydrostatic(depth: float = 0.1, width: float = 0.1, dx: float = 0.005, *, rho0: float = 1000.0,
+                rheology=None, gravity: float = 9.81, dim: int = 2, t_end: float = 0.5, **kw) -> Scenario:
+    """Water at rest in a tank (floor and side walls); pressure should be ``rho0 g (H - y)``.
+
+    In 3D the tank is ``width x width`` in plan and the depth is along z.
+    """
+    numerics, common = _split(kw, "hydrostatic")
+    numerics.setdefault("reference_speed", math.sqrt(2 * gravity * depth))
+    t = _layers(numerics, dx)
+    up = dim - 1
+    top = depth + 4 * dx
+    lo_d, hi_d = [-t] * dim, [width + t] * dim
+    hi_d[up] = top + t
+    fluid_hi = [width] * dim
+    fluid_hi[up] = depth
+    walls = [WallBlock(lo=[-t] * dim, hi=[width + t] * (dim - 1) + [0.0])]  # floor
+    for a in range(dim - 1):  # side walls along every horizontal axis
+        lo, hi = [-t] * dim, [width + t] * dim
+        lo[up], hi[up] = 0.0, top
+        lo_left, hi_left = list(lo), list(hi)
+        hi_left[a] = 0.0
+        lo_right, hi_right = list(lo), list(hi)
+        lo_right[a] = width
+        walls += [WallBlock(lo=lo_left, hi=hi_left), WallBlock(lo=lo_right, hi=hi_right)]
+    return _scenario(
+        "hydrostatic", dim, common, numerics,
+        domain={"lo": lo_d, "hi": hi_d},
+        fluid=[FluidBlock(lo=[0.0] * dim, hi=fluid_hi)],
+        walls=walls,
+        material={"rho0": rho0, "rheology": _rheology(rheology)},
+        gravity=_vec(dim, **{"xyz"[up]: -gravity}),
+        dx=dx, t_end=t_end,
+    )
+
+
+def _channel(name: str, width: float, dx: float, dim: int, columns: int | None, numerics: dict,
+             top_velocity: list[float] | None) -> dict:
+    """Fluid between walls at y = 0 and y = width, periodic along x (and z in 3D)."""
+    t = _layers(numerics, dx)
+    length = _periodic_length(dx, numerics, columns)
+    lo, hi = [0.0] * dim, [length] * dim
+    lo[1], hi[1] = -t, width + t
+    fluid_hi = [length] * dim
+    fluid_hi[1] = width
+    floor_lo, floor_hi = [0.0] * dim, [length] * dim
+    floor_lo[1], floor_hi[1] = -t, 0.0
+    roof_lo, roof_hi = [0.0] * dim, [length] * dim
+    roof_lo[1], roof_hi[1] = width, width + t
+    periodic = [True] * dim
+    periodic[1] = False
+    return dict(
+        domain={"lo": lo, "hi": hi, "periodic": periodic},
+        fluid=[FluidBlock(lo=[0.0] * dim, hi=fluid_hi, hydrostatic=False)],
+        walls=[WallBlock(lo=floor_lo, hi=floor_hi), WallBlock(lo=roof_lo, hi=roof_hi, velocity=top_velocity)],
+    )
+
+
+@_register
+def poiseuille(width: float = 1e-3, dx: float | None = None, body_force: float = 1e-4, rheology=None,
+               rho0: float = 1000.0, t_end: float = 1.0, *, dim: int = 2, columns: int | None = None,
+               **kw) -> Scenario:
+    """Start-up of plane Poiseuille flow: walls at y = 0 and y = width, periodic in x.
+
+    Driven by ``body_force`` [m/s2] along x from rest. Default rheology: Newtonian with
+    kinematic viscosity 1e-6 m2/s; default ``dx = width / 40``. ``columns``: particles
+    along the periodic length (default enough for 3 kernel radii).
+    """
+    dx = width / 40 if dx is None else dx
+    numerics, common = _split(kw, "poiseuille")
+    rheo = _rheology(rheology)
+    if "reference_speed" not in numerics and isinstance(rheo, Newtonian) and rheo.viscosity > 0:
+        numerics["reference_speed"] = body_force * width**2 * rho0 / (8 * rheo.viscosity)
+    numerics.setdefault("reference_length", width)
+    return _scenario(
+        "poiseuille", dim, common, numerics,
+        **_channel("poiseuille", width, dx, dim, columns, numerics, None),
+        material={"rho0": rho0, "rheology": rheo},
+        gravity=_vec(dim, x=body_force),
+        dx=dx, t_end=t_end,
+    )
+
+
+@_register
+def couette(width: float = 1e-3, dx: float | None = None, wall_velocity: float = 1.25e-5, rheology=None,
+            rho0: float = 1000.0, t_end: float = 1.0, *, dim: int = 2, columns: int | None = None,
+            **kw) -> Scenario:
+    """Start-up of plane Couette flow: the wall at y = width moves at ``wall_velocity`` along x from t = 0.
+
+    The wall at y = 0 is fixed; periodic in x (and z in 3D); no body force.
+    """
+    dx = width / 40 if dx is None else dx
+    numerics, common = _split(kw, "couette")
+    numerics.setdefault("reference_speed", abs(wall_velocity))
+    numerics.setdefault("reference_length", width)
+    return _scenario(
+        "couette", dim, common, numerics,
+        **_channel("couette", width, dx, dim, columns, numerics, _vec(dim, x=wall_velocity)),
+        material={"rho0": rho0, "rheology": _rheology(rheology)},
+        gravity=[0.0] * dim,
+        dx=dx, t_end=t_end,
+    )
+
+
+@_register
+def dam_break(column_width: float = 0.05715, column_height: float | None = None, tank_length: float | None = None,
+              dx: float | None = None, rheology=None, t_end: float | None = None, *, rho0: float = 1000.0,
+              gravity: float = 9.81, depth: float | None = None, dim: int = 2, **kw) -> Scenario:
+    """Collapse of a fluid column against the left wall of a tank (Martin & Moyce 1952).
+
+    Defaults follow Martin & Moyce: ``column_width = a = 2.25 in``, ``column_height = 2 a``,
+    ``tank_length = 5 a`` (the surge front reaches ``4.1 a`` in their table), water, and
+    ``dx = a / 20``. The tank walls rise to twice the column height and the top is open
+    (the domain extends to three column heights). In 3D the tank is ``depth`` deep along
+    y (default the column width) and gravity is along -z.
+    ``t_end`` defaults to the front reaching the far wall in shallow-water theory,
+    ``tank_length / (2 sqrt(g H))`` plus the release.
+    """
+    a = column_width
+    hgt = 2 * a if column_height is None else column_height
+    length = 5 * a if tank_length is None else tank_length
+    dx = a / 20 if dx is None else dx
+    numerics, common = _split(kw, "dam_break")
+    numerics.setdefault("reference_speed", math.sqrt(2 * gravity * hgt))
+    numerics.setdefault("reference_length", hgt)
+    if t_end is None:
+        t_end = round(length / (2 * math.sqrt(gravity * hgt)) + math.sqrt(hgt / gravity), 3)
+    t = _layers(numerics, dx)
+    up = dim - 1
+    wall_top = 2 * hgt
+    if dim == 2:
+        extent = [length]
+    else:
+        extent = [length, a if depth is None else depth]
+    lo_d = [-t] * dim
+    hi_d = [e + t for e in extent] + [3 * hgt]
+    walls = [WallBlock(lo=[-t] * dim, hi=[e + t for e in extent] + [0.0])]
+    for ax in range(dim - 1):
+        lo = [-t] * (dim - 1) + [0.0]
+        hi = [e + t for e in extent] + [wall_top]
+        left_hi = list(hi)
+        left_hi[ax] = 0.0
+        right_lo = list(lo)
+        right_lo[ax] = extent[ax]
+        walls += [WallBlock(lo=lo, hi=left_hi), WallBlock(lo=right_lo, hi=hi)]
+    fluid_hi = [a] + extent[1:] + [hgt]
+    return _scenario(
+        "dam_break", dim, common, numerics,
+        domain={"lo": lo_d, "hi": hi_d},
+        fluid=[FluidBlock(lo=[0.0] * dim, hi=fluid_hi)],
+        walls=walls,
+        material={"rho0": rho0, "rheology": _rheology(rheology)},
+        gravity=_vec(dim, **{"xyz"[up]: -gravity}),
+        dx=dx, t_end=t_end,
+    )
+
+
+def build(name: str, **overrides) -> Scenario:
+    """A built-in scene by name, with keyword overrides."""
+    if name not in SCENES:
+        raise KeyError(f"unknown scene {name!r}; built-in scenes: {', '.join(SCENES)}")
+    return SCENES[name](**overrides)

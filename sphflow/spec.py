@@ -1,0 +1,353 @@
+"""The scenario spec: one pydantic model, the single source of truth for engine, CLI and API.
+
+Every quantity is SI; every field's description names its unit and bounds. A spec that
+fails validation raises :class:`pydantic.ValidationError` whose entries name the field
+(``loc``) and the reason (``msg``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from sphflow.kernels import KERNELS
+
+Vector = list[float]
+
+_STRICT = ConfigDict(extra="forbid", validate_assignment=False)
+
+FIELDS = ("velocity", "density", "pressure", "viscosity", "shear_rate")
+"""Per-frame fields a trajectory may hold besides the positions (always written)."""
+
+
+def _finite(values: list[float], what: str) -> list[float]:
+    for v in values:
+        if not math.isfinite(v):
+            raise ValueError(f"{what} must be finite numbers, got {v}")
+    return values
+
+
+class Box(BaseModel):
+    """An axis-aligned box ``[lo, hi]`` filled with particles on a square lattice."""
+
+    model_config = _STRICT
+
+    lo: Vector = Field(description="Lower corner [m], one number per dimension.", min_length=2, max_length=3)
+    hi: Vector = Field(description="Upper corner [m], one number per dimension; hi > lo on every axis.", min_length=2, max_length=3)
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        _finite(self.lo, "lo")
+        _finite(self.hi, "hi")
+        if len(self.lo) != len(self.hi):
+            raise ValueError("lo and hi must have the same length")
+        for a, (lo, hi) in enumerate(zip(self.lo, self.hi)):
+            if not hi > lo:
+                raise ValueError(f"hi[{a}] = {hi} must be greater than lo[{a}] = {lo}")
+        return self
+
+
+class FluidBlock(Box):
+    """A box of fluid particles, cell-centred on the lattice of spacing ``dx``."""
+
+    velocity: Vector | None = Field(
+        default=None, description="Initial velocity [m/s], one number per dimension (default at rest)."
+    )
+    hydrostatic: bool = Field(
+        default=True,
+        description="Start with the hydrostatic pressure rho0 |g| (depth below the block's top) "
+        "along the body force (components along periodic axes ignored), density from the EOS.",
+    )
+
+
+class WallBlock(Box):
+    """A box of boundary particles; it translates rigidly with a prescribed velocity."""
+
+    velocity: Vector | None = Field(
+        default=None, description="Prescribed wall velocity [m/s] from t = 0, one number per dimension (default fixed)."
+    )
+
+
+class Domain(BaseModel):
+    """The simulation box. Particles leaving it along a non-periodic axis stop the run."""
+
+    model_config = _STRICT
+
+    lo: Vector = Field(description="Lower corner [m].", min_length=2, max_length=3)
+    hi: Vector = Field(description="Upper corner [m].", min_length=2, max_length=3)
+    periodic: list[bool] | None = Field(
+        default=None, description="Periodic flag per axis (default none). A periodic axis must be at least 3 h long."
+    )
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        _finite(self.lo, "lo")
+        _finite(self.hi, "hi")
+        if len(self.lo) != len(self.hi):
+            raise ValueError("lo and hi must have the same length")
+        for a, (lo, hi) in enumerate(zip(self.lo, self.hi)):
+            if not hi > lo:
+                raise ValueError(f"hi[{a}] = {hi} must be greater than lo[{a}] = {lo}")
+        if self.periodic is not None and len(self.periodic) != len(self.lo):
+            raise ValueError("periodic must have one flag per axis")
+        return self
+
+
+# ---------------------------------------------------------------------------- rheology
+
+
+class Newtonian(BaseModel):
+    """Constant dynamic viscosity."""
+
+    model_config = _STRICT
+
+    model: Literal["newtonian"] = "newtonian"
+    viscosity: float = Field(ge=0.0, le=1e12, description="Dynamic viscosity [Pa s], 0 to 1e12.")
+
+    def law_parameters(self) -> list[float]:
+        return [self.viscosity]
+
+
+class MendesDutra(BaseModel):
+    """Mendes & Dutra (2004) viscoplastic law, in dimensional or jump-number form.
+
+    Give either ``tau0, K, n, eta0`` (dimensional), or ``J, n`` with the scales: either
+    ``tau0`` and ``K`` (the scales follow from them) or ``shear_rate_scale`` and
+    ``viscosity_scale``. Both forms are converted to ``(tau0, K, n, eta0)`` here.
+    """
+
+    model_config = _STRICT
+
+    model: Literal["mendes_dutra"] = "mendes_dutra"
+    n: float = Field(gt=0.0, le=2.0, description="Power-law index [-], in (0, 2]; the seed uses 0.5.")
+    tau0: float | None = Field(default=None, gt=0.0, le=1e9, description="Yield stress [Pa], (0, 1e9].")
+    K: float | None = Field(default=None, gt=0.0, le=1e9, description="Consistency index [Pa s^n], (0, 1e9].")
+    eta0: float | None = Field(default=None, gt=0.0, le=1e12, description="Plateau (zero-shear) viscosity [Pa s], (0, 1e12].")
+    J: float | None = Field(
+        default=None, ge=0.0, le=1e9,
+        description="Jump number J = (eta0/tau0)(tau0/K)^(1/n) - 1 [-], [0, 1e9]; replaces eta0.",
+    )
+    shear_rate_scale: float | None = Field(
+        default=None, gt=0.0, le=1e9, description="Shear-rate scale (tau0/K)^(1/n) [1/s] of the J form, (0, 1e9]."
+    )
+    viscosity_scale: float | None = Field(
+        default=None, gt=0.0, le=1e12, description="Viscosity scale tau0/(shear-rate scale) [Pa s] of the J form, (0, 1e12]."
+    )
+
+    @model_validator(mode="after")
+    def _one_form(self):
+        scales = (self.shear_rate_scale is not None, self.viscosity_scale is not None)
+        if self.J is None:
+            missing = [k for k in ("tau0", "K", "eta0") if getattr(self, k) is None]
+            if missing:
+                raise ValueError(
+                    f"dimensional form needs tau0, K and eta0 (missing: {', '.join(missing)}); "
+                    "or give J with its scales"
+                )
+            if any(scales):
+                raise ValueError("shear_rate_scale and viscosity_scale belong to the J form; give J instead of eta0")
+            return self
+        if self.eta0 is not None:
+            raise ValueError("give either eta0 or J, not both")
+        if all(scales):
+            if self.tau0 is not None or self.K is not None:
+                raise ValueError("with shear_rate_scale and viscosity_scale, leave tau0 and K out")
+        elif any(scales):
+            raise ValueError("the J form needs both shear_rate_scale and viscosity_scale (or tau0 and K)")
+        elif self.tau0 is None or self.K is None:
+            raise ValueError("the J form needs its scales: tau0 and K, or shear_rate_scale and viscosity_scale")
+        return self
+
+    def dimensional(self) -> tuple[float, float, float, float]:
+        """``(tau0, K, n, eta0)`` whichever form was given."""
+        if self.J is None:
+            return self.tau0, self.K, self.n, self.eta0
+        if self.shear_rate_scale is not None:
+            gamma_s, eta_s = self.shear_rate_scale, self.viscosity_scale
+            tau0 = eta_s * gamma_s
+            k = tau0 / gamma_s**self.n
+        else:
+            tau0, k = self.tau0, self.K
+            gamma_s = (tau0 / k) ** (1.0 / self.n)
+            eta_s = tau0 / gamma_s
+        return tau0, k, self.n, (self.J + 1.0) * eta_s
+
+    def jump_number(self) -> float:
+        tau0, k, n, eta0 = self.dimensional()
+        return eta0 / tau0 * (tau0 / k) ** (1.0 / n) - 1.0
+
+    def law_parameters(self) -> list[float]:
+        return list(self.dimensional())
+
+
+Rheology = Annotated[Union[Newtonian, MendesDutra], Field(discriminator="model")]
+
+
+class Material(BaseModel):
+    """The fluid's reference density and its viscosity law."""
+
+    model_config = _STRICT
+
+    rho0: float = Field(default=1000.0, gt=0.0, le=1e5, description="Reference density [kg/m3], (0, 1e5].")
+    rheology: Rheology = Field(
+        default_factory=lambda: Newtonian(viscosity=1e-3),
+        description="Viscosity law, tagged by 'model' (newtonian, mendes_dutra).",
+    )
+
+
+# ---------------------------------------------------------------------------- numerics
+
+
+class Numerics(BaseModel):
+    """Discretisation and time-stepping choices."""
+
+    model_config = _STRICT
+
+    kernel: str = Field(default="wendland_c2", description="Smoothing kernel: sextic (the seed's), wendland_c2, cubic_spline.")
+    h_over_dx: float = Field(
+        default=3.0, ge=1.5, le=6.0,
+        description="Kernel support radius h over particle spacing [-], [1.5, 6]. In sphflow h is the radius where every kernel vanishes.",
+    )
+    sound_speed: float | None = Field(
+        default=None, gt=0.0, le=1e5,
+        description="Artificial sound speed c [m/s], (0, 1e5]. Default: from the Mach target and Morris et al. (1997) criteria.",
+    )
+    mach: float = Field(
+        default=0.1, gt=0.0, le=0.5,
+        description="Target Mach number [-], (0, 0.5]: c^2 = max(U^2, nu U/L, |F| L) / mach^2 when sound_speed is not given.",
+    )
+    reference_speed: float | None = Field(
+        default=None, gt=0.0, le=1e4, description="Velocity scale U [m/s] for the sound speed (default sqrt(2 |g| L) or the largest prescribed speed)."
+    )
+    reference_length: float | None = Field(
+        default=None, gt=0.0, le=1e4, description="Length scale L [m] for the sound speed (default the largest fluid block extent)."
+    )
+    cfl: float = Field(default=0.1, gt=0.0, le=0.5, description="Sound (CFL) limit factor: dt <= cfl h / (c + |v|max) [-], (0, 0.5].")
+    viscous_dt_factor: float = Field(
+        default=0.02, gt=0.0, le=0.25, description="Viscous limit factor: dt <= factor h^2 rho0 / eta_max [-], (0, 0.25]."
+    )
+    force_dt_factor: float = Field(
+        default=0.125, gt=0.0, le=0.5, description="Force limit factor: dt <= factor sqrt(h / |a|max) [-], (0, 0.5]."
+    )
+    viscous_scheme: Literal["morris", "stress_tensor"] = Field(
+        default="morris",
+        description="Viscous force: 'morris' (Morris et al. 1997 laminar term with the per-particle viscosity eta(|D|)) "
+        "or 'stress_tensor' (the seed's divergence of S = eta D; its nested first derivatives leave the 2 dx "
+        "velocity mode undamped: 4.8 % L2 error on Poiseuille at 40 particles across, against 0.26 % for morris).",
+    )
+    artificial_viscosity: float = Field(
+        default=0.0, ge=0.0, le=1.0, description="Monaghan (1992) artificial viscosity alpha [-], [0, 1]; 0 switches it off."
+    )
+    density_diffusion: float = Field(
+        default=0.0, ge=0.0, le=1.0,
+        description="Molteni & Colagrossi (2009) delta-SPH density diffusion coefficient [-], [0, 1]; 0 switches it off.",
+    )
+    max_density_deviation: float = Field(
+        default=0.3, gt=0.0, le=1.0, description="Stop the run when |rho/rho0 - 1| exceeds this [-], (0, 1]."
+    )
+    max_steps: int = Field(default=50_000_000, ge=1, le=10**10, description="Step budget [-]; the run fails clearly when exhausted.")
+    threads: int | None = Field(default=None, ge=1, le=1024, description="Numba threads [-] (default: all cores).")
+
+    @field_validator("kernel")
+    @classmethod
+    def _known_kernel(cls, v: str) -> str:
+        if v not in KERNELS:
+            raise ValueError(f"unknown kernel {v!r}; choose one of {', '.join(KERNELS)}")
+        return v
+
+
+# ---------------------------------------------------------------------------- scenario
+
+
+class Scenario(BaseModel):
+    """A complete simulation: geometry, material, numerics and output."""
+
+    model_config = _STRICT
+
+    name: str = Field(default="custom", max_length=200, description="Label of the run [-].")
+    dim: Literal[2, 3] = Field(default=2, description="Spatial dimension [-]: 2 or 3.")
+    domain: Domain = Field(description="Simulation box [m] and periodic axes.")
+    fluid: list[FluidBlock] = Field(min_length=1, max_length=1000, description="Fluid boxes [m] (at least one).")
+    walls: list[WallBlock] = Field(default_factory=list, max_length=1000, description="Wall boxes [m] of boundary particles.")
+    material: Material = Field(default_factory=Material, description="Density [kg/m3] and rheology.")
+    gravity: Vector | None = Field(
+        default=None,
+        description="Body force per unit mass [m/s2] (gravity or a driving force), one number per dimension; "
+        "default -9.81 along y in 2D, along z in 3D.",
+    )
+    dx: float = Field(gt=0.0, le=100.0, description="Particle spacing [m], (0, 100].")
+    numerics: Numerics = Field(default_factory=Numerics, description="Kernel, sound speed, time-step factors.")
+    t_end: float = Field(gt=0.0, le=1e6, description="Simulated end time [s], (0, 1e6].")
+    output_interval: float | None = Field(
+        default=None, gt=0.0, le=1e6, description="Simulated time between frames [s] (default t_end / 20)."
+    )
+    output_fields: list[str] = Field(
+        default_factory=lambda: list(FIELDS),
+        description="Per-frame fields to write besides positions: " + ", ".join(FIELDS) + ".",
+    )
+
+    @field_validator("output_fields")
+    @classmethod
+    def _known_fields(cls, v: list[str]) -> list[str]:
+        bad = [f for f in v if f not in FIELDS]
+        if bad:
+            raise ValueError(f"unknown output field(s) {bad}; choose from {', '.join(FIELDS)}")
+        return list(dict.fromkeys(v))
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        d = self.dim
+        if len(self.domain.lo) != d:
+            raise ValueError(f"domain.lo has {len(self.domain.lo)} components, dim is {d}")
+        for name, blocks in (("fluid", self.fluid), ("walls", self.walls)):
+            for k, b in enumerate(blocks):
+                if len(b.lo) != d:
+                    raise ValueError(f"{name}[{k}].lo has {len(b.lo)} components, dim is {d}")
+                if b.velocity is not None and len(b.velocity) != d:
+                    raise ValueError(f"{name}[{k}].velocity has {len(b.velocity)} components, dim is {d}")
+                if b.velocity is not None:
+                    _finite(b.velocity, f"{name}[{k}].velocity")
+                for a in range(d):
+                    if b.lo[a] < self.domain.lo[a] - 1e-12 or b.hi[a] > self.domain.hi[a] + 1e-12:
+                        raise ValueError(f"{name}[{k}] reaches outside the domain along axis {a}")
+        if self.gravity is not None:
+            if len(self.gravity) != d:
+                raise ValueError(f"gravity has {len(self.gravity)} components, dim is {d}")
+            _finite(self.gravity, "gravity")
+        h = self.numerics.h_over_dx * self.dx
+        for a, per in enumerate(self.periodic_axes()):
+            length = self.domain.hi[a] - self.domain.lo[a]
+            if per and length < 3.0 * h * (1.0 - 1e-9):
+                raise ValueError(
+                    f"periodic axis {a} is {length:g} m long; it must be at least 3 kernel radii (3 h = {3 * h:g} m)"
+                )
+        if self.output_interval is not None and self.output_interval > self.t_end * (1 + 1e-12):
+            raise ValueError(f"output_interval ({self.output_interval} s) exceeds t_end ({self.t_end} s)")
+        return self
+
+    # ------------------------------------------------------------------ derived views
+
+    def periodic_axes(self) -> list[bool]:
+        return list(self.domain.periodic) if self.domain.periodic is not None else [False] * self.dim
+
+    def body_force(self) -> np.ndarray:
+        """The body force per unit mass as a 3-vector (z = 0 in 2D)."""
+        g = np.zeros(3)
+        if self.gravity is None:
+            g[self.dim - 1] = -9.81
+        else:
+            g[: self.dim] = self.gravity
+        return g
+
+    def frame_interval(self) -> float:
+        return self.output_interval if self.output_interval is not None else self.t_end / 20.0
+
+    def to_json(self, **kw) -> str:
+        return self.model_dump_json(**kw)
+
+    @classmethod
+    def from_json(cls, text: str | bytes) -> "Scenario":
+        return cls.model_validate_json(text)

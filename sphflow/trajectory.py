@@ -1,0 +1,176 @@
+"""CF-style NetCDF trajectories: the contract notebooks and the service rely on.
+
+Schema (``featureType = "trajectory"``):
+
+* dimensions ``time`` (unlimited, first) and ``particle``;
+* coordinates ``time`` [s] and ``particle`` (integer id, ``cf_role = "trajectory_id"``);
+* per frame ``(time, particle)``: ``x``, ``y`` (``z`` in 3D) [m], ``vx``, ``vy`` (``vz``)
+  [m s-1], ``density`` [kg m-3], ``pressure`` [Pa], ``viscosity`` [Pa s] (apparent
+  dynamic viscosity), ``shear_rate`` [s-1] (deformation intensity ``|D|``), each as the
+  scenario's ``output_fields`` asks;
+* per frame ``(time,)``: ``step``, ``dt`` [s], ``kinetic_energy`` [J; J m-1 in 2D],
+  ``max_speed`` [m s-1];
+* per particle: ``kind`` (``flag_values`` 0, 1; ``flag_meanings`` "fluid wall") and
+  ``mass`` [kg; kg m-1 in 2D, per unit depth];
+* global attributes: ``featureType``, ``Conventions``, ``sphflow_version``,
+  ``scenario`` (the full spec as JSON), ``status`` (running, succeeded, failed),
+  ``failure_reason``, step counts per time-step limit and the derived parameters.
+
+Frames are appended in batches, each under an exclusive lock on ``<file>.lock`` and
+with the file closed in between, so the file is valid after every batch: a crash keeps
+what was written, and a reader (holding a shared lock while it reads) can open the file
+of a running, finished or failed run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+from pathlib import Path
+
+import netCDF4
+import numpy as np
+import xarray as xr
+
+from sphflow.particles import KIND_MEANINGS
+
+CONVENTIONS = "CF-1.10"
+
+_VECTOR = {"position": ("x", "y", "z"), "velocity": ("vx", "vy", "vz")}
+_SCALAR_FIELDS = {
+    # output field: (long name, units)
+    "density": ("density", "kg m-3"),
+    "pressure": ("pressure", "Pa"),
+    "viscosity": ("apparent dynamic viscosity", "Pa s"),
+    "shear_rate": ("deformation intensity |D| = sqrt(tr(D D)/2)", "s-1"),
+}
+
+
+def frame_variables(dim: int, fields: list[str]) -> dict[str, tuple[str, str]]:
+    """Per-frame variable name -> (long name, units), in file order."""
+    out = {}
+    for a, name in enumerate(_VECTOR["position"][:dim]):
+        out[name] = (f"position {name}", "m")
+    if "velocity" in fields:
+        for name in _VECTOR["velocity"][:dim]:
+            out[name] = (f"velocity {name[1]}", "m s-1")
+    for f, meta in _SCALAR_FIELDS.items():
+        if f in fields:
+            out[f] = meta
+    return out
+
+
+@contextlib.contextmanager
+def file_lock(path: str | os.PathLike, exclusive: bool):
+    """Advisory lock on ``<path>.lock``: writers exclusive, readers shared."""
+    lock_path = f"{os.fspath(path)}.lock"
+    with open(lock_path, "a+") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+class TrajectoryWriter:
+    """Creates the file, appends frames in batches, and records the run's outcome."""
+
+    def __init__(self, path, *, dim: int, fields: list[str], kind: np.ndarray, mass: np.ndarray,
+                 attributes: dict, precision: str = "f8"):
+        self.path = Path(path)
+        self.dim = dim
+        self.variables = frame_variables(dim, fields)
+        self.precision = precision
+        self.frames_written = 0
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        n = len(kind)
+        unit_mass = "kg" if dim == 3 else "kg m-1"
+        unit_energy = "J" if dim == 3 else "J m-1"
+        with file_lock(self.path, exclusive=True):
+            with netCDF4.Dataset(self.path, "w", format="NETCDF4") as nc:
+                nc.createDimension("time", None)
+                nc.createDimension("particle", n)
+                t = nc.createVariable("time", "f8", ("time",))
+                t.setncatts({"units": "s", "standard_name": "time", "long_name": "simulated time", "axis": "T"})
+                pid = nc.createVariable("particle", "i8", ("particle",))
+                pid.setncatts({"cf_role": "trajectory_id", "long_name": "particle id"})
+                pid[:] = np.arange(n)
+                k = nc.createVariable("kind", "i1", ("particle",))
+                k.setncatts({
+                    "long_name": "particle kind",
+                    "flag_values": np.array(sorted(KIND_MEANINGS), dtype="i1"),
+                    "flag_meanings": " ".join(KIND_MEANINGS[v] for v in sorted(KIND_MEANINGS)),
+                })
+                k[:] = kind.astype("i1")
+                m = nc.createVariable("mass", "f8", ("particle",))
+                m.setncatts({"long_name": "particle mass" + (" per unit depth" if dim == 2 else ""), "units": unit_mass})
+                m[:] = mass
+                for name, (long_name, units) in self.variables.items():
+                    v = nc.createVariable(name, precision, ("time", "particle"), chunksizes=(1, n))
+                    v.setncatts({"long_name": long_name, "units": units})
+                for name, dtype, long_name, units in (
+                    ("step", "i8", "time steps taken", "1"),
+                    ("dt", "f8", "last time step", "s"),
+                    ("kinetic_energy", "f8", "kinetic energy of the fluid", unit_energy),
+                    ("max_speed", "f8", "largest fluid speed", "m s-1"),
+                ):
+                    v = nc.createVariable(name, dtype, ("time",))
+                    v.setncatts({"long_name": long_name, "units": units})
+                nc.setncatts({
+                    "featureType": "trajectory",
+                    "Conventions": CONVENTIONS,
+                    "status": "running",
+                    "failure_reason": "",
+                    **_clean_attributes(attributes),
+                })
+
+    def append(self, frames: list[dict]) -> None:
+        """Write a batch of frames; each is ``{"time", "step", "dt", "kinetic_energy", "max_speed", <variables>}``."""
+        if not frames:
+            return
+        k0 = self.frames_written
+        k1 = k0 + len(frames)
+        with file_lock(self.path, exclusive=True):
+            with netCDF4.Dataset(self.path, "a") as nc:
+                for key in ("time", "step", "dt", "kinetic_energy", "max_speed"):
+                    nc[key][k0:k1] = np.array([f[key] for f in frames])
+                for name in self.variables:
+                    nc[name][k0:k1, :] = np.stack([f[name] for f in frames])
+        self.frames_written = k1
+
+    def finish(self, attributes: dict) -> None:
+        """Record the outcome (status, failure reason, counters) in the global attributes."""
+        with file_lock(self.path, exclusive=True):
+            with netCDF4.Dataset(self.path, "a") as nc:
+                nc.setncatts(_clean_attributes(attributes))
+
+
+def _clean_attributes(attrs: dict) -> dict:
+    """NetCDF attributes hold numbers, strings and 1-D arrays; encode the rest as JSON."""
+    out = {}
+    for k, v in attrs.items():
+        if v is None:
+            v = ""
+        if isinstance(v, bool):
+            v = int(v)
+        if isinstance(v, (dict, list, tuple)):
+            v = json.dumps(v)
+        out[k] = v
+    return out
+
+
+def open_run(path: str | os.PathLike) -> xr.Dataset:
+    """Open a trajectory (of a running, finished or failed run) fully loaded into memory.
+
+    The file is read under a shared lock and closed again, so a writer appending to it
+    in another process is never blocked for long and the returned Dataset holds no
+    file handle.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no trajectory at {path}")
+    with file_lock(path, exclusive=False):
+        with xr.open_dataset(path, engine="netcdf4", cache=False) as ds:
+            return ds.load()
