@@ -7,19 +7,22 @@ a fluid at rest::
     p_w = (sum_f p_f W_wf + (g - a_w) . sum_f rho_f r_wf W_wf) / sum_f W_wf
     rho_w = rho0 + p_w / c^2                    (Morris EOS inverted)
 
-Velocity: the ghost velocity seen by the viscous terms mirrors the fluid across the
-wall surface, ``v_ghost = 2 v_wall - v_f(x_mirror)`` (Adami et al. 2012 eq. 23), with
-``v_f`` interpolated at the particle's mirror point ``x_mirror = x_w + 2 s_w`` (``s_w``
-the offset to the nearest surface point) by a first-order moving least-squares fit
-(Marrone et al. 2011, Comput. Methods Appl. Mech. Engrg. 200, section 3.2). A linear
-velocity profile is then continued exactly into the wall; Adami's Shepard average taken
-at the wall particle itself is not, which leaves an effective slip (measured here:
-+1.7 % centreline velocity in plane Poiseuille flow at 40 particles across).
-Where the fit is ill-conditioned (too few fluid particles around the mirror point) the
-Shepard average at the mirror point is used.
+Velocity: the ghost velocity seen by the viscous terms continues the fluid's velocity
+field into the wall while holding the wall velocity on the wall surface. Around the
+particle's mirror point ``x_w + 2 s_w`` (``s_w``: offset to the nearest surface point
+``x_s``) the fluid velocity is fitted by weighted least squares as
+``v = v_wall + P(x - x_s)``, ``P`` a polynomial of degree 2 without constant term, and
+the ghost velocity is ``v_wall + P(x_w - x_s)``. This is the mirror construction of
+Marrone et al. (2011, Comput. Methods Appl. Mech. Engrg. 200) taken one order further,
+so that a parabolic profile is continued with its curvature. Measured on plane
+Poiseuille flow at 40 particles across (Morris viscous term, Wendland C2, h = 3 dx),
+steady L2 error: Adami's ``2 v_wall - Shepard average at x_w`` 1.7 %, linear MLS at the
+mirror point 1.7 %, this 0.26 % (what is left is the kernel's lattice moment error).
+Where the fit is singular (too few fluid particles around the mirror point) the ghost
+keeps the wall velocity.
 
 Walls move rigidly with a constant prescribed velocity, so ``a_w = 0``. A wall particle
-with no fluid in reach gets ``p = 0``, ``rho = rho0`` and its own velocity.
+with no fluid in reach gets ``p = 0``, ``rho = rho0`` and its own velocity as ghost.
 """
 
 from __future__ import annotations
@@ -92,27 +95,20 @@ def _solve_small(a, b, n):
 
 
 @pjit
-def wall_state(
-    pos, vel, rho, p, mass, kind, to_surface,
-    cell_of, cell_start, run_first, run_last, run_shift, run_count,
-    lo, inv_cell, ncell, periodic, length,
-    h, kid, dim, gravity, rho0, c0, vvisc,
+def wall_pressure_adami2012(
+    pos, rho, p, kind, cell_of, cell_start, run_first, run_last, run_shift, run_count,
+    h, kid, dim, gravity, rho0, c0,
 ):
-    """Set ``p``, ``rho`` and ``vvisc`` of wall rows; copy ``vel`` into ``vvisc`` for fluid rows."""
+    """Set ``p`` and ``rho`` of wall rows from the fluid around them (eq. 27)."""
     n = pos.shape[0]
     h2 = h * h
     inv_c2 = 1.0 / (c0 * c0)
-    m = dim + 1
     for i in prange(n):
         if kind[i] != WALL:
-            vvisc[i, 0] = vel[i, 0]
-            vvisc[i, 1] = vel[i, 1]
-            vvisc[i, 2] = vel[i, 2]
             continue
         xi = pos[i, 0]
         yi = pos[i, 1]
         zi = pos[i, 2]
-        # --- pressure at the wall particle (Adami 2012 eq. 27)
         sw = 0.0
         spw = 0.0
         srx = 0.0
@@ -147,13 +143,29 @@ def wall_state(
         else:
             p[i] = 0.0
             rho[i] = rho0
-        # --- ghost velocity: mirror of the fluid velocity across the surface
-        sx = to_surface[i, 0]
-        sy = to_surface[i, 1]
-        sz = to_surface[i, 2]
+
+
+@pjit
+def wall_ghost_velocity(
+    pos, vel, rho, mass, kind, to_surface,
+    cell_start, run_first, run_last, run_shift, run_count,
+    lo, inv_cell, ncell, periodic, length, h, kid, dim, vvisc,
+):
+    """Set ``vvisc`` of wall rows to the ghost velocity; copy ``vel`` into ``vvisc`` for fluid rows."""
+    n = pos.shape[0]
+    h2 = h * h
+    for i in prange(n):
         vvisc[i, 0] = vel[i, 0]
         vvisc[i, 1] = vel[i, 1]
         vvisc[i, 2] = vel[i, 2]
+        if kind[i] != WALL:
+            continue
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        zi = pos[i, 2]
+        sx = to_surface[i, 0]
+        sy = to_surface[i, 1]
+        sz = to_surface[i, 2]
         if sx == 0.0 and sy == 0.0 and sz == 0.0:
             continue
         mx = xi + 2.0 * sx

@@ -1,14 +1,21 @@
 """Time integration: kick-drift-kick (velocity Verlet) with an adaptive step.
 
-One step from ``t`` to ``t + dt``::
+Density is a configuration variable, drifted with the positions. One step from ``t`` to
+``t + dt``::
 
-    v += dt/2 a(t);  rho += dt/2 drho(t)          (fluid rows; walls keep their velocity)
+    v += dt/2 a(t)                                 (fluid rows; walls keep their velocity)
     x += dt v                                      (walls translate with their velocity)
-    sort by cell, wall state (Adami 2012), pass A, pass B   -> a(t + dt), drho(t + dt)
-    v += dt/2 a(t + dt);  rho += dt/2 drho(t + dt)
+    sort by cell; wall ghost velocities; pass A with v(t + dt/2)  -> drho/dt, S, eta
+    rho += dt drho/dt;  p = c^2 (rho - rho0);  wall pressure (Adami 2012)
+    pass B -> a(t + dt)
+    v += dt/2 a(t + dt)
 
-one evaluation of the rates per step. The rates at ``t + dt`` use the half-step velocity
-and density, the usual velocity-Verlet treatment of velocity-dependent forces.
+Kicking density like velocity, by half steps with rates taken at the half-kicked state,
+is unconditionally unstable for the acoustic pair (drho/dt depends on v, dv/dt on rho:
+the half-step variables then advance by forward Euler); a hydrostatic tank blew up in
+500 steps that way. Drifted as here, the acoustic pair is integrated by the symplectic
+Euler/leapfrog map, stable for ``c dt`` below the kernel's acoustic limit. The viscous
+force uses the half-step velocity (first order in the velocity-dependent terms).
 
 The step is the smallest of three limits (Morris et al. 1997; Monaghan 1992)::
 
@@ -31,7 +38,7 @@ import math
 import numpy as np
 
 from sphflow._jit import jit, pjit, prange
-from sphflow.boundary import wall_state
+from sphflow.boundary import wall_ghost_velocity, wall_pressure_adami2012
 from sphflow.forces import accelerations, density_rate_and_stress, pressure_morris1997
 from sphflow.neighbours import bin_particles, counting_sort
 from sphflow.particles import FLUID
@@ -53,14 +60,21 @@ LIMIT_NAMES = ("sound", "viscous", "force")
 
 
 @pjit
-def kick(vel, acc, rho, drho, kind, half_dt):
-    """``v += dt/2 a``, ``rho += dt/2 drho/dt`` on fluid rows."""
+def kick(vel, acc, kind, half_dt):
+    """``v += dt/2 a`` on fluid rows."""
     for i in prange(vel.shape[0]):
         if kind[i] == FLUID:
             vel[i, 0] += half_dt * acc[i, 0]
             vel[i, 1] += half_dt * acc[i, 1]
             vel[i, 2] += half_dt * acc[i, 2]
-            rho[i] += half_dt * drho[i]
+
+
+@pjit
+def drift_density(rho, drho, kind, dt):
+    """``rho += dt drho/dt`` on fluid rows."""
+    for i in prange(rho.shape[0]):
+        if kind[i] == FLUID:
+            rho[i] += dt * drho[i]
 
 
 @pjit
@@ -120,17 +134,26 @@ def evaluate_rates(
     pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, eta, shear_rate,
     cell_of, cell_start, lo, inv_cell, ncell, periodic, length, run_first, run_last, run_shift, run_count,
     h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
-    morris, alpha, diffusion, with_gradient,
+    morris, alpha, diffusion, with_gradient, dt,
 ):
-    """EOS, wall state, pass A and pass B at the current (sorted) state."""
-    pressure_morris1997(rho, kind, rho0, c0, p)
-    wall_state(
-        pos, vel, rho, p, mass, kind, to_surface, cell_of, cell_start, run_first, run_last, run_shift,
-        run_count, lo, inv_cell, ncell, periodic, length, h, kid, dim, gravity, rho0, c0, vvisc,
+    """Rates at the current (sorted) state; drifts the density by ``dt`` before the forces.
+
+    ``dt = 0`` evaluates without changing the density (the start of a run).
+    """
+    wall_ghost_velocity(
+        pos, vel, rho, mass, kind, to_surface, cell_start, run_first, run_last, run_shift, run_count,
+        lo, inv_cell, ncell, periodic, length, h, kid, dim, vvisc,
     )
     density_rate_and_stress(
         pos, vel, vvisc, rho, mass, kind, cell_of, cell_start, run_first, run_last, run_shift, run_count,
         h, grad_sigma, kid, dim, law, law_params, diffusion, c0, with_gradient, drho, stress, eta, shear_rate,
+    )
+    if dt > 0.0:
+        drift_density(rho, drho, kind, dt)
+    pressure_morris1997(rho, kind, rho0, c0, p)
+    wall_pressure_adami2012(
+        pos, rho, p, kind, cell_of, cell_start, run_first, run_last, run_shift, run_count,
+        h, kid, dim, gravity, rho0, c0,
     )
     accelerations(
         pos, vel, vvisc, rho, p, mass, kind, stress, eta, cell_of, cell_start, run_first, run_last,
@@ -212,7 +235,7 @@ def advance(
 ):
     """Step from ``t`` until ``t_target``, ``max_chunk`` steps, or a failure.
 
-    Expects the rates of the current state in ``acc``/``drho``. Returns
+    Expects the acceleration of the current state in ``acc``. Returns
     ``(t, steps, status, row)``; ``row`` is the offending row on failure, else -1.
     ``dt_stats`` holds (last dt, smallest dt, limit of the smallest dt).
     """
@@ -232,7 +255,7 @@ def advance(
         if last:
             dt = t_target - t
         dt_stats[0] = dt
-        kick(vel, acc, rho, drho, kind, 0.5 * dt)
+        kick(vel, acc, kind, 0.5 * dt)
         drift(pos, vel, dt, lo, length, periodic)
         row = sort_by_cell(
             pos, vel, rho, mass, kind, pid, to_surface, cell_of, cell_start, order, tmp_vec, tmp_f, tmp_i,
@@ -246,9 +269,9 @@ def advance(
             pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, eta, shear_rate,
             cell_of, cell_start, lo, inv_cell, ncell, periodic, length, run_first, run_last, run_shift, run_count,
             h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
-            morris, alpha, diffusion, with_gradient,
+            morris, alpha, diffusion, with_gradient, dt,
         )
-        kick(vel, acc, rho, drho, kind, 0.5 * dt)
+        kick(vel, acc, kind, 0.5 * dt)
         t = t_target if last else t + dt
         steps += 1
         vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0)

@@ -139,7 +139,7 @@ class Simulation:
             st.pos, st.vel, st.rho, st.mass, st.kind, st.to_surface, st.acc, st.drho, st.p, st.vvisc,
             st.stress, st.eta, st.shear_rate, self.cell_of, self.cell_start, g.lo, g.inv_cell, g.ncell,
             g.periodic, g.length, g.run_first, g.run_last, g.run_shift, g.run_count,
-            *self._physics_args(), with_gradient,
+            *self._physics_args(), with_gradient, 0.0,
         )
 
     def advance(self, t_target: float, max_chunk: int) -> tuple[int, int]:

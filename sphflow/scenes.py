@@ -12,9 +12,11 @@ has a full kernel support.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from typing import Any, Callable, Literal
 
-from sphflow.spec import FluidBlock, MendesDutra, Newtonian, Numerics, Scenario, WallBlock
+from pydantic import NonNegativeFloat, PositiveFloat, PositiveInt, validate_call
+
+from sphflow.spec import FluidBlock, Newtonian, Numerics, Rheology, Scenario, WallBlock
 
 _NUMERICS_FIELDS = set(Numerics.model_fields)
 _COMMON = {"t_end", "output_interval", "output_fields", "dim", "name"}
@@ -23,8 +25,10 @@ SCENES: dict[str, Callable[..., Scenario]] = {}
 
 
 def _register(fn):
-    SCENES[fn.__name__] = fn
-    return fn
+    """Register a scene; its arguments are validated (bad input names the parameter)."""
+    checked = validate_call(fn)
+    SCENES[fn.__name__] = checked
+    return checked
 
 
 def _split(kwargs: dict[str, Any], scene: str) -> tuple[dict, dict]:
@@ -41,11 +45,7 @@ def _split(kwargs: dict[str, Any], scene: str) -> tuple[dict, dict]:
 
 
 def _rheology(rheology):
-    if rheology is None:
-        return Newtonian(viscosity=1e-3)
-    if isinstance(rheology, dict):
-        return {"newtonian": Newtonian, "mendes_dutra": MendesDutra}[rheology.get("model", "newtonian")](**rheology)
-    return rheology
+    return Newtonian(viscosity=1e-3) if rheology is None else rheology
 
 
 def _layers(numerics: dict, dx: float) -> float:
@@ -77,8 +77,9 @@ def _periodic_length(dx: float, numerics: dict, columns: int | None) -> float:
 
 
 @_register
-def hydrostatic(depth: float = 0.1, width: float = 0.1, dx: float = 0.005, *, rho0: float = 1000.0,
-                rheology=None, gravity: float = 9.81, dim: int = 2, t_end: float = 0.5, **kw) -> Scenario:
+def hydrostatic(depth: PositiveFloat = 0.1, width: PositiveFloat = 0.1, dx: PositiveFloat = 0.005, *,
+                rho0: PositiveFloat = 1000.0, rheology: Rheology | None = None, gravity: NonNegativeFloat = 9.81,
+                dim: Literal[2, 3] = 2, t_end: PositiveFloat = 0.5, **kw) -> Scenario:
     """Water at rest in a tank (floor and side walls); pressure should be ``rho0 g (H - y)``.
 
     In 3D the tank is ``width x width`` in plan and the depth is along z.
@@ -135,9 +136,9 @@ def _channel(name: str, width: float, dx: float, dim: int, columns: int | None, 
 
 
 @_register
-def poiseuille(width: float = 1e-3, dx: float | None = None, body_force: float = 1e-4, rheology=None,
-               rho0: float = 1000.0, t_end: float = 1.0, *, dim: int = 2, columns: int | None = None,
-               **kw) -> Scenario:
+def poiseuille(width: PositiveFloat = 1e-3, dx: PositiveFloat | None = None, body_force: float = 1e-4,
+               rheology: Rheology | None = None, rho0: PositiveFloat = 1000.0, t_end: PositiveFloat = 1.0, *,
+               dim: Literal[2, 3] = 2, columns: PositiveInt | None = None, **kw) -> Scenario:
     """Start-up of plane Poiseuille flow: walls at y = 0 and y = width, periodic in x.
 
     Driven by ``body_force`` [m/s2] along x from rest. Default rheology: Newtonian with
@@ -160,9 +161,9 @@ def poiseuille(width: float = 1e-3, dx: float | None = None, body_force: float =
 
 
 @_register
-def couette(width: float = 1e-3, dx: float | None = None, wall_velocity: float = 1.25e-5, rheology=None,
-            rho0: float = 1000.0, t_end: float = 1.0, *, dim: int = 2, columns: int | None = None,
-            **kw) -> Scenario:
+def couette(width: PositiveFloat = 1e-3, dx: PositiveFloat | None = None, wall_velocity: float = 1.25e-5,
+            rheology: Rheology | None = None, rho0: PositiveFloat = 1000.0, t_end: PositiveFloat = 1.0, *,
+            dim: Literal[2, 3] = 2, columns: PositiveInt | None = None, **kw) -> Scenario:
     """Start-up of plane Couette flow: the wall at y = width moves at ``wall_velocity`` along x from t = 0.
 
     The wall at y = 0 is fixed; periodic in x (and z in 3D); no body force.
@@ -181,9 +182,11 @@ def couette(width: float = 1e-3, dx: float | None = None, wall_velocity: float =
 
 
 @_register
-def dam_break(column_width: float = 0.05715, column_height: float | None = None, tank_length: float | None = None,
-              dx: float | None = None, rheology=None, t_end: float | None = None, *, rho0: float = 1000.0,
-              gravity: float = 9.81, depth: float | None = None, dim: int = 2, **kw) -> Scenario:
+def dam_break(column_width: PositiveFloat = 0.05715, column_height: PositiveFloat | None = None,
+              tank_length: PositiveFloat | None = None, dx: PositiveFloat | None = None,
+              rheology: Rheology | None = None, t_end: PositiveFloat | None = None, *,
+              rho0: PositiveFloat = 1000.0, gravity: NonNegativeFloat = 9.81, depth: PositiveFloat | None = None,
+              dim: Literal[2, 3] = 2, **kw) -> Scenario:
     """Collapse of a fluid column against the left wall of a tank (Martin & Moyce 1952).
 
     Defaults follow Martin & Moyce: ``column_width = a = 2.25 in``, ``column_height = 2 a``,
@@ -192,13 +195,18 @@ def dam_break(column_width: float = 0.05715, column_height: float | None = None,
     (the domain extends to three column heights). In 3D the tank is ``depth`` deep along
     y (default the column width) and gravity is along -z.
     ``t_end`` defaults to the front reaching the far wall in shallow-water theory,
-    ``tank_length / (2 sqrt(g H))`` plus the release.
+    ``tank_length / (2 sqrt(g H))`` plus the release. Numerics default to Monaghan
+    artificial viscosity ``alpha = 0.02`` and delta-SPH ``density_diffusion = 0.1``.
     """
     a = column_width
     hgt = 2 * a if column_height is None else column_height
     length = 5 * a if tank_length is None else tank_length
     dx = a / 20 if dx is None else dx
     numerics, common = _split(kw, "dam_break")
+    # The surge is nearly inviscid: Monaghan's alpha = 0.02 and delta-SPH 0.1 (the usual
+    # WCSPH choice) keep the impact on the far wall and the splash stable.
+    numerics.setdefault("artificial_viscosity", 0.02)
+    numerics.setdefault("density_diffusion", 0.1)
     numerics.setdefault("reference_speed", math.sqrt(2 * gravity * hgt))
     numerics.setdefault("reference_length", hgt)
     if t_end is None:

@@ -1,0 +1,151 @@
+"""Command line: ``sphflow run``, ``sphflow scenes``.
+
+    sphflow run dam_break -o runs/dam.nc --set dx=0.004 --set kernel=sextic
+    sphflow run my_spec.json --set numerics.cfl=0.05 --set t_end=0.2
+    sphflow scenes              # list the built-in scenes
+    sphflow scenes poiseuille   # print a scene's default spec as JSON
+
+``--set`` values are read as JSON when they parse (numbers, lists, objects, true/false)
+and as strings otherwise. For a scene, a plain key is a keyword of the scene function
+and a dotted key (``numerics.cfl``) a path into the resulting spec; for a spec file every
+key is a path into the spec.
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import sys
+import time
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from sphflow import scenes as scene_module
+from sphflow.runner import SimulationError, run
+from sphflow.spec import Scenario
+
+RUNS = Path("runs")
+
+
+def _value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _parse_sets(items: list[str]) -> list[tuple[str, object]]:
+    out = []
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"error: --set expects key=value, got {item!r}")
+        out.append((key.strip(), _value(value)))
+    return out
+
+
+def _set_path(spec: dict, dotted: str, value) -> None:
+    node = spec
+    parts = dotted.split(".")
+    for part in parts[:-1]:
+        if isinstance(node, list):
+            node = node[int(part)]
+        else:
+            node = node.setdefault(part, {})
+    last = parts[-1]
+    if isinstance(node, list):
+        node[int(last)] = value
+    else:
+        node[last] = value
+
+
+def build_scenario(target: str, sets: list[tuple[str, object]]) -> Scenario:
+    """A scenario from a scene name or a JSON spec file, with ``--set`` overrides applied."""
+    if target in scene_module.SCENES:
+        keywords = {k: v for k, v in sets if "." not in k}
+        paths = [(k, v) for k, v in sets if "." in k]
+        scenario = scene_module.build(target, **keywords)
+        if not paths:
+            return scenario
+        spec = json.loads(scenario.model_dump_json())
+    else:
+        path = Path(target)
+        if not path.exists():
+            raise SystemExit(
+                f"error: {target!r} is neither a built-in scene ({', '.join(scene_module.SCENES)}) nor a file"
+            )
+        spec = json.loads(path.read_text())
+        paths = sets
+    for k, v in paths:
+        _set_path(spec, k, v)
+    return Scenario.model_validate(spec)
+
+
+def _format_validation(err: ValidationError) -> str:
+    lines = [f"invalid scenario ({err.error_count()} error{'s' if err.error_count() > 1 else ''}):"]
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "(spec)"
+        lines.append(f"  {loc}: {e['msg']}")
+    return "\n".join(lines)
+
+
+def cmd_run(args) -> int:
+    try:
+        scenario = build_scenario(args.target, _parse_sets(args.set))
+    except ValidationError as err:
+        print(_format_validation(err), file=sys.stderr)
+        return 2
+    except TypeError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    output = Path(args.output) if args.output else RUNS / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}.nc"
+    print(f"sphflow: running {scenario.name} ({scenario.dim}D) to t = {scenario.t_end:g} s -> {output}", file=sys.stderr)
+    try:
+        ds = run(scenario, output=output, progress=not args.quiet)
+    except SimulationError as err:
+        print(f"sphflow: run failed: {err.reason}\nframes written so far are kept in {output}", file=sys.stderr)
+        return 1
+    a = ds.attrs
+    print(
+        f"sphflow: {a['status']}: {ds.sizes['particle']} particles, {a['steps']} steps, {a['frames']} frames, "
+        f"{a['wall_time_s']:.1f} s wall ({ds.sizes['particle'] * a['steps'] / max(a['wall_time_s'], 1e-9):,.0f} "
+        f"particle-steps/s) -> {output}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def cmd_scenes(args) -> int:
+    if args.name:
+        if args.name not in scene_module.SCENES:
+            print(f"error: unknown scene {args.name!r}; built-in: {', '.join(scene_module.SCENES)}", file=sys.stderr)
+            return 2
+        print(scene_module.SCENES[args.name]().model_dump_json(indent=2))
+        return 0
+    for name, fn in scene_module.SCENES.items():
+        doc = (inspect.getdoc(fn) or "").splitlines()[0]
+        params = ", ".join(p for p in inspect.signature(fn).parameters if p != "kw")
+        print(f"{name:12s} {doc}\n{'':12s} parameters: {params}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="sphflow", description="Viscoplastic SPH simulations.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_run = sub.add_parser("run", help="run a built-in scene or a JSON scenario spec")
+    p_run.add_argument("target", metavar="SCENE_OR_SPEC.json")
+    p_run.add_argument("-o", "--output", help="NetCDF trajectory to write (default runs/<name>-<time>.nc)")
+    p_run.add_argument("--set", action="append", default=[], metavar="key=value", help="override a parameter")
+    p_run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p_run.set_defaults(func=cmd_run)
+    p_sc = sub.add_parser("scenes", help="list built-in scenes, or print one's default spec")
+    p_sc.add_argument("name", nargs="?")
+    p_sc.set_defaults(func=cmd_scenes)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
