@@ -13,10 +13,12 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 
+from sphflow._jit import jit_exact
 from sphflow.rheology import LAWS, apparent_viscosity
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -51,20 +53,30 @@ def couette_startup(y, t, width: float, wall_velocity: float, nu: float, terms: 
     return u
 
 
-def _shear_rate_for_stress(tau: np.ndarray, model: str, params: np.ndarray) -> np.ndarray:
-    """Invert ``tau = eta(g) g`` for ``g >= 0`` by bisection on ``log g`` (tau monotone in g)."""
-    law = LAWS[model].law_id
-    params = np.ascontiguousarray(params, dtype=np.float64)
-    stress = np.vectorize(lambda g: apparent_viscosity(law, params, g) * g)
-    lo = np.full(tau.shape, -40.0)
-    hi = np.full(tau.shape, 40.0)
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        above = stress(np.exp(mid)) > tau
-        hi = np.where(above, mid, hi)
-        lo = np.where(above, lo, mid)
-    g = np.exp(0.5 * (lo + hi))
-    return np.where(tau > 0, g, 0.0)
+@jit_exact
+def _invert_stress(tau, law, params):
+    """Shear rates ``g >= 0`` with ``eta(g) g = tau`` by bisection on ``log g`` (stress monotone in g)."""
+    out = np.zeros(tau.size)
+    for i in range(tau.size):
+        if tau[i] <= 0.0:
+            continue
+        lo = -60.0
+        hi = 60.0
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            g = math.exp(mid)
+            if apparent_viscosity(law, params, g) * g > tau[i]:
+                hi = mid
+            else:
+                lo = mid
+        out[i] = math.exp(0.5 * (lo + hi))
+    return out
+
+
+def shear_rate_for_stress(tau, model: str, params) -> np.ndarray:
+    """Invert the flow curve ``tau(g) = eta(g) g`` of a registered law."""
+    tau = np.ascontiguousarray(tau, dtype=np.float64)
+    return _invert_stress(tau.ravel(), LAWS[model].law_id, np.ascontiguousarray(params, np.float64)).reshape(tau.shape)
 
 
 def channel_profile(y, width: float, body_force: float, rho0: float, model: str, params, samples: int = 4001):
@@ -76,7 +88,7 @@ def channel_profile(y, width: float, body_force: float, rho0: float, model: str,
     """
     yy = np.linspace(0.0, 0.5 * width, samples)
     tau = rho0 * body_force * (0.5 * width - yy)
-    g = _shear_rate_for_stress(tau, model, np.asarray(params, dtype=np.float64))
+    g = shear_rate_for_stress(tau, model, params)
     u_half = np.concatenate([[0.0], np.cumsum(0.5 * (g[1:] + g[:-1]) * np.diff(yy))])
     y = np.asarray(y, dtype=np.float64)
     yq = np.where(y <= 0.5 * width, y, width - y)

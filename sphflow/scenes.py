@@ -16,6 +16,7 @@ from typing import Any, Callable, Literal
 
 from pydantic import NonNegativeFloat, PositiveFloat, PositiveInt, validate_call
 
+from sphflow.analytic import channel_profile
 from sphflow.spec import FluidBlock, Newtonian, Numerics, Rheology, Scenario, WallBlock
 
 _NUMERICS_FIELDS = set(Numerics.model_fields)
@@ -148,8 +149,12 @@ def poiseuille(width: PositiveFloat = 1e-3, dx: PositiveFloat | None = None, bod
     dx = width / 40 if dx is None else dx
     numerics, common = _split(kw, "poiseuille")
     rheo = _rheology(rheology)
-    if "reference_speed" not in numerics and isinstance(rheo, Newtonian) and rheo.viscosity > 0:
-        numerics["reference_speed"] = body_force * width**2 * rho0 / (8 * rheo.viscosity)
+    if "reference_speed" not in numerics and body_force != 0:
+        # the steady centreline speed of this law, from its flow curve
+        u_max = channel_profile([0.5 * width], width, abs(body_force), rho0, rheo.model,
+                                rheo.law_parameters(), samples=401)[0]
+        if math.isfinite(u_max) and u_max > 0:
+            numerics["reference_speed"] = float(u_max)
     numerics.setdefault("reference_length", width)
     return _scenario(
         "poiseuille", dim, common, numerics,

@@ -1,0 +1,55 @@
+"""The command line, run as a real process."""
+
+import json
+import subprocess
+import sys
+
+import sphflow
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "sphflow.cli", *args], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def test_scenes_lists_every_scene():
+    out = _cli("scenes")
+    assert out.returncode == 0
+    for name in sphflow.scenes.SCENES:
+        assert name in out.stdout
+
+
+def test_scene_spec_is_printed_as_json():
+    out = _cli("scenes", "couette")
+    assert out.returncode == 0
+    assert sphflow.Scenario.model_validate_json(out.stdout).name == "couette"
+
+
+def test_run_scene_with_overrides(tmp_path):
+    nc = tmp_path / "tank.nc"
+    out = _cli("run", "hydrostatic", "-o", str(nc), "-q", "--set", "depth=0.03", "--set", "width=0.03",
+               "--set", "dx=0.005", "--set", "t_end=0.01", "--set", "numerics.cfl=0.05")
+    assert out.returncode == 0, out.stderr
+    ds = sphflow.open_run(nc)
+    s = sphflow.Scenario.model_validate_json(ds.attrs["scenario"])
+    assert s.numerics.cfl == 0.05 and s.t_end == 0.01 and s.dx == 0.005
+    assert "particle-steps/s" in out.stderr
+
+
+def test_run_spec_file(tmp_path):
+    spec = tmp_path / "spec.json"
+    spec.write_text(sphflow.scenes.couette(dx=1e-4, t_end=1e-3).model_dump_json())
+    nc = tmp_path / "c.nc"
+    out = _cli("run", str(spec), "-o", str(nc), "-q", "--set", "t_end=0.002")
+    assert out.returncode == 0, out.stderr
+    assert float(sphflow.open_run(nc).time[-1]) == 0.002
+
+
+def test_bad_override_names_field_and_reason(tmp_path):
+    out = _cli("run", "poiseuille", "-q", "--set", "numerics.kernel=gaussian", cwd=tmp_path)
+    assert out.returncode == 2
+    assert "numerics.kernel" in out.stderr and "unknown kernel" in out.stderr
+    out = _cli("run", "poiseuille", "-q", "--set", "dx=-1", cwd=tmp_path)
+    assert out.returncode == 2 and "dx" in out.stderr and "greater than 0" in out.stderr
+    out = _cli("run", "nonsense.json", cwd=tmp_path)
+    assert out.returncode != 0 and "neither a built-in scene" in out.stderr

@@ -1,0 +1,171 @@
+"""Analytic tier: whole runs against closed-form and reference solutions.
+
+Default-run versions are coarse and short; the ``slow`` ones are the validation figures.
+Tolerances and why they are what they are:
+
+* Poiseuille / Couette start-up, relative L2 of the fluid velocity against the series:
+  what is left at fixed ``h = 3 dx`` is the lattice second moment of the kernel (0.26 %
+  for Wendland C2, see test_kernels), which does not shrink with ``dx``. 0.5 % is the
+  issue's acceptance threshold for Poiseuille; Couette (linear profile) is held to 0.1 %.
+* Hydrostatic tank: the weakly compressible fluid carries acoustic noise of relative
+  density ~1e-4, which at ``c = 10 sqrt(2 g H)`` is ~2 % of ``rho0 g H`` in pressure.
+* Dam break: Martin & Moyce's front was measured behind a gate that takes time to lift,
+  on a floor with friction; inviscid WCSPH runs ahead of it by 5-15 % in published
+  comparisons. 15 % at every tabulated time.
+* Mendes-Dutra channel: the profile has a yielded layer and a near-rigid plug; at 20
+  particles across the kink between them is resolved by a few particles (0.7 % measured).
+"""
+
+import numpy as np
+import pytest
+
+import sphflow
+from sphflow.analytic import (
+    channel_profile,
+    couette_startup,
+    martin_moyce_front,
+    poiseuille_startup,
+    shear_rate_for_stress,
+)
+
+from conftest import fluid_rows, relative_l2
+
+NU = 1e-6
+WIDTH = 1e-3
+
+
+def _poiseuille_errors(ds, width, body_force, nu):
+    f = fluid_rows(ds)
+    errs = []
+    for k in range(1, ds.sizes["time"]):
+        t = float(ds.time[k])
+        y, u = ds.y.values[k, f], ds.vx.values[k, f]
+        errs.append(relative_l2(u, poiseuille_startup(y, t, width, body_force, nu)))
+    return np.array(errs)
+
+
+def test_poiseuille_startup_coarse():
+    s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=1e-4, t_end=0.4, output_interval=0.1)
+    ds = sphflow.run(s)
+    errs = _poiseuille_errors(ds, WIDTH, 1e-4, NU)
+    assert np.all(errs < 0.005), errs
+    f = fluid_rows(ds)
+    # a parallel flow: no transverse motion
+    assert np.abs(ds.vy.values[:, f]).max() < 1e-3 * np.abs(ds.vx.values[:, f]).max()
+
+
+@pytest.mark.slow
+def test_poiseuille_steady_40_particles_across():
+    """The issue's acceptance case: 1 mm, nu = 1e-6 m2/s, F = 1e-4 m/s2, 40 particles across."""
+    s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 40, body_force=1e-4, t_end=1.5, output_interval=0.5)
+    ds = sphflow.run(s)
+    errs = _poiseuille_errors(ds, WIDTH, 1e-4, NU)
+    assert errs[-1] < 0.005, errs
+
+
+def test_couette_startup_coarse():
+    s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 20, wall_velocity=1.25e-5, t_end=0.4, output_interval=0.1)
+    ds = sphflow.run(s)
+    f = fluid_rows(ds)
+    for k in range(1, ds.sizes["time"]):
+        t = float(ds.time[k])
+        y, u = ds.y.values[k, f], ds.vx.values[k, f]
+        assert relative_l2(u, couette_startup(y, t, WIDTH, 1.25e-5, NU)) < 0.001
+
+
+@pytest.mark.slow
+def test_couette_startup_40_particles_across():
+    s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 40, wall_velocity=1.25e-5, t_end=1.0, output_interval=0.1)
+    ds = sphflow.run(s)
+    f = fluid_rows(ds)
+    for k in range(1, ds.sizes["time"]):
+        t = float(ds.time[k])
+        y, u = ds.y.values[k, f], ds.vx.values[k, f]
+        assert relative_l2(u, couette_startup(y, t, WIDTH, 1.25e-5, NU)) < 0.001
+
+
+def _check_hydrostatic(ds, depth, dx, g=9.81, rho0=1000.0):
+    f = fluid_rows(ds)
+    scale = rho0 * g * depth
+    for k in range(1, ds.sizes["time"]):
+        p = ds.pressure.values[k, f]
+        p_ref = rho0 * g * (depth - ds[["y", "z"][0 if "z" not in ds else 1]].values[k, f])
+        assert np.sqrt(np.mean((p - p_ref) ** 2)) < 0.02 * scale
+        assert np.abs(p - p_ref).max() < 0.04 * scale
+    moved = np.sqrt(sum((ds[c].values[:, f] - ds[c].values[0, f]) ** 2 for c in ("x", "y", "z") if c in ds))
+    assert moved.max() < 0.25 * dx
+    assert ds.max_speed.values.max() < 0.01 * np.sqrt(2 * g * depth)
+
+
+def test_hydrostatic_tank_2d():
+    s = sphflow.scenes.hydrostatic(depth=0.1, width=0.1, dx=0.005, t_end=0.5, output_interval=0.1)
+    _check_hydrostatic(sphflow.run(s), 0.1, 0.005)
+
+
+@pytest.mark.slow
+def test_hydrostatic_tank_3d():
+    s = sphflow.scenes.hydrostatic(depth=0.1, width=0.05, dx=0.005, dim=3, t_end=0.3, output_interval=0.1)
+    _check_hydrostatic(sphflow.run(s), 0.1, 0.005)
+
+
+def _front_errors(ds, a, g=9.81):
+    f = fluid_rows(ds)
+    t_star = ds.time.values * np.sqrt(2 * g / a)
+    front = ds.x.values[:, f].max(axis=1) / a
+    ref = martin_moyce_front()
+    inside = ref[:, 0] <= t_star[-1]
+    return np.interp(ref[inside, 0], t_star, front) / ref[inside, 1] - 1.0
+
+
+def test_dam_break_front_coarse():
+    a = 0.05715
+    s = sphflow.scenes.dam_break(column_width=a, dx=a / 10, output_interval=0.005)
+    rel = _front_errors(sphflow.run(s), a)
+    assert len(rel) == len(martin_moyce_front())
+    assert np.all(np.abs(rel) < 0.15), rel
+
+
+@pytest.mark.slow
+def test_dam_break_front_fine():
+    a = 0.05715
+    s = sphflow.scenes.dam_break(column_width=a, dx=a / 40, output_interval=0.005)
+    rel = _front_errors(sphflow.run(s), a)
+    assert np.all(np.abs(rel) < 0.15), rel
+
+
+def _md_channel(n_across, J, n, t_end):
+    """Body-force-driven Mendes-Dutra channel; wall stress 2.5 tau0 (plug 40 % of the width)."""
+    rho0, tau0, gamma_s = 1000.0, 1e-3, 0.1
+    body_force = 2 * 2.5 * tau0 / (rho0 * WIDTH)
+    rheology = {"model": "mendes_dutra", "J": J, "n": n, "shear_rate_scale": gamma_s, "viscosity_scale": tau0 / gamma_s}
+    s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / n_across, body_force=body_force, rheology=rheology,
+                                  rho0=rho0, t_end=t_end, output_interval=t_end / 2)
+    ds = sphflow.run(s)
+    f = fluid_rows(ds)
+    y, u = ds.y.values[-1, f], ds.vx.values[-1, f]
+    u_ref = channel_profile(y, WIDTH, body_force, rho0, "mendes_dutra", s.material.rheology.law_parameters())
+    return relative_l2(u, u_ref), ds
+
+
+def test_mendes_dutra_channel_coarse():
+    err, ds = _md_channel(20, J=1.0, n=0.5, t_end=0.25)
+    assert err < 0.015
+    # the apparent viscosity written to the trajectory follows the law along the exact
+    # stress profile: near the plateau at the centre, yielded at the wall
+    f = fluid_rows(ds)
+    rheo = sphflow.Scenario.model_validate_json(ds.attrs["scenario"]).material.rheology
+    params = rheo.law_parameters()
+    y, eta = ds.y.values[-1, f], ds.viscosity.values[-1, f]
+    body_force = 2 * 2.5 * 1e-3 / (1000.0 * WIDTH)
+    tau = 1000.0 * body_force * np.abs(WIDTH / 2 - y)
+    eta_ref = tau / shear_rate_for_stress(tau, "mendes_dutra", params)
+    assert np.allclose(eta, eta_ref, rtol=0.05)
+    # at J = 1 the plug is only about twice as viscous as the yielded wall layer (1.9x here)
+    assert eta[np.abs(y - WIDTH / 2) < WIDTH / 20].min() > 1.5 * eta[y < WIDTH / 20].max()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("J,n", [(1.0, 0.5), (10.0, 0.5), (10.0, 1.0)])
+def test_mendes_dutra_channel_fine(J, n):
+    err, _ = _md_channel(40, J=J, n=n, t_end=0.6)
+    assert err < 0.01
