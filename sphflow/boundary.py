@@ -58,6 +58,19 @@ def _cell_of_point(x, y, z, lo, inv_cell, ncell, periodic, length):
 
 
 @jit
+def fluid_in_reach(c, fluid_before, run_first, run_last, run_count):
+    """Whether any fluid particle lies in the cells around cell ``c``.
+
+    ``fluid_before[c]`` counts the fluid rows in cells before ``c`` (from the sort), so
+    each run is checked in O(1); wall particles far from the fluid skip their work.
+    """
+    for k in range(run_count[c]):
+        if fluid_before[run_last[c, k] + 1] > fluid_before[run_first[c, k]]:
+            return True
+    return False
+
+
+@jit
 def _solve_small(a, b, n):
     """Solve ``a[:n, :n] x = b[:n, :]`` in place by Gaussian elimination with partial
     pivoting; returns False when a pivot falls below ``_SINGULAR`` times the largest."""
@@ -96,7 +109,7 @@ def _solve_small(a, b, n):
 
 @pjit
 def wall_pressure_adami2012(
-    pos, rho, p, kind, cell_of, cell_start, run_first, run_last, run_shift, run_count,
+    pos, rho, p, kind, cell_of, cell_start, fluid_before, run_first, run_last, run_shift, run_count,
     h, kid, dim, gravity, rho0, c0,
 ):
     """Set ``p`` and ``rho`` of wall rows from the fluid around them (eq. 27)."""
@@ -106,6 +119,11 @@ def wall_pressure_adami2012(
     for i in prange(n):
         if kind[i] != WALL:
             continue
+        p[i] = 0.0
+        rho[i] = rho0
+        c = cell_of[i]
+        if not fluid_in_reach(c, fluid_before, run_first, run_last, run_count):
+            continue
         xi = pos[i, 0]
         yi = pos[i, 1]
         zi = pos[i, 2]
@@ -114,7 +132,6 @@ def wall_pressure_adami2012(
         srx = 0.0
         sry = 0.0
         srz = 0.0
-        c = cell_of[i]
         for k in range(run_count[c]):
             shx = run_shift[c, k, 0]
             shy = run_shift[c, k, 1]
@@ -140,15 +157,12 @@ def wall_pressure_adami2012(
             pw = (spw + gravity[0] * srx + gravity[1] * sry + gravity[2] * srz) / sw
             p[i] = pw
             rho[i] = rho0 + pw * inv_c2
-        else:
-            p[i] = 0.0
-            rho[i] = rho0
 
 
 @pjit
 def wall_ghost_velocity(
     pos, vel, rho, mass, kind, to_surface,
-    cell_start, run_first, run_last, run_shift, run_count,
+    cell_of, cell_start, fluid_before, run_first, run_last, run_shift, run_count,
     lo, inv_cell, ncell, periodic, length, h, kid, dim, vvisc,
 ):
     """Set ``vvisc`` of wall rows to the ghost velocity; copy ``vel`` into ``vvisc`` for fluid rows."""
@@ -158,7 +172,7 @@ def wall_ghost_velocity(
         vvisc[i, 0] = vel[i, 0]
         vvisc[i, 1] = vel[i, 1]
         vvisc[i, 2] = vel[i, 2]
-        if kind[i] != WALL:
+        if kind[i] != WALL or not fluid_in_reach(cell_of[i], fluid_before, run_first, run_last, run_count):
             continue
         xi = pos[i, 0]
         yi = pos[i, 1]

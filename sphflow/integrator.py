@@ -1,7 +1,7 @@
 """Time integration: kick-drift-kick (velocity Verlet) with an adaptive step.
 
 Density is a configuration variable, drifted with the positions. One step from ``t`` to
-``t + dt``::
+``t + dt`` (two pair passes)::
 
     v += dt/2 a(t)                                 (fluid rows; walls keep their velocity)
     x += dt v                                      (walls translate with their velocity)
@@ -9,6 +9,11 @@ Density is a configuration variable, drifted with the positions. One step from `
     rho += dt drho/dt;  p = c^2 (rho - rho0);  wall pressure (Adami 2012)
     pass B -> a(t + dt)
     v += dt/2 a(t + dt)
+
+Both viscous schemes use these two passes. A single pass that returns ``a`` and
+``drho/dt`` together (the density then drifting with the rate of the previous pass) was
+measured 1.4x faster but is forward Euler for the acoustic pair, whatever the ordering
+of the updates: it blew up a hydrostatic tank in 474 steps, as the half-kicked density did.
 
 Kicking density like velocity, by half steps with rates taken at the half-kicked state,
 is unconditionally unstable for the acoustic pair (drho/dt depends on v, dv/dt on rho:
@@ -39,7 +44,7 @@ import numpy as np
 
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity, wall_pressure_adami2012
-from sphflow.forces import accelerations, density_rate_and_stress, pressure_morris1997
+from sphflow.forces import accelerations, density_rate_and_gradient, pressure_morris1997
 from sphflow.neighbours import bin_particles, counting_sort
 from sphflow.particles import FLUID
 
@@ -51,6 +56,7 @@ DENSITY_LIMIT = 3
 SPEED_LIMIT = 4
 LEFT_DOMAIN = 5
 STEP_BUDGET = 6
+NEIGHBOUR_CAPACITY = 7  # not a failure: grow the lists and resume the step
 
 # time-step limits, indices into the counters
 LIMIT_SOUND = 0
@@ -107,10 +113,13 @@ def _permute(a, order, tmp):
 
 @jit
 def sort_by_cell(
-    pos, vel, rho, mass, kind, pid, to_surface, cell_of, cell_start, order, tmp_vec, tmp_f, tmp_i,
-    lo, inv_cell, ncell,
+    pos, vel, rho, mass, eta, kind, pid, to_surface, cell_of, cell_start, fluid_before, order,
+    tmp_vec, tmp_f, tmp_i, lo, inv_cell, ncell,
 ):
-    """Bin, counting-sort and permute the state into cell order; returns a bad row or -1."""
+    """Bin, counting-sort and permute the state into cell order; returns a bad row or -1.
+
+    Also counts the fluid rows before each cell into ``fluid_before`` (ncells + 1).
+    """
     bad = bin_particles(pos, lo, inv_cell, ncell, cell_of)
     if bad >= 0:
         return bad
@@ -120,45 +129,60 @@ def sort_by_cell(
     _permute_rows(to_surface, order, tmp_vec)
     _permute(rho, order, tmp_f)
     _permute(mass, order, tmp_f)
+    _permute(eta, order, tmp_f)
     _permute(cell_of, order, tmp_i)
     _permute(pid, order, tmp_i)
     for i in range(order.size):
         tmp_i[i] = kind[order[i]]
     for i in range(order.size):
         kind[i] = tmp_i[i]
+    fluid_before[:] = 0
+    for i in range(order.size):
+        if kind[i] == FLUID:
+            fluid_before[cell_of[i] + 1] += 1
+    for c in range(fluid_before.size - 1):
+        fluid_before[c + 1] += fluid_before[c]
     return -1
 
 
 @jit
 def evaluate_rates(
     pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, eta, shear_rate,
-    cell_of, cell_start, lo, inv_cell, ncell, periodic, length, run_first, run_last, run_shift, run_count,
+    nbr, nbr_f, nbr_n,
+    cell_of, cell_start, fluid_before, lo, inv_cell, ncell, periodic, length,
+    run_first, run_last, run_shift, run_count,
     h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
     morris, alpha, diffusion, with_gradient, dt,
 ):
-    """Rates at the current (sorted) state; drifts the density by ``dt`` before the forces.
+    """Rates at the current (sorted) state: pass A, the density drift by ``dt``, pass B.
 
-    ``dt = 0`` evaluates without changing the density (the start of a run).
+    Returns the largest neighbour count; when it exceeds the lists' capacity nothing
+    after pass A has happened (the density is not drifted) and the caller grows the
+    lists and calls again. ``dt = 0`` changes no density (the start of a run).
     """
     wall_ghost_velocity(
-        pos, vel, rho, mass, kind, to_surface, cell_start, run_first, run_last, run_shift, run_count,
-        lo, inv_cell, ncell, periodic, length, h, kid, dim, vvisc,
+        pos, vel, rho, mass, kind, to_surface, cell_of, cell_start, fluid_before, run_first, run_last,
+        run_shift, run_count, lo, inv_cell, ncell, periodic, length, h, kid, dim, vvisc,
     )
-    density_rate_and_stress(
+    largest = density_rate_and_gradient(
         pos, vel, vvisc, rho, mass, kind, cell_of, cell_start, run_first, run_last, run_shift, run_count,
-        h, grad_sigma, kid, dim, law, law_params, diffusion, c0, with_gradient, drho, stress, eta, shear_rate,
+        h, grad_sigma, kid, dim, law, law_params, c0, diffusion, with_gradient,
+        nbr, nbr_f, nbr_n, drho, stress, eta, shear_rate,
     )
+    if largest > nbr.shape[1]:
+        return largest
     if dt > 0.0:
         drift_density(rho, drho, kind, dt)
     pressure_morris1997(rho, kind, rho0, c0, p)
     wall_pressure_adami2012(
-        pos, rho, p, kind, cell_of, cell_start, run_first, run_last, run_shift, run_count,
+        pos, rho, p, kind, cell_of, cell_start, fluid_before, run_first, run_last, run_shift, run_count,
         h, kid, dim, gravity, rho0, c0,
     )
     accelerations(
-        pos, vel, vvisc, rho, p, mass, kind, stress, eta, cell_of, cell_start, run_first, run_last,
-        run_shift, run_count, h, grad_sigma, kid, dim, gravity, morris, alpha, c0, acc,
+        pos, vel, vvisc, rho, p, mass, kind, stress, eta, nbr, nbr_f, nbr_n,
+        length, periodic, gravity, morris, alpha, c0, h, acc,
     )
+    return largest
 
 
 @pjit
@@ -226,51 +250,64 @@ def time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor):
 @jit
 def advance(
     pos, vel, rho, mass, kind, pid, to_surface, acc, drho, p, vvisc, stress, eta, shear_rate,
-    cell_of, cell_start, order, tmp_vec, tmp_f, tmp_i,
+    nbr, nbr_f, nbr_n,
+    cell_of, cell_start, fluid_before, order, tmp_vec, tmp_f, tmp_i,
     lo, length, inv_cell, ncell, periodic, run_first, run_last, run_shift, run_count,
     h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
     morris, alpha, diffusion, gradient_always,
     cfl, visc_factor, force_factor, max_dev,
-    t, t_target, max_chunk, steps_left, limit_counts, dt_stats,
+    t, t_target, max_chunk, steps_left, resume, limit_counts, dt_stats,
 ):
     """Step from ``t`` until ``t_target``, ``max_chunk`` steps, or a failure.
 
     Expects the acceleration of the current state in ``acc``. Returns
     ``(t, steps, status, row)``; ``row`` is the offending row on failure, else -1.
-    ``dt_stats`` holds (last dt, smallest dt, limit of the smallest dt).
+    ``dt_stats`` holds (dt of the step, smallest dt, limit of the smallest dt, whether the
+    step lands on ``t_target``, largest neighbour count). On ``NEIGHBOUR_CAPACITY`` the
+    step stops after its drift; calling again with ``resume`` finishes it.
     """
     steps = 0
     vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0)
     while t < t_target:
-        if steps >= max_chunk:
-            return t, steps, CHUNK_DONE, -1
-        if steps >= steps_left:
-            return t, steps, STEP_BUDGET, -1
-        dt, limit = time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor)
-        limit_counts[limit] += 1
-        if dt < dt_stats[1]:
-            dt_stats[1] = dt
-            dt_stats[2] = limit
-        last = t + dt >= t_target * (1.0 - 1e-14)
-        if last:
-            dt = t_target - t
-        dt_stats[0] = dt
-        kick(vel, acc, kind, 0.5 * dt)
-        drift(pos, vel, dt, lo, length, periodic)
-        row = sort_by_cell(
-            pos, vel, rho, mass, kind, pid, to_surface, cell_of, cell_start, order, tmp_vec, tmp_f, tmp_i,
-            lo, inv_cell, ncell,
-        )
-        if row >= 0:
-            return t, steps, LEFT_DOMAIN, row
+        if resume:
+            resume = False
+            dt = dt_stats[0]
+            last = dt_stats[3] > 0.0
+        else:
+            if steps >= max_chunk:
+                return t, steps, CHUNK_DONE, -1
+            if steps >= steps_left:
+                return t, steps, STEP_BUDGET, -1
+            dt, limit = time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor)
+            limit_counts[limit] += 1
+            if dt < dt_stats[1]:
+                dt_stats[1] = dt
+                dt_stats[2] = limit
+            last = t + dt >= t_target * (1.0 - 1e-14)
+            if last:
+                dt = t_target - t
+            dt_stats[0] = dt
+            dt_stats[3] = 1.0 if last else 0.0
+            kick(vel, acc, kind, 0.5 * dt)
+            drift(pos, vel, dt, lo, length, periodic)
+            row = sort_by_cell(
+                pos, vel, rho, mass, eta, kind, pid, to_surface, cell_of, cell_start, fluid_before, order,
+                tmp_vec, tmp_f, tmp_i, lo, inv_cell, ncell,
+            )
+            if row >= 0:
+                return t, steps, LEFT_DOMAIN, row
         # (Numba cannot take a conditional expression inside a long argument list)
         with_gradient = gradient_always or last
-        evaluate_rates(
+        largest = evaluate_rates(
             pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, eta, shear_rate,
-            cell_of, cell_start, lo, inv_cell, ncell, periodic, length, run_first, run_last, run_shift, run_count,
+            nbr, nbr_f, nbr_n, cell_of, cell_start, fluid_before, lo, inv_cell, ncell, periodic, length,
+            run_first, run_last, run_shift, run_count,
             h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
             morris, alpha, diffusion, with_gradient, dt,
         )
+        dt_stats[4] = largest
+        if largest > nbr.shape[1]:
+            return t, steps, NEIGHBOUR_CAPACITY, -1
         kick(vel, acc, kind, 0.5 * dt)
         t = t_target if last else t + dt
         steps += 1

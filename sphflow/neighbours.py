@@ -1,16 +1,16 @@
 """Cell-linked list (a sorted hash grid): O(N) neighbour search per step.
 
-The domain is cut into cells at least ``h`` wide, so every neighbour of a particle
-lies in its own cell or the adjacent ones. Each step the particles are counting-sorted
+The domain is cut into cells at least ``h / 2`` wide, so every neighbour of a particle
+lies within two cells of its own. Each step the particles are counting-sorted
 by cell (x fastest), the state arrays are permuted into that order, and
 ``cell_start[c] : cell_start[c + 1]`` is the contiguous row range of cell ``c``. A
-particle then visits its neighbour cells as a few contiguous runs (three adjacent
-cells along x merge into one run), which keeps memory access streaming.
+particle then visits its neighbour cells as a few contiguous runs (the five cells of a
+row along x merge into one run), which keeps memory access streaming.
 
 Periodic axes wrap the cell index; every run carries the shift (a multiple of the
 domain length) that turns its particles into the nearest periodic image, so the pair
-loops need no minimum-image branch. A periodic axis must hold at least three cells,
-or one particle would be seen twice.
+loops need no minimum-image branch. A periodic axis must be at least three kernel radii
+long, or one particle could be seen twice.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 
 from sphflow._jit import jit
 
-OUTSIDE = -1
+CELLS_PER_H = 2
 
 
 @dataclass(frozen=True)
@@ -43,27 +43,32 @@ class Grid:
         return int(np.prod(self.ncell))
 
 
-def make_grid(lo, hi, periodic, h: float, dim: int) -> Grid:
-    """Cells of size ``>= h`` tiling ``[lo, hi]`` exactly (needed on periodic axes)."""
+def make_grid(lo, hi, periodic, h: float, dim: int, cells_per_h: int = CELLS_PER_H) -> Grid:
+    """Cells of size ``>= h / cells_per_h`` tiling ``[lo, hi]`` exactly (needed on periodic axes).
+
+    With ``cells_per_h = 2`` a particle visits 5 x 5 (x 5) cells of half the radius:
+    about 0.7 times the candidates of 3 x 3 (x 3) cells of the full radius.
+    """
     lo3 = np.zeros(3)
     hi3 = np.ones(3)
     per3 = np.zeros(3, bool)
     lo3[:dim], hi3[:dim], per3[:dim] = lo, hi, periodic
     length = hi3 - lo3
-    ncell = np.maximum(1, np.floor(length / h * (1.0 + 1e-12)).astype(np.int64))
+    ncell = np.maximum(1, np.floor(length / h * cells_per_h * (1.0 + 1e-12)).astype(np.int64))
     ncell[dim:] = 1
-    if np.any(per3 & (ncell < 3)):
-        raise ValueError("a periodic axis needs at least three cells of size h")
+    if np.any(per3 & (ncell < 2 * cells_per_h + 1)):
+        raise ValueError("a periodic axis needs at least three kernel radii (three cells of size h)")
     inv_cell = ncell / length
-    first, last, shift, count = _run_table(ncell, per3, length)
+    first, last, shift, count = _run_table(ncell, per3, length, cells_per_h)
     return Grid(lo3, length, ncell, inv_cell, per3, first, last, shift, count)
 
 
 @jit
-def _run_table(ncell, periodic, length):
-    """For every cell, the runs of adjacent cells (merged along x) and their image shift."""
+def _run_table(ncell, periodic, length, reach):
+    """For every cell, the runs of cells within ``reach`` (merged along x) and their image shift."""
     nx, ny, nz = ncell[0], ncell[1], ncell[2]
-    max_runs = 2 * 9
+    width = 2 * reach + 1
+    max_runs = 2 * width * width
     ncells = nx * ny * nz
     first = np.zeros((ncells, max_runs), np.int64)
     last = np.zeros((ncells, max_runs), np.int64)
@@ -74,17 +79,17 @@ def _run_table(ncell, periodic, length):
             for cx in range(nx):
                 c = cx + nx * (cy + ny * cz)
                 k = 0
-                for dz in range(-1, 2):
-                    jz, sz = _wrap(cz + dz, nz, periodic[2], length[2])
+                for dz in range(-reach, reach + 1):
+                    jz, sz = _wrap(cz + dz, nz, periodic[2], length[2], reach)
                     if jz < 0:
                         continue
-                    for dy in range(-1, 2):
-                        jy, sy = _wrap(cy + dy, ny, periodic[1], length[1])
+                    for dy in range(-reach, reach + 1):
+                        jy, sy = _wrap(cy + dy, ny, periodic[1], length[1], reach)
                         if jy < 0:
                             continue
                         open_run = False
-                        for dxc in range(-1, 2):
-                            jx, sx = _wrap(cx + dxc, nx, periodic[0], length[0])
+                        for dxc in range(-reach, reach + 1):
+                            jx, sx = _wrap(cx + dxc, nx, periodic[0], length[0], reach)
                             if jx < 0:
                                 continue
                             cell = jx + nx * (jy + ny * jz)
@@ -107,14 +112,14 @@ def _run_table(ncell, periodic, length):
 
 
 @jit
-def _wrap(j, n, periodic, length):
+def _wrap(j, n, periodic, length, reach):
     """Cell index along one axis after wrapping, and the image shift; -1 if off the grid."""
     if j < 0:
-        if periodic and n >= 3:
+        if periodic and n >= 2 * reach + 1:
             return j + n, -length
         return -1, 0.0
     if j >= n:
-        if periodic and n >= 3:
+        if periodic and n >= 2 * reach + 1:
             return j - n, length
         return -1, 0.0
     return j, 0.0

@@ -15,8 +15,8 @@ import xarray as xr
 from sphflow import __version__
 from sphflow.derived import Derived, derive
 from sphflow.integrator import (
-    CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_NAMES, NON_FINITE, REACHED_TARGET,
-    SPEED_LIMIT, STEP_BUDGET, advance, evaluate_rates, sort_by_cell,
+    CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_NAMES, NEIGHBOUR_CAPACITY, NON_FINITE,
+    REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, advance, evaluate_rates, sort_by_cell,
 )
 from sphflow.neighbours import Grid, make_grid
 from sphflow.particles import FLUID, KIND_MEANINGS, ParticleState, build_particles
@@ -100,6 +100,7 @@ class Simulation:
         n = self.state.n
         self.cell_of = np.zeros(n, np.int64)
         self.cell_start = np.zeros(self.grid.ncells + 1, np.int64)
+        self.fluid_before = np.zeros(self.grid.ncells + 1, np.int64)
         self.order = np.zeros(n, np.int64)
         self.tmp_vec = np.zeros((n, 3))
         self.tmp_f = np.zeros(n)
@@ -112,7 +113,11 @@ class Simulation:
         # and the Morris term (which does not use S) carries it; then only frames need it.
         self.gradient_always = not (self.morris and s.material.rheology.model == "newtonian")
         self.limit_counts = np.zeros(len(LIMIT_NAMES), np.int64)
-        self.dt_stats = np.array([0.0, np.inf, -1.0])
+        # dt of the step, smallest dt, its limit, step lands on a frame, largest neighbour count
+        self.dt_stats = np.array([0.0, np.inf, -1.0, 0.0, 0.0])
+        # neighbour lists: start at 1.5 times the lattice count within h, grow on demand
+        lattice = (math.pi if s.dim == 2 else 4.0 * math.pi / 3.0) * num.h_over_dx**s.dim
+        self._allocate_lists(int(1.5 * lattice) + 8)
         self.t = 0.0
         self.steps = 0
         row = sort_by_cell(*self._sort_args())
@@ -124,8 +129,9 @@ class Simulation:
 
     def _sort_args(self):
         st, g = self.state, self.grid
-        return (st.pos, st.vel, st.rho, st.mass, st.kind, st.pid, st.to_surface, self.cell_of, self.cell_start,
-                self.order, self.tmp_vec, self.tmp_f, self.tmp_i, g.lo, g.inv_cell, g.ncell)
+        return (st.pos, st.vel, st.rho, st.mass, st.eta, st.kind, st.pid, st.to_surface, self.cell_of,
+                self.cell_start, self.fluid_before, self.order, self.tmp_vec, self.tmp_f, self.tmp_i,
+                g.lo, g.inv_cell, g.ncell)
 
     def _physics_args(self):
         s, d, num = self.scenario, self.derived, self.scenario.numerics
@@ -133,30 +139,51 @@ class Simulation:
                 s.material.rho0, d.sound_speed, self.gravity, self.morris,
                 num.artificial_viscosity, num.density_diffusion)
 
+    def _allocate_lists(self, capacity: int):
+        n = self.state.n
+        self.nbr = np.zeros((n, capacity), np.int32)
+        self.nbr_f = np.zeros((n, capacity))
+        self.nbr_n = np.zeros(n, np.int64)
+
+    def _grow_lists(self):
+        self._allocate_lists(int(1.25 * self.dt_stats[4]) + 4)
+
     def _evaluate(self, with_gradient: bool):
+        while self._evaluate_once(with_gradient) > self.nbr.shape[1]:
+            self._grow_lists()
+
+    def _evaluate_once(self, with_gradient: bool) -> int:
         st, g = self.state, self.grid
-        evaluate_rates(
+        self.dt_stats[4] = evaluate_rates(
             st.pos, st.vel, st.rho, st.mass, st.kind, st.to_surface, st.acc, st.drho, st.p, st.vvisc,
-            st.stress, st.eta, st.shear_rate, self.cell_of, self.cell_start, g.lo, g.inv_cell, g.ncell,
-            g.periodic, g.length, g.run_first, g.run_last, g.run_shift, g.run_count,
-            *self._physics_args(), with_gradient, 0.0,
+            st.stress, st.eta, st.shear_rate, self.nbr, self.nbr_f, self.nbr_n, self.cell_of,
+            self.cell_start, self.fluid_before, g.lo, g.inv_cell, g.ncell, g.periodic, g.length,
+            g.run_first, g.run_last, g.run_shift, g.run_count, *self._physics_args(), with_gradient, 0.0,
         )
+        return int(self.dt_stats[4])
 
     def advance(self, t_target: float, max_chunk: int) -> tuple[int, int]:
         """Step towards ``t_target`` (at most ``max_chunk`` steps); returns (status, row)."""
         st, g, num = self.state, self.grid, self.scenario.numerics
-        t, steps, status, row = advance(
-            st.pos, st.vel, st.rho, st.mass, st.kind, st.pid, st.to_surface, st.acc, st.drho, st.p,
-            st.vvisc, st.stress, st.eta, st.shear_rate, self.cell_of, self.cell_start, self.order,
-            self.tmp_vec, self.tmp_f, self.tmp_i, g.lo, g.length, g.inv_cell, g.ncell, g.periodic,
-            g.run_first, g.run_last, g.run_shift, g.run_count, *self._physics_args(),
-            self.gradient_always, num.cfl, num.viscous_dt_factor, num.force_dt_factor,
-            num.max_density_deviation, self.t, t_target, max_chunk, num.max_steps - self.steps,
-            self.limit_counts, self.dt_stats,
-        )
-        self.t = t
-        self.steps += steps
-        return status, row
+        resume = False
+        while True:
+            t, steps, status, row = advance(
+                st.pos, st.vel, st.rho, st.mass, st.kind, st.pid, st.to_surface, st.acc, st.drho, st.p,
+                st.vvisc, st.stress, st.eta, st.shear_rate, self.nbr, self.nbr_f, self.nbr_n, self.cell_of,
+                self.cell_start, self.fluid_before, self.order,
+                self.tmp_vec, self.tmp_f, self.tmp_i, g.lo, g.length, g.inv_cell, g.ncell, g.periodic,
+                g.run_first, g.run_last, g.run_shift, g.run_count, *self._physics_args(),
+                self.gradient_always, num.cfl, num.viscous_dt_factor, num.force_dt_factor,
+                num.max_density_deviation, self.t, t_target, max_chunk, num.max_steps - self.steps,
+                resume, self.limit_counts, self.dt_stats,
+            )
+            self.t = t
+            self.steps += steps
+            max_chunk -= steps
+            if status != NEIGHBOUR_CAPACITY:
+                return status, row
+            self._grow_lists()
+            resume = True
 
     # ------------------------------------------------------------ frames
 

@@ -29,5 +29,5 @@ def test_cell_list_matches_brute_force(dim, periodic):
 
 
 def test_periodic_axis_needs_three_cells():
-    with pytest.raises(ValueError, match="three cells"):
-        make_grid([0.0, 0.0], [0.25, 1.0], [True, False], 0.1, 2)
+    with pytest.raises(ValueError, match="three kernel radii"):
+        make_grid([0.0, 0.0], [0.2, 1.0], [True, False], 0.1, 2)
