@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -58,9 +58,6 @@ class ParticleState:
         out = np.empty_like(a)
         out[self.pid] = a
         return out
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 def lattice(box: Box, dx: float, dim: int) -> np.ndarray:

@@ -90,31 +90,35 @@ def hydrostatic(depth: PositiveFloat = 0.1, width: PositiveFloat = 0.1, dx: Posi
     t = _layers(numerics, dx)
     up = dim - 1
     top = depth + 4 * dx
-    lo_d, hi_d = [-t] * dim, [width + t] * dim
-    hi_d[up] = top + t
-    fluid_hi = [width] * dim
-    fluid_hi[up] = depth
-    walls = [WallBlock(lo=[-t] * dim, hi=[width + t] * (dim - 1) + [0.0])]  # floor
-    for a in range(dim - 1):  # side walls along every horizontal axis
-        lo, hi = [-t] * dim, [width + t] * dim
-        lo[up], hi[up] = 0.0, top
-        lo_left, hi_left = list(lo), list(hi)
-        hi_left[a] = 0.0
-        lo_right, hi_right = list(lo), list(hi)
-        lo_right[a] = width
-        walls += [WallBlock(lo=lo_left, hi=hi_left), WallBlock(lo=lo_right, hi=hi_right)]
+    plan = [width] * (dim - 1)
+    fluid_hi = plan + [depth]
     return _scenario(
         "hydrostatic", dim, common, numerics,
-        domain={"lo": lo_d, "hi": hi_d},
+        domain={"lo": [-t] * dim, "hi": [e + t for e in plan] + [top + t]},
         fluid=[FluidBlock(lo=[0.0] * dim, hi=fluid_hi)],
-        walls=walls,
+        walls=_tank_walls(plan, top, t),
         material={"rho0": rho0, "rheology": _rheology(rheology)},
         gravity=_vec(dim, **{"xyz"[up]: -gravity}),
         dx=dx, t_end=t_end,
     )
 
 
-def _channel(name: str, width: float, dx: float, dim: int, columns: int | None, numerics: dict,
+def _tank_walls(plan: list[float], wall_top: float, t: float) -> list[WallBlock]:
+    """A floor under ``[0, plan]`` and side walls up to ``wall_top`` on every horizontal axis,
+    all ``t`` thick (the last axis is vertical); corners overlap and are deduplicated."""
+    dim = len(plan) + 1
+    outer = [e + t for e in plan]
+    walls = [WallBlock(lo=[-t] * dim, hi=outer + [0.0])]
+    for a in range(dim - 1):
+        lo, hi = [-t] * (dim - 1) + [0.0], outer + [wall_top]
+        left_hi, right_lo = list(hi), list(lo)
+        left_hi[a] = 0.0
+        right_lo[a] = plan[a]
+        walls += [WallBlock(lo=lo, hi=left_hi), WallBlock(lo=right_lo, hi=hi)]
+    return walls
+
+
+def _channel(width: float, dx: float, dim: int, columns: int | None, numerics: dict,
              top_velocity: list[float] | None) -> dict:
     """Fluid between walls at y = 0 and y = width, periodic along x (and z in 3D)."""
     t = _layers(numerics, dx)
@@ -158,7 +162,7 @@ def poiseuille(width: PositiveFloat = 1e-3, dx: PositiveFloat | None = None, bod
     numerics.setdefault("reference_length", width)
     return _scenario(
         "poiseuille", dim, common, numerics,
-        **_channel("poiseuille", width, dx, dim, columns, numerics, None),
+        **_channel(width, dx, dim, columns, numerics, None),
         material={"rho0": rho0, "rheology": rheo},
         gravity=_vec(dim, x=body_force),
         dx=dx, t_end=t_end,
@@ -179,7 +183,7 @@ def couette(width: PositiveFloat = 1e-3, dx: PositiveFloat | None = None, wall_v
     numerics.setdefault("reference_length", width)
     return _scenario(
         "couette", dim, common, numerics,
-        **_channel("couette", width, dx, dim, columns, numerics, _vec(dim, x=wall_velocity)),
+        **_channel(width, dx, dim, columns, numerics, _vec(dim, x=wall_velocity)),
         material={"rho0": rho0, "rheology": _rheology(rheology)},
         gravity=[0.0] * dim,
         dx=dx, t_end=t_end,
@@ -223,23 +227,12 @@ def dam_break(column_width: PositiveFloat = 0.05715, column_height: PositiveFloa
         extent = [length]
     else:
         extent = [length, a if depth is None else depth]
-    lo_d = [-t] * dim
-    hi_d = [e + t for e in extent] + [3 * hgt]
-    walls = [WallBlock(lo=[-t] * dim, hi=[e + t for e in extent] + [0.0])]
-    for ax in range(dim - 1):
-        lo = [-t] * (dim - 1) + [0.0]
-        hi = [e + t for e in extent] + [wall_top]
-        left_hi = list(hi)
-        left_hi[ax] = 0.0
-        right_lo = list(lo)
-        right_lo[ax] = extent[ax]
-        walls += [WallBlock(lo=lo, hi=left_hi), WallBlock(lo=right_lo, hi=hi)]
     fluid_hi = [a] + extent[1:] + [hgt]
     return _scenario(
         "dam_break", dim, common, numerics,
-        domain={"lo": lo_d, "hi": hi_d},
+        domain={"lo": [-t] * dim, "hi": [e + t for e in extent] + [3 * hgt]},
         fluid=[FluidBlock(lo=[0.0] * dim, hi=fluid_hi)],
-        walls=walls,
+        walls=_tank_walls(extent, wall_top, t),
         material={"rho0": rho0, "rheology": _rheology(rheology)},
         gravity=_vec(dim, **{"xyz"[up]: -gravity}),
         dx=dx, t_end=t_end,

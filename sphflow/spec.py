@@ -30,6 +30,16 @@ def _finite(values: list[float], what: str) -> list[float]:
     return values
 
 
+def _check_corners(lo: list[float], hi: list[float]) -> None:
+    _finite(lo, "lo")
+    _finite(hi, "hi")
+    if len(lo) != len(hi):
+        raise ValueError("lo and hi must have the same length")
+    for a, (l, u) in enumerate(zip(lo, hi)):
+        if not u > l:
+            raise ValueError(f"hi[{a}] = {u} must be greater than lo[{a}] = {l}")
+
+
 class Box(BaseModel):
     """An axis-aligned box ``[lo, hi]`` filled with particles on a square lattice."""
 
@@ -40,13 +50,7 @@ class Box(BaseModel):
 
     @model_validator(mode="after")
     def _ordered(self):
-        _finite(self.lo, "lo")
-        _finite(self.hi, "hi")
-        if len(self.lo) != len(self.hi):
-            raise ValueError("lo and hi must have the same length")
-        for a, (lo, hi) in enumerate(zip(self.lo, self.hi)):
-            if not hi > lo:
-                raise ValueError(f"hi[{a}] = {hi} must be greater than lo[{a}] = {lo}")
+        _check_corners(self.lo, self.hi)
         return self
 
 
@@ -84,13 +88,7 @@ class Domain(BaseModel):
 
     @model_validator(mode="after")
     def _ordered(self):
-        _finite(self.lo, "lo")
-        _finite(self.hi, "hi")
-        if len(self.lo) != len(self.hi):
-            raise ValueError("lo and hi must have the same length")
-        for a, (lo, hi) in enumerate(zip(self.lo, self.hi)):
-            if not hi > lo:
-                raise ValueError(f"hi[{a}] = {hi} must be greater than lo[{a}] = {lo}")
+        _check_corners(self.lo, self.hi)
         if self.periodic is not None and len(self.periodic) != len(self.lo):
             raise ValueError("periodic must have one flag per axis")
         return self

@@ -51,7 +51,7 @@ _SCALAR_FIELDS = {
 def frame_variables(dim: int, fields: list[str]) -> dict[str, tuple[str, str]]:
     """Per-frame variable name -> (long name, units), in file order."""
     out = {}
-    for a, name in enumerate(_VECTOR["position"][:dim]):
+    for name in _VECTOR["position"][:dim]:
         out[name] = (f"position {name}", "m")
     if "velocity" in fields:
         for name in _VECTOR["velocity"][:dim]:
