@@ -23,10 +23,10 @@ FIELDS = ("velocity", "density", "pressure", "viscosity", "shear_rate")
 """Per-frame fields a trajectory may hold besides the positions (always written)."""
 
 
-def _finite(values: list[float], what: str) -> list[float]:
+def _finite(values: list[float], what: str, bound: float = 1e6) -> list[float]:
     for v in values:
-        if not math.isfinite(v):
-            raise ValueError(f"{what} must be finite numbers, got {v}")
+        if not math.isfinite(v) or abs(v) > bound:
+            raise ValueError(f"{what} must be finite numbers of magnitude at most {bound:g}, got {v}")
     return values
 
 
@@ -45,7 +45,7 @@ class Box(BaseModel):
 
     model_config = _STRICT
 
-    lo: Vector = Field(description="Lower corner [m], one number per dimension.", min_length=2, max_length=3)
+    lo: Vector = Field(description="Lower corner [m], one number per dimension, within +-1e6.", min_length=2, max_length=3)
     hi: Vector = Field(description="Upper corner [m], one number per dimension; hi > lo on every axis.", min_length=2, max_length=3)
 
     @model_validator(mode="after")
@@ -58,11 +58,11 @@ class FluidBlock(Box):
     """A box of fluid particles, cell-centred on the lattice of spacing ``dx``."""
 
     velocity: Vector | None = Field(
-        default=None, description="Initial velocity [m/s], one number per dimension (default at rest)."
+        default=None, description="Initial velocity [m/s], one number per dimension, each within +-1e4 (default at rest)."
     )
     hydrostatic: bool = Field(
         default=True,
-        description="Start with the hydrostatic pressure rho0 |g| (depth below the block's top) "
+        description="[-] Start with the hydrostatic pressure rho0 |g| (depth below the block's top) "
         "along the body force (components along periodic axes ignored), density from the EOS.",
     )
 
@@ -71,7 +71,7 @@ class WallBlock(Box):
     """A box of boundary particles; it translates rigidly with a prescribed velocity."""
 
     velocity: Vector | None = Field(
-        default=None, description="Prescribed wall velocity [m/s] from t = 0, one number per dimension (default fixed)."
+        default=None, description="Prescribed wall velocity [m/s] from t = 0, one number per dimension, each within +-1e4 (default fixed)."
     )
 
 
@@ -80,10 +80,10 @@ class Domain(BaseModel):
 
     model_config = _STRICT
 
-    lo: Vector = Field(description="Lower corner [m].", min_length=2, max_length=3)
-    hi: Vector = Field(description="Upper corner [m].", min_length=2, max_length=3)
+    lo: Vector = Field(description="Lower corner [m], coordinates within +-1e6.", min_length=2, max_length=3)
+    hi: Vector = Field(description="Upper corner [m], coordinates within +-1e6; hi > lo on every axis.", min_length=2, max_length=3)
     periodic: list[bool] | None = Field(
-        default=None, description="Periodic flag per axis (default none). A periodic axis must be at least 3 h long."
+        default=None, description="[-] Periodic flag per axis (default none). A periodic axis must be at least 3 h long."
     )
 
     @model_validator(mode="after")
@@ -273,8 +273,8 @@ class Scenario(BaseModel):
     material: Material = Field(default_factory=Material, description="Density [kg/m3] and rheology.")
     gravity: Vector | None = Field(
         default=None,
-        description="Body force per unit mass [m/s2] (gravity or a driving force), one number per dimension; "
-        "default -9.81 along y in 2D, along z in 3D.",
+        description="Body force per unit mass [m/s2] (gravity or a driving force), one number per dimension, "
+        "each within +-1e6; default -9.81 along y in 2D, along z in 3D.",
     )
     dx: float = Field(gt=0.0, le=100.0, description="Particle spacing [m], (0, 100].")
     numerics: Numerics = Field(default_factory=Numerics, description="Kernel, sound speed, time-step factors.")
@@ -307,7 +307,7 @@ class Scenario(BaseModel):
                 if b.velocity is not None and len(b.velocity) != d:
                     raise ValueError(f"{name}[{k}].velocity has {len(b.velocity)} components, dim is {d}")
                 if b.velocity is not None:
-                    _finite(b.velocity, f"{name}[{k}].velocity")
+                    _finite(b.velocity, f"{name}[{k}].velocity", 1e4)
                 for a in range(d):
                     if b.lo[a] < self.domain.lo[a] - 1e-12 or b.hi[a] > self.domain.hi[a] + 1e-12:
                         raise ValueError(f"{name}[{k}] reaches outside the domain along axis {a}")
