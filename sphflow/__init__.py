@@ -10,6 +10,15 @@ Library entry points::
 
 __version__ = "0.1.0"
 
+import os  # noqa: E402
+
+# Numba runs its prange loops on GNU OpenMP here, whose idle threads spin by default.
+# Measured on the 2-core CI kind, 5.8k dam break, one other busy process: 2 threads gave
+# 0.71 M particle-steps/s spinning against 1.11 M waiting passively (1 thread: 1.15 M);
+# on a quiet machine passive waiting costs 6 % (1.90 M against 2.02 M). A user's own
+# setting wins; it must be made before the first parallel loop runs.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 from sphflow.spec import Scenario  # noqa: E402
 from sphflow.trajectory import open_run  # noqa: E402
 from sphflow.runner import Progress, SimulationError, run  # noqa: E402

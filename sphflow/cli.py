@@ -111,7 +111,7 @@ def cmd_run(args) -> int:
     print(
         f"sphflow: {a['status']}: {ds.sizes['particle']} particles, {a['steps']} steps, {a['frames']} frames, "
         f"{a['wall_time_s']:.1f} s wall ({ds.sizes['particle'] * a['steps'] / max(a['wall_time_s'], 1e-9):,.0f} "
-        f"particle-steps/s) -> {output}",
+        f"particle-steps/s, start-up and compilation included) -> {output}",
         file=sys.stderr,
     )
     return 0

@@ -302,11 +302,20 @@ def run(
     return open_run(output)
 
 
+# Below this many particles one thread is faster than two (measured on the 2-core kind:
+# 260 particles 0.72 M against 0.51 M particle-steps/s, 460: 0.91 M against 0.81 M;
+# 1,598: 1.21 M against 1.47 M): waking the pool costs more than the work it shares.
+SERIAL_BELOW = 1000
+
+
+def _threads_for(scenario: Scenario, particles: int) -> int:
+    if scenario.numerics.threads is not None:
+        return min(scenario.numerics.threads, numba.config.NUMBA_NUM_THREADS)
+    return 1 if particles < SERIAL_BELOW else numba.config.NUMBA_NUM_THREADS
+
+
 def _run_to_file(scenario: Scenario, path: Path, progress) -> RunSummary:
-    threads = scenario.numerics.threads
     previous_threads = numba.get_num_threads()
-    if threads is not None:
-        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     close_bar = None
     if progress is True:
         progress, close_bar = _progress_bar(scenario.t_end)
@@ -322,12 +331,14 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
     wall0 = time.perf_counter()
     sim = Simulation(scenario)
     st = sim.state
+    numba.set_num_threads(_threads_for(scenario, st.n))
     attributes = {
         "title": f"sphflow run: {scenario.name}",
         "sphflow_version": __version__,
         "scenario": scenario.model_dump_json(),
         "particles_fluid": int(np.sum(st.kind == FLUID)),
         "particles_wall": int(np.sum(st.kind != FLUID)),
+        "threads": numba.get_num_threads(),
         **sim.derived.as_attributes(),
     }
     writer = TrajectoryWriter(path, dim=scenario.dim, fields=scenario.output_fields,

@@ -247,7 +247,10 @@ class Numerics(BaseModel):
         default=0.3, gt=0.0, le=1.0, description="Stop the run when |rho/rho0 - 1| exceeds this [-], (0, 1]."
     )
     max_steps: int = Field(default=50_000_000, ge=1, le=10**10, description="Step budget [-]; the run fails clearly when exhausted.")
-    threads: int | None = Field(default=None, ge=1, le=1024, description="Numba threads [-] (default: all cores).")
+    threads: int | None = Field(
+        default=None, ge=1, le=1024,
+        description="Numba threads [-], 1 to 1024 (default: all cores, or 1 below 1,000 particles where one is faster).",
+    )
 
     @field_validator("kernel")
     @classmethod
