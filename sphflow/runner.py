@@ -302,10 +302,11 @@ def run(
     return open_run(output)
 
 
-# Below this many particles one thread is faster than two (measured on the 2-core kind:
-# 260 particles 0.72 M against 0.51 M particle-steps/s, 460: 0.91 M against 0.81 M;
-# 1,598: 1.21 M against 1.47 M): waking the pool costs more than the work it shares.
-SERIAL_BELOW = 1000
+# Below this many particles one thread is faster than two (measured on the 2-core kind,
+# particle-steps/s with 1 and 2 threads: 260 particles 0.72 M and 0.51 M, 460: 0.91 M and
+# 0.81 M, 860: 1.00 M and 1.15 M, 1,598: 1.21 M and 1.47 M): waking the pool costs more
+# than the work it shares.
+SERIAL_BELOW = 600
 
 
 def _threads_for(scenario: Scenario, particles: int) -> int:

@@ -249,7 +249,7 @@ class Numerics(BaseModel):
     max_steps: int = Field(default=50_000_000, ge=1, le=10**10, description="Step budget [-]; the run fails clearly when exhausted.")
     threads: int | None = Field(
         default=None, ge=1, le=1024,
-        description="Numba threads [-], 1 to 1024 (default: all cores, or 1 below 1,000 particles where one is faster).",
+        description="Numba threads [-], 1 to 1024 (default: all cores, or 1 below 600 particles where one is faster).",
     )
 
     @field_validator("kernel")
