@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 
 from sphflow._jit import pjit, prange
 from sphflow.kernels import kernel_gradient_shape

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity, wall_pressure_adami2012

@@ -1,6 +1,5 @@
 """The command line, run as a real process."""
 
-import json
 import subprocess
 import sys
 
