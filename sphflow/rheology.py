@@ -1,21 +1,29 @@
 """Viscosity laws: pure scalar functions ``eta(shear_rate, params)``.
 
-Each law is a compiled scalar function of the shear rate (the deformation intensity
+Each law is a compiled scalar function of the shear rate ``g`` (the deformation intensity
 ``|D|`` of the seed, s^-1) and a parameter vector, registered under the name used as
 ``rheology.model`` in the scenario. The force discretisations live in
-:mod:`sphflow.forces`; they only call :func:`apparent_viscosity`.
+:mod:`sphflow.forces`; they only call :func:`apparent_viscosity`. Every law is finite for
+every ``g >= 0`` (no NaN, no infinity at rest), and its stress ``eta(g) g`` increases with
+``g`` within the parameter bounds the spec enforces.
 
-Laws:
+Laws (``params`` in this order):
 
-* ``newtonian``: ``eta = mu``.
-* ``mendes_dutra``: Mendes & Dutra (2004), the seed's eq. (1.3) in dimensional form::
-
-      eta(g) = (1 - exp(-eta0 g / tau0)) (tau0 / g + K g^(n - 1))
-
-  ``tau0`` yield stress [Pa], ``K`` consistency [Pa s^n], ``n`` power index, ``eta0``
-  plateau viscosity [Pa s]. The dimensionless form with jump number
-  ``J = (eta0/tau0)(tau0/K)^(1/n) - 1`` is converted to these four numbers once, in
-  the scenario spec, so both forms run the same compiled code.
+* ``newtonian`` ``(mu)``: ``eta = mu``.
+* ``mendes_dutra`` ``(tau0, K, n, eta0)``: Mendes & Dutra (2004), the seed's eq. (1.3) in
+  dimensional form ``(1 - exp(-eta0 g / tau0)) (tau0 / g + K g^(n - 1))``; tends to
+  ``eta0`` as ``g -> 0`` (like ``K g^n / tau0`` above it) and to Herschel-Bulkley as
+  ``eta0 / tau0 -> inf``. The jump-number form is converted to these numbers in the spec.
+* ``bingham`` ``(tau0, mu_p, m)``: Papanastasiou (1987) regularisation
+  ``mu_p + tau0 (1 - exp(-m g)) / g``; ``-> mu_p + tau0 m`` at rest, exact Bingham as
+  ``m -> inf``.
+* ``herschel_bulkley`` ``(tau0, K, n, m)``: ``tau0 (1 - exp(-m g)) / g + K max(g, 1/m)^(n-1)``,
+  Papanastasiou on the yield term and the power-law term held at its value at
+  ``g = 1/m`` below it (so it stays finite for ``n < 1``); ``-> tau0 m + K m^(1-n)`` at rest.
+* ``power_law`` ``(K, n, eta_min, eta_max)``: ``K g^(n-1)`` clipped to ``[eta_min, eta_max]``.
+* ``cross`` ``(eta0, eta_inf, lam, m)``: Cross (1965) ``eta_inf + (eta0 - eta_inf) / (1 + (lam g)^m)``.
+* ``carreau`` ``(eta0, eta_inf, lam, n)``: Carreau (1972)
+  ``eta_inf + (eta0 - eta_inf) (1 + (lam g)^2)^((n - 1) / 2)``.
 """
 
 from __future__ import annotations
@@ -30,37 +38,86 @@ from sphflow._jit import jit_exact
 
 NEWTONIAN = 0
 MENDES_DUTRA = 1
+BINGHAM = 2
+HERSCHEL_BULKLEY = 3
+POWER_LAW = 4
+CROSS = 5
+CARREAU = 6
 
-# Below this value of eta0 g / tau0 the Mendes-Dutra factor 1 - exp(-x) is replaced by its
-# series x (1 - x/2): the relative truncation error x^2/6 is below 2e-13 there, and the
-# series avoids the 0 * inf form g^(n-1) * (1 - exp(-x)) at g = 0 when n < 1.
-_MD_SERIES_BELOW = 1e-6
+# Below this value of the exponent x in 1 - exp(-x) the factor is replaced by its series
+# x (1 - x/2): the relative truncation error x^2/6 is below 2e-13 there, and the series
+# avoids the 0 * inf form g^(n-1) * (1 - exp(-x)) at g = 0 when n < 1.
+_SERIES_BELOW = 1e-6
+
+
+@jit_exact
+def _one_minus_exp_over(x, g, scale):
+    """``(1 - exp(-x)) / g`` with ``x = scale * g``: ``scale (1 - x/2)`` near 0, never 0/0."""
+    if x < _SERIES_BELOW:
+        return scale * (1.0 - 0.5 * x)
+    return -math.expm1(-x) / g
 
 
 @jit_exact
 def viscosity_newtonian(shear_rate, params):
-    """``eta = params[0]`` (dynamic viscosity, Pa s)."""
+    """``eta = mu``."""
     return params[0]
 
 
 @jit_exact
 def viscosity_mendes_dutra2004(shear_rate, params):
-    """Mendes & Dutra (2004): ``(1 - exp(-eta0 g/tau0)) (tau0/g + K g^(n-1))``.
-
-    ``params = (tau0, K, n, eta0)``. Finite for every ``g >= 0``: tends to ``eta0`` as
-    ``g -> 0`` (evaluated with a series there) and to ``K g^(n-1) + tau0/g`` at large
-    ``g``. Never NaN for finite non-negative input.
-    """
+    """Mendes & Dutra (2004): ``(1 - exp(-eta0 g/tau0)) (tau0/g + K g^(n-1))``, ``params = (tau0, K, n, eta0)``."""
     tau0 = params[0]
     k = params[1]
     n = params[2]
     eta0 = params[3]
     g = abs(shear_rate)
-    x = eta0 * g / tau0
-    if x < _MD_SERIES_BELOW:
-        # (1 - e^-x) tau0/g -> eta0 (1 - x/2);  (1 - e^-x) K g^(n-1) -> (eta0/tau0) K g^n (1 - x/2)
-        return eta0 * (1.0 - 0.5 * x) * (1.0 + k * g**n / tau0)
-    return -math.expm1(-x) * (tau0 / g + k * g ** (n - 1.0))
+    a = eta0 / tau0
+    # (1 - e^-ag) (tau0/g + K g^(n-1)) = [(1 - e^-ag)/g] (tau0 + K g^n)
+    return _one_minus_exp_over(a * g, g, a) * (tau0 + k * g**n)
+
+
+@jit_exact
+def viscosity_bingham_papanastasiou1987(shear_rate, params):
+    """Papanastasiou (1987) Bingham: ``mu_p + tau0 (1 - exp(-m g)) / g``, ``params = (tau0, mu_p, m)``."""
+    tau0 = params[0]
+    mu_p = params[1]
+    m = params[2]
+    g = abs(shear_rate)
+    return mu_p + tau0 * _one_minus_exp_over(m * g, g, m)
+
+
+@jit_exact
+def viscosity_herschel_bulkley(shear_rate, params):
+    """Regularised Herschel-Bulkley: ``tau0 (1 - exp(-m g))/g + K max(g, 1/m)^(n-1)``, ``params = (tau0, K, n, m)``."""
+    tau0 = params[0]
+    k = params[1]
+    n = params[2]
+    m = params[3]
+    g = abs(shear_rate)
+    return tau0 * _one_minus_exp_over(m * g, g, m) + k * max(g, 1.0 / m) ** (n - 1.0)
+
+
+@jit_exact
+def viscosity_power_law(shear_rate, params):
+    """Ostwald-de Waele ``K g^(n-1)`` clipped to ``[eta_min, eta_max]``, ``params = (K, n, eta_min, eta_max)``."""
+    # at rest the power law is 0 or infinite (n > 1 or n < 1): evaluating just above zero
+    # lands on the clip instead, finite for every n in the spec's (0, 2]
+    g = max(abs(shear_rate), 1e-300)
+    return min(max(params[0] * g ** (params[1] - 1.0), params[2]), params[3])
+
+
+@jit_exact
+def viscosity_cross1965(shear_rate, params):
+    """Cross (1965): ``eta_inf + (eta0 - eta_inf) / (1 + (lam g)^m)``, ``params = (eta0, eta_inf, lam, m)``."""
+    return params[1] + (params[0] - params[1]) / (1.0 + (params[2] * abs(shear_rate)) ** params[3])
+
+
+@jit_exact
+def viscosity_carreau1972(shear_rate, params):
+    """Carreau (1972): ``eta_inf + (eta0 - eta_inf)(1 + (lam g)^2)^((n-1)/2)``, ``params = (eta0, eta_inf, lam, n)``."""
+    x = params[2] * abs(shear_rate)
+    return params[1] + (params[0] - params[1]) * (1.0 + x * x) ** (0.5 * (params[3] - 1.0))
 
 
 @jit_exact
@@ -68,12 +125,22 @@ def apparent_viscosity(law, params, shear_rate):
     """Dispatch on the law id (compiled code cannot hold a table of functions that caches)."""
     if law == MENDES_DUTRA:
         return viscosity_mendes_dutra2004(shear_rate, params)
+    if law == BINGHAM:
+        return viscosity_bingham_papanastasiou1987(shear_rate, params)
+    if law == HERSCHEL_BULKLEY:
+        return viscosity_herschel_bulkley(shear_rate, params)
+    if law == POWER_LAW:
+        return viscosity_power_law(shear_rate, params)
+    if law == CROSS:
+        return viscosity_cross1965(shear_rate, params)
+    if law == CARREAU:
+        return viscosity_carreau1972(shear_rate, params)
     return viscosity_newtonian(shear_rate, params)
 
 
 @dataclass(frozen=True)
 class Law:
-    """A registered law: its id in compiled code and its scalar function."""
+    """A registered law: its id in compiled code, its scalar function, its parameter names."""
 
     name: str
     law_id: int
@@ -82,14 +149,20 @@ class Law:
 
 
 LAWS: dict[str, Law] = {
-    "newtonian": Law("newtonian", NEWTONIAN, viscosity_newtonian, ("viscosity",)),
-    "mendes_dutra": Law(
-        "mendes_dutra", MENDES_DUTRA, viscosity_mendes_dutra2004, ("tau0", "K", "n", "eta0")
-    ),
+    law.name: law
+    for law in (
+        Law("newtonian", NEWTONIAN, viscosity_newtonian, ("viscosity",)),
+        Law("mendes_dutra", MENDES_DUTRA, viscosity_mendes_dutra2004, ("tau0", "K", "n", "eta0")),
+        Law("bingham", BINGHAM, viscosity_bingham_papanastasiou1987, ("tau0", "plastic_viscosity", "m")),
+        Law("herschel_bulkley", HERSCHEL_BULKLEY, viscosity_herschel_bulkley, ("tau0", "K", "n", "m")),
+        Law("power_law", POWER_LAW, viscosity_power_law, ("K", "n", "eta_min", "eta_max")),
+        Law("cross", CROSS, viscosity_cross1965, ("eta0", "eta_inf", "time_constant", "m")),
+        Law("carreau", CARREAU, viscosity_carreau1972, ("eta0", "eta_inf", "time_constant", "n")),
+    )
 }
 
 
-def viscosity(model: str, params: np.ndarray, shear_rate: np.ndarray | float) -> np.ndarray:
+def viscosity(model: str, params, shear_rate) -> np.ndarray:
     """Vectorised NumPy-side evaluation of a registered law (analysis and tests)."""
     law = LAWS[model]
     params = np.ascontiguousarray(params, dtype=np.float64)

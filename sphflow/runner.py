@@ -207,6 +207,8 @@ class Simulation:
             "x": st.pos[:, 0], "y": st.pos[:, 1], "z": st.pos[:, 2],
             "vx": st.vel[:, 0], "vy": st.vel[:, 1], "vz": st.vel[:, 2],
             "density": st.rho, "pressure": pressure, "viscosity": st.eta, "shear_rate": st.shear_rate,
+            # S = eta D, so the second invariant of S is eta |D| exactly
+            "stress_intensity": st.eta * st.shear_rate,
         }
         for name in frame_variables(s.dim, s.output_fields):
             frame[name] = columns[name][order]

@@ -19,7 +19,7 @@ Vector = list[float]
 
 _STRICT = ConfigDict(extra="forbid", validate_assignment=False)
 
-FIELDS = ("velocity", "density", "pressure", "viscosity", "shear_rate")
+FIELDS = ("velocity", "density", "pressure", "viscosity", "shear_rate", "stress_intensity")
 """Per-frame fields a trajectory may hold besides the positions (always written)."""
 
 
@@ -181,7 +181,103 @@ class MendesDutra(BaseModel):
         return list(self.dimensional())
 
 
-Rheology = Annotated[Union[Newtonian, MendesDutra], Field(discriminator="model")]
+class Bingham(BaseModel):
+    """Bingham plastic, Papanastasiou (1987) regularisation: ``mu_p + tau0 (1 - exp(-m g)) / g``."""
+
+    model_config = _STRICT
+
+    model: Literal["bingham"] = "bingham"
+    tau0: float = Field(ge=0.0, le=1e9, description="Yield stress [Pa], [0, 1e9].")
+    plastic_viscosity: float = Field(gt=0.0, le=1e12, description="Plastic viscosity mu_p [Pa s], (0, 1e12].")
+    m: float = Field(
+        default=1000.0, gt=0.0, le=1e9,
+        description="Regularisation time [s], (0, 1e9]: the viscosity at rest is mu_p + tau0 m; larger is closer to ideal Bingham.",
+    )
+
+    def law_parameters(self) -> list[float]:
+        return [self.tau0, self.plastic_viscosity, self.m]
+
+
+class HerschelBulkley(BaseModel):
+    """Herschel-Bulkley, regularised: ``tau0 (1 - exp(-m g)) / g + K max(g, 1/m)^(n-1)``."""
+
+    model_config = _STRICT
+
+    model: Literal["herschel_bulkley"] = "herschel_bulkley"
+    tau0: float = Field(ge=0.0, le=1e9, description="Yield stress [Pa], [0, 1e9].")
+    K: float = Field(gt=0.0, le=1e9, description="Consistency index [Pa s^n], (0, 1e9].")
+    n: float = Field(gt=0.0, le=2.0, description="Power-law index [-], (0, 2].")
+    m: float = Field(
+        default=1000.0, gt=0.0, le=1e9,
+        description="Regularisation time [s], (0, 1e9]: below shear rate 1/m the law is held finite "
+        "(viscosity at rest tau0 m + K m^(1-n)).",
+    )
+
+    def law_parameters(self) -> list[float]:
+        return [self.tau0, self.K, self.n, self.m]
+
+
+class PowerLaw(BaseModel):
+    """Ostwald-de Waele power law ``K g^(n-1)`` between viscosity bounds."""
+
+    model_config = _STRICT
+
+    model: Literal["power_law"] = "power_law"
+    K: float = Field(gt=0.0, le=1e9, description="Consistency index [Pa s^n], (0, 1e9].")
+    n: float = Field(gt=0.0, le=2.0, description="Power-law index [-], (0, 2].")
+    eta_min: float = Field(default=1e-6, ge=0.0, le=1e12, description="Lower viscosity bound [Pa s], [0, 1e12].")
+    eta_max: float = Field(default=1e6, gt=0.0, le=1e12, description="Upper viscosity bound [Pa s], (0, 1e12]; sets the viscosity at rest for n < 1.")
+
+    @model_validator(mode="after")
+    def _bounds(self):
+        if not self.eta_min < self.eta_max:
+            raise ValueError(f"eta_min ({self.eta_min}) must be below eta_max ({self.eta_max})")
+        return self
+
+    def law_parameters(self) -> list[float]:
+        return [self.K, self.n, self.eta_min, self.eta_max]
+
+
+class _ShearThinning(BaseModel):
+    model_config = _STRICT
+
+    eta0: float = Field(gt=0.0, le=1e12, description="Zero-shear viscosity [Pa s], (0, 1e12].")
+    eta_inf: float = Field(default=0.0, ge=0.0, le=1e12, description="Infinite-shear viscosity [Pa s], [0, eta0].")
+    time_constant: float = Field(gt=0.0, le=1e9, description="Time constant lambda [s], (0, 1e9].")
+
+    @model_validator(mode="after")
+    def _ordered_viscosities(self):
+        if self.eta_inf > self.eta0:
+            raise ValueError(f"eta_inf ({self.eta_inf}) must not exceed eta0 ({self.eta0})")
+        return self
+
+
+class Cross(_ShearThinning):
+    """Cross (1965): ``eta_inf + (eta0 - eta_inf) / (1 + (lambda g)^m)``."""
+
+    model: Literal["cross"] = "cross"
+    m: float = Field(
+        default=1.0, gt=0.0, le=1.0, description="Rate exponent [-], (0, 1] (above 1 the stress can fall with shear rate)."
+    )
+
+    def law_parameters(self) -> list[float]:
+        return [self.eta0, self.eta_inf, self.time_constant, self.m]
+
+
+class Carreau(_ShearThinning):
+    """Carreau (1972): ``eta_inf + (eta0 - eta_inf)(1 + (lambda g)^2)^((n-1)/2)``."""
+
+    model: Literal["carreau"] = "carreau"
+    n: float = Field(ge=0.0, le=1.0, description="Power-law index [-], [0, 1].")
+
+    def law_parameters(self) -> list[float]:
+        return [self.eta0, self.eta_inf, self.time_constant, self.n]
+
+
+Rheology = Annotated[
+    Union[Newtonian, MendesDutra, Bingham, HerschelBulkley, PowerLaw, Cross, Carreau],
+    Field(discriminator="model"),
+]
 
 
 class Material(BaseModel):
@@ -192,7 +288,8 @@ class Material(BaseModel):
     rho0: float = Field(default=1000.0, gt=0.0, le=1e5, description="Reference density [kg/m3], (0, 1e5].")
     rheology: Rheology = Field(
         default_factory=lambda: Newtonian(viscosity=1e-3),
-        description="Viscosity law, tagged by 'model' (newtonian, mendes_dutra).",
+        description="Viscosity law, tagged by 'model': newtonian, mendes_dutra, bingham, herschel_bulkley, "
+        "power_law, cross, carreau.",
     )
 
 

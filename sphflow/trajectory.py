@@ -45,6 +45,7 @@ _SCALAR_FIELDS = {
     "pressure": ("pressure", "Pa"),
     "viscosity": ("apparent dynamic viscosity", "Pa s"),
     "shear_rate": ("deformation intensity |D| = sqrt(tr(D D)/2)", "s-1"),
+    "stress_intensity": ("viscous stress intensity sqrt(tr(S S)/2) = eta |D|; yielded where above tau0", "Pa"),
 }
 
 

@@ -83,6 +83,12 @@ def test_periodic_axis_shorter_than_three_kernel_radii():
         ({"model": "mendes_dutra", "n": 0.5, "J": 3.0, "shear_rate_scale": 2.0}, "needs both"),
         ({"model": "mendes_dutra", "n": 0.0, "tau0": 1.0, "K": 1.0, "eta0": 5.0}, "greater than 0"),
         ({"model": "newtonian", "viscosity": -1.0}, "greater than or equal to 0"),
+        ({"model": "bingham", "tau0": 1.0}, "Field required"),
+        ({"model": "power_law", "K": 1.0, "n": 0.5, "eta_min": 10.0, "eta_max": 1.0}, "must be below eta_max"),
+        ({"model": "cross", "eta0": 1.0, "eta_inf": 2.0, "time_constant": 1.0}, "must not exceed eta0"),
+        ({"model": "cross", "eta0": 1.0, "time_constant": 1.0, "m": 1.5}, "less than or equal to 1"),
+        ({"model": "carreau", "eta0": 1.0, "time_constant": 1.0, "n": -0.1}, "greater than or equal to 0"),
+        ({"model": "herschel_bulkley", "tau0": 1.0, "K": 1.0, "n": 0.5, "m": 0.0}, "greater than 0"),
     ],
 )
 def test_rheology_forms_are_checked(rheology, reason):
