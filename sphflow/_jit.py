@@ -7,9 +7,35 @@ silently drops the parallel build when that happens under ``cache=True``).
 
 ``fastmath`` is limited to contraction and reassociation: the ``nnan``/``ninf`` flags
 would let LLVM delete the non-finite checks the blow-up detector relies on.
+
+Numba checks a cached function against its own source file only: a cached caller keeps
+an inlined copy of a callee from another module after that module changes (seen here:
+new viscosity laws ran as Newtonian until the cache was cleared). So the cache lives in
+a folder named by a hash of every source file of the package, and any edit starts a
+fresh one. It sits under ``NUMBA_CACHE_DIR`` when that is set, else beside the package
+in ``__pycache__``. (Numba's setting is process-wide: other code that caches after
+``import sphflow`` caches there too.)
 """
 
+import hashlib
+import os
+from pathlib import Path
+
 import numba
+
+_PACKAGE = Path(__file__).resolve().parent
+
+
+def _source_hash() -> str:
+    digest = hashlib.sha256()
+    for path in sorted(_PACKAGE.rglob("*.py")):
+        digest.update(path.relative_to(_PACKAGE).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+_base = os.environ.get("NUMBA_CACHE_DIR") or str(_PACKAGE / "__pycache__")
+numba.config.CACHE_DIR = str(Path(_base) / f"numba-{_source_hash()}")
 
 _FASTMATH = {"contract", "reassoc", "arcp", "nsz"}
 

@@ -1,0 +1,83 @@
+"""Viscoplastic channel flows against the inverted flow curve, with the plug.
+
+Body-force-driven flow between walls at y = 0 and y = W = 1 mm, wall stress 2.5 tau0: the
+stress is exactly ``rho F |y - W/2|`` in the steady state whatever the law, so the
+plug (stress below tau0) has half-width ``tau0 / (rho F) = 0.2 W`` and the velocity
+follows by integrating the inverted flow curve (``sphflow.analytic.channel_profile``).
+
+Measured, 20 particles across (default run): Bingham (Papanastasiou m = 50 s)
+centreline -1.0 %, flow rate -1.1 %, L2 1.1 %; Herschel-Bulkley (n = 0.5, m = 20 s)
+-1.1 %, -1.8 %, 1.7 %. The yield transition is smeared over the kernel radius
+(h = 3 dx), which slows the flow near the plug edge; bound 2.5 %. The plug edge
+is where the stress intensity written to the trajectory crosses tau0: the particle
+rows lie at (k + 1/2) dx from the centre, so "within one dx" is the resolution limit.
+"""
+
+import numpy as np
+import pytest
+
+import sphflow
+from sphflow.analytic import channel_profile
+
+from conftest import fluid_rows, relative_l2
+
+WIDTH = 1e-3
+RHO0 = 1000.0
+TAU0 = 1e-3
+BODY_FORCE = 2 * 2.5 * TAU0 / (RHO0 * WIDTH)
+GAMMA_S = 0.1  # shear-rate scale of the Mendes-Dutra cases [1/s]
+
+BINGHAM = {"model": "bingham", "tau0": TAU0, "plastic_viscosity": 0.01, "m": 50.0}
+HERSCHEL_BULKLEY = {"model": "herschel_bulkley", "tau0": TAU0, "K": TAU0 / GAMMA_S**0.5, "n": 0.5, "m": 20.0}
+
+
+def mendes_dutra(j, n):
+    return {"model": "mendes_dutra", "J": j, "n": n, "shear_rate_scale": GAMMA_S, "viscosity_scale": TAU0 / GAMMA_S}
+
+
+def channel_errors(rheology, n_across, t_end):
+    s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / n_across, body_force=BODY_FORCE, rheology=rheology,
+                                  rho0=RHO0, t_end=t_end, output_interval=t_end / 2)
+    ds = sphflow.run(s)
+    f = fluid_rows(ds)
+    y, u = ds.y.values[-1, f], ds.vx.values[-1, f]
+    law = s.material.rheology
+    u_ref = channel_profile(y, WIDTH, BODY_FORCE, RHO0, law.model, law.law_parameters())
+    tau = ds.stress_intensity.values[-1, f]
+    plug = np.abs(y - WIDTH / 2)[tau < TAU0]
+    return {
+        "centreline": u.max() / u_ref.max() - 1,
+        "flow_rate": u.mean() / u_ref.mean() - 1,
+        "l2": relative_l2(u, u_ref),
+        "plug_half_width": plug.max() if plug.size else 0.0,
+        "dx": s.dx,
+    }
+
+
+def _check(e, bound):
+    assert abs(e["centreline"]) < bound, e
+    assert abs(e["flow_rate"]) < bound, e
+    assert e["l2"] < bound, e
+    assert abs(e["plug_half_width"] - TAU0 / (RHO0 * BODY_FORCE)) <= e["dx"], e
+
+
+@pytest.mark.parametrize("rheology,t_end", [(BINGHAM, 0.12), (HERSCHEL_BULKLEY, 0.15)], ids=["bingham", "herschel_bulkley"])
+def test_yield_stress_channel_coarse(rheology, t_end):
+    _check(channel_errors(rheology, 20, t_end), 0.025)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "rheology,t_end,bound",
+    [
+        (BINGHAM, 0.15, 0.01),
+        (HERSCHEL_BULKLEY, 0.2, 0.01),
+        (mendes_dutra(1.0, 0.5), 0.4, 0.01),
+        (mendes_dutra(10.0, 0.5), 0.4, 0.03),
+        (mendes_dutra(10.0, 1.0), 0.4, 0.01),
+        (mendes_dutra(3.0, 0.2), 0.4, 0.03),
+    ],
+    ids=["bingham", "herschel_bulkley", "md-J1-n0.5", "md-J10-n0.5", "md-J10-n1", "md-J3-n0.2"],
+)
+def test_yield_stress_channel_fine(rheology, t_end, bound):
+    _check(channel_errors(rheology, 40, t_end), bound)
