@@ -85,6 +85,17 @@ def _inside(pts: np.ndarray, box: Box, dim: int) -> np.ndarray:
     return m
 
 
+def _in_shape(pts: np.ndarray, block, dim: int) -> np.ndarray:
+    """Sites inside the block's shape (the box, its inscribed vertical cylinder or ellipsoid)."""
+    if block.shape == "box" or (block.shape == "cylinder" and dim == 2):
+        return np.ones(len(pts), bool)
+    lo, hi = np.array(block.lo), np.array(block.hi)
+    centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    u = (pts[:, :dim] - centre) / half
+    axes = dim - 1 if block.shape == "cylinder" else dim  # the cylinder ignores the vertical axis
+    return np.einsum("ij,ij->i", u[:, :axes], u[:, :axes]) <= 1.0
+
+
 def _unique_sites(pts: np.ndarray, dx: float) -> np.ndarray:
     """Indices of the first particle on each lattice site (drops overlaps of blocks)."""
     keys = np.floor(pts / dx + 1e-6).astype(np.int64)
@@ -108,7 +119,7 @@ def build_particles(s: Scenario, d: Derived) -> ParticleState:
     fluid_pos, fluid_vel, fluid_rho = [], [], []
     for block in s.fluid:
         pts = lattice(block, dx, dim)
-        keep = np.ones(len(pts), bool)
+        keep = _in_shape(pts, block, dim)
         for wall in s.walls:
             keep &= ~_inside(pts, wall, dim)
         pts = pts[keep]

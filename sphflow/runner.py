@@ -72,6 +72,7 @@ class RunSummary:
     frames: int = 0
     status: str = "running"
     failure_reason: str = ""
+    stopped_at_rest: float = -1.0  # time the fluid fell below stop_speed [s]; -1: did not
 
     def as_attributes(self) -> dict:
         out = {
@@ -82,6 +83,7 @@ class RunSummary:
             "frames": self.frames,
             "smallest_dt_s": self.smallest_dt if math.isfinite(self.smallest_dt) else -1.0,
             "smallest_dt_limit": self.smallest_dt_limit,
+            "stopped_at_rest_s": self.stopped_at_rest,
         }
         for name, count in self.limit_counts.items():
             out[f"steps_limited_by_{name}"] = count
@@ -368,11 +370,15 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
                 if status != CHUNK_DONE:
                     reason, limit, pid = sim.describe_failure(status, row)
                     raise SimulationError(reason, step=sim.steps, time=sim.t, particle=pid, limit=limit)
-            pending.append(sim.frame())
+            frame = sim.frame()
+            pending.append(frame)
             if time.perf_counter() - last_flush > 1.0:
                 writer.append(pending)
                 pending = []
                 last_flush = time.perf_counter()
+            if scenario.stop_speed is not None and frame["max_speed"] < scenario.stop_speed:
+                summary.stopped_at_rest = sim.t
+                break
         summary.status = "succeeded"
     except BaseException as exc:
         summary.status = "failed"

@@ -20,7 +20,7 @@ from sphflow.analytic import channel_profile
 from sphflow.spec import FluidBlock, Newtonian, Numerics, Rheology, Scenario, WallBlock
 
 _NUMERICS_FIELDS = set(Numerics.model_fields)
-_COMMON = {"t_end", "output_interval", "output_fields", "dim", "name"}
+_COMMON = {"t_end", "output_interval", "output_fields", "name"}
 
 SCENES: dict[str, Callable[..., Scenario]] = {}
 
@@ -64,7 +64,7 @@ def _vec(dim: int, **axes: float) -> list[float]:
 
 def _scenario(name: str, dim: int, common: dict, numerics: dict, **fields) -> Scenario:
     out = dict(name=common.get("name", name), dim=dim, numerics=Numerics(**numerics), **fields)
-    for k in ("t_end", "output_interval", "output_fields"):
+    for k in ("t_end", "output_interval", "output_fields", "stop_speed"):
         if k in common:
             out[k] = common[k]
     return Scenario(**out)
@@ -234,6 +234,53 @@ def dam_break(column_width: PositiveFloat = 0.05715, column_height: PositiveFloa
         fluid=[FluidBlock(lo=[0.0] * dim, hi=fluid_hi)],
         walls=_tank_walls(extent, wall_top, t),
         material={"rho0": rho0, "rheology": _rheology(rheology)},
+        gravity=_vec(dim, **{"xyz"[up]: -gravity}),
+        dx=dx, t_end=t_end,
+    )
+
+
+@_register
+def slump(column_width: PositiveFloat = 0.1, column_height: PositiveFloat = 0.1, dx: PositiveFloat | None = None,
+          rheology: Rheology | None = None, t_end: PositiveFloat | None = None, *, rho0: PositiveFloat = 1000.0,
+          gravity: PositiveFloat = 9.81, floor_length: PositiveFloat | None = None, dim: Literal[2, 3] = 2,
+          stop_speed: PositiveFloat | None = None, **kw) -> Scenario:
+    """A yield-stress column released on a floor, run until it stops (slump test).
+
+    2D: a plane-strain column ``column_width`` wide; 3D: a cylinder of diameter
+    ``column_width``. The column stands at the centre of a floor ``floor_length`` long
+    (default 6 column widths, or wider for a tall column) with no side walls; gravity
+    along -y (2D) or -z (3D). Default rheology: Bingham with ``tau0 = 0.1 rho0 g H``
+    (dimensionless yield stress 0.1), plastic viscosity ``0.01 rho0 sqrt(g H) H`` and
+    Papanastasiou time ``100 sqrt(H / g)``, so a stopped column creeps at about
+    ``H / m``, a hundredth of the slump speed. Default ``dx = H / 20``; ``t_end``
+    defaults to ``40 sqrt(H / g)``; the run ends when the largest speed falls below
+    ``stop_speed`` (default ``0.02 sqrt(g H)``, checked at every frame).
+    """
+    hgt = column_height
+    dx = hgt / 20 if dx is None else dx
+    numerics, common = _split(kw, "slump")
+    t_scale = math.sqrt(hgt / gravity)
+    if rheology is None:
+        rheology = {"model": "bingham", "tau0": 0.1 * rho0 * gravity * hgt,
+                    "plastic_viscosity": 0.01 * rho0 * math.sqrt(gravity * hgt) * hgt, "m": 100 * t_scale}
+    numerics.setdefault("reference_speed", math.sqrt(2 * gravity * hgt))
+    numerics.setdefault("reference_length", hgt)
+    t_end = 40 * t_scale if t_end is None else t_end
+    common.setdefault("output_interval", t_scale / 2)
+    length = max(6 * column_width, 6 * hgt) if floor_length is None else floor_length
+    t = _layers(numerics, dx)
+    up = dim - 1
+    # the column's lattice is aligned with the floor's: both are whole spacings from x = 0
+    half = max(1, round(0.5 * length / dx)) * dx
+    w = 2 * max(1, round(0.5 * column_width / dx)) * dx
+    lo_col = [-0.5 * w] * (dim - 1) + [0.0]
+    hi_col = [0.5 * w] * (dim - 1) + [hgt]
+    return _scenario(
+        "slump", dim, {**common, "stop_speed": stop_speed or 0.02 * math.sqrt(gravity * hgt)}, numerics,
+        domain={"lo": [-half] * (dim - 1) + [-t], "hi": [half] * (dim - 1) + [2 * hgt]},
+        fluid=[FluidBlock(lo=lo_col, hi=hi_col, shape="cylinder")],
+        walls=[WallBlock(lo=[-half] * (dim - 1) + [-t], hi=[half] * (dim - 1) + [0.0])],
+        material={"rho0": rho0, "rheology": rheology},
         gravity=_vec(dim, **{"xyz"[up]: -gravity}),
         dx=dx, t_end=t_end,
     )

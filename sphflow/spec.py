@@ -55,7 +55,16 @@ class Box(BaseModel):
 
 
 class FluidBlock(Box):
-    """A box of fluid particles, cell-centred on the lattice of spacing ``dx``."""
+    """A box of fluid particles, cell-centred on the lattice of spacing ``dx``.
+
+    ``shape`` keeps the lattice sites inside the box (``box``), inside the cylinder
+    inscribed in it with its axis along the last (vertical) axis (``cylinder``; in 2D the
+    box itself), or inside the inscribed ellipsoid (``ellipsoid``).
+    """
+
+    shape: Literal["box", "cylinder", "ellipsoid"] = Field(
+        default="box", description="[-] Shape inscribed in the box that the particles fill: box, cylinder, ellipsoid."
+    )
 
     velocity: Vector | None = Field(
         default=None, description="Initial velocity [m/s], one number per dimension, each within +-1e4 (default at rest)."
@@ -385,6 +394,11 @@ class Scenario(BaseModel):
     output_fields: list[str] = Field(
         default_factory=lambda: list(FIELDS),
         description="Per-frame fields to write besides positions: " + ", ".join(FIELDS) + ".",
+    )
+    stop_speed: float | None = Field(
+        default=None, gt=0.0, le=1e4,
+        description="End the run at the first frame (after t = 0) where the largest fluid speed is below this [m/s], "
+        "(0, 1e4]: the material has stopped. Default: run to t_end.",
     )
 
     @field_validator("output_fields")
