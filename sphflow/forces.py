@@ -36,6 +36,12 @@ from sphflow.kernels import kernel_gradient_shape
 from sphflow.particles import FLUID
 from sphflow.rheology import apparent_viscosity
 
+# viscous schemes
+STRESS_TENSOR = 0  # the seed's divergence of S = eta D
+MORRIS = 1  # Morris et al. (1997) laminar term: div(eta grad v)
+MORRIS_FULL = 2  # Morris term plus the nested divergence of eta (grad v)^T: the full div(eta D)
+VISCOUS_SCHEMES = {"stress_tensor": STRESS_TENSOR, "morris": MORRIS, "morris_full": MORRIS_FULL}
+
 # Smoothing lengths in the usual convention are half the support radius; the
 # artificial viscosity and density diffusion formulas are written on it.
 _H_STD = 0.5
@@ -46,13 +52,14 @@ def density_rate_and_gradient(
     pos, vel, vvisc, rho, mass, kind,
     cell_of, cell_start, run_first, run_last, run_shift, run_count,
     h, grad_sigma, kid, dim, law, law_params, c0, diffusion, gradient,
-    nbr, nbr_f, nbr_n, drho, stress, eta, shear_rate,
+    nbr, nbr_f, nbr_n, drho, stress, stress_t, eta, shear_rate,
 ):
     """Pass A: the neighbour search, ``drho/dt`` of fluid rows and the deformation tensor.
 
     Fluid rows store their neighbours ``j`` and ``F_ij`` in ``nbr``/``nbr_f`` (``nbr_n``
     counts them, also beyond the capacity) for pass B. With ``gradient``, every row gets
-    ``|D|``, ``eta(|D|)`` and ``S = eta D`` (walls from their ghost velocities); without,
+    ``|D|``, ``eta(|D|)``, ``S = eta D`` and ``T = eta (grad v)^T`` (row-major, for the
+    ``morris_full`` scheme; walls from their ghost velocities); without,
     ``eta`` is the law at zero shear (constant-viscosity runs between frames).
     Returns the largest neighbour count, so the caller can grow the lists.
     """
@@ -152,18 +159,28 @@ def density_rate_and_gradient(
             stress[i, 3] = e * dxy
             stress[i, 4] = e * dxz
             stress[i, 5] = e * dyz
+            stress_t[i, 0] = e * gxx
+            stress_t[i, 1] = e * gyx
+            stress_t[i, 2] = e * gzx
+            stress_t[i, 3] = e * gxy
+            stress_t[i, 4] = e * gyy
+            stress_t[i, 5] = e * gzy
+            stress_t[i, 6] = e * gxz
+            stress_t[i, 7] = e * gyz
+            stress_t[i, 8] = e * gzz
     return largest
 
 
 @pjit
 def accelerations(
-    pos, vel, vvisc, rho, p, mass, kind, stress, eta, nbr, nbr_f, nbr_n,
-    length, periodic, gravity, morris, alpha, c0, h, acc,
+    pos, vel, vvisc, rho, p, mass, kind, stress, stress_t, eta, nbr, nbr_f, nbr_n,
+    length, periodic, gravity, scheme, alpha, c0, h, acc,
 ):
     """Pass B over the stored neighbour lists: ``dv/dt`` of fluid rows (walls get 0).
 
-    Pressure, the viscous term (Morris with ``eta`` when ``morris``, else the divergence
-    of ``stress``), Monaghan artificial viscosity ``Pi_ij = -alpha c0 h_std mu_ij / rho_ij``
+    Pressure, the viscous term (``scheme``: the divergence of ``stress``; the Morris term
+    with ``eta``; or the Morris term plus the divergence of ``stress_t``), Monaghan
+    artificial viscosity ``Pi_ij = -alpha c0 h_std mu_ij / rho_ij``
     for approaching pairs when ``alpha > 0``, and gravity. Distances are recomputed with
     the minimum image on periodic axes (each at least 3 h long, so it is unique).
     """
@@ -229,12 +246,20 @@ def accelerations(
             ax += fr * rx
             ay += fr * ry
             az += fr * rz
-            if morris:
+            if scheme != STRESS_TENSOR:
                 # (r_ij . grad W) / r^2 is exactly F_ij: no 0.01 h^2 regulariser needed
                 fv = -mj * inv_rhoj * inv_rhoi * (etai + eta[j]) * f
                 ax += fv * (vvisc[j, 0] - uvi)
                 ay += fv * (vvisc[j, 1] - vvi)
                 az += fv * (vvisc[j, 2] - wvi)
+                if scheme == MORRIS_FULL:
+                    fs = mj * inv_rhoj * inv_rhoi * f
+                    ax += fs * ((stress_t[i, 0] + stress_t[j, 0]) * rx + (stress_t[i, 1] + stress_t[j, 1]) * ry
+                                + (stress_t[i, 2] + stress_t[j, 2]) * rz)
+                    ay += fs * ((stress_t[i, 3] + stress_t[j, 3]) * rx + (stress_t[i, 4] + stress_t[j, 4]) * ry
+                                + (stress_t[i, 5] + stress_t[j, 5]) * rz)
+                    az += fs * ((stress_t[i, 6] + stress_t[j, 6]) * rx + (stress_t[i, 7] + stress_t[j, 7]) * ry
+                                + (stress_t[i, 8] + stress_t[j, 8]) * rz)
             else:
                 fs = mj * inv_rhoj * inv_rhoi * f
                 txx = sxx + stress[j, 0]

@@ -146,12 +146,12 @@ def sort_by_cell(
 
 @jit
 def evaluate_rates(
-    pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, eta, shear_rate,
+    pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, stress_t, eta, shear_rate,
     nbr, nbr_f, nbr_n,
     cell_of, cell_start, fluid_before, lo, inv_cell, ncell, periodic, length,
     run_first, run_last, run_shift, run_count,
     h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
-    morris, alpha, diffusion, with_gradient, dt,
+    scheme, alpha, diffusion, with_gradient, dt,
 ):
     """Rates at the current (sorted) state: pass A, the density drift by ``dt``, pass B.
 
@@ -166,7 +166,7 @@ def evaluate_rates(
     largest = density_rate_and_gradient(
         pos, vel, vvisc, rho, mass, kind, cell_of, cell_start, run_first, run_last, run_shift, run_count,
         h, grad_sigma, kid, dim, law, law_params, c0, diffusion, with_gradient,
-        nbr, nbr_f, nbr_n, drho, stress, eta, shear_rate,
+        nbr, nbr_f, nbr_n, drho, stress, stress_t, eta, shear_rate,
     )
     if largest > nbr.shape[1]:
         return largest
@@ -178,8 +178,8 @@ def evaluate_rates(
         h, kid, dim, gravity, rho0, c0,
     )
     accelerations(
-        pos, vel, vvisc, rho, p, mass, kind, stress, eta, nbr, nbr_f, nbr_n,
-        length, periodic, gravity, morris, alpha, c0, h, acc,
+        pos, vel, vvisc, rho, p, mass, kind, stress, stress_t, eta, nbr, nbr_f, nbr_n,
+        length, periodic, gravity, scheme, alpha, c0, h, acc,
     )
     return largest
 
@@ -248,12 +248,12 @@ def time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor):
 
 @jit
 def advance(
-    pos, vel, rho, mass, kind, pid, to_surface, acc, drho, p, vvisc, stress, eta, shear_rate,
+    pos, vel, rho, mass, kind, pid, to_surface, acc, drho, p, vvisc, stress, stress_t, eta, shear_rate,
     nbr, nbr_f, nbr_n,
     cell_of, cell_start, fluid_before, order, tmp_vec, tmp_f, tmp_i,
     lo, length, inv_cell, ncell, periodic, run_first, run_last, run_shift, run_count,
     h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
-    morris, alpha, diffusion, gradient_always,
+    scheme, alpha, diffusion, gradient_always,
     cfl, visc_factor, force_factor, max_dev,
     t, t_target, max_chunk, steps_left, resume, limit_counts, dt_stats,
 ):
@@ -298,11 +298,11 @@ def advance(
         # (Numba cannot take a conditional expression inside a long argument list)
         with_gradient = gradient_always or last
         largest = evaluate_rates(
-            pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, eta, shear_rate,
+            pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, stress_t, eta, shear_rate,
             nbr, nbr_f, nbr_n, cell_of, cell_start, fluid_before, lo, inv_cell, ncell, periodic, length,
             run_first, run_last, run_shift, run_count,
             h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
-            morris, alpha, diffusion, with_gradient, dt,
+            scheme, alpha, diffusion, with_gradient, dt,
         )
         dt_stats[4] = largest
         if largest > nbr.shape[1]:

@@ -35,6 +35,7 @@ class ParticleState:
     to_surface: np.ndarray  # (n, 3) walls: offset to the nearest wall surface point [m] (0: none in reach)
     vvisc: np.ndarray  # (n, 3) velocity seen by viscous terms (walls: ghost velocity)
     stress: np.ndarray  # (n, 6) viscous stress S = eta D: xx, yy, zz, xy, xz, yz [Pa]
+    stress_t: np.ndarray  # (n, 9) eta (grad v)^T, row-major [Pa] (the morris_full scheme)
     eta: np.ndarray  # (n,) apparent viscosity [Pa s]
     shear_rate: np.ndarray  # (n,) |D| [1/s]
 
@@ -49,7 +50,7 @@ class ParticleState:
             kind=np.zeros(n, np.int32), pid=np.arange(n, dtype=np.int64),
             to_surface=np.zeros((n, 3)),
             acc=np.zeros((n, 3)), drho=np.zeros(n), p=np.zeros(n), vvisc=np.zeros((n, 3)),
-            stress=np.zeros((n, 6)), eta=np.zeros(n), shear_rate=np.zeros(n),
+            stress=np.zeros((n, 6)), stress_t=np.zeros((n, 9)), eta=np.zeros(n), shear_rate=np.zeros(n),
         )
 
     def by_id(self, name: str) -> np.ndarray:

@@ -18,6 +18,7 @@ from sphflow.integrator import (
     CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_NAMES, NEIGHBOUR_CAPACITY, NON_FINITE,
     REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, advance, evaluate_rates, sort_by_cell,
 )
+from sphflow.forces import MORRIS, MORRIS_FULL, VISCOUS_SCHEMES
 from sphflow.neighbours import Grid, make_grid
 from sphflow.particles import FLUID, KIND_MEANINGS, ParticleState, build_particles
 from sphflow.spec import Scenario
@@ -110,10 +111,14 @@ class Simulation:
         self.gravity = s.body_force()
         self.law_params = np.array(d.law_parameters)
         num = s.numerics
-        self.morris = num.viscous_scheme == "morris"
+        self.scheme = VISCOUS_SCHEMES[num.viscous_scheme]
+        if self.scheme == MORRIS_FULL and s.material.rheology.model == "newtonian":
+            # with constant viscosity div(eta (grad v)^T) = eta grad(div v): zero for the
+            # incompressible flow weak compressibility stands for, so it is not computed
+            self.scheme = MORRIS
         # The velocity gradient is needed every step unless the viscosity is constant
         # and the Morris term (which does not use S) carries it; then only frames need it.
-        self.gradient_always = not (self.morris and s.material.rheology.model == "newtonian")
+        self.gradient_always = not (self.scheme == MORRIS and s.material.rheology.model == "newtonian")
         self.limit_counts = np.zeros(len(LIMIT_NAMES), np.int64)
         # dt of the step, smallest dt, its limit, step lands on a frame, largest neighbour count
         self.dt_stats = np.array([0.0, np.inf, -1.0, 0.0, 0.0])
@@ -138,7 +143,7 @@ class Simulation:
     def _physics_args(self):
         s, d, num = self.scenario, self.derived, self.scenario.numerics
         return (d.h, d.kernel_gradient_sigma, d.kernel_id, s.dim, d.law_id, self.law_params,
-                s.material.rho0, d.sound_speed, self.gravity, self.morris,
+                s.material.rho0, d.sound_speed, self.gravity, self.scheme,
                 num.artificial_viscosity, num.density_diffusion)
 
     def _allocate_lists(self, capacity: int):
@@ -158,7 +163,7 @@ class Simulation:
         st, g = self.state, self.grid
         self.dt_stats[4] = evaluate_rates(
             st.pos, st.vel, st.rho, st.mass, st.kind, st.to_surface, st.acc, st.drho, st.p, st.vvisc,
-            st.stress, st.eta, st.shear_rate, self.nbr, self.nbr_f, self.nbr_n, self.cell_of,
+            st.stress, st.stress_t, st.eta, st.shear_rate, self.nbr, self.nbr_f, self.nbr_n, self.cell_of,
             self.cell_start, self.fluid_before, g.lo, g.inv_cell, g.ncell, g.periodic, g.length,
             g.run_first, g.run_last, g.run_shift, g.run_count, *self._physics_args(), with_gradient, 0.0,
         )
@@ -171,7 +176,7 @@ class Simulation:
         while True:
             t, steps, status, row = advance(
                 st.pos, st.vel, st.rho, st.mass, st.kind, st.pid, st.to_surface, st.acc, st.drho, st.p,
-                st.vvisc, st.stress, st.eta, st.shear_rate, self.nbr, self.nbr_f, self.nbr_n, self.cell_of,
+                st.vvisc, st.stress, st.stress_t, st.eta, st.shear_rate, self.nbr, self.nbr_f, self.nbr_n, self.cell_of,
                 self.cell_start, self.fluid_before, self.order,
                 self.tmp_vec, self.tmp_f, self.tmp_i, g.lo, g.length, g.inv_cell, g.ncell, g.periodic,
                 g.run_first, g.run_last, g.run_shift, g.run_count, *self._physics_args(),

@@ -266,7 +266,7 @@ def slump(column_width: PositiveFloat = 0.1, column_height: PositiveFloat = 0.1,
     numerics.setdefault("reference_speed", math.sqrt(2 * gravity * hgt))
     numerics.setdefault("reference_length", hgt)
     t_end = 40 * t_scale if t_end is None else t_end
-    common.setdefault("output_interval", t_scale / 2)
+    common.setdefault("output_interval", min(t_scale / 2, t_end))
     length = max(6 * column_width, 6 * hgt) if floor_length is None else floor_length
     t = _layers(numerics, dx)
     up = dim - 1

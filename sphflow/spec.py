@@ -336,11 +336,14 @@ class Numerics(BaseModel):
     force_dt_factor: float = Field(
         default=0.125, gt=0.0, le=0.5, description="Force limit factor: dt <= factor sqrt(h / |a|max) [-], (0, 0.5]."
     )
-    viscous_scheme: Literal["morris", "stress_tensor"] = Field(
-        default="morris",
-        description="Viscous force: 'morris' (Morris et al. 1997 laminar term with the per-particle viscosity eta(|D|)) "
-        "or 'stress_tensor' (the seed's divergence of S = eta D; its nested first derivatives leave the 2 dx "
-        "velocity mode undamped: 4.8 % L2 error on Poiseuille at 40 particles across, against 0.26 % for morris).",
+    viscous_scheme: Literal["morris_full", "morris", "stress_tensor"] = Field(
+        default="morris_full",
+        description="Viscous force: 'morris_full' (the Morris et al. 1997 laminar term with eta(|D|) for "
+        "div(eta grad v) plus the seed's nested divergence of eta (grad v)^T: the full div(eta D), with a Laplacian "
+        "that damps every mode; for constant viscosity it is 'morris'); 'morris' (the laminar term alone: exact for "
+        "channel flows, but a 2D slump with tau0 = 0.2 rho g H sinks to s' = 0.42 against Pashias's 0.23); "
+        "'stress_tensor' (the seed's divergence of S = eta D; its nested first derivatives leave the 2 dx velocity "
+        "mode undamped: 4.8 % L2 error on Poiseuille at 40 particles across, against 0.26 %).",
     )
     artificial_viscosity: float = Field(
         default=0.0, ge=0.0, le=1.0, description="Monaghan (1992) artificial viscosity alpha [-], [0, 1]; 0 switches it off."

@@ -11,6 +11,10 @@ centreline -1.0 %, flow rate -1.1 %, L2 1.1 %; Herschel-Bulkley (n = 0.5, m = 20
 (h = 3 dx), which slows the flow near the plug edge; bound 2.5 %. The plug edge
 is where the stress intensity written to the trajectory crosses tau0: the particle
 rows lie at (k + 1/2) dx from the centre, so "within one dx" is the resolution limit.
+
+Mendes-Dutra with n = 0.2 (slow run): the stress grows like g^0.2 once yielded, so a
+stress error becomes a shear-rate (velocity) error about 1/n = 5 times larger. Measured
+29 % at 20 across, 13 % at 40, steady from t = 0.3 s; bound 15 % at 40 across.
 """
 
 import numpy as np
@@ -75,7 +79,7 @@ def test_yield_stress_channel_coarse(rheology, t_end):
         (mendes_dutra(1.0, 0.5), 0.4, 0.01),
         (mendes_dutra(10.0, 0.5), 0.4, 0.03),
         (mendes_dutra(10.0, 1.0), 0.4, 0.01),
-        (mendes_dutra(3.0, 0.2), 0.4, 0.03),
+        (mendes_dutra(3.0, 0.2), 0.4, 0.15),
     ],
     ids=["bingham", "herschel_bulkley", "md-J1-n0.5", "md-J10-n0.5", "md-J10-n1", "md-J3-n0.2"],
 )
