@@ -114,6 +114,10 @@ def cmd_run(args) -> int:
         f"particle-steps/s, start-up and compilation included) -> {output}",
         file=sys.stderr,
     )
+    limits = ", ".join(f"{k} {a[f'steps_limited_by_{k}']}" for k in ("sound", "viscous", "force"))
+    print(f"sphflow: steps governed by each time-step limit: {limits}; smallest dt {a['smallest_dt_s']:.3g} s "
+          f"({a['smallest_dt_limit']})" + (f"; at rest from t = {a['stopped_at_rest_s']:.4g} s"
+                                          if a["stopped_at_rest_s"] >= 0 else ""), file=sys.stderr)
     return 0
 
 

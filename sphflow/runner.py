@@ -356,6 +356,7 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
                               attributes=attributes)
     summary = RunSummary()
     pending = [sim.frame()]
+    moved = False
     last_flush = time.perf_counter()
     chunk = 20
     try:
@@ -381,9 +382,12 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
                 writer.append(pending)
                 pending = []
                 last_flush = time.perf_counter()
-            if scenario.stop_speed is not None and frame["max_speed"] < scenario.stop_speed:
-                summary.stopped_at_rest = sim.t
-                break
+            if scenario.stop_speed is not None:
+                # at rest only once it has moved: a slow start is not a stop
+                moved = moved or frame["max_speed"] >= scenario.stop_speed
+                if moved and frame["max_speed"] < scenario.stop_speed:
+                    summary.stopped_at_rest = sim.t
+                    break
         summary.status = "succeeded"
     except BaseException as exc:
         summary.status = "failed"

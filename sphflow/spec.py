@@ -400,8 +400,8 @@ class Scenario(BaseModel):
     )
     stop_speed: float | None = Field(
         default=None, gt=0.0, le=1e4,
-        description="End the run at the first frame (after t = 0) where the largest fluid speed is below this [m/s], "
-        "(0, 1e4]: the material has stopped. Default: run to t_end.",
+        description="End the run at the first frame where the largest fluid speed is below this [m/s], (0, 1e4], "
+        "after an earlier frame was above it: the material has moved and stopped. Default: run to t_end.",
     )
 
     @field_validator("output_fields")

@@ -1,0 +1,172 @@
+"""Stability stress test (issue 3): Mendes-Dutra from a runny liquid to a nearly rigid solid.
+
+    python benchmarks/stability_sweep.py            # full: J x n x 2 resolutions x 2 sound speeds x 2 scenes
+    python benchmarks/stability_sweep.py --quick    # one resolution and sound speed, smaller step budget
+
+Sweeps J over {0, 1, 10, 100, 1e3, 1e4} and n over {0.2, 0.5, 1.0} on a slump (column of
+height H = 0.1 m) and on a dam break, the law in its jump-number form with the scales
+shear rate ``sqrt(g/H)`` and yield stress ``0.1 rho g H``. Every point runs under a step
+budget; a point that cannot finish within it says so. For every point it records: the
+outcome and its reason, steps, wall time, the smallest time step and its limit, the
+steps each limit governed, the largest density deviation, the fluid-mass error, and the
+energy budget (kinetic + potential + viscous dissipation integrated over the frames,
+against the initial energy). Writes ``benchmarks/results/stability_sweep.csv``, ``.md``
+and a picture ``stability_sweep.png`` (steps to finish per (J, n), per case).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import sphflow
+
+RESULTS = Path(__file__).resolve().parent / "results"
+JS = (0.0, 1.0, 10.0, 100.0, 1e3, 1e4)
+NS = (0.2, 0.5, 1.0)
+H = 0.1
+G = 9.81
+RHO0 = 1000.0
+
+
+def rheology(j: float, n: float, height: float) -> dict:
+    gamma_s = math.sqrt(G / height)
+    tau0 = 0.1 * RHO0 * G * height
+    return {"model": "mendes_dutra", "J": j, "n": n, "shear_rate_scale": gamma_s, "viscosity_scale": tau0 / gamma_s}
+
+
+def scenario(scene: str, j: float, n: float, per_height: int, mach: float, budget: int) -> sphflow.Scenario:
+    numerics = dict(mach=mach, max_steps=budget)
+    if scene == "slump":
+        return sphflow.scenes.slump(column_width=H, column_height=H, dx=H / per_height,
+                                    rheology=rheology(j, n, H), t_end=0.6, output_interval=0.02, **numerics)
+    a = H / 2  # dam-break column a wide and 2a = H high
+    return sphflow.scenes.dam_break(column_width=a, dx=H / per_height, rheology=rheology(j, n, H), t_end=0.15,
+                                    output_interval=0.01, **numerics)
+
+
+def energy_budget(ds, s: sphflow.Scenario) -> float:
+    """(E_kin + E_pot + viscous dissipation so far) / E_0 - 1 at the last frame.
+
+    Dissipation rate per unit volume of a generalised Newtonian fluid: S : grad v = eta |D|^2
+    (with |D| = sqrt(tr(D D)/2)), summed over the fluid with V = m / rho and integrated
+    over the frames with the trapezoid rule. Artificial viscosity and the work of
+    compression are not in it, so the residual bounds those too.
+    """
+    f = ds.kind.values == 0
+    m = ds.mass.values[f]
+    up = "z" if "z" in ds else "y"
+    g = float(np.linalg.norm(s.body_force()))
+    e_pot = g * (ds[up].values[:, f] * m).sum(axis=1)
+    e_kin = ds.kinetic_energy.values
+    vol = m / ds.density.values[:, f]
+    rate = (vol * ds.viscosity.values[:, f] * ds.shear_rate.values[:, f] ** 2).sum(axis=1)
+    t = ds.time.values
+    dissipated = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
+    e0 = e_kin[0] + e_pot[0]
+    return float((e_kin[-1] + e_pot[-1] + dissipated[-1]) / e0 - 1.0)
+
+
+def run_point(scene, j, n, per_height, mach, budget) -> dict:
+    s = scenario(scene, j, n, per_height, mach, budget)
+    row = dict(scene=scene, J=j, n=n, per_height=per_height, mach=mach)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "run.nc"
+        t0 = time.perf_counter()
+        try:
+            sphflow.run(s, output=path)
+            outcome = "finished"
+            reason = "stopped at rest" if s.stop_speed is not None else "reached t_end"
+        except sphflow.SimulationError as err:
+            outcome = "budget" if err.limit == "max_steps" else "failed"
+            reason = err.reason
+        wall = time.perf_counter() - t0
+        ds = sphflow.open_run(path)
+    a = ds.attrs
+    f = ds.kind.values == 0
+    mass0 = ds.mass.values[f].sum()
+    nonfinite = not all(np.all(np.isfinite(ds[v].values)) for v in ("x", "y", "vx", "vy", "density"))
+    row.update(
+        outcome=outcome, reason=reason, nan=nonfinite, steps=int(a["steps"]), wall_s=round(wall, 2),
+        sim_time_s=float(ds.time.values[-1]), smallest_dt_s=float(a["smallest_dt_s"]),
+        smallest_dt_limit=a["smallest_dt_limit"],
+        **{f"steps_{k}": int(a[f"steps_limited_by_{k}"]) for k in ("sound", "viscous", "force")},
+        max_density_deviation=float(np.abs(ds.density.values[:, f] / RHO0 - 1).max()),
+        # particle masses are constants of the method; this checks that none is lost or altered
+        mass_error=float(abs(ds.mass.values[f].sum() - mass0) / mass0),
+        energy_residual=energy_budget(ds, s) if ds.sizes["time"] > 1 else float("nan"),
+        particles=ds.sizes["particle"],
+    )
+    return row
+
+
+def picture(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = sorted({(r["scene"], r["per_height"], r["mach"]) for r in rows})
+    fig, axes = plt.subplots(1, len(cases), figsize=(3.2 * len(cases), 3.2), squeeze=False)
+    for ax, case in zip(axes[0], cases):
+        grid = np.full((len(NS), len(JS)), np.nan)
+        for r in rows:
+            if (r["scene"], r["per_height"], r["mach"]) == case:
+                value = math.log10(max(r["steps"], 1))
+                grid[NS.index(r["n"]), JS.index(r["J"])] = value if r["outcome"] == "finished" else np.nan
+        ax.imshow(grid, origin="lower", cmap="viridis", vmin=2, vmax=6, aspect="auto")
+        for r in rows:
+            if (r["scene"], r["per_height"], r["mach"]) == case:
+                mark = {"finished": "", "budget": "B", "failed": "X"}[r["outcome"]]
+                ax.text(JS.index(r["J"]), NS.index(r["n"]), mark, ha="center", va="center", color="red")
+        ax.set_xticks(range(len(JS)), [f"{j:g}" for j in JS], fontsize=7)
+        ax.set_yticks(range(len(NS)), [f"{n:g}" for n in NS])
+        ax.set_xlabel("J")
+        ax.set_ylabel("n")
+        ax.set_title(f"{case[0]}, H/dx={case[1]}, M={case[2]}", fontsize=8)
+    fig.suptitle("log10(steps) to finish; B: step budget exhausted, X: failed", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    RESULTS.mkdir(exist_ok=True)
+    resolutions = (10,) if args.quick else (10, 20)
+    machs = (0.1,) if args.quick else (0.1, 0.05)
+    budget = 30_000 if args.quick else 100_000
+    rows = []
+    for scene, per_height, mach, n, j in itertools.product(("slump", "dam_break"), resolutions, machs, NS, JS):
+        row = run_point(scene, j, n, per_height, mach, budget)
+        rows.append(row)
+        print(f"{scene:9s} H/dx={per_height} M={mach} n={n} J={j:g}: {row['outcome']} ({row['steps']} steps, "
+              f"{row['wall_s']} s, dt_min {row['smallest_dt_s']:.2e} {row['smallest_dt_limit']}, "
+              f"drho {row['max_density_deviation']:.3f}, E {row['energy_residual']:+.3f})", flush=True)
+    keys = list(rows[0])
+    with (RESULTS / "stability_sweep.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    show = ["scene", "per_height", "mach", "n", "J", "outcome", "steps", "wall_s", "smallest_dt_s", "smallest_dt_limit",
+            "steps_sound", "steps_viscous", "steps_force", "max_density_deviation", "mass_error", "energy_residual", "nan"]
+    lines = ["| " + " | ".join(show) + " |", "|" + "---|" * len(show)]
+    for r in rows:
+        lines.append("| " + " | ".join(f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]) for k in show) + " |")
+    (RESULTS / "stability_sweep.md").write_text(
+        f"# Stability sweep ({'quick' if args.quick else 'full'}; step budget {budget:,})\n\n" + "\n".join(lines) + "\n"
+    )
+    picture(rows, RESULTS / "stability_sweep.png")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
