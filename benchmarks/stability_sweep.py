@@ -83,19 +83,24 @@ def run_point(scene, j, n, per_height, mach, budget) -> dict:
         try:
             sphflow.run(s, output=path)
             outcome = "finished"
-            reason = "stopped at rest" if s.stop_speed is not None else "reached t_end"
+            reason = None
         except sphflow.SimulationError as err:
             outcome = "budget" if err.limit == "max_steps" else "failed"
             reason = err.reason
         wall = time.perf_counter() - t0
         ds = sphflow.open_run(path)
     a = ds.attrs
+    if reason is None:
+        rest = float(a.get("stopped_at_rest_s", -1.0))
+        reason = f"stopped at rest at t = {rest:.3g} s" if rest >= 0 else "reached t_end"
     f = ds.kind.values == 0
     mass0 = ds.mass.values[f].sum()
     nonfinite = not all(np.all(np.isfinite(ds[v].values)) for v in ("x", "y", "vx", "vy", "density"))
     row.update(
         outcome=outcome, reason=reason, nan=nonfinite, steps=int(a["steps"]), wall_s=round(wall, 2),
-        sim_time_s=float(ds.time.values[-1]), smallest_dt_s=float(a["smallest_dt_s"]),
+        sim_time_s=float(ds.time.values[-1]),
+        # the cost that implicit viscosity will have to cut: wall seconds per simulated second
+        wall_per_sim_s=round(wall / max(float(ds.time.values[-1]), 1e-12), 1), smallest_dt_s=float(a["smallest_dt_s"]),
         smallest_dt_limit=a["smallest_dt_limit"],
         **{f"steps_{k}": int(a[f"steps_limited_by_{k}"]) for k in ("sound", "viscous", "force")},
         max_density_deviation=float(np.abs(ds.density.values[:, f] / RHO0 - 1).max()),
@@ -136,36 +141,87 @@ def picture(rows: list[dict], path: Path) -> None:
     fig.savefig(path, dpi=120)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true")
-    args = ap.parse_args()
-    RESULTS.mkdir(exist_ok=True)
-    resolutions = (10,) if args.quick else (10, 20)
-    machs = (0.1,) if args.quick else (0.1, 0.05)
-    budget = 30_000 if args.quick else 100_000
+SHOW = ["scene", "per_height", "mach", "n", "J", "outcome", "steps", "wall_s", "sim_time_s", "wall_per_sim_s",
+        "smallest_dt_s", "smallest_dt_limit", "steps_sound", "steps_viscous", "steps_force", "max_density_deviation",
+        "mass_error", "energy_residual", "nan"]
+
+
+def _key(row: dict) -> tuple:
+    return (row["scene"], int(row["per_height"]), float(row["mach"]), float(row["n"]), float(row["J"]))
+
+
+def _read_rows(path: Path) -> list[dict]:
+    """Rows of an earlier (possibly interrupted) run, numbers parsed back."""
+    if not path.exists():
+        return []
     rows = []
-    for scene, per_height, mach, n, j in itertools.product(("slump", "dam_break"), resolutions, machs, NS, JS):
-        row = run_point(scene, j, n, per_height, mach, budget)
-        rows.append(row)
-        print(f"{scene:9s} H/dx={per_height} M={mach} n={n} J={j:g}: {row['outcome']} ({row['steps']} steps, "
-              f"{row['wall_s']} s, dt_min {row['smallest_dt_s']:.2e} {row['smallest_dt_limit']}, "
-              f"drho {row['max_density_deviation']:.3f}, E {row['energy_residual']:+.3f})", flush=True)
+    for r in csv.DictReader(path.open()):
+        for k, v in r.items():
+            if k in ("scene", "outcome", "reason", "smallest_dt_limit"):
+                continue
+            r[k] = v == "True" if k == "nan" else (int(v) if k.startswith("steps") or k in ("per_height", "particles")
+                                                   else float(v))
+        rows.append(r)
+    return rows
+
+
+def cost_table(rows: list[dict]) -> list[str]:
+    """Wall seconds per simulated second at J = 1e4 against J = 10, per case and n."""
+    lines = ["| scene | per_height | mach | n | wall/sim s at J=10 | at J=1e4 | ratio | J=1e4 outcome |", "|" + "---|" * 8]
+    by = {_key(r): r for r in rows}
+    for (scene, ph, mach, n, j), r10 in sorted(by.items()):
+        r4 = by.get((scene, ph, mach, n, 1e4))
+        if j != 10.0 or r4 is None:
+            continue
+        ratio = r4["wall_per_sim_s"] / max(r10["wall_per_sim_s"], 1e-9)
+        lines.append(f"| {scene} | {ph} | {mach:g} | {n:g} | {r10['wall_per_sim_s']:.3g} | {r4['wall_per_sim_s']:.3g} "
+                     f"| {ratio:.0f}x | {r4['outcome']} |")
+    return lines
+
+
+def write_report(rows: list[dict], budget: int, mode: str) -> None:
     keys = list(rows[0])
     with (RESULTS / "stability_sweep.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
         w.writerows(rows)
-    show = ["scene", "per_height", "mach", "n", "J", "outcome", "steps", "wall_s", "smallest_dt_s", "smallest_dt_limit",
-            "steps_sound", "steps_viscous", "steps_force", "max_density_deviation", "mass_error", "energy_residual", "nan"]
-    lines = ["| " + " | ".join(show) + " |", "|" + "---|" * len(show)]
+    lines = ["| " + " | ".join(SHOW) + " |", "|" + "---|" * len(SHOW)]
     for r in rows:
-        lines.append("| " + " | ".join(f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]) for k in show) + " |")
+        lines.append("| " + " | ".join(f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]) for k in SHOW) + " |")
+    nan = sum(bool(r["nan"]) for r in rows)
+    worst_mass = max(r["mass_error"] for r in rows)
+    outcomes = {o: sum(r["outcome"] == o for r in rows) for o in ("finished", "budget", "failed")}
     (RESULTS / "stability_sweep.md").write_text(
-        f"# Stability sweep ({'quick' if args.quick else 'full'}; step budget {budget:,})\n\n" + "\n".join(lines) + "\n"
+        f"# Stability sweep ({mode}; step budget {budget:,}; {len(rows)} points)\n\n"
+        f"Outcomes: {outcomes}; points with NaN: {nan}; largest fluid-mass error: {worst_mass:.1e}.\n\n"
+        "## Cost of stiffness: J = 10 to J = 1e4\n\n" + "\n".join(cost_table(rows)) +
+        "\n\n## Every point\n\n" + "\n".join(lines) + "\n"
     )
     picture(rows, RESULTS / "stability_sweep.png")
-    print("\n".join(lines))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--resume", action="store_true", help="keep the points of an interrupted run and do the rest")
+    args = ap.parse_args()
+    RESULTS.mkdir(exist_ok=True)
+    resolutions = (10,) if args.quick else (10, 20)
+    machs = (0.1,) if args.quick else (0.1, 0.05)
+    budget = 30_000 if args.quick else 100_000
+    mode = "quick" if args.quick else "full"
+    rows = _read_rows(RESULTS / "stability_sweep.csv") if args.resume else []
+    done = {_key(r) for r in rows}
+    for scene, per_height, mach, n, j in itertools.product(("slump", "dam_break"), resolutions, machs, NS, JS):
+        if (scene, per_height, mach, n, j) in done:
+            continue
+        row = run_point(scene, j, n, per_height, mach, budget)
+        rows.append(row)
+        print(f"{scene:9s} H/dx={per_height} M={mach} n={n} J={j:g}: {row['outcome']} ({row['steps']} steps, "
+              f"{row['wall_s']} s, dt_min {row['smallest_dt_s']:.2e} {row['smallest_dt_limit']}, "
+              f"drho {row['max_density_deviation']:.3f}, E {row['energy_residual']:+.3f})", flush=True)
+        write_report(rows, budget, mode)  # after every point: an interrupted sweep keeps what it did
+    print((RESULTS / "stability_sweep.md").read_text())
 
 
 if __name__ == "__main__":

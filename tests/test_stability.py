@@ -1,0 +1,53 @@
+"""A small subset of the stability sweep (benchmarks/stability_sweep.py) in the default run.
+
+From a runny liquid (J = 0) to a nearly rigid solid (J = 1e4) on a coarse slump: no NaN,
+particle masses untouched, density within 3 % of rho0 (the weakly compressible target is
+1 %, the sweep measured at most 1.3 %), and a point that cannot finish within its step
+budget says so with the step count and the time reached.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+import sphflow
+
+H = 0.1
+G = 9.81
+
+
+def _slump(j, n, budget):
+    gamma_s = math.sqrt(G / H)
+    tau0 = 0.1 * 1000.0 * G * H
+    rheology = {"model": "mendes_dutra", "J": j, "n": n, "shear_rate_scale": gamma_s, "viscosity_scale": tau0 / gamma_s}
+    return sphflow.scenes.slump(column_width=H, column_height=H, dx=H / 8, rheology=rheology, t_end=0.4,
+                                output_interval=0.02, max_steps=budget)
+
+
+def _sound(ds):
+    f = ds.kind.values == 0
+    for v in ("x", "y", "vx", "vy", "density", "viscosity", "shear_rate"):
+        assert np.all(np.isfinite(ds[v].values)), v
+    assert np.all(ds.mass.values == ds.mass.values[0])
+    assert np.abs(ds.density.values[:, f] / 1000.0 - 1).max() < 0.03
+
+
+@pytest.mark.parametrize("j,n", [(0.0, 0.5), (100.0, 0.2), (100.0, 1.0)])
+def test_liquid_to_stiff_runs_clean(j, n):
+    ds = sphflow.run(_slump(j, n, budget=200_000))
+    _sound(ds)
+    assert ds.attrs["status"] == "succeeded"
+    # the stiffer the material, the more steps the viscous limit takes
+    assert ds.attrs["steps_limited_by_viscous"] > 0 or j == 0.0
+
+
+def test_nearly_rigid_point_reports_its_budget(tmp_path):
+    out = tmp_path / "rigid.nc"
+    with pytest.raises(sphflow.SimulationError, match="step budget of 3000 steps exhausted") as info:
+        sphflow.run(_slump(1e4, 0.5, budget=3000), output=out)
+    assert info.value.limit == "max_steps" and info.value.time < 0.4
+    ds = sphflow.open_run(out)
+    _sound(ds)
+    assert ds.attrs["status"] == "failed" and ds.attrs["steps"] == 3000
+    assert ds.attrs["smallest_dt_limit"] == "viscous"
