@@ -21,7 +21,8 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from sphflow.spec import Scenario  # noqa: E402
 from sphflow.trajectory import open_run  # noqa: E402
-from sphflow.runner import Progress, SimulationError, run  # noqa: E402
+from sphflow.runner import Progress, RunCancelled, SimulationError, run  # noqa: E402
 from sphflow import scenes  # noqa: E402
+from sphflow.sweeps import sweep  # noqa: E402
 
-__all__ = ["Scenario", "run", "open_run", "scenes", "SimulationError", "Progress", "__version__"]
+__all__ = ["Scenario", "run", "open_run", "scenes", "SimulationError", "RunCancelled", "Progress", "sweep", "__version__"]

@@ -11,14 +11,17 @@ would let LLVM delete the non-finite checks the blow-up detector relies on.
 Numba checks a cached function against its own source file only: a cached caller keeps
 an inlined copy of a callee from another module after that module changes (seen here:
 new viscosity laws ran as Newtonian until the cache was cleared). So the cache lives in
-a folder named by a hash of every source file of the package, and any edit starts a
-fresh one. It sits under ``NUMBA_CACHE_DIR`` when that is set, else beside the package
+a folder named by a hash of the source files compiled code can depend on: the modules
+that use this one and every package module they import from (constants such as the
+particle kinds are frozen into the machine code); an edit to any of them starts a fresh
+cache, while edits to the service or the command line keep it. It sits under ``NUMBA_CACHE_DIR`` when that is set, else beside the package
 in ``__pycache__``. (Numba's setting is process-wide: other code that caches after
 ``import sphflow`` caches there too.)
 """
 
 import hashlib
 import os
+import re
 from pathlib import Path
 
 import numba
@@ -26,10 +29,27 @@ import numba
 _PACKAGE = Path(__file__).resolve().parent
 
 
+_IMPORT = re.compile(r"^\s*from sphflow\.(\w+) import", re.MULTILINE)
+
+
+def _compiled_sources() -> list[Path]:
+    """This file, the modules that import it and, transitively, the package modules they import."""
+    texts = {p.stem: p.read_text() for p in _PACKAGE.glob("*.py")}
+    todo = [name for name, text in texts.items() if "sphflow._jit import" in text] + ["_jit"]
+    seen: set[str] = set()
+    while todo:
+        name = todo.pop()
+        if name in seen or name not in texts:
+            continue
+        seen.add(name)
+        todo.extend(_IMPORT.findall(texts[name]))
+    return sorted(_PACKAGE / f"{name}.py" for name in seen)
+
+
 def _source_hash() -> str:
     digest = hashlib.sha256()
-    for path in sorted(_PACKAGE.rglob("*.py")):
-        digest.update(path.relative_to(_PACKAGE).as_posix().encode())
+    for path in _compiled_sources():
+        digest.update(path.name.encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()[:16]
 

@@ -1,6 +1,8 @@
-"""Command line: ``sphflow run``, ``sphflow scenes``.
+"""Command line: ``sphflow run``, ``sphflow scenes``, ``sphflow serve``, ``sphflow worker``.
 
     sphflow run dam_break -o runs/dam.nc --set dx=0.004 --set kernel=sextic
+    sphflow serve --port 8000 --workers 2   # the run service with its local workers
+    sphflow worker --runs-dir runs           # workers alone, beside a running service
     sphflow run my_spec.json --set numerics.cfl=0.05 --set t_end=0.2
     sphflow scenes              # list the built-in scenes
     sphflow scenes poiseuille   # print a scene's default spec as JSON
@@ -23,6 +25,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from sphflow import scenes as scene_module
+from sphflow.overrides import from_scene, with_paths
 from sphflow.runner import SimulationError, run
 from sphflow.spec import Scenario
 
@@ -46,41 +49,16 @@ def _parse_sets(items: list[str]) -> list[tuple[str, object]]:
     return out
 
 
-def _set_path(spec: dict, dotted: str, value) -> None:
-    node = spec
-    parts = dotted.split(".")
-    for part in parts[:-1]:
-        if isinstance(node, list):
-            node = node[int(part)]
-        else:
-            node = node.setdefault(part, {})
-    last = parts[-1]
-    if isinstance(node, list):
-        node[int(last)] = value
-    else:
-        node[last] = value
-
-
 def build_scenario(target: str, sets: list[tuple[str, object]]) -> Scenario:
     """A scenario from a scene name or a JSON spec file, with ``--set`` overrides applied."""
     if target in scene_module.SCENES:
-        keywords = {k: v for k, v in sets if "." not in k}
-        paths = [(k, v) for k, v in sets if "." in k]
-        scenario = scene_module.build(target, **keywords)
-        if not paths:
-            return scenario
-        spec = json.loads(scenario.model_dump_json())
-    else:
-        path = Path(target)
-        if not path.exists():
-            raise SystemExit(
-                f"error: {target!r} is neither a built-in scene ({', '.join(scene_module.SCENES)}) nor a file"
-            )
-        spec = json.loads(path.read_text())
-        paths = sets
-    for k, v in paths:
-        _set_path(spec, k, v)
-    return Scenario.model_validate(spec)
+        return from_scene(target, dict(sets))
+    path = Path(target)
+    if not path.exists():
+        raise SystemExit(
+            f"error: {target!r} is neither a built-in scene ({', '.join(scene_module.SCENES)}) nor a file"
+        )
+    return with_paths(json.loads(path.read_text()), dict(sets))
 
 
 def _format_validation(err: ValidationError) -> str:
@@ -135,6 +113,47 @@ def cmd_scenes(args) -> int:
     return 0
 
 
+def _service_settings(args):
+    from api.settings import Settings
+
+    return Settings.from_env(runs_dir=args.runs_dir, workers=getattr(args, "workers", None),
+                             dask_scheduler=getattr(args, "dask_scheduler", None), token=getattr(args, "token", None))
+
+
+def cmd_serve(args) -> int:
+    import uvicorn
+
+    from api.app import create_app
+
+    settings = _service_settings(args)
+    print(f"sphflow: serving on http://{args.host}:{args.port} (runs in {settings.runs_dir.resolve()}, "
+          f"{'Dask at ' + settings.dask_scheduler if settings.dask_scheduler else f'{settings.workers} local workers'})",
+          file=sys.stderr)
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="warning")
+    return 0
+
+
+def cmd_worker(args) -> int:
+    import os
+
+    from api.worker import spawn_workers, stop_workers, worker_loop
+
+    settings = _service_settings(args)
+    if args.count == 1:
+        worker_loop(settings)
+        return 0
+    os.environ.setdefault("NUMBA_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // args.count)))
+    processes = spawn_workers(settings, args.count)
+    try:
+        for p in processes:
+            p.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stop_workers(processes)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sphflow", description="Viscoplastic SPH simulations.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -147,6 +166,18 @@ def main(argv: list[str] | None = None) -> int:
     p_sc = sub.add_parser("scenes", help="list built-in scenes, or print one's default spec")
     p_sc.add_argument("name", nargs="?")
     p_sc.set_defaults(func=cmd_scenes)
+    p_serve = sub.add_parser("serve", help="the HTTP run service with local workers (or a Dask cluster)")
+    p_serve.add_argument("--host", default="127.0.0.1")
+    p_serve.add_argument("--port", type=int, default=8000)
+    p_serve.add_argument("--runs-dir", help="run database and files (default runs/, or SPHFLOW_RUNS_DIR)")
+    p_serve.add_argument("--workers", type=int, help="local worker processes (default 1, or SPHFLOW_WORKERS)")
+    p_serve.add_argument("--dask-scheduler", help="send runs to this Dask scheduler instead (tcp://host:port)")
+    p_serve.add_argument("--token", help="bearer token required for state-changing requests (or SPHFLOW_TOKEN)")
+    p_serve.set_defaults(func=cmd_serve)
+    p_work = sub.add_parser("worker", help="worker processes alone, taking runs from the queue in --runs-dir")
+    p_work.add_argument("--runs-dir", help="run database and files (default runs/, or SPHFLOW_RUNS_DIR)")
+    p_work.add_argument("--count", type=int, default=1, help="worker processes to start")
+    p_work.set_defaults(func=cmd_worker)
     args = parser.parse_args(argv)
     return args.func(args)
 

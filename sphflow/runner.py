@@ -37,6 +37,10 @@ class SimulationError(RuntimeError):
         self.limit = limit
 
 
+class RunCancelled(Exception):
+    """Raised by a progress callback to stop a run on request; the file says ``cancelled``."""
+
+
 @dataclass
 class Progress:
     """What a progress callback receives after every chunk of steps."""
@@ -120,6 +124,7 @@ class Simulation:
         # and the Morris term (which does not use S) carries it; then only frames need it.
         self.gradient_always = not (self.scheme == MORRIS and s.material.rheology.model == "newtonian")
         self.limit_counts = np.zeros(len(LIMIT_NAMES), np.int64)
+        self._counts_at_frame = self.limit_counts.copy()
         # dt of the step, smallest dt, its limit, step lands on a frame, largest neighbour count
         self.dt_stats = np.array([0.0, np.inf, -1.0, 0.0, 0.0])
         # neighbour lists: start at 1.5 times the lattice count within h, grow on demand
@@ -205,6 +210,8 @@ class Simulation:
             "dt": self.dt_stats[0],
             "kinetic_energy": float(0.5 * np.sum(st.mass[fluid] * speed2[fluid])),
             "max_speed": float(np.sqrt(speed2[fluid].max())) if fluid.any() else 0.0,
+            # the limit that set the time step most often since the previous frame (-1: no step)
+            "dt_limit": self._governing_limit(),
         }
         # fluid pressure from the EOS at the full-step density (walls keep their extrapolated value)
         c2 = self.derived.sound_speed**2
@@ -220,6 +227,11 @@ class Simulation:
         for name in frame_variables(s.dim, s.output_fields):
             frame[name] = columns[name][order]
         return frame
+
+    def _governing_limit(self) -> int:
+        since = self.limit_counts - self._counts_at_frame
+        self._counts_at_frame = self.limit_counts.copy()
+        return int(np.argmax(since)) if since.sum() > 0 else -1
 
     def describe_failure(self, status: int, row: int) -> tuple[str, str, int | None]:
         """A sentence naming the particle, the step and the limit; the limit's name; the particle id."""
@@ -290,8 +302,9 @@ def run(
     ``scenario`` is a :class:`Scenario`, a dict or a JSON string. With ``output`` the
     trajectory is written there as it goes (NetCDF); otherwise to a temporary file that
     is read back and removed. ``progress`` is ``True`` for a terminal progress bar or a
-    callable receiving :class:`Progress` after every chunk of steps (it may raise to
-    stop the run; the frames so far are kept).
+    callable receiving :class:`Progress` after every chunk of steps (about four times a
+    second); it may raise to stop the run, and the frames so far are kept: raising
+    :class:`RunCancelled` marks the file ``cancelled``, anything else ``failed``.
 
     Raises :class:`SimulationError` when the run blows up; the file keeps every frame
     written before, with ``status = "failed"`` and the reason in its attributes.
@@ -389,6 +402,10 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
                     summary.stopped_at_rest = sim.t
                     break
         summary.status = "succeeded"
+    except RunCancelled as exc:
+        summary.status = "cancelled"
+        summary.failure_reason = str(exc) or "cancelled on request"
+        raise
     except BaseException as exc:
         summary.status = "failed"
         summary.failure_reason = exc.reason if isinstance(exc, SimulationError) else f"{type(exc).__name__}: {exc}"

@@ -9,11 +9,12 @@ Schema (``featureType = "trajectory"``):
   dynamic viscosity), ``shear_rate`` [s-1] (deformation intensity ``|D|``), each as the
   scenario's ``output_fields`` asks;
 * per frame ``(time,)``: ``step``, ``dt`` [s], ``kinetic_energy`` [J; J m-1 in 2D],
-  ``max_speed`` [m s-1];
+  ``max_speed`` [m s-1], ``dt_limit`` (the time-step limit that governed most steps since
+  the previous frame; ``flag_meanings`` "none sound viscous force");
 * per particle: ``kind`` (``flag_values`` 0, 1; ``flag_meanings`` "fluid wall") and
   ``mass`` [kg; kg m-1 in 2D, per unit depth];
 * global attributes: ``featureType``, ``Conventions``, ``sphflow_version``,
-  ``scenario`` (the full spec as JSON), ``status`` (running, succeeded, failed),
+  ``scenario`` (the full spec as JSON), ``status`` (running, succeeded, failed, cancelled),
   ``failure_reason``, step counts per time-step limit and the derived parameters.
 
 Frames are appended in batches, each under an exclusive lock on ``<file>.lock`` and
@@ -34,9 +35,12 @@ import netCDF4
 import numpy as np
 import xarray as xr
 
+from sphflow.integrator import LIMIT_NAMES
 from sphflow.particles import KIND_MEANINGS
 
 CONVENTIONS = "CF-1.10"
+# per-frame scalars every frame dict carries besides the particle variables
+FRAME_SCALARS = ("time", "step", "dt", "kinetic_energy", "max_speed", "dt_limit")
 
 _VECTOR = {"position": ("x", "y", "z"), "velocity": ("vx", "vy", "vz")}
 _SCALAR_FIELDS = {
@@ -119,6 +123,12 @@ class TrajectoryWriter:
                 ):
                     v = nc.createVariable(name, dtype, ("time",))
                     v.setncatts({"long_name": long_name, "units": units})
+                v = nc.createVariable("dt_limit", "i1", ("time",))
+                v.setncatts({
+                    "long_name": "time-step limit that governed most steps since the previous frame",
+                    "flag_values": np.arange(-1, len(LIMIT_NAMES), dtype="i1"),
+                    "flag_meanings": " ".join(["none", *LIMIT_NAMES]),
+                })
                 nc.setncatts({
                     "featureType": "trajectory",
                     "Conventions": CONVENTIONS,
@@ -128,14 +138,14 @@ class TrajectoryWriter:
                 })
 
     def append(self, frames: list[dict]) -> None:
-        """Write a batch of frames; each is ``{"time", "step", "dt", "kinetic_energy", "max_speed", <variables>}``."""
+        """Write a batch of frames; each is a dict of :data:`FRAME_SCALARS` and the variables."""
         if not frames:
             return
         k0 = self.frames_written
         k1 = k0 + len(frames)
         with file_lock(self.path, exclusive=True):
             with netCDF4.Dataset(self.path, "a") as nc:
-                for key in ("time", "step", "dt", "kinetic_energy", "max_speed"):
+                for key in FRAME_SCALARS:
                     nc[key][k0:k1] = np.array([f[key] for f in frames])
                 for name in self.variables:
                     nc[name][k0:k1, :] = np.stack([f[name] for f in frames])

@@ -1,0 +1,138 @@
+"""Request and response bodies of the service (each field described for the OpenAPI page)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, JsonValue, Tag
+
+from sphflow import scenes as scene_module
+from sphflow.spec import Scenario
+
+SceneName = Literal[tuple(scene_module.SCENES)]  # type: ignore[valid-type]
+RunStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+
+
+class SceneRequest(BaseModel):
+    """A built-in scene with overrides: plain keys are the scene's keywords, dotted keys spec paths."""
+
+    model_config = ConfigDict(extra="forbid")
+    scene: SceneName = Field(description="Name of a built-in scene (GET /scenes lists them).")
+    overrides: dict[str, JsonValue] = Field(
+        default_factory=dict, max_length=200,
+        description="Scene keywords (e.g. {\"dx\": 0.004}) or dotted spec paths (e.g. {\"numerics.cfl\": 0.05}).",
+        examples=[{"dx": 0.004, "t_end": 0.2}],
+    )
+
+
+def _which(value: Any) -> str:
+    return "scene" if isinstance(value, dict) and "scene" in value else "scenario"
+
+
+RunRequest = Annotated[
+    Annotated[SceneRequest, Tag("scene")] | Annotated[Scenario, Tag("scenario")],
+    Discriminator(_which),
+]
+
+
+class Progress(BaseModel):
+    fraction: float = Field(description="Simulated time reached over t_end, 0 to 1.")
+    sim_time_s: float = Field(description="Simulated time reached [s].")
+    t_end_s: float = Field(description="Simulated end time of the run [s].")
+    steps: int = Field(description="Time steps taken so far.")
+    frames: int = Field(description="Frames computed so far.")
+    wall_time_s: float = Field(description="Wall time the run has taken so far [s].")
+    eta_s: float | None = Field(description="Estimated wall time to the end [s]; null when unknown or finished.")
+
+
+class Run(BaseModel):
+    id: str = Field(description="Run id: 32 hexadecimal digits.")
+    status: RunStatus = Field(description="queued, running, succeeded, failed or cancelled.")
+    name: str = Field(description="The scenario's name.")
+    particles: int = Field(description="Particles of the run (fluid and wall).")
+    progress: Progress = Field(description="How far the run has got.")
+    failure_reason: str = Field(description="Why the run failed or was cancelled; empty otherwise.")
+    cancel_requested: bool = Field(description="A cancel was asked for while it runs.")
+    created: float = Field(description="Submission time, seconds since the Unix epoch.")
+    started: float | None = Field(description="Start time (epoch seconds); null while queued.")
+    finished: float | None = Field(description="End time (epoch seconds); null until it ends.")
+    worker: str | None = Field(description="The worker running or having run it.")
+    max_wall_time_s: float = Field(description="Wall-time cap of this run [s].")
+    sweep_id: str | None = Field(description="The sweep the run belongs to, if any.")
+    links: dict[str, str] = Field(description="URLs of the run's results.")
+    spec: dict | None = Field(None, description="The full scenario spec (in GET /runs/{id}).")
+
+    @classmethod
+    def from_record(cls, r: dict, with_spec: bool = False) -> Run:
+        import json
+
+        base = f"/runs/{r['id']}"
+        return cls(
+            id=r["id"], status=r["status"], name=r["name"], particles=r["particles"],
+            progress=Progress(
+                fraction=min(1.0, r["sim_time"] / r["t_end"]) if r["status"] != "succeeded" else 1.0,
+                sim_time_s=r["sim_time"], t_end_s=r["t_end"], steps=r["steps"], frames=r["frames"],
+                wall_time_s=r["wall_time"], eta_s=r["eta_s"],
+            ),
+            failure_reason=r["failure_reason"], cancel_requested=bool(r["cancel_requested"]),
+            created=r["created"], started=r["started"], finished=r["finished"], worker=r["worker"],
+            max_wall_time_s=r["max_wall_time_s"], sweep_id=r["sweep_id"],
+            links={"self": base, "trajectory": f"{base}/trajectory.nc", "frames": f"{base}/frames/{{k}}",
+                   "diagnostics": f"{base}/diagnostics", "preview": f"{base}/preview.png", "cancel": f"{base}/cancel"},
+            spec=json.loads(r["spec"]) if with_spec else None,
+        )
+
+
+class RunList(BaseModel):
+    runs: list[Run] = Field(description="The runs of this page, newest first.")
+    total: int = Field(description="Runs matching the filter.")
+    limit: int = Field(description="Page size asked for.")
+    offset: int = Field(description="Runs skipped before this page.")
+
+
+class Frame(BaseModel):
+    index: int = Field(description="Frame index (0 is the initial state).")
+    time: float = Field(description="Simulated time of the frame [s].")
+    step: int = Field(description="Time steps taken at the frame.")
+    particles: int = Field(description="Number of particles.")
+    variables: dict[str, list[float]] = Field(description="Per-particle values, in particle-id order.")
+    units: dict[str, str] = Field(description="Units of each variable.")
+
+
+class Diagnostics(BaseModel):
+    time: list[float] = Field(description="Frame times [s].")
+    step: list[int] = Field(description="Steps taken at each frame.")
+    dt: list[float] = Field(description="Last time step before each frame [s].")
+    dt_limit: list[str] = Field(description="Time-step limit that governed most steps since the previous frame.")
+    kinetic_energy: list[float] = Field(description="Kinetic energy of the fluid [J, J/m in 2D].")
+    max_speed: list[float] = Field(description="Largest fluid speed [m/s].")
+    steps_limited_by: dict[str, int] = Field(description="Steps each limit governed over the whole run so far.")
+
+
+class SweepRequest(BaseModel):
+    """A base scenario (or scene) and a grid of overrides; one run per grid point."""
+
+    model_config = ConfigDict(extra="forbid")
+    base: RunRequest = Field(description="A full Scenario or {scene, overrides}.")
+    grid: dict[str, list[JsonValue]] = Field(
+        min_length=1, max_length=8,
+        description="Override key -> list of values; the runs cover every combination.",
+        examples=[{"dx": [0.004, 0.002], "numerics.cfl": [0.1, 0.05]}],
+    )
+
+
+class Sweep(BaseModel):
+    id: str = Field(description="Sweep id.")
+    points: int = Field(description="Number of runs (grid points).")
+    grid: dict[str, list[JsonValue]] = Field(description="The swept parameters and their values.")
+    status_counts: dict[str, int] = Field(description="Runs per status.")
+    runs: list[str] = Field(description="Run ids in grid order (first key varying slowest).")
+    summary: str = Field(description="URL of the combined summary as NetCDF (swept parameters as dimensions).")
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = Field(description="ok when the service answers.")
+    version: str = Field(description="sphflow version.")
+    backend: str = Field(description="local workers or the Dask scheduler address.")
+    queued: int = Field(description="Runs waiting.")
+    running: int = Field(description="Runs in progress.")

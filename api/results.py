@@ -1,0 +1,101 @@
+"""Reading a run's trajectory for the service: snapshots, frames, diagnostics, a preview picture."""
+
+from __future__ import annotations
+
+import io
+import shutil
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+from sphflow.integrator import LIMIT_NAMES
+from sphflow.trajectory import file_lock, open_run
+
+PREVIEW_FIELDS = ("speed", "viscosity", "shear_rate", "pressure", "density", "stress_intensity")
+
+
+def snapshot(path: Path) -> Path:
+    """A consistent copy of a trajectory, taken under the file's shared lock.
+
+    The writer appends whole batches under the exclusive lock, so the copy is a valid
+    file holding every frame written so far, even while the run goes on."""
+    copy = path.with_name(f".snapshot-{uuid.uuid4().hex}.nc")
+    with file_lock(path, exclusive=False):
+        shutil.copyfile(path, copy)
+    return copy
+
+
+def frame(path: Path, index: int, variables: list[str] | None) -> dict:
+    """Frame ``index`` (negative counts from the end) with the chosen per-particle variables."""
+    ds = open_run(path)
+    count = ds.sizes["time"]
+    if not -count <= index < count:
+        raise IndexError(f"frame {index} does not exist: the run has {count} frames so far (0 to {count - 1})")
+    per_particle = [v for v in ds.data_vars if ds[v].dims == ("time", "particle")]
+    static = [v for v in ("kind", "mass") if v in ds]
+    chosen = variables or per_particle
+    unknown = [v for v in chosen if v not in per_particle and v not in static]
+    if unknown:
+        raise KeyError(f"unknown variable(s) {', '.join(unknown)}; this run has {', '.join(per_particle + static)}")
+    k = index % count
+    out = {}
+    for v in chosen:
+        values = ds[v].values if v in static else ds[v].values[k]
+        out[v] = values.astype(float).tolist()
+    return {
+        "index": k, "time": float(ds.time.values[k]), "step": int(ds.step.values[k]),
+        "particles": ds.sizes["particle"], "variables": out,
+        "units": {v: ds[v].attrs.get("units", "1") for v in chosen},
+    }
+
+
+def diagnostics(path: Path) -> dict:
+    ds = open_run(path)
+    names = ["none", *LIMIT_NAMES]
+    limit = ds.dt_limit.values.astype(int) if "dt_limit" in ds else np.full(ds.sizes["time"], -1)
+    return {
+        "time": ds.time.values.tolist(), "step": ds.step.values.astype(int).tolist(), "dt": ds.dt.values.tolist(),
+        "dt_limit": [names[i + 1] for i in limit],
+        "kinetic_energy": ds.kinetic_energy.values.tolist(), "max_speed": ds.max_speed.values.tolist(),
+        "steps_limited_by": {n: int(ds.attrs.get(f"steps_limited_by_{n}", 0)) for n in LIMIT_NAMES},
+    }
+
+
+def preview_png(path: Path, field: str = "speed", index: int = -1) -> bytes:
+    """A scatter picture of one frame coloured by ``field`` (2D: x-y; 3D: x-z side view)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ds = open_run(path)
+    count = ds.sizes["time"]
+    if not -count <= index < count:
+        raise IndexError(f"frame {index} does not exist: the run has {count} frames so far")
+    f = ds.isel(time=index)
+    up = "z" if "z" in ds else "y"
+    if field == "speed":
+        comps = [c for c in ("vx", "vy", "vz") if c in ds]
+        if not comps:
+            raise KeyError("speed needs the velocity in the trajectory")
+        values = np.sqrt(sum(f[c].values ** 2 for c in comps))
+        units = "m s-1"
+    elif field in ds:
+        values, units = f[field].values, ds[field].attrs.get("units", "")
+    else:
+        raise KeyError(f"field {field!r} is not in this run; choose from "
+                       f"{', '.join(v for v in PREVIEW_FIELDS if v == 'speed' or v in ds)}")
+    fluid = ds.kind.values == 0
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    ax.scatter(f.x.values[~fluid], f[up].values[~fluid], s=2, c="0.6", linewidths=0)
+    sc = ax.scatter(f.x.values[fluid], f[up].values[fluid], s=4, c=values[fluid], cmap="viridis", linewidths=0)
+    fig.colorbar(sc, ax=ax, label=f"{field} [{units}]")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel(f"{up} [m]")
+    ax.set_title(f"{ds.attrs.get('title', '')}, t = {float(f.time):.4g} s", fontsize=9)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()

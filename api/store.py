@@ -1,0 +1,267 @@
+"""The run records: one SQLite database (WAL) under ``runs/``, shared by the API and the workers.
+
+The ``runs`` table is also the queue: a worker claims the oldest queued run inside an
+immediate transaction, so two workers never take the same run, and nothing in memory
+needs to survive a restart. Each call opens its own short-lived connection, which
+keeps the store safe to use from threads and processes alike.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import socket
+import sqlite3
+import time
+import uuid
+from contextlib import contextmanager
+from pathlib import Path
+
+STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
+FINAL = ("succeeded", "failed", "cancelled")
+RUN_ID = re.compile(r"^[0-9a-f]{32}$")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+    id TEXT PRIMARY KEY,
+    seq INTEGER NOT NULL,
+    status TEXT NOT NULL,
+    name TEXT NOT NULL,
+    spec TEXT NOT NULL,
+    particles INTEGER NOT NULL,
+    t_end REAL NOT NULL,
+    max_wall_time_s REAL NOT NULL,
+    created REAL NOT NULL,
+    started REAL,
+    finished REAL,
+    sim_time REAL NOT NULL DEFAULT 0,
+    steps INTEGER NOT NULL DEFAULT 0,
+    frames INTEGER NOT NULL DEFAULT 0,
+    wall_time REAL NOT NULL DEFAULT 0,
+    eta_s REAL,
+    failure_reason TEXT NOT NULL DEFAULT '',
+    cancel_requested INTEGER NOT NULL DEFAULT 0,
+    worker TEXT,
+    heartbeat REAL,
+    sweep_id TEXT,
+    sweep_index INTEGER
+);
+CREATE INDEX IF NOT EXISTS runs_status ON runs (status, seq);
+CREATE TABLE IF NOT EXISTS sweeps (
+    id TEXT PRIMARY KEY,
+    created REAL NOT NULL,
+    base TEXT NOT NULL,
+    grid TEXT NOT NULL,
+    points INTEGER NOT NULL
+);
+"""
+
+
+def worker_name(kind: str = "local") -> str:
+    """``local:<host>:<pid>`` for a worker process; the reaper checks the pid on the same host."""
+    return f"{kind}:{socket.gethostname()}:{os.getpid()}"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    # a zombie (exited, not yet reaped by its parent) is dead for our purpose
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return True
+
+
+class RunStore:
+    """Run and sweep records in ``<runs_dir>/runs.sqlite``; run files in ``<runs_dir>/<id>/``."""
+
+    def __init__(self, runs_dir: str | Path):
+        self.runs_dir = Path(runs_dir).resolve()
+        self.runs_dir.mkdir(parents=True, exist_ok=True)
+        self.path = self.runs_dir / "runs.sqlite"
+        with self._connect() as db:
+            db.execute("PRAGMA journal_mode=WAL")
+            db.executescript(_SCHEMA)
+
+    @contextmanager
+    def _connect(self):
+        db = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+        db.row_factory = sqlite3.Row
+        db.execute("PRAGMA busy_timeout=30000")
+        try:
+            yield db
+        finally:
+            db.close()
+
+    # ------------------------------------------------------------ paths
+
+    def folder(self, run_id: str) -> Path:
+        """The run's own folder; refuses anything that is not a run id (no path can escape)."""
+        if not RUN_ID.match(run_id):
+            raise KeyError(run_id)
+        path = (self.runs_dir / run_id).resolve()
+        if path.parent != self.runs_dir:
+            raise KeyError(run_id)
+        return path
+
+    def trajectory(self, run_id: str) -> Path:
+        return self.folder(run_id) / "trajectory.nc"
+
+    # ------------------------------------------------------------ records
+
+    def create(self, spec_json: str, *, name: str, particles: int, t_end: float, max_wall_time_s: float,
+               sweep_id: str | None = None, sweep_index: int | None = None) -> dict:
+        run_id = uuid.uuid4().hex
+        folder = self.folder(run_id)
+        folder.mkdir()
+        # the spec is kept beside the results too, so a folder explains itself
+        (folder / "spec.json").write_text(spec_json)
+        now = time.time()
+        with self._connect() as db:
+            db.execute(
+                "INSERT INTO runs (id, seq, status, name, spec, particles, t_end, max_wall_time_s, created, sweep_id, "
+                "sweep_index) VALUES (?, (SELECT COALESCE(MAX(seq), 0) + 1 FROM runs), 'queued', ?, ?, ?, ?, ?, ?, ?, ?)",
+                (run_id, name, spec_json, particles, t_end, max_wall_time_s, now, sweep_id, sweep_index),
+            )
+        return self.get(run_id)
+
+    def get(self, run_id: str) -> dict | None:
+        if not RUN_ID.match(run_id):
+            return None
+        with self._connect() as db:
+            row = db.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
+        return dict(row) if row else None
+
+    def list(self, status: str | None = None, limit: int = 50, offset: int = 0) -> tuple[list[dict], int]:
+        where, args = ("WHERE status = ?", [status]) if status else ("", [])
+        with self._connect() as db:
+            total = db.execute(f"SELECT COUNT(*) FROM runs {where}", args).fetchone()[0]
+            rows = db.execute(f"SELECT * FROM runs {where} ORDER BY seq DESC LIMIT ? OFFSET ?",
+                              [*args, limit, offset]).fetchall()
+        return [dict(r) for r in rows], total
+
+    def count(self, status: str) -> int:
+        with self._connect() as db:
+            return db.execute("SELECT COUNT(*) FROM runs WHERE status = ?", (status,)).fetchone()[0]
+
+    # ------------------------------------------------------------ the queue
+
+    def claim(self, worker: str) -> dict | None:
+        """Take the oldest queued run for ``worker``; None when the queue is empty."""
+        with self._connect() as db:
+            db.execute("BEGIN IMMEDIATE")
+            try:
+                row = db.execute("SELECT id FROM runs WHERE status = 'queued' ORDER BY seq LIMIT 1").fetchone()
+                if row is None:
+                    db.execute("COMMIT")
+                    return None
+                now = time.time()
+                db.execute("UPDATE runs SET status = 'running', started = ?, worker = ?, heartbeat = ? WHERE id = ?",
+                           (now, worker, now, row["id"]))
+                db.execute("COMMIT")
+            except BaseException:
+                db.execute("ROLLBACK")
+                raise
+        return self.get(row["id"])
+
+    def progress(self, run_id: str, *, sim_time: float, steps: int, frames: int, wall_time: float,
+                 eta_s: float | None) -> bool:
+        """Record progress and the heartbeat; returns whether a cancel was requested."""
+        with self._connect() as db:
+            db.execute("UPDATE runs SET sim_time = ?, steps = ?, frames = ?, wall_time = ?, eta_s = ?, heartbeat = ? "
+                       "WHERE id = ? AND status = 'running'",
+                       (sim_time, steps, frames, wall_time, eta_s, time.time(), run_id))
+            row = db.execute("SELECT cancel_requested FROM runs WHERE id = ?", (run_id,)).fetchone()
+        return bool(row and row[0])
+
+    def finish(self, run_id: str, status: str, *, reason: str = "", **counters) -> None:
+        """Final status of a running run, with the last counters (sim_time, steps, frames, wall_time)."""
+        assert status in FINAL
+        sets = ", ".join(f"{k} = ?" for k in counters)
+        with self._connect() as db:
+            db.execute(f"UPDATE runs SET status = ?, finished = ?, failure_reason = ?, eta_s = NULL"
+                       f"{', ' + sets if sets else ''} WHERE id = ? AND status = 'running'",
+                       (status, time.time(), reason, *counters.values(), run_id))
+
+    def requeue(self, run_id: str) -> None:
+        """Put a run whose worker was asked to stop back at the head of the queue."""
+        with self._connect() as db:
+            db.execute("UPDATE runs SET status = 'queued', started = NULL, worker = NULL, heartbeat = NULL, "
+                       "sim_time = 0, steps = 0, frames = 0, wall_time = 0, eta_s = NULL "
+                       "WHERE id = ? AND status = 'running'", (run_id,))
+
+    def cancel(self, run_id: str) -> str | None:
+        """Cancel: a queued run is cancelled at once, a running one is asked to stop.
+
+        Returns the status after the request (None for an unknown run)."""
+        now = time.time()
+        with self._connect() as db:
+            db.execute("BEGIN IMMEDIATE")
+            row = db.execute("SELECT status FROM runs WHERE id = ?", (run_id,)).fetchone()
+            if row is None:
+                db.execute("COMMIT")
+                return None
+            if row["status"] == "queued":
+                db.execute("UPDATE runs SET status = 'cancelled', finished = ?, failure_reason = ? WHERE id = ?",
+                           (now, "cancelled before it started", run_id))
+            elif row["status"] == "running":
+                db.execute("UPDATE runs SET cancel_requested = 1 WHERE id = ?", (run_id,))
+            db.execute("COMMIT")
+        return self.get(run_id)["status"]
+
+    def reap(self, *, stale_after_s: float, dead_kinds: tuple[str, ...] = ()) -> list[str]:
+        """Mark failed every running run whose worker is gone; returns their ids.
+
+        Gone: a local worker on this host whose process no longer exists, any worker
+        silent for ``stale_after_s``, or a worker of one of ``dead_kinds`` (on service
+        start: ``dask``, whose futures died with the previous service)."""
+        host = socket.gethostname()
+        now = time.time()
+        failed = []
+        with self._connect() as db:
+            rows = db.execute("SELECT id, worker, heartbeat FROM runs WHERE status = 'running'").fetchall()
+        for row in rows:
+            kind, _, rest = (row["worker"] or "").partition(":")
+            wh, _, pid = rest.partition(":")
+            reason = None
+            if kind in dead_kinds:
+                reason = f"the service restarted while the run was on the {kind} cluster ({rest})"
+            elif kind == "local" and wh == host and pid.isdigit() and not _pid_alive(int(pid)):
+                reason = f"its worker process {pid} died while running it"
+            elif row["heartbeat"] is not None and now - row["heartbeat"] > stale_after_s:
+                reason = f"its worker {row['worker']} fell silent for over {stale_after_s:g} s"
+            if reason:
+                with self._connect() as db:
+                    db.execute("UPDATE runs SET status = 'failed', finished = ?, failure_reason = ?, eta_s = NULL "
+                               "WHERE id = ? AND status = 'running'", (now, reason, row["id"]))
+                failed.append(row["id"])
+        return failed
+
+    # ------------------------------------------------------------ sweeps
+
+    def create_sweep(self, base: dict, grid: dict, points: int) -> str:
+        sweep_id = uuid.uuid4().hex
+        with self._connect() as db:
+            db.execute("INSERT INTO sweeps (id, created, base, grid, points) VALUES (?, ?, ?, ?, ?)",
+                       (sweep_id, time.time(), json.dumps(base), json.dumps(grid), points))
+        return sweep_id
+
+    def get_sweep(self, sweep_id: str) -> dict | None:
+        if not RUN_ID.match(sweep_id):
+            return None
+        with self._connect() as db:
+            row = db.execute("SELECT * FROM sweeps WHERE id = ?", (sweep_id,)).fetchone()
+            if row is None:
+                return None
+            runs = db.execute("SELECT * FROM runs WHERE sweep_id = ? ORDER BY sweep_index", (sweep_id,)).fetchall()
+        out = dict(row)
+        out["base"] = json.loads(out["base"])
+        out["grid"] = json.loads(out["grid"])
+        out["runs"] = [dict(r) for r in runs]
+        return out

@@ -1,0 +1,137 @@
+"""Worker processes: take run ids from the queue, run them, record progress and outcome.
+
+A worker is a plain process (``sphflow worker``, or started by ``sphflow serve``) that
+loops: claim the oldest queued run, run it with a progress callback that writes the
+heartbeat and progress to the database about once a second and stops the run when a
+cancel was requested or its wall-time cap is passed, then record the outcome. SIGTERM
+or SIGINT stop it gracefully: a run in progress is put back at the head of the queue
+(its partial file removed) so the next worker start runs it again.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from api.settings import Settings
+from api.store import RunStore, worker_name
+
+
+class _Stop(Exception):
+    """The worker was asked to shut down while running a run."""
+
+
+class _Watch:
+    """The progress callback of one run: heartbeat, cancel and wall-time checks."""
+
+    def __init__(self, store: RunStore, record: dict, settings: Settings, stopping):
+        self.store, self.run_id, self.settings, self.stopping = store, record["id"], settings, stopping
+        self.max_wall_time_s = min(record["max_wall_time_s"], settings.max_wall_time_s)
+        self.last = 0.0
+        self.t0 = time.monotonic()
+
+    def __call__(self, p):
+        import sphflow
+
+        if self.stopping():
+            raise _Stop()
+        wall = time.monotonic() - self.t0
+        if wall > self.max_wall_time_s:
+            raise TimeoutError(f"wall-time cap of {self.max_wall_time_s:g} s for this run reached at t = {p.time:.4g} s")
+        if time.monotonic() - self.last < self.settings.heartbeat_s:
+            return
+        self.last = time.monotonic()
+        eta = p.eta_seconds
+        cancel = self.store.progress(self.run_id, sim_time=p.time, steps=p.steps, frames=p.frames, wall_time=wall,
+                                     eta_s=eta if math.isfinite(eta) else None)
+        if cancel:
+            raise sphflow.RunCancelled("cancelled on request while running")
+
+
+def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: False) -> str:
+    """Run one claimed run to its end; returns its final status."""
+    import sphflow
+    from sphflow.trajectory import open_run
+
+    run_id = record["id"]
+    path = store.trajectory(run_id)
+    watch = _Watch(store, record, settings, stopping)
+    status, reason = "succeeded", ""
+    try:
+        sphflow.run(record["spec"], output=path, progress=watch)
+    except _Stop:
+        path.unlink(missing_ok=True)
+        store.requeue(run_id)
+        return "queued"
+    except sphflow.RunCancelled as exc:
+        status, reason = "cancelled", str(exc)
+    except sphflow.SimulationError as exc:
+        status, reason = "failed", exc.reason
+    except Exception as exc:  # noqa: BLE001 - any failure of a run is recorded, the worker goes on
+        status, reason = "failed", f"{type(exc).__name__}: {exc}"
+    counters = {"wall_time": time.monotonic() - watch.t0}
+    if path.exists():
+        try:
+            a = open_run(path).attrs
+            counters.update(steps=int(a["steps"]), frames=int(a["frames"]))
+            ds = open_run(path)
+            counters["sim_time"] = float(ds.time.values[-1]) if ds.sizes["time"] else 0.0
+        except Exception:  # noqa: BLE001 - a broken file must not lose the outcome
+            pass
+    store.finish(run_id, status, reason=reason, **counters)
+    return status
+
+
+def worker_loop(settings: Settings, *, max_runs: int | None = None, idle_exit_s: float | None = None) -> int:
+    """Claim and execute runs until stopped (SIGTERM/SIGINT), ``max_runs`` done or idle too long."""
+    store = RunStore(settings.runs_dir)
+    name = worker_name()
+    stop = {"now": False}
+
+    def on_signal(signum, frame):
+        stop["now"] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    done = 0
+    idle_since = time.monotonic()
+    while not stop["now"] and (max_runs is None or done < max_runs):
+        record = store.claim(name)
+        if record is None:
+            if idle_exit_s is not None and time.monotonic() - idle_since > idle_exit_s:
+                break
+            time.sleep(settings.poll_interval_s)
+            continue
+        execute(store, record, settings, stopping=lambda: stop["now"])
+        done += 1
+        idle_since = time.monotonic()
+    return done
+
+
+def spawn_workers(settings: Settings, count: int) -> list[subprocess.Popen]:
+    """Start ``count`` worker processes (``python -m api.worker``) sharing ``settings``."""
+    threads = settings.threads_per_worker or max(1, (os.cpu_count() or 1) // max(count, 1))
+    env = {**os.environ, **settings.to_env(), "NUMBA_NUM_THREADS": str(threads)}
+    return [subprocess.Popen([sys.executable, "-m", "api.worker"], env=env) for _ in range(count)]
+
+
+def stop_workers(processes: list[subprocess.Popen], timeout: float = 30.0) -> None:
+    """SIGTERM, wait (a running run is requeued), then kill what is left."""
+    for p in processes:
+        if p.poll() is None:
+            p.terminate()
+    deadline = time.monotonic() + timeout
+    for p in processes:
+        try:
+            p.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+if __name__ == "__main__":
+    worker_loop(Settings.from_env())
