@@ -106,8 +106,8 @@ def admit(settings: Settings, body, loc: list) -> tuple[Scenario, int]:
     except LimitError as err:
         err.loc = [*loc, *err.loc[1:]]
         raise
-    except (ValueError, IndexError) as err:
-        raise LimitError(422, loc, f"cannot build the particles: {err}", "value_error") from err
+    except Exception as err:  # noqa: BLE001 - any failure to lay out a user's spec is the spec's fault
+        raise LimitError(422, loc, f"cannot build the particles: {type(err).__name__}: {err}", "value_error") from err
     if particles > settings.max_particles:
         raise LimitError(422, [*loc, "dx"], f"{particles:,} particles; this service takes at most "
                          f"{settings.max_particles:,}", "limit.particles")

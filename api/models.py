@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, JsonValue, Tag
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, JsonValue, StringConstraints, Tag
 
 from sphflow import scenes as scene_module
 from sphflow.spec import Scenario
@@ -109,12 +109,16 @@ class Diagnostics(BaseModel):
     steps_limited_by: dict[str, int] = Field(description="Steps each limit governed over the whole run so far.")
 
 
+GridKey = Annotated[str, StringConstraints(pattern=r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z0-9_]+)*$", max_length=200)]
+GridValue = bool | int | float | str
+
+
 class SweepRequest(BaseModel):
     """A base scenario (or scene) and a grid of overrides; one run per grid point."""
 
     model_config = ConfigDict(extra="forbid")
     base: RunRequest = Field(description="A full Scenario or {scene, overrides}.")
-    grid: dict[str, list[JsonValue]] = Field(
+    grid: dict[GridKey, Annotated[list[GridValue], Field(min_length=1, max_length=1000)]] = Field(
         min_length=1, max_length=8,
         description="Override key -> list of values; the runs cover every combination.",
         examples=[{"dx": [0.004, 0.002], "numerics.cfl": [0.1, 0.05]}],
@@ -124,7 +128,7 @@ class SweepRequest(BaseModel):
 class Sweep(BaseModel):
     id: str = Field(description="Sweep id.")
     points: int = Field(description="Number of runs (grid points).")
-    grid: dict[str, list[JsonValue]] = Field(description="The swept parameters and their values.")
+    grid: dict[str, list[GridValue]] = Field(description="The swept parameters and their values.")
     status_counts: dict[str, int] = Field(description="Runs per status.")
     runs: list[str] = Field(description="Run ids in grid order (first key varying slowest).")
     summary: str = Field(description="URL of the combined summary as NetCDF (swept parameters as dimensions).")

@@ -388,6 +388,9 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
                     break
                 if status != CHUNK_DONE:
                     reason, limit, pid = sim.describe_failure(status, row)
+                    if status == STEP_BUDGET:
+                        # the state is sound, only the budget ran out: keep where it got to
+                        pending.append(sim.frame())
                     raise SimulationError(reason, step=sim.steps, time=sim.t, particle=pid, limit=limit)
             frame = sim.frame()
             pending.append(frame)

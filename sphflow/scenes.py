@@ -286,8 +286,8 @@ def slump(column_width: PositiveFloat = 0.1, column_height: PositiveFloat = 0.1,
     )
 
 
-def build(name: str, **overrides) -> Scenario:
-    """A built-in scene by name, with keyword overrides."""
-    if name not in SCENES:
-        raise KeyError(f"unknown scene {name!r}; built-in scenes: {', '.join(SCENES)}")
-    return SCENES[name](**overrides)
+def build(scene: str, /, **overrides) -> Scenario:
+    """A built-in scene by name, with keyword overrides (``name`` among them labels the run)."""
+    if scene not in SCENES:
+        raise KeyError(f"unknown scene {scene!r}; built-in scenes: {', '.join(SCENES)}")
+    return SCENES[scene](**overrides)

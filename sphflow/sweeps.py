@@ -98,7 +98,8 @@ def combine(grid: dict[str, list], rows: list[dict], attrs: dict | None = None) 
     """Summary rows (in :func:`grid_points` order) as a Dataset with the swept parameters as dimensions."""
     dims = list(grid)
     shape = tuple(len(grid[k]) for k in grid)
-    coords = {k: list(grid[k]) for k in grid}
+    # a coordinate of mixed types (e.g. 1 and "1e-3") cannot be written to NetCDF: use text
+    coords = {k: list(v) if len({type(x) for x in v}) == 1 else [str(x) for x in v] for k, v in grid.items()}
     data = {}
     for name, (long_name, units) in SUMMARY_VARIABLES.items():
         values = np.array([r[name] if r is not None else math.nan for r in rows], dtype=float).reshape(shape)

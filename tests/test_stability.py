@@ -50,4 +50,6 @@ def test_nearly_rigid_point_reports_its_budget(tmp_path):
     ds = sphflow.open_run(out)
     _sound(ds)
     assert ds.attrs["status"] == "failed" and ds.attrs["steps"] == 3000
+    # the last frame is where the budget ran out, so the point reports how far it got
+    assert float(ds.time[-1]) == pytest.approx(info.value.time)
     assert ds.attrs["smallest_dt_limit"] == "viscous"
