@@ -98,7 +98,8 @@ def admit(settings: Settings, body, loc: list) -> tuple[Scenario, int]:
     if s.numerics.max_steps > settings.max_steps:
         if asked_steps:
             raise LimitError(422, [*loc, "numerics", "max_steps"],
-                             f"{s.numerics.max_steps:,} steps asked; this service allows at most {settings.max_steps:,}",
+                             f"{s.numerics.max_steps:,} steps asked; this service allows at most "
+                             f"{settings.max_steps:,}",
                              "limit.steps")
         s = s.model_copy(update={"numerics": s.numerics.model_copy(update={"max_steps": settings.max_steps})})
     try:
@@ -314,7 +315,8 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
     @app.get("/runs/{run_id}/frames/{k}", response_model=Frame, tags=["results"],
              responses={404: {"description": "no such run or frame"}})
     def get_frame(run_id: RunId,
-                  k: Annotated[int, Path(ge=-10**6, le=10**6, description="Frame index; negative counts from the end.")],
+                  k: Annotated[int, Path(ge=-10**6, le=10**6,
+                                         description="Frame index; negative counts from the end.")],
                   variables: Annotated[str | None, Query(max_length=500, description="Comma-separated variables "
                                                          "(e.g. x,y,vx,viscosity); default all.")] = None):
         """One frame's per-particle variables as JSON."""

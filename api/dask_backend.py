@@ -18,6 +18,7 @@ from pathlib import Path
 
 from api.settings import Settings
 from api.store import RunStore
+from api.worker import run_spec
 
 
 def _variable_names(run_id: str) -> tuple[str, str]:
@@ -47,17 +48,9 @@ def run_on_dask_worker(run_id: str, spec_json: str, heartbeat_s: float, max_wall
         if cancel_var.get(timeout=5):
             raise sphflow.RunCancelled("cancelled on request while running")
 
-    status, reason = "succeeded", ""
     with tempfile.TemporaryDirectory(prefix="sphflow-dask-") as tmp:
         path = Path(tmp) / "trajectory.nc"
-        try:
-            sphflow.run(spec_json, output=path, progress=watch)
-        except sphflow.RunCancelled as exc:
-            status, reason = "cancelled", str(exc)
-        except sphflow.SimulationError as exc:
-            status, reason = "failed", exc.reason
-        except Exception as exc:  # noqa: BLE001 - recorded as the run's failure
-            status, reason = "failed", f"{type(exc).__name__}: {exc}"
+        status, reason = run_spec(spec_json, path, watch)
         data = path.read_bytes() if path.exists() else b""
     return {"status": status, "reason": reason, "trajectory": data, "wall_time": time.monotonic() - t0}
 

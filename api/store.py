@@ -126,7 +126,8 @@ class RunStore:
         with self._connect() as db:
             db.execute(
                 "INSERT INTO runs (id, seq, status, name, spec, particles, t_end, max_wall_time_s, created, sweep_id, "
-                "sweep_index) VALUES (?, (SELECT COALESCE(MAX(seq), 0) + 1 FROM runs), 'queued', ?, ?, ?, ?, ?, ?, ?, ?)",
+                "sweep_index) "
+                "VALUES (?, (SELECT COALESCE(MAX(seq), 0) + 1 FROM runs), 'queued', ?, ?, ?, ?, ?, ?, ?, ?)",
                 (run_id, name, spec_json, particles, t_end, max_wall_time_s, now, sweep_id, sweep_index),
             )
         return self.get(run_id)

@@ -41,7 +41,8 @@ class _Watch:
             raise _Stop()
         wall = time.monotonic() - self.t0
         if wall > self.max_wall_time_s:
-            raise TimeoutError(f"wall-time cap of {self.max_wall_time_s:g} s for this run reached at t = {p.time:.4g} s")
+            raise TimeoutError(f"wall-time cap of {self.max_wall_time_s:g} s for this run reached "
+                               f"at t = {p.time:.4g} s")
         if time.monotonic() - self.last < self.settings.heartbeat_s:
             return
         self.last = time.monotonic()
@@ -52,34 +53,42 @@ class _Watch:
             raise sphflow.RunCancelled("cancelled on request while running")
 
 
+def run_spec(spec_json: str, path, watch) -> tuple[str, str]:
+    """Run a spec into ``path``; the outcome as (status, reason). Shared with the Dask task."""
+    import sphflow
+
+    try:
+        sphflow.run(spec_json, output=path, progress=watch)
+    except _Stop:
+        raise
+    except sphflow.RunCancelled as exc:
+        return "cancelled", str(exc)
+    except sphflow.SimulationError as exc:
+        return "failed", exc.reason
+    except Exception as exc:  # noqa: BLE001 - any failure of a run is recorded, the worker goes on
+        return "failed", f"{type(exc).__name__}: {exc}"
+    return "succeeded", ""
+
+
 def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: False) -> str:
     """Run one claimed run to its end; returns its final status."""
-    import sphflow
     from sphflow.trajectory import open_run
 
     run_id = record["id"]
     path = store.trajectory(run_id)
     watch = _Watch(store, record, settings, stopping)
-    status, reason = "succeeded", ""
     try:
-        sphflow.run(record["spec"], output=path, progress=watch)
+        status, reason = run_spec(record["spec"], path, watch)
     except _Stop:
         path.unlink(missing_ok=True)
         store.requeue(run_id)
         return "queued"
-    except sphflow.RunCancelled as exc:
-        status, reason = "cancelled", str(exc)
-    except sphflow.SimulationError as exc:
-        status, reason = "failed", exc.reason
-    except Exception as exc:  # noqa: BLE001 - any failure of a run is recorded, the worker goes on
-        status, reason = "failed", f"{type(exc).__name__}: {exc}"
     counters = {"wall_time": time.monotonic() - watch.t0}
     if path.exists():
         try:
-            a = open_run(path).attrs
-            counters.update(steps=int(a["steps"]), frames=int(a["frames"]))
             ds = open_run(path)
-            counters["sim_time"] = float(ds.time.values[-1]) if ds.sizes["time"] else 0.0
+            counters.update(steps=int(ds.attrs["steps"]), frames=int(ds.attrs["frames"]),
+                            sim_time=float(ds.time.values[-1]) if ds.sizes["time"] else 0.0)
         except Exception:  # noqa: BLE001 - a broken file must not lose the outcome
             pass
     store.finish(run_id, status, reason=reason, **counters)

@@ -115,3 +115,18 @@ def martin_moyce_front() -> np.ndarray:
 def martin_moyce_height() -> np.ndarray:
     """Martin & Moyce (1952) Table 6, n^2 = 2: columns ``tau = t sqrt(g / a)``, ``H = eta / (2 a)``."""
     return _read_csv(DATA / "martin_moyce_1952_height_n2_2.csv")
+
+
+def spread_deposit_2d(area: float, tau0: float, rho0: float, gravity: float) -> tuple[float, float]:
+    """Half-length ``L`` and centre height ``H_f`` of a plane-strain yield-stress deposit in the
+    spread regime (Roussel & Coussot 2005, J. Rheol. 49(3), the thin-layer limit).
+
+    In a layer much wider than high the base shear stress is ``rho g h |dh/dx|``; at rest it
+    is the yield stress everywhere, so ``h dh/dx = -tau0 / (rho g)`` and
+    ``h(x) = sqrt(2 tau0 (L - |x|) / (rho g))``. The area per unit depth is
+    ``A = 2 int_0^L h dx = (4/3) sqrt(2 tau0 / (rho g)) L^(3/2)``, which fixes ``L``, and
+    ``H_f = h(0) = sqrt(2 tau0 L / (rho g))``.
+    """
+    a = tau0 / (rho0 * gravity)
+    half_length = (0.75 * area / math.sqrt(2.0 * a)) ** (2.0 / 3.0)
+    return half_length, math.sqrt(2.0 * a * half_length)

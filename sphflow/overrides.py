@@ -75,7 +75,8 @@ def from_scene(scene: str, overrides: dict[str, Any] | None = None) -> Scenario:
 
 def with_paths(scenario: Scenario | dict, overrides: dict[str, Any]) -> Scenario:
     """A copy of ``scenario`` with every key of ``overrides`` a dotted path into the spec."""
-    spec = json.loads(scenario.model_dump_json()) if isinstance(scenario, Scenario) else json.loads(json.dumps(scenario))
+    # a deep copy as plain JSON data, so the caller's spec is never changed
+    spec = json.loads(scenario.model_dump_json() if isinstance(scenario, Scenario) else json.dumps(scenario))
     for key, value in overrides.items():
         set_path(spec, key, value)
     return Scenario.model_validate(spec)

@@ -143,6 +143,33 @@ def test_restart_after_a_worker_dies_loses_nothing(tmp_path):
         second.stop()
 
 
+def test_worker_alone_and_graceful_stop_requeues(tmp_path):
+    """`sphflow worker` beside a service without workers; SIGTERM puts its run back in the queue."""
+    runs = tmp_path / "runs"
+    service = Service(runs, workers=0)
+    try:
+        def worker():
+            return subprocess.Popen([sys.executable, "-m", "sphflow.cli", "worker", "--runs-dir", str(runs)])
+
+        run_id = service.client.post("/runs", json=LONG).json()["id"]
+        first = worker()
+        service.wait(run_id, lambda r: r["status"] == "running" and r["progress"]["frames"] >= 2)
+        first.send_signal(signal.SIGTERM)
+        assert first.wait(30) == 0
+        again = service.client.get(f"/runs/{run_id}").json()
+        assert again["status"] == "queued" and again["started"] is None
+        second = worker()
+        try:
+            service.wait(run_id, lambda r: r["status"] == "running" and r["worker"].endswith(f":{second.pid}"))
+            assert service.client.delete(f"/runs/{run_id}").status_code == 202
+            assert service.wait(run_id, lambda r: r["status"] != "running", 20)["status"] == "cancelled"
+        finally:
+            second.terminate()
+            second.wait(30)
+    finally:
+        service.stop()
+
+
 def test_twenty_concurrent_submissions_none_lost(tmp_path):
     service = Service(tmp_path / "runs", workers=2, threads_per_worker=1)
     try:
@@ -190,6 +217,19 @@ def test_dask_cluster_runs_and_sweeps(tmp_path):
             # the result came back into the run's folder
             ds = sphflow.open_run(tmp_path / "runs" / run_id / "trajectory.nc")
             assert ds.attrs["status"] == "succeeded" and ds.sizes["particle"] == 232
+            # progress and cancel travel through the cluster too
+            long_id = http.post("/runs", json=LONG).json()["id"]
+            deadline = time.monotonic() + 120
+            while (record := http.get(f"/runs/{long_id}").json())["progress"]["steps"] == 0:
+                assert time.monotonic() < deadline, record
+                time.sleep(0.2)
+            assert http.post(f"/runs/{long_id}/cancel").status_code == 202
+            deadline = time.monotonic() + 30
+            while (record := http.get(f"/runs/{long_id}").json())["status"] == "running":
+                assert time.monotonic() < deadline, record
+                time.sleep(0.2)
+            assert record["status"] == "cancelled" and record["progress"]["frames"] >= 1
+            assert sphflow.open_run(tmp_path / "runs" / long_id / "trajectory.nc").attrs["status"] == "cancelled"
 
         with Client(cluster) as client:
             grid = {"dx": [0.002, 0.004], "t_end": [0.01, 0.02]}

@@ -70,3 +70,55 @@ def test_slump_2d_three_yield_stresses(t_star):
 @pytest.mark.slow
 def test_slump_3d_cylinder():
     _check(0.2, 10, dim=3, floor_length=0.3)
+
+
+@pytest.mark.slow
+def test_spread_regime_2d_roussel_coussot():
+    """Spread (pancake) regime, Roussel & Coussot (2005), plane strain.
+
+    A deposit much wider than high rests where the base shear stress ``rho g h |h'|`` is
+    the yield stress everywhere: ``h(x) = sqrt(2 tau0 (L - |x|) / (rho g))``, so the area
+    ``A = (4/3) sqrt(2 tau0 / (rho g)) L^(3/2)`` fixes the half-length ``L`` and the centre
+    height ``H_f = sqrt(2 tau0 L / (rho g))`` (:func:`sphflow.analytic.spread_deposit_2d`).
+    Column 2H wide, t = tau0 / (rho g H) = 0.04: L = 3.04 H, H_f = 0.49 H, L / H_f = 6.2.
+
+    The thin-layer profile has a cusp at the centre, where it does not hold (h' is not
+    small there), and the SPH deposit has a narrow spike on the symmetry line (a
+    column of particles 1-2 spacings proud), so the centre height is compared as the
+    mean of the top surface over |x| < L/4, against ``(8/3)(1 - (3/4)^(3/2)) H_f``.
+
+    Measured (Bingham as in :func:`slump`, stopped at t = 0.454 s by stop_speed in all):
+
+        H/dx:                 10       20       30
+        L_sph / L - 1:     -0.00%   -1.45%   -3.3%
+        mean top, |x|<L/4: -1.2%    -3.0%    +0.3%
+        top at x = 0:      +12%     +17%     +18%   (the spike)
+        wall, steps:       38 s 4 k 55 s 29 k 265 s 78 k
+
+    The half-length moves away from the prediction as dx shrinks, so this is not a
+    convergence claim: the bound is a regression bound at H/dx = 20, twice the measured
+    1.45%. The creep of the regularised law (about H / m) adds ~0.7% to L per second
+    after the stop at t = 0.04 (H/dx = 10); at t = 0.02 (L / H_f = 9.8) the stop comes while the
+    deposit still creeps and L_sph is 6.6% short at H/dx = 20 and 30 (3.4% short after
+    3 s at H/dx = 20), which is why the test stays at t = 0.04. The mean top is bounded by half a
+    spacing (0.5 dx / H_f = 5%), the uncertainty of the surface from particle positions.
+    """
+    per_height, t_star, width = 20, 0.04, 2 * H
+    ts = math.sqrt(H / G)
+    rheology = {"model": "bingham", "tau0": t_star * RHO0 * G * H,
+                "plastic_viscosity": 0.01 * RHO0 * math.sqrt(G * H) * H, "m": 100 * ts}
+    s = sphflow.scenes.slump(column_width=width, column_height=H, dx=H / per_height, rheology=rheology, dim=2)
+    length, h_f = sphflow.analytic.spread_deposit_2d(width * H, rheology["tau0"], RHO0, G)
+    assert length > 3 * h_f and 2 * length < 0.8 * 12 * H  # spread regime, and on the floor
+    ds = sphflow.run(s)
+    f = ds.kind.values == 0
+    x, y = ds.x.values[-1, f], ds.y.values[-1, f]
+    half_length = 0.5 * (x.max() - x.min()) + 0.5 * s.dx
+    assert abs(half_length / length - 1.0) <= 0.03, (half_length, length)
+    edges = np.arange(-0.25 * length, 0.25 * length, 2 * s.dx)
+    top = [y[(x >= lo) & (x < lo + 2 * s.dx)].max() + 0.5 * s.dx for lo in edges]
+    mean_top = (8.0 / 3.0) * (1.0 - 0.75**1.5) * h_f
+    assert abs(np.mean(top) - mean_top) <= 0.5 * s.dx, (np.mean(top), mean_top)
+    assert ds.attrs["stopped_at_rest_s"] > 0
+    assert float(ds.time[-1]) < 0.5 * s.t_end
+    assert ds.max_speed.values[-1] < s.stop_speed
