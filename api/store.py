@@ -181,6 +181,11 @@ class RunStore:
             row = db.execute("SELECT cancel_requested FROM runs WHERE id = ?", (run_id,)).fetchone()
         return bool(row and row[0])
 
+    def touch(self, run_id: str) -> None:
+        """The heartbeat alone: the worker is alive (it may be compiling or writing)."""
+        with self._connect() as db:
+            db.execute("UPDATE runs SET heartbeat = ? WHERE id = ? AND status = 'running'", (time.time(), run_id))
+
     def finish(self, run_id: str, status: str, *, reason: str = "", **counters) -> None:
         """Final status of a running run, with the last counters (sim_time, steps, frames, wall_time)."""
         assert status in FINAL

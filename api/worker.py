@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 from api.settings import Settings
@@ -70,6 +71,11 @@ def run_spec(spec_json: str, path, watch) -> tuple[str, str]:
     return "succeeded", ""
 
 
+def _beat(store: RunStore, run_id: str, interval: float, done: threading.Event) -> None:
+    while not done.wait(interval):
+        store.touch(run_id)
+
+
 def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: False) -> str:
     """Run one claimed run to its end; returns its final status."""
     from sphflow.trajectory import open_run
@@ -77,12 +83,19 @@ def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: 
     run_id = record["id"]
     path = store.trajectory(run_id)
     watch = _Watch(store, record, settings, stopping)
+    # a beat of its own: compiling (tens of seconds on a cold cache) calls no progress callback
+    done = threading.Event()
+    beat = threading.Thread(target=_beat, args=(store, run_id, settings.heartbeat_s, done), daemon=True)
+    beat.start()
     try:
         status, reason = run_spec(record["spec"], path, watch)
     except _Stop:
         path.unlink(missing_ok=True)
         store.requeue(run_id)
         return "queued"
+    finally:
+        done.set()
+        beat.join()
     counters = {"wall_time": time.monotonic() - watch.t0}
     if path.exists():
         try:

@@ -65,7 +65,8 @@ def test_submit_scene_runs_and_serves_results(service, tmp_path):
     assert service.get(f"/runs/{run['id']}/trajectory.nc").status_code == 404  # nothing yet
     run_queued(service)
     done = service.get(f"/runs/{run['id']}").json()
-    assert done["status"] == "succeeded" and done["progress"]["fraction"] == 1.0
+    assert done["status"] == "succeeded", done["failure_reason"]
+    assert done["progress"]["fraction"] == 1.0
     assert done["progress"]["steps"] > 0 and done["spec"]["dx"] == 0.002 and done["finished"] >= done["started"]
 
     nc = service.get(f"/runs/{run['id']}/trajectory.nc")
