@@ -1,7 +1,8 @@
 """Shared fixtures. Runs write into pytest's tmp_path; nothing is left in runs/."""
 
-import numpy as np
 import pytest
+
+from sphflow.validation import relative_l2  # noqa: F401 - re-exported for the tests
 
 
 def fluid_rows(ds):
@@ -9,8 +10,6 @@ def fluid_rows(ds):
     return ds["kind"].values == 0
 
 
-def relative_l2(u, u_ref):
-    return float(np.sqrt(np.sum((u - u_ref) ** 2) / np.sum(u_ref**2)))
 
 
 @pytest.fixture

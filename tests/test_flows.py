@@ -35,6 +35,8 @@ from sphflow.analytic import (
     shear_rate_for_stress,
 )
 
+from sphflow.validation import dam_break_front_errors
+
 from conftest import fluid_rows, relative_l2
 
 NU = 1e-6
@@ -116,14 +118,7 @@ def test_hydrostatic_tank_3d():
     _check_hydrostatic(sphflow.run(s), 0.1, 0.005)
 
 
-def _front_errors(ds, a, g=9.81):
-    """Relative front error at Martin & Moyce's tabulated times ``T``, and those times."""
-    f = fluid_rows(ds)
-    t_star = ds.time.values * np.sqrt(2 * g / a)
-    front = ds.x.values[:, f].max(axis=1) / a
-    ref = martin_moyce_front()
-    inside = ref[:, 0] <= t_star[-1]
-    return np.interp(ref[inside, 0], t_star, front) / ref[inside, 1] - 1.0, ref[inside, 0]
+_front_errors = dam_break_front_errors
 
 
 def _check_front(rel, t_star):

@@ -25,14 +25,14 @@ import numpy as np
 import pytest
 
 import sphflow
+from sphflow.validation import pashias_slump
 
 H = 0.1
 G = 9.81
 RHO0 = 1000.0
 
 
-def pashias(t):
-    return 1.0 - 2.0 * t * (1.0 - math.log(2.0 * t))
+pashias = pashias_slump
 
 
 def slump(t_star, per_height, dim=2, **kw):

@@ -1,0 +1,230 @@
+"""Cost against error for every validation case (issue 5, part 1).
+
+    python benchmarks/cost_error.py            # full sweep
+    python benchmarks/cost_error.py --quick    # coarser, shorter, a few minutes
+
+For each case it sweeps resolution and kernel and, at one resolution, the main numerical
+options (sound speed via the Mach number, the CFL and viscous time-step factors, and
+density diffusion / artificial viscosity where the scene uses them), and records the
+error against the case's reference, wall time (compilation excluded: every case runs
+once briefly first), steps and particle-steps per second. Writes
+``benchmarks/results/cost_error.csv``, ``cost_error.md`` (tables, observed convergence
+orders) and ``cost_error.png`` (error against wall time with each case's Pareto front;
+error against resolution).
+
+Not covered: heat conduction (no heat model yet).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+import sphflow
+from sphflow import validation
+
+RESULTS = Path(__file__).resolve().parent / "results"
+KERNELS = ("wendland_c2", "sextic", "cubic_spline")
+
+# ---------------------------------------------------------------- cases
+# each: (scenario builder(resolution, **numerics), error(ds, scenario), resolution label)
+
+WIDTH, NU = 1e-3, 1e-6
+TAU0 = 1e-3
+CHANNEL_FORCE = 2 * 2.5 * TAU0 / (1000.0 * WIDTH)  # wall stress 2.5 tau0 (tests/test_viscoplastic.py)
+A = 0.05715  # Martin & Moyce column width
+H = 0.1  # slump column height
+
+
+def poiseuille(n, quick, **num):
+    s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / n, body_force=1e-4, t_end=0.3 if quick else 1.0, **num)
+    return s, lambda ds: validation.poiseuille_error(ds, WIDTH, 1e-4, NU)
+
+
+def couette(n, quick, **num):
+    s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / n, wall_velocity=1.25e-5, t_end=0.3 if quick else 1.0, **num)
+    return s, lambda ds: validation.couette_error(ds, WIDTH, 1.25e-5, NU)
+
+
+def channel(rheology, t_end):
+    def build(n, quick, **num):
+        s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / n, body_force=CHANNEL_FORCE, rheology=rheology,
+                                      t_end=t_end, output_interval=t_end / 2, **num)
+        return s, lambda ds: validation.channel_error(ds, s, WIDTH, CHANNEL_FORCE)
+    return build
+
+
+MENDES_DUTRA = {"model": "mendes_dutra", "J": 1.0, "n": 0.5, "shear_rate_scale": 0.1, "viscosity_scale": TAU0 / 0.1}
+BINGHAM = {"model": "bingham", "tau0": TAU0, "plastic_viscosity": 0.01, "m": 50.0}
+
+
+def hydrostatic(n, quick, **num):
+    s = sphflow.scenes.hydrostatic(depth=H, width=H, dx=H / n, t_end=0.3, output_interval=0.1, **num)
+    return s, lambda ds: validation.hydrostatic_error(ds, H)
+
+
+def dam_break(n, quick, **num):
+    t_end = 2.5 * math.sqrt(A / (2 * 9.81))  # T = 2.5 in Martin & Moyce's time
+    s = sphflow.scenes.dam_break(column_width=A, dx=A / n, t_end=round(t_end, 4), output_interval=0.005, **num)
+    return s, lambda ds: float(np.abs(validation.dam_break_front_errors(ds, A)[0]).max())
+
+
+def slump(n, quick, **num):
+    t_star = 0.15
+    ts = math.sqrt(H / 9.81)
+    rheology = {"model": "bingham", "tau0": t_star * 1000 * 9.81 * H,
+                "plastic_viscosity": 0.01 * 1000 * math.sqrt(9.81 * H) * H, "m": 100 * ts}
+    s = sphflow.scenes.slump(column_width=H, column_height=H, dx=H / n, rheology=rheology, **num)
+    return s, lambda ds: abs(validation.slump_of(ds, H, s.dx) - validation.pashias_slump(t_star))
+
+
+#: case -> (builder, resolutions quick, resolutions full, option variations at the middle resolution,
+#:          error name)
+CASES = {
+    "poiseuille": (poiseuille, (10, 20), (10, 20, 40),
+                   [{"mach": 0.05}, {"viscous_dt_factor": 0.04}, {"cfl": 0.2}], "velocity L2, start-up series"),
+    "couette": (couette, (10, 20), (10, 20, 40), [{"mach": 0.05}, {"viscous_dt_factor": 0.04}],
+                "velocity L2, start-up series"),
+    "mendes_dutra_channel": (channel(MENDES_DUTRA, 0.4), (10, 20), (10, 20, 40), [{"mach": 0.05}],
+                             "velocity L2, inverted flow curve (J=1, n=0.5)"),
+    "bingham_channel": (channel(BINGHAM, 0.12), (10, 20), (10, 20, 40), [{"mach": 0.05}],
+                        "velocity L2, inverted flow curve"),
+    "hydrostatic": (hydrostatic, (10, 20), (10, 20, 40), [{"density_diffusion": 0.1}, {"mach": 0.05}, {"cfl": 0.2}],
+                    "rms pressure / (rho g H), worst frame"),
+    "dam_break": (dam_break, (10, 20), (10, 20, 40),
+                  [{"mach": 0.05}, {"cfl": 0.2}, {"artificial_viscosity": 0.0}, {"density_diffusion": 0.0}],
+                  "largest |front / Martin & Moyce - 1|, T <= 2.5"),
+    "slump": (slump, (10,), (10, 20), [{"mach": 0.05}, {"viscous_scheme": "morris"}],
+              "|s' - Pashias|, tau0 / (rho g H) = 0.15"),
+}
+
+
+def measure(case, builder, n, quick, kernel, options) -> dict:
+    s, error = builder(n, quick, kernel=kernel, **options)
+    sphflow.run(s.model_copy(update={"t_end": s.t_end / 200, "output_interval": None, "stop_speed": None}))
+    t0 = time.perf_counter()
+    ds = sphflow.run(s)
+    wall = time.perf_counter() - t0
+    steps = int(ds.attrs["steps"])
+    particles = ds.sizes["particle"]
+    return {
+        "case": case, "resolution": n, "kernel": kernel,
+        "options": ";".join(f"{k}={v}" for k, v in options.items()) or "default",
+        "particles": particles, "steps": steps, "wall_s": round(wall, 3), "error": error(ds),
+        "particle_steps_per_s": round(particles * steps / wall), "sim_time_s": float(ds.time.values[-1]),
+    }
+
+
+def convergence_order(rows: list[dict]) -> float:
+    """Least-squares slope of log(error) against log(resolution)."""
+    n = np.array([r["resolution"] for r in rows], float)
+    e = np.array([r["error"] for r in rows], float)
+    if len(n) < 2 or np.any(e <= 0):
+        return math.nan
+    return float(-np.polyfit(np.log(n), np.log(e), 1)[0])
+
+
+def pareto(rows: list[dict]) -> list[dict]:
+    """Rows no other row beats in both wall time and error."""
+    front, best = [], math.inf
+    for r in sorted(rows, key=lambda r: (r["wall_s"], r["error"])):
+        if r["error"] < best:
+            front.append(r)
+            best = r["error"]
+    return front
+
+
+def plots(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = list(dict.fromkeys(r["case"] for r in rows))
+    fig, axes = plt.subplots(2, len(cases), figsize=(3.1 * len(cases), 6.2), squeeze=False)
+    for j, case in enumerate(cases):
+        mine = [r for r in rows if r["case"] == case]
+        ax = axes[0, j]
+        for kernel in KERNELS:
+            pts = [r for r in mine if r["kernel"] == kernel]
+            if pts:
+                ax.loglog([r["wall_s"] for r in pts], [r["error"] for r in pts], "o", ms=4, label=kernel)
+        front = pareto(mine)
+        ax.loglog([r["wall_s"] for r in front], [r["error"] for r in front], "k-", lw=1, label="Pareto front")
+        ax.set_title(case, fontsize=8)
+        ax.set_xlabel("wall time [s]", fontsize=8)
+        ax.set_ylabel("error", fontsize=8)
+        ax = axes[1, j]
+        for kernel in KERNELS:
+            pts = sorted((r for r in mine if r["kernel"] == kernel and r["options"] == "default"),
+                         key=lambda r: r["resolution"])
+            if pts:
+                ax.loglog([r["resolution"] for r in pts], [r["error"] for r in pts], "o-", ms=4,
+                          label=f"{kernel} (order {convergence_order(pts):.2f})")
+        ax.set_xlabel("particles across / per height", fontsize=8)
+        ax.set_ylabel("error", fontsize=8)
+        ax.legend(fontsize=6)
+    axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def report(rows: list[dict], mode: str) -> str:
+    out = [f"# Cost against error ({mode})", ""]
+    for case in dict.fromkeys(r["case"] for r in rows):
+        mine = [r for r in rows if r["case"] == case]
+        out += [f"## {case}: {CASES[case][4]}", "",
+                "| resolution | kernel | options | particles | steps | wall_s | error | particle-steps/s |",
+                "|---|---|---|---|---|---|---|---|"]
+        front = {id(r) for r in pareto(mine)}
+        for r in mine:
+            mark = " *" if id(r) in front else ""
+            out.append(f"| {r['resolution']} | {r['kernel']} | {r['options']} | {r['particles']:,} | {r['steps']:,} "
+                       f"| {r['wall_s']:.3g} | {r['error']:.3e}{mark} | {r['particle_steps_per_s']:,} |")
+        orders = []
+        for kernel in KERNELS:
+            pts = sorted((r for r in mine if r["kernel"] == kernel and r["options"] == "default"),
+                         key=lambda r: r["resolution"])
+            if len(pts) > 1:
+                orders.append(f"{kernel} {convergence_order(pts):.2f}")
+        out += ["", f"Observed convergence order (default options): {', '.join(orders)}. "
+                "`*`: on the Pareto front (no run is both faster and more accurate).", ""]
+    return "\n".join(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--cases", nargs="*", default=list(CASES))
+    args = ap.parse_args()
+    RESULTS.mkdir(exist_ok=True)
+    rows = []
+    for case in args.cases:
+        builder, res_quick, res_full, variations, _ = CASES[case]
+        resolutions = res_quick if args.quick else res_full
+        kernels = KERNELS[:2] if args.quick else KERNELS
+        for n in resolutions:
+            for kernel in kernels:
+                rows.append(measure(case, builder, n, args.quick, kernel, {}))
+                print(rows[-1], flush=True)
+        middle = resolutions[len(resolutions) // 2] if len(resolutions) > 1 else resolutions[0]
+        for options in variations:
+            rows.append(measure(case, builder, middle, args.quick, KERNELS[0], options))
+            print(rows[-1], flush=True)
+    with (RESULTS / "cost_error.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    text = report(rows, "quick" if args.quick else "full")
+    (RESULTS / "cost_error.md").write_text(text + "\n")
+    plots(rows, RESULTS / "cost_error.png")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,78 @@
+"""Error measures of the validation cases, shared by the tests and the benchmarks.
+
+Each takes a trajectory (``xarray.Dataset`` from :func:`sphflow.run`) and the case's
+parameters and returns a relative error against the reference named in its docstring.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sphflow.analytic import channel_profile, couette_startup, martin_moyce_front, poiseuille_startup
+
+
+def relative_l2(u, u_ref) -> float:
+    """``||u - u_ref|| / ||u_ref||`` over the particles."""
+    return float(np.sqrt(np.sum((u - u_ref) ** 2) / np.sum(u_ref**2)))
+
+
+def _fluid(ds) -> np.ndarray:
+    return ds.kind.values == 0
+
+
+def poiseuille_error(ds, width: float, body_force: float, nu: float, frame: int = -1) -> float:
+    """Relative L2 of the fluid velocity against the start-up series (Morris et al. 1997)."""
+    f = _fluid(ds)
+    t = float(ds.time[frame])
+    return relative_l2(ds.vx.values[frame, f], poiseuille_startup(ds.y.values[frame, f], t, width, body_force, nu))
+
+
+def couette_error(ds, width: float, wall_velocity: float, nu: float, frame: int = -1) -> float:
+    """Relative L2 of the fluid velocity against the Couette start-up series."""
+    f = _fluid(ds)
+    t = float(ds.time[frame])
+    return relative_l2(ds.vx.values[frame, f], couette_startup(ds.y.values[frame, f], t, width, wall_velocity, nu))
+
+
+def channel_error(ds, scenario, width: float, body_force: float) -> float:
+    """Relative L2 of the steady channel profile of any law against the inverted flow curve."""
+    f = _fluid(ds)
+    law = scenario.material.rheology
+    y, u = ds.y.values[-1, f], ds.vx.values[-1, f]
+    u_ref = channel_profile(y, width, body_force, scenario.material.rho0, law.model, law.law_parameters())
+    return relative_l2(u, u_ref)
+
+
+def hydrostatic_error(ds, depth: float, gravity: float = 9.81) -> float:
+    """Largest rms pressure error over the frames after the first, relative to ``rho0 g H``."""
+    f = _fluid(ds)
+    rho0 = float(np.median(ds.density.values[0, f])) if "density" in ds else 1000.0
+    up = "z" if "z" in ds else "y"
+    scale = rho0 * gravity * depth
+    errs = [np.sqrt(np.mean((ds.pressure.values[k, f] - rho0 * gravity * (depth - ds[up].values[k, f])) ** 2))
+            for k in range(1, ds.sizes["time"])]
+    return float(max(errs) / scale)
+
+
+def dam_break_front_errors(ds, a: float, gravity: float = 9.81) -> tuple[np.ndarray, np.ndarray]:
+    """Relative front error at Martin & Moyce's (1952) tabulated times ``T = t sqrt(2 g / a)``, and those times."""
+    f = _fluid(ds)
+    t_star = ds.time.values * math.sqrt(2 * gravity / a)
+    front = ds.x.values[:, f].max(axis=1) / a
+    ref = martin_moyce_front()
+    inside = ref[:, 0] <= t_star[-1]
+    return np.interp(ref[inside, 0], t_star, front) / ref[inside, 1] - 1.0, ref[inside, 0]
+
+
+def pashias_slump(t_star: float) -> float:
+    """Dimensionless slump ``s' = 1 - 2 t (1 - ln 2 t)``, ``t = tau0 / (rho g H)`` (Pashias et al. 1996)."""
+    return 1.0 - 2.0 * t_star * (1.0 - math.log(2.0 * t_star))
+
+
+def slump_of(ds, height: float, dx: float) -> float:
+    """Dimensionless slump of the last frame: 1 - deposit top / H (top = highest particle + dx/2)."""
+    f = _fluid(ds)
+    up = "z" if "z" in ds else "y"
+    return 1.0 - (float(ds[up].values[-1, f].max()) + 0.5 * dx) / height
