@@ -68,7 +68,10 @@ def _run_table(ncell, periodic, length, reach):
     """For every cell, the runs of cells within ``reach`` (merged along x) and their image shift."""
     nx, ny, nz = ncell[0], ncell[1], ncell[2]
     width = 2 * reach + 1
-    max_runs = 2 * width * width
+    # one x-merged run per row of cells in reach (width rows in 2D, width^2 in 3D), two
+    # where a periodic x-axis splits a row: sized so, the table is 10x smaller in 2D
+    # than a 3D-sized periodic one (it was 92 % of the memory of a 97k-particle dam break)
+    max_runs = (2 if periodic[0] else 1) * width * (width if nz > 1 else 1)
     ncells = nx * ny * nz
     first = np.zeros((ncells, max_runs), np.int64)
     last = np.zeros((ncells, max_runs), np.int64)

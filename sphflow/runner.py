@@ -99,6 +99,10 @@ class Simulation:
     """A scenario's particles, grid and compiled stepping, advanced frame by frame."""
 
     def __init__(self, scenario: Scenario):
+        # Start Numba's thread pool before the first compiled call: the prange loops run
+        # inside serial compiled callers, which do not launch it, and a parallel region
+        # entered with no pool segfaults (seen with Simulation used directly).
+        numba.get_num_threads()
         self.scenario = scenario
         self.derived: Derived = derive(scenario)
         s, d = scenario, self.derived

@@ -47,8 +47,10 @@ def channel_error(ds, scenario, width: float, body_force: float) -> float:
 
 def hydrostatic_error(ds, depth: float, gravity: float = 9.81) -> float:
     """Largest rms pressure error over the frames after the first, relative to ``rho0 g H``."""
+    from sphflow.spec import Scenario
+
     f = _fluid(ds)
-    rho0 = float(np.median(ds.density.values[0, f])) if "density" in ds else 1000.0
+    rho0 = Scenario.model_validate_json(ds.attrs["scenario"]).material.rho0
     up = "z" if "z" in ds else "y"
     scale = rho0 * gravity * depth
     errs = [np.sqrt(np.mean((ds.pressure.values[k, f] - rho0 * gravity * (depth - ds[up].values[k, f])) ** 2))
