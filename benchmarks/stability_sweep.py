@@ -80,6 +80,7 @@ def run_point(scene, j, n, per_height, mach, budget) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "run.nc"
         t0 = time.perf_counter()
+        reached = None
         try:
             sphflow.run(s, output=path)
             outcome = "finished"
@@ -87,6 +88,7 @@ def run_point(scene, j, n, per_height, mach, budget) -> dict:
         except sphflow.SimulationError as err:
             outcome = "budget" if err.limit == "max_steps" else "failed"
             reason = err.reason
+            reached = err.time
         wall = time.perf_counter() - t0
         ds = sphflow.open_run(path)
     a = ds.attrs
@@ -98,9 +100,9 @@ def run_point(scene, j, n, per_height, mach, budget) -> dict:
     nonfinite = not all(np.all(np.isfinite(ds[v].values)) for v in ("x", "y", "vx", "vy", "density"))
     row.update(
         outcome=outcome, reason=reason, nan=nonfinite, steps=int(a["steps"]), wall_s=round(wall, 2),
-        sim_time_s=float(ds.time.values[-1]),
+        sim_time_s=float(ds.time.values[-1]) if reached is None else reached,
         # the cost that implicit viscosity will have to cut: wall seconds per simulated second
-        wall_per_sim_s=round(wall / max(float(ds.time.values[-1]), 1e-12), 1), smallest_dt_s=float(a["smallest_dt_s"]),
+        wall_per_sim_s=round(wall / max(float(ds.time.values[-1]) if reached is None else reached, 1e-12), 1), smallest_dt_s=float(a["smallest_dt_s"]),
         smallest_dt_limit=a["smallest_dt_limit"],
         **{f"steps_{k}": int(a[f"steps_limited_by_{k}"]) for k in ("sound", "viscous", "force")},
         max_density_deviation=float(np.abs(ds.density.values[:, f] / RHO0 - 1).max()),
@@ -119,14 +121,18 @@ def picture(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     cases = sorted({(r["scene"], r["per_height"], r["mach"]) for r in rows})
-    fig, axes = plt.subplots(1, len(cases), figsize=(3.2 * len(cases), 3.2), squeeze=False)
-    for ax, case in zip(axes[0], cases):
+    scenes = sorted({c[0] for c in cases})
+    per_scene = max(sum(c[0] == sc for c in cases) for sc in scenes)
+    fig, axes = plt.subplots(len(scenes), per_scene, figsize=(3.3 * per_scene, 3.0 * len(scenes)), squeeze=False)
+    slots = [axes[scenes.index(c[0]), [d for d in cases if d[0] == c[0]].index(c)] for c in cases]
+    image = None
+    for ax, case in zip(slots, cases):
         grid = np.full((len(NS), len(JS)), np.nan)
         for r in rows:
             if (r["scene"], r["per_height"], r["mach"]) == case:
                 value = math.log10(max(r["steps"], 1))
                 grid[NS.index(r["n"]), JS.index(r["J"])] = value if r["outcome"] == "finished" else np.nan
-        ax.imshow(grid, origin="lower", cmap="viridis", vmin=2, vmax=6, aspect="auto")
+        image = ax.imshow(grid, origin="lower", cmap="viridis", vmin=2, vmax=6, aspect="auto")
         for r in rows:
             if (r["scene"], r["per_height"], r["mach"]) == case:
                 mark = {"finished": "", "budget": "B", "failed": "X"}[r["outcome"]]
@@ -138,6 +144,7 @@ def picture(rows: list[dict], path: Path) -> None:
         ax.set_title(f"{case[0]}, H/dx={case[1]}, M={case[2]}", fontsize=8)
     fig.suptitle("log10(steps) to finish; B: step budget exhausted, X: failed", fontsize=9)
     fig.tight_layout()
+    fig.colorbar(image, ax=axes.ravel().tolist(), shrink=0.8, label="log10(steps)")
     fig.savefig(path, dpi=120)
 
 
