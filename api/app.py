@@ -80,8 +80,9 @@ def scenario_from_request(body: SceneRequest | Scenario, loc: list) -> tuple[Sce
         raise LimitError(422, [], "", "") from err
     except OverrideError as err:
         raise LimitError(422, [*loc, "overrides", err.key], err.reason, "value_error") from err
-    except (KeyError, IndexError, ValueError, TypeError) as err:
-        raise LimitError(422, [*loc, "overrides"], str(err).strip("'\""), "value_error") from err
+    except Exception as err:  # noqa: BLE001 - a scene refusing its arguments (e.g. an overflow) is a 422
+        raise LimitError(422, [*loc, "overrides"], f"{type(err).__name__}: {str(err).strip(chr(39))}",
+                         "value_error") from err
     asked = any(k in ("max_steps", "numerics.max_steps") for k in body.overrides)
     return s, asked
 
@@ -130,18 +131,25 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
 
     def supervise():
         """Fail runs of dead workers and restart worker processes that exited."""
+        import logging
+
         from api.worker import spawn_workers
 
         while not stop.wait(2.0):
-            store.reap(stale_after_s=settings.stale_after_s)
-            for i, p in enumerate(state["workers"]):
-                if p.poll() is not None and not stop.is_set():
-                    state["workers"][i] = spawn_workers(settings, 1)[0]
+            try:
+                store.reap(stale_after_s=settings.stale_after_s)
+                for i, p in enumerate(state["workers"]):
+                    if p.poll() is not None and not stop.is_set():
+                        state["workers"][i] = spawn_workers(settings, 1, share=len(state["workers"]))[0]
+            except Exception:  # noqa: BLE001 - a locked database must not end supervision
+                logging.getLogger("sphflow.api").exception("supervisor pass failed; retrying")
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         # runs left 'running' by a previous service whose workers are gone fail, with the reason
         store.reap(stale_after_s=settings.stale_after_s, dead_kinds=("dask",))
+        for stale in store.runs_dir.glob("*/.snapshot-*.nc"):  # downloads cut short by a stop
+            stale.unlink(missing_ok=True)
         if start_workers:
             if settings.dask_scheduler:
                 from api.dask_backend import DaskDispatcher
@@ -158,11 +166,12 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
             yield
         finally:
             stop.set()
+            supervisor.join()  # no respawn after this point
             if state["dispatcher"] is not None:
                 state["dispatcher"].stop()
             from api.worker import stop_workers
 
-            stop_workers(state["workers"])
+            stop_workers(state["workers"], store=store)
 
     app = FastAPI(
         title="sphflow run service",
@@ -170,6 +179,8 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         description="Submit viscoplastic SPH simulations, follow their progress and fetch their results. "
                     "Runs are queued in SQLite and executed by worker processes or a Dask cluster.",
         lifespan=lifespan,
+        # Starlette counts the body as it streams in (chunked uploads too) and answers 413
+        max_body_size=settings.max_request_bytes,
     )
     app.state.settings = settings
     app.state.store = store
@@ -181,17 +192,6 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         if credentials is None or not secrets.compare_digest(credentials.credentials.encode(), settings.token.encode()):
             raise HTTPException(401, "a valid bearer token is required for this request",
                                 headers={"WWW-Authenticate": "Bearer"})
-
-    @app.middleware("http")
-    async def limit_body(request: Request, call_next):
-        length = request.headers.get("content-length")
-        if length is not None and (not length.isdigit() or int(length) > settings.max_request_bytes):
-            return JSONResponse({"detail": f"request body over {settings.max_request_bytes:,} bytes"}, 413)
-        if request.method in ("POST", "PUT", "PATCH") and length is None:
-            body = await request.body()  # chunked: read it (bounded by the server) and check its size
-            if len(body) > settings.max_request_bytes:
-                return JSONResponse({"detail": f"request body over {settings.max_request_bytes:,} bytes"}, 413)
-        return await call_next(request)
 
     @app.exception_handler(LimitError)
     async def on_limit(request: Request, err: LimitError):
@@ -285,7 +285,8 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         record = record_or_404(run_id)
         if record["status"] in ("succeeded", "failed", "cancelled"):
             raise HTTPException(409, f"run {run_id} has already ended: {record['status']}")
-        store.cancel(run_id)
+        if store.cancel(run_id) in ("succeeded", "failed"):
+            raise HTTPException(409, f"run {run_id} ended before the cancel arrived")
         return Run.from_record(store.get(run_id))
 
     @app.post("/runs/{run_id}/cancel", status_code=202, response_model=Run, tags=["runs"],
@@ -356,19 +357,21 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
               responses={401: {"description": "token missing or wrong"}, 429: {"description": "queue full"}})
     def submit_sweep(body: SweepRequest, response: Response):
         """One run per grid point of a base scenario; the combined summary at /sweeps/{id}/summary.nc."""
+        count = math.prod(len(v) for v in body.grid.values())  # before building any point
+        if count > settings.max_sweep_points:
+            raise LimitError(422, ["body", "grid"], f"{count:,} points; this service takes at most "
+                             f"{settings.max_sweep_points}", "limit.sweep_points")
         try:
             points = grid_points(body.grid)
         except ValueError as err:
             raise LimitError(422, ["body", "grid"], str(err), "value_error") from err
-        if len(points) > settings.max_sweep_points:
-            raise LimitError(422, ["body", "grid"], f"{len(points)} points; this service takes at most "
-                             f"{settings.max_sweep_points}", "limit.sweep_points")
         check_queue(len(points))
         admitted = []
         for index, point in enumerate(points):
             base = body.base
             if isinstance(base, SceneRequest):
-                req = SceneRequest(scene=base.scene, overrides={**base.overrides, **point})
+                # built without re-validation: the merged overrides may outnumber a request's own
+                req = SceneRequest.model_construct(scene=base.scene, overrides={**base.overrides, **point})
             else:
                 try:
                     req = point_scenario(base, point)
@@ -411,7 +414,10 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         rows = []
         for r in sw["runs"]:
             path = store.trajectory(r["id"])
-            row = summarise_run(path, r["wall_time"], r["failure_reason"]) if path.exists() else None
+            try:
+                row = summarise_run(path, r["wall_time"], r["failure_reason"]) if path.exists() else None
+            except Exception:  # noqa: BLE001 - a point whose file is unreadable is reported as not run
+                row = None
             if row is not None:
                 row["status"] = r["status"]
             rows.append(row)

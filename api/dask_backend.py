@@ -45,7 +45,11 @@ def run_on_dask_worker(run_id: str, spec_json: str, heartbeat_s: float, max_wall
         eta = p.eta_seconds
         progress_var.set({"sim_time": p.time, "steps": p.steps, "frames": p.frames, "wall_time": wall,
                           "eta_s": eta if math.isfinite(eta) else None})
-        if cancel_var.get(timeout=5):
+        try:
+            cancel = cancel_var.get(timeout=5)
+        except TimeoutError:  # the scheduler is slow to answer: no cancel seen this time
+            cancel = False
+        if cancel:
             raise sphflow.RunCancelled("cancelled on request while running")
 
     with tempfile.TemporaryDirectory(prefix="sphflow-dask-") as tmp:
@@ -63,6 +67,8 @@ class DaskDispatcher:
 
         self.settings, self.store = settings, store
         self.client = Client(settings.dask_scheduler, timeout=30)
+        # the scheduler's address names the worker (the reaper treats every dask: run as
+        # lost when a service restarts: run one service per runs folder)
         self.name = f"dask:{settings.dask_scheduler}"
         self.in_flight: dict = {}  # run id -> future
         self._stop = threading.Event()
@@ -72,15 +78,30 @@ class DaskDispatcher:
         self._thread.start()
 
     def stop(self) -> None:
+        """Stop dispatching; runs still on the cluster go back to the queue (or end cancelled)."""
         self._stop.set()
         self._thread.join(timeout=30)
+        for run_id, future in list(self.in_flight.items()):
+            future.cancel()
+            self._forget(run_id)
+            self.store.requeue(run_id)
+        self.in_flight.clear()
         self.client.close()
+
+    def _forget(self, run_id: str) -> None:
+        from distributed import Variable
+
+        for name in _variable_names(run_id):
+            try:
+                Variable(name, client=self.client).delete()
+            except Exception:  # noqa: BLE001 - clean-up only
+                pass
 
     def _submit(self, record: dict) -> None:
         from distributed import Variable
 
         run_id = record["id"]
-        progress_name, cancel_name = _variable_names(run_id)
+        _, cancel_name = _variable_names(run_id)
         Variable(cancel_name, client=self.client).set(False)
         self.in_flight[run_id] = self.client.submit(
             run_on_dask_worker, run_id, record["spec"], self.settings.heartbeat_s,
@@ -89,8 +110,11 @@ class DaskDispatcher:
         )
 
     def _collect(self, run_id: str, future) -> None:
-        from distributed import Variable
+        from sphflow.trajectory import run_outcome
 
+        if future.cancelled():
+            self.store.finish(run_id, "cancelled", reason="cancelled before it started on the cluster")
+            return
         try:
             result = future.result()
         except Exception as exc:  # noqa: BLE001 - a lost worker or a task error fails the run
@@ -102,14 +126,9 @@ class DaskDispatcher:
             part = path.with_suffix(".part")
             part.write_bytes(result["trajectory"])
             part.replace(path)
-            from sphflow.trajectory import open_run
-
-            ds = open_run(path)
-            counters.update(steps=int(ds.attrs["steps"]), frames=int(ds.attrs["frames"]),
-                            sim_time=float(ds.time.values[-1]) if ds.sizes["time"] else 0.0)
+            out = run_outcome(path)
+            counters.update(steps=int(out["attrs"]["steps"]), frames=out["frames"], sim_time=out["time"])
         self.store.finish(run_id, result["status"], reason=result["reason"], **counters)
-        for name in _variable_names(run_id):
-            Variable(name, client=self.client).delete()
 
     def _poll(self, run_id: str) -> None:
         from distributed import Variable
@@ -120,25 +139,47 @@ class DaskDispatcher:
         except TimeoutError:
             p = None
         if p is not None:
-            cancel = self.store.progress(run_id, **p)
+            stop = self.store.progress(run_id, **p)
         else:
+            # not started on the cluster yet: the dispatcher vouches for it
+            self.store.touch(run_id)
             record = self.store.get(run_id)
-            cancel = bool(record and record["cancel_requested"])
-            self.store.progress(run_id, sim_time=0.0, steps=0, frames=0, wall_time=0.0, eta_s=None)
-        if cancel:
+            stop = bool(record is None or record["cancel_requested"] or record["status"] != "running")
+            if stop:
+                # no progress yet: still pending on the cluster (or compiling); drop the task
+                self.in_flight[run_id].cancel()
+        if stop:
             Variable(cancel_name, client=self.client).set(True)
 
+    def _step(self, run_id: str, action, *args) -> None:
+        """One dispatcher action on one run; a failure fails that run, not the dispatcher."""
+        try:
+            action(*args)
+        except Exception as exc:  # noqa: BLE001 - recorded as the run's failure
+            self.in_flight.pop(run_id, None)
+            self.store.finish(run_id, "failed", reason=f"Dask dispatcher: {type(exc).__name__}: {exc}")
+            self._forget(run_id)
+
     def _loop(self) -> None:
+        import logging
+
         while not self._stop.is_set():
-            for run_id, future in list(self.in_flight.items()):
-                if future.done():
-                    del self.in_flight[run_id]
-                    self._collect(run_id, future)
-                else:
-                    self._poll(run_id)
-            while len(self.in_flight) < self.settings.dask_concurrency:
-                record = self.store.claim(self.name)
-                if record is None:
-                    break
-                self._submit(record)
+            try:
+                for run_id, future in list(self.in_flight.items()):
+                    if future.done() or future.cancelled():
+                        del self.in_flight[run_id]
+                        self._step(run_id, self._collect, run_id, future)
+                        self._forget(run_id)
+                    else:
+                        try:
+                            self._poll(run_id)
+                        except Exception:  # noqa: BLE001 - a blip; the reaper fails it if it lasts
+                            logging.getLogger("sphflow.api").exception("polling run %s failed", run_id)
+                while len(self.in_flight) < self.settings.dask_concurrency:
+                    record = self.store.claim(self.name)
+                    if record is None:
+                        break
+                    self._step(record["id"], self._submit, record)
+            except Exception:  # noqa: BLE001 - e.g. a locked database: try again next round
+                logging.getLogger("sphflow.api").exception("Dask dispatcher pass failed; retrying")
             self._stop.wait(self.settings.poll_interval_s)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from sphflow.integrator import LIMIT_NAMES
-from sphflow.trajectory import file_lock, open_run
+from sphflow.trajectory import file_lock, read_run
 
 PREVIEW_FIELDS = ("speed", "viscosity", "shear_rate", "pressure", "density", "stress_intensity")
 
@@ -21,14 +21,24 @@ def snapshot(path: Path) -> Path:
     The writer appends whole batches under the exclusive lock, so the copy is a valid
     file holding every frame written so far, even while the run goes on."""
     copy = path.with_name(f".snapshot-{uuid.uuid4().hex}.nc")
-    with file_lock(path, exclusive=False):
-        shutil.copyfile(path, copy)
+    try:
+        with file_lock(path, exclusive=False):
+            shutil.copyfile(path, copy)
+    except BaseException:
+        copy.unlink(missing_ok=True)  # e.g. a full disk: leave no partial copy behind
+        raise
     return copy
 
 
 def frame(path: Path, index: int, variables: list[str] | None) -> dict:
-    """Frame ``index`` (negative counts from the end) with the chosen per-particle variables."""
-    ds = open_run(path)
+    """Frame ``index`` (negative counts from the end) with the chosen per-particle variables.
+
+    Only that frame is read from the file."""
+    with read_run(path) as ds:
+        return _frame(ds, index, variables)
+
+
+def _frame(ds, index: int, variables: list[str] | None) -> dict:
     count = ds.sizes["time"]
     if not -count <= index < count:
         raise IndexError(f"frame {index} does not exist: the run has {count} frames so far (0 to {count - 1})")
@@ -41,7 +51,7 @@ def frame(path: Path, index: int, variables: list[str] | None) -> dict:
     k = index % count
     out = {}
     for v in chosen:
-        values = ds[v].values if v in static else ds[v].values[k]
+        values = ds[v].values if v in static else ds[v].isel(time=k).values  # that frame only
         out[v] = values.astype(float).tolist()
     return {
         "index": k, "time": float(ds.time.values[k]), "step": int(ds.step.values[k]),
@@ -51,7 +61,12 @@ def frame(path: Path, index: int, variables: list[str] | None) -> dict:
 
 
 def diagnostics(path: Path) -> dict:
-    ds = open_run(path)
+    """The per-frame scalars (only those are read)."""
+    with read_run(path) as ds:
+        return _diagnostics(ds)
+
+
+def _diagnostics(ds) -> dict:
     names = ["none", *LIMIT_NAMES]
     limit = ds.dt_limit.values.astype(int) if "dt_limit" in ds else np.full(ds.sizes["time"], -1)
     return {
@@ -63,39 +78,45 @@ def diagnostics(path: Path) -> dict:
 
 
 def preview_png(path: Path, field: str = "speed", index: int = -1) -> bytes:
-    """A scatter picture of one frame coloured by ``field`` (2D: x-y; 3D: x-z side view)."""
-    import matplotlib
+    """A scatter picture of one frame coloured by ``field`` (2D: x-y; 3D: x-z side view).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Drawn on a bare ``Figure`` (pyplot's global state is not safe in the server's threads)."""
+    with read_run(path) as ds:
+        count = ds.sizes["time"]
+        if not -count <= index < count:
+            raise IndexError(f"frame {index} does not exist: the run has {count} frames so far")
+        f = ds.isel(time=index).load()
+        kind = ds.kind.values
+        attrs = dict(ds.attrs)
+        units_of = {v: ds[v].attrs.get("units", "") for v in ds.data_vars}
+    return _draw(f, kind, attrs, units_of, field)
 
-    ds = open_run(path)
-    count = ds.sizes["time"]
-    if not -count <= index < count:
-        raise IndexError(f"frame {index} does not exist: the run has {count} frames so far")
-    f = ds.isel(time=index)
-    up = "z" if "z" in ds else "y"
+
+def _draw(f, kind, attrs, units_of, field) -> bytes:
+    from matplotlib.figure import Figure
+
+    up = "z" if "z" in f else "y"
     if field == "speed":
-        comps = [c for c in ("vx", "vy", "vz") if c in ds]
+        comps = [c for c in ("vx", "vy", "vz") if c in f]
         if not comps:
             raise KeyError("speed needs the velocity in the trajectory")
         values = np.sqrt(sum(f[c].values ** 2 for c in comps))
         units = "m s-1"
-    elif field in ds:
-        values, units = f[field].values, ds[field].attrs.get("units", "")
+    elif field in f:
+        values, units = f[field].values, units_of.get(field, "")
     else:
         raise KeyError(f"field {field!r} is not in this run; choose from "
-                       f"{', '.join(v for v in PREVIEW_FIELDS if v == 'speed' or v in ds)}")
-    fluid = ds.kind.values == 0
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+                       f"{', '.join(v for v in PREVIEW_FIELDS if v == 'speed' or v in f)}")
+    fluid = kind == 0
+    fig = Figure(figsize=(6, 4), dpi=100)
+    ax = fig.subplots()
     ax.scatter(f.x.values[~fluid], f[up].values[~fluid], s=2, c="0.6", linewidths=0)
     sc = ax.scatter(f.x.values[fluid], f[up].values[fluid], s=4, c=values[fluid], cmap="viridis", linewidths=0)
     fig.colorbar(sc, ax=ax, label=f"{field} [{units}]")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel(f"{up} [m]")
-    ax.set_title(f"{ds.attrs.get('title', '')}, t = {float(f.time):.4g} s", fontsize=9)
+    ax.set_title(f"{attrs.get('title', '')}, t = {float(f.time):.4g} s", fontsize=9)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", bbox_inches="tight")
-    plt.close(fig)
     return buf.getvalue()

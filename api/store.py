@@ -42,6 +42,7 @@ CREATE TABLE IF NOT EXISTS runs (
     eta_s REAL,
     failure_reason TEXT NOT NULL DEFAULT '',
     cancel_requested INTEGER NOT NULL DEFAULT 0,
+    attempts INTEGER NOT NULL DEFAULT 0,
     worker TEXT,
     heartbeat REAL,
     sweep_id TEXT,
@@ -163,8 +164,8 @@ class RunStore:
                     db.execute("COMMIT")
                     return None
                 now = time.time()
-                db.execute("UPDATE runs SET status = 'running', started = ?, worker = ?, heartbeat = ? WHERE id = ?",
-                           (now, worker, now, row["id"]))
+                db.execute("UPDATE runs SET status = 'running', started = ?, worker = ?, heartbeat = ?, "
+                           "attempts = attempts + 1 WHERE id = ?", (now, worker, now, row["id"]))
                 db.execute("COMMIT")
             except BaseException:
                 db.execute("ROLLBACK")
@@ -173,13 +174,16 @@ class RunStore:
 
     def progress(self, run_id: str, *, sim_time: float, steps: int, frames: int, wall_time: float,
                  eta_s: float | None) -> bool:
-        """Record progress and the heartbeat; returns whether a cancel was requested."""
+        """Record progress and the heartbeat; returns whether the run should stop.
+
+        It should when a cancel was requested, and also when the record is no longer
+        running (the reaper failed it while the worker was silent): nobody waits for it."""
         with self._connect() as db:
             db.execute("UPDATE runs SET sim_time = ?, steps = ?, frames = ?, wall_time = ?, eta_s = ?, heartbeat = ? "
                        "WHERE id = ? AND status = 'running'",
                        (sim_time, steps, frames, wall_time, eta_s, time.time(), run_id))
-            row = db.execute("SELECT cancel_requested FROM runs WHERE id = ?", (run_id,)).fetchone()
-        return bool(row and row[0])
+            row = db.execute("SELECT cancel_requested, status FROM runs WHERE id = ?", (run_id,)).fetchone()
+        return bool(row is None or row[0] or row[1] != "running")
 
     def touch(self, run_id: str) -> None:
         """The heartbeat alone: the worker is alive (it may be compiling or writing)."""
@@ -195,12 +199,26 @@ class RunStore:
                        f"{', ' + sets if sets else ''} WHERE id = ? AND status = 'running'",
                        (status, time.time(), reason, *counters.values(), run_id))
 
-    def requeue(self, run_id: str) -> None:
-        """Put a run whose worker was asked to stop back at the head of the queue."""
+    def requeue(self, run_id: str) -> str | None:
+        """Put a run whose worker was asked to stop back at the head of the queue.
+
+        A run whose cancel was already requested is cancelled instead. Returns the new status."""
+        now = time.time()
         with self._connect() as db:
+            db.execute("UPDATE runs SET status = 'cancelled', finished = ?, failure_reason = ? "
+                       "WHERE id = ? AND status = 'running' AND cancel_requested = 1",
+                       (now, "cancelled on request while its worker stopped", run_id))
             db.execute("UPDATE runs SET status = 'queued', started = NULL, worker = NULL, heartbeat = NULL, "
                        "sim_time = 0, steps = 0, frames = 0, wall_time = 0, eta_s = NULL "
                        "WHERE id = ? AND status = 'running'", (run_id,))
+        record = self.get(run_id)
+        return record["status"] if record else None
+
+    def running_on(self, worker: str) -> list[str]:
+        """Ids of the runs a worker holds."""
+        with self._connect() as db:
+            rows = db.execute("SELECT id FROM runs WHERE status = 'running' AND worker = ?", (worker,)).fetchall()
+        return [r["id"] for r in rows]
 
     def cancel(self, run_id: str) -> str | None:
         """Cancel: a queued run is cancelled at once, a running one is asked to stop.
@@ -244,9 +262,13 @@ class RunStore:
                 reason = f"its worker {row['worker']} fell silent for over {stale_after_s:g} s"
             if reason:
                 with self._connect() as db:
-                    db.execute("UPDATE runs SET status = 'failed', finished = ?, failure_reason = ?, eta_s = NULL "
-                               "WHERE id = ? AND status = 'running'", (now, reason, row["id"]))
-                failed.append(row["id"])
+                    # only if nobody claimed or beat it since it was read
+                    cur = db.execute("UPDATE runs SET status = 'failed', finished = ?, failure_reason = ?, "
+                                     "eta_s = NULL WHERE id = ? AND status = 'running' AND worker IS ? "
+                                     "AND heartbeat IS ?",
+                                     (now, reason, row["id"], row["worker"], row["heartbeat"]))
+                if cur.rowcount:
+                    failed.append(row["id"])
         return failed
 
     # ------------------------------------------------------------ sweeps

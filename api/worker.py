@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -34,6 +35,7 @@ class _Watch:
         self.max_wall_time_s = min(record["max_wall_time_s"], settings.max_wall_time_s)
         self.last = 0.0
         self.t0 = time.monotonic()
+        self.first = None  # (wall, sim time) at the first callback: the ETA leaves compilation out
 
     def __call__(self, p):
         import sphflow
@@ -47,10 +49,13 @@ class _Watch:
         if time.monotonic() - self.last < self.settings.heartbeat_s:
             return
         self.last = time.monotonic()
-        eta = p.eta_seconds
-        cancel = self.store.progress(self.run_id, sim_time=p.time, steps=p.steps, frames=p.frames, wall_time=wall,
-                                     eta_s=eta if math.isfinite(eta) else None)
-        if cancel:
+        if self.first is None:
+            self.first = (wall, p.time)
+        rate = (p.time - self.first[1]) / (wall - self.first[0]) if wall > self.first[0] else 0.0
+        eta = (p.t_end - p.time) / rate if rate > 0 else None
+        stop = self.store.progress(self.run_id, sim_time=p.time, steps=p.steps, frames=p.frames, wall_time=wall,
+                                   eta_s=eta if eta is not None and math.isfinite(eta) else None)
+        if stop:
             raise sphflow.RunCancelled("cancelled on request while running")
 
 
@@ -78,7 +83,7 @@ def _beat(store: RunStore, run_id: str, interval: float, done: threading.Event) 
 
 def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: False) -> str:
     """Run one claimed run to its end; returns its final status."""
-    from sphflow.trajectory import open_run
+    from sphflow.trajectory import run_outcome
 
     run_id = record["id"]
     path = store.trajectory(run_id)
@@ -90,18 +95,18 @@ def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: 
     try:
         status, reason = run_spec(record["spec"], path, watch)
     except _Stop:
-        path.unlink(missing_ok=True)
-        store.requeue(run_id)
-        return "queued"
+        status = store.requeue(run_id)
+        if status == "queued":
+            path.unlink(missing_ok=True)  # it starts again from the beginning
+        return status
     finally:
         done.set()
         beat.join()
     counters = {"wall_time": time.monotonic() - watch.t0}
     if path.exists():
         try:
-            ds = open_run(path)
-            counters.update(steps=int(ds.attrs["steps"]), frames=int(ds.attrs["frames"]),
-                            sim_time=float(ds.time.values[-1]) if ds.sizes["time"] else 0.0)
+            out = run_outcome(path)  # the attributes only: never the frames of a large run
+            counters.update(steps=int(out["attrs"]["steps"]), frames=out["frames"], sim_time=out["time"])
         except Exception:  # noqa: BLE001 - a broken file must not lose the outcome
             pass
     store.finish(run_id, status, reason=reason, **counters)
@@ -119,30 +124,41 @@ def worker_loop(settings: Settings, *, max_runs: int | None = None, idle_exit_s:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    # a worker started by `sphflow serve` stops when that service is gone (even if killed)
+    parent = int(os.environ.get("SPHFLOW_PARENT_PID", "0"))
+
+    def stopping() -> bool:
+        if parent and os.getppid() != parent:
+            stop["now"] = True
+        return stop["now"]
+
     done = 0
     idle_since = time.monotonic()
-    while not stop["now"] and (max_runs is None or done < max_runs):
+    while not stopping() and (max_runs is None or done < max_runs):
         record = store.claim(name)
         if record is None:
             if idle_exit_s is not None and time.monotonic() - idle_since > idle_exit_s:
                 break
             time.sleep(settings.poll_interval_s)
             continue
-        execute(store, record, settings, stopping=lambda: stop["now"])
+        execute(store, record, settings, stopping=stopping)
         done += 1
         idle_since = time.monotonic()
     return done
 
 
-def spawn_workers(settings: Settings, count: int) -> list[subprocess.Popen]:
-    """Start ``count`` worker processes (``python -m api.worker``) sharing ``settings``."""
-    threads = settings.threads_per_worker or max(1, (os.cpu_count() or 1) // max(count, 1))
-    env = {**os.environ, **settings.to_env(), "NUMBA_NUM_THREADS": str(threads)}
+def spawn_workers(settings: Settings, count: int, share: int | None = None) -> list[subprocess.Popen]:
+    """Start ``count`` worker processes (``python -m api.worker``) sharing ``settings``.
+
+    Each gets ``cores / share`` Numba threads (``share`` defaults to ``count``: pass the
+    whole pool's size when replacing one worker of it)."""
+    threads = settings.threads_per_worker or max(1, (os.cpu_count() or 1) // max(share or count, 1))
+    env = {**os.environ, **settings.to_env(), "NUMBA_NUM_THREADS": str(threads), "SPHFLOW_PARENT_PID": str(os.getpid())}
     return [subprocess.Popen([sys.executable, "-m", "api.worker"], env=env) for _ in range(count)]
 
 
-def stop_workers(processes: list[subprocess.Popen], timeout: float = 30.0) -> None:
-    """SIGTERM, wait (a running run is requeued), then kill what is left."""
+def stop_workers(processes: list[subprocess.Popen], timeout: float = 30.0, store: RunStore | None = None) -> None:
+    """SIGTERM, wait (a running run is requeued), then kill what is left and requeue its run."""
     for p in processes:
         if p.poll() is None:
             p.terminate()
@@ -151,8 +167,12 @@ def stop_workers(processes: list[subprocess.Popen], timeout: float = 30.0) -> No
         try:
             p.wait(max(0.1, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
+            # e.g. compiling on a cold cache, where no progress callback sees the request
             p.kill()
             p.wait()
+            if store is not None:
+                for run_id in store.running_on(f"local:{socket.gethostname()}:{p.pid}"):
+                    store.requeue(run_id)
 
 
 if __name__ == "__main__":

@@ -6,8 +6,9 @@
 Every point runs in its own process (``--point``), so peak memory (``ru_maxrss``) and the
 thread count belong to that point alone. A point builds a dam break with about the
 asked number of particles, runs a few steps to compile or load and warm up, then times
-a fixed number of steps. Memory per particle is the peak resident set above that of a
-process that has imported sphflow and run a tiny scene, divided by the particles.
+a fixed number of steps. Memory per particle is marginal: the growth of the peak resident set
+from the next smaller size to this one over the growth in particles (the fixed part,
+Python, Numba and the compiled code, about 240 MB, cancels).
 Compile time: the tiny scene with an empty cache folder (cold) and again (warm).
 Writes ``benchmarks/results/scaling.csv`` and ``scaling.md``.
 """
@@ -77,13 +78,6 @@ def run_point(particles: int, dim: int, threads: int, steps: int) -> dict:
             "particle_steps_per_s": sim.state.n * done / wall, "peak_rss_bytes": rss}
 
 
-def baseline_rss() -> int:
-    import sphflow
-
-    sphflow.run(sphflow.scenes.hydrostatic(depth=0.02, width=0.02, dx=0.002, t_end=0.002))
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-
-
 def _subprocess(args: list[str], env: dict | None = None) -> dict:
     out = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True, check=True,
                          env={**os.environ, **(env or {})})
@@ -101,14 +95,10 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--point", nargs=4, type=int, metavar=("PARTICLES", "DIM", "THREADS", "STEPS"))
-    ap.add_argument("--baseline", action="store_true")
     ap.add_argument("--compile", action="store_true")
     args = ap.parse_args()
     if args.point:
         print(json.dumps(run_point(*args.point)))
-        return
-    if args.baseline:
-        print(json.dumps({"rss": baseline_rss()}))
         return
     if args.compile:
         t0 = time.perf_counter()
@@ -120,7 +110,6 @@ def main() -> None:
 
     sizes2 = [1_000, 10_000, 100_000] if args.quick else [1_000, 10_000, 100_000, 1_000_000]
     sizes3 = [3_000, 30_000] if args.quick else [3_000, 30_000, 300_000]
-    base = _subprocess(["--baseline"])["rss"]
     rows = []
     for dim, sizes in ((2, sizes2), (3, sizes3)):
         for particles in sizes:
@@ -130,10 +119,26 @@ def main() -> None:
                 steps = max(10, steps // 4)
             for threads in (1, 2):
                 row = _subprocess(["--point", str(particles), str(dim), str(threads), str(steps)])
-                row["bytes_per_particle"] = (row["peak_rss_bytes"] - base) / row["particles"]
                 rows.append(row)
                 print(row, flush=True)
     compile_s = compile_times()
+    write_report(rows, compile_s)
+
+
+def marginal_memory(rows: list[dict]) -> None:
+    """``bytes_per_particle``: peak-RSS growth over particle growth from the next smaller size."""
+    for r in rows:
+        smaller = [q for q in rows if q["dim"] == r["dim"] and q["threads"] == r["threads"]
+                   and q["particles"] < r["particles"]]
+        if smaller:
+            q = max(smaller, key=lambda q: q["particles"])
+            r["bytes_per_particle"] = (r["peak_rss_bytes"] - q["peak_rss_bytes"]) / (r["particles"] - q["particles"])
+        else:
+            r["bytes_per_particle"] = math.nan
+
+
+def write_report(rows: list[dict], compile_s: dict) -> None:
+    marginal_memory(rows)
     RESULTS.mkdir(exist_ok=True)
     with (RESULTS / "scaling.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
@@ -147,7 +152,9 @@ def main() -> None:
         speedup = r["particle_steps_per_s"] / one[(r["dim"], r["particles"])]["particle_steps_per_s"]
         lines.append(f"| {r['dim']} | {r['particles']:,} | {r['threads']} | {r['steps']:,} | {r['wall_s']:.2f} "
                      f"| {r['particle_steps_per_s']:,.0f} | {speedup:.2f} | {r['bytes_per_particle']:,.0f} |")
-    lines += ["", f"Numba compilation of the engine (tiny scene, process start to end): cold cache "
+    lines += ["", "bytes/particle: marginal peak resident memory (see the module docstring); peak RSS per "
+              "point is in scaling.csv.", "",
+              f"Numba compilation of the engine (tiny scene, process start to end): cold cache "
               f"{compile_s['cold_s']:.1f} s, warm cache {compile_s['warm_s']:.1f} s.", ""]
     (RESULTS / "scaling.md").write_text("\n".join(lines))
     print("\n".join(lines))

@@ -63,18 +63,24 @@ def summarise_run(path: str | Path, wall_time: float, error: str = "") -> dict:
     a = ds.attrs
     spec = Scenario.model_validate_json(a["scenario"])
     fluid = ds.kind.values == 0
-    density = ds.density.values[:, fluid] if "density" in ds else np.full((1, 1), spec.material.rho0)
+    frames = int(ds.sizes["time"])
+    density = ds.density.values[:, fluid] if "density" in ds and frames else np.full((1, 1), spec.material.rho0)
+
+    def last(v: str) -> float:
+        return float(ds[v].values[-1]) if frames else math.nan
+
+    # a running run has no counters yet (they are written when it ends): NaN
     return {
         "status": a["status"],
         "failure_reason": a.get("failure_reason", "") or error,
-        "steps": int(a["steps"]),
+        "steps": float(a.get("steps", math.nan)),
         "wall_time_s": float(wall_time),
-        "sim_time_s": float(ds.time.values[-1]),
-        "frames": int(ds.sizes["time"]),
+        "sim_time_s": last("time"),
+        "frames": frames,
         "particles": int(ds.sizes["particle"]),
-        "smallest_dt_s": float(a["smallest_dt_s"]),
-        "final_kinetic_energy": float(ds.kinetic_energy.values[-1]),
-        "final_max_speed": float(ds.max_speed.values[-1]),
+        "smallest_dt_s": float(a.get("smallest_dt_s", math.nan)),
+        "final_kinetic_energy": last("kinetic_energy"),
+        "final_max_speed": last("max_speed"),
         "max_density_deviation": float(np.abs(density / spec.material.rho0 - 1.0).max()),
     }
 

@@ -185,3 +185,27 @@ def open_run(path: str | os.PathLike) -> xr.Dataset:
     with file_lock(path, exclusive=False):
         with xr.open_dataset(path, engine="netcdf4", cache=False) as ds:
             return ds.load()
+
+
+@contextlib.contextmanager
+def read_run(path: str | os.PathLike):
+    """A lazily read trajectory, for taking a part of a large file (one frame, the scalars).
+
+    The shared lock is held while the ``with`` block runs: keep it short, and load what
+    you need (``ds.x.isel(time=k).values``) inside it."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no trajectory at {path}")
+    with file_lock(path, exclusive=False):
+        with xr.open_dataset(path, engine="netcdf4", cache=False) as ds:
+            yield ds
+
+
+def run_outcome(path: str | os.PathLike) -> dict:
+    """The global attributes, the frame count and the last frame's time, without reading frames."""
+    with file_lock(path, exclusive=False):
+        with netCDF4.Dataset(path, "r") as nc:
+            attrs = {k: nc.getncattr(k) for k in nc.ncattrs()}
+            frames = len(nc.dimensions["time"])
+            last = float(nc["time"][frames - 1]) if frames else 0.0
+    return {"attrs": attrs, "frames": frames, "time": last}

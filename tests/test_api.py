@@ -103,6 +103,7 @@ def test_full_scenario_body(service):
     ({"scene": "hydrostatic", "overrides": {"numerics.cfl": 3}}, "cfl"),
     ({"scene": "nope"}, "scene"),
     ({"scene": "hydrostatic", "overrides": {"no_such_keyword": 1}}, "no_such_keyword"),
+    ({"scene": "hydrostatic", "overrides": {"h_over_dx": 10**400}}, "overrides"),
 ])
 def test_invalid_scene_requests_name_the_field(service, body, field):
     r = service.post("/runs", json=body)
@@ -139,6 +140,15 @@ def test_limits_answer_4xx(service):
     big = service.post("/runs", content=json.dumps({"scene": "hydrostatic", "overrides": {"name": "x" * 30_000}}),
                        headers={"content-type": "application/json"})
     assert big.status_code == 413
+
+    def chunks():  # no Content-Length: the size is counted as the body streams in
+        yield b'{"scene": "hydrostatic", "overrides": {"name": "'
+        for _ in range(30):
+            yield b"x" * 1000
+        yield b'"}}'
+
+    chunked = service.post("/runs", content=chunks(), headers={"content-type": "application/json"})
+    assert chunked.status_code == 413
 
 
 def test_list_filter_paginate(service):
@@ -188,6 +198,9 @@ def test_sweep_runs_every_point_and_combines(service, tmp_path):
     assert r.status_code == 202, r.text
     sweep = r.json()
     assert sweep["points"] == 4 and sweep["status_counts"] == {"queued": 4}
+    # before anything ran: a summary of NaN, not an error
+    early = open_bytes(service.get(sweep["summary"]).content, tmp_path, "early.nc")
+    assert early.steps.isnull().all()
     run_queued(service)
     assert service.get(f"/sweeps/{sweep['id']}").json()["status_counts"] == {"succeeded": 4}
     ds = open_bytes(service.get(sweep["summary"]).content, tmp_path)
@@ -198,3 +211,7 @@ def test_sweep_runs_every_point_and_combines(service, tmp_path):
     assert ds.particles.sel(dx=0.004).values[0] < ds.particles.sel(dx=0.002).values[0]
     bad = service.post("/sweeps", json={"base": TINY, "grid": {"dx": [0.002, -1.0]}})
     assert bad.status_code == 422 and "point 1" in json.dumps(bad.json())
+    # the point count is refused before any point is built
+    huge = {"base": TINY, "grid": {k: list(range(1000)) for k in ("a", "b", "c")}}
+    r = service.post("/sweeps", json=huge)
+    assert r.status_code == 422 and "1,000,000,000 points" in r.text

@@ -125,9 +125,10 @@ def test_restart_after_a_worker_dies_loses_nothing(tmp_path):
     queued_id = first.client.post("/runs", json=TINY).json()["id"]
     record = first.wait(long_id, lambda r: r["status"] == "running" and r["progress"]["frames"] >= 2)
     worker_pid = int(record["worker"].rsplit(":", 1)[1])
-    # the machine goes down hard: service and worker killed, no clean-up runs
-    first.stop(signal.SIGKILL)
+    # the worker dies hard, then the service (a worker whose service is gone would
+    # requeue its run by itself: the worker goes first so that cannot happen here)
     os.kill(worker_pid, signal.SIGKILL)
+    first.stop(signal.SIGKILL)
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline and os.path.exists(f"/proc/{worker_pid}"):
         time.sleep(0.1)  # an orphan is reaped by init
@@ -188,8 +189,12 @@ def test_twenty_concurrent_submissions_none_lost(tmp_path):
             assert service.wait(run_id, lambda r: r["status"] in ("succeeded", "failed"), 180)["status"] == "succeeded"
         names = sorted(service.client.get(f"/runs/{i}").json()["name"] for i in ids)
         assert names == sorted(f"run-{k}" for k in range(20))
-        # each ran exactly once, by one of the two workers
-        workers = {service.client.get(f"/runs/{i}").json()["worker"] for i in ids}
+        # each was claimed exactly once, by one of the two workers
+        from api.store import RunStore
+
+        store = RunStore(tmp_path / "runs")
+        assert [store.get(i)["attempts"] for i in ids] == [1] * 20
+        workers = {store.get(i)["worker"] for i in ids}
         assert 1 <= len(workers) <= 2
     finally:
         service.stop()
