@@ -202,7 +202,10 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--cases", nargs="*", default=list(CASES))
     args = ap.parse_args()
-    RESULTS.mkdir(exist_ok=True)
+    global RESULTS
+    if args.quick:  # quick results never overwrite the full ones
+        RESULTS = RESULTS / "quick"
+    RESULTS.mkdir(parents=True, exist_ok=True)
     rows = []
     for case in args.cases:
         builder, res_quick, res_full, variations, _ = CASES[case]

@@ -6,7 +6,7 @@
 Runs, in order, each in its own process: cost against error for every validation case
 (``cost_error.py``), scaling, memory and compile time (``scaling.py``), and the peers
 side by side (``peers/run_peers.py``; it installs nothing: run ``benchmarks/peers/setup.sh``
-once first, else it is skipped with a note). The tables land in ``benchmarks/results/``;
+once first, else it is skipped with a note). The tables land in ``benchmarks/results/`` (``results/quick/`` in quick mode);
 ``docs/benchmarks.md`` discusses them. The stability sweep (``stability_sweep.py``) is
 separate: its full mode alone takes over an hour.
 """
@@ -29,9 +29,11 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     flag = ["--quick"] if args.quick else []
+    results = HERE / "results" / ("quick" if args.quick else "")  # quick never overwrites full
+    results.mkdir(parents=True, exist_ok=True)
     steps = [("cost against error", HERE / "cost_error.py", []), ("scaling", HERE / "scaling.py", [])]
     if PEERS_PYTHON.exists():
-        steps.append(("peers", HERE / "peers" / "run_peers.py", ["--out-dir", str(HERE / "results")]))
+        steps.append(("peers", HERE / "peers" / "run_peers.py", ["--out-dir", str(results)]))
     else:
         print(f"peers skipped: {PEERS_PYTHON} missing (run benchmarks/peers/setup.sh once)", flush=True)
     timings = []
@@ -47,7 +49,7 @@ def main() -> int:
     lines = [f"# Benchmark suite ({'quick' if args.quick else 'full'}), {time.strftime('%Y-%m-%d %H:%M')}", "",
              f"Machine: {machine}", "", "| part | wall time | exit |", "|---|---|---|"]
     lines += [f"| {n} | {t / 60:.1f} min | {c} |" for n, t, c in timings]
-    (HERE / "results" / "suite.md").write_text("\n".join(lines) + "\n")
+    (results / "suite.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 1 if failed else 0
 

@@ -108,6 +108,9 @@ def main() -> None:
         print(json.dumps({"seconds": time.perf_counter() - t0}))
         return
 
+    global RESULTS
+    if args.quick:  # quick results never overwrite the full ones
+        RESULTS = RESULTS / "quick"
     sizes2 = [1_000, 10_000, 100_000] if args.quick else [1_000, 10_000, 100_000, 1_000_000]
     sizes3 = [3_000, 30_000] if args.quick else [3_000, 30_000, 300_000]
     rows = []
@@ -139,7 +142,7 @@ def marginal_memory(rows: list[dict]) -> None:
 
 def write_report(rows: list[dict], compile_s: dict) -> None:
     marginal_memory(rows)
-    RESULTS.mkdir(exist_ok=True)
+    RESULTS.mkdir(parents=True, exist_ok=True)
     with (RESULTS / "scaling.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()

@@ -212,7 +212,10 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--resume", action="store_true", help="keep the points of an interrupted run and do the rest")
     args = ap.parse_args()
-    RESULTS.mkdir(exist_ok=True)
+    global RESULTS
+    if args.quick:  # quick results never overwrite the full ones
+        RESULTS = RESULTS / "quick"
+    RESULTS.mkdir(parents=True, exist_ok=True)
     resolutions = (10,) if args.quick else (10, 20)
     machs = (0.1,) if args.quick else (0.1, 0.05)
     budget = 30_000 if args.quick else 100_000
