@@ -154,6 +154,19 @@ def cmd_worker(args) -> int:
     return 0
 
 
+def cmd_render(args) -> int:
+    from sphflow.render import render
+
+    out = Path(args.output) if args.output else Path(args.trajectory).with_suffix("")
+    try:
+        paths = render(args.trajectory, out, field=args.field, every=args.every, fps=args.fps, fmt=args.format)
+    except (ValueError, RuntimeError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"sphflow: {len(paths['frames'])} frames, {paths['animation']}, {paths['diagnostics']}", file=sys.stderr)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sphflow", description="Viscoplastic SPH simulations.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -166,6 +179,16 @@ def main(argv: list[str] | None = None) -> int:
     p_sc = sub.add_parser("scenes", help="list built-in scenes, or print one's default spec")
     p_sc.add_argument("name", nargs="?")
     p_sc.set_defaults(func=cmd_scenes)
+    p_render = sub.add_parser("render", help="frames, an animation and a diagnostics plot of a trajectory")
+    p_render.add_argument("trajectory", metavar="RUN.nc")
+    p_render.add_argument("-o", "--output", help="folder for the pictures (default: RUN/ beside the file)")
+    p_render.add_argument("--field", default="speed",
+                          help="colour by: speed, viscosity, shear_rate, pressure, density, stress_intensity, "
+                               "temperature, yielded")
+    p_render.add_argument("--every", type=int, default=1, help="draw every N-th frame")
+    p_render.add_argument("--fps", type=float, default=10.0, help="animation frames per second")
+    p_render.add_argument("--format", choices=("gif", "mp4"), default="gif", help="animation format (mp4 needs ffmpeg)")
+    p_render.set_defaults(func=cmd_render)
     p_serve = sub.add_parser("serve", help="the HTTP run service with local workers (or a Dask cluster)")
     p_serve.add_argument("--host", default="127.0.0.1")
     p_serve.add_argument("--port", type=int, default=8000)

@@ -1,0 +1,174 @@
+"""Pictures of a run: frames, an animation and a diagnostics summary (``sphflow render``).
+
+    sphflow render runs/slump.nc --field yielded -o runs/slump-frames
+    paths = sphflow.render.render("runs/slump.nc", "out", field="viscosity")
+
+Frames are scatter plots of the particles (2D: x-y; 3D: a perspective view), fluid
+coloured by the chosen field on one colour scale for the whole run, walls grey. The
+animation is a GIF (Pillow, which matplotlib already needs) or an MP4 (needs ``ffmpeg``
+on the PATH). Everything is drawn on bare matplotlib ``Figure`` objects, never pyplot's
+global state, so rendering is safe in threads (the service's preview uses the same).
+"""
+
+from __future__ import annotations
+
+import io
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from sphflow.spec import Scenario
+from sphflow.trajectory import open_run
+
+#: field -> (label, units); "speed" and "yielded" are derived from the trajectory
+FIELDS = {
+    "speed": ("speed", "m s-1"),
+    "viscosity": ("apparent viscosity", "Pa s"),
+    "shear_rate": ("deformation intensity", "s-1"),
+    "pressure": ("pressure", "Pa"),
+    "density": ("density", "kg m-3"),
+    "stress_intensity": ("stress intensity", "Pa"),
+    "temperature": ("temperature", "K"),
+    "yielded": ("yielded (stress above tau0)", "-"),
+}
+
+
+def yield_stress(scenario: Scenario) -> float:
+    """The yield stress of the run's law [Pa]; ValueError for a law without one."""
+    law = scenario.material.rheology
+    if law.model in ("bingham", "herschel_bulkley"):
+        return float(law.tau0)
+    if law.model == "mendes_dutra":
+        return float(law.law_parameters()[0])
+    raise ValueError(f"field 'yielded' needs a yield-stress law; this run's rheology is {law.model!r}")
+
+
+def field_values(ds, field: str) -> np.ndarray:
+    """The field for every frame and particle, shape (time, particle)."""
+    if field not in FIELDS:
+        raise ValueError(f"field {field!r}: choose one of {', '.join(FIELDS)}")
+    if field == "speed":
+        comps = [c for c in ("vx", "vy", "vz") if c in ds]
+        if not comps:
+            raise ValueError("field 'speed' needs the velocity in the trajectory (output_fields)")
+        return np.sqrt(sum(ds[c].values ** 2 for c in comps))
+    if field == "yielded":
+        if "stress_intensity" not in ds:
+            raise ValueError("field 'yielded' needs stress_intensity in the trajectory (output_fields)")
+        tau0 = yield_stress(Scenario.model_validate_json(ds.attrs["scenario"]))
+        return (ds.stress_intensity.values > tau0).astype(float)
+    if field not in ds:
+        raise ValueError(f"field {field!r} is not in this trajectory (it has "
+                         f"{', '.join(v for v in FIELDS if v in ds or v == 'speed')})")
+    return ds[field].values
+
+
+def _limits(values: np.ndarray, fluid: np.ndarray, field: str) -> tuple[float, float]:
+    if field == "yielded":
+        return 0.0, 1.0
+    v = values[:, fluid]
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return 0.0, 1.0
+    lo, hi = np.percentile(v, [1, 99])  # robust to a few outliers (a splash, a wall spike)
+    return float(lo), float(hi if hi > lo else lo + 1e-12)
+
+
+def _frame_png(ds, k: int, values, fluid, limits, field: str, dpi: int) -> bytes:
+    from matplotlib.figure import Figure
+
+    dim = 3 if "z" in ds else 2
+    label, units = FIELDS[field]
+    fig = Figure(figsize=(6.4, 4.2), dpi=dpi)
+    x = ds.x.values[k]
+    if dim == 2:
+        ax = fig.add_subplot()
+        y = ds.y.values[k]
+        ax.scatter(x[~fluid], y[~fluid], s=3, c="0.65", linewidths=0)
+        sc = ax.scatter(x[fluid], y[fluid], s=5, c=values[k, fluid], cmap="viridis", vmin=limits[0],
+                        vmax=limits[1], linewidths=0)
+        ax.set_aspect("equal")
+        ax.set_xlim(ds.x.values.min(), ds.x.values.max())
+        ax.set_ylim(ds.y.values.min(), ds.y.values.max())
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+    else:
+        ax = fig.add_subplot(projection="3d")
+        y, z = ds.y.values[k], ds.z.values[k]
+        ax.scatter(x[~fluid], y[~fluid], z[~fluid], s=1, c="0.75", linewidths=0, alpha=0.3)
+        sc = ax.scatter(x[fluid], y[fluid], z[fluid], s=3, c=values[k, fluid], cmap="viridis",
+                        vmin=limits[0], vmax=limits[1], linewidths=0)
+        for axis, name in zip("xyz", ("x", "y", "z")):
+            getattr(ax, f"set_{axis}lim")(ds[name].values.min(), ds[name].values.max())
+            getattr(ax, f"set_{axis}label")(f"{name} [m]")
+        ax.set_box_aspect([np.ptp(ds[c].values) or 1.0 for c in ("x", "y", "z")])
+    fig.colorbar(sc, ax=ax, label=f"{label} [{units}]", shrink=0.8)
+    ax.set_title(f"{ds.attrs.get('title', '')}, t = {float(ds.time.values[k]):.4g} s", fontsize=9)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
+
+
+def diagnostics_png(ds, dpi: int = 100) -> bytes:
+    """Kinetic energy, largest speed and time step (coloured by its limit) against time."""
+    from matplotlib.figure import Figure
+
+    from sphflow.integrator import LIMIT_NAMES
+
+    fig = Figure(figsize=(6.4, 6.0), dpi=dpi)
+    axes = fig.subplots(3, 1, sharex=True)
+    t = ds.time.values
+    axes[0].plot(t, ds.kinetic_energy.values)
+    axes[0].set_ylabel(f"kinetic energy [{ds.kinetic_energy.attrs.get('units', '')}]")
+    axes[1].plot(t, ds.max_speed.values)
+    axes[1].set_ylabel("largest speed [m/s]")
+    limit = ds.dt_limit.values if "dt_limit" in ds else np.full(t.size, -1)
+    for code, name in enumerate(LIMIT_NAMES):
+        sel = limit == code
+        if sel.any():
+            axes[2].semilogy(t[sel], ds.dt.values[sel], "o", ms=3, label=f"{name} limit")
+    axes[2].set_ylabel("time step [s]")
+    axes[2].set_xlabel("t [s]")
+    axes[2].legend(fontsize=7)
+    fig.suptitle(f"{ds.attrs.get('title', '')}: {ds.attrs.get('status', '')}, {ds.attrs.get('steps', '?')} steps",
+                 fontsize=9)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
+
+
+def render(path: str | Path, out_dir: str | Path, *, field: str = "speed", every: int = 1, fps: float = 10.0,
+           fmt: str = "gif", dpi: int = 100) -> dict[str, Path | list[Path]]:
+    """Write ``frame_NNNN.png`` (every ``every``-th frame), ``animation.gif|mp4`` and ``diagnostics.png``."""
+    if fmt not in ("gif", "mp4"):
+        raise ValueError(f"format {fmt!r}: choose gif or mp4")
+    if every < 1:
+        raise ValueError("every: at least 1")
+    if fmt == "mp4" and shutil.which("ffmpeg") is None:
+        raise RuntimeError("format mp4 needs ffmpeg on the PATH; use --format gif")
+    ds = open_run(path)
+    values = field_values(ds, field)
+    fluid = ds.kind.values == 0
+    limits = _limits(values, fluid, field)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    frames = []
+    for n, k in enumerate(range(0, ds.sizes["time"], every)):
+        p = out / f"frame_{n:04d}.png"
+        p.write_bytes(_frame_png(ds, k, values, fluid, limits, field, dpi))
+        frames.append(p)
+    animation = out / f"animation.{fmt}"
+    if fmt == "gif":
+        from PIL import Image
+
+        images = [Image.open(p).convert("P", palette=Image.Palette.ADAPTIVE) for p in frames]
+        images[0].save(animation, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+    else:
+        subprocess.run(["ffmpeg", "-y", "-loglevel", "error", "-framerate", str(fps), "-i",
+                        str(out / "frame_%04d.png"), "-pix_fmt", "yuv420p", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2",
+                        str(animation)], check=True)
+    summary = out / "diagnostics.png"
+    summary.write_bytes(diagnostics_png(ds, dpi))
+    return {"frames": frames, "animation": animation, "diagnostics": summary}
