@@ -85,3 +85,22 @@ def test_yield_stress_channel_coarse(rheology, t_end):
 )
 def test_yield_stress_channel_fine(rheology, t_end, bound):
     _check(channel_errors(rheology, 40, t_end), bound)
+
+
+def test_mendes_dutra_forms_give_the_same_trajectory():
+    """The jump-number form and the dimensional form with eta0 worked out by hand,
+    eta0 = (J + 1) tau0 (K / tau0)^(1/n), give the same run to round-off."""
+    j, n, tau0, k = 10.0, 0.5, TAU0, TAU0 / GAMMA_S**0.5
+    eta0 = (j + 1.0) * tau0 * (k / tau0) ** (1.0 / n)
+    runs = []
+    for rheology in ({"model": "mendes_dutra", "J": j, "n": n, "tau0": tau0, "K": k},
+                     {"model": "mendes_dutra", "tau0": tau0, "K": k, "n": n, "eta0": eta0}):
+        s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 10, body_force=BODY_FORCE, rheology=rheology,
+                                      rho0=RHO0, t_end=0.02, output_interval=0.01)
+        runs.append(sphflow.run(s))
+    a, b = runs
+    assert a.attrs["steps"] == b.attrs["steps"]
+    scale = np.abs(a.vx.values).max()
+    assert scale > 0
+    assert np.abs(a.vx.values - b.vx.values).max() <= 1e-10 * scale
+    assert np.abs(a.viscosity.values - b.viscosity.values).max() <= 1e-10 * np.abs(a.viscosity.values).max()
