@@ -347,7 +347,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
             png = results.preview_png(path, field, k)
         except IndexError as err:
             raise HTTPException(404, str(err)) from err
-        except KeyError as err:
+        except ValueError as err:
             raise LimitError(422, ["query", "field"], str(err).strip("'\""), "value_error") from err
         return Response(png, media_type="image/png")
 

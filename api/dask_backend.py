@@ -18,7 +18,7 @@ from pathlib import Path
 
 from api.settings import Settings
 from api.store import RunStore
-from api.worker import run_spec
+from api.worker import run_counters, run_spec
 
 
 def _variable_names(run_id: str) -> tuple[str, str]:
@@ -110,8 +110,6 @@ class DaskDispatcher:
         )
 
     def _collect(self, run_id: str, future) -> None:
-        from sphflow.trajectory import run_outcome
-
         if future.cancelled():
             self.store.finish(run_id, "cancelled", reason="cancelled before it started on the cluster")
             return
@@ -126,8 +124,7 @@ class DaskDispatcher:
             part = path.with_suffix(".part")
             part.write_bytes(result["trajectory"])
             part.replace(path)
-            out = run_outcome(path)
-            counters.update(steps=int(out["attrs"]["steps"]), frames=out["frames"], sim_time=out["time"])
+            counters.update(run_counters(path))
         self.store.finish(run_id, result["status"], reason=result["reason"], **counters)
 
     def _poll(self, run_id: str) -> None:

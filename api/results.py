@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import shutil
 import uuid
 from pathlib import Path
@@ -10,9 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from sphflow.integrator import LIMIT_NAMES
+from sphflow.render import FIELDS
 from sphflow.trajectory import file_lock, read_run
 
-PREVIEW_FIELDS = ("speed", "viscosity", "shear_rate", "pressure", "density", "stress_intensity")
+PREVIEW_FIELDS = tuple(FIELDS)
 
 
 def snapshot(path: Path) -> Path:
@@ -78,45 +78,12 @@ def _diagnostics(ds) -> dict:
 
 
 def preview_png(path: Path, field: str = "speed", index: int = -1) -> bytes:
-    """A scatter picture of one frame coloured by ``field`` (2D: x-y; 3D: x-z side view).
+    """One frame drawn as ``sphflow render`` draws it, coloured by ``field``; only that frame is read."""
+    from sphflow.render import frame_png
 
-    Drawn on a bare ``Figure`` (pyplot's global state is not safe in the server's threads)."""
     with read_run(path) as ds:
         count = ds.sizes["time"]
         if not -count <= index < count:
             raise IndexError(f"frame {index} does not exist: the run has {count} frames so far")
-        f = ds.isel(time=index).load()
-        kind = ds.kind.values
-        attrs = dict(ds.attrs)
-        units_of = {v: ds[v].attrs.get("units", "") for v in ds.data_vars}
-    return _draw(f, kind, attrs, units_of, field)
-
-
-def _draw(f, kind, attrs, units_of, field) -> bytes:
-    from matplotlib.figure import Figure
-
-    up = "z" if "z" in f else "y"
-    if field == "speed":
-        comps = [c for c in ("vx", "vy", "vz") if c in f]
-        if not comps:
-            raise KeyError("speed needs the velocity in the trajectory")
-        values = np.sqrt(sum(f[c].values ** 2 for c in comps))
-        units = "m s-1"
-    elif field in f:
-        values, units = f[field].values, units_of.get(field, "")
-    else:
-        raise KeyError(f"field {field!r} is not in this run; choose from "
-                       f"{', '.join(v for v in PREVIEW_FIELDS if v == 'speed' or v in f)}")
-    fluid = kind == 0
-    fig = Figure(figsize=(6, 4), dpi=100)
-    ax = fig.subplots()
-    ax.scatter(f.x.values[~fluid], f[up].values[~fluid], s=2, c="0.6", linewidths=0)
-    sc = ax.scatter(f.x.values[fluid], f[up].values[fluid], s=4, c=values[fluid], cmap="viridis", linewidths=0)
-    fig.colorbar(sc, ax=ax, label=f"{field} [{units}]")
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel(f"{up} [m]")
-    ax.set_title(f"{attrs.get('title', '')}, t = {float(f.time):.4g} s", fontsize=9)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight")
-    return buf.getvalue()
+        frame = ds.isel(time=[index % count]).load()
+    return frame_png(frame, field)

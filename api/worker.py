@@ -81,10 +81,16 @@ def _beat(store: RunStore, run_id: str, interval: float, done: threading.Event) 
         store.touch(run_id)
 
 
-def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: False) -> str:
-    """Run one claimed run to its end; returns its final status."""
+def run_counters(path) -> dict:
+    """Steps, frames and simulated time of a written run, from its attributes only (never its frames)."""
     from sphflow.trajectory import run_outcome
 
+    out = run_outcome(path)
+    return {"steps": int(out["attrs"]["steps"]), "frames": out["frames"], "sim_time": out["time"]}
+
+
+def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: False) -> str:
+    """Run one claimed run to its end; returns its final status."""
     run_id = record["id"]
     path = store.trajectory(run_id)
     watch = _Watch(store, record, settings, stopping)
@@ -105,8 +111,7 @@ def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: 
     counters = {"wall_time": time.monotonic() - watch.t0}
     if path.exists():
         try:
-            out = run_outcome(path)  # the attributes only: never the frames of a large run
-            counters.update(steps=int(out["attrs"]["steps"]), frames=out["frames"], sim_time=out["time"])
+            counters.update(run_counters(path))
         except Exception:  # noqa: BLE001 - a broken file must not lose the outcome
             pass
     store.finish(run_id, status, reason=reason, **counters)

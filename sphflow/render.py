@@ -111,6 +111,13 @@ def _frame_png(ds, k: int, values, fluid, limits, field: str, dpi: int) -> bytes
     return buf.getvalue()
 
 
+def frame_png(ds, field: str, dpi: int = 100) -> bytes:
+    """The last frame of ``ds`` (e.g. a one-frame selection), on that frame's own colour scale."""
+    values = field_values(ds, field)
+    fluid = ds.kind.values == 0
+    return _frame_png(ds, ds.sizes["time"] - 1, values, fluid, _limits(values, fluid, field), field, dpi)
+
+
 def diagnostics_png(ds, dpi: int = 100) -> bytes:
     """Kinetic energy, largest speed and time step (coloured by its limit) against time."""
     from matplotlib.figure import Figure
