@@ -110,9 +110,14 @@ def _solve_small(a, b, n):
 @pjit
 def wall_pressure_adami2012(
     pos, rho, p, kind, cell_of, cell_start, fluid_before, run_first, run_last, run_shift, run_count,
-    h, kid, dim, gravity, rho0, c0,
+    h, kid, dim, gravity, rho0, c0, temp, fixed_temp, heat_on,
 ):
-    """Set ``p`` and ``rho`` of wall rows from the fluid around them (eq. 27)."""
+    """Set ``p`` and ``rho`` of wall rows from the fluid around them (eq. 27).
+
+    With the heat model, adiabatic walls (``fixed_temp == 0``) also take the Shepard
+    average of the fluid temperature around them: it sets their viscosity (a
+    temperature-dependent law), not a heat flux (they do not conduct).
+    """
     n = pos.shape[0]
     h2 = h * h
     inv_c2 = 1.0 / (c0 * c0)
@@ -132,6 +137,7 @@ def wall_pressure_adami2012(
         srx = 0.0
         sry = 0.0
         srz = 0.0
+        stw = 0.0
         for k in range(run_count[c]):
             shx = run_shift[c, k, 0]
             shy = run_shift[c, k, 1]
@@ -149,6 +155,7 @@ def wall_pressure_adami2012(
                 w = kernel_shape(kid, dim, math.sqrt(r2) / h)
                 sw += w
                 spw += p[j] * w
+                stw += temp[j] * w
                 rw = rho[j] * w
                 srx += rw * rx
                 sry += rw * ry
@@ -157,21 +164,31 @@ def wall_pressure_adami2012(
             pw = (spw + gravity[0] * srx + gravity[1] * sry + gravity[2] * srz) / sw
             p[i] = pw
             rho[i] = rho0 + pw * inv_c2
+            if heat_on and fixed_temp[i] == 0:
+                temp[i] = stw / sw
 
 
 @pjit
 def wall_ghost_velocity(
     pos, vel, rho, mass, kind, to_surface,
     cell_of, cell_start, fluid_before, run_first, run_last, run_shift, run_count,
-    lo, inv_cell, ncell, periodic, length, h, kid, dim, vvisc,
+    lo, inv_cell, ncell, periodic, length, h, kid, dim, vvisc, temp, fixed_temp, heat_on, tghost,
 ):
-    """Set ``vvisc`` of wall rows to the ghost velocity; copy ``vel`` into ``vvisc`` for fluid rows."""
+    """Set ``vvisc`` of wall rows to the ghost velocity; copy ``vel`` into ``vvisc`` for fluid rows.
+
+    With the heat model the same fit continues the fluid temperature into walls held at a
+    fixed temperature, ``T_ghost = T_wall + P_T(x_w - x_s)``, into ``tghost``: the
+    Dirichlet condition then sits on the wall surface (wall particles simply at
+    ``T_wall`` put it 0.6 dx inside the wall: the steady conduction slope between two
+    walls was 2.8 % short at 40 particles across). Other rows copy ``temp``.
+    """
     n = pos.shape[0]
     h2 = h * h
     for i in prange(n):
         vvisc[i, 0] = vel[i, 0]
         vvisc[i, 1] = vel[i, 1]
         vvisc[i, 2] = vel[i, 2]
+        tghost[i] = temp[i]
         if kind[i] != WALL or not fluid_in_reach(cell_of[i], fluid_before, run_first, run_last, run_count):
             continue
         xi = pos[i, 0]
@@ -198,7 +215,8 @@ def wall_ghost_velocity(
         # polynomial without constant term (so P = 0 at the surface point x_s: no slip),
         # then continue it into the wall: v_ghost = v_wall + P(x_w - x_s)
         amat = np.zeros((9, 9))
-        rhs = np.zeros((9, 3))
+        rhs = np.zeros((9, 4))
+        thermal = heat_on and fixed_temp[i] != 0
         basis = np.zeros(9)
         nb = dim + dim * (dim + 1) // 2
         csx = xi + sx
@@ -230,6 +248,10 @@ def wall_ghost_velocity(
                     rhs[a, 0] += wa * du
                     rhs[a, 1] += wa * dv
                     rhs[a, 2] += wa * dw
+                if thermal:
+                    d_temp = temp[j] - temp[i]
+                    for a in range(nb):
+                        rhs[a, 3] += w * basis[a] * d_temp
         if not _solve_small(amat, rhs, nb):
             continue
         _poly_basis(-sx / h, -sy / h, -sz / h, dim, basis)
@@ -243,6 +265,11 @@ def wall_ghost_velocity(
         vvisc[i, 0] = vel[i, 0] + um
         vvisc[i, 1] = vel[i, 1] + vm
         vvisc[i, 2] = vel[i, 2] + wm
+        if thermal:
+            tm = 0.0
+            for a in range(nb):
+                tm += basis[a] * rhs[a, 3]
+            tghost[i] = temp[i] + tm
 
 
 @jit

@@ -31,10 +31,10 @@ from __future__ import annotations
 import math
 
 
-from sphflow._jit import pjit, prange
+from sphflow._jit import jit, pjit, prange
 from sphflow.kernels import kernel_gradient_shape
 from sphflow.particles import FLUID
-from sphflow.rheology import apparent_viscosity
+from sphflow.rheology import ISOTHERMAL, viscosity_at
 
 # viscous schemes
 STRESS_TENSOR = 0  # the seed's divergence of S = eta D
@@ -51,10 +51,13 @@ _H_STD = 0.5
 def density_rate_and_gradient(
     pos, vel, vvisc, rho, mass, kind,
     cell_of, cell_start, run_first, run_last, run_shift, run_count,
-    h, grad_sigma, kid, dim, law, law_params, c0, diffusion, gradient,
+    h, grad_sigma, kid, dim, law, law_params, thermal, temp, c0, diffusion, gradient,
     nbr, nbr_f, nbr_n, drho, stress, stress_t, eta, shear_rate,
 ):
     """Pass A: the neighbour search, ``drho/dt`` of fluid rows and the deformation tensor.
+
+    The viscosity is the law at each particle's temperature ``temp`` when ``thermal``
+    makes it temperature dependent (:func:`sphflow.rheology.viscosity_at`).
 
     Fluid rows store their neighbours ``j`` and ``F_ij`` in ``nbr``/``nbr_f`` (``nbr_n``
     counts them, also beyond the capacity) for pass B. With ``gradient``, every row gets
@@ -68,13 +71,14 @@ def density_rate_and_gradient(
     inv_h = 1.0 / h
     capacity = nbr.shape[1]
     diff_coef = 2.0 * diffusion * _H_STD * h * c0
-    eta_rest = apparent_viscosity(law, law_params, 0.0)
+    isothermal = thermal[0] == ISOTHERMAL
+    eta_rest = viscosity_at(law, law_params, thermal, 0.0, 0.0) if isothermal else 0.0
     largest = 0
     for i in prange(n):
         fluid_i = kind[i] == FLUID
         nbr_n[i] = 0
         if not gradient:
-            eta[i] = eta_rest
+            eta[i] = eta_rest if isothermal else viscosity_at(law, law_params, thermal, temp[i], 0.0)
             if not fluid_i:
                 continue
         xi = pos[i, 0]
@@ -150,7 +154,7 @@ def density_rate_and_gradient(
             dxz = gxz + gzx
             dyz = gyz + gzy
             g = math.sqrt(0.5 * (dxx * dxx + dyy * dyy + dzz * dzz) + dxy * dxy + dxz * dxz + dyz * dyz)
-            e = apparent_viscosity(law, law_params, g)
+            e = viscosity_at(law, law_params, thermal, temp[i], g)
             shear_rate[i] = g
             eta[i] = e
             stress[i, 0] = e * dxx
@@ -175,8 +179,10 @@ def density_rate_and_gradient(
 def accelerations(
     pos, vel, vvisc, rho, p, mass, kind, stress, stress_t, eta, nbr, nbr_f, nbr_n,
     length, periodic, gravity, scheme, alpha, c0, h, acc,
+    temp, fixed_temp, heat, dtemp,
 ):
-    """Pass B over the stored neighbour lists: ``dv/dt`` of fluid rows (walls get 0).
+    """Pass B over the stored neighbour lists: ``dv/dt`` of fluid rows (walls get 0),
+    and ``dT/dt`` when the heat model is on (``heat[0] > 0``, see :func:`_heat_rate`).
 
     Pressure, the viscous term (``scheme``: the divergence of ``stress``; the Morris term
     with ``eta``; or the Morris term plus the divergence of ``stress_t``), Monaghan
@@ -194,12 +200,19 @@ def accelerations(
     lx = length[0]
     ly = length[1]
     lz = length[2]
+    heat_on = heat[0] > 0.0
     for i in prange(n):
         if kind[i] != FLUID:
             acc[i, 0] = 0.0
             acc[i, 1] = 0.0
             acc[i, 2] = 0.0
+            dtemp[i] = 0.0
             continue
+        ti = temp[i]
+        lap = 0.0
+        cgx = 0.0
+        cgy = 0.0
+        cgz = 0.0
         xi = pos[i, 0]
         yi = pos[i, 1]
         zi = pos[i, 2]
@@ -246,6 +259,13 @@ def accelerations(
             ax += fr * rx
             ay += fr * ry
             az += fr * rz
+            if heat_on:
+                vf = mj * inv_rhoj * f
+                if kind[j] == FLUID or fixed_temp[j] != 0:
+                    lap += vf * (ti - temp[j])
+                cgx += vf * rx
+                cgy += vf * ry
+                cgz += vf * rz
             if scheme != STRESS_TENSOR:
                 # (r_ij . grad W) / r^2 is exactly F_ij: no 0.01 h^2 regulariser needed
                 fv = -mj * inv_rhoj * inv_rhoi * (etai + eta[j]) * f
@@ -274,6 +294,30 @@ def accelerations(
         acc[i, 0] = ax + gravity[0]
         acc[i, 1] = ay + gravity[1]
         acc[i, 2] = az + gravity[2]
+        if heat_on:
+            dtemp[i] = _heat_rate(ti, lap, cgx, cgy, cgz, inv_rhoi, heat)
+
+
+@jit
+def _heat_rate(ti, lap, cgx, cgy, cgz, inv_rhoi, heat):
+    """``dT_i/dt`` from the pair sums of pass B; ``heat = (on, k, c_p, T_ambient, h_ambient)``.
+
+    Conduction, Brookshaw (1985) / Cleary & Monaghan (1999, J. Comput. Phys. 148) with one
+    conductivity ``k`` (their harmonic mean ``4 k_i k_j / (k_i + k_j)`` is then ``2 k``)::
+
+        rho_i c_p dT_i/dt = 2 k sum_j V_j (T_i - T_j) F_ij        (F_ij = r_ij . grad W / r^2 < 0)
+
+    over the fluid and the fixed-temperature walls; adiabatic walls are left out, so no
+    heat crosses them (the kernel's missing part carries no flux). Exchange with the
+    ambient at the free surface, ``q = h_a (T_a - T)`` per unit area: the surface per unit
+    volume is the colour gradient ``|grad c_i| = |sum_j V_j grad_i W_ij|``, which vanishes
+    inside the fluid and next to walls (their particles count as material) and integrates
+    to the surface area across the free surface (Brackbill et al. 1992).
+    """
+    q = 2.0 * heat[1] * lap
+    if heat[4] > 0.0:
+        q += heat[4] * math.sqrt(cgx * cgx + cgy * cgy + cgz * cgz) * (heat[3] - ti)
+    return q * inv_rhoi / heat[2]
 
 
 @pjit

@@ -22,11 +22,17 @@ the half-step variables then advance by forward Euler); a hydrostatic tank blew 
 Euler/leapfrog map, stable for ``c dt`` below the kernel's acoustic limit. The viscous
 force uses the half-step velocity (first order in the velocity-dependent terms).
 
-The step is the smallest of three limits (Morris et al. 1997; Monaghan 1992)::
+With the heat model, the temperature is stepped by forward Euler after pass B,
+``T += dt dT/dt`` (conduction is first order in time anyway; the step is set by the
+explicit diffusion limit below).
+
+The step is the smallest of three limits (Morris et al. 1997; Monaghan 1992), four
+with heat::
 
     sound    dt <= cfl h / (c0 + |v|max)
     viscous  dt <= viscous_dt_factor h^2 rho0 / eta_max      (largest fluid viscosity now)
     force    dt <= force_dt_factor sqrt(h / |a|max)
+    thermal  dt <= thermal_dt_factor h^2 rho0 c_p / k        (constant; inf without heat)
 
 shortened to land exactly on the next frame time. Which limit governed is counted.
 
@@ -61,7 +67,8 @@ NEIGHBOUR_CAPACITY = 7  # not a failure: grow the lists and resume the step
 LIMIT_SOUND = 0
 LIMIT_VISCOUS = 1
 LIMIT_FORCE = 2
-LIMIT_NAMES = ("sound", "viscous", "force")
+LIMIT_THERMAL = 3
+LIMIT_NAMES = ("sound", "viscous", "force", "thermal")
 
 
 @pjit
@@ -75,11 +82,11 @@ def kick(vel, acc, kind, half_dt):
 
 
 @pjit
-def drift_density(rho, drho, kind, dt):
-    """``rho += dt drho/dt`` on fluid rows."""
-    for i in prange(rho.shape[0]):
+def drift_fluid(a, rate, kind, dt):
+    """``a += dt da/dt`` on fluid rows (the density; the temperature)."""
+    for i in prange(a.shape[0]):
         if kind[i] == FLUID:
-            rho[i] += dt * drho[i]
+            a[i] += dt * rate[i]
 
 
 @pjit
@@ -112,7 +119,7 @@ def _permute(a, order, tmp):
 
 @jit
 def sort_by_cell(
-    pos, vel, rho, mass, eta, kind, pid, to_surface, cell_of, cell_start, fluid_before, order,
+    pos, vel, rho, mass, eta, kind, pid, to_surface, temp, fixed_temp, cell_of, cell_start, fluid_before, order,
     tmp_vec, tmp_f, tmp_i, lo, inv_cell, ncell,
 ):
     """Bin, counting-sort and permute the state into cell order; returns a bad row or -1.
@@ -129,6 +136,8 @@ def sort_by_cell(
     _permute(rho, order, tmp_f)
     _permute(mass, order, tmp_f)
     _permute(eta, order, tmp_f)
+    _permute(temp, order, tmp_f)
+    _permute(fixed_temp, order, tmp_i)
     _permute(cell_of, order, tmp_i)
     _permute(pid, order, tmp_i)
     for i in range(order.size):
@@ -147,40 +156,45 @@ def sort_by_cell(
 @jit
 def evaluate_rates(
     pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, stress_t, eta, shear_rate,
-    nbr, nbr_f, nbr_n,
+    temp, fixed_temp, dtemp, tghost, nbr, nbr_f, nbr_n,
     cell_of, cell_start, fluid_before, lo, inv_cell, ncell, periodic, length,
     run_first, run_last, run_shift, run_count,
-    h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
+    h, grad_sigma, kid, dim, law, law_params, thermal, heat, rho0, c0, gravity,
     scheme, alpha, diffusion, with_gradient, dt,
 ):
-    """Rates at the current (sorted) state: pass A, the density drift by ``dt``, pass B.
+    """Rates at the current (sorted) state: pass A, the density drift by ``dt``, pass B,
+    and with heat the temperature step by ``dt``.
 
     Returns the largest neighbour count; when it exceeds the lists' capacity nothing
     after pass A has happened (the density is not drifted) and the caller grows the
     lists and calls again. ``dt = 0`` changes no density (the start of a run).
     """
+    heat_on = heat[0] > 0.0
     wall_ghost_velocity(
         pos, vel, rho, mass, kind, to_surface, cell_of, cell_start, fluid_before, run_first, run_last,
         run_shift, run_count, lo, inv_cell, ncell, periodic, length, h, kid, dim, vvisc,
+        temp, fixed_temp, heat_on, tghost,
     )
     largest = density_rate_and_gradient(
         pos, vel, vvisc, rho, mass, kind, cell_of, cell_start, run_first, run_last, run_shift, run_count,
-        h, grad_sigma, kid, dim, law, law_params, c0, diffusion, with_gradient,
+        h, grad_sigma, kid, dim, law, law_params, thermal, temp, c0, diffusion, with_gradient,
         nbr, nbr_f, nbr_n, drho, stress, stress_t, eta, shear_rate,
     )
     if largest > nbr.shape[1]:
         return largest
     if dt > 0.0:
-        drift_density(rho, drho, kind, dt)
+        drift_fluid(rho, drho, kind, dt)
     pressure_morris1997(rho, kind, rho0, c0, p)
     wall_pressure_adami2012(
         pos, rho, p, kind, cell_of, cell_start, fluid_before, run_first, run_last, run_shift, run_count,
-        h, kid, dim, gravity, rho0, c0,
+        h, kid, dim, gravity, rho0, c0, temp, fixed_temp, heat_on,
     )
     accelerations(
         pos, vel, vvisc, rho, p, mass, kind, stress, stress_t, eta, nbr, nbr_f, nbr_n,
-        length, periodic, gravity, scheme, alpha, c0, h, acc,
+        length, periodic, gravity, scheme, alpha, c0, h, acc, tghost, fixed_temp, heat, dtemp,
     )
+    if heat_on and dt > 0.0:
+        drift_fluid(temp, dtemp, kind, dt)
     return largest
 
 
@@ -229,8 +243,8 @@ def find_offender(pos, vel, acc, rho, eta, kind, rho0, max_dev, c0):
 
 
 @jit
-def time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor):
-    """The governing limit and its step."""
+def time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor, thermal_dt):
+    """The governing limit and its step (``thermal_dt``: the constant conduction limit, or inf)."""
     dt = cfl * h / (c0 + vmax)
     limit = LIMIT_SOUND
     if emax > 0.0:
@@ -243,18 +257,21 @@ def time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor):
         if df < dt:
             dt = df
             limit = LIMIT_FORCE
+    if thermal_dt < dt:
+        dt = thermal_dt
+        limit = LIMIT_THERMAL
     return dt, limit
 
 
 @jit
 def advance(
     pos, vel, rho, mass, kind, pid, to_surface, acc, drho, p, vvisc, stress, stress_t, eta, shear_rate,
-    nbr, nbr_f, nbr_n,
+    temp, fixed_temp, dtemp, tghost, nbr, nbr_f, nbr_n,
     cell_of, cell_start, fluid_before, order, tmp_vec, tmp_f, tmp_i,
     lo, length, inv_cell, ncell, periodic, run_first, run_last, run_shift, run_count,
-    h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
+    h, grad_sigma, kid, dim, law, law_params, thermal, heat, rho0, c0, gravity,
     scheme, alpha, diffusion, gradient_always,
-    cfl, visc_factor, force_factor, max_dev,
+    cfl, visc_factor, force_factor, thermal_dt, max_dev,
     t, t_target, max_chunk, steps_left, resume, limit_counts, dt_stats,
 ):
     """Step from ``t`` until ``t_target``, ``max_chunk`` steps, or a failure.
@@ -277,7 +294,7 @@ def advance(
                 return t, steps, CHUNK_DONE, -1
             if steps >= steps_left:
                 return t, steps, STEP_BUDGET, -1
-            dt, limit = time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor)
+            dt, limit = time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor, thermal_dt)
             limit_counts[limit] += 1
             if dt < dt_stats[1]:
                 dt_stats[1] = dt
@@ -290,7 +307,7 @@ def advance(
             kick(vel, acc, kind, 0.5 * dt)
             drift(pos, vel, dt, lo, length, periodic)
             row = sort_by_cell(
-                pos, vel, rho, mass, eta, kind, pid, to_surface, cell_of, cell_start, fluid_before, order,
+                pos, vel, rho, mass, eta, kind, pid, to_surface, temp, fixed_temp, cell_of, cell_start, fluid_before, order,
                 tmp_vec, tmp_f, tmp_i, lo, inv_cell, ncell,
             )
             if row >= 0:
@@ -299,9 +316,9 @@ def advance(
         with_gradient = gradient_always or last
         largest = evaluate_rates(
             pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, stress_t, eta, shear_rate,
-            nbr, nbr_f, nbr_n, cell_of, cell_start, fluid_before, lo, inv_cell, ncell, periodic, length,
-            run_first, run_last, run_shift, run_count,
-            h, grad_sigma, kid, dim, law, law_params, rho0, c0, gravity,
+            temp, fixed_temp, dtemp, tghost, nbr, nbr_f, nbr_n, cell_of, cell_start, fluid_before, lo, inv_cell, ncell,
+            periodic, length, run_first, run_last, run_shift, run_count,
+            h, grad_sigma, kid, dim, law, law_params, thermal, heat, rho0, c0, gravity,
             scheme, alpha, diffusion, with_gradient, dt,
         )
         dt_stats[4] = largest

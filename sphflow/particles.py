@@ -38,6 +38,11 @@ class ParticleState:
     stress_t: np.ndarray  # (n, 9) eta (grad v)^T, row-major [Pa] (the morris_full scheme)
     eta: np.ndarray  # (n,) apparent viscosity [Pa s]
     shear_rate: np.ndarray  # (n,) |D| [1/s]
+    # heat model (allocated always, so the compiled functions keep one signature)
+    temp: np.ndarray  # (n,) temperature [K]; adiabatic walls: the fluid's around them
+    fixed_temp: np.ndarray  # (n,) int64, 1 on walls held at a fixed temperature
+    dtemp: np.ndarray  # (n,) dT/dt [K/s]
+    tghost: np.ndarray  # (n,) temperature seen by conduction (fixed-temperature walls: ghost value)
 
     @property
     def n(self) -> int:
@@ -51,6 +56,7 @@ class ParticleState:
             to_surface=np.zeros((n, 3)),
             acc=np.zeros((n, 3)), drho=np.zeros(n), p=np.zeros(n), vvisc=np.zeros((n, 3)),
             stress=np.zeros((n, 6)), stress_t=np.zeros((n, 9)), eta=np.zeros(n), shear_rate=np.zeros(n),
+            temp=np.zeros(n), fixed_temp=np.zeros(n, np.int64), dtemp=np.zeros(n), tghost=np.zeros(n),
         )
 
     def by_id(self, name: str) -> np.ndarray:
@@ -65,8 +71,13 @@ def lattice(box: Box, dx: float, dim: int) -> np.ndarray:
     """Cell-centred square lattice filling ``box``: ``lo + (k + 1/2) dx`` on each axis.
 
     The count per axis is ``round(extent / dx)`` so a box whose sides are whole multiples
-    of ``dx`` is filled exactly; all blocks share the lattice when their corners do.
+    of ``dx`` is filled exactly; all blocks share the lattice when their corners do. A
+    tilted box's lattice is tilted with it (:meth:`~sphflow.spec.Box.from_local`).
     """
+    return box.from_local(_local_lattice(box, dx, dim), dim)
+
+
+def _local_lattice(box: Box, dx: float, dim: int) -> np.ndarray:
     axes = []
     for a in range(dim):
         extent = box.hi[a] - box.lo[a]
@@ -80,21 +91,40 @@ def lattice(box: Box, dx: float, dim: int) -> np.ndarray:
 
 
 def _inside(pts: np.ndarray, box: Box, dim: int) -> np.ndarray:
+    """Points (n, 3) strictly inside a (possibly tilted) box."""
+    local = box.to_local(pts, dim) if box.tilt != 0.0 else pts
     m = np.ones(len(pts), bool)
     for a in range(dim):
-        m &= (pts[:, a] > box.lo[a]) & (pts[:, a] < box.hi[a])
+        m &= (local[:, a] > box.lo[a]) & (local[:, a] < box.hi[a])
     return m
 
 
 def _in_shape(pts: np.ndarray, block, dim: int) -> np.ndarray:
-    """Sites inside the block's shape (the box, its inscribed vertical cylinder or ellipsoid)."""
+    """Sites (in the block's own frame) inside its shape: the box, its inscribed vertical
+    cylinder or ellipsoid, or the surface mesh fitted into it."""
     if block.shape == "box" or (block.shape == "cylinder" and dim == 2):
         return np.ones(len(pts), bool)
     lo, hi = np.array(block.lo), np.array(block.hi)
+    if block.shape == "mesh":
+        return _in_mesh(pts, block.mesh, lo, hi)
     centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
     u = (pts[:, :dim] - centre) / half
     axes = dim - 1 if block.shape == "cylinder" else dim  # the cylinder ignores the vertical axis
     return np.einsum("ij,ij->i", u[:, :axes], u[:, :axes]) <= 1.0
+
+
+def _in_mesh(pts: np.ndarray, path: str, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Sites inside a closed surface mesh scaled uniformly to fit ``[lo, hi]``, centred in
+    plan and resting on the box's floor (the last axis is vertical)."""
+    from sphflow.mesh import inside_mesh, load_mesh
+
+    vertices, triangles = load_mesh(path)
+    vmin, vmax = vertices.min(axis=0), vertices.max(axis=0)
+    extent = np.maximum(vmax - vmin, 1e-300)
+    scale = float(np.min((hi - lo) / extent))
+    offset = lo + 0.5 * ((hi - lo) - extent * scale)
+    offset[2] = lo[2]
+    return inside_mesh(pts, (vertices - vmin) * scale + offset, triangles)
 
 
 def _unique_sites(pts: np.ndarray, dx: float) -> np.ndarray:
@@ -117,40 +147,59 @@ def build_particles(s: Scenario, d: Derived) -> ParticleState:
     g_hydro = g.copy()
     g_hydro[: dim][np.array(s.periodic_axes(), bool)] = 0.0
 
-    fluid_pos, fluid_vel, fluid_rho = [], [], []
+    t_initial = s.heat.initial_temperature if s.heat is not None else 0.0
+
+    fluid_pos, fluid_vel, fluid_rho, fluid_temp = [], [], [], []
     for block in s.fluid:
-        pts = lattice(block, dx, dim)
-        keep = _in_shape(pts, block, dim)
+        local = _local_lattice(block, dx, dim)
+        keep = _in_shape(local, block, dim)
+        local = local[keep]
+        pts = block.from_local(local, dim)
+        keep = np.ones(len(pts), bool)
         for wall in s.walls:
             keep &= ~_inside(pts, wall, dim)
-        pts = pts[keep]
+        pts, local = pts[keep], local[keep]
         vel = np.zeros_like(pts)
         if block.velocity is not None:
             vel[:, :dim] = block.velocity
         rho = np.full(len(pts), rho0)
         if block.hydrostatic:
-            # reference corner: the block's "top" against the body force
-            ref = np.array([block.hi[a] if g_hydro[a] < 0 else block.lo[a] for a in range(dim)] + [0.0] * (3 - dim))
-            p = rho0 * np.maximum(0.0, (pts - ref) @ g_hydro)
+            # in the block's own frame: the depth below its "top" against the body force
+            g_local = block.rotation(dim).T @ g_hydro
+            ref = np.array([block.hi[a] if g_local[a] < 0 else block.lo[a] for a in range(dim)] + [0.0] * (3 - dim))
+            p = rho0 * np.maximum(0.0, (local - ref) @ g_local)
             rho = rho0 + p / c2
         fluid_pos.append(pts)
         fluid_vel.append(vel)
         fluid_rho.append(rho)
+        fluid_temp.append(np.full(len(pts), block.temperature if block.temperature is not None else t_initial))
     fpos = np.concatenate(fluid_pos)
+    if len(fpos) == 0:
+        raise ValueError("the fluid blocks hold no particle (every site is inside a wall or outside the shape)")
     first = _unique_sites(fpos, dx)
-    fpos, fvel, frho = fpos[first], np.concatenate(fluid_vel)[first], np.concatenate(fluid_rho)[first]
+    fpos = fpos[first]
+    fvel, frho, ftemp = (np.concatenate(a)[first] for a in (fluid_vel, fluid_rho, fluid_temp))
 
-    wall_pos, wall_vel = [np.zeros((0, 3))], [np.zeros((0, 3))]
-    for wall in s.walls:
+    wall_pos, wall_vel, wall_temp = [np.zeros((0, 3))], [np.zeros((0, 3))], [np.zeros(0)]
+    for k, wall in enumerate(s.walls):
         pts = lattice(wall, dx, dim)
+        # an earlier wall wins where tilted walls overlap (aligned ones share sites, below)
+        keep = np.ones(len(pts), bool)
+        for other in s.walls[:k]:
+            if other.tilt != wall.tilt:
+                keep &= ~_inside(pts, other, dim)
+        pts = pts[keep]
         vel = np.zeros_like(pts)
         if wall.velocity is not None:
             vel[:, :dim] = wall.velocity
         wall_pos.append(pts)
         wall_vel.append(vel)
+        # NaN marks an adiabatic wall until the engine gives it its fluid's temperature
+        wall_temp.append(np.full(len(pts), wall.temperature if wall.temperature is not None else np.nan))
     wpos = np.concatenate(wall_pos)
     first = _unique_sites(wpos, dx) if len(wpos) else np.zeros(0, np.int64)
-    wpos, wvel = wpos[first], np.concatenate(wall_vel)[first]
+    wpos = wpos[first]
+    wvel, wtemp = np.concatenate(wall_vel)[first], np.concatenate(wall_temp)[first]
 
     nf, nw = len(fpos), len(wpos)
     st = ParticleState.allocate(nf + nw)
@@ -161,6 +210,9 @@ def build_particles(s: Scenario, d: Derived) -> ParticleState:
     st.kind[nf:] = WALL
     st.to_surface[nf:] = wall_surface_offsets(wpos, s, d.h)
     st.vvisc[:] = st.vel
+    st.temp[:nf] = ftemp
+    st.fixed_temp[nf:] = np.isfinite(wtemp)
+    st.temp[nf:] = np.where(np.isfinite(wtemp), wtemp, t_initial)
     return st
 
 
@@ -168,10 +220,11 @@ def wall_surface_offsets(wpos: np.ndarray, s: Scenario, h: float) -> np.ndarray:
     """For each wall particle, the offset to the nearest point of the wall surface.
 
     The surface is the boundary between wall boxes and the open part of the domain. On
-    the particles' own lattice, the nearest open site (inside the domain, in no wall box)
-    within ``h + dx`` is found shell by shell; the surface point lies half a spacing
-    before it on every axis where they differ (exact for flat faces and corners of
-    lattice-aligned boxes). Particles with no open site in reach get 0 (no surface).
+    the lattice of the particle's own wall box (tilted with it), the nearest open site
+    (inside the domain, in no wall box) within ``h + dx`` is found shell by shell; the
+    surface point lies half a spacing before it on every lattice axis where they differ
+    (exact for flat faces and corners of boxes on one lattice). Particles with no open
+    site in reach get 0 (no surface).
     """
     dim, dx = s.dim, s.dx
     out = np.zeros((len(wpos), 3))
@@ -184,18 +237,34 @@ def wall_surface_offsets(wpos: np.ndarray, s: Scenario, h: float) -> np.ndarray:
     offsets = offsets[np.argsort(np.einsum("ij,ij->i", offsets, offsets), kind="stable")]
     lo, hi = np.array(s.domain.lo), np.array(s.domain.hi)
     periodic = np.array(s.periodic_axes(), bool)
-    boxes_lo = np.array([w.lo for w in s.walls])
-    boxes_hi = np.array([w.hi for w in s.walls])
-    todo = np.arange(len(wpos))
-    for off in offsets:
-        if todo.size == 0:
-            break
-        pts = wpos[todo, :dim] + off * dx
-        pts[:, periodic] = lo[periodic] + np.mod(pts[:, periodic] - lo[periodic], (hi - lo)[periodic])
-        in_domain = np.all((pts > lo) & (pts < hi), axis=1)
-        in_wall = np.any(np.all((pts[:, None, :] > boxes_lo) & (pts[:, None, :] < boxes_hi), axis=2), axis=1)
-        found = in_domain & ~in_wall
-        step = off * dx - np.sign(off) * 0.5 * dx
-        out[todo[found], :dim] = step
-        todo = todo[~found]
+    aligned = [w for w in s.walls if w.tilt == 0.0]
+    tilted = [w for w in s.walls if w.tilt != 0.0]
+    boxes_lo = np.array([w.lo for w in aligned]).reshape(-1, dim)
+    boxes_hi = np.array([w.hi for w in aligned]).reshape(-1, dim)
+
+    def in_any_wall(pts3: np.ndarray) -> np.ndarray:
+        pts = pts3[:, None, :dim]
+        m = np.any(np.all((pts > boxes_lo) & (pts < boxes_hi), axis=2), axis=1)
+        for other in tilted:
+            m |= _inside(pts3, other, dim)
+        return m
+
+    # the tilt of each particle's lattice: that of the first wall box holding it
+    tilt = np.full(len(wpos), np.nan)
+    for wall in s.walls:
+        mine = np.isnan(tilt) & _inside(wpos, wall, dim)
+        tilt[mine] = wall.tilt
+    for wall in {w.tilt: w for w in s.walls}.values():
+        todo = np.flatnonzero(tilt == wall.tilt)
+        rot = wall.rotation(dim)[:dim, :dim]
+        for off in offsets:
+            if todo.size == 0:
+                break
+            pts3 = wpos[todo].copy()
+            pts = pts3[:, :dim]  # a view: edits land in pts3
+            pts += rot @ (off * dx)
+            pts[:, periodic] = lo[periodic] + np.mod(pts[:, periodic] - lo[periodic], (hi - lo)[periodic])
+            found = np.all((pts > lo) & (pts < hi), axis=1) & ~in_any_wall(pts3)
+            out[todo[found], :dim] = rot @ (off * dx - np.sign(off) * 0.5 * dx)
+            todo = todo[~found]
     return out

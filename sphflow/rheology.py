@@ -65,16 +65,16 @@ def viscosity_newtonian(shear_rate, params):
 
 
 @jit_exact
-def viscosity_mendes_dutra2004(shear_rate, params):
-    """Mendes & Dutra (2004): ``(1 - exp(-eta0 g/tau0)) (tau0/g + K g^(n-1))``, ``params = (tau0, K, n, eta0)``."""
-    tau0 = params[0]
-    k = params[1]
-    n = params[2]
-    eta0 = params[3]
-    g = abs(shear_rate)
+def _mendes_dutra(tau0, k, n, eta0, g):
     a = eta0 / tau0
     # (1 - e^-ag) (tau0/g + K g^(n-1)) = [(1 - e^-ag)/g] (tau0 + K g^n)
     return _one_minus_exp_over(a * g, g, a) * (tau0 + k * g**n)
+
+
+@jit_exact
+def viscosity_mendes_dutra2004(shear_rate, params):
+    """Mendes & Dutra (2004): ``(1 - exp(-eta0 g/tau0)) (tau0/g + K g^(n-1))``, ``params = (tau0, K, n, eta0)``."""
+    return _mendes_dutra(params[0], params[1], params[2], params[3], abs(shear_rate))
 
 
 @jit_exact
@@ -136,6 +136,60 @@ def apparent_viscosity(law, params, shear_rate):
     if law == CARREAU:
         return viscosity_carreau1972(shear_rate, params)
     return viscosity_newtonian(shear_rate, params)
+
+
+# Temperature dependence (``thermal`` vectors, built by :func:`thermal_parameters`)
+ISOTHERMAL = 0
+JUMP_RAMP = 1  # (1, J_solid, J_liquid, T_solid, T_liquid, eta_s)
+ARRHENIUS = 2  # (2, T_a, T_ref, 0, 0, 0)
+THERMAL_SIZE = 6
+# exp() argument cap of the Arrhenius factor: e^200 = 7e86 is far beyond any viscosity a
+# run can step, yet finite, so a cold particle slows the run instead of making it inf/NaN
+_ARRHENIUS_CAP = 200.0
+
+
+@jit_exact
+def plateau_viscosity(law, params, thermal, temperature):
+    """The temperature-dependent plateau viscosity (Mendes-Dutra ``eta0``, Newtonian ``mu``).
+
+    Jump ramp: ``eta0 = (J(T) + 1) eta_s`` with ``J`` linear in ``T`` between
+    ``(T_solid, J_solid)`` and ``(T_liquid, J_liquid)`` and clamped outside; Arrhenius:
+    the law's own value times ``exp(T_a (1/T - 1/T_ref))``.
+    """
+    mode = thermal[0]
+    if mode == JUMP_RAMP:
+        f = (temperature - thermal[3]) / (thermal[4] - thermal[3])
+        f = min(max(f, 0.0), 1.0)
+        return (thermal[1] + (thermal[2] - thermal[1]) * f + 1.0) * thermal[5]
+    base = params[3] if law == MENDES_DUTRA else params[0]
+    x = thermal[1] * (1.0 / temperature - 1.0 / thermal[2])
+    return base * math.exp(min(x, _ARRHENIUS_CAP))
+
+
+@jit_exact
+def viscosity_at(law, params, thermal, temperature, shear_rate):
+    """``eta(g)`` of the law at a particle's temperature (the law alone when isothermal)."""
+    if thermal[0] == ISOTHERMAL:
+        return apparent_viscosity(law, params, shear_rate)
+    eta0 = plateau_viscosity(law, params, thermal, temperature)
+    if law == MENDES_DUTRA:
+        return _mendes_dutra(params[0], params[1], params[2], eta0, abs(shear_rate))
+    return eta0
+
+
+def thermal_parameters(material) -> np.ndarray:
+    """The ``thermal`` vector of a :class:`~sphflow.spec.Material` (all zeros: isothermal)."""
+    out = np.zeros(THERMAL_SIZE)
+    th = material.thermal
+    if th is None:
+        return out
+    if th.model == "jump_ramp":
+        tau0, k, n, _ = material.rheology.dimensional()
+        eta_s = tau0 / (tau0 / k) ** (1.0 / n)
+        out[:] = (JUMP_RAMP, th.J_solid, th.J_liquid, th.T_solid, th.T_liquid, eta_s)
+    else:
+        out[:3] = (ARRHENIUS, th.activation_temperature, th.reference_temperature)
+    return out
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ from sphflow.integrator import (
 from sphflow.forces import MORRIS, MORRIS_FULL, VISCOUS_SCHEMES
 from sphflow.neighbours import Grid, make_grid
 from sphflow.particles import FLUID, KIND_MEANINGS, ParticleState, build_particles
+from sphflow.rheology import thermal_parameters
 from sphflow.spec import Scenario
 from sphflow.trajectory import TrajectoryWriter, frame_variables, open_run
 
@@ -119,6 +120,14 @@ class Simulation:
         self.gravity = s.body_force()
         self.law_params = np.array(d.law_parameters)
         num = s.numerics
+        # heat: (on, k, c_p, T_ambient, h_ambient); all zeros skips every heat computation
+        self.heat = np.zeros(5)
+        self.thermal = thermal_parameters(s.material)
+        self.thermal_dt = math.inf
+        if s.heat is not None:
+            hm = s.heat
+            self.heat[:] = (1.0, hm.conductivity, hm.heat_capacity, hm.ambient_temperature or 0.0, hm.ambient_exchange)
+            self.thermal_dt = num.thermal_dt_factor * d.h**2 / hm.diffusivity(s.material.rho0)
         self.scheme = VISCOUS_SCHEMES[num.viscous_scheme]
         if self.scheme == MORRIS_FULL and s.material.rheology.model == "newtonian":
             # with constant viscosity div(eta (grad v)^T) = eta grad(div v): zero for the
@@ -134,6 +143,8 @@ class Simulation:
         # neighbour lists: start at 1.5 times the lattice count within h, grow on demand
         lattice = (math.pi if s.dim == 2 else 4.0 * math.pi / 3.0) * num.h_over_dx**s.dim
         self._allocate_lists(int(1.5 * lattice) + 8)
+        # temperature is written only when there is a heat model
+        self.output_fields = [f for f in s.output_fields if f != "temperature" or s.heat is not None]
         self.t = 0.0
         self.steps = 0
         row = sort_by_cell(*self._sort_args())
@@ -145,14 +156,15 @@ class Simulation:
 
     def _sort_args(self):
         st, g = self.state, self.grid
-        return (st.pos, st.vel, st.rho, st.mass, st.eta, st.kind, st.pid, st.to_surface, self.cell_of,
+        return (st.pos, st.vel, st.rho, st.mass, st.eta, st.kind, st.pid, st.to_surface, st.temp, st.fixed_temp,
+                self.cell_of,
                 self.cell_start, self.fluid_before, self.order, self.tmp_vec, self.tmp_f, self.tmp_i,
                 g.lo, g.inv_cell, g.ncell)
 
     def _physics_args(self):
         s, d, num = self.scenario, self.derived, self.scenario.numerics
-        return (d.h, d.kernel_gradient_sigma, d.kernel_id, s.dim, d.law_id, self.law_params,
-                s.material.rho0, d.sound_speed, self.gravity, self.scheme,
+        return (d.h, d.kernel_gradient_sigma, d.kernel_id, s.dim, d.law_id, self.law_params, self.thermal,
+                self.heat, s.material.rho0, d.sound_speed, self.gravity, self.scheme,
                 num.artificial_viscosity, num.density_diffusion)
 
     def _allocate_lists(self, capacity: int):
@@ -172,8 +184,8 @@ class Simulation:
         st, g = self.state, self.grid
         self.dt_stats[4] = evaluate_rates(
             st.pos, st.vel, st.rho, st.mass, st.kind, st.to_surface, st.acc, st.drho, st.p, st.vvisc,
-            st.stress, st.stress_t, st.eta, st.shear_rate, self.nbr, self.nbr_f, self.nbr_n, self.cell_of,
-            self.cell_start, self.fluid_before, g.lo, g.inv_cell, g.ncell, g.periodic, g.length,
+            st.stress, st.stress_t, st.eta, st.shear_rate, st.temp, st.fixed_temp, st.dtemp, st.tghost,
+            self.nbr, self.nbr_f, self.nbr_n, self.cell_of, self.cell_start, self.fluid_before, g.lo, g.inv_cell, g.ncell, g.periodic, g.length,
             g.run_first, g.run_last, g.run_shift, g.run_count, *self._physics_args(), with_gradient, 0.0,
         )
         return int(self.dt_stats[4])
@@ -185,11 +197,12 @@ class Simulation:
         while True:
             t, steps, status, row = advance(
                 st.pos, st.vel, st.rho, st.mass, st.kind, st.pid, st.to_surface, st.acc, st.drho, st.p,
-                st.vvisc, st.stress, st.stress_t, st.eta, st.shear_rate, self.nbr, self.nbr_f, self.nbr_n, self.cell_of,
+                st.vvisc, st.stress, st.stress_t, st.eta, st.shear_rate, st.temp, st.fixed_temp, st.dtemp, st.tghost,
+                self.nbr, self.nbr_f, self.nbr_n, self.cell_of,
                 self.cell_start, self.fluid_before, self.order,
                 self.tmp_vec, self.tmp_f, self.tmp_i, g.lo, g.length, g.inv_cell, g.ncell, g.periodic,
                 g.run_first, g.run_last, g.run_shift, g.run_count, *self._physics_args(),
-                self.gradient_always, num.cfl, num.viscous_dt_factor, num.force_dt_factor,
+                self.gradient_always, num.cfl, num.viscous_dt_factor, num.force_dt_factor, self.thermal_dt,
                 num.max_density_deviation, self.t, t_target, max_chunk, num.max_steps - self.steps,
                 resume, self.limit_counts, self.dt_stats,
             )
@@ -227,8 +240,9 @@ class Simulation:
             "density": st.rho, "pressure": pressure, "viscosity": st.eta, "shear_rate": st.shear_rate,
             # S = eta D, so the second invariant of S is eta |D| exactly
             "stress_intensity": st.eta * st.shear_rate,
+            "temperature": st.temp,
         }
-        for name in frame_variables(s.dim, s.output_fields):
+        for name in frame_variables(s.dim, self.output_fields):
             frame[name] = columns[name][order]
         return frame
 
@@ -368,7 +382,7 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
         "threads": numba.get_num_threads(),
         **sim.derived.as_attributes(),
     }
-    writer = TrajectoryWriter(path, dim=scenario.dim, fields=scenario.output_fields,
+    writer = TrajectoryWriter(path, dim=scenario.dim, fields=sim.output_fields,
                               kind=sim.state.by_id("kind"), mass=sim.state.by_id("mass"),
                               attributes=attributes)
     summary = RunSummary()

@@ -19,8 +19,9 @@ Vector = list[float]
 
 _STRICT = ConfigDict(extra="forbid", validate_assignment=False)
 
-FIELDS = ("velocity", "density", "pressure", "viscosity", "shear_rate", "stress_intensity")
-"""Per-frame fields a trajectory may hold besides the positions (always written)."""
+FIELDS = ("velocity", "density", "pressure", "viscosity", "shear_rate", "stress_intensity", "temperature")
+"""Per-frame fields a trajectory may hold besides the positions (always written);
+``temperature`` only in runs with the heat model."""
 
 
 def _finite(values: list[float], what: str, bound: float = 1e6) -> list[float]:
@@ -41,17 +42,57 @@ def _check_corners(lo: list[float], hi: list[float]) -> None:
 
 
 class Box(BaseModel):
-    """An axis-aligned box ``[lo, hi]`` filled with particles on a square lattice."""
+    """A box ``[lo, hi]`` filled with particles on a square lattice, optionally tilted.
+
+    ``tilt`` rotates the box (and its lattice) rigidly about its ``lo`` corner in the plane
+    of the first and the vertical (last) axis, counter-clockwise seen with the first axis
+    to the right and the vertical up: ``x = lo + R (x_local - lo)``, so ``hi - lo`` are the
+    box's own extents. A negative tilt makes a slope that falls towards +x.
+    """
 
     model_config = _STRICT
 
     lo: Vector = Field(description="Lower corner [m], one number per dimension, within +-1e6.", min_length=2, max_length=3)
     hi: Vector = Field(description="Upper corner [m], one number per dimension; hi > lo on every axis.", min_length=2, max_length=3)
+    tilt: float = Field(
+        default=0.0, ge=-90.0, le=90.0,
+        description="Rotation about lo [degrees], [-90, 90], in the plane of the first and the vertical axis "
+        "(counter-clockwise); hi - lo are the box's own extents.",
+    )
 
     @model_validator(mode="after")
     def _ordered(self):
         _check_corners(self.lo, self.hi)
         return self
+
+    def rotation(self, dim: int) -> np.ndarray:
+        """The 3x3 rotation matrix of the tilt (identity when untilted)."""
+        r = np.eye(3)
+        if self.tilt != 0.0:
+            a = math.radians(self.tilt)
+            up = dim - 1
+            c, s = math.cos(a), math.sin(a)
+            r[0, 0], r[0, up], r[up, 0], r[up, up] = c, -s, s, c
+        return r
+
+    def to_local(self, pts: np.ndarray, dim: int) -> np.ndarray:
+        """Points (n, 3) in the untilted frame of the box (the inverse of the tilt about lo)."""
+        lo = np.zeros(3)
+        lo[:dim] = self.lo
+        return (pts - lo) @ self.rotation(dim) + lo
+
+    def from_local(self, pts: np.ndarray, dim: int) -> np.ndarray:
+        lo = np.zeros(3)
+        lo[:dim] = self.lo
+        return (pts - lo) @ self.rotation(dim).T + lo
+
+    def corners(self, dim: int) -> np.ndarray:
+        """The box's 2^dim corners in the domain's frame, (2^dim, dim)."""
+        grid = np.meshgrid(*[[self.lo[a], self.hi[a]] for a in range(dim)], indexing="ij")
+        pts = np.zeros((2**dim, 3))
+        for a in range(dim):
+            pts[:, a] = grid[a].ravel()
+        return self.from_local(pts, dim)[:, :dim]
 
 
 class FluidBlock(Box):
@@ -59,12 +100,30 @@ class FluidBlock(Box):
 
     ``shape`` keeps the lattice sites inside the box (``box``), inside the cylinder
     inscribed in it with its axis along the last (vertical) axis (``cylinder``; in 2D the
-    box itself), or inside the inscribed ellipsoid (``ellipsoid``).
+    box itself), inside the inscribed ellipsoid (``ellipsoid``), or inside a closed
+    surface mesh (``mesh``, 3D: an STL or OBJ file scaled uniformly to fit the box and
+    centred in it, resting on its floor).
     """
 
-    shape: Literal["box", "cylinder", "ellipsoid"] = Field(
-        default="box", description="[-] Shape inscribed in the box that the particles fill: box, cylinder, ellipsoid."
+    shape: Literal["box", "cylinder", "ellipsoid", "mesh"] = Field(
+        default="box", description="[-] Shape inscribed in the box that the particles fill: box, cylinder, ellipsoid, mesh."
     )
+    mesh: str | None = Field(
+        default=None, max_length=4096,
+        description="[-] Path of a closed surface mesh (.stl or .obj) for shape 'mesh' (3D only).",
+    )
+    temperature: float | None = Field(
+        default=None, gt=0.0, le=1e5,
+        description="Initial temperature [K], (0, 1e5] (default heat.initial_temperature); needs the heat model.",
+    )
+
+    @model_validator(mode="after")
+    def _mesh_given(self):
+        if self.shape == "mesh" and not self.mesh:
+            raise ValueError("shape 'mesh' needs the mesh file's path in 'mesh'")
+        if self.mesh and self.shape != "mesh":
+            raise ValueError(f"'mesh' is given but shape is {self.shape!r}; set shape to 'mesh'")
+        return self
 
     velocity: Vector | None = Field(
         default=None, description="Initial velocity [m/s], one number per dimension, each within +-1e4 (default at rest)."
@@ -77,10 +136,18 @@ class FluidBlock(Box):
 
 
 class WallBlock(Box):
-    """A box of boundary particles; it translates rigidly with a prescribed velocity."""
+    """A box of boundary particles; it translates rigidly with a prescribed velocity.
+
+    With the heat model a wall either holds a fixed ``temperature`` (a hot plate: its
+    particles conduct heat to the fluid) or, without one, is adiabatic (no heat flux).
+    """
 
     velocity: Vector | None = Field(
         default=None, description="Prescribed wall velocity [m/s] from t = 0, one number per dimension, each within +-1e4 (default fixed)."
+    )
+    temperature: float | None = Field(
+        default=None, gt=0.0, le=1e5,
+        description="Fixed wall temperature [K], (0, 1e5]; default adiabatic. Needs the heat model.",
     )
 
 
@@ -289,8 +356,58 @@ Rheology = Annotated[
 ]
 
 
+class JumpRamp(BaseModel):
+    """Melting: the Mendes-Dutra jump number falls linearly with temperature, clamped::
+
+        J(T) = J_solid                                             T <= T_solid
+        J(T) = J_solid + (J_liquid - J_solid) (T - T_solid) / (T_liquid - T_solid)
+        J(T) = J_liquid                                            T >= T_liquid
+
+    The seed prints the interpolation with its sign slipped (J then grows on heating, the
+    material stiffening as it melts); this is the physically sensible form. The plateau
+    viscosity follows as ``eta0(T) = (J(T) + 1) eta_s`` with the law's viscosity scale
+    ``eta_s = tau0 / (tau0/K)^(1/n)``; ``tau0``, ``K`` and ``n`` stay fixed, and the law's
+    own ``J`` (or ``eta0``) is replaced.
+    """
+
+    model_config = _STRICT
+
+    model: Literal["jump_ramp"] = "jump_ramp"
+    J_solid: float = Field(ge=0.0, le=1e9, description="Jump number of the solid [-], [0, 1e9], at and below T_solid.")
+    J_liquid: float = Field(ge=0.0, le=1e9, description="Jump number of the melt [-], [0, J_solid], at and above T_liquid.")
+    T_solid: float = Field(gt=0.0, le=1e5, description="Solidus temperature [K], (0, 1e5].")
+    T_liquid: float = Field(gt=0.0, le=1e5, description="Liquidus temperature [K], above T_solid.")
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if not self.T_liquid > self.T_solid:
+            raise ValueError(f"T_liquid ({self.T_liquid} K) must be above T_solid ({self.T_solid} K)")
+        if self.J_liquid > self.J_solid:
+            raise ValueError(f"J_liquid ({self.J_liquid}) must not exceed J_solid ({self.J_solid}): melting softens")
+        return self
+
+
+class Arrhenius(BaseModel):
+    """Arrhenius plateau viscosity: ``eta0(T) = eta0 exp(T_a (1/T - 1/T_ref))``.
+
+    ``T_a = E_a / R`` is the activation temperature. It scales the plateau viscosity of a
+    Mendes-Dutra law (``eta0``, so ``J + 1`` scales alike) or a Newtonian viscosity.
+    """
+
+    model_config = _STRICT
+
+    model: Literal["arrhenius"] = "arrhenius"
+    activation_temperature: float = Field(
+        ge=0.0, le=1e6, description="E_a / R [K], [0, 1e6]: the viscosity falls by e when 1/T drops by 1/T_a."
+    )
+    reference_temperature: float = Field(gt=0.0, le=1e5, description="Temperature where eta0 is the law's own [K], (0, 1e5].")
+
+
+ThermalRheology = Annotated[Union[JumpRamp, Arrhenius], Field(discriminator="model")]
+
+
 class Material(BaseModel):
-    """The fluid's reference density and its viscosity law."""
+    """The fluid's reference density, its viscosity law and how the law depends on temperature."""
 
     model_config = _STRICT
 
@@ -300,6 +417,56 @@ class Material(BaseModel):
         description="Viscosity law, tagged by 'model': newtonian, mendes_dutra, bingham, herschel_bulkley, "
         "power_law, cross, carreau.",
     )
+    thermal: ThermalRheology | None = Field(
+        default=None,
+        description="Temperature dependence of the law, tagged by 'model': jump_ramp (Mendes-Dutra J between "
+        "J_solid and J_liquid) or arrhenius (plateau viscosity); needs the heat model. Default: none.",
+    )
+
+    @model_validator(mode="after")
+    def _thermal_law(self):
+        if self.thermal is None:
+            return self
+        model = self.rheology.model
+        if self.thermal.model == "jump_ramp" and model != "mendes_dutra":
+            raise ValueError(f"thermal 'jump_ramp' sets the Mendes-Dutra jump number; rheology is {model!r}")
+        if self.thermal.model == "arrhenius" and model not in ("mendes_dutra", "newtonian"):
+            raise ValueError(f"thermal 'arrhenius' scales a mendes_dutra or newtonian viscosity; rheology is {model!r}")
+        return self
+
+
+class Heat(BaseModel):
+    """Heat conduction in the fluid (the heat model is on when the scenario has one).
+
+    ``rho c_p dT/dt = div(k grad T)`` by the Brookshaw (1985) / Cleary & Monaghan (1999)
+    SPH Laplacian, plus exchange with the ambient at the free surface,
+    ``q = ambient_exchange (T_ambient - T)`` per unit area.
+    """
+
+    model_config = _STRICT
+
+    conductivity: float = Field(gt=0.0, le=1e6, description="Thermal conductivity k [W/(m K)], (0, 1e6].")
+    heat_capacity: float = Field(gt=0.0, le=1e8, description="Specific heat capacity c_p [J/(kg K)], (0, 1e8].")
+    initial_temperature: float = Field(
+        gt=0.0, le=1e5, description="Initial temperature of fluid blocks without their own [K], (0, 1e5]."
+    )
+    ambient_temperature: float | None = Field(
+        default=None, gt=0.0, le=1e5, description="Temperature of the surroundings [K], (0, 1e5]; needed with ambient_exchange."
+    )
+    ambient_exchange: float = Field(
+        default=0.0, ge=0.0, le=1e8,
+        description="Heat transfer coefficient to the surroundings at the free surface [W/(m2 K)], [0, 1e8]; 0: insulated.",
+    )
+
+    @model_validator(mode="after")
+    def _ambient(self):
+        if self.ambient_exchange > 0.0 and self.ambient_temperature is None:
+            raise ValueError("ambient_exchange needs ambient_temperature")
+        return self
+
+    def diffusivity(self, rho0: float) -> float:
+        """Thermal diffusivity ``k / (rho0 c_p)`` [m2/s]."""
+        return self.conductivity / (rho0 * self.heat_capacity)
 
 
 # ---------------------------------------------------------------------------- numerics
@@ -352,6 +519,10 @@ class Numerics(BaseModel):
         default=0.0, ge=0.0, le=1.0,
         description="Molteni & Colagrossi (2009) delta-SPH density diffusion coefficient [-], [0, 1]; 0 switches it off.",
     )
+    thermal_dt_factor: float = Field(
+        default=0.02, gt=0.0, le=0.25,
+        description="Heat conduction limit factor: dt <= factor h^2 rho0 c_p / k [-], (0, 0.25].",
+    )
     max_density_deviation: float = Field(
         default=0.3, gt=0.0, le=1.0, description="Stop the run when |rho/rho0 - 1| exceeds this [-], (0, 1]."
     )
@@ -383,6 +554,9 @@ class Scenario(BaseModel):
     fluid: list[FluidBlock] = Field(min_length=1, max_length=1000, description="Fluid boxes [m] (at least one).")
     walls: list[WallBlock] = Field(default_factory=list, max_length=1000, description="Wall boxes [m] of boundary particles.")
     material: Material = Field(default_factory=Material, description="Density [kg/m3] and rheology.")
+    heat: Heat | None = Field(
+        default=None, description="Heat model (conduction, ambient exchange); default none: the run is isothermal."
+    )
     gravity: Vector | None = Field(
         default=None,
         description="Body force per unit mass [m/s2] (gravity or a driving force), one number per dimension, "
@@ -425,9 +599,16 @@ class Scenario(BaseModel):
                     raise ValueError(f"{name}[{k}].velocity has {len(b.velocity)} components, dim is {d}")
                 if b.velocity is not None:
                     _finite(b.velocity, f"{name}[{k}].velocity", 1e4)
+                corners = b.corners(d)
                 for a in range(d):
-                    if b.lo[a] < self.domain.lo[a] - 1e-12 or b.hi[a] > self.domain.hi[a] + 1e-12:
+                    if corners[:, a].min() < self.domain.lo[a] - 1e-12 or corners[:, a].max() > self.domain.hi[a] + 1e-12:
                         raise ValueError(f"{name}[{k}] reaches outside the domain along axis {a}")
+                if b.temperature is not None and self.heat is None:
+                    raise ValueError(f"{name}[{k}].temperature is set but the scenario has no heat model ('heat')")
+                if getattr(b, "shape", None) == "mesh" and d != 3:
+                    raise ValueError(f"{name}[{k}] has shape 'mesh': surface meshes fill 3D scenarios only")
+        if self.material.thermal is not None and self.heat is None:
+            raise ValueError("material.thermal makes the viscosity depend on temperature: it needs the heat model ('heat')")
         if self.gravity is not None:
             if len(self.gravity) != d:
                 raise ValueError(f"gravity has {len(self.gravity)} components, dim is {d}")

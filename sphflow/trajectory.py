@@ -6,11 +6,13 @@ Schema (``featureType = "trajectory"``):
 * coordinates ``time`` [s] and ``particle`` (integer id, ``cf_role = "trajectory_id"``);
 * per frame ``(time, particle)``: ``x``, ``y`` (``z`` in 3D) [m], ``vx``, ``vy`` (``vz``)
   [m s-1], ``density`` [kg m-3], ``pressure`` [Pa], ``viscosity`` [Pa s] (apparent
-  dynamic viscosity), ``shear_rate`` [s-1] (deformation intensity ``|D|``), each as the
-  scenario's ``output_fields`` asks;
+  dynamic viscosity), ``shear_rate`` [s-1] (deformation intensity ``|D|``),
+  ``stress_intensity`` [Pa], ``temperature`` [K] (runs with the heat model; adiabatic
+  walls carry the temperature of the fluid around them), each as the scenario's
+  ``output_fields`` asks;
 * per frame ``(time,)``: ``step``, ``dt`` [s], ``kinetic_energy`` [J; J m-1 in 2D],
   ``max_speed`` [m s-1], ``dt_limit`` (the time-step limit that governed most steps since
-  the previous frame; ``flag_meanings`` "none sound viscous force");
+  the previous frame; ``flag_meanings`` "none sound viscous force thermal");
 * per particle: ``kind`` (``flag_values`` 0, 1; ``flag_meanings`` "fluid wall") and
   ``mass`` [kg; kg m-1 in 2D, per unit depth];
 * global attributes: ``featureType``, ``Conventions``, ``sphflow_version``,
@@ -50,6 +52,7 @@ _SCALAR_FIELDS = {
     "viscosity": ("apparent dynamic viscosity", "Pa s"),
     "shear_rate": ("deformation intensity |D| = sqrt(tr(D D)/2)", "s-1"),
     "stress_intensity": ("viscous stress intensity sqrt(tr(S S)/2) = eta |D|; yielded where above tau0", "Pa"),
+    "temperature": ("temperature", "K"),
 }
 
 
