@@ -103,6 +103,12 @@ def admit(settings: Settings, body, loc: list) -> tuple[Scenario, int]:
                              f"{settings.max_steps:,}",
                              "limit.steps")
         s = s.model_copy(update={"numerics": s.numerics.model_copy(update={"max_steps": settings.max_steps})})
+    for k, block in enumerate(s.fluid):
+        if block.mesh is not None:
+            # a path would make the service read its own disk on a client's behalf
+            raise LimitError(422, [*loc, "fluid", k, "mesh"], "surface mesh files are read from the local disk: "
+                             "the service does not take them; run mesh scenes with the library or `sphflow run`",
+                             "value_error")
     try:
         particles = count_particles(s, settings.max_particles)
     except LimitError as err:

@@ -176,8 +176,8 @@ def wall_ghost_velocity(
 ):
     """Set ``vvisc`` of wall rows to the ghost velocity; copy ``vel`` into ``vvisc`` for fluid rows.
 
-    With the heat model the same fit continues the fluid temperature into walls held at a
-    fixed temperature, ``T_ghost = T_wall + P_T(x_w - x_s)``, into ``tghost``: the
+    With the heat model a linear fit of the same kind continues the fluid temperature into
+    walls held at a fixed temperature, ``T_ghost = T_wall + G . (x_w - x_s)``, into ``tghost``: the
     Dirichlet condition then sits on the wall surface (wall particles simply at
     ``T_wall`` put it 0.6 dx inside the wall: the steady conduction slope between two
     walls was 2.8 % short at 40 particles across). Other rows copy ``temp``.
@@ -215,8 +215,9 @@ def wall_ghost_velocity(
         # polynomial without constant term (so P = 0 at the surface point x_s: no slip),
         # then continue it into the wall: v_ghost = v_wall + P(x_w - x_s)
         amat = np.zeros((9, 9))
-        rhs = np.zeros((9, 4))
+        rhs = np.zeros((9, 3))
         thermal = heat_on and fixed_temp[i] != 0
+        trhs = np.zeros((3, 1))
         basis = np.zeros(9)
         nb = dim + dim * (dim + 1) // 2
         csx = xi + sx
@@ -250,8 +251,19 @@ def wall_ghost_velocity(
                     rhs[a, 2] += wa * dw
                 if thermal:
                     d_temp = temp[j] - temp[i]
-                    for a in range(nb):
-                        rhs[a, 3] += w * basis[a] * d_temp
+                    for a in range(dim):
+                        trhs[a, 0] += w * basis[a] * d_temp
+        if thermal:
+            # temperature: the linear part of the fit only (the moments' leading block). The
+            # quadratic continuation of a boundary layer thinner than h (hot fluid arriving
+            # on a cold wall) overshoots and drove fluid below the wall temperature; the
+            # linear one keeps the ghost on the far side of T_wall from the fluid.
+            tmat = amat[:dim, :dim].copy()
+            if _solve_small(tmat, trhs, dim):
+                tm = 0.0
+                for a in range(dim):
+                    tm += (-to_surface[i, a] / h) * trhs[a, 0]
+                tghost[i] = temp[i] + tm
         if not _solve_small(amat, rhs, nb):
             continue
         _poly_basis(-sx / h, -sy / h, -sz / h, dim, basis)
@@ -265,11 +277,6 @@ def wall_ghost_velocity(
         vvisc[i, 0] = vel[i, 0] + um
         vvisc[i, 1] = vel[i, 1] + vm
         vvisc[i, 2] = vel[i, 2] + wm
-        if thermal:
-            tm = 0.0
-            for a in range(nb):
-                tm += basis[a] * rhs[a, 3]
-            tghost[i] = temp[i] + tm
 
 
 @jit

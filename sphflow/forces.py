@@ -32,6 +32,7 @@ import math
 
 
 from sphflow._jit import jit, pjit, prange
+from sphflow.boundary import fluid_in_reach
 from sphflow.kernels import kernel_gradient_shape
 from sphflow.particles import FLUID
 from sphflow.rheology import ISOTHERMAL, viscosity_at
@@ -50,7 +51,7 @@ _H_STD = 0.5
 @pjit
 def density_rate_and_gradient(
     pos, vel, vvisc, rho, mass, kind,
-    cell_of, cell_start, run_first, run_last, run_shift, run_count,
+    cell_of, cell_start, fluid_before, run_first, run_last, run_shift, run_count,
     h, grad_sigma, kid, dim, law, law_params, thermal, temp, c0, diffusion, gradient,
     nbr, nbr_f, nbr_n, drho, stress, stress_t, eta, shear_rate,
 ):
@@ -62,8 +63,9 @@ def density_rate_and_gradient(
     Fluid rows store their neighbours ``j`` and ``F_ij`` in ``nbr``/``nbr_f`` (``nbr_n``
     counts them, also beyond the capacity) for pass B. With ``gradient``, every row gets
     ``|D|``, ``eta(|D|)``, ``S = eta D`` and ``T = eta (grad v)^T`` (row-major, for the
-    ``morris_full`` scheme; walls from their ghost velocities); without,
-    ``eta`` is the law at zero shear (constant-viscosity runs between frames).
+    ``morris_full`` scheme; walls from their ghost velocities, skipped with zeros where
+    no fluid is in reach: nothing reads them); without, ``eta`` is the law at zero shear
+    (constant-viscosity runs between frames).
     Returns the largest neighbour count, so the caller can grow the lists.
     """
     n = pos.shape[0]
@@ -81,6 +83,13 @@ def density_rate_and_gradient(
             eta[i] = eta_rest if isothermal else viscosity_at(law, law_params, thermal, temp[i], 0.0)
             if not fluid_i:
                 continue
+        elif not fluid_i and not fluid_in_reach(cell_of[i], fluid_before, run_first, run_last, run_count):
+            drho[i] = 0.0
+            eta[i] = 0.0
+            shear_rate[i] = 0.0
+            stress[i, :] = 0.0
+            stress_t[i, :] = 0.0
+            continue
         xi = pos[i, 0]
         yi = pos[i, 1]
         zi = pos[i, 2]
@@ -310,13 +319,17 @@ def _heat_rate(ti, lap, cgx, cgy, cgz, inv_rhoi, heat):
     over the fluid and the fixed-temperature walls; adiabatic walls are left out, so no
     heat crosses them (the kernel's missing part carries no flux). Exchange with the
     ambient at the free surface, ``q = h_a (T_a - T)`` per unit area: the surface per unit
-    volume is the colour gradient ``|grad c_i| = |sum_j V_j grad_i W_ij|``, which vanishes
-    inside the fluid and next to walls (their particles count as material) and integrates
-    to the surface area across the free surface (Brackbill et al. 1992).
+    volume is taken from the colour gradient ``|grad c_i| = |sum_j V_j grad_i W_ij|``
+    (Brackbill et al. 1992), which vanishes inside the fluid and next to walls (their
+    particles count as material). Across a surface ``c`` falls from 1 to 0 and ``|grad c|``
+    integrates to one, but the particles sample only the fluid side, where ``c`` falls to
+    1/2 (the surface lies half a spacing out, where the kernel is symmetric): so the
+    surface per volume is ``2 |grad c_i|`` (with ``|grad c|`` alone a square cooled at half
+    the exact rate).
     """
     q = 2.0 * heat[1] * lap
     if heat[4] > 0.0:
-        q += heat[4] * math.sqrt(cgx * cgx + cgy * cgy + cgz * cgz) * (heat[3] - ti)
+        q += 2.0 * heat[4] * math.sqrt(cgx * cgx + cgy * cgy + cgz * cgz) * (heat[3] - ti)
     return q * inv_rhoi / heat[2]
 
 

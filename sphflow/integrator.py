@@ -176,8 +176,8 @@ def evaluate_rates(
         temp, fixed_temp, heat_on, tghost,
     )
     largest = density_rate_and_gradient(
-        pos, vel, vvisc, rho, mass, kind, cell_of, cell_start, run_first, run_last, run_shift, run_count,
-        h, grad_sigma, kid, dim, law, law_params, thermal, temp, c0, diffusion, with_gradient,
+        pos, vel, vvisc, rho, mass, kind, cell_of, cell_start, fluid_before, run_first, run_last, run_shift,
+        run_count, h, grad_sigma, kid, dim, law, law_params, thermal, temp, c0, diffusion, with_gradient,
         nbr, nbr_f, nbr_n, drho, stress, stress_t, eta, shear_rate,
     )
     if largest > nbr.shape[1]:

@@ -128,8 +128,13 @@ def _in_mesh(pts: np.ndarray, path: str, lo: np.ndarray, hi: np.ndarray) -> np.n
 
 
 def _unique_sites(pts: np.ndarray, dx: float) -> np.ndarray:
-    """Indices of the first particle on each lattice site (drops overlaps of blocks)."""
-    keys = np.floor(pts / dx + 1e-6).astype(np.int64)
+    """Indices of the first particle on each lattice site (drops overlaps of blocks).
+
+    Sites count as one when they coincide to a hundredth of a spacing: blocks on one
+    lattice share their sites exactly, while a tilted lattice's distinct sites can share
+    a cell of the axis-aligned grid (binning by whole cells dropped a third of them).
+    """
+    keys = np.round(pts / (0.01 * dx)).astype(np.int64)
     _, first = np.unique(keys, axis=0, return_index=True)
     return np.sort(first)
 

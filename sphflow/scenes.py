@@ -291,3 +291,223 @@ def build(scene: str, /, **overrides) -> Scenario:
     if scene not in SCENES:
         raise KeyError(f"unknown scene {scene!r}; built-in scenes: {', '.join(SCENES)}")
     return SCENES[scene](**overrides)
+
+
+# ---------------------------------------------------------------------------- applications
+
+
+def _mendes_dutra(tau0: float, viscosity_scale: float, J: float, n: float = 0.5) -> dict:
+    """A Mendes-Dutra law in J form from its yield stress and viscosity scale."""
+    return {"model": "mendes_dutra", "n": n, "J": J, "shear_rate_scale": tau0 / viscosity_scale,
+            "viscosity_scale": viscosity_scale}
+
+
+_SHAPES = {"box": "box", "cylinder": "cylinder", "sphere": "ellipsoid", "mesh": "mesh"}
+
+
+@_register
+def melting(shape: Literal["box", "cylinder", "sphere", "mesh"] = "box", size: PositiveFloat = 0.1,
+            height: PositiveFloat | None = None, dx: PositiveFloat | None = None, *, mesh: str | None = None,
+            heat: bool = True, object_temperature: PositiveFloat = 300.0, plate_temperature: PositiveFloat = 400.0,
+            T_solid: PositiveFloat = 310.0, T_liquid: PositiveFloat = 340.0,
+            J_solid: NonNegativeFloat = 300.0, J_liquid: NonNegativeFloat = 1.0,
+            yield_stress: PositiveFloat | None = None, viscosity_scale: PositiveFloat = 1.0,
+            diffusivity: PositiveFloat | None = None, heat_capacity: PositiveFloat = 1000.0,
+            ambient_temperature: PositiveFloat | None = None, ambient_exchange: NonNegativeFloat = 0.0,
+            plate_length: PositiveFloat | None = None, rho0: PositiveFloat = 1000.0, gravity: PositiveFloat = 9.81,
+            dim: Literal[2, 3] = 2, t_end: PositiveFloat | None = None, **kw) -> Scenario:
+    """A solid object resting on a hot plate melts from below and spreads (the seed's application).
+
+    The object, ``size`` wide (and ``height`` tall, default ``size``), is a box, a vertical
+    cylinder, a sphere (in 2D: a rectangle, the rectangle, a disc) or, in 3D, a user's
+    closed surface mesh (``mesh``: an STL or OBJ path, scaled to fit the ``size x size x
+    height`` box and resting on the plate). It stands on a plate ``plate_length`` long
+    (default 3 sizes) held at ``plate_temperature``, with rims half the object's height at
+    its ends (adiabatic); the rest
+    of its surface exchanges heat with the ambient when ``ambient_exchange > 0``.
+
+    The material is the seed's Mendes-Dutra law (n = 0.5) whose jump number falls from
+    ``J_solid`` at ``T_solid`` to ``J_liquid`` at ``T_liquid`` (:class:`~sphflow.spec.JumpRamp`),
+    with yield stress ``yield_stress`` (default ``0.5 rho0 g height``: below it the cold
+    object only creeps, at its plateau viscosity ``(J_solid + 1) viscosity_scale``) and
+    viscosity scale ``viscosity_scale`` [Pa s]. The thermal diffusivity (default
+    ``height^2 / (10 sqrt(height / g))``) is chosen so the melt front crosses the object in a
+    few gravitational times: an explicit solver's step is set by the cold object's
+    viscosity, so a physically slow melt would cost millions of steps (the numbers are
+    scaled, as in the seed's demonstrations). ``heat = False`` drops the heat model (the
+    object stays at ``J_solid``; the engine then does no heat work at all).
+    ``t_end`` defaults to ``8 sqrt(height / g)``.
+    """
+    hgt = size if height is None else height
+    dx = min(size, hgt) / 20 if dx is None else dx
+    numerics, common = _split(kw, "melting")
+    if shape == "mesh":
+        if mesh is None:
+            raise ValueError("shape 'mesh' needs mesh= the path of a closed STL or OBJ surface")
+        if dim != 3:
+            raise ValueError("shape 'mesh' is 3D: pass dim=3")
+    elif mesh is not None:
+        raise ValueError(f"mesh= is given but shape is {shape!r}; pass shape='mesh'")
+    t_scale = math.sqrt(hgt / gravity)
+    t_end = 8 * t_scale if t_end is None else t_end
+    common.setdefault("output_interval", t_end / 40)
+    tau0 = 0.5 * rho0 * gravity * hgt if yield_stress is None else yield_stress
+    alpha = hgt * hgt / (10 * t_scale) if diffusivity is None else diffusivity
+    numerics.setdefault("reference_speed", math.sqrt(2 * gravity * hgt))
+    numerics.setdefault("reference_length", hgt)
+    t = _layers(numerics, dx)
+    up = dim - 1
+    length = 3 * size if plate_length is None else plate_length
+    half = max(1, round(0.5 * length / dx)) * dx
+    w = 2 * max(1, round(0.5 * size / dx)) * dx
+    h_obj = max(1, round(hgt / dx)) * dx
+
+    def snap_half(v: float) -> float:
+        return max(1, round(0.5 * v / dx)) * dx
+    rim = max(2 * t, snap_half(h_obj))
+    plan_lo, plan_hi = [-half - t] * (dim - 1), [half + t] * (dim - 1)
+    walls = [WallBlock(lo=plan_lo + [-t], hi=plan_hi + [0.0], temperature=plate_temperature if heat else None)]
+    for a in range(dim - 1):
+        lo_r, hi_r = list(plan_lo) + [0.0], list(plan_hi) + [rim]
+        left, right = list(hi_r), list(lo_r)
+        left[a], right[a] = -half, half
+        walls += [WallBlock(lo=lo_r, hi=left), WallBlock(lo=right, hi=hi_r)]
+    material: dict[str, Any] = {"rho0": rho0, "rheology": _mendes_dutra(tau0, viscosity_scale, J_solid)}
+    heat_model = None
+    if heat:
+        material["thermal"] = {"model": "jump_ramp", "J_solid": J_solid, "J_liquid": J_liquid,
+                               "T_solid": T_solid, "T_liquid": T_liquid}
+        heat_model = {"conductivity": alpha * rho0 * heat_capacity, "heat_capacity": heat_capacity,
+                      "initial_temperature": object_temperature, "ambient_temperature": ambient_temperature,
+                      "ambient_exchange": ambient_exchange}
+    obj = FluidBlock(lo=[-0.5 * w] * (dim - 1) + [0.0], hi=[0.5 * w] * (dim - 1) + [h_obj],
+                     shape=_SHAPES[shape], mesh=mesh)
+    return _scenario(
+        "melting", dim, common, numerics,
+        domain={"lo": plan_lo + [-t], "hi": plan_hi + [2 * h_obj]},
+        fluid=[obj], walls=walls, material=material, heat=heat_model,
+        gravity=_vec(dim, **{"xyz"[up]: -gravity}),
+        dx=dx, t_end=t_end,
+    )
+
+
+@_register
+def debris_flow(angle: float = 30.0, mass_length: PositiveFloat = 0.2, mass_height: PositiveFloat = 0.1,
+                slope_length: PositiveFloat = 1.0, floor_length: PositiveFloat = 1.5, dx: PositiveFloat | None = None,
+                rheology: Rheology | None = None, *, obstacle: bool = False,
+                obstacle_position: float = 0.3, obstacle_width: PositiveFloat = 0.05,
+                obstacle_height: PositiveFloat = 0.05, channel_width: PositiveFloat | None = None,
+                heat: bool = False, mass_temperature: PositiveFloat = 1400.0,
+                ground_temperature: PositiveFloat = 300.0, T_solid: PositiveFloat = 1000.0,
+                T_liquid: PositiveFloat = 1300.0, J_solid: NonNegativeFloat = 1000.0,
+                diffusivity: PositiveFloat | None = None, heat_capacity: PositiveFloat = 1000.0,
+                ambient_exchange: NonNegativeFloat = 0.0, rho0: PositiveFloat = 2000.0,
+                gravity: PositiveFloat = 9.81, dim: Literal[2, 3] = 2, t_end: PositiveFloat | None = None,
+                stop_speed: PositiveFloat | None = None, **kw) -> Scenario:
+    """A viscoplastic mass released on an incline runs out onto a horizontal floor.
+
+    The incline falls at ``angle`` degrees towards +x over ``slope_length`` (along the
+    slope); its toe is at ``x = 0`` on the floor's surface ``y = 0`` (``z = 0`` in 3D), so a
+    particle's x is its distance past the toe (:func:`sphflow.analysis.debris_front`
+    reports the run-out and the front speed). The mass, ``mass_length x mass_height``
+    (across the slope), rests against a back wall at the top of the slope and is
+    released at t = 0. The floor runs ``floor_length`` past the toe to an end wall; an
+    optional ``obstacle`` (a wall block ``obstacle_width x obstacle_height``) stands on
+    it at ``obstacle_position`` past the toe. In 3D the flume is ``channel_width`` wide
+    (default the mass length) between side walls along the slope and the floor.
+
+    Default rheology: the seed's Mendes-Dutra law, n = 0.5, J = 100, yield stress
+    ``0.05 rho0 g H`` and viscosity scale ``0.01 rho0 sqrt(g H) H`` (H the mass height).
+    With ``heat`` the mass is a lava: it starts at ``mass_temperature``, the ground is
+    held at ``ground_temperature``, the surface loses heat to an ambient at the ground
+    temperature (``ambient_exchange``), and the jump number rises from the law's J above
+    ``T_liquid`` to ``J_solid`` below ``T_solid`` as it cools (diffusivity default
+    ``0.01 H sqrt(g H)``). ``t_end`` defaults to ``30 sqrt(H / g)``; the run ends when the
+    largest speed falls below ``stop_speed`` (default ``0.02 sqrt(g H)``).
+    """
+    if not 0.0 < angle < 90.0:
+        raise ValueError(f"angle must be between 0 and 90 degrees, got {angle}")
+    hm = mass_height
+    dx = hm / 20 if dx is None else dx
+    numerics, common = _split(kw, "debris_flow")
+    t_scale = math.sqrt(hm / gravity)
+    t_end = 30 * t_scale if t_end is None else t_end
+    common.setdefault("output_interval", min(t_scale, t_end))
+    j_liquid = 100.0
+    if rheology is None:
+        rheology = _mendes_dutra(0.05 * rho0 * gravity * hm, 0.01 * rho0 * math.sqrt(gravity * hm) * hm, j_liquid)
+    elif heat:
+        if rheology.model != "mendes_dutra":
+            raise ValueError("debris_flow(heat=True) needs a mendes_dutra rheology (its J falls as the lava cools)")
+        j_liquid = rheology.jump_number()
+    drop = slope_length * math.sin(math.radians(angle))
+    numerics.setdefault("reference_speed", math.sqrt(2 * gravity * (drop + hm)))
+    numerics.setdefault("reference_length", hm)
+    t = _layers(numerics, dx)
+    up = dim - 1
+
+    def snap(v: float) -> float:
+        return max(1, round(v / dx)) * dx
+
+    s_len, m_len, m_hgt, f_len = snap(slope_length), snap(mass_length), snap(hm), snap(floor_length)
+    width = snap(channel_width if channel_width is not None else mass_length)
+    th = math.radians(angle)
+    down = (math.cos(th), -math.sin(th))  # along the slope, downhill
+    normal = (math.sin(th), math.cos(th))  # out of the slope
+
+    def point(u: float, w: float) -> tuple[float, float]:
+        """Slope coordinates (u from the top of the slope, w out of it) to (x, vertical)."""
+        return (down[0] * (u - s_len) + normal[0] * w, down[1] * (u - s_len) + normal[1] * w)
+
+    across = [0.0] if dim == 3 else []
+    across_hi = [width] if dim == 3 else []
+
+    def block(cls, u0: float, w0: float, du: float, dw: float, tilt: float = -angle, **extra):
+        x0, z0 = point(u0, w0) if tilt else (u0, w0)
+        lo = [x0] + across + [z0]
+        hi = [x0 + du] + across_hi + [z0 + dw]
+        return cls(lo=lo, hi=hi, tilt=tilt, **extra)
+
+    back_height = m_hgt + 2 * t
+    ground_t = ground_temperature if heat else None
+    # The slope and the back wall have open space behind them inside the (box) domain, so
+    # they are two wall thicknesses deep: each particle's wall surface is the nearer face
+    # (boundary.py), and the fluid only reaches the layers of the face it flows on.
+    t2 = 2 * t
+    reach_back = snap(t2 * math.sin(th) + t)  # the floor reaches under the toe: no gap below the kink
+    walls = [
+        block(WallBlock, 0.0, -t2, s_len, t2, temperature=ground_t),  # the slope
+        block(WallBlock, -t2, -t2, t2, back_height + t2),  # the back wall at its top
+        block(WallBlock, -reach_back, -t, f_len + reach_back, t, tilt=0.0, temperature=ground_t),  # the floor
+        block(WallBlock, f_len, -t, t, 2 * t + m_hgt, tilt=0.0),  # end wall
+    ]
+    if obstacle:
+        walls.append(block(WallBlock, snap(obstacle_position), 0.0, snap(obstacle_width), snap(obstacle_height),
+                           tilt=0.0))
+    if dim == 3:
+        side = 2 * t + m_hgt
+        x0, z0 = point(-t2, -t2)
+        for y0 in (-t, width):
+            walls.append(WallBlock(lo=[x0, y0, z0], hi=[x0 + s_len + t2, y0 + t, z0 + side + t2], tilt=-angle))
+            walls.append(WallBlock(lo=[-reach_back, y0, -t], hi=[f_len + t, y0 + t, side]))
+    fluid = block(FluidBlock, 0.0, 0.0, m_len, m_hgt)
+    material: dict[str, Any] = {"rho0": rho0, "rheology": rheology}
+    heat_model = None
+    if heat:
+        material["thermal"] = {"model": "jump_ramp", "J_solid": J_solid, "J_liquid": j_liquid,
+                               "T_solid": T_solid, "T_liquid": T_liquid}
+        alpha = 0.01 * hm * math.sqrt(gravity * hm) if diffusivity is None else diffusivity
+        heat_model = {"conductivity": alpha * rho0 * heat_capacity, "heat_capacity": heat_capacity,
+                      "initial_temperature": mass_temperature, "ambient_temperature": ground_temperature,
+                      "ambient_exchange": ambient_exchange}
+    corners = [c for b in walls + [fluid] for c in b.corners(dim).tolist()]
+    lo = [min(c[a] for c in corners) for a in range(dim)]
+    hi = [max(c[a] for c in corners) for a in range(dim)]
+    hi[up] = max(hi[up], point(0.0, back_height)[1]) + m_hgt
+    return _scenario(
+        "debris_flow", dim, {**common, "stop_speed": stop_speed or 0.02 * math.sqrt(gravity * hm)}, numerics,
+        domain={"lo": lo, "hi": hi},
+        fluid=[fluid], walls=walls, material=material, heat=heat_model,
+        gravity=_vec(dim, **{"xyz"[up]: -gravity}),
+        dx=dx, t_end=t_end,
+    )

@@ -39,7 +39,7 @@ def test_health_scenes_schema(service):
     h = service.get("/health").json()
     assert h["status"] == "ok" and h["queued"] == 0
     scenes = service.get("/scenes").json()
-    assert {"hydrostatic", "poiseuille", "couette", "dam_break", "slump"} <= set(scenes)
+    assert {"hydrostatic", "poiseuille", "couette", "dam_break", "slump", "melting", "debris_flow"} <= set(scenes)
     assert scenes["dam_break"]["spec"]["name"] == "dam_break" and "dx" in scenes["dam_break"]["parameters"]
     schema = service.get("/schema").json()
     assert schema["title"] == "Scenario" and "dx" in schema["properties"]
@@ -104,6 +104,8 @@ def test_full_scenario_body(service):
     ({"scene": "nope"}, "scene"),
     ({"scene": "hydrostatic", "overrides": {"no_such_keyword": 1}}, "no_such_keyword"),
     ({"scene": "hydrostatic", "overrides": {"h_over_dx": 10**400}}, "overrides"),
+    # a mesh path would have the service read its own disk for a client
+    ({"scene": "melting", "overrides": {"shape": "mesh", "mesh": "/etc/passwd", "dim": 3}}, "mesh"),
 ])
 def test_invalid_scene_requests_name_the_field(service, body, field):
     r = service.post("/runs", json=body)
