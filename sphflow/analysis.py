@@ -24,9 +24,10 @@ def _scenario(ds: xr.Dataset) -> Scenario:
 def debris_front(ds: xr.Dataset) -> xr.Dataset:
     """Front position, run-out and front speed per frame of a :func:`~sphflow.scenes.debris_flow` run.
 
-    The front is the largest x of the fluid (the flow runs towards +x). The run-out is
-    the distance the front has travelled past the toe of the slope, which the scene puts
-    at ``x = 0`` (negative while the front is still on the slope). The front speed is the
+    The front is the largest x of the fluid (the flow runs towards +x; ``front_x`` is
+    negative while the front is still on the slope). The run-out is the distance the
+    front has travelled past the toe of the slope, which the scene puts at ``x = 0``
+    (0 until it gets there). The front speed is the
     centred difference of the front position between frames (one-sided at the ends).
     """
     fluid = _fluid(ds)

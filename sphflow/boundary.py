@@ -155,7 +155,8 @@ def wall_pressure_adami2012(
                 w = kernel_shape(kid, dim, math.sqrt(r2) / h)
                 sw += w
                 spw += p[j] * w
-                stw += temp[j] * w
+                if heat_on:
+                    stw += temp[j] * w
                 rw = rho[j] * w
                 srx += rw * rx
                 sry += rw * ry
@@ -188,7 +189,8 @@ def wall_ghost_velocity(
         vvisc[i, 0] = vel[i, 0]
         vvisc[i, 1] = vel[i, 1]
         vvisc[i, 2] = vel[i, 2]
-        tghost[i] = temp[i]
+        if heat_on:
+            tghost[i] = temp[i]
         if kind[i] != WALL or not fluid_in_reach(cell_of[i], fluid_before, run_first, run_last, run_count):
             continue
         xi = pos[i, 0]

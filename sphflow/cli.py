@@ -26,6 +26,7 @@ from pydantic import ValidationError
 
 from sphflow import scenes as scene_module
 from sphflow.overrides import from_scene, with_paths
+from sphflow.integrator import LIMIT_NAMES
 from sphflow.runner import SimulationError, run
 from sphflow.spec import Scenario
 
@@ -92,11 +93,28 @@ def cmd_run(args) -> int:
         f"particle-steps/s, start-up and compilation included) -> {output}",
         file=sys.stderr,
     )
-    limits = ", ".join(f"{k} {a[f'steps_limited_by_{k}']}" for k in ("sound", "viscous", "force"))
+    limits = ", ".join(f"{k} {a[f'steps_limited_by_{k}']}" for k in LIMIT_NAMES)
     print(f"sphflow: steps governed by each time-step limit: {limits}; smallest dt {a['smallest_dt_s']:.3g} s "
           f"({a['smallest_dt_limit']})" + (f"; at rest from t = {a['stopped_at_rest_s']:.4g} s"
                                           if a["stopped_at_rest_s"] >= 0 else ""), file=sys.stderr)
+    _report_application(ds, scenario)
     return 0
+
+
+def _report_application(ds, scenario: Scenario) -> None:
+    """The application scenes' own figures: run-out and front speed; melted fractions."""
+    from sphflow.analysis import debris_front, melt_progress
+
+    if scenario.name == "debris_flow":
+        front = debris_front(ds)
+        print(f"sphflow: run-out past the toe {front.attrs['final_runout_m']:.4g} m at t = {float(ds.time[-1]):.4g} s; "
+              f"fastest front {front.attrs['largest_front_speed_m_s']:.3g} m/s", file=sys.stderr)
+    elif (scenario.material.thermal is not None and scenario.material.thermal.model == "jump_ramp"
+          and "temperature" in ds):
+        m = melt_progress(ds)
+        print(f"sphflow: above the liquidus {100 * float(m.above_liquidus[-1]):.0f} % of the mass; height "
+              f"{float(m.height[0]):.4g} -> {float(m.height[-1]):.4g} m, spread {float(m.spread[0]):.4g} -> "
+              f"{float(m.spread[-1]):.4g} m", file=sys.stderr)
 
 
 def cmd_scenes(args) -> int:

@@ -82,6 +82,8 @@ def density_rate_and_gradient(
         if not gradient:
             eta[i] = eta_rest if isothermal else viscosity_at(law, law_params, thermal, temp[i], 0.0)
             if not fluid_i:
+                if not isothermal and not fluid_in_reach(cell_of[i], fluid_before, run_first, run_last, run_count):
+                    eta[i] = 0.0  # out of every pair; kept out of the largest viscosity
                 continue
         elif not fluid_i and not fluid_in_reach(cell_of[i], fluid_before, run_first, run_last, run_count):
             drho[i] = 0.0
@@ -215,7 +217,8 @@ def accelerations(
             acc[i, 0] = 0.0
             acc[i, 1] = 0.0
             acc[i, 2] = 0.0
-            dtemp[i] = 0.0
+            if heat_on:
+                dtemp[i] = 0.0
             continue
         ti = temp[i]
         lap = 0.0

@@ -199,8 +199,13 @@ def evaluate_rates(
 
 
 @pjit
-def scan_fluid(pos, vel, acc, rho, eta, kind, rho0):
-    """Reductions over fluid rows: max speed, max |a|, max eta, max |rho/rho0 - 1|, non-finite count."""
+def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta):
+    """Reductions over fluid rows: max speed, max |a|, max eta, max |rho/rho0 - 1|, non-finite count.
+
+    With ``walls_eta`` the largest viscosity includes the walls' (0 where no fluid is in
+    reach): with a temperature-dependent law a cold wall is stiffer than the fluid on it,
+    and its viscosity enters the pair terms (Morris: ``eta_i + eta_j``).
+    """
     vmax = 0.0
     amax = 0.0
     emax = 0.0
@@ -208,6 +213,8 @@ def scan_fluid(pos, vel, acc, rho, eta, kind, rho0):
     bad = 0
     for i in prange(pos.shape[0]):
         if kind[i] != FLUID:
+            if walls_eta:
+                emax = max(emax, eta[i])
             continue
         v = math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2)
         a = math.sqrt(acc[i, 0] ** 2 + acc[i, 1] ** 2 + acc[i, 2] ** 2)
@@ -283,7 +290,7 @@ def advance(
     step stops after its drift; calling again with ``resume`` finishes it.
     """
     steps = 0
-    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0)
+    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, thermal[0] != 0.0)
     while t < t_target:
         if resume:
             resume = False
@@ -327,7 +334,7 @@ def advance(
         kick(vel, acc, kind, 0.5 * dt)
         t = t_target if last else t + dt
         steps += 1
-        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0)
+        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, thermal[0] != 0.0)
         if bad > 0 or dmax > max_dev or vmax > c0:
             row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, max_dev, c0)
             return t, steps, status, row

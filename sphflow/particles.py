@@ -127,16 +127,23 @@ def _in_mesh(pts: np.ndarray, path: str, lo: np.ndarray, hi: np.ndarray) -> np.n
     return inside_mesh(pts, (vertices - vmin) * scale + offset, triangles)
 
 
-def _unique_sites(pts: np.ndarray, dx: float) -> np.ndarray:
+def _unique_sites(pts: np.ndarray, tilts: np.ndarray, dx: float, dim: int) -> np.ndarray:
     """Indices of the first particle on each lattice site (drops overlaps of blocks).
 
-    Sites count as one when they coincide to a hundredth of a spacing: blocks on one
-    lattice share their sites exactly, while a tilted lattice's distinct sites can share
-    a cell of the axis-aligned grid (binning by whole cells dropped a third of them).
+    Sites of blocks with one tilt are binned by cells of ``dx`` in that tilt's frame, so
+    overlapping blocks merge even when their lattices are offset; a tilted lattice binned
+    on the axis-aligned grid lost a third of its sites (two distinct sites share a cell).
+    Blocks of different tilts do not share sites: the caller drops the later block's
+    sites inside the earlier box.
     """
-    keys = np.round(pts / (0.01 * dx)).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
-    return np.sort(first)
+    keep = []
+    for tilt in np.unique(tilts):
+        rows = np.flatnonzero(tilts == tilt)
+        local = Box(lo=[0.0] * dim, hi=[1.0] * dim, tilt=float(tilt)).to_local(pts[rows], dim)
+        keys = np.floor(local / dx + 1e-6).astype(np.int64)
+        _, first = np.unique(keys, axis=0, return_index=True)
+        keep.append(rows[first])
+    return np.sort(np.concatenate(keep)) if keep else np.zeros(0, np.int64)
 
 
 def build_particles(s: Scenario, d: Derived) -> ParticleState:
@@ -155,7 +162,7 @@ def build_particles(s: Scenario, d: Derived) -> ParticleState:
     t_initial = s.heat.initial_temperature if s.heat is not None else 0.0
 
     fluid_pos, fluid_vel, fluid_rho, fluid_temp = [], [], [], []
-    for block in s.fluid:
+    for k, block in enumerate(s.fluid):
         local = _local_lattice(block, dx, dim)
         keep = _in_shape(local, block, dim)
         local = local[keep]
@@ -163,16 +170,24 @@ def build_particles(s: Scenario, d: Derived) -> ParticleState:
         keep = np.ones(len(pts), bool)
         for wall in s.walls:
             keep &= ~_inside(pts, wall, dim)
+        for other in s.fluid[:k]:
+            if other.tilt != block.tilt:
+                keep &= ~_inside(pts, other, dim)
         pts, local = pts[keep], local[keep]
         vel = np.zeros_like(pts)
         if block.velocity is not None:
             vel[:, :dim] = block.velocity
         rho = np.full(len(pts), rho0)
         if block.hydrostatic:
-            # in the block's own frame: the depth below its "top" against the body force
-            g_local = block.rotation(dim).T @ g_hydro
-            ref = np.array([block.hi[a] if g_local[a] < 0 else block.lo[a] for a in range(dim)] + [0.0] * (3 - dim))
-            p = rho0 * np.maximum(0.0, (local - ref) @ g_local)
+            if block.tilt == 0.0:
+                # the depth below the block's "top" against the body force
+                ref = np.array([block.hi[a] if g_hydro[a] < 0 else block.lo[a] for a in range(dim)] + [0.0] * (3 - dim))
+                p = rho0 * np.maximum(0.0, (pts - ref) @ g_hydro)
+            else:
+                # a layer on a slope: the depth below its top face, under the normal component of g
+                up = dim - 1
+                g_normal = max(0.0, -(block.rotation(dim).T @ g_hydro)[up])
+                p = rho0 * g_normal * np.maximum(0.0, block.hi[up] - local[:, up])
             rho = rho0 + p / c2
         fluid_pos.append(pts)
         fluid_vel.append(vel)
@@ -181,7 +196,8 @@ def build_particles(s: Scenario, d: Derived) -> ParticleState:
     fpos = np.concatenate(fluid_pos)
     if len(fpos) == 0:
         raise ValueError("the fluid blocks hold no particle (every site is inside a wall or outside the shape)")
-    first = _unique_sites(fpos, dx)
+    ftilt = np.concatenate([np.full(len(p), b.tilt) for p, b in zip(fluid_pos, s.fluid)])
+    first = _unique_sites(fpos, ftilt, dx, dim)
     fpos = fpos[first]
     fvel, frho, ftemp = (np.concatenate(a)[first] for a in (fluid_vel, fluid_rho, fluid_temp))
 
@@ -202,7 +218,8 @@ def build_particles(s: Scenario, d: Derived) -> ParticleState:
         # NaN marks an adiabatic wall until the engine gives it its fluid's temperature
         wall_temp.append(np.full(len(pts), wall.temperature if wall.temperature is not None else np.nan))
     wpos = np.concatenate(wall_pos)
-    first = _unique_sites(wpos, dx) if len(wpos) else np.zeros(0, np.int64)
+    wtilt = np.concatenate([np.zeros(0)] + [np.full(len(p), w.tilt) for p, w in zip(wall_pos[1:], s.walls)])
+    first = _unique_sites(wpos, wtilt, dx, dim)
     wpos = wpos[first]
     wvel, wtemp = np.concatenate(wall_vel)[first], np.concatenate(wall_temp)[first]
 

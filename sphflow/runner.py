@@ -128,6 +128,11 @@ class Simulation:
             hm = s.heat
             self.heat[:] = (1.0, hm.conductivity, hm.heat_capacity, hm.ambient_temperature or 0.0, hm.ambient_exchange)
             self.thermal_dt = num.thermal_dt_factor * d.h**2 / hm.diffusivity(s.material.rho0)
+            if hm.ambient_exchange > 0.0:
+                # the exchange relaxes a surface particle at 2 h_a |grad c| / (rho c_p), with
+                # |grad c| below 2/h: forward Euler is stable (and smooth) below a quarter of that
+                rho_cp = s.material.rho0 * hm.heat_capacity
+                self.thermal_dt = min(self.thermal_dt, 0.25 * rho_cp * d.h / (4.0 * hm.ambient_exchange))
         self.scheme = VISCOUS_SCHEMES[num.viscous_scheme]
         if self.scheme == MORRIS_FULL and s.material.rheology.model == "newtonian":
             # with constant viscosity div(eta (grad v)^T) = eta grad(div v): zero for the

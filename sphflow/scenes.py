@@ -296,7 +296,7 @@ def build(scene: str, /, **overrides) -> Scenario:
 # ---------------------------------------------------------------------------- applications
 
 
-def _mendes_dutra(tau0: float, viscosity_scale: float, J: float, n: float = 0.5) -> dict:
+def _mendes_dutra_law(tau0: float, viscosity_scale: float, J: float, n: float = 0.5) -> dict:
     """A Mendes-Dutra law in J form from its yield stress and viscosity scale."""
     return {"model": "mendes_dutra", "n": n, "J": J, "shear_rate_scale": tau0 / viscosity_scale,
             "viscosity_scale": viscosity_scale}
@@ -372,7 +372,7 @@ def melting(shape: Literal["box", "cylinder", "sphere", "mesh"] = "box", size: P
         left, right = list(hi_r), list(lo_r)
         left[a], right[a] = -half, half
         walls += [WallBlock(lo=lo_r, hi=left), WallBlock(lo=right, hi=hi_r)]
-    material: dict[str, Any] = {"rho0": rho0, "rheology": _mendes_dutra(tau0, viscosity_scale, J_solid)}
+    material: dict[str, Any] = {"rho0": rho0, "rheology": _mendes_dutra_law(tau0, viscosity_scale, J_solid)}
     heat_model = None
     if heat:
         material["thermal"] = {"model": "jump_ramp", "J_solid": J_solid, "J_liquid": J_liquid,
@@ -416,26 +416,37 @@ def debris_flow(angle: float = 30.0, mass_length: PositiveFloat = 0.2, mass_heig
     it at ``obstacle_position`` past the toe. In 3D the flume is ``channel_width`` wide
     (default the mass length) between side walls along the slope and the floor.
 
-    Default rheology: the seed's Mendes-Dutra law, n = 0.5, J = 100, yield stress
-    ``0.05 rho0 g H`` and viscosity scale ``0.01 rho0 sqrt(g H) H`` (H the mass height).
+    Default rheology: the seed's Mendes-Dutra law, n = 0.5, J = 300, yield stress
+    ``0.04 rho0 g H`` and viscosity scale ``0.003 rho0 sqrt(g H) H`` (H the mass height):
+    below yield it creeps at the plateau viscosity ``(J + 1) eta_s`` (180 Pa s for the
+    default 0.1 m mass), which also sets the explicit step near the sound limit. (At
+    H/dx = 10 with the obstacle: yield stress 0.05 stopped the front at the obstacle,
+    0.04 carried it past to 0.44 m, 0.03 with J = 1000 ran to the end wall.)
     With ``heat`` the mass is a lava: it starts at ``mass_temperature``, the ground is
     held at ``ground_temperature``, the surface loses heat to an ambient at the ground
     temperature (``ambient_exchange``), and the jump number rises from the law's J above
-    ``T_liquid`` to ``J_solid`` below ``T_solid`` as it cools (diffusivity default
+    ``T_liquid`` to ``J_solid`` (default 1000) below ``T_solid`` as it cools (diffusivity default
     ``0.01 H sqrt(g H)``). ``t_end`` defaults to ``30 sqrt(H / g)``; the run ends when the
     largest speed falls below ``stop_speed`` (default ``0.02 sqrt(g H)``).
     """
     if not 0.0 < angle < 90.0:
         raise ValueError(f"angle must be between 0 and 90 degrees, got {angle}")
+    if mass_length > slope_length:
+        raise ValueError(f"mass_length ({mass_length} m) must fit on the slope (slope_length {slope_length} m)")
+    if obstacle and not 0.0 <= obstacle_position <= floor_length - obstacle_width:
+        raise ValueError(f"obstacle_position ({obstacle_position} m) must put the obstacle on the floor: "
+                         f"between 0 and floor_length - obstacle_width = {floor_length - obstacle_width:g} m")
+    if channel_width is not None and dim != 3:
+        raise ValueError("channel_width is the width of the 3D flume; pass dim=3 (2D is plane strain)")
     hm = mass_height
     dx = hm / 20 if dx is None else dx
     numerics, common = _split(kw, "debris_flow")
     t_scale = math.sqrt(hm / gravity)
     t_end = 30 * t_scale if t_end is None else t_end
     common.setdefault("output_interval", min(t_scale, t_end))
-    j_liquid = 100.0
+    j_liquid = 300.0
     if rheology is None:
-        rheology = _mendes_dutra(0.05 * rho0 * gravity * hm, 0.01 * rho0 * math.sqrt(gravity * hm) * hm, j_liquid)
+        rheology = _mendes_dutra_law(0.04 * rho0 * gravity * hm, 0.003 * rho0 * math.sqrt(gravity * hm) * hm, j_liquid)
     elif heat:
         if rheology.model != "mendes_dutra":
             raise ValueError("debris_flow(heat=True) needs a mendes_dutra rheology (its J falls as the lava cools)")
@@ -470,16 +481,17 @@ def debris_flow(angle: float = 30.0, mass_length: PositiveFloat = 0.2, mass_heig
 
     back_height = m_hgt + 2 * t
     ground_t = ground_temperature if heat else None
-    # The slope and the back wall have open space behind them inside the (box) domain, so
-    # they are two wall thicknesses deep: each particle's wall surface is the nearer face
-    # (boundary.py), and the fluid only reaches the layers of the face it flows on.
+    # Walls with open space behind them inside the (box) domain are two wall thicknesses
+    # deep: each particle's wall surface is the nearer face (particles.wall_surface_offsets),
+    # so the fluid only meets layers whose surface is the face it flows on. The slope's
+    # lowest corner lies below the floor's underside, so the floor is two deep too.
     t2 = 2 * t
     reach_back = snap(t2 * math.sin(th) + t)  # the floor reaches under the toe: no gap below the kink
     walls = [
         block(WallBlock, 0.0, -t2, s_len, t2, temperature=ground_t),  # the slope
         block(WallBlock, -t2, -t2, t2, back_height + t2),  # the back wall at its top
-        block(WallBlock, -reach_back, -t, f_len + reach_back, t, tilt=0.0, temperature=ground_t),  # the floor
-        block(WallBlock, f_len, -t, t, 2 * t + m_hgt, tilt=0.0),  # end wall
+        block(WallBlock, -reach_back, -t2, f_len + reach_back, t2, tilt=0.0, temperature=ground_t),  # the floor
+        block(WallBlock, f_len, -t2, t, t2 + m_hgt, tilt=0.0),  # end wall
     ]
     if obstacle:
         walls.append(block(WallBlock, snap(obstacle_position), 0.0, snap(obstacle_width), snap(obstacle_height),
@@ -489,7 +501,7 @@ def debris_flow(angle: float = 30.0, mass_length: PositiveFloat = 0.2, mass_heig
         x0, z0 = point(-t2, -t2)
         for y0 in (-t, width):
             walls.append(WallBlock(lo=[x0, y0, z0], hi=[x0 + s_len + t2, y0 + t, z0 + side + t2], tilt=-angle))
-            walls.append(WallBlock(lo=[-reach_back, y0, -t], hi=[f_len + t, y0 + t, side]))
+            walls.append(WallBlock(lo=[-reach_back, y0, -t2], hi=[f_len + t, y0 + t, side]))
     fluid = block(FluidBlock, 0.0, 0.0, m_len, m_hgt)
     material: dict[str, Any] = {"rho0": rho0, "rheology": rheology}
     heat_model = None

@@ -36,6 +36,29 @@ def _tilted(s, degrees, floor_extra):
     return sphflow.Scenario.model_validate(d)
 
 
+def _closest_pair(pts):
+    d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)
+    np.fill_diagonal(d, np.inf)
+    return d.min()
+
+
+@pytest.mark.parametrize("tilt", [0.0, -30.0])
+def test_overlapping_blocks_never_stack_particles(tilt):
+    """Blocks overlapping with offset lattices, tilted or not, or across tilts, keep one
+    particle per site: no two closer than half a spacing."""
+    dx = 0.01
+    s = sphflow.Scenario(
+        dim=2, domain={"lo": [-1, -1], "hi": [1, 1]}, dx=dx, t_end=0.1,
+        fluid=[{"lo": [0.1, 0.1], "hi": [0.3, 0.3], "tilt": tilt}, {"lo": [0.2003, 0.1], "hi": [0.4, 0.3], "tilt": tilt},
+               {"lo": [0.15, 0.15], "hi": [0.35, 0.25], "tilt": 10.0}],
+        walls=[{"lo": [0.0, 0.0], "hi": [0.5, 0.1], "tilt": tilt}, {"lo": [0.0042, 0.05], "hi": [0.5, 0.1], "tilt": tilt},
+               {"lo": [0.1, -0.1], "hi": [0.3, 0.05], "tilt": 5.0}],
+    )
+    st = build_particles(s, derive(s))
+    assert _closest_pair(st.pos[st.kind == 0]) > 0.5 * dx
+    assert _closest_pair(st.pos[st.kind != 0]) > 0.4 * dx  # across tilts the lattices meet at an angle
+
+
 def test_tilted_slump_matches_the_upright_one():
     """A slump turned by 30 degrees, gravity too, is the same flow: tilted wall and fluid
     lattices, their surface offsets and the hydrostatic start are frame independent.
@@ -108,13 +131,25 @@ def test_debris_flow_runs_out_past_the_toe():
     # the front never outruns a frictionless slide from rest down the whole slope
     drop = 0.4 * math.sin(math.radians(30)) + 0.1
     assert float(front.front_speed.max()) < math.sqrt(2 * 9.81 * drop)
-    # no fluid in the obstacle or under the ground
+    # no fluid got into the obstacle or the ground (particles sliding along a face may come
+    # closer than the usual half spacing, so the bound is half a spacing inside)
     f = ds.kind.values == 0
-    x, y = ds.x.values[-1, f], ds.y.values[-1, f]
-    obstacle = s.walls[-1]
-    inside = (x > obstacle.lo[0]) & (x < obstacle.hi[0]) & (y < obstacle.hi[1])
+    x, y = ds.x.values[:, f], ds.y.values[:, f]
+    ob, half = s.walls[-1], 0.5 * s.dx
+    inside = (x > ob.lo[0] + half) & (x < ob.hi[0] - half) & (y < ob.hi[1] - half)
     assert not inside.any()
     assert y.min() > -0.5 * s.dx
+    # every wall layer the fluid can reach has its surface on the fluid's side
+    st = build_particles(s, derive(s))
+    wall = st.kind != 0
+    th = math.radians(30)
+    floor = wall & (st.pos[:, 0] > 0.05) & (st.pos[:, 0] < 0.25) & (st.pos[:, 1] > -3 * s.dx)
+    assert (st.to_surface[floor, 1] > 0).all()
+    on_slope = wall & (st.pos[:, 0] < -0.05) & (st.pos[:, 0] > -0.3)
+    depth = -(st.pos[:, 0] * math.sin(th) + st.pos[:, 1] * math.cos(th))  # below the slope's surface
+    near = on_slope & (depth > 0) & (depth < 3 * s.dx)  # the slope's top layers, not the back wall
+    normal = st.to_surface[near, 0] * math.sin(th) + st.to_surface[near, 1] * math.cos(th)
+    assert (normal > 0).all()
 
 
 def test_lava_flow_cools_and_stiffens():
@@ -127,7 +162,7 @@ def test_lava_flow_cools_and_stiffens():
     # cooled by the ground at 300 K, never below it (the maximum principle)
     assert 300.0 < temp[-1].min() < 1000.0
     # each particle's viscosity is its law at its own temperature and shear rate, J(T)
-    # between J = 100 (melt) and 1000 (below the solidus): re-evaluated as it cools (the
+    # between J = 300 (melt) and 1000 (below the solidus): re-evaluated as it cools (the
     # frame's temperature is one step newer than the viscosity, hence the tolerance)
     law = LAWS["mendes_dutra"].law_id
     params = np.array(s.material.rheology.law_parameters())
@@ -136,7 +171,8 @@ def test_lava_flow_cools_and_stiffens():
     expected = [viscosity_at(law, params, thermal, t, g) for t, g in zip(temp[-1], ds.shear_rate.values[-1, f])]
     np.testing.assert_allclose(eta, expected, rtol=1e-2)
     plateau = np.array([viscosity_at(law, params, thermal, t, 0.0) for t in temp[-1]])
-    assert plateau.max() > 5 * plateau.min()  # the cooled base is far stiffer at rest than the melt
+    # the cooled base has reached J_solid = 1000, the hot core is still at the law's J = 300
+    assert plateau.max() / plateau.min() == pytest.approx(1001 / 301, rel=1e-6)
 
 
 def test_debris_flow_in_3d_builds_a_flume():

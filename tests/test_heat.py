@@ -123,8 +123,8 @@ def test_isothermal_run_does_no_heat_work():
     sim = Simulation(s)
     sim.advance(s.t_end, 50)
     assert sim.steps > 0
-    # the rate and the state were never touched: no pass computed them
-    assert not sim.state.dtemp.any() and not sim.state.temp.any()
+    # the rates, the ghost temperatures and the state were never touched: no pass computed them
+    assert not sim.state.dtemp.any() and not sim.state.temp.any() and not sim.state.tghost.any()
     assert "temperature" not in sphflow.run(s)
 
 

@@ -12,6 +12,8 @@ SMALL = {
     "couette": dict(width=1e-3, dx=1e-4),
     "dam_break": dict(column_width=0.03, dx=0.005),
     "slump": dict(column_width=0.03, column_height=0.03, dx=0.005),
+    "melting": dict(size=0.03, dx=0.005),
+    "debris_flow": dict(mass_length=0.04, mass_height=0.03, slope_length=0.1, floor_length=0.1, dx=0.005),
 }
 
 
@@ -26,7 +28,7 @@ def test_scene_runs_a_few_steps(name, dim):
     for c in ("x", "y", "z")[:dim]:
         assert np.all(np.isfinite(ds[c].values))
     assert ("z" in ds) == (dim == 3)
-    if name in ("hydrostatic", "dam_break", "slump"):  # gravity along -y in 2D and -z in 3D
+    if name in ("hydrostatic", "dam_break", "slump", "melting", "debris_flow"):  # gravity along -y in 2D, -z in 3D
         g = s.body_force()
         assert g[dim - 1] < 0 and np.count_nonzero(g) == 1
 
