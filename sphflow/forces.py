@@ -64,8 +64,9 @@ def density_rate_and_gradient(
     counts them, also beyond the capacity) for pass B. With ``gradient``, every row gets
     ``|D|``, ``eta(|D|)``, ``S = eta D`` and ``T = eta (grad v)^T`` (row-major, for the
     ``morris_full`` scheme; walls from their ghost velocities, skipped with zeros where
-    no fluid is in reach: nothing reads them); without, ``eta`` is the law at zero shear
-    (constant-viscosity runs between frames).
+    no fluid is in reach of their cell, and ``eta = 0`` where none is within ``h``: no
+    pair reads them, and the largest viscosity must not count them); without, ``eta`` is
+    the law at zero shear (constant-viscosity runs between frames).
     Returns the largest neighbour count, so the caller can grow the lists.
     """
     n = pos.shape[0]
@@ -114,6 +115,7 @@ def density_rate_and_gradient(
         gzy = 0.0
         gzz = 0.0
         count = 0
+        near_fluid = fluid_i  # a wall row: whether any fluid particle lies within h
         c = cell_of[i]
         for k in range(run_count[c]):
             shx = run_shift[c, k, 0]
@@ -128,6 +130,8 @@ def density_rate_and_gradient(
                     continue
                 f = grad_sigma * kernel_gradient_shape(kid, dim, math.sqrt(r2) * inv_h)
                 vj = mass[j] / rho[j]
+                if not near_fluid and kind[j] == FLUID:
+                    near_fluid = True
                 if fluid_i:
                     if count < capacity:
                         nbr[i, count] = j
@@ -165,7 +169,8 @@ def density_rate_and_gradient(
             dxz = gxz + gzx
             dyz = gyz + gzy
             g = math.sqrt(0.5 * (dxx * dxx + dyy * dyy + dzz * dzz) + dxy * dxy + dxz * dxz + dyz * dyz)
-            e = viscosity_at(law, law_params, thermal, temp[i], g)
+            # a wall with no fluid within h is in no pair: 0 keeps it out of the largest viscosity
+            e = viscosity_at(law, law_params, thermal, temp[i], g) if near_fluid else 0.0
             shear_rate[i] = g
             eta[i] = e
             stress[i, 0] = e * dxx
