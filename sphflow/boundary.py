@@ -219,7 +219,8 @@ def wall_ghost_velocity(
         amat = np.zeros((9, 9))
         rhs = np.zeros((9, 3))
         thermal = heat_on and fixed_temp[i] != 0
-        trhs = np.zeros((3, 1))
+        # the temperature's linear fit: its own right-hand side, allocated only when used
+        trhs = np.zeros((3 if thermal else 0, 1))
         basis = np.zeros(9)
         nb = dim + dim * (dim + 1) // 2
         csx = xi + sx

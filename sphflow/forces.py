@@ -20,7 +20,8 @@ or, with ``viscous_scheme = morris``, the Morris, Fox & Zhu (1997) eq. (8) lamin
 regulariser guards a division that this form of the gradient does not have (it alone
 cost 1.5 % of the effective viscosity at h = 3 dx).
 Optional numerical terms: Monaghan (1992) artificial viscosity and Molteni & Colagrossi
-(2009) density diffusion.
+(2009) density diffusion. With a heat model, :func:`heat_rates` walks the same lists for
+``dT/dt`` (a separate pass, so isothermal runs carry no heat code in pass B).
 Wall particles enter with their Adami et al. (2012) pressure and density and their ghost
 velocity (:mod:`sphflow.boundary`); continuity sees their prescribed velocity (no
 penetration), the viscous terms their ghost velocity (no slip).
@@ -31,7 +32,7 @@ from __future__ import annotations
 import math
 
 
-from sphflow._jit import jit, pjit, prange
+from sphflow._jit import pjit, prange
 from sphflow.boundary import fluid_in_reach
 from sphflow.kernels import kernel_gradient_shape
 from sphflow.particles import FLUID
@@ -195,10 +196,8 @@ def density_rate_and_gradient(
 def accelerations(
     pos, vel, vvisc, rho, p, mass, kind, stress, stress_t, eta, nbr, nbr_f, nbr_n,
     length, periodic, gravity, scheme, alpha, c0, h, acc,
-    temp, fixed_temp, heat, dtemp,
 ):
-    """Pass B over the stored neighbour lists: ``dv/dt`` of fluid rows (walls get 0),
-    and ``dT/dt`` when the heat model is on (``heat[0] > 0``, see :func:`_heat_rate`).
+    """Pass B over the stored neighbour lists: ``dv/dt`` of fluid rows (walls get 0).
 
     Pressure, the viscous term (``scheme``: the divergence of ``stress``; the Morris term
     with ``eta``; or the Morris term plus the divergence of ``stress_t``), Monaghan
@@ -216,20 +215,12 @@ def accelerations(
     lx = length[0]
     ly = length[1]
     lz = length[2]
-    heat_on = heat[0] > 0.0
     for i in prange(n):
         if kind[i] != FLUID:
             acc[i, 0] = 0.0
             acc[i, 1] = 0.0
             acc[i, 2] = 0.0
-            if heat_on:
-                dtemp[i] = 0.0
             continue
-        ti = temp[i]
-        lap = 0.0
-        cgx = 0.0
-        cgy = 0.0
-        cgz = 0.0
         xi = pos[i, 0]
         yi = pos[i, 1]
         zi = pos[i, 2]
@@ -276,13 +267,6 @@ def accelerations(
             ax += fr * rx
             ay += fr * ry
             az += fr * rz
-            if heat_on:
-                vf = mj * inv_rhoj * f
-                if kind[j] == FLUID or fixed_temp[j] != 0:
-                    lap += vf * (ti - temp[j])
-                cgx += vf * rx
-                cgy += vf * ry
-                cgz += vf * rz
             if scheme != STRESS_TENSOR:
                 # (r_ij . grad W) / r^2 is exactly F_ij: no 0.01 h^2 regulariser needed
                 fv = -mj * inv_rhoj * inv_rhoi * (etai + eta[j]) * f
@@ -311,13 +295,13 @@ def accelerations(
         acc[i, 0] = ax + gravity[0]
         acc[i, 1] = ay + gravity[1]
         acc[i, 2] = az + gravity[2]
-        if heat_on:
-            dtemp[i] = _heat_rate(ti, lap, cgx, cgy, cgz, inv_rhoi, heat)
 
 
-@jit
-def _heat_rate(ti, lap, cgx, cgy, cgz, inv_rhoi, heat):
-    """``dT_i/dt`` from the pair sums of pass B; ``heat = (on, k, c_p, T_ambient, h_ambient)``.
+@pjit
+def heat_rates(pos, rho, mass, kind, temp, fixed_temp, nbr, nbr_f, nbr_n, length, periodic, heat, dtemp):
+    """``dT/dt`` of fluid rows over the stored neighbour lists (walls get 0); only called
+    with a heat model, so an isothermal run does none of it. ``temp`` holds the walls'
+    ghost temperatures; ``heat = (on, k, c_p, T_ambient, h_ambient)``.
 
     Conduction, Brookshaw (1985) / Cleary & Monaghan (1999, J. Comput. Phys. 148) with one
     conductivity ``k`` (their harmonic mean ``4 k_i k_j / (k_i + k_j)`` is then ``2 k``)::
@@ -335,10 +319,43 @@ def _heat_rate(ti, lap, cgx, cgy, cgz, inv_rhoi, heat):
     surface per volume is ``2 |grad c_i|`` (with ``|grad c|`` alone a square cooled at half
     the exact rate).
     """
-    q = 2.0 * heat[1] * lap
-    if heat[4] > 0.0:
-        q += 2.0 * heat[4] * math.sqrt(cgx * cgx + cgy * cgy + cgz * cgz) * (heat[3] - ti)
-    return q * inv_rhoi / heat[2]
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            dtemp[i] = 0.0
+            continue
+        ti = temp[i]
+        lap = 0.0
+        cgx = 0.0
+        cgy = 0.0
+        cgz = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            vf = mass[j] / rho[j] * nbr_f[i, k]
+            if kind[j] == FLUID or fixed_temp[j] != 0:
+                lap += vf * (ti - temp[j])
+            if heat[4] > 0.0:
+                rx = pos[i, 0] - pos[j, 0]
+                ry = pos[i, 1] - pos[j, 1]
+                rz = pos[i, 2] - pos[j, 2]
+                if px:
+                    rx -= lx * math.floor(rx / lx + 0.5)
+                if py:
+                    ry -= ly * math.floor(ry / ly + 0.5)
+                if pz:
+                    rz -= lz * math.floor(rz / lz + 0.5)
+                cgx += vf * rx
+                cgy += vf * ry
+                cgz += vf * rz
+        q = 2.0 * heat[1] * lap
+        if heat[4] > 0.0:
+            q += 2.0 * heat[4] * math.sqrt(cgx * cgx + cgy * cgy + cgz * cgz) * (heat[3] - ti)
+        dtemp[i] = q / (rho[i] * heat[2])
 
 
 @pjit

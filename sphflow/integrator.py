@@ -49,7 +49,7 @@ import math
 
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity, wall_pressure_adami2012
-from sphflow.forces import accelerations, density_rate_and_gradient, pressure_morris1997
+from sphflow.forces import accelerations, density_rate_and_gradient, heat_rates, pressure_morris1997
 from sphflow.neighbours import bin_particles, counting_sort
 from sphflow.particles import FLUID
 
@@ -120,11 +120,12 @@ def _permute(a, order, tmp):
 @jit
 def sort_by_cell(
     pos, vel, rho, mass, eta, kind, pid, to_surface, temp, fixed_temp, cell_of, cell_start, fluid_before, order,
-    tmp_vec, tmp_f, tmp_i, lo, inv_cell, ncell,
+    tmp_vec, tmp_f, tmp_i, lo, inv_cell, ncell, heat_on,
 ):
     """Bin, counting-sort and permute the state into cell order; returns a bad row or -1.
 
-    Also counts the fluid rows before each cell into ``fluid_before`` (ncells + 1).
+    The temperatures only travel with the particles when there is a heat model. Also
+    counts the fluid rows before each cell into ``fluid_before`` (ncells + 1).
     """
     bad = bin_particles(pos, lo, inv_cell, ncell, cell_of)
     if bad >= 0:
@@ -136,8 +137,9 @@ def sort_by_cell(
     _permute(rho, order, tmp_f)
     _permute(mass, order, tmp_f)
     _permute(eta, order, tmp_f)
-    _permute(temp, order, tmp_f)
-    _permute(fixed_temp, order, tmp_i)
+    if heat_on:
+        _permute(temp, order, tmp_f)
+        _permute(fixed_temp, order, tmp_i)
     _permute(cell_of, order, tmp_i)
     _permute(pid, order, tmp_i)
     for i in range(order.size):
@@ -191,10 +193,12 @@ def evaluate_rates(
     )
     accelerations(
         pos, vel, vvisc, rho, p, mass, kind, stress, stress_t, eta, nbr, nbr_f, nbr_n,
-        length, periodic, gravity, scheme, alpha, c0, h, acc, tghost, fixed_temp, heat, dtemp,
+        length, periodic, gravity, scheme, alpha, c0, h, acc,
     )
-    if heat_on and dt > 0.0:
-        drift_fluid(temp, dtemp, kind, dt)
+    if heat_on:
+        heat_rates(pos, rho, mass, kind, tghost, fixed_temp, nbr, nbr_f, nbr_n, length, periodic, heat, dtemp)
+        if dt > 0.0:
+            drift_fluid(temp, dtemp, kind, dt)
     return largest
 
 
@@ -315,7 +319,7 @@ def advance(
             drift(pos, vel, dt, lo, length, periodic)
             row = sort_by_cell(
                 pos, vel, rho, mass, eta, kind, pid, to_surface, temp, fixed_temp, cell_of, cell_start, fluid_before, order,
-                tmp_vec, tmp_f, tmp_i, lo, inv_cell, ncell,
+                tmp_vec, tmp_f, tmp_i, lo, inv_cell, ncell, heat[0] > 0.0,
             )
             if row >= 0:
                 return t, steps, LEFT_DOMAIN, row

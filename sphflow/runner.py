@@ -164,7 +164,7 @@ class Simulation:
         return (st.pos, st.vel, st.rho, st.mass, st.eta, st.kind, st.pid, st.to_surface, st.temp, st.fixed_temp,
                 self.cell_of,
                 self.cell_start, self.fluid_before, self.order, self.tmp_vec, self.tmp_f, self.tmp_i,
-                g.lo, g.inv_cell, g.ncell)
+                g.lo, g.inv_cell, g.ncell, bool(self.heat[0] > 0.0))
 
     def _physics_args(self):
         s, d, num = self.scenario, self.derived, self.scenario.numerics
