@@ -181,4 +181,12 @@ def test_debris_flow_in_3d_builds_a_flume():
     assert len(s.walls) == 8  # slope, back, floor, end and two side walls on slope and floor
     fluid = st.pos[st.kind == 0]
     assert fluid[:, 1].min() > 0 and fluid[:, 1].max() < 0.2
+    # the 3D tilt turns x into the vertical z: the mass lies on the slope, a layer
+    # 0.1 m deep measured along the slope's normal, starting with its layer pressure
+    th = math.radians(30)
+    above = fluid[:, 0] * math.sin(th) + fluid[:, 2] * math.cos(th)
+    assert above.min() == pytest.approx(0.5 * s.dx, abs=1e-9) and above.max() == pytest.approx(0.1 - 0.5 * s.dx, abs=1e-9)
+    p = (st.rho[st.kind == 0] - s.material.rho0) * derive(s).sound_speed**2
+    layer = s.material.rho0 * 9.81 * math.cos(th) * (0.1 - above)
+    np.testing.assert_allclose(p, layer, rtol=1e-9, atol=1e-6)
     assert sphflow.run(s).attrs["status"] == "succeeded"
