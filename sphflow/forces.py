@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 
 
-from sphflow._jit import pjit, prange
+from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import fluid_in_reach
 from sphflow.kernels import kernel_gradient_shape
 from sphflow.particles import FLUID
@@ -192,6 +192,19 @@ def density_rate_and_gradient(
     return largest
 
 
+@jit
+def minimum_image(rx, ry, rz, px, py, pz, lx, ly, lz):
+    """The separation wrapped to its nearest periodic image on the periodic axes (each at
+    least 3 h long, so for neighbours the image is unique)."""
+    if px:
+        rx -= lx * math.floor(rx / lx + 0.5)
+    if py:
+        ry -= ly * math.floor(ry / ly + 0.5)
+    if pz:
+        rz -= lz * math.floor(rz / lz + 0.5)
+    return rx, ry, rz
+
+
 @pjit
 def accelerations(
     pos, vel, vvisc, rho, p, mass, kind, stress, stress_t, eta, nbr, nbr_f, nbr_n,
@@ -246,15 +259,7 @@ def accelerations(
         for k in range(nbr_n[i]):
             j = nbr[i, k]
             f = nbr_f[i, k]
-            rx = xi - pos[j, 0]
-            ry = yi - pos[j, 1]
-            rz = zi - pos[j, 2]
-            if px:
-                rx -= lx * math.floor(rx / lx + 0.5)
-            if py:
-                ry -= ly * math.floor(ry / ly + 0.5)
-            if pz:
-                rz -= lz * math.floor(rz / lz + 0.5)
+            rx, ry, rz = minimum_image(xi - pos[j, 0], yi - pos[j, 1], zi - pos[j, 2], px, py, pz, lx, ly, lz)
             mj = mass[j]
             rhoj = rho[j]
             inv_rhoj = 1.0 / rhoj
@@ -340,15 +345,8 @@ def heat_rates(pos, rho, mass, kind, temp, fixed_temp, nbr, nbr_f, nbr_n, length
             if kind[j] == FLUID or fixed_temp[j] != 0:
                 lap += vf * (ti - temp[j])
             if heat[4] > 0.0:
-                rx = pos[i, 0] - pos[j, 0]
-                ry = pos[i, 1] - pos[j, 1]
-                rz = pos[i, 2] - pos[j, 2]
-                if px:
-                    rx -= lx * math.floor(rx / lx + 0.5)
-                if py:
-                    ry -= ly * math.floor(ry / ly + 0.5)
-                if pz:
-                    rz -= lz * math.floor(rz / lz + 0.5)
+                rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                           px, py, pz, lx, ly, lz)
                 cgx += vf * rx
                 cgy += vf * ry
                 cgz += vf * rz

@@ -70,6 +70,11 @@ def _scenario(name: str, dim: int, common: dict, numerics: dict, **fields) -> Sc
     return Scenario(**out)
 
 
+def _whole(length: float, dx: float) -> float:
+    """``length`` rounded to a whole number (at least one) of spacings, so blocks share a lattice."""
+    return max(1, round(length / dx)) * dx
+
+
 def _periodic_length(dx: float, numerics: dict, columns: int | None) -> float:
     """Length of a periodic strip: at least 3 kernel radii, a whole number of columns."""
     h_over_dx = numerics.get("h_over_dx", Numerics.model_fields["h_over_dx"].default)
@@ -271,8 +276,8 @@ def slump(column_width: PositiveFloat = 0.1, column_height: PositiveFloat = 0.1,
     t = _layers(numerics, dx)
     up = dim - 1
     # the column's lattice is aligned with the floor's: both are whole spacings from x = 0
-    half = max(1, round(0.5 * length / dx)) * dx
-    w = 2 * max(1, round(0.5 * column_width / dx)) * dx
+    half = _whole(0.5 * length, dx)
+    w = 2 * _whole(0.5 * column_width, dx)
     lo_col = [-0.5 * w] * (dim - 1) + [0.0]
     hi_col = [0.5 * w] * (dim - 1) + [hgt]
     return _scenario(
@@ -358,13 +363,10 @@ def melting(shape: Literal["box", "cylinder", "sphere", "mesh"] = "box", size: P
     t = _layers(numerics, dx)
     up = dim - 1
     length = 3 * size if plate_length is None else plate_length
-    half = max(1, round(0.5 * length / dx)) * dx
-    w = 2 * max(1, round(0.5 * size / dx)) * dx
-    h_obj = max(1, round(hgt / dx)) * dx
-
-    def snap_half(v: float) -> float:
-        return max(1, round(0.5 * v / dx)) * dx
-    rim = max(2 * t, snap_half(h_obj))
+    half = _whole(0.5 * length, dx)
+    w = 2 * _whole(0.5 * size, dx)
+    h_obj = _whole(hgt, dx)
+    rim = max(2 * t, _whole(0.5 * h_obj, dx))
     plan_lo, plan_hi = [-half - t] * (dim - 1), [half + t] * (dim - 1)
     walls = [WallBlock(lo=plan_lo + [-t], hi=plan_hi + [0.0], temperature=plate_temperature if heat else None)]
     for a in range(dim - 1):
@@ -458,7 +460,7 @@ def debris_flow(angle: float = 30.0, mass_length: PositiveFloat = 0.2, mass_heig
     up = dim - 1
 
     def snap(v: float) -> float:
-        return max(1, round(v / dx)) * dx
+        return _whole(v, dx)
 
     s_len, m_len, m_hgt, f_len = snap(slope_length), snap(mass_length), snap(hm), snap(floor_length)
     width = snap(channel_width if channel_width is not None else mass_length)
