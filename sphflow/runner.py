@@ -172,6 +172,15 @@ class Simulation:
                 self.heat, s.material.rho0, d.sound_speed, self.gravity, self.scheme,
                 num.artificial_viscosity, num.density_diffusion)
 
+    def evaluate(self, with_gradient: bool = True) -> None:
+        """Sort the current state by cell and evaluate its rates (walls, pass A, pressure,
+        pass B; no density or temperature drift). For tests and analysis that set the
+        state by hand."""
+        row = sort_by_cell(*self._sort_args())
+        if row >= 0:
+            raise ValueError(f"particle {self.state.pid[row]} lies outside the domain")
+        self._evaluate(with_gradient)
+
     def _allocate_lists(self, capacity: int):
         n = self.state.n
         self.nbr = np.zeros((n, capacity), np.int32)

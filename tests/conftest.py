@@ -1,4 +1,14 @@
-"""Shared fixtures. Runs write into pytest's tmp_path; nothing is left in runs/."""
+"""Shared fixtures. Runs write into pytest's tmp_path; nothing is left in runs/.
+
+With ``SPHFLOW_RECORD_DIR`` set, every trajectory a test writes through the runner is
+copied there as ``<test id>-<k>.nc`` (see ``benchmarks/compare_trajectories.py``): the
+record of one code version to compare another against, run by run.
+"""
+
+import os
+import re
+import shutil
+from pathlib import Path
 
 import pytest
 
@@ -10,8 +20,31 @@ def fluid_rows(ds):
     return ds["kind"].values == 0
 
 
-
-
 @pytest.fixture
 def tmp_nc(tmp_path):
     return tmp_path / "run.nc"
+
+
+@pytest.fixture(autouse=True)
+def _record_trajectories(monkeypatch, request):
+    record = os.environ.get("SPHFLOW_RECORD_DIR")
+    if not record:
+        yield
+        return
+    import sphflow.runner as runner
+
+    original = runner._frame_loop
+    name = re.sub(r"[^A-Za-z0-9_.-]+", "_", request.node.nodeid)
+    count = [0]
+
+    def recording(scenario, path, progress):
+        try:
+            return original(scenario, path, progress)
+        finally:
+            if Path(path).exists():
+                Path(record).mkdir(parents=True, exist_ok=True)
+                shutil.copy(path, Path(record) / f"{name}-{count[0]}.nc")
+                count[0] += 1
+
+    monkeypatch.setattr(runner, "_frame_loop", recording)
+    yield
