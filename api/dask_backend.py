@@ -42,7 +42,7 @@ def run_on_dask_worker(run_id: str, spec_json: str, heartbeat_s: float, max_wall
         if time.monotonic() - last[0] < heartbeat_s:
             return
         last[0] = time.monotonic()
-        eta = p.eta_seconds
+        eta = p.seconds_left
         progress_var.set({"sim_time": p.time, "steps": p.steps, "frames": p.frames, "wall_time": wall,
                           "eta_s": eta if math.isfinite(eta) else None})
         try:

@@ -61,7 +61,7 @@ class Progress:
         return self.steps / self.wall_time if self.wall_time > 0 else 0.0
 
     @property
-    def eta_seconds(self) -> float:
+    def seconds_left(self) -> float:
         f = self.fraction
         return self.wall_time * (1.0 - f) / f if f > 0 else math.inf
 
@@ -180,6 +180,11 @@ class Simulation:
         if row >= 0:
             raise ValueError(f"particle {self.state.pid[row]} lies outside the domain")
         self._evaluate(with_gradient)
+
+    @property
+    def neighbour_capacity(self) -> int:
+        """Neighbours a fluid particle's list holds now (grown on demand)."""
+        return int(self.nbr.shape[1])
 
     def _allocate_lists(self, capacity: int):
         n = self.state.n
