@@ -23,6 +23,7 @@ import numpy as np
 
 import sphflow
 from sphflow.analytic import poiseuille_startup
+from sphflow.fields import fluid_mask
 from sphflow.kernels import KERNELS
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -36,7 +37,7 @@ def poiseuille_case(n_across: int, kernel: str, t_end: float) -> dict:
     t0 = time.perf_counter()
     ds = sphflow.run(s)
     wall = time.perf_counter() - t0
-    f = ds.kind.values == 0
+    f = fluid_mask(ds)
     y, u = ds.y.values[-1, f], ds.vx.values[-1, f]
     u_ref = poiseuille_startup(y, float(ds.time[-1]), width, body_force, nu)
     err = float(np.sqrt(np.sum((u - u_ref) ** 2) / np.sum(u_ref**2)))
@@ -70,7 +71,7 @@ def dam_break_front(kernel: str, per_column_width: int) -> dict:
     t0 = time.perf_counter()
     ds = sphflow.run(s)
     wall = time.perf_counter() - t0
-    f = ds.kind.values == 0
+    f = fluid_mask(ds)
     ref = martin_moyce_front()
     front = np.interp(ref[:, 0], ds.time.values * np.sqrt(2 * g / a), ds.x.values[:, f].max(axis=1) / a)
     rel = front / ref[:, 1] - 1

@@ -16,6 +16,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from sphflow.fields import FLUID
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
@@ -54,7 +55,7 @@ def main() -> None:
 
         s = scenes.melting(**kw)
         st = build_particles(s, derive(s))
-        lines.append(f"| {label} | {(st.kind == 0).sum():,} + {(st.kind != 0).sum():,} | {on_m / 1e6:.3f} M | {off_m / 1e6:.3f} M | {on_m / off_m:.2f} |")
+        lines.append(f"| {label} | {(st.kind == FLUID).sum():,} + {(st.kind != FLUID).sum():,} | {on_m / 1e6:.3f} M | {off_m / 1e6:.3f} M | {on_m / off_m:.2f} |")
         print(lines[-1], flush=True)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "heat_cost.md").write_text("\n".join(lines) + "\n")

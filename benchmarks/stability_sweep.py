@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 import sphflow
+from sphflow.fields import fluid_mask
 
 RESULTS = Path(__file__).resolve().parent / "results"
 JS = (0.0, 1.0, 10.0, 100.0, 1e3, 1e4)
@@ -60,7 +61,7 @@ def energy_budget(ds, s: sphflow.Scenario) -> float:
     over the frames with the trapezoid rule. Artificial viscosity and the work of
     compression are not in it, so the residual bounds those too.
     """
-    f = ds.kind.values == 0
+    f = fluid_mask(ds)
     m = ds.mass.values[f]
     up = "z" if "z" in ds else "y"
     g = float(np.linalg.norm(s.body_force()))
@@ -95,7 +96,7 @@ def run_point(scene, j, n, per_height, mach, budget) -> dict:
     if reason is None:
         rest = float(a.get("stopped_at_rest_s", -1.0))
         reason = f"stopped at rest at t = {rest:.3g} s" if rest >= 0 else "reached t_end"
-    f = ds.kind.values == 0
+    f = fluid_mask(ds)
     mass0 = ds.mass.values[f].sum()
     nonfinite = not all(np.all(np.isfinite(ds[v].values)) for v in ("x", "y", "vx", "vy", "density"))
     row.update(

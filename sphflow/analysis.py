@@ -10,11 +10,8 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
+from sphflow.fields import fluid_mask
 from sphflow.spec import Scenario
-
-
-def _fluid(ds: xr.Dataset) -> np.ndarray:
-    return ds.kind.values == 0
 
 
 def _scenario(ds: xr.Dataset) -> Scenario:
@@ -30,7 +27,7 @@ def debris_front(ds: xr.Dataset) -> xr.Dataset:
     (0 until it gets there). The front speed is the
     centred difference of the front position between frames (one-sided at the ends).
     """
-    fluid = _fluid(ds)
+    fluid = fluid_mask(ds)
     front = ds.x.values[:, fluid].max(axis=1)
     t = ds.time.values
     speed = np.gradient(front, t) if len(t) > 1 else np.zeros_like(front)
@@ -57,7 +54,7 @@ def melt_progress(ds: xr.Dataset) -> xr.Dataset:
     s = _scenario(ds)
     if s.material.thermal is None or s.material.thermal.model != "jump_ramp" or "temperature" not in ds:
         raise ValueError("melt_progress needs a run with the heat model and a jump_ramp material")
-    fluid = _fluid(ds)
+    fluid = fluid_mask(ds)
     temp = ds.temperature.values[:, fluid]
     up = "xyz"[s.dim - 1]
     plan = [ds[a].values[:, fluid] for a in "xyz"[: s.dim - 1]]

@@ -33,28 +33,11 @@ import numpy as np
 
 from sphflow._jit import jit, pjit, prange
 from sphflow.kernels import kernel_shape
+from sphflow.neighbours import cell_of_point, wrap
 from sphflow.particles import FLUID, WALL
 
 # Relative pivot size below which the least-squares moment matrix counts as singular.
 _SINGULAR = 1e-8
-
-
-@jit
-def _cell_of_point(x, y, z, lo, inv_cell, ncell, periodic, length):
-    """Cell index of a point (wrapped on periodic axes), or -1 off the grid."""
-    c = 0
-    stride = 1
-    for a in range(3):
-        v = x if a == 0 else (y if a == 1 else z)
-        f = (v - lo[a]) * inv_cell[a]
-        if periodic[a]:
-            f = f % ncell[a]
-        if not (f >= 0.0 and f <= ncell[a]):
-            return -1
-        k = min(int(f), ncell[a] - 1)
-        c += k * stride
-        stride *= ncell[a]
-    return c
 
 
 @jit
@@ -108,16 +91,33 @@ def _solve_small(a, b, n):
 
 
 @pjit
-def wall_pressure_adami2012(
-    pos, rho, p, kind, cell_of, cell_start, fluid_before, run_first, run_last, run_shift, run_count,
-    h, kid, dim, gravity, rho0, c0, temp, fixed_temp, heat_on,
-):
+def wall_pressure_adami2012(ps, grid, nb, phys):
     """Set ``p`` and ``rho`` of wall rows from the fluid around them (eq. 27).
 
     With the heat model, adiabatic walls (``fixed_temp == 0``) also take the Shepard
     average of the fluid temperature around them: it sets their viscosity (a
     temperature-dependent law), not a heat flux (they do not conduct).
     """
+    pos = ps.pos
+    rho = ps.rho
+    p = ps.p
+    kind = ps.kind
+    temp = ps.temp
+    fixed_temp = ps.fixed_temp
+    cell_of = nb.cell_of
+    cell_start = nb.cell_start
+    fluid_before = nb.fluid_before
+    run_first = grid.run_first
+    run_last = grid.run_last
+    run_shift = grid.run_shift
+    run_count = grid.run_count
+    h = phys.h
+    kid = phys.kernel_id
+    dim = phys.dim
+    gravity = phys.gravity
+    rho0 = phys.rho0
+    c0 = phys.c0
+    heat_on = phys.heat_on
     n = pos.shape[0]
     h2 = h * h
     inv_c2 = 1.0 / (c0 * c0)
@@ -170,11 +170,7 @@ def wall_pressure_adami2012(
 
 
 @pjit
-def wall_ghost_velocity(
-    pos, vel, rho, mass, kind, to_surface,
-    cell_of, cell_start, fluid_before, run_first, run_last, run_shift, run_count,
-    lo, inv_cell, ncell, periodic, length, h, kid, dim, vvisc, temp, fixed_temp, heat_on, tghost,
-):
+def wall_ghost_velocity(ps, grid, nb, phys):
     """Set ``vvisc`` of wall rows to the ghost velocity; copy ``vel`` into ``vvisc`` for fluid rows.
 
     With the heat model a linear fit of the same kind continues the fluid temperature into
@@ -183,6 +179,32 @@ def wall_ghost_velocity(
     ``T_wall`` put it 0.6 dx inside the wall: the steady conduction slope between two
     walls was 2.8 % short at 40 particles across). Other rows copy ``temp``.
     """
+    pos = ps.pos
+    vel = ps.vel
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    to_surface = ps.to_surface
+    vvisc = ps.vvisc
+    temp = ps.temp
+    fixed_temp = ps.fixed_temp
+    tghost = ps.tghost
+    cell_of = nb.cell_of
+    cell_start = nb.cell_start
+    fluid_before = nb.fluid_before
+    run_first = grid.run_first
+    run_last = grid.run_last
+    run_shift = grid.run_shift
+    run_count = grid.run_count
+    lo = grid.lo
+    inv_cell = grid.inv_cell
+    ncell = grid.ncell
+    periodic = grid.periodic
+    length = grid.length
+    h = phys.h
+    kid = phys.kernel_id
+    dim = phys.dim
+    heat_on = phys.heat_on
     n = pos.shape[0]
     h2 = h * h
     for i in prange(n):
@@ -204,15 +226,15 @@ def wall_ghost_velocity(
         mx = xi + 2.0 * sx
         my = yi + 2.0 * sy
         mz = zi + 2.0 * sz
-        cm = _cell_of_point(mx, my, mz, lo, inv_cell, ncell, periodic, length)
+        if periodic[0]:
+            mx = wrap(mx, lo[0], length[0])
+        if periodic[1]:
+            my = wrap(my, lo[1], length[1])
+        if periodic[2]:
+            mz = wrap(mz, lo[2], length[2])
+        cm = cell_of_point(mx, my, mz, lo, inv_cell, ncell)
         if cm < 0:
             continue
-        if periodic[0]:
-            mx = lo[0] + (mx - lo[0]) % length[0]
-        if periodic[1]:
-            my = lo[1] + (my - lo[1]) % length[1]
-        if periodic[2]:
-            mz = lo[2] + (mz - lo[2]) % length[2]
         # fit v - v_wall = P(x - x_s) over the fluid around the mirror point, with P a
         # polynomial without constant term (so P = 0 at the surface point x_s: no slip),
         # then continue it into the wall: v_ghost = v_wall + P(x_w - x_s)

@@ -25,8 +25,10 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from sphflow import scenes as scene_module
+from sphflow.fields import OUTPUT_FIELDS
 from sphflow.overrides import from_scene, with_paths
 from sphflow.integrator import LIMIT_NAMES
+from sphflow.render import FIELDS as RENDER_FIELDS
 from sphflow.runner import SimulationError, run
 from sphflow.spec import Scenario
 
@@ -191,7 +193,8 @@ def main(argv: list[str] | None = None) -> int:
     p_run = sub.add_parser("run", help="run a built-in scene or a JSON scenario spec")
     p_run.add_argument("target", metavar="SCENE_OR_SPEC.json")
     p_run.add_argument("-o", "--output", help="NetCDF trajectory to write (default runs/<name>-<time>.nc)")
-    p_run.add_argument("--set", action="append", default=[], metavar="key=value", help="override a parameter")
+    p_run.add_argument("--set", action="append", default=[], metavar="key=value",
+                       help="override a parameter (output_fields takes a list of: " + ", ".join(OUTPUT_FIELDS) + ")")
     p_run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p_run.set_defaults(func=cmd_run)
     p_sc = sub.add_parser("scenes", help="list built-in scenes, or print one's default spec")
@@ -200,9 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     p_render = sub.add_parser("render", help="frames, an animation and a diagnostics plot of a trajectory")
     p_render.add_argument("trajectory", metavar="RUN.nc")
     p_render.add_argument("-o", "--output", help="folder for the pictures (default: RUN/ beside the file)")
-    p_render.add_argument("--field", default="speed",
-                          help="colour by: speed, viscosity, shear_rate, pressure, density, stress_intensity, "
-                               "temperature, yielded")
+    p_render.add_argument("--field", default="speed", help="colour by: " + ", ".join(RENDER_FIELDS))
     p_render.add_argument("--every", type=int, default=1, help="draw every N-th frame")
     p_render.add_argument("--fps", type=float, default=10.0, help="animation frames per second")
     p_render.add_argument("--format", choices=("gif", "mp4"), default="gif", help="animation format (mp4 needs ffmpeg)")

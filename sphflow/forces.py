@@ -50,26 +50,54 @@ _H_STD = 0.5
 
 
 @pjit
-def density_rate_and_gradient(
-    pos, vel, vvisc, rho, mass, kind,
-    cell_of, cell_start, fluid_before, run_first, run_last, run_shift, run_count,
-    h, grad_sigma, kid, dim, law, law_params, thermal, temp, c0, diffusion, gradient,
-    nbr, nbr_f, nbr_n, drho, stress, stress_t, eta, shear_rate,
-):
-    """Pass A: the neighbour search, ``drho/dt`` of fluid rows and the deformation tensor.
+def density_rate_and_gradient(ps, grid, nb, phys, gradient):
+    """Pass A: the neighbour search, ``drho/dt`` of fluid rows and the deformation tensor
+    (records of :mod:`sphflow.state`: particles, grid, neighbours, physics).
 
     The viscosity is the law at each particle's temperature ``temp`` when ``thermal``
     makes it temperature dependent (:func:`sphflow.rheology.viscosity_at`).
 
     Fluid rows store their neighbours ``j`` and ``F_ij`` in ``nbr``/``nbr_f`` (``nbr_n``
     counts them, also beyond the capacity) for pass B. With ``gradient``, every row gets
-    ``|D|``, ``eta(|D|)``, ``S = eta D`` and ``T = eta (grad v)^T`` (row-major, for the
-    ``morris_full`` scheme; walls from their ghost velocities, skipped with zeros where
+    ``|D|``, ``eta(|D|)``, ``S = eta D``, ``T = eta (grad v)^T`` (row-major, for the
+    ``morris_full`` scheme) and the vorticity (walls from their ghost velocities, skipped with zeros where
     no fluid is in reach of their cell, and ``eta = 0`` where none is within ``h``: no
     pair reads them, and the largest viscosity must not count them); without, ``eta`` is
     the law at zero shear (constant-viscosity runs between frames).
     Returns the largest neighbour count, so the caller can grow the lists.
     """
+    pos = ps.pos
+    vel = ps.vel
+    vvisc = ps.vvisc
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    temp = ps.temp
+    drho = ps.drho
+    stress = ps.stress
+    stress_t = ps.stress_t
+    eta = ps.eta
+    shear_rate = ps.shear_rate
+    vorticity = ps.vorticity
+    cell_of = nb.cell_of
+    cell_start = nb.cell_start
+    fluid_before = nb.fluid_before
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    run_first = grid.run_first
+    run_last = grid.run_last
+    run_shift = grid.run_shift
+    run_count = grid.run_count
+    h = phys.h
+    grad_sigma = phys.grad_sigma
+    kid = phys.kernel_id
+    dim = phys.dim
+    law = phys.law_id
+    law_params = phys.law_params
+    thermal = phys.thermal
+    c0 = phys.c0
+    diffusion = phys.diffusion
     n = pos.shape[0]
     h2 = h * h
     inv_h = 1.0 / h
@@ -91,6 +119,7 @@ def density_rate_and_gradient(
             drho[i] = 0.0
             eta[i] = 0.0
             shear_rate[i] = 0.0
+            vorticity[i] = 0.0
             stress[i, :] = 0.0
             stress_t[i, :] = 0.0
             continue
@@ -173,6 +202,10 @@ def density_rate_and_gradient(
             # a wall with no fluid within h is in no pair: 0 keeps it out of the largest viscosity
             e = viscosity_at(law, law_params, thermal, temp[i], g) if near_fluid else 0.0
             shear_rate[i] = g
+            if dim == 3:
+                vorticity[i] = math.sqrt((gzy - gyz) ** 2 + (gxz - gzx) ** 2 + (gyx - gxy) ** 2)
+            else:
+                vorticity[i] = gyx - gxy
             eta[i] = e
             stress[i, 0] = e * dxx
             stress[i, 1] = e * dyy
@@ -206,10 +239,7 @@ def minimum_image(rx, ry, rz, px, py, pz, lx, ly, lz):
 
 
 @pjit
-def accelerations(
-    pos, vel, vvisc, rho, p, mass, kind, stress, stress_t, eta, nbr, nbr_f, nbr_n,
-    length, periodic, gravity, scheme, alpha, c0, h, acc,
-):
+def accelerations(ps, grid, nb, phys):
     """Pass B over the stored neighbour lists: ``dv/dt`` of fluid rows (walls get 0).
 
     Pressure, the viscous term (``scheme``: the divergence of ``stress``; the Morris term
@@ -218,6 +248,27 @@ def accelerations(
     for approaching pairs when ``alpha > 0``, and gravity. Distances are recomputed with
     the minimum image on periodic axes (each at least 3 h long, so it is unique).
     """
+    pos = ps.pos
+    vel = ps.vel
+    vvisc = ps.vvisc
+    rho = ps.rho
+    p = ps.p
+    mass = ps.mass
+    kind = ps.kind
+    stress = ps.stress
+    stress_t = ps.stress_t
+    eta = ps.eta
+    acc = ps.acc
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    gravity = phys.gravity
+    scheme = phys.scheme
+    alpha = phys.alpha
+    c0 = phys.c0
+    h = phys.h
     n = pos.shape[0]
     hs = _H_STD * h
     eps2 = 0.01 * hs * hs
@@ -303,10 +354,10 @@ def accelerations(
 
 
 @pjit
-def heat_rates(pos, rho, mass, kind, temp, fixed_temp, nbr, nbr_f, nbr_n, length, periodic, heat, dtemp):
+def heat_rates(ps, grid, nb, phys):
     """``dT/dt`` of fluid rows over the stored neighbour lists (walls get 0); only called
-    with a heat model, so an isothermal run does none of it. ``temp`` holds the walls'
-    ghost temperatures; ``heat = (on, k, c_p, T_ambient, h_ambient)``.
+    with a heat model, so an isothermal run does none of it. Conduction reads the
+    ghost temperatures ``tghost`` (fixed-temperature walls).
 
     Conduction, Brookshaw (1985) / Cleary & Monaghan (1999, J. Comput. Phys. 148) with one
     conductivity ``k`` (their harmonic mean ``4 k_i k_j / (k_i + k_j)`` is then ``2 k``)::
@@ -324,6 +375,22 @@ def heat_rates(pos, rho, mass, kind, temp, fixed_temp, nbr, nbr_f, nbr_n, length
     surface per volume is ``2 |grad c_i|`` (with ``|grad c|`` alone a square cooled at half
     the exact rate).
     """
+    pos = ps.pos
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    temp = ps.tghost
+    fixed_temp = ps.fixed_temp
+    dtemp = ps.dtemp
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    k_cond = phys.conductivity
+    cp = phys.heat_capacity
+    t_amb = phys.ambient_temperature
+    h_amb = phys.ambient_exchange
     px = periodic[0]
     py = periodic[1]
     pz = periodic[2]
@@ -344,16 +411,16 @@ def heat_rates(pos, rho, mass, kind, temp, fixed_temp, nbr, nbr_f, nbr_n, length
             vf = mass[j] / rho[j] * nbr_f[i, k]
             if kind[j] == FLUID or fixed_temp[j] != 0:
                 lap += vf * (ti - temp[j])
-            if heat[4] > 0.0:
+            if h_amb > 0.0:
                 rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
                                            px, py, pz, lx, ly, lz)
                 cgx += vf * rx
                 cgy += vf * ry
                 cgz += vf * rz
-        q = 2.0 * heat[1] * lap
-        if heat[4] > 0.0:
-            q += 2.0 * heat[4] * math.sqrt(cgx * cgx + cgy * cgy + cgz * cgz) * (heat[3] - ti)
-        dtemp[i] = q / (rho[i] * heat[2])
+        q = 2.0 * k_cond * lap
+        if h_amb > 0.0:
+            q += 2.0 * h_amb * math.sqrt(cgx * cgx + cgy * cgy + cgz * cgz) * (t_amb - ti)
+        dtemp[i] = q / (rho[i] * cp)
 
 
 @pjit

@@ -50,7 +50,7 @@ import math
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity, wall_pressure_adami2012
 from sphflow.forces import accelerations, density_rate_and_gradient, heat_rates, pressure_morris1997
-from sphflow.neighbours import bin_particles, counting_sort
+from sphflow.neighbours import bin_particles, counting_sort, wrap
 from sphflow.particles import FLUID
 
 # advance() outcomes
@@ -96,7 +96,7 @@ def drift(pos, vel, dt, lo, length, periodic):
         for a in range(3):
             x = pos[i, a] + dt * vel[i, a]
             if periodic[a]:
-                x = lo[a] + (x - lo[a]) % length[a]
+                x = wrap(x, lo[a], length[a])
             pos[i, a] = x
 
 
@@ -118,34 +118,39 @@ def _permute(a, order, tmp):
 
 
 @jit
-def sort_by_cell(
-    pos, vel, rho, mass, eta, kind, pid, to_surface, temp, fixed_temp, cell_of, cell_start, fluid_before, order,
-    tmp_vec, tmp_f, tmp_i, lo, inv_cell, ncell, heat_on,
-):
-    """Bin, counting-sort and permute the state into cell order; returns a bad row or -1.
+def sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers, heat_on):
+    """Bin, counting-sort and permute the carried arrays into cell order; returns a bad
+    row or -1.
 
-    The temperatures only travel with the particles when there is a heat model. Also
-    counts the fluid rows before each cell into ``fluid_before`` (ncells + 1).
+    The carried arrays come as tuples by shape and type, built from
+    :data:`sphflow.fields.PARTICLE_ARRAYS` (``pos`` is among ``vectors``, ``kind`` among
+    ``integers``: they are given again for the binning and the fluid count); the heat
+    ones travel only when there is a heat model. Also counts the fluid rows before each
+    cell into ``fluid_before`` (ncells + 1).
     """
-    bad = bin_particles(pos, lo, inv_cell, ncell, cell_of)
+    cell_of = nb.cell_of
+    cell_start = nb.cell_start
+    fluid_before = nb.fluid_before
+    order = nb.order
+    tmp_vec = nb.scratch_vec
+    tmp_f = nb.scratch_f
+    tmp_i = nb.scratch_i
+    bad = bin_particles(pos, grid.lo, grid.inv_cell, grid.ncell, cell_of)
     if bad >= 0:
         return bad
     counting_sort(cell_of, cell_start.size - 1, cell_start, order)
-    _permute_rows(pos, order, tmp_vec)
-    _permute_rows(vel, order, tmp_vec)
-    _permute_rows(to_surface, order, tmp_vec)
-    _permute(rho, order, tmp_f)
-    _permute(mass, order, tmp_f)
-    _permute(eta, order, tmp_f)
+    for a in vectors:
+        _permute_rows(a, order, tmp_vec)
+    for a in scalars:
+        _permute(a, order, tmp_f)
     if heat_on:
-        _permute(temp, order, tmp_f)
-        _permute(fixed_temp, order, tmp_i)
+        for a in heat_scalars:
+            _permute(a, order, tmp_f)
+        for a in heat_integers:
+            _permute(a, order, tmp_i)
     _permute(cell_of, order, tmp_i)
-    _permute(pid, order, tmp_i)
-    for i in range(order.size):
-        tmp_i[i] = kind[order[i]]
-    for i in range(order.size):
-        kind[i] = tmp_i[i]
+    for a in integers:
+        _permute(a, order, tmp_i)
     fluid_before[:] = 0
     for i in range(order.size):
         if kind[i] == FLUID:
@@ -156,14 +161,7 @@ def sort_by_cell(
 
 
 @jit
-def evaluate_rates(
-    pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, stress_t, eta, shear_rate,
-    temp, fixed_temp, dtemp, tghost, nbr, nbr_f, nbr_n,
-    cell_of, cell_start, fluid_before, lo, inv_cell, ncell, periodic, length,
-    run_first, run_last, run_shift, run_count,
-    h, grad_sigma, kid, dim, law, law_params, thermal, heat, rho0, c0, gravity,
-    scheme, alpha, diffusion, with_gradient, dt,
-):
+def evaluate_rates(ps, grid, nb, phys, with_gradient, dt):
     """Rates at the current (sorted) state: pass A, the density drift by ``dt``, pass B,
     and with heat the temperature step by ``dt``.
 
@@ -171,34 +169,19 @@ def evaluate_rates(
     after pass A has happened (the density is not drifted) and the caller grows the
     lists and calls again. ``dt = 0`` changes no density (the start of a run).
     """
-    heat_on = heat[0] > 0.0
-    wall_ghost_velocity(
-        pos, vel, rho, mass, kind, to_surface, cell_of, cell_start, fluid_before, run_first, run_last,
-        run_shift, run_count, lo, inv_cell, ncell, periodic, length, h, kid, dim, vvisc,
-        temp, fixed_temp, heat_on, tghost,
-    )
-    largest = density_rate_and_gradient(
-        pos, vel, vvisc, rho, mass, kind, cell_of, cell_start, fluid_before, run_first, run_last, run_shift,
-        run_count, h, grad_sigma, kid, dim, law, law_params, thermal, temp, c0, diffusion, with_gradient,
-        nbr, nbr_f, nbr_n, drho, stress, stress_t, eta, shear_rate,
-    )
-    if largest > nbr.shape[1]:
+    wall_ghost_velocity(ps, grid, nb, phys)
+    largest = density_rate_and_gradient(ps, grid, nb, phys, with_gradient)
+    if largest > nb.nbr.shape[1]:
         return largest
     if dt > 0.0:
-        drift_fluid(rho, drho, kind, dt)
-    pressure_morris1997(rho, kind, rho0, c0, p)
-    wall_pressure_adami2012(
-        pos, rho, p, kind, cell_of, cell_start, fluid_before, run_first, run_last, run_shift, run_count,
-        h, kid, dim, gravity, rho0, c0, temp, fixed_temp, heat_on,
-    )
-    accelerations(
-        pos, vel, vvisc, rho, p, mass, kind, stress, stress_t, eta, nbr, nbr_f, nbr_n,
-        length, periodic, gravity, scheme, alpha, c0, h, acc,
-    )
-    if heat_on:
-        heat_rates(pos, rho, mass, kind, tghost, fixed_temp, nbr, nbr_f, nbr_n, length, periodic, heat, dtemp)
+        drift_fluid(ps.rho, ps.drho, ps.kind, dt)
+    pressure_morris1997(ps.rho, ps.kind, phys.rho0, phys.c0, ps.p)
+    wall_pressure_adami2012(ps, grid, nb, phys)
+    accelerations(ps, grid, nb, phys)
+    if phys.heat_on:
+        heat_rates(ps, grid, nb, phys)
         if dt > 0.0:
-            drift_fluid(temp, dtemp, kind, dt)
+            drift_fluid(ps.temp, ps.dtemp, ps.kind, dt)
     return largest
 
 
@@ -275,71 +258,64 @@ def time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor, the
 
 
 @jit
-def advance(
-    pos, vel, rho, mass, kind, pid, to_surface, acc, drho, p, vvisc, stress, stress_t, eta, shear_rate,
-    temp, fixed_temp, dtemp, tghost, nbr, nbr_f, nbr_n,
-    cell_of, cell_start, fluid_before, order, tmp_vec, tmp_f, tmp_i,
-    lo, length, inv_cell, ncell, periodic, run_first, run_last, run_shift, run_count,
-    h, grad_sigma, kid, dim, law, law_params, thermal, heat, rho0, c0, gravity,
-    scheme, alpha, diffusion, gradient_always,
-    cfl, visc_factor, force_factor, thermal_dt, max_dev,
-    t, t_target, max_chunk, steps_left, resume, limit_counts, dt_stats,
-):
+def step_until(ps, grid, nb, phys, ctl, log, sort_args, t, t_target, max_chunk, steps_left, resume):
     """Step from ``t`` until ``t_target``, ``max_chunk`` steps, or a failure.
 
-    Expects the acceleration of the current state in ``acc``. Returns
+    Expects the acceleration of the current state in ``ps.acc``; ``sort_args`` are the
+    five carried-array tuples of :func:`sort_by_cell`. Returns
     ``(t, steps, status, row)``; ``row`` is the offending row on failure, else -1.
-    ``dt_stats`` holds (dt of the step, smallest dt, limit of the smallest dt, whether the
-    step lands on ``t_target``, largest neighbour count). On ``NEIGHBOUR_CAPACITY`` the
-    step stops after its drift; calling again with ``resume`` finishes it.
+    ``log`` (:class:`~sphflow.state.StepLog`) records the step, the smallest step and its
+    limit, the limit counts and the largest neighbour count. On ``NEIGHBOUR_CAPACITY``
+    the step stops after its drift; calling again with ``resume`` finishes it.
     """
+    pos = ps.pos
+    vel = ps.vel
+    acc = ps.acc
+    rho = ps.rho
+    eta = ps.eta
+    kind = ps.kind
+    h = phys.h
+    c0 = phys.c0
+    rho0 = phys.rho0
+    vectors, scalars, integers, heat_scalars, heat_integers = sort_args
     steps = 0
-    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, thermal[0] != 0.0)
+    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta)
     while t < t_target:
         if resume:
             resume = False
-            dt = dt_stats[0]
-            last = dt_stats[3] > 0.0
+            dt = log.dt[0]
+            last = log.lands[0]
         else:
             if steps >= max_chunk:
                 return t, steps, CHUNK_DONE, -1
             if steps >= steps_left:
                 return t, steps, STEP_BUDGET, -1
-            dt, limit = time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor, thermal_dt)
-            limit_counts[limit] += 1
-            if dt < dt_stats[1]:
-                dt_stats[1] = dt
-                dt_stats[2] = limit
+            dt, limit = time_step(vmax, amax, emax, h, c0, rho0, ctl.cfl, ctl.visc_factor, ctl.force_factor,
+                                  ctl.thermal_dt)
+            log.limit_counts[limit] += 1
+            if dt < log.smallest_dt[0]:
+                log.smallest_dt[0] = dt
+                log.smallest_limit[0] = limit
             last = t + dt >= t_target * (1.0 - 1e-14)
             if last:
                 dt = t_target - t
-            dt_stats[0] = dt
-            dt_stats[3] = 1.0 if last else 0.0
+            log.dt[0] = dt
+            log.lands[0] = last
             kick(vel, acc, kind, 0.5 * dt)
-            drift(pos, vel, dt, lo, length, periodic)
-            row = sort_by_cell(
-                pos, vel, rho, mass, eta, kind, pid, to_surface, temp, fixed_temp, cell_of, cell_start, fluid_before, order,
-                tmp_vec, tmp_f, tmp_i, lo, inv_cell, ncell, heat[0] > 0.0,
-            )
+            drift(pos, vel, dt, grid.lo, grid.length, grid.periodic)
+            row = sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers, phys.heat_on)
             if row >= 0:
                 return t, steps, LEFT_DOMAIN, row
-        # (Numba cannot take a conditional expression inside a long argument list)
-        with_gradient = gradient_always or last
-        largest = evaluate_rates(
-            pos, vel, rho, mass, kind, to_surface, acc, drho, p, vvisc, stress, stress_t, eta, shear_rate,
-            temp, fixed_temp, dtemp, tghost, nbr, nbr_f, nbr_n, cell_of, cell_start, fluid_before, lo, inv_cell, ncell,
-            periodic, length, run_first, run_last, run_shift, run_count,
-            h, grad_sigma, kid, dim, law, law_params, thermal, heat, rho0, c0, gravity,
-            scheme, alpha, diffusion, with_gradient, dt,
-        )
-        dt_stats[4] = largest
-        if largest > nbr.shape[1]:
+        with_gradient = ctl.gradient_always or last
+        largest = evaluate_rates(ps, grid, nb, phys, with_gradient, dt)
+        log.largest_neighbours[0] = largest
+        if largest > nb.nbr.shape[1]:
             return t, steps, NEIGHBOUR_CAPACITY, -1
         kick(vel, acc, kind, 0.5 * dt)
         t = t_target if last else t + dt
         steps += 1
-        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, thermal[0] != 0.0)
-        if bad > 0 or dmax > max_dev or vmax > c0:
-            row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, max_dev, c0)
+        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta)
+        if bad > 0 or dmax > ctl.max_dev or vmax > c0:
+            row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, ctl.max_dev, c0)
             return t, steps, status, row
     return t, steps, REACHED_TARGET, -1

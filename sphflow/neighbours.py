@@ -15,32 +15,12 @@ long, or one particle could be seen twice.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from sphflow._jit import jit
+from sphflow.state import Grid
 
 CELLS_PER_H = 2
-
-
-@dataclass(frozen=True)
-class Grid:
-    """Cell geometry and the per-cell table of neighbour runs."""
-
-    lo: np.ndarray  # (3,) lower corner [m]
-    length: np.ndarray  # (3,) domain length [m]
-    ncell: np.ndarray  # (3,) int64 cells per axis
-    inv_cell: np.ndarray  # (3,) 1 / cell size [1/m]
-    periodic: np.ndarray  # (3,) bool
-    run_first: np.ndarray  # (ncells, max_runs) int64 first cell of the run
-    run_last: np.ndarray  # (ncells, max_runs) int64 last cell of the run
-    run_shift: np.ndarray  # (ncells, max_runs, 3) image shift [m]
-    run_count: np.ndarray  # (ncells,) int64
-
-    @property
-    def ncells(self) -> int:
-        return int(np.prod(self.ncell))
 
 
 def make_grid(lo, hi, periodic, h: float, dim: int, cells_per_h: int = CELLS_PER_H) -> Grid:
@@ -129,23 +109,35 @@ def _wrap(j, n, periodic, length, reach):
 
 
 @jit
+def wrap(x, lo, length):
+    """A coordinate wrapped into ``[lo, lo + length)`` (a periodic axis)."""
+    return lo + (x - lo) % length
+
+
+@jit
+def cell_of_point(x, y, z, lo, inv_cell, ncell):
+    """Cell index of a point, or -1 off the grid (also for NaN); a point on the upper
+    face (within round-off) belongs to the last cell. Wrap periodic axes first."""
+    fx = (x - lo[0]) * inv_cell[0]
+    fy = (y - lo[1]) * inv_cell[1]
+    fz = (z - lo[2]) * inv_cell[2]
+    # written so that NaN fails the comparisons
+    if not (fx >= 0.0 and fy >= 0.0 and fz >= 0.0):
+        return -1
+    nx, ny, nz = ncell[0], ncell[1], ncell[2]
+    if not (fx <= nx * (1.0 + 1e-12) and fy <= ny * (1.0 + 1e-12) and fz <= nz * (1.0 + 1e-12)):
+        return -1
+    return min(int(fx), nx - 1) + nx * (min(int(fy), ny - 1) + ny * min(int(fz), nz - 1))
+
+
+@jit
 def bin_particles(pos, lo, inv_cell, ncell, cell_of):
     """Cell index of every particle; returns the first row outside the grid, or -1."""
-    nx, ny, nz = ncell[0], ncell[1], ncell[2]
     for i in range(pos.shape[0]):
-        fx = (pos[i, 0] - lo[0]) * inv_cell[0]
-        fy = (pos[i, 1] - lo[1]) * inv_cell[1]
-        fz = (pos[i, 2] - lo[2]) * inv_cell[2]
-        # the comparisons are written so that NaN fails them; a particle on the upper
-        # face (within round-off) belongs to the last cell
-        if not (fx >= 0.0 and fy >= 0.0 and fz >= 0.0):
+        c = cell_of_point(pos[i, 0], pos[i, 1], pos[i, 2], lo, inv_cell, ncell)
+        if c < 0:
             return i
-        if not (fx <= nx * (1.0 + 1e-12) and fy <= ny * (1.0 + 1e-12) and fz <= nz * (1.0 + 1e-12)):
-            return i
-        cx = min(int(fx), nx - 1)
-        cy = min(int(fy), ny - 1)
-        cz = min(int(fz), nz - 1)
-        cell_of[i] = cx + nx * (cy + ny * cz)
+        cell_of[i] = c
     return -1
 
 

@@ -1,70 +1,15 @@
-"""Particle state (structure of arrays) and its construction from a scenario's blocks."""
+"""The particles of a scenario, built from its blocks (the arrays: :class:`sphflow.state.Particles`)."""
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
 from sphflow.derived import Derived
+from sphflow.fields import FLUID, KIND_MEANINGS, WALL
 from sphflow.spec import Box, Scenario
+from sphflow.state import Particles
 
-FLUID = 0
-WALL = 1
-KIND_MEANINGS = {FLUID: "fluid", WALL: "wall"}
-
-
-@dataclass
-class ParticleState:
-    """Preallocated per-particle arrays. Vectors are (n, 3) with z = 0 in 2D.
-
-    The engine keeps the arrays sorted by cell; ``pid`` maps each row back to the
-    particle's id (its row in the trajectory file).
-    """
-
-    pos: np.ndarray  # (n, 3) position [m]
-    vel: np.ndarray  # (n, 3) velocity [m/s]; walls: prescribed velocity
-    rho: np.ndarray  # (n,) density [kg/m3]
-    mass: np.ndarray  # (n,) mass [kg], [kg/m] in 2D
-    kind: np.ndarray  # (n,) int32, FLUID or WALL
-    pid: np.ndarray  # (n,) int64 particle id
-    # work arrays, recomputed every step
-    acc: np.ndarray  # (n, 3) dv/dt [m/s2]
-    drho: np.ndarray  # (n,) drho/dt [kg/m3/s]
-    p: np.ndarray  # (n,) pressure [Pa]
-    to_surface: np.ndarray  # (n, 3) walls: offset to the nearest wall surface point [m] (0: none in reach)
-    vvisc: np.ndarray  # (n, 3) velocity seen by viscous terms (walls: ghost velocity)
-    stress: np.ndarray  # (n, 6) viscous stress S = eta D: xx, yy, zz, xy, xz, yz [Pa]
-    stress_t: np.ndarray  # (n, 9) eta (grad v)^T, row-major [Pa] (the morris_full scheme)
-    eta: np.ndarray  # (n,) apparent viscosity [Pa s]
-    shear_rate: np.ndarray  # (n,) |D| [1/s]
-    # heat model (allocated always, so the compiled functions keep one signature)
-    temp: np.ndarray  # (n,) temperature [K]; adiabatic walls: the fluid's around them
-    fixed_temp: np.ndarray  # (n,) int64, 1 on walls held at a fixed temperature
-    dtemp: np.ndarray  # (n,) dT/dt [K/s]
-    tghost: np.ndarray  # (n,) temperature seen by conduction (fixed-temperature walls: ghost value)
-
-    @property
-    def n(self) -> int:
-        return self.pos.shape[0]
-
-    @classmethod
-    def allocate(cls, n: int) -> "ParticleState":
-        return cls(
-            pos=np.zeros((n, 3)), vel=np.zeros((n, 3)), rho=np.zeros(n), mass=np.zeros(n),
-            kind=np.zeros(n, np.int32), pid=np.arange(n, dtype=np.int64),
-            to_surface=np.zeros((n, 3)),
-            acc=np.zeros((n, 3)), drho=np.zeros(n), p=np.zeros(n), vvisc=np.zeros((n, 3)),
-            stress=np.zeros((n, 6)), stress_t=np.zeros((n, 9)), eta=np.zeros(n), shear_rate=np.zeros(n),
-            temp=np.zeros(n), fixed_temp=np.zeros(n, np.int64), dtemp=np.zeros(n), tghost=np.zeros(n),
-        )
-
-    def by_id(self, name: str) -> np.ndarray:
-        """A copy of one array in particle-id order."""
-        a = getattr(self, name)
-        out = np.empty_like(a)
-        out[self.pid] = a
-        return out
+__all__ = ["FLUID", "WALL", "KIND_MEANINGS", "Particles", "build_particles", "lattice"]
 
 
 def lattice(box: Box, dx: float, dim: int) -> np.ndarray:
@@ -146,7 +91,7 @@ def _unique_sites(pts: np.ndarray, tilts: np.ndarray, dx: float, dim: int) -> np
     return np.sort(np.concatenate(keep)) if keep else np.zeros(0, np.int64)
 
 
-def build_particles(s: Scenario, d: Derived) -> ParticleState:
+def build_particles(s: Scenario, d: Derived) -> Particles:
     """Fill the blocks with particles. Walls win: fluid inside a wall box is dropped.
 
     Fluid starts at rest or at its block's velocity, with density from the Morris EOS
@@ -224,7 +169,7 @@ def build_particles(s: Scenario, d: Derived) -> ParticleState:
     wvel, wtemp = np.concatenate(wall_vel)[first], np.concatenate(wall_temp)[first]
 
     nf, nw = len(fpos), len(wpos)
-    st = ParticleState.allocate(nf + nw)
+    st = Particles.allocate(nf + nw)
     st.pos[:nf], st.pos[nf:] = fpos, wpos
     st.vel[:nf], st.vel[nf:] = fvel, wvel
     st.rho[:nf], st.rho[nf:] = frho, rho0

@@ -19,18 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
+from sphflow.fields import OUTPUT_FIELDS, fluid_mask
 from sphflow.spec import Scenario
 from sphflow.trajectory import open_run
 
-#: field -> (label, units); "speed" and "yielded" are derived from the trajectory
+#: field -> (label, units): the output fields, and "speed" and "yielded" derived from them
 FIELDS = {
     "speed": ("speed", "m s-1"),
-    "viscosity": ("apparent viscosity", "Pa s"),
-    "shear_rate": ("deformation intensity", "s-1"),
-    "pressure": ("pressure", "Pa"),
-    "density": ("density", "kg m-3"),
-    "stress_intensity": ("stress intensity", "Pa"),
-    "temperature": ("temperature", "K"),
+    **{name: (f.label, f.units) for name, f in OUTPUT_FIELDS.items() if not f.components},
     "yielded": ("yielded (stress above tau0)", "-"),
 }
 
@@ -38,11 +34,10 @@ FIELDS = {
 def yield_stress(scenario: Scenario) -> float:
     """The yield stress of the run's law [Pa]; ValueError for a law without one."""
     law = scenario.material.rheology
-    if law.model in ("bingham", "herschel_bulkley"):
-        return float(law.tau0)
-    if law.model == "mendes_dutra":
-        return float(law.law_parameters()[0])
-    raise ValueError(f"field 'yielded' needs a yield-stress law; this run's rheology is {law.model!r}")
+    tau0 = law.yield_stress()
+    if tau0 is None:
+        raise ValueError(f"field 'yielded' needs a yield-stress law; this run's rheology is {law.model!r}")
+    return tau0
 
 
 def field_values(ds, field: str) -> np.ndarray:
@@ -114,7 +109,7 @@ def _frame_png(ds, k: int, values, fluid, limits, field: str, dpi: int) -> bytes
 def frame_png(ds, field: str, dpi: int = 100) -> bytes:
     """The last frame of ``ds`` (e.g. a one-frame selection), on that frame's own colour scale."""
     values = field_values(ds, field)
-    fluid = ds.kind.values == 0
+    fluid = fluid_mask(ds)
     return _frame_png(ds, ds.sizes["time"] - 1, values, fluid, _limits(values, fluid, field), field, dpi)
 
 
@@ -157,7 +152,7 @@ def render(path: str | Path, out_dir: str | Path, *, field: str = "speed", every
         raise RuntimeError("format mp4 needs ffmpeg on the PATH; use --format gif")
     ds = open_run(path)
     values = field_values(ds, field)
-    fluid = ds.kind.values == 0
+    fluid = fluid_mask(ds)
     limits = _limits(values, fluid, field)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

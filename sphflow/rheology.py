@@ -29,8 +29,7 @@ Laws (``params`` in this order):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Callable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -192,26 +191,18 @@ def thermal_parameters(material) -> np.ndarray:
     return out
 
 
-@dataclass(frozen=True)
-class Law:
-    """A registered law: its id in compiled code, its scalar function, its parameter names."""
+class Law(NamedTuple):
+    """A registered law: its name in the spec and its id in compiled code."""
 
     name: str
     law_id: int
-    function: Callable[[float, np.ndarray], float]
-    parameters: tuple[str, ...]
 
 
 LAWS: dict[str, Law] = {
-    law.name: law
-    for law in (
-        Law("newtonian", NEWTONIAN, viscosity_newtonian, ("viscosity",)),
-        Law("mendes_dutra", MENDES_DUTRA, viscosity_mendes_dutra2004, ("tau0", "K", "n", "eta0")),
-        Law("bingham", BINGHAM, viscosity_bingham_papanastasiou1987, ("tau0", "plastic_viscosity", "m")),
-        Law("herschel_bulkley", HERSCHEL_BULKLEY, viscosity_herschel_bulkley, ("tau0", "K", "n", "m")),
-        Law("power_law", POWER_LAW, viscosity_power_law, ("K", "n", "eta_min", "eta_max")),
-        Law("cross", CROSS, viscosity_cross1965, ("eta0", "eta_inf", "time_constant", "m")),
-        Law("carreau", CARREAU, viscosity_carreau1972, ("eta0", "eta_inf", "time_constant", "n")),
+    name: Law(name, law_id)
+    for name, law_id in (
+        ("newtonian", NEWTONIAN), ("mendes_dutra", MENDES_DUTRA), ("bingham", BINGHAM),
+        ("herschel_bulkley", HERSCHEL_BULKLEY), ("power_law", POWER_LAW), ("cross", CROSS), ("carreau", CARREAU),
     )
 }
 

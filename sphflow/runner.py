@@ -12,18 +12,20 @@ import numba
 import numpy as np
 import xarray as xr
 
-from sphflow import __version__
+from sphflow import __version__, run_status
 from sphflow.derived import Derived, derive
+from sphflow.fields import CARRIED, CARRIED_WITH_HEAT, FLUID, KIND_MEANINGS, OUTPUT_FIELDS, carried, frame_columns
+from sphflow.forces import MORRIS, MORRIS_FULL, VISCOUS_SCHEMES
 from sphflow.integrator import (
     CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_NAMES, NEIGHBOUR_CAPACITY, NON_FINITE,
-    REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, advance, evaluate_rates, sort_by_cell,
+    REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, evaluate_rates, sort_by_cell, step_until,
 )
-from sphflow.forces import MORRIS, MORRIS_FULL, VISCOUS_SCHEMES
-from sphflow.neighbours import Grid, make_grid
-from sphflow.particles import FLUID, KIND_MEANINGS, ParticleState, build_particles
+from sphflow.neighbours import make_grid
+from sphflow.particles import build_particles
 from sphflow.rheology import thermal_parameters
 from sphflow.spec import Scenario
-from sphflow.trajectory import TrajectoryWriter, frame_variables, open_run
+from sphflow.state import Controls, Grid, Neighbours, Particles, Physics, StepLog
+from sphflow.trajectory import TrajectoryWriter, open_run
 
 
 class SimulationError(RuntimeError):
@@ -76,7 +78,7 @@ class RunSummary:
     smallest_dt: float = math.inf
     smallest_dt_limit: str = ""
     frames: int = 0
-    status: str = "running"
+    status: str = run_status.RUNNING
     failure_reason: str = ""
     stopped_at_rest: float = -1.0  # time the fluid fell below stop_speed [s]; -1: did not
 
@@ -97,7 +99,11 @@ class RunSummary:
 
 
 class Simulation:
-    """A scenario's particles, grid and compiled stepping, advanced frame by frame."""
+    """A scenario's particles, grid and compiled stepping, advanced frame by frame.
+
+    The state lives in the flat records of :mod:`sphflow.state`: ``state`` (the
+    particles), ``grid``, ``neighbours``, ``physics``, ``controls`` and ``log``.
+    """
 
     def __init__(self, scenario: Scenario):
         # Start Numba's thread pool before the first compiled call: the prange loops run
@@ -107,123 +113,75 @@ class Simulation:
         self.scenario = scenario
         self.derived: Derived = derive(scenario)
         s, d = scenario, self.derived
-        self.state: ParticleState = build_particles(s, d)
+        self.state: Particles = build_particles(s, d)
         self.grid: Grid = make_grid(s.domain.lo, s.domain.hi, s.periodic_axes(), d.h, s.dim)
-        n = self.state.n
-        self.cell_of = np.zeros(n, np.int64)
-        self.cell_start = np.zeros(self.grid.ncells + 1, np.int64)
-        self.fluid_before = np.zeros(self.grid.ncells + 1, np.int64)
-        self.order = np.zeros(n, np.int64)
-        self.tmp_vec = np.zeros((n, 3))
-        self.tmp_f = np.zeros(n)
-        self.tmp_i = np.zeros(n, np.int64)
         self.gravity = s.body_force()
-        self.law_params = np.array(d.law_parameters)
         num = s.numerics
-        # heat: (on, k, c_p, T_ambient, h_ambient); all zeros skips every heat computation
-        self.heat = np.zeros(5)
-        self.thermal = thermal_parameters(s.material)
-        self.thermal_dt = math.inf
-        if s.heat is not None:
-            hm = s.heat
-            self.heat[:] = (1.0, hm.conductivity, hm.heat_capacity, hm.ambient_temperature or 0.0, hm.ambient_exchange)
-            self.thermal_dt = num.thermal_dt_factor * d.h**2 / hm.diffusivity(s.material.rho0)
-            if hm.ambient_exchange > 0.0:
-                # the exchange relaxes a surface particle at 2 h_a |grad c| / (rho c_p), with
-                # |grad c| below 2/h: forward Euler is stable (and smooth) below a quarter of that
-                rho_cp = s.material.rho0 * hm.heat_capacity
-                self.thermal_dt = min(self.thermal_dt, 0.25 * rho_cp * d.h / (4.0 * hm.ambient_exchange))
         self.scheme = VISCOUS_SCHEMES[num.viscous_scheme]
         if self.scheme == MORRIS_FULL and s.material.rheology.model == "newtonian":
             # with constant viscosity div(eta (grad v)^T) = eta grad(div v): zero for the
             # incompressible flow weak compressibility stands for, so it is not computed
             self.scheme = MORRIS
-        # The velocity gradient is needed every step unless the viscosity is constant
-        # and the Morris term (which does not use S) carries it; then only frames need it.
-        self.gradient_always = not (self.scheme == MORRIS and s.material.rheology.model == "newtonian")
-        self.limit_counts = np.zeros(len(LIMIT_NAMES), np.int64)
-        self._counts_at_frame = self.limit_counts.copy()
-        # dt of the step, smallest dt, its limit, step lands on a frame, largest neighbour count
-        self.dt_stats = np.array([0.0, np.inf, -1.0, 0.0, 0.0])
+        self.physics = _physics(s, d, self.scheme, self.gravity)
+        self.controls = _controls(s, d, self.scheme)
+        self.log = StepLog.start(len(LIMIT_NAMES))
+        self._counts_at_frame = self.log.limit_counts.copy()
         # neighbour lists: start at 1.5 times the lattice count within h, grow on demand
         lattice = (math.pi if s.dim == 2 else 4.0 * math.pi / 3.0) * num.h_over_dx**s.dim
-        self._allocate_lists(int(1.5 * lattice) + 8)
+        self.neighbours = Neighbours.allocate(self.state.n, self.grid.ncells, int(1.5 * lattice) + 8)
+        st = self.state
+        # the arrays the cell sort carries, grouped by shape and type (sphflow.fields)
+        self._carried = tuple(
+            tuple(getattr(st, name) for name in carried(when, columns, dtype))
+            for when, columns, dtype in ((CARRIED, 3, "f8"), (CARRIED, 0, "f8"), (CARRIED, 0, "i8"),
+                                         (CARRIED_WITH_HEAT, 0, "f8"), (CARRIED_WITH_HEAT, 0, "i8"))
+        )
         # temperature is written only when there is a heat model
-        self.output_fields = [f for f in s.output_fields if f != "temperature" or s.heat is not None]
+        self.output_fields = [f for f in s.output_fields if not OUTPUT_FIELDS[f].heat_only or s.heat is not None]
         self.t = 0.0
         self.steps = 0
-        row = sort_by_cell(*self._sort_args())
-        if row >= 0:
-            raise ValueError(f"particle {self.state.pid[row]} starts outside the domain")
-        self._evaluate(with_gradient=True)
+        self.evaluate(with_gradient=True)
 
     # ------------------------------------------------------------ compiled-call plumbing
 
-    def _sort_args(self):
-        st, g = self.state, self.grid
-        return (st.pos, st.vel, st.rho, st.mass, st.eta, st.kind, st.pid, st.to_surface, st.temp, st.fixed_temp,
-                self.cell_of,
-                self.cell_start, self.fluid_before, self.order, self.tmp_vec, self.tmp_f, self.tmp_i,
-                g.lo, g.inv_cell, g.ncell, bool(self.heat[0] > 0.0))
+    @property
+    def neighbour_capacity(self) -> int:
+        """Neighbours a fluid particle's list holds now (grown on demand)."""
+        return self.neighbours.capacity
 
-    def _physics_args(self):
-        s, d, num = self.scenario, self.derived, self.scenario.numerics
-        return (d.h, d.kernel_gradient_sigma, d.kernel_id, s.dim, d.law_id, self.law_params, self.thermal,
-                self.heat, s.material.rho0, d.sound_speed, self.gravity, self.scheme,
-                num.artificial_viscosity, num.density_diffusion)
+    @property
+    def limit_counts(self) -> np.ndarray:
+        return self.log.limit_counts
 
     def evaluate(self, with_gradient: bool = True) -> None:
         """Sort the current state by cell and evaluate its rates (walls, pass A, pressure,
         pass B; no density or temperature drift). For tests and analysis that set the
         state by hand."""
-        row = sort_by_cell(*self._sort_args())
+        row = sort_by_cell(self.grid, self.neighbours, self.state.pos, self.state.kind, *self._carried,
+                           self.physics.heat_on)
         if row >= 0:
             raise ValueError(f"particle {self.state.pid[row]} lies outside the domain")
-        self._evaluate(with_gradient)
-
-    @property
-    def neighbour_capacity(self) -> int:
-        """Neighbours a fluid particle's list holds now (grown on demand)."""
-        return int(self.nbr.shape[1])
-
-    def _allocate_lists(self, capacity: int):
-        n = self.state.n
-        self.nbr = np.zeros((n, capacity), np.int32)
-        self.nbr_f = np.zeros((n, capacity))
-        self.nbr_n = np.zeros(n, np.int64)
-
-    def _grow_lists(self):
-        self._allocate_lists(int(1.25 * self.dt_stats[4]) + 4)
-
-    def _evaluate(self, with_gradient: bool):
-        while self._evaluate_once(with_gradient) > self.nbr.shape[1]:
+        while self._evaluate_once(with_gradient) > self.neighbours.capacity:
             self._grow_lists()
 
+    def _allocate_lists(self, capacity: int):
+        self.neighbours = self.neighbours.with_capacity(capacity)
+
+    def _grow_lists(self):
+        self._allocate_lists(int(1.25 * self.log.largest_neighbours[0]) + 4)
+
     def _evaluate_once(self, with_gradient: bool) -> int:
-        st, g = self.state, self.grid
-        self.dt_stats[4] = evaluate_rates(
-            st.pos, st.vel, st.rho, st.mass, st.kind, st.to_surface, st.acc, st.drho, st.p, st.vvisc,
-            st.stress, st.stress_t, st.eta, st.shear_rate, st.temp, st.fixed_temp, st.dtemp, st.tghost,
-            self.nbr, self.nbr_f, self.nbr_n, self.cell_of, self.cell_start, self.fluid_before, g.lo, g.inv_cell, g.ncell, g.periodic, g.length,
-            g.run_first, g.run_last, g.run_shift, g.run_count, *self._physics_args(), with_gradient, 0.0,
-        )
-        return int(self.dt_stats[4])
+        largest = evaluate_rates(self.state, self.grid, self.neighbours, self.physics, with_gradient, 0.0)
+        self.log.largest_neighbours[0] = largest
+        return int(largest)
 
     def advance(self, t_target: float, max_chunk: int) -> tuple[int, int]:
         """Step towards ``t_target`` (at most ``max_chunk`` steps); returns (status, row)."""
-        st, g, num = self.state, self.grid, self.scenario.numerics
         resume = False
         while True:
-            t, steps, status, row = advance(
-                st.pos, st.vel, st.rho, st.mass, st.kind, st.pid, st.to_surface, st.acc, st.drho, st.p,
-                st.vvisc, st.stress, st.stress_t, st.eta, st.shear_rate, st.temp, st.fixed_temp, st.dtemp, st.tghost,
-                self.nbr, self.nbr_f, self.nbr_n, self.cell_of,
-                self.cell_start, self.fluid_before, self.order,
-                self.tmp_vec, self.tmp_f, self.tmp_i, g.lo, g.length, g.inv_cell, g.ncell, g.periodic,
-                g.run_first, g.run_last, g.run_shift, g.run_count, *self._physics_args(),
-                self.gradient_always, num.cfl, num.viscous_dt_factor, num.force_dt_factor, self.thermal_dt,
-                num.max_density_deviation, self.t, t_target, max_chunk, num.max_steps - self.steps,
-                resume, self.limit_counts, self.dt_stats,
+            t, steps, status, row = step_until(
+                self.state, self.grid, self.neighbours, self.physics, self.controls, self.log, self._carried,
+                self.t, float(t_target), int(max_chunk), int(self.scenario.numerics.max_steps - self.steps), resume,
             )
             self.t = t
             self.steps += steps
@@ -237,37 +195,26 @@ class Simulation:
 
     def frame(self) -> dict:
         """The current state in particle-id order, as the trajectory's frame variables."""
-        s, st = self.scenario, self.state
+        st = self.state
         fluid = st.kind == FLUID
         speed2 = np.einsum("ij,ij->i", st.vel, st.vel)
         frame = {
             "time": self.t,
             "step": self.steps,
-            "dt": self.dt_stats[0],
+            "dt": float(self.log.dt[0]),
             "kinetic_energy": float(0.5 * np.sum(st.mass[fluid] * speed2[fluid])),
             "max_speed": float(np.sqrt(speed2[fluid].max())) if fluid.any() else 0.0,
             # the limit that set the time step most often since the previous frame (-1: no step)
             "dt_limit": self._governing_limit(),
         }
-        # fluid pressure from the EOS at the full-step density (walls keep their extrapolated value)
-        c2 = self.derived.sound_speed**2
-        pressure = np.where(fluid, c2 * (st.rho - s.material.rho0), st.p)
         order = np.argsort(st.pid)
-        columns = {
-            "x": st.pos[:, 0], "y": st.pos[:, 1], "z": st.pos[:, 2],
-            "vx": st.vel[:, 0], "vy": st.vel[:, 1], "vz": st.vel[:, 2],
-            "density": st.rho, "pressure": pressure, "viscosity": st.eta, "shear_rate": st.shear_rate,
-            # S = eta D, so the second invariant of S is eta |D| exactly
-            "stress_intensity": st.eta * st.shear_rate,
-            "temperature": st.temp,
-        }
-        for name in frame_variables(s.dim, self.output_fields):
-            frame[name] = columns[name][order]
+        for name, values in frame_columns(st, self, self.scenario.dim, self.output_fields).items():
+            frame[name] = values[order]
         return frame
 
     def _governing_limit(self) -> int:
-        since = self.limit_counts - self._counts_at_frame
-        self._counts_at_frame = self.limit_counts.copy()
+        since = self.log.limit_counts - self._counts_at_frame
+        self._counts_at_frame = self.log.limit_counts.copy()
         return int(np.argmax(since)) if since.sum() > 0 else -1
 
     def describe_failure(self, status: int, row: int) -> tuple[str, str, int | None]:
@@ -301,7 +248,45 @@ class Simulation:
         return f"unknown failure {status} {at}", "unknown", pid
 
     def summary_counts(self) -> dict:
-        return {name: int(c) for name, c in zip(LIMIT_NAMES, self.limit_counts)}
+        return {name: int(c) for name, c in zip(LIMIT_NAMES, self.log.limit_counts)}
+
+
+def _physics(s: Scenario, d: Derived, scheme: int, gravity: np.ndarray) -> Physics:
+    """The model's constants, with fixed types (one compiled signature for every run)."""
+    num, hm = s.numerics, s.heat
+    return Physics(
+        h=float(d.h), grad_sigma=float(d.kernel_gradient_sigma), kernel_id=int(d.kernel_id), dim=int(s.dim),
+        law_id=int(d.law_id), law_params=np.array(d.law_parameters, dtype=np.float64),
+        thermal=thermal_parameters(s.material), rho0=float(s.material.rho0), c0=float(d.sound_speed),
+        gravity=np.ascontiguousarray(gravity, dtype=np.float64), scheme=int(scheme),
+        alpha=float(num.artificial_viscosity), diffusion=float(num.density_diffusion),
+        heat_on=hm is not None,
+        conductivity=float(hm.conductivity) if hm else 0.0,
+        heat_capacity=float(hm.heat_capacity) if hm else 0.0,
+        ambient_temperature=float(hm.ambient_temperature or 0.0) if hm else 0.0,
+        ambient_exchange=float(hm.ambient_exchange) if hm else 0.0,
+    )
+
+
+def _controls(s: Scenario, d: Derived, scheme: int) -> Controls:
+    num, hm = s.numerics, s.heat
+    thermal_dt = math.inf
+    if hm is not None:
+        thermal_dt = num.thermal_dt_factor * d.h**2 / hm.diffusivity(s.material.rho0)
+        if hm.ambient_exchange > 0.0:
+            # the exchange relaxes a surface particle at 2 h_a |grad c| / (rho c_p), with
+            # |grad c| below 2/h: forward Euler is stable (and smooth) below a quarter of that
+            rho_cp = s.material.rho0 * hm.heat_capacity
+            thermal_dt = min(thermal_dt, 0.25 * rho_cp * d.h / (4.0 * hm.ambient_exchange))
+    return Controls(
+        cfl=float(num.cfl), visc_factor=float(num.viscous_dt_factor), force_factor=float(num.force_dt_factor),
+        thermal_dt=float(thermal_dt), max_dev=float(num.max_density_deviation),
+        # The velocity gradient is needed every step unless the viscosity is constant
+        # and the Morris term (which does not use S) carries it; then only frames need it.
+        gradient_always=not (scheme == MORRIS and s.material.rheology.model == "newtonian"),
+        # with a temperature-dependent law a cold wall is stiffer than the fluid on it
+        walls_eta=s.material.thermal is not None,
+    )
 
 
 def _frame_times(t_end: float, interval: float) -> list[float]:
@@ -441,13 +426,13 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
                 if moved and frame["max_speed"] < scenario.stop_speed:
                     summary.stopped_at_rest = sim.t
                     break
-        summary.status = "succeeded"
+        summary.status = run_status.SUCCEEDED
     except RunCancelled as exc:
-        summary.status = "cancelled"
+        summary.status = run_status.CANCELLED
         summary.failure_reason = str(exc) or "cancelled on request"
         raise
     except BaseException as exc:
-        summary.status = "failed"
+        summary.status = run_status.FAILED
         summary.failure_reason = exc.reason if isinstance(exc, SimulationError) else f"{type(exc).__name__}: {exc}"
         raise
     finally:
@@ -455,8 +440,8 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
         summary.steps = sim.steps
         summary.wall_time = time.perf_counter() - wall0
         summary.limit_counts = sim.summary_counts()
-        summary.smallest_dt = float(sim.dt_stats[1])
-        summary.smallest_dt_limit = LIMIT_NAMES[int(sim.dt_stats[2])] if sim.dt_stats[2] >= 0 else ""
+        summary.smallest_dt = float(sim.log.smallest_dt[0])
+        summary.smallest_dt_limit = LIMIT_NAMES[int(sim.log.smallest_limit[0])] if sim.log.smallest_limit[0] >= 0 else ""
         summary.frames = writer.frames_written
         writer.finish(summary.as_attributes())
     return summary

@@ -13,15 +13,16 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from sphflow.fields import OUTPUT_FIELDS
 from sphflow.kernels import KERNELS
 
 Vector = list[float]
 
 _STRICT = ConfigDict(extra="forbid", validate_assignment=False)
 
-FIELDS = ("velocity", "density", "pressure", "viscosity", "shear_rate", "stress_intensity", "temperature")
+FIELDS = tuple(OUTPUT_FIELDS)
 """Per-frame fields a trajectory may hold besides the positions (always written);
-``temperature`` only in runs with the heat model."""
+``temperature`` only in runs with the heat model (:data:`sphflow.fields.OUTPUT_FIELDS`)."""
 
 
 def _finite(values: list[float], what: str, bound: float = 1e6) -> list[float]:
@@ -173,7 +174,15 @@ class Domain(BaseModel):
 # ---------------------------------------------------------------------------- rheology
 
 
-class Newtonian(BaseModel):
+class _Law(BaseModel):
+    """A viscosity law of the rheology union."""
+
+    def yield_stress(self) -> float | None:
+        """The law's yield stress [Pa], or None for a law without one."""
+        return None
+
+
+class Newtonian(_Law):
     """Constant dynamic viscosity."""
 
     model_config = _STRICT
@@ -185,7 +194,7 @@ class Newtonian(BaseModel):
         return [self.viscosity]
 
 
-class MendesDutra(BaseModel):
+class MendesDutra(_Law):
     """Mendes & Dutra (2004) viscoplastic law, in dimensional or jump-number form.
 
     Give either ``tau0, K, n, eta0`` (dimensional), or ``J, n`` with the scales: either
@@ -256,8 +265,11 @@ class MendesDutra(BaseModel):
     def law_parameters(self) -> list[float]:
         return list(self.dimensional())
 
+    def yield_stress(self) -> float:
+        return float(self.dimensional()[0])
 
-class Bingham(BaseModel):
+
+class Bingham(_Law):
     """Bingham plastic, Papanastasiou (1987) regularisation: ``mu_p + tau0 (1 - exp(-m g)) / g``."""
 
     model_config = _STRICT
@@ -273,8 +285,11 @@ class Bingham(BaseModel):
     def law_parameters(self) -> list[float]:
         return [self.tau0, self.plastic_viscosity, self.m]
 
+    def yield_stress(self) -> float:
+        return float(self.tau0)
 
-class HerschelBulkley(BaseModel):
+
+class HerschelBulkley(_Law):
     """Herschel-Bulkley, regularised: ``tau0 (1 - exp(-m g)) / g + K max(g, 1/m)^(n-1)``."""
 
     model_config = _STRICT
@@ -292,8 +307,11 @@ class HerschelBulkley(BaseModel):
     def law_parameters(self) -> list[float]:
         return [self.tau0, self.K, self.n, self.m]
 
+    def yield_stress(self) -> float:
+        return float(self.tau0)
 
-class PowerLaw(BaseModel):
+
+class PowerLaw(_Law):
     """Ostwald-de Waele power law ``K g^(n-1)`` between viscosity bounds."""
 
     model_config = _STRICT
@@ -314,7 +332,7 @@ class PowerLaw(BaseModel):
         return [self.K, self.n, self.eta_min, self.eta_max]
 
 
-class _ShearThinning(BaseModel):
+class _ShearThinning(_Law):
     model_config = _STRICT
 
     eta0: float = Field(gt=0.0, le=1e12, description="Zero-shear viscosity [Pa s], (0, 1e12].")
@@ -640,10 +658,3 @@ class Scenario(BaseModel):
 
     def frame_interval(self) -> float:
         return self.output_interval if self.output_interval is not None else self.t_end / 20.0
-
-    def to_json(self, **kw) -> str:
-        return self.model_dump_json(**kw)
-
-    @classmethod
-    def from_json(cls, text: str | bytes) -> "Scenario":
-        return cls.model_validate_json(text)

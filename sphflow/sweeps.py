@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from sphflow.fields import fluid_mask
 from sphflow.overrides import from_scene, with_paths
 from sphflow.spec import Scenario
 
@@ -62,7 +63,7 @@ def summarise_run(path: str | Path, wall_time: float, error: str = "") -> dict:
     ds = open_run(path)
     a = ds.attrs
     spec = Scenario.model_validate_json(a["scenario"])
-    fluid = ds.kind.values == 0
+    fluid = fluid_mask(ds)
     frames = int(ds.sizes["time"])
     density = ds.density.values[:, fluid] if "density" in ds and frames else np.full((1, 1), spec.material.rho0)
 

@@ -4,12 +4,12 @@ Schema (``featureType = "trajectory"``):
 
 * dimensions ``time`` (unlimited, first) and ``particle``;
 * coordinates ``time`` [s] and ``particle`` (integer id, ``cf_role = "trajectory_id"``);
-* per frame ``(time, particle)``: ``x``, ``y`` (``z`` in 3D) [m], ``vx``, ``vy`` (``vz``)
+* per frame ``(time, particle)``: ``x``, ``y`` (``z`` in 3D) [m], and the scenario's
+  ``output_fields`` from :data:`sphflow.fields.OUTPUT_FIELDS`: ``vx``, ``vy`` (``vz``)
   [m s-1], ``density`` [kg m-3], ``pressure`` [Pa], ``viscosity`` [Pa s] (apparent
   dynamic viscosity), ``shear_rate`` [s-1] (deformation intensity ``|D|``),
   ``stress_intensity`` [Pa], ``temperature`` [K] (runs with the heat model; adiabatic
-  walls carry the temperature of the fluid around them), each as the scenario's
-  ``output_fields`` asks;
+  walls carry the temperature of the fluid around them), ``vorticity`` [s-1];
 * per frame ``(time,)``: ``step``, ``dt`` [s], ``kinetic_energy`` [J; J m-1 in 2D],
   ``max_speed`` [m s-1], ``dt_limit`` (the time-step limit that governed most steps since
   the previous frame; ``flag_meanings`` "none sound viscous force thermal");
@@ -37,38 +37,13 @@ import netCDF4
 import numpy as np
 import xarray as xr
 
+from sphflow import run_status
+from sphflow.fields import KIND_MEANINGS, frame_variables
 from sphflow.integrator import LIMIT_NAMES
-from sphflow.particles import KIND_MEANINGS
 
 CONVENTIONS = "CF-1.10"
 # per-frame scalars every frame dict carries besides the particle variables
 FRAME_SCALARS = ("time", "step", "dt", "kinetic_energy", "max_speed", "dt_limit")
-
-_VECTOR = {"position": ("x", "y", "z"), "velocity": ("vx", "vy", "vz")}
-_SCALAR_FIELDS = {
-    # output field: (long name, units)
-    "density": ("density", "kg m-3"),
-    "pressure": ("pressure", "Pa"),
-    "viscosity": ("apparent dynamic viscosity", "Pa s"),
-    "shear_rate": ("deformation intensity |D| = sqrt(tr(D D)/2)", "s-1"),
-    "stress_intensity": ("viscous stress intensity sqrt(tr(S S)/2) = eta |D|; yielded where above tau0", "Pa"),
-    "temperature": ("temperature", "K"),
-}
-
-
-def frame_variables(dim: int, fields: list[str]) -> dict[str, tuple[str, str]]:
-    """Per-frame variable name -> (long name, units), in file order."""
-    out = {}
-    for name in _VECTOR["position"][:dim]:
-        out[name] = (f"position {name}", "m")
-    if "velocity" in fields:
-        for name in _VECTOR["velocity"][:dim]:
-            out[name] = (f"velocity {name[1]}", "m s-1")
-    for f, meta in _SCALAR_FIELDS.items():
-        if f in fields:
-            out[f] = meta
-    return out
-
 
 @contextlib.contextmanager
 def file_lock(path: str | os.PathLike, exclusive: bool):
@@ -135,7 +110,7 @@ class TrajectoryWriter:
                 nc.setncatts({
                     "featureType": "trajectory",
                     "Conventions": CONVENTIONS,
-                    "status": "running",
+                    "status": run_status.RUNNING,
                     "failure_reason": "",
                     **_clean_attributes(attributes),
                 })

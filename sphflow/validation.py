@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from sphflow.analytic import channel_profile, couette_startup, martin_moyce_front, poiseuille_startup
+from sphflow.fields import fluid_mask
 
 
 def relative_l2(u, u_ref) -> float:
@@ -18,27 +19,23 @@ def relative_l2(u, u_ref) -> float:
     return float(np.sqrt(np.sum((u - u_ref) ** 2) / np.sum(u_ref**2)))
 
 
-def _fluid(ds) -> np.ndarray:
-    return ds.kind.values == 0
-
-
 def poiseuille_error(ds, width: float, body_force: float, nu: float, frame: int = -1) -> float:
     """Relative L2 of the fluid velocity against the start-up series (Morris et al. 1997)."""
-    f = _fluid(ds)
+    f = fluid_mask(ds)
     t = float(ds.time[frame])
     return relative_l2(ds.vx.values[frame, f], poiseuille_startup(ds.y.values[frame, f], t, width, body_force, nu))
 
 
 def couette_error(ds, width: float, wall_velocity: float, nu: float, frame: int = -1) -> float:
     """Relative L2 of the fluid velocity against the Couette start-up series."""
-    f = _fluid(ds)
+    f = fluid_mask(ds)
     t = float(ds.time[frame])
     return relative_l2(ds.vx.values[frame, f], couette_startup(ds.y.values[frame, f], t, width, wall_velocity, nu))
 
 
 def channel_error(ds, scenario, width: float, body_force: float) -> float:
     """Relative L2 of the steady channel profile of any law against the inverted flow curve."""
-    f = _fluid(ds)
+    f = fluid_mask(ds)
     law = scenario.material.rheology
     y, u = ds.y.values[-1, f], ds.vx.values[-1, f]
     u_ref = channel_profile(y, width, body_force, scenario.material.rho0, law.model, law.law_parameters())
@@ -49,7 +46,7 @@ def hydrostatic_error(ds, depth: float, gravity: float = 9.81) -> float:
     """Largest rms pressure error over the frames after the first, relative to ``rho0 g H``."""
     from sphflow.spec import Scenario
 
-    f = _fluid(ds)
+    f = fluid_mask(ds)
     rho0 = Scenario.model_validate_json(ds.attrs["scenario"]).material.rho0
     up = "z" if "z" in ds else "y"
     scale = rho0 * gravity * depth
@@ -60,7 +57,7 @@ def hydrostatic_error(ds, depth: float, gravity: float = 9.81) -> float:
 
 def dam_break_front_errors(ds, a: float, gravity: float = 9.81) -> tuple[np.ndarray, np.ndarray]:
     """Relative front error at Martin & Moyce's (1952) tabulated times ``T = t sqrt(2 g / a)``, and those times."""
-    f = _fluid(ds)
+    f = fluid_mask(ds)
     t_star = ds.time.values * math.sqrt(2 * gravity / a)
     front = ds.x.values[:, f].max(axis=1) / a
     ref = martin_moyce_front()
@@ -75,6 +72,6 @@ def pashias_slump(t_star: float) -> float:
 
 def slump_of(ds, height: float, dx: float) -> float:
     """Dimensionless slump of the last frame: 1 - deposit top / H (top = highest particle + dx/2)."""
-    f = _fluid(ds)
+    f = fluid_mask(ds)
     up = "z" if "z" in ds else "y"
     return 1.0 - (float(ds[up].values[-1, f].max()) + 0.5 * dx) / height

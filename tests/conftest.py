@@ -12,12 +12,13 @@ from pathlib import Path
 
 import pytest
 
+from sphflow.fields import fluid_mask
 from sphflow.validation import relative_l2  # noqa: F401 - re-exported for the tests
 
 
 def fluid_rows(ds):
     """Boolean mask of fluid particles in a trajectory."""
-    return ds["kind"].values == 0
+    return fluid_mask(ds)
 
 
 @pytest.fixture

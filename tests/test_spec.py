@@ -39,7 +39,7 @@ def test_json_round_trip_is_identical():
         (("material", "rho0"), "heavy", "material.rho0", "valid number"),
         (("material", "rheology", "model"), "bingo", "material.rheology", "does not match any of the expected tags"),
         (("numerics", "colour"), "red", "numerics.colour", "Extra inputs are not permitted"),
-        (("output_fields",), ["density", "vorticity"], "output_fields", "unknown output field"),
+        (("output_fields",), ["density", "enstrophy"], "output_fields", "unknown output field"),
     ],
 )
 def test_bad_field_is_named(path, value, field, reason):

@@ -20,6 +20,7 @@ import numpy as np
 
 import sphflow
 from sphflow.analytic import poiseuille_startup
+from sphflow.fields import fluid_mask
 from sphflow.spec import Newtonian
 
 A, H, L = 1.0, 2.0, 4.0                   # dam break: column width, height, tank length [m]
@@ -51,7 +52,7 @@ def main() -> None:
     t0 = time.perf_counter()
     ds = sphflow.run(s)
     solve = time.perf_counter() - t0
-    fluid = ds.kind.values == 0
+    fluid = fluid_mask(ds)
     out = dict(code="sphflow", case=args.case, particles=int(ds.sizes["particle"]), fluid=int(fluid.sum()),
                steps=int(ds.attrs["steps"]), t=float(ds.time[-1]), solve_s=solve)
     if args.case == "dam_break":

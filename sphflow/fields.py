@@ -1,0 +1,157 @@
+"""The per-particle arrays and the output fields: one list each, read by everything else.
+
+:data:`PARTICLE_ARRAYS` lists every per-particle array of the engine with its shape,
+type and units. It builds the :class:`~sphflow.state.Particles` record, allocates it,
+and says which arrays travel with the particles when the engine sorts them by cell
+(``carried``); the rest are recomputed every step.
+
+:data:`OUTPUT_FIELDS` lists what a trajectory can hold per frame besides the positions
+(long name, units, and the function of the state it comes from). The spec's
+``output_fields``, the trajectory writer, the renderer and the command-line help read it.
+
+Adding a per-particle output takes three edits: its array here (if it is a new one), its
+entry in :data:`OUTPUT_FIELDS`, and the compiled pass that fills it.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+# particle kinds (the trajectory's ``kind`` flag)
+FLUID = 0
+WALL = 1
+KIND_MEANINGS = {FLUID: "fluid", WALL: "wall"}
+
+# when an array is permuted by the cell sort
+NOT_CARRIED = ""  # recomputed every step
+CARRIED = "always"
+CARRIED_WITH_HEAT = "heat"  # only runs with the heat model carry them
+
+
+class ParticleArray(NamedTuple):
+    name: str
+    columns: int  # 0: shape (n,); k: shape (n, k)
+    dtype: str
+    units: str
+    doc: str
+    carried: str = NOT_CARRIED
+
+
+PARTICLE_ARRAYS: tuple[ParticleArray, ...] = (
+    # state
+    ParticleArray("pos", 3, "f8", "m", "position (z = 0 in 2D)", CARRIED),
+    ParticleArray("vel", 3, "f8", "m s-1", "velocity; walls: their prescribed velocity", CARRIED),
+    ParticleArray("to_surface", 3, "f8", "m", "walls: offset to the nearest wall surface point (0: none in reach)",
+                  CARRIED),
+    ParticleArray("rho", 0, "f8", "kg m-3", "density; walls: from the fluid around them (Adami 2012)", CARRIED),
+    ParticleArray("mass", 0, "f8", "kg", "mass (kg m-1 per unit depth in 2D)", CARRIED),
+    ParticleArray("eta", 0, "f8", "Pa s", "apparent viscosity; 0 on walls with no fluid within h", CARRIED),
+    ParticleArray("kind", 0, "i8", "1", "FLUID or WALL", CARRIED),
+    ParticleArray("pid", 0, "i8", "1", "particle id: the particle's row in the trajectory", CARRIED),
+    ParticleArray("temp", 0, "f8", "K", "temperature; adiabatic walls: the fluid's around them", CARRIED_WITH_HEAT),
+    ParticleArray("fixed_temp", 0, "i8", "1", "1 on walls held at a fixed temperature", CARRIED_WITH_HEAT),
+    # rates and derived per-particle quantities, recomputed every step
+    ParticleArray("acc", 3, "f8", "m s-2", "dv/dt"),
+    ParticleArray("drho", 0, "f8", "kg m-3 s-1", "drho/dt"),
+    ParticleArray("p", 0, "f8", "Pa", "pressure"),
+    ParticleArray("vvisc", 3, "f8", "m s-1", "velocity the viscous terms see (walls: ghost velocity)"),
+    ParticleArray("stress", 6, "f8", "Pa", "viscous stress S = eta D: xx, yy, zz, xy, xz, yz"),
+    ParticleArray("stress_t", 9, "f8", "Pa", "eta (grad v)^T, row-major (the morris_full scheme)"),
+    ParticleArray("shear_rate", 0, "f8", "s-1", "|D| = sqrt(tr(D D) / 2), D = grad v + grad v^T"),
+    ParticleArray("vorticity", 0, "f8", "s-1", "dv/dx - du/dy in 2D; |curl v| in 3D"),
+    ParticleArray("dtemp", 0, "f8", "K s-1", "dT/dt"),
+    ParticleArray("tghost", 0, "f8", "K", "temperature conduction sees (fixed-temperature walls: ghost value)"),
+)
+
+
+def allocate_arrays(n: int) -> dict[str, np.ndarray]:
+    """Zeroed arrays for ``n`` particles, by name (``pid`` counts up)."""
+    out = {}
+    for a in PARTICLE_ARRAYS:
+        shape = (n,) if a.columns == 0 else (n, a.columns)
+        out[a.name] = np.zeros(shape, dtype=a.dtype)
+    out["pid"][:] = np.arange(n)
+    return out
+
+
+def carried(when: str, columns: int, dtype: str) -> tuple[str, ...]:
+    """Names of the arrays the cell sort permutes (``when``: CARRIED or CARRIED_WITH_HEAT)
+    of one shape and type; the sort takes each such group as one tuple."""
+    return tuple(a.name for a in PARTICLE_ARRAYS if a.carried == when and a.columns == columns and a.dtype == dtype)
+
+
+def _fluid_pressure(st, sim) -> np.ndarray:
+    # the EOS at the full-step density (walls keep their extrapolated value)
+    c2 = sim.derived.sound_speed**2
+    return np.where(st.kind == FLUID, c2 * (st.rho - sim.scenario.material.rho0), st.p)
+
+
+class OutputField(NamedTuple):
+    long_name: str
+    units: str
+    source: Callable  # (particles, simulation) -> array (n,), or (n, 3) for a vector
+    label: str  # short label for colour bars
+    components: tuple[str, ...] = ()  # a vector: one variable per component, the first dim of these
+    heat_only: bool = False  # written only by runs with the heat model
+
+
+OUTPUT_FIELDS: dict[str, OutputField] = {
+    "velocity": OutputField("velocity", "m s-1", lambda st, sim: st.vel, "velocity",
+                            components=("vx", "vy", "vz")),
+    "density": OutputField("density", "kg m-3", lambda st, sim: st.rho, "density"),
+    "pressure": OutputField("pressure", "Pa", _fluid_pressure, "pressure"),
+    "viscosity": OutputField("apparent dynamic viscosity", "Pa s", lambda st, sim: st.eta, "apparent viscosity"),
+    "shear_rate": OutputField("deformation intensity |D| = sqrt(tr(D D)/2)", "s-1",
+                              lambda st, sim: st.shear_rate, "deformation intensity"),
+    # S = eta D, so the second invariant of S is eta |D| exactly
+    "stress_intensity": OutputField("viscous stress intensity sqrt(tr(S S)/2) = eta |D|; yielded where above tau0",
+                                    "Pa", lambda st, sim: st.eta * st.shear_rate, "stress intensity"),
+    "temperature": OutputField("temperature", "K", lambda st, sim: st.temp, "temperature", heat_only=True),
+    "vorticity": OutputField("vorticity: dv/dx - du/dy in 2D, |curl v| in 3D", "s-1",
+                             lambda st, sim: st.vorticity, "vorticity"),
+}
+
+VECTOR_COMPONENTS = ("x", "y", "z")
+
+
+def frame_variables(dim: int, fields) -> dict[str, tuple[str, str]]:
+    """Per-frame variable name -> (long name, units), in file order: the positions, then
+    the chosen output fields (vectors as one variable per component)."""
+    out = {}
+    for c in VECTOR_COMPONENTS[:dim]:
+        out[c] = (f"position {c}", "m")
+    for name, f in OUTPUT_FIELDS.items():
+        if name not in fields:
+            continue
+        if f.components:
+            for c, axis in zip(f.components[:dim], VECTOR_COMPONENTS):
+                out[c] = (f"{f.long_name} {axis}", f.units)
+        else:
+            out[name] = (f.long_name, f.units)
+    return out
+
+
+def frame_columns(st, sim, dim: int, fields) -> dict[str, np.ndarray]:
+    """The frame variables of the current state, in row order (see :func:`frame_variables`)."""
+    out = {c: st.pos[:, a] for a, c in enumerate(VECTOR_COMPONENTS[:dim])}
+    for name, f in OUTPUT_FIELDS.items():
+        if name not in fields:
+            continue
+        values = f.source(st, sim)
+        if f.components:
+            for a, c in enumerate(f.components[:dim]):
+                out[c] = values[:, a]
+        else:
+            out[name] = values
+    return out
+
+
+def fluid_mask(ds) -> np.ndarray:
+    """Boolean mask of the fluid particles of a trajectory, read from the ``kind`` flag's meanings."""
+    kind = ds["kind"]
+    meanings = str(kind.attrs.get("flag_meanings", "")).split()
+    values = kind.attrs.get("flag_values", sorted(KIND_MEANINGS))
+    fluid = int(np.asarray(values)[meanings.index("fluid")]) if "fluid" in meanings else FLUID
+    return np.asarray(kind.values) == fluid

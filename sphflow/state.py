@@ -1,0 +1,160 @@
+"""The engine's state as a few flat records, passed whole into the compiled functions.
+
+Each record is a module-level :class:`typing.NamedTuple` of arrays and scalars; units and
+shapes are documented here once. The runner builds them once per run
+(:meth:`Physics.of`, :meth:`Controls.of`, ...) with fixed Python and NumPy types, so each
+compiled entry point has one signature for every scenario (2D or 3D, heat or not).
+
+Numba rules they follow: inside a ``parallel=True`` function the fields are bound to
+locals before any ``prange`` loop, one plain assignment each (a write through a
+namedtuple field inside ``prange`` is silently lost, numba issues 5872 and 7135; with
+Numba 0.68 a tuple-unpacking binding ``pos, dtemp = ps.pos, ps.dtemp`` lost the writes
+to ``dtemp`` too: the conduction rates stayed zero), and no record holds another
+(nested namedtuples do not lower under ``prange``, numba issue 5703). Records are immutable:
+arrays are written in place, scalars are replaced by building a new record.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from sphflow.fields import PARTICLE_ARRAYS, allocate_arrays
+
+_ParticlesBase = NamedTuple("_ParticlesBase", [(a.name, np.ndarray) for a in PARTICLE_ARRAYS])
+
+
+class Particles(_ParticlesBase):
+    """Per-particle arrays (structure of arrays); vectors are (n, 3) with z = 0 in 2D.
+
+    The engine keeps the rows sorted by cell; ``pid`` maps each row back to the
+    particle's id (its row in the trajectory file). Fields (built from
+    :data:`sphflow.fields.PARTICLE_ARRAYS`)::
+
+    """
+
+    __slots__ = ()
+
+    @property
+    def n(self) -> int:
+        return self.pos.shape[0]
+
+    @classmethod
+    def allocate(cls, n: int) -> "Particles":
+        return cls(**allocate_arrays(n))
+
+    def by_id(self, name: str) -> np.ndarray:
+        """A copy of one array in particle-id order."""
+        a = getattr(self, name)
+        out = np.empty_like(a)
+        out[self.pid] = a
+        return out
+
+
+Particles.__doc__ += "\n".join(
+    f"        {a.name:<11} {'(n,)' if a.columns == 0 else f'(n, {a.columns})':<8} {a.dtype}  [{a.units}] {a.doc}"
+    for a in PARTICLE_ARRAYS
+)
+
+
+class Grid(NamedTuple):
+    """Cell geometry and the per-cell table of neighbour runs (:mod:`sphflow.neighbours`)."""
+
+    lo: np.ndarray  # (3,) lower corner [m]
+    length: np.ndarray  # (3,) domain length [m]
+    ncell: np.ndarray  # (3,) int64 cells per axis
+    inv_cell: np.ndarray  # (3,) 1 / cell size [1/m]
+    periodic: np.ndarray  # (3,) bool
+    run_first: np.ndarray  # (ncells, max_runs) int64 first cell of the run
+    run_last: np.ndarray  # (ncells, max_runs) int64 last cell of the run
+    run_shift: np.ndarray  # (ncells, max_runs, 3) image shift [m]
+    run_count: np.ndarray  # (ncells,) int64
+
+    @property
+    def ncells(self) -> int:
+        return int(np.prod(self.ncell))
+
+
+class Neighbours(NamedTuple):
+    """The cell sort and the neighbour lists pass A builds for pass B."""
+
+    cell_of: np.ndarray  # (n,) int64 cell of each row
+    cell_start: np.ndarray  # (ncells + 1,) int64 first row of each cell
+    fluid_before: np.ndarray  # (ncells + 1,) int64 fluid rows in the cells before
+    order: np.ndarray  # (n,) int64 the sort's permutation
+    nbr: np.ndarray  # (n, capacity) int32 neighbours j of fluid rows
+    nbr_f: np.ndarray  # (n, capacity) F_ij [m^-(d+2)]: grad_i W_ij = F_ij r_ij
+    nbr_n: np.ndarray  # (n,) int64 neighbour count (also beyond the capacity)
+    scratch_vec: np.ndarray  # (n, 3) sort scratch
+    scratch_f: np.ndarray  # (n,) sort scratch
+    scratch_i: np.ndarray  # (n,) int64 sort scratch
+
+    @classmethod
+    def allocate(cls, n: int, ncells: int, capacity: int) -> "Neighbours":
+        return cls(
+            cell_of=np.zeros(n, np.int64), cell_start=np.zeros(ncells + 1, np.int64),
+            fluid_before=np.zeros(ncells + 1, np.int64), order=np.zeros(n, np.int64),
+            nbr=np.zeros((n, capacity), np.int32), nbr_f=np.zeros((n, capacity)), nbr_n=np.zeros(n, np.int64),
+            scratch_vec=np.zeros((n, 3)), scratch_f=np.zeros(n), scratch_i=np.zeros(n, np.int64),
+        )
+
+    @property
+    def capacity(self) -> int:
+        return int(self.nbr.shape[1])
+
+    def with_capacity(self, capacity: int) -> "Neighbours":
+        n = self.nbr.shape[0]
+        return self._replace(nbr=np.zeros((n, capacity), np.int32), nbr_f=np.zeros((n, capacity)))
+
+
+class Physics(NamedTuple):
+    """Constants of the model: kernel, law, equation of state, numerical terms, heat."""
+
+    h: float  # kernel support radius [m]
+    grad_sigma: float  # kernel gradient normalisation sigma_d / h^(d+2)
+    kernel_id: int
+    dim: int
+    law_id: int
+    law_params: np.ndarray  # the law's parameters (sphflow.rheology)
+    thermal: np.ndarray  # (6,) temperature dependence (sphflow.rheology.thermal_parameters)
+    rho0: float  # reference density [kg/m3]
+    c0: float  # sound speed [m/s]
+    gravity: np.ndarray  # (3,) body force per unit mass [m/s2]
+    scheme: int  # viscous scheme (sphflow.forces)
+    alpha: float  # Monaghan artificial viscosity coefficient
+    diffusion: float  # Molteni & Colagrossi density diffusion coefficient
+    heat_on: bool  # the heat model; False skips every heat computation
+    conductivity: float  # k [W/(m K)]
+    heat_capacity: float  # c_p [J/(kg K)]
+    ambient_temperature: float  # [K]
+    ambient_exchange: float  # h_a [W/(m2 K)] at the free surface; 0: none
+
+
+class Controls(NamedTuple):
+    """Time-step limits and checks of the stepper (:mod:`sphflow.integrator`)."""
+
+    cfl: float  # sound limit: dt <= cfl h / (c0 + |v|max)
+    visc_factor: float  # viscous limit: dt <= visc_factor h^2 rho0 / eta_max
+    force_factor: float  # force limit: dt <= force_factor sqrt(h / |a|max)
+    thermal_dt: float  # conduction limit [s] (inf without heat)
+    max_dev: float  # largest |rho/rho0 - 1| before the run stops
+    gradient_always: bool  # the velocity gradient every step (else only on frames)
+    walls_eta: bool  # the largest viscosity counts wall viscosities
+
+
+class StepLog(NamedTuple):
+    """What the stepper records across calls (one-element arrays: written in place)."""
+
+    dt: np.ndarray  # (1,) the step being taken [s]
+    smallest_dt: np.ndarray  # (1,) smallest step so far [s]
+    smallest_limit: np.ndarray  # (1,) int64 the limit that set it (-1: none yet)
+    lands: np.ndarray  # (1,) bool: the step lands on its target time
+    largest_neighbours: np.ndarray  # (1,) int64 largest neighbour count of the last pass A
+    limit_counts: np.ndarray  # (limits,) int64 steps each time-step limit governed
+
+    @classmethod
+    def start(cls, limits: int) -> "StepLog":
+        return cls(np.zeros(1), np.array([math.inf]), np.array([-1], np.int64), np.zeros(1, np.bool_),
+                   np.zeros(1, np.int64), np.zeros(limits, np.int64))
