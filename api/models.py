@@ -133,6 +133,14 @@ class Sweep(BaseModel):
     runs: list[str] = Field(description="Run ids in grid order (first key varying slowest).")
     summary: str = Field(description="URL of the combined summary as NetCDF (swept parameters as dimensions).")
 
+    @classmethod
+    def from_record(cls, sw: dict) -> Sweep:
+        counts: dict[str, int] = {}
+        for r in sw["runs"]:
+            counts[r["status"]] = counts.get(r["status"], 0) + 1
+        return cls(id=sw["id"], points=sw["points"], grid=sw["grid"], status_counts=counts,
+                   runs=[r["id"] for r in sw["runs"]], summary=f"/sweeps/{sw['id']}/summary.nc")
+
 
 class Health(BaseModel):
     status: Literal["ok"] = Field(description="ok when the service answers.")

@@ -1,0 +1,69 @@
+"""Run endpoints: submit, list, read and cancel runs."""
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Body, HTTPException, Query, Response
+
+from api.admission import submit_run
+from api.deps import RunId, SettingsDep, StoreDep, Writes, record_or_404
+from api.models import Run, RunList, RunRequest
+from api.store import RunStore
+from sphflow import run_status
+
+router = APIRouter(tags=["runs"])
+
+
+@router.post("/runs", status_code=202, response_model=Run, dependencies=Writes,
+             responses={401: {"description": "token missing or wrong"}, 413: {"description": "body too large"},
+                        429: {"description": "queue full"}})
+def submit(body: Annotated[RunRequest, Body(description="A full Scenario, or {scene, overrides}.")],
+           response: Response, settings: SettingsDep, store: StoreDep,
+           max_wall_time_s: Annotated[float | None, Query(gt=0, description="Wall-time cap of this run [s]; "
+                                                          "at most the service's cap.")] = None):
+    """Validate, store and queue a run; 202 with the run and its Location."""
+    record = submit_run(settings, store, body, max_wall_time_s)
+    response.headers["Location"] = f"/runs/{record['id']}"
+    return Run.from_record(record)
+
+
+@router.get("/runs", response_model=RunList)
+def list_runs(store: StoreDep,
+              status: Annotated[Literal[run_status.ALL] | None,  # type: ignore[valid-type]
+                                Query(description="Only runs with this status.")] = None,
+              limit: Annotated[int, Query(ge=1, le=500, description="Page size.")] = 50,
+              offset: Annotated[int, Query(ge=0, le=10**9, description="Runs to skip.")] = 0):
+    """Runs, newest first, optionally filtered by status, paginated."""
+    rows, total = store.list(status, limit, offset)
+    return RunList(runs=[Run.from_record(r) for r in rows], total=total, limit=limit, offset=offset)
+
+
+@router.get("/runs/{run_id}", response_model=Run, responses={404: {"description": "no such run"}})
+def get_run(run_id: RunId, store: StoreDep):
+    """Status, progress, failure reason, timestamps and the spec."""
+    return Run.from_record(record_or_404(store, run_id), with_spec=True)
+
+
+def cancel(store: RunStore, run_id: str) -> Run:
+    record = record_or_404(store, run_id)
+    if record["status"] in run_status.FINAL:
+        raise HTTPException(409, f"run {run_id} has already ended: {record['status']}")
+    if store.cancel(run_id) in (run_status.SUCCEEDED, run_status.FAILED):
+        raise HTTPException(409, f"run {run_id} ended before the cancel arrived")
+    return Run.from_record(store.get(run_id))
+
+
+_CANCEL_RESPONSES = {404: {"description": "no such run"}, 409: {"description": "already ended"}}
+
+
+@router.post("/runs/{run_id}/cancel", status_code=202, response_model=Run, dependencies=Writes,
+             responses=_CANCEL_RESPONSES)
+def cancel_post(run_id: RunId, store: StoreDep):
+    """Cancel: a queued run never starts; a running run stops within seconds and keeps its frames."""
+    return cancel(store, run_id)
+
+
+@router.delete("/runs/{run_id}", status_code=202, response_model=Run, dependencies=Writes,
+               responses=_CANCEL_RESPONSES)
+def cancel_delete(run_id: RunId, store: StoreDep):
+    """The same as POST /runs/{id}/cancel (the record and files are kept)."""
+    return cancel(store, run_id)

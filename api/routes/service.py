@@ -1,0 +1,42 @@
+"""Service endpoints: health, the built-in scenes, the spec's JSON schema."""
+
+import json
+
+from fastapi import APIRouter
+
+import sphflow
+from api.deps import SettingsDep, StoreDep
+from api.models import Health
+from sphflow import run_status
+from sphflow import scenes as scene_module
+from sphflow.spec import Scenario
+
+router = APIRouter(tags=["service"])
+
+
+@router.get("/health", response_model=Health)
+def health(settings: SettingsDep, store: StoreDep):
+    """Liveness, the backend and the queue length."""
+    return Health(status="ok", version=sphflow.__version__,
+                  backend=settings.dask_scheduler or f"local ({settings.workers} workers)",
+                  queued=store.count(run_status.QUEUED), running=store.count(run_status.RUNNING))
+
+
+@router.get("/scenes")
+def scenes() -> dict[str, dict]:
+    """Built-in scenes: description, keyword parameters and default spec."""
+    import inspect
+
+    out = {}
+    for name, fn in scene_module.SCENES.items():
+        doc = inspect.getdoc(fn) or ""
+        out[name] = {"description": doc.split("\n\n")[0].replace("\n", " "),
+                     "parameters": [p for p in inspect.signature(fn).parameters if p != "kw"],
+                     "spec": json.loads(fn().model_dump_json())}
+    return out
+
+
+@router.get("/schema")
+def schema() -> dict:
+    """JSON schema of the Scenario spec (also in the OpenAPI document)."""
+    return Scenario.model_json_schema()
