@@ -192,7 +192,8 @@ class RunStore:
 
     def finish(self, run_id: str, status: str, *, reason: str = "", **counters) -> None:
         """Final status of a running run, with the last counters (sim_time, steps, frames, wall_time)."""
-        assert status in FINAL
+        if status not in FINAL:
+            raise ValueError(f"status {status!r}: a finished run is one of {', '.join(FINAL)}")
         sets = ", ".join(f"{k} = ?" for k in counters)
         with self._connect() as db:
             db.execute(f"UPDATE runs SET status = ?, finished = ?, failure_reason = ?, eta_s = NULL"
