@@ -49,7 +49,3 @@ class Settings(BaseModel):
             if value is not None:
                 out[ENV_PREFIX + name.upper()] = str(value)
         return out
-
-    @property
-    def database(self) -> Path:
-        return self.runs_dir / "runs.sqlite"
