@@ -19,6 +19,7 @@ from pathlib import Path
 from api.settings import Settings
 from api.store import RunStore
 from api.worker import run_counters, run_spec
+from sphflow.run_status import CANCELLED, FAILED, RUNNING
 
 
 def _variable_names(run_id: str) -> tuple[str, str]:
@@ -111,12 +112,12 @@ class DaskDispatcher:
 
     def _collect(self, run_id: str, future) -> None:
         if future.cancelled():
-            self.store.finish(run_id, "cancelled", reason="cancelled before it started on the cluster")
+            self.store.finish(run_id, CANCELLED, reason="cancelled before it started on the cluster")
             return
         try:
             result = future.result()
         except Exception as exc:  # noqa: BLE001 - a lost worker or a task error fails the run
-            self.store.finish(run_id, "failed", reason=f"Dask task failed: {type(exc).__name__}: {exc}")
+            self.store.finish(run_id, FAILED, reason=f"Dask task failed: {type(exc).__name__}: {exc}")
             return
         counters = {"wall_time": result["wall_time"]}
         if result["trajectory"]:
@@ -141,7 +142,7 @@ class DaskDispatcher:
             # not started on the cluster yet: the dispatcher vouches for it
             self.store.touch(run_id)
             record = self.store.get(run_id)
-            stop = bool(record is None or record["cancel_requested"] or record["status"] != "running")
+            stop = bool(record is None or record["cancel_requested"] or record["status"] != RUNNING)
             if stop:
                 # no progress yet: still pending on the cluster (or compiling); drop the task
                 self.in_flight[run_id].cancel()
@@ -154,7 +155,7 @@ class DaskDispatcher:
             action(*args)
         except Exception as exc:  # noqa: BLE001 - recorded as the run's failure
             self.in_flight.pop(run_id, None)
-            self.store.finish(run_id, "failed", reason=f"Dask dispatcher: {type(exc).__name__}: {exc}")
+            self.store.finish(run_id, FAILED, reason=f"Dask dispatcher: {type(exc).__name__}: {exc}")
             self._forget(run_id)
 
     def _loop(self) -> None:

@@ -6,11 +6,12 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, JsonValue, StringConstraints, Tag
 
+from sphflow import run_status
 from sphflow import scenes as scene_module
 from sphflow.spec import Scenario
 
 SceneName = Literal[tuple(scene_module.SCENES)]  # type: ignore[valid-type]
-RunStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+RunStatus = Literal[run_status.ALL]  # type: ignore[valid-type]
 
 
 class SceneRequest(BaseModel):
@@ -70,7 +71,7 @@ class Run(BaseModel):
         return cls(
             id=r["id"], status=r["status"], name=r["name"], particles=r["particles"],
             progress=Progress(
-                fraction=min(1.0, r["sim_time"] / r["t_end"]) if r["status"] != "succeeded" else 1.0,
+                fraction=min(1.0, r["sim_time"] / r["t_end"]) if r["status"] != run_status.SUCCEEDED else 1.0,
                 sim_time_s=r["sim_time"], t_end_s=r["t_end"], steps=r["steps"], frames=r["frames"],
                 wall_time_s=r["wall_time"], eta_s=r["eta_s"],
             ),

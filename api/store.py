@@ -18,8 +18,8 @@ import uuid
 from contextlib import contextmanager
 from pathlib import Path
 
-STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
-FINAL = ("succeeded", "failed", "cancelled")
+from sphflow.run_status import CANCELLED, FAILED, FINAL, QUEUED, RUNNING
+
 RUN_ID = re.compile(r"^[0-9a-f]{32}$")
 
 _SCHEMA = """
@@ -128,8 +128,8 @@ class RunStore:
             db.execute(
                 "INSERT INTO runs (id, seq, status, name, spec, particles, t_end, max_wall_time_s, created, sweep_id, "
                 "sweep_index) "
-                "VALUES (?, (SELECT COALESCE(MAX(seq), 0) + 1 FROM runs), 'queued', ?, ?, ?, ?, ?, ?, ?, ?)",
-                (run_id, name, spec_json, particles, t_end, max_wall_time_s, now, sweep_id, sweep_index),
+                "VALUES (?, (SELECT COALESCE(MAX(seq), 0) + 1 FROM runs), ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (run_id, QUEUED, name, spec_json, particles, t_end, max_wall_time_s, now, sweep_id, sweep_index),
             )
         return self.get(run_id)
 
@@ -159,13 +159,13 @@ class RunStore:
         with self._connect() as db:
             db.execute("BEGIN IMMEDIATE")
             try:
-                row = db.execute("SELECT id FROM runs WHERE status = 'queued' ORDER BY seq LIMIT 1").fetchone()
+                row = db.execute("SELECT id FROM runs WHERE status = ? ORDER BY seq LIMIT 1", (QUEUED,)).fetchone()
                 if row is None:
                     db.execute("COMMIT")
                     return None
                 now = time.time()
-                db.execute("UPDATE runs SET status = 'running', started = ?, worker = ?, heartbeat = ?, "
-                           "attempts = attempts + 1 WHERE id = ?", (now, worker, now, row["id"]))
+                db.execute("UPDATE runs SET status = ?, started = ?, worker = ?, heartbeat = ?, "
+                           "attempts = attempts + 1 WHERE id = ?", (RUNNING, now, worker, now, row["id"]))
                 db.execute("COMMIT")
             except BaseException:
                 db.execute("ROLLBACK")
@@ -180,15 +180,15 @@ class RunStore:
         running (the reaper failed it while the worker was silent): nobody waits for it."""
         with self._connect() as db:
             db.execute("UPDATE runs SET sim_time = ?, steps = ?, frames = ?, wall_time = ?, eta_s = ?, heartbeat = ? "
-                       "WHERE id = ? AND status = 'running'",
-                       (sim_time, steps, frames, wall_time, eta_s, time.time(), run_id))
+                       "WHERE id = ? AND status = ?",
+                       (sim_time, steps, frames, wall_time, eta_s, time.time(), run_id, RUNNING))
             row = db.execute("SELECT cancel_requested, status FROM runs WHERE id = ?", (run_id,)).fetchone()
-        return bool(row is None or row[0] or row[1] != "running")
+        return bool(row is None or row[0] or row[1] != RUNNING)
 
     def touch(self, run_id: str) -> None:
         """The heartbeat alone: the worker is alive (it may be compiling or writing)."""
         with self._connect() as db:
-            db.execute("UPDATE runs SET heartbeat = ? WHERE id = ? AND status = 'running'", (time.time(), run_id))
+            db.execute("UPDATE runs SET heartbeat = ? WHERE id = ? AND status = ?", (time.time(), run_id, RUNNING))
 
     def finish(self, run_id: str, status: str, *, reason: str = "", **counters) -> None:
         """Final status of a running run, with the last counters (sim_time, steps, frames, wall_time)."""
@@ -197,8 +197,8 @@ class RunStore:
         sets = ", ".join(f"{k} = ?" for k in counters)
         with self._connect() as db:
             db.execute(f"UPDATE runs SET status = ?, finished = ?, failure_reason = ?, eta_s = NULL"
-                       f"{', ' + sets if sets else ''} WHERE id = ? AND status = 'running'",
-                       (status, time.time(), reason, *counters.values(), run_id))
+                       f"{', ' + sets if sets else ''} WHERE id = ? AND status = ?",
+                       (status, time.time(), reason, *counters.values(), run_id, RUNNING))
 
     def requeue(self, run_id: str) -> str | None:
         """Put a run whose worker was asked to stop back at the head of the queue.
@@ -206,19 +206,19 @@ class RunStore:
         A run whose cancel was already requested is cancelled instead. Returns the new status."""
         now = time.time()
         with self._connect() as db:
-            db.execute("UPDATE runs SET status = 'cancelled', finished = ?, failure_reason = ? "
-                       "WHERE id = ? AND status = 'running' AND cancel_requested = 1",
-                       (now, "cancelled on request while its worker stopped", run_id))
-            db.execute("UPDATE runs SET status = 'queued', started = NULL, worker = NULL, heartbeat = NULL, "
+            db.execute("UPDATE runs SET status = ?, finished = ?, failure_reason = ? "
+                       "WHERE id = ? AND status = ? AND cancel_requested = 1",
+                       (CANCELLED, now, "cancelled on request while its worker stopped", run_id, RUNNING))
+            db.execute("UPDATE runs SET status = ?, started = NULL, worker = NULL, heartbeat = NULL, "
                        "sim_time = 0, steps = 0, frames = 0, wall_time = 0, eta_s = NULL "
-                       "WHERE id = ? AND status = 'running'", (run_id,))
+                       "WHERE id = ? AND status = ?", (QUEUED, run_id, RUNNING))
         record = self.get(run_id)
         return record["status"] if record else None
 
     def running_on(self, worker: str) -> list[str]:
         """Ids of the runs a worker holds."""
         with self._connect() as db:
-            rows = db.execute("SELECT id FROM runs WHERE status = 'running' AND worker = ?", (worker,)).fetchall()
+            rows = db.execute("SELECT id FROM runs WHERE status = ? AND worker = ?", (RUNNING, worker)).fetchall()
         return [r["id"] for r in rows]
 
     def cancel(self, run_id: str) -> str | None:
@@ -232,10 +232,10 @@ class RunStore:
             if row is None:
                 db.execute("COMMIT")
                 return None
-            if row["status"] == "queued":
-                db.execute("UPDATE runs SET status = 'cancelled', finished = ?, failure_reason = ? WHERE id = ?",
-                           (now, "cancelled before it started", run_id))
-            elif row["status"] == "running":
+            if row["status"] == QUEUED:
+                db.execute("UPDATE runs SET status = ?, finished = ?, failure_reason = ? WHERE id = ?",
+                           (CANCELLED, now, "cancelled before it started", run_id))
+            elif row["status"] == RUNNING:
                 db.execute("UPDATE runs SET cancel_requested = 1 WHERE id = ?", (run_id,))
             db.execute("COMMIT")
         return self.get(run_id)["status"]
@@ -250,7 +250,7 @@ class RunStore:
         now = time.time()
         failed = []
         with self._connect() as db:
-            rows = db.execute("SELECT id, worker, heartbeat FROM runs WHERE status = 'running'").fetchall()
+            rows = db.execute("SELECT id, worker, heartbeat FROM runs WHERE status = ?", (RUNNING,)).fetchall()
         for row in rows:
             kind, _, rest = (row["worker"] or "").partition(":")
             wh, _, pid = rest.partition(":")
@@ -264,10 +264,10 @@ class RunStore:
             if reason:
                 with self._connect() as db:
                     # only if nobody claimed or beat it since it was read
-                    cur = db.execute("UPDATE runs SET status = 'failed', finished = ?, failure_reason = ?, "
-                                     "eta_s = NULL WHERE id = ? AND status = 'running' AND worker IS ? "
+                    cur = db.execute("UPDATE runs SET status = ?, finished = ?, failure_reason = ?, "
+                                     "eta_s = NULL WHERE id = ? AND status = ? AND worker IS ? "
                                      "AND heartbeat IS ?",
-                                     (now, reason, row["id"], row["worker"], row["heartbeat"]))
+                                     (FAILED, now, reason, row["id"], RUNNING, row["worker"], row["heartbeat"]))
                 if cur.rowcount:
                     failed.append(row["id"])
         return failed

@@ -21,6 +21,7 @@ import time
 
 from api.settings import Settings
 from api.store import RunStore, worker_name
+from sphflow.run_status import CANCELLED, FAILED, QUEUED, SUCCEEDED
 
 
 class _Stop(Exception):
@@ -68,12 +69,12 @@ def run_spec(spec_json: str, path, watch) -> tuple[str, str]:
     except _Stop:
         raise
     except sphflow.RunCancelled as exc:
-        return "cancelled", str(exc)
+        return CANCELLED, str(exc)
     except sphflow.SimulationError as exc:
-        return "failed", exc.reason
+        return FAILED, exc.reason
     except Exception as exc:  # noqa: BLE001 - any failure of a run is recorded, the worker goes on
-        return "failed", f"{type(exc).__name__}: {exc}"
-    return "succeeded", ""
+        return FAILED, f"{type(exc).__name__}: {exc}"
+    return SUCCEEDED, ""
 
 
 def _beat(store: RunStore, run_id: str, interval: float, done: threading.Event) -> None:
@@ -102,7 +103,7 @@ def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: 
         status, reason = run_spec(record["spec"], path, watch)
     except _Stop:
         status = store.requeue(run_id)
-        if status == "queued":
+        if status == QUEUED:
             path.unlink(missing_ok=True)  # it starts again from the beginning
         return status
     finally:
