@@ -10,12 +10,11 @@ cancel request; the dispatcher copies progress into the database and forwards ca
 
 from __future__ import annotations
 
-import math
 import tempfile
 import threading
-import time
 from pathlib import Path
 
+from api.progress import ProgressPace
 from api.settings import Settings
 from api.store import RunStore
 from api.worker import run_counters, run_spec
@@ -33,19 +32,13 @@ def run_on_dask_worker(run_id: str, spec_json: str, heartbeat_s: float, max_wall
     import sphflow
 
     progress_var, cancel_var = (Variable(n) for n in _variable_names(run_id))
-    t0 = time.monotonic()
-    last = [0.0]
+    pace = ProgressPace(max_wall_time_s, heartbeat_s)
 
     def watch(p):
-        wall = time.monotonic() - t0
-        if wall > max_wall_time_s:
-            raise TimeoutError(f"wall-time cap of {max_wall_time_s:g} s per run reached at t = {p.time:.4g} s")
-        if time.monotonic() - last[0] < heartbeat_s:
+        record = pace.record(p)
+        if record is None:
             return
-        last[0] = time.monotonic()
-        eta = p.seconds_left
-        progress_var.set({"sim_time": p.time, "steps": p.steps, "frames": p.frames, "wall_time": wall,
-                          "eta_s": eta if math.isfinite(eta) else None})
+        progress_var.set(record)
         try:
             cancel = cancel_var.get(timeout=5)
         except TimeoutError:  # the scheduler is slow to answer: no cancel seen this time
@@ -57,7 +50,7 @@ def run_on_dask_worker(run_id: str, spec_json: str, heartbeat_s: float, max_wall
         path = Path(tmp) / "trajectory.nc"
         status, reason = run_spec(spec_json, path, watch)
         data = path.read_bytes() if path.exists() else b""
-    return {"status": status, "reason": reason, "trajectory": data, "wall_time": time.monotonic() - t0}
+    return {"status": status, "reason": reason, "trajectory": data, "wall_time": pace.elapsed()}
 
 
 class DaskDispatcher:

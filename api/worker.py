@@ -10,7 +10,6 @@ or SIGINT stop it gracefully: a run in progress is put back at the head of the q
 
 from __future__ import annotations
 
-import math
 import os
 import signal
 import socket
@@ -19,6 +18,7 @@ import sys
 import threading
 import time
 
+from api.progress import ProgressPace
 from api.settings import Settings
 from api.store import RunStore, worker_name
 from sphflow.run_status import CANCELLED, FAILED, QUEUED, SUCCEEDED
@@ -32,31 +32,16 @@ class _Watch:
     """The progress callback of one run: heartbeat, cancel and wall-time checks."""
 
     def __init__(self, store: RunStore, record: dict, settings: Settings, stopping):
-        self.store, self.run_id, self.settings, self.stopping = store, record["id"], settings, stopping
-        self.max_wall_time_s = min(record["max_wall_time_s"], settings.max_wall_time_s)
-        self.last = 0.0
-        self.t0 = time.monotonic()
-        self.first = None  # (wall, sim time) at the first callback: the ETA leaves compilation out
+        self.store, self.run_id, self.stopping = store, record["id"], stopping
+        self.pace = ProgressPace(min(record["max_wall_time_s"], settings.max_wall_time_s), settings.heartbeat_s)
 
     def __call__(self, p):
         import sphflow
 
         if self.stopping():
             raise _Stop()
-        wall = time.monotonic() - self.t0
-        if wall > self.max_wall_time_s:
-            raise TimeoutError(f"wall-time cap of {self.max_wall_time_s:g} s for this run reached "
-                               f"at t = {p.time:.4g} s")
-        if time.monotonic() - self.last < self.settings.heartbeat_s:
-            return
-        self.last = time.monotonic()
-        if self.first is None:
-            self.first = (wall, p.time)
-        rate = (p.time - self.first[1]) / (wall - self.first[0]) if wall > self.first[0] else 0.0
-        eta = (p.t_end - p.time) / rate if rate > 0 else None
-        stop = self.store.progress(self.run_id, sim_time=p.time, steps=p.steps, frames=p.frames, wall_time=wall,
-                                   eta_s=eta if eta is not None and math.isfinite(eta) else None)
-        if stop:
+        record = self.pace.record(p)
+        if record is not None and self.store.progress(self.run_id, **record):
             raise sphflow.RunCancelled("cancelled on request while running")
 
 
@@ -109,7 +94,7 @@ def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: 
     finally:
         done.set()
         beat.join()
-    counters = {"wall_time": time.monotonic() - watch.t0}
+    counters = {"wall_time": watch.pace.elapsed()}
     if path.exists():
         try:
             counters.update(run_counters(path))
