@@ -36,14 +36,15 @@ RunRequest = Annotated[
 ]
 
 
-class Progress(BaseModel):
+class RunProgress(BaseModel):
     fraction: float = Field(description="Simulated time reached over t_end, 0 to 1.")
     sim_time_s: float = Field(description="Simulated time reached [s].")
     t_end_s: float = Field(description="Simulated end time of the run [s].")
     steps: int = Field(description="Time steps taken so far.")
     frames: int = Field(description="Frames computed so far.")
     wall_time_s: float = Field(description="Wall time the run has taken so far [s].")
-    eta_s: float | None = Field(description="Estimated wall time to the end [s]; null when unknown or finished.")
+    seconds_left: float | None = Field(description="Estimated wall time to the end [s]; null when unknown or "
+                                       "finished.")
 
 
 class Run(BaseModel):
@@ -51,7 +52,7 @@ class Run(BaseModel):
     status: RunStatus = Field(description="queued, running, succeeded, failed or cancelled.")
     name: str = Field(description="The scenario's name.")
     particles: int = Field(description="Particles of the run (fluid and wall).")
-    progress: Progress = Field(description="How far the run has got.")
+    progress: RunProgress = Field(description="How far the run has got.")
     failure_reason: str = Field(description="Why the run failed or was cancelled; empty otherwise.")
     cancel_requested: bool = Field(description="A cancel was asked for while it runs.")
     created: float = Field(description="Submission time, seconds since the Unix epoch.")
@@ -70,10 +71,10 @@ class Run(BaseModel):
         base = f"/runs/{r['id']}"
         return cls(
             id=r["id"], status=r["status"], name=r["name"], particles=r["particles"],
-            progress=Progress(
+            progress=RunProgress(
                 fraction=min(1.0, r["sim_time"] / r["t_end"]) if r["status"] != run_status.SUCCEEDED else 1.0,
                 sim_time_s=r["sim_time"], t_end_s=r["t_end"], steps=r["steps"], frames=r["frames"],
-                wall_time_s=r["wall_time"], eta_s=r["eta_s"],
+                wall_time_s=r["wall_time"], seconds_left=r["eta_s"],
             ),
             failure_reason=r["failure_reason"], cancel_requested=bool(r["cancel_requested"]),
             created=r["created"], started=r["started"], finished=r["finished"], worker=r["worker"],

@@ -18,7 +18,7 @@ class ProgressPace:
         self.max_wall_time_s, self.every_s = max_wall_time_s, every_s
         self.t0 = time.monotonic()
         self.last = 0.0
-        self.first = None  # (wall, sim time) at the first record: the estimate leaves compilation out
+        self.first = None  # (wall, sim time) at the first record: the time left leaves compilation out
 
     def elapsed(self) -> float:
         return time.monotonic() - self.t0
@@ -37,6 +37,6 @@ class ProgressPace:
         if self.first is None:
             self.first = (wall, p.time)
         rate = (p.time - self.first[1]) / (wall - self.first[0]) if wall > self.first[0] else 0.0
-        eta = (p.t_end - p.time) / rate if rate > 0 else None
+        left = (p.t_end - p.time) / rate if rate > 0 else None
         return {"sim_time": p.time, "steps": p.steps, "frames": p.frames, "wall_time": wall,
-                "eta_s": eta if eta is not None and math.isfinite(eta) else None}
+                "seconds_left": left if left is not None and math.isfinite(left) else None}

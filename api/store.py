@@ -39,7 +39,7 @@ CREATE TABLE IF NOT EXISTS runs (
     steps INTEGER NOT NULL DEFAULT 0,
     frames INTEGER NOT NULL DEFAULT 0,
     wall_time REAL NOT NULL DEFAULT 0,
-    eta_s REAL,
+    eta_s REAL,  -- the estimated wall time left [s] (seconds_left); the column keeps its first name
     failure_reason TEXT NOT NULL DEFAULT '',
     cancel_requested INTEGER NOT NULL DEFAULT 0,
     attempts INTEGER NOT NULL DEFAULT 0,
@@ -173,7 +173,7 @@ class RunStore:
         return self.get(row["id"])
 
     def progress(self, run_id: str, *, sim_time: float, steps: int, frames: int, wall_time: float,
-                 eta_s: float | None) -> bool:
+                 seconds_left: float | None) -> bool:
         """Record progress and the heartbeat; returns whether the run should stop.
 
         It should when a cancel was requested, and also when the record is no longer
@@ -181,7 +181,7 @@ class RunStore:
         with self._connect() as db:
             db.execute("UPDATE runs SET sim_time = ?, steps = ?, frames = ?, wall_time = ?, eta_s = ?, heartbeat = ? "
                        "WHERE id = ? AND status = ?",
-                       (sim_time, steps, frames, wall_time, eta_s, time.time(), run_id, RUNNING))
+                       (sim_time, steps, frames, wall_time, seconds_left, time.time(), run_id, RUNNING))
             row = db.execute("SELECT cancel_requested, status FROM runs WHERE id = ?", (run_id,)).fetchone()
         return bool(row is None or row[0] or row[1] != RUNNING)
 

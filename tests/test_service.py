@@ -103,7 +103,7 @@ def test_cancel_running_run_stops_within_seconds_and_keeps_frames(tmp_path):
     try:
         run_id = service.client.post("/runs", json=LONG).json()["id"]
         running = service.wait(run_id, lambda r: r["status"] == "running" and r["progress"]["frames"] >= 3)
-        assert running["progress"]["eta_s"] is None or running["progress"]["eta_s"] > 0
+        assert running["progress"]["seconds_left"] is None or running["progress"]["seconds_left"] > 0
         # a valid file of the frames so far while it runs
         partial = download(service, run_id, tmp_path)
         assert partial.attrs["status"] == "running" and partial.sizes["time"] >= 2
