@@ -2,6 +2,7 @@
 
 from fastapi import APIRouter, Response
 
+# the endpoint keeps the name submit_sweep: FastAPI derives its operationId from it
 from api.admission import submit_sweep as admit_and_queue
 from api.deps import StoreDep, SettingsDep, SweepId, Writes, sweep_or_404
 from api.models import Sweep, SweepRequest
