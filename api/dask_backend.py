@@ -10,15 +10,15 @@ cancel request; the dispatcher copies progress into the database and forwards ca
 
 from __future__ import annotations
 
-import math
 import tempfile
 import threading
-import time
 from pathlib import Path
 
+from api.progress import ProgressPace
 from api.settings import Settings
 from api.store import RunStore
 from api.worker import run_counters, run_spec
+from sphflow.run_status import CANCELLED, FAILED, RUNNING
 
 
 def _variable_names(run_id: str) -> tuple[str, str]:
@@ -32,19 +32,13 @@ def run_on_dask_worker(run_id: str, spec_json: str, heartbeat_s: float, max_wall
     import sphflow
 
     progress_var, cancel_var = (Variable(n) for n in _variable_names(run_id))
-    t0 = time.monotonic()
-    last = [0.0]
+    pace = ProgressPace(max_wall_time_s, heartbeat_s)
 
     def watch(p):
-        wall = time.monotonic() - t0
-        if wall > max_wall_time_s:
-            raise TimeoutError(f"wall-time cap of {max_wall_time_s:g} s per run reached at t = {p.time:.4g} s")
-        if time.monotonic() - last[0] < heartbeat_s:
+        record = pace.record(p)
+        if record is None:
             return
-        last[0] = time.monotonic()
-        eta = p.seconds_left
-        progress_var.set({"sim_time": p.time, "steps": p.steps, "frames": p.frames, "wall_time": wall,
-                          "eta_s": eta if math.isfinite(eta) else None})
+        progress_var.set(record)
         try:
             cancel = cancel_var.get(timeout=5)
         except TimeoutError:  # the scheduler is slow to answer: no cancel seen this time
@@ -56,7 +50,7 @@ def run_on_dask_worker(run_id: str, spec_json: str, heartbeat_s: float, max_wall
         path = Path(tmp) / "trajectory.nc"
         status, reason = run_spec(spec_json, path, watch)
         data = path.read_bytes() if path.exists() else b""
-    return {"status": status, "reason": reason, "trajectory": data, "wall_time": time.monotonic() - t0}
+    return {"status": status, "reason": reason, "trajectory": data, "wall_time": pace.elapsed()}
 
 
 class DaskDispatcher:
@@ -111,12 +105,12 @@ class DaskDispatcher:
 
     def _collect(self, run_id: str, future) -> None:
         if future.cancelled():
-            self.store.finish(run_id, "cancelled", reason="cancelled before it started on the cluster")
+            self.store.finish(run_id, CANCELLED, reason="cancelled before it started on the cluster")
             return
         try:
             result = future.result()
         except Exception as exc:  # noqa: BLE001 - a lost worker or a task error fails the run
-            self.store.finish(run_id, "failed", reason=f"Dask task failed: {type(exc).__name__}: {exc}")
+            self.store.finish(run_id, FAILED, reason=f"Dask task failed: {type(exc).__name__}: {exc}")
             return
         counters = {"wall_time": result["wall_time"]}
         if result["trajectory"]:
@@ -141,7 +135,7 @@ class DaskDispatcher:
             # not started on the cluster yet: the dispatcher vouches for it
             self.store.touch(run_id)
             record = self.store.get(run_id)
-            stop = bool(record is None or record["cancel_requested"] or record["status"] != "running")
+            stop = bool(record is None or record["cancel_requested"] or record["status"] != RUNNING)
             if stop:
                 # no progress yet: still pending on the cluster (or compiling); drop the task
                 self.in_flight[run_id].cancel()
@@ -154,7 +148,7 @@ class DaskDispatcher:
             action(*args)
         except Exception as exc:  # noqa: BLE001 - recorded as the run's failure
             self.in_flight.pop(run_id, None)
-            self.store.finish(run_id, "failed", reason=f"Dask dispatcher: {type(exc).__name__}: {exc}")
+            self.store.finish(run_id, FAILED, reason=f"Dask dispatcher: {type(exc).__name__}: {exc}")
             self._forget(run_id)
 
     def _loop(self) -> None:

@@ -10,7 +10,6 @@ or SIGINT stop it gracefully: a run in progress is put back at the head of the q
 
 from __future__ import annotations
 
-import math
 import os
 import signal
 import socket
@@ -19,8 +18,10 @@ import sys
 import threading
 import time
 
+from api.progress import ProgressPace
 from api.settings import Settings
 from api.store import RunStore, worker_name
+from sphflow.run_status import CANCELLED, FAILED, QUEUED, SUCCEEDED
 
 
 class _Stop(Exception):
@@ -31,31 +32,16 @@ class _Watch:
     """The progress callback of one run: heartbeat, cancel and wall-time checks."""
 
     def __init__(self, store: RunStore, record: dict, settings: Settings, stopping):
-        self.store, self.run_id, self.settings, self.stopping = store, record["id"], settings, stopping
-        self.max_wall_time_s = min(record["max_wall_time_s"], settings.max_wall_time_s)
-        self.last = 0.0
-        self.t0 = time.monotonic()
-        self.first = None  # (wall, sim time) at the first callback: the ETA leaves compilation out
+        self.store, self.run_id, self.stopping = store, record["id"], stopping
+        self.pace = ProgressPace(min(record["max_wall_time_s"], settings.max_wall_time_s), settings.heartbeat_s)
 
     def __call__(self, p):
         import sphflow
 
         if self.stopping():
             raise _Stop()
-        wall = time.monotonic() - self.t0
-        if wall > self.max_wall_time_s:
-            raise TimeoutError(f"wall-time cap of {self.max_wall_time_s:g} s for this run reached "
-                               f"at t = {p.time:.4g} s")
-        if time.monotonic() - self.last < self.settings.heartbeat_s:
-            return
-        self.last = time.monotonic()
-        if self.first is None:
-            self.first = (wall, p.time)
-        rate = (p.time - self.first[1]) / (wall - self.first[0]) if wall > self.first[0] else 0.0
-        eta = (p.t_end - p.time) / rate if rate > 0 else None
-        stop = self.store.progress(self.run_id, sim_time=p.time, steps=p.steps, frames=p.frames, wall_time=wall,
-                                   eta_s=eta if eta is not None and math.isfinite(eta) else None)
-        if stop:
+        record = self.pace.record(p)
+        if record is not None and self.store.progress(self.run_id, **record):
             raise sphflow.RunCancelled("cancelled on request while running")
 
 
@@ -68,12 +54,12 @@ def run_spec(spec_json: str, path, watch) -> tuple[str, str]:
     except _Stop:
         raise
     except sphflow.RunCancelled as exc:
-        return "cancelled", str(exc)
+        return CANCELLED, str(exc)
     except sphflow.SimulationError as exc:
-        return "failed", exc.reason
+        return FAILED, exc.reason
     except Exception as exc:  # noqa: BLE001 - any failure of a run is recorded, the worker goes on
-        return "failed", f"{type(exc).__name__}: {exc}"
-    return "succeeded", ""
+        return FAILED, f"{type(exc).__name__}: {exc}"
+    return SUCCEEDED, ""
 
 
 def _beat(store: RunStore, run_id: str, interval: float, done: threading.Event) -> None:
@@ -102,13 +88,13 @@ def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: 
         status, reason = run_spec(record["spec"], path, watch)
     except _Stop:
         status = store.requeue(run_id)
-        if status == "queued":
+        if status == QUEUED:
             path.unlink(missing_ok=True)  # it starts again from the beginning
         return status
     finally:
         done.set()
         beat.join()
-    counters = {"wall_time": time.monotonic() - watch.t0}
+    counters = {"wall_time": watch.pace.elapsed()}
     if path.exists():
         try:
             counters.update(run_counters(path))
