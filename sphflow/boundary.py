@@ -244,10 +244,12 @@ def wall_ghost_velocity(ps, grid, nb, phys):
         # the temperature's linear fit: its own right-hand side, allocated only when used
         trhs = np.zeros((3 if thermal else 0, 1))
         basis = np.zeros(9)
-        nb = dim + dim * (dim + 1) // 2
-        csx = xi + sx
-        csy = yi + sy
-        csz = zi + sz
+        nbasis = dim + dim * (dim + 1) // 2
+        # the surface point, seen from the (wrapped) mirror point: the fluid images are
+        # taken near the wrapped point, so their offsets must be measured in its frame
+        csx = mx - sx
+        csy = my - sy
+        csz = mz - sz
         for k in range(run_count[cm]):
             shx = run_shift[cm, k, 0]
             shy = run_shift[cm, k, 1]
@@ -267,9 +269,9 @@ def wall_ghost_velocity(ps, grid, nb, phys):
                 du = vel[j, 0] - vel[i, 0]
                 dv = vel[j, 1] - vel[i, 1]
                 dw = vel[j, 2] - vel[i, 2]
-                for a in range(nb):
+                for a in range(nbasis):
                     wa = w * basis[a]
-                    for b in range(nb):
+                    for b in range(nbasis):
                         amat[a, b] += wa * basis[b]
                     rhs[a, 0] += wa * du
                     rhs[a, 1] += wa * dv
@@ -289,13 +291,13 @@ def wall_ghost_velocity(ps, grid, nb, phys):
                 for a in range(dim):
                     tm += (-to_surface[i, a] / h) * trhs[a, 0]
                 tghost[i] = temp[i] + tm
-        if not _solve_small(amat, rhs, nb):
+        if not _solve_small(amat, rhs, nbasis):
             continue
         _poly_basis(-sx / h, -sy / h, -sz / h, dim, basis)
         um = 0.0
         vm = 0.0
         wm = 0.0
-        for a in range(nb):
+        for a in range(nbasis):
             um += basis[a] * rhs[a, 0]
             vm += basis[a] * rhs[a, 1]
             wm += basis[a] * rhs[a, 2]

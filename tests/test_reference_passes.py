@@ -554,23 +554,10 @@ def test_wall_pressure_and_density(case):
     assert rel_gap(reference_walls(case, hydrostatic=False)["p"], ref["p"], case.wall) > 1e3 * RTOL
 
 
-# Cases whose ghost fits the engine gets wrong (see test_ghost_velocity_and_temperature)
-MIRROR_ACROSS_PERIODIC_BOUNDARY = {"2d_channel_block_at_x0_heat"}
-
-
 def test_ghost_velocity_and_temperature(case, request):
     """Ghost velocities (quadratic fit at the mirror point; the wall velocity where singular
     or out of reach), fluid rows' own velocity; ghost temperatures (linear fit) of fixed
     walls and the Shepard temperature of adiabatic ones."""
-    if case.name in MIRROR_ACROSS_PERIODIC_BOUNDARY:
-        # boundary.wall_ghost_velocity wraps the mirror point x_w + 2 s into the domain and
-        # takes the fluid images near the wrapped point, but measures their offsets from the
-        # unwrapped surface point x_w + s: where the mirror crosses a periodic boundary the
-        # fit's offsets are off by the period (here 1.6 m = 5.3 h). Found by this test;
-        # strict, so a fix (surface point = wrapped mirror - s) turns it into a failure to
-        # remove this mark.
-        request.applymarker(pytest.mark.xfail(
-            strict=True, reason="engine: ghost fit offsets off by the period when the mirror point wraps"))
     ref = reference_walls(case)
     out, wall = case.out, case.wall
     assert_fit(out["vvisc"][wall], ref["vvisc"][wall], case.vel[wall], ref["cond_v"][wall], "ghost velocity")
