@@ -27,6 +27,7 @@ Exit status 1 when any file differs, when a file is in one folder only (unless
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from pathlib import Path
@@ -69,13 +70,25 @@ def _attr_diff(a, b) -> float:
     return 0.0 if np.array_equal(np.asarray(a), np.asarray(b)) else math.inf
 
 
-def compare_file(old: Path, new: Path) -> dict:
-    """Frames, per-variable differences and attribute differences of one pair of files."""
+def _scenario_without(text: str, fields: set[str]) -> str:
+    """The scenario JSON with ``fields`` taken out of its output_fields."""
+    spec = json.loads(text)
+    spec["output_fields"] = [f for f in spec.get("output_fields", []) if f not in fields]
+    return json.dumps(spec, sort_keys=True)
+
+
+def compare_file(old: Path, new: Path, new_fields: set[str] = frozenset()) -> dict:
+    """Frames, per-variable differences and attribute differences of one pair of files.
+
+    ``new_fields``: output fields the new code adds; their variables may be in the new
+    file only, and the scenarios are compared without them in ``output_fields``."""
     with xr.open_dataset(old, decode_cf=False) as a, xr.open_dataset(new, decode_cf=False) as b:
         fa, fb = a.sizes.get("time", 0), b.sizes.get("time", 0)
         common = min(fa, fb)
         diffs, notes = {}, []
         for name in sorted(set(a.variables) | set(b.variables)):
+            if name not in a.variables and name in new_fields:
+                continue
             if name not in a.variables or name not in b.variables:
                 notes.append(f"{name} only in {'old' if name in a.variables else 'new'}")
                 continue
@@ -90,6 +103,9 @@ def compare_file(old: Path, new: Path) -> dict:
         for key in sorted((set(a.attrs) | set(b.attrs)) - set(IGNORED_ATTRIBUTES)):
             if key not in a.attrs or key not in b.attrs:
                 notes.append(f"attribute {key} only in {'old' if key in a.attrs else 'new'}")
+            elif key == "scenario" and new_fields:
+                if _scenario_without(a.attrs[key], new_fields) != _scenario_without(b.attrs[key], new_fields):
+                    attr_diffs[key] = math.inf
             elif (d := _attr_diff(a.attrs[key], b.attrs[key])) != 0.0:
                 attr_diffs[key] = d
     worst = max([*diffs.values(), *attr_diffs.values(), 0.0])
@@ -133,6 +149,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rtol", type=float, default=1e-12)
     ap.add_argument("--markdown", type=Path, help="also write a markdown table here")
     ap.add_argument("--allow-missing", action="store_true", help="files in one folder only do not fail the run")
+    ap.add_argument("--new-fields", default="", help="comma-separated output fields the new code adds (their "
+                    "variables may be missing in the old files; the scenarios are compared without them)")
     args = ap.parse_args(argv)
     for d in (args.old_dir, args.new_dir):
         if not d.is_dir():
@@ -141,9 +159,10 @@ def main(argv=None) -> int:
     old = {p.name for p in args.old_dir.glob("*.nc")}
     new = {p.name for p in args.new_dir.glob("*.nc")}
     only = {"old": sorted(old - new), "new": sorted(new - old)}
+    new_fields = {f for f in args.new_fields.split(",") if f}
     results = {}
     for name in sorted(old & new):
-        r = results[name] = compare_file(args.old_dir / name, args.new_dir / name)
+        r = results[name] = compare_file(args.old_dir / name, args.new_dir / name, new_fields)
         st = status(r, args.rtol)
         print(f"{name}: frames {r['frames'][0]}/{r['frames'][1]}, identical {'yes' if st == 'identical' else 'no'}, "
               f"{st}, max rel. diff {_fmt(r['worst'])}")

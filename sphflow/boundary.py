@@ -226,12 +226,26 @@ def wall_ghost_velocity(ps, grid, nb, phys):
         mx = xi + 2.0 * sx
         my = yi + 2.0 * sy
         mz = zi + 2.0 * sz
+        # the surface point x_s = x_w + s; where the mirror point wraps across a periodic
+        # boundary, x_s moves with it (the fluid images are taken near the wrapped point)
+        csx = xi + sx
+        csy = yi + sy
+        csz = zi + sz
         if periodic[0]:
-            mx = wrap(mx, lo[0], length[0])
+            w = wrap(mx, lo[0], length[0])
+            if abs(w - mx) > 0.5 * length[0]:
+                csx += w - mx
+            mx = w
         if periodic[1]:
-            my = wrap(my, lo[1], length[1])
+            w = wrap(my, lo[1], length[1])
+            if abs(w - my) > 0.5 * length[1]:
+                csy += w - my
+            my = w
         if periodic[2]:
-            mz = wrap(mz, lo[2], length[2])
+            w = wrap(mz, lo[2], length[2])
+            if abs(w - mz) > 0.5 * length[2]:
+                csz += w - mz
+            mz = w
         cm = cell_of_point(mx, my, mz, lo, inv_cell, ncell)
         if cm < 0:
             continue
@@ -245,11 +259,6 @@ def wall_ghost_velocity(ps, grid, nb, phys):
         trhs = np.zeros((3 if thermal else 0, 1))
         basis = np.zeros(9)
         nbasis = dim + dim * (dim + 1) // 2
-        # the surface point, seen from the (wrapped) mirror point: the fluid images are
-        # taken near the wrapped point, so their offsets must be measured in its frame
-        csx = mx - sx
-        csy = my - sy
-        csz = mz - sz
         for k in range(run_count[cm]):
             shx = run_shift[cm, k, 0]
             shy = run_shift[cm, k, 1]
