@@ -239,7 +239,7 @@ def minimum_image(rx, ry, rz, px, py, pz, lx, ly, lz):
 
 
 @pjit
-def accelerations(ps, grid, nb, phys):
+def accelerations(ps, grid, nb, phys, viscous):
     """Pass B over the stored neighbour lists: ``dv/dt`` of fluid rows (walls get 0).
 
     Pressure, the viscous term (``scheme``: the divergence of ``stress``; the Morris term
@@ -323,6 +323,8 @@ def accelerations(ps, grid, nb, phys):
             ax += fr * rx
             ay += fr * ry
             az += fr * rz
+            if not viscous:
+                continue
             if scheme != STRESS_TENSOR:
                 # (r_ij . grad W) / r^2 is exactly F_ij: no 0.01 h^2 regulariser needed
                 fv = -mj * inv_rhoj * inv_rhoi * (etai + eta[j]) * f

@@ -50,8 +50,10 @@ import math
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity, wall_pressure_adami2012
 from sphflow.forces import accelerations, density_rate_and_gradient, heat_rates, pressure_morris1997
+from sphflow.implicit_viscosity import explicit_part, implicit_viscous_step
 from sphflow.neighbours import bin_particles, counting_sort, wrap
 from sphflow.particles import FLUID
+from sphflow.state import AUTO, IMPLICIT
 
 # advance() outcomes
 REACHED_TARGET = 0
@@ -79,6 +81,26 @@ def kick(vel, acc, kind, half_dt):
             vel[i, 0] += half_dt * acc[i, 0]
             vel[i, 1] += half_dt * acc[i, 1]
             vel[i, 2] += half_dt * acc[i, 2]
+
+
+@pjit
+def warm_start(x, vel, acc, kind, s):
+    """``x = v + s a`` on fluid rows."""
+    for i in prange(vel.shape[0]):
+        if kind[i] == FLUID:
+            x[i, 0] = vel[i, 0] + s * acc[i, 0]
+            x[i, 1] = vel[i, 1] + s * acc[i, 1]
+            x[i, 2] = vel[i, 2] + s * acc[i, 2]
+
+
+@pjit
+def copy_fluid(src, dst, kind):
+    """``dst = src`` on fluid rows."""
+    for i in prange(src.shape[0]):
+        if kind[i] == FLUID:
+            dst[i, 0] = src[i, 0]
+            dst[i, 1] = src[i, 1]
+            dst[i, 2] = src[i, 2]
 
 
 @pjit
@@ -161,13 +183,14 @@ def sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, 
 
 
 @jit
-def evaluate_rates(ps, grid, nb, phys, with_gradient, dt):
+def evaluate_rates(ps, grid, nb, phys, with_gradient, dt, viscous):
     """Rates at the current (sorted) state: pass A, the density drift by ``dt``, pass B,
     and with heat the temperature step by ``dt``.
 
     Returns the largest neighbour count; when it exceeds the lists' capacity nothing
     after pass A has happened (the density is not drifted) and the caller grows the
-    lists and calls again. ``dt = 0`` changes no density (the start of a run).
+    lists and calls again. ``dt = 0`` changes no density (the start of a run). Without
+    ``viscous`` pass B leaves out the viscous force (the implicit step adds it).
     """
     wall_ghost_velocity(ps, grid, nb, phys)
     largest = density_rate_and_gradient(ps, grid, nb, phys, with_gradient)
@@ -177,7 +200,7 @@ def evaluate_rates(ps, grid, nb, phys, with_gradient, dt):
         drift_fluid(ps.rho, ps.drho, ps.kind, dt)
     pressure_morris1997(ps.rho, ps.kind, phys.rho0, phys.c0, ps.p)
     wall_pressure_adami2012(ps, grid, nb, phys)
-    accelerations(ps, grid, nb, phys)
+    accelerations(ps, grid, nb, phys, viscous)
     if phys.heat_on:
         heat_rates(ps, grid, nb, phys)
         if dt > 0.0:
@@ -237,11 +260,12 @@ def find_offender(pos, vel, acc, rho, eta, kind, rho0, max_dev, c0):
 
 
 @jit
-def time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor, thermal_dt):
-    """The governing limit and its step (``thermal_dt``: the constant conduction limit, or inf)."""
+def time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor, thermal_dt, viscous):
+    """The governing limit and its step (``thermal_dt``: the constant conduction limit, or
+    inf; without ``viscous`` no viscous limit: the implicit step)."""
     dt = cfl * h / (c0 + vmax)
     limit = LIMIT_SOUND
-    if emax > 0.0:
+    if viscous and emax > 0.0:
         dv = visc_factor * h * h * rho0 / emax
         if dv < dt:
             dt = dv
@@ -258,7 +282,7 @@ def time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor, the
 
 
 @jit
-def step_until(ps, grid, nb, phys, ctl, log, sort_args, t, t_target, max_chunk, steps_left, resume):
+def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chunk, steps_left, resume):
     """Step from ``t`` until ``t_target``, ``max_chunk`` steps, or a failure.
 
     Expects the acceleration of the current state in ``ps.acc``; ``sort_args`` are the
@@ -267,6 +291,12 @@ def step_until(ps, grid, nb, phys, ctl, log, sort_args, t, t_target, max_chunk, 
     ``log`` (:class:`~sphflow.state.StepLog`) records the step, the smallest step and its
     limit, the limit counts and the largest neighbour count. On ``NEIGHBOUR_CAPACITY``
     the step stops after its drift; calling again with ``resume`` finishes it.
+
+    ``vs`` (:class:`~sphflow.state.ViscousSolver`) chooses the viscous step: explicit
+    (in pass B, under the viscous limit), implicit (after the second kick, with no
+    viscous limit; operator splitting: pressure, gravity and artificial viscosity by
+    the kick-drift-kick, then backward Euler for the viscous force), or per step the
+    cheaper of the two (auto).
     """
     pos = ps.pos
     vel = ps.vel
@@ -285,13 +315,23 @@ def step_until(ps, grid, nb, phys, ctl, log, sort_args, t, t_target, max_chunk, 
             resume = False
             dt = log.dt[0]
             last = log.lands[0]
+            implicit = log.implicit[0]
         else:
             if steps >= max_chunk:
                 return t, steps, CHUNK_DONE, -1
             if steps >= steps_left:
                 return t, steps, STEP_BUDGET, -1
+            implicit = vs.mode == IMPLICIT
             dt, limit = time_step(vmax, amax, emax, h, c0, rho0, ctl.cfl, ctl.visc_factor, ctl.force_factor,
-                                  ctl.thermal_dt)
+                                  ctl.thermal_dt, not implicit)
+            if vs.mode == AUTO and limit == LIMIT_VISCOUS:
+                dt_i, limit_i = time_step(vmax, amax, emax, h, c0, rho0, ctl.cfl, ctl.visc_factor,
+                                          ctl.force_factor, ctl.thermal_dt, False)
+                if dt_i > vs.crossover * dt:
+                    implicit = True
+                    dt = dt_i
+                    limit = limit_i
+            log.implicit[0] = implicit
             log.limit_counts[limit] += 1
             if dt < log.smallest_dt[0]:
                 log.smallest_dt[0] = dt
@@ -307,11 +347,24 @@ def step_until(ps, grid, nb, phys, ctl, log, sort_args, t, t_target, max_chunk, 
             if row >= 0:
                 return t, steps, LEFT_DOMAIN, row
         with_gradient = ctl.gradient_always or last
-        largest = evaluate_rates(ps, grid, nb, phys, with_gradient, dt)
+        largest = evaluate_rates(ps, grid, nb, phys, with_gradient, dt, not implicit)
         log.largest_neighbours[0] = largest
         if largest > nb.nbr.shape[1]:
             return t, steps, NEIGHBOUR_CAPACITY, -1
-        kick(vel, acc, kind, 0.5 * dt)
+        if implicit:
+            # guess: the velocity before the step, x = v_half - dt/2 a = v(t) + O(dt^2); the
+            # walls' ghost velocities are refitted to it (pass A fitted them to v_half, which
+            # lacks the viscous half-kicks: dt/2 |g| off in a steady channel, 2 % of its speed)
+            warm_start(vs.x, vel, acc, kind, -0.5 * dt)
+            copy_fluid(vs.x, vel, kind)
+            wall_ghost_velocity(ps, grid, nb, phys)
+            if vs.theta < 1.0:
+                explicit_part(ps, grid, nb, phys, vs, dt)
+            kick(vel, acc, kind, dt)
+        else:
+            kick(vel, acc, kind, 0.5 * dt)
+        if implicit:
+            implicit_viscous_step(ps, grid, nb, phys, vs, vs.theta * dt, log)
         t = t_target if last else t + dt
         steps += 1
         vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta)

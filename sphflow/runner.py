@@ -24,7 +24,9 @@ from sphflow.neighbours import make_grid
 from sphflow.particles import build_particles
 from sphflow.rheology import thermal_parameters
 from sphflow.spec import Scenario
-from sphflow.state import Controls, Grid, Neighbours, Particles, Physics, StepLog
+from sphflow.state import (
+    EXPLICIT, IMPLICIT, VISCOSITY_SOLVERS, Controls, Grid, Neighbours, Particles, Physics, StepLog, ViscousSolver,
+)
 from sphflow.trajectory import TrajectoryWriter, open_run
 
 
@@ -77,6 +79,8 @@ class RunSummary:
     limit_counts: dict = field(default_factory=dict)
     smallest_dt: float = math.inf
     smallest_dt_limit: str = ""
+    viscous_solves: int = 0  # implicit viscous steps
+    viscous_iterations: int = 0  # their conjugate-gradient iterations, all together
     frames: int = 0
     status: str = run_status.RUNNING
     failure_reason: str = ""
@@ -91,6 +95,9 @@ class RunSummary:
             "frames": self.frames,
             "smallest_dt_s": self.smallest_dt if math.isfinite(self.smallest_dt) else -1.0,
             "smallest_dt_limit": self.smallest_dt_limit,
+            "implicit_viscous_steps": self.viscous_solves,
+            "implicit_viscous_iterations": self.viscous_iterations,
+            "implicit_viscous_iterations_per_step": self.viscous_iterations / max(self.viscous_solves, 1),
             "stopped_at_rest_s": self.stopped_at_rest,
         }
         for name, count in self.limit_counts.items():
@@ -124,7 +131,9 @@ class Simulation:
             self.scheme = MORRIS
         self.physics = _physics(s, d, self.scheme, self.gravity)
         self.controls = _controls(s, d, self.scheme)
+        self.viscous_solver = _viscous_solver(s, d, self.state)
         self.log = StepLog.start(len(LIMIT_NAMES))
+        self._viscous_at_frame = (0, 0)
         self._counts_at_frame = self.log.limit_counts.copy()
         # neighbour lists: start at 1.5 times the lattice count within h, grow on demand
         lattice = (math.pi if s.dim == 2 else 4.0 * math.pi / 3.0) * num.h_over_dx**s.dim
@@ -171,7 +180,8 @@ class Simulation:
         self._allocate_lists(int(1.25 * self.log.largest_neighbours[0]) + 4)
 
     def _evaluate_once(self, with_gradient: bool) -> int:
-        largest = evaluate_rates(self.state, self.grid, self.neighbours, self.physics, with_gradient, 0.0)
+        largest = evaluate_rates(self.state, self.grid, self.neighbours, self.physics, with_gradient, 0.0,
+                                 self.viscous_solver.mode != IMPLICIT)
         self.log.largest_neighbours[0] = largest
         return int(largest)
 
@@ -180,7 +190,8 @@ class Simulation:
         resume = False
         while True:
             t, steps, status, row = step_until(
-                self.state, self.grid, self.neighbours, self.physics, self.controls, self.log, self._carried,
+                self.state, self.grid, self.neighbours, self.physics, self.controls, self.viscous_solver, self.log,
+                self._carried,
                 self.t, float(t_target), int(max_chunk), int(self.scenario.numerics.max_steps - self.steps), resume,
             )
             self.t = t
@@ -206,11 +217,21 @@ class Simulation:
             "max_speed": float(np.sqrt(speed2[fluid].max())) if fluid.any() else 0.0,
             # the limit that set the time step most often since the previous frame (-1: no step)
             "dt_limit": self._governing_limit(),
+            **self._viscous_stats(),
         }
         order = np.argsort(st.pid)
         for name, values in frame_columns(st, self, self.scenario.dim, self.output_fields).items():
             frame[name] = values[order]
         return frame
+
+    def _viscous_stats(self) -> dict:
+        """Implicit viscous steps since the previous frame: mean CG iterations, largest residual."""
+        solves, iterations = int(self.log.viscous_solves[0]), int(self.log.viscous_iterations[0])
+        ds, di = solves - self._viscous_at_frame[0], iterations - self._viscous_at_frame[1]
+        self._viscous_at_frame = (solves, iterations)
+        residual = float(self.log.viscous_residual[0])
+        self.log.viscous_residual[0] = 0.0
+        return {"viscous_iterations": di / ds if ds else 0.0, "viscous_residual": residual}
 
     def _governing_limit(self) -> int:
         since = self.log.limit_counts - self._counts_at_frame
@@ -265,6 +286,32 @@ def _physics(s: Scenario, d: Derived, scheme: int, gravity: np.ndarray) -> Physi
         heat_capacity=float(hm.heat_capacity) if hm else 0.0,
         ambient_temperature=float(hm.ambient_temperature or 0.0) if hm else 0.0,
         ambient_exchange=float(hm.ambient_exchange) if hm else 0.0,
+    )
+
+
+def _force_scale(s: Scenario, d: Derived) -> float:
+    """The acceleration the implicit step's residual is measured against [m/s2]: the body
+    force, or without one the viscous scale nu U / L^2 (a flow driven by its walls)."""
+    g = float(np.linalg.norm(s.body_force()))
+    if g > 0.0:
+        return g
+    return max(d.reference_viscosity / s.material.rho0 * d.reference_speed / d.reference_length**2, 1e-300)
+
+
+def _viscous_solver(s: Scenario, d: Derived, st: Particles) -> ViscousSolver:
+    """The implicit viscous step's settings and work arrays (no rows in explicit runs)."""
+    num = s.numerics
+    mode = VISCOSITY_SOLVERS[num.viscosity_solver]
+    rows = st.n if mode != EXPLICIT else 0
+    fluid = st.kind == FLUID
+    return ViscousSolver(
+        mode=mode, crossover=float(num.implicit_crossover), theta=float(num.implicit_theta),
+        tolerance=float(num.implicit_tolerance),
+        force_scale=_force_scale(s, d), fluid_mass=float(st.mass[fluid].sum()),
+        max_iterations=int(num.implicit_max_iterations), picard_iterations=int(num.picard_iterations),
+        picard_tolerance=float(num.picard_tolerance), wall_passes=int(num.implicit_wall_passes),
+        **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar")},
+        tg=np.zeros((rows, 9)), diag=np.zeros(rows),
     )
 
 
@@ -441,6 +488,8 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
         summary.wall_time = time.perf_counter() - wall0
         summary.limit_counts = sim.summary_counts()
         summary.smallest_dt = float(sim.log.smallest_dt[0])
+        summary.viscous_solves = int(sim.log.viscous_solves[0])
+        summary.viscous_iterations = int(sim.log.viscous_iterations[0])
         summary.smallest_dt_limit = LIMIT_NAMES[int(sim.log.smallest_limit[0])] if sim.log.smallest_limit[0] >= 0 else ""
         summary.frames = writer.frames_written
         writer.finish(summary.as_attributes())

@@ -518,6 +518,44 @@ class Numerics(BaseModel):
     viscous_dt_factor: float = Field(
         default=0.02, gt=0.0, le=0.25, description="Viscous limit factor: dt <= factor h^2 rho0 / eta_max [-], (0, 0.25]."
     )
+    viscosity_solver: Literal["explicit", "implicit", "auto"] = Field(
+        default="explicit",
+        description="Viscous step: 'explicit' (in the force pass, under the viscous limit dt <= factor h^2 rho0 / "
+        "eta_max), 'implicit' (backward Euler by conjugate gradients after the other forces: no viscous limit; "
+        "schemes morris and morris_full), or 'auto' (implicit on the steps where the viscous limit is "
+        "implicit_crossover times shorter than the others).",
+    )
+    implicit_theta: float = Field(
+        default=0.6, ge=0.5, le=1.0,
+        description="Implicit viscous step: weight of the new velocity in the theta scheme [-], [0.5, 1]; 1 is "
+        "backward Euler (first order, damps stiff modes fully), 0.5 Crank-Nicolson (second order, stiff modes ring).",
+    )
+    implicit_tolerance: float = Field(
+        default=1e-5, gt=0.0, le=1e-1,
+        description="Implicit viscous step: stop when the residual (mass-weighted rms, as an acceleration) is below "
+        "this times the force scale (the body force |g|; without one nu U / L^2) [-], (0, 0.1].",
+    )
+    implicit_max_iterations: int = Field(
+        default=2000, ge=1, le=100_000, description="Implicit viscous step: conjugate-gradient iterations per solve [-]."
+    )
+    picard_iterations: int = Field(
+        default=1, ge=1, le=100,
+        description="Implicit viscous step: solves per step with eta(|D|) updated from the new velocity in between "
+        "[-], 1 to 100; 1 lags the viscosity (from the half-step velocity).",
+    )
+    picard_tolerance: float = Field(
+        default=1e-3, gt=0.0, le=1.0, description="Stop the Picard loop when eta changes by less than this, relatively [-]."
+    )
+    implicit_wall_passes: int = Field(
+        default=1, ge=1, le=10,
+        description="Implicit viscous step: solves per step with the walls' ghost velocities refitted to the new fluid "
+        "velocities in between [-], 1 to 10.",
+    )
+    implicit_crossover: float = Field(
+        default=4.0, ge=1.0, le=1e4,
+        description="Auto: take the implicit viscous step when the other limits allow this many explicit viscous "
+        "steps [-], [1, 1e4].",
+    )
     force_dt_factor: float = Field(
         default=0.125, gt=0.0, le=0.5, description="Force limit factor: dt <= factor sqrt(h / |a|max) [-], (0, 0.5]."
     )

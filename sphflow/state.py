@@ -151,10 +151,48 @@ class StepLog(NamedTuple):
     smallest_dt: np.ndarray  # (1,) smallest step so far [s]
     smallest_limit: np.ndarray  # (1,) int64 the limit that set it (-1: none yet)
     lands: np.ndarray  # (1,) bool: the step lands on its target time
+    implicit: np.ndarray  # (1,) bool: the step takes the implicit viscous step
     largest_neighbours: np.ndarray  # (1,) int64 largest neighbour count of the last pass A
     limit_counts: np.ndarray  # (limits,) int64 steps each time-step limit governed
+    viscous_solves: np.ndarray  # (1,) int64 implicit viscous steps so far
+    viscous_iterations: np.ndarray  # (1,) int64 their conjugate-gradient iterations, all together
+    viscous_residual: np.ndarray  # (1,) largest residual reached / force scale (reset per frame)
 
     @classmethod
     def start(cls, limits: int) -> "StepLog":
         return cls(np.zeros(1), np.array([math.inf]), np.array([-1], np.int64), np.zeros(1, np.bool_),
-                   np.zeros(1, np.int64), np.zeros(limits, np.int64))
+                   np.zeros(1, np.bool_), np.zeros(1, np.int64), np.zeros(limits, np.int64),
+                   np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1))
+
+
+# viscosity solvers (ViscousSolver.mode)
+EXPLICIT = 0
+IMPLICIT = 1
+AUTO = 2
+VISCOSITY_SOLVERS = {"explicit": EXPLICIT, "implicit": IMPLICIT, "auto": AUTO}
+
+
+class ViscousSolver(NamedTuple):
+    """Settings and work arrays of the implicit viscous step (:mod:`sphflow.implicit_viscosity`);
+    the arrays have no rows in explicit runs."""
+
+    mode: int  # EXPLICIT, IMPLICIT or AUTO (implicit where the viscous limit is crossover times shorter)
+    crossover: float  # auto: implicit when the other limits allow this many explicit viscous steps
+    theta: float  # implicit weight of the theta scheme (1: backward Euler)
+    tolerance: float  # residual (mass-weighted rms, as an acceleration) / force scale
+    force_scale: float  # [m/s2] |g|, or nu U / L^2 without a body force
+    fluid_mass: float  # [kg] total fluid mass (the residual's weight)
+    max_iterations: int  # conjugate-gradient iterations per solve
+    picard_iterations: int  # solves per step with eta(|D|) updated in between (1: lagged)
+    picard_tolerance: float  # stop the Picard loop when eta changes by less than this, relatively
+    wall_passes: int  # solves per step with the ghost velocities refitted in between
+    x: np.ndarray  # (n, 3) the iterate [m/s]
+    r: np.ndarray  # (n, 3) residual
+    z: np.ndarray  # (n, 3) preconditioned residual
+    p: np.ndarray  # (n, 3) search direction
+    q: np.ndarray  # (n, 3) B p
+    b: np.ndarray  # (n, 3) right-hand side v* + dt a(0)
+    c: np.ndarray  # (n, 3) walls' velocities for a(0)
+    vstar: np.ndarray  # (n, 3) the velocity after the non-viscous kicks
+    tg: np.ndarray  # (n, 9) eta (grad x)^T
+    diag: np.ndarray  # (n,) inverse Jacobi diagonal

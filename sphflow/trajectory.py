@@ -11,7 +11,9 @@ Schema (``featureType = "trajectory"``):
   ``stress_intensity`` [Pa], ``temperature`` [K] (runs with the heat model; adiabatic
   walls carry the temperature of the fluid around them), ``vorticity`` [s-1];
 * per frame ``(time,)``: ``step``, ``dt`` [s], ``kinetic_energy`` [J; J m-1 in 2D],
-  ``max_speed`` [m s-1], ``dt_limit`` (the time-step limit that governed most steps since
+  ``max_speed`` [m s-1], ``viscous_iterations`` and ``viscous_residual`` (implicit viscous
+  step: CG iterations per step and the largest residual over the force scale since the
+  previous frame; 0 for explicit steps), ``dt_limit`` (the time-step limit that governed most steps since
   the previous frame; ``flag_meanings`` "none sound viscous force thermal");
 * per particle: ``kind`` (``flag_values`` 0, 1; ``flag_meanings`` "fluid wall") and
   ``mass`` [kg; kg m-1 in 2D, per unit depth];
@@ -43,7 +45,8 @@ from sphflow.integrator import LIMIT_NAMES
 
 CONVENTIONS = "CF-1.10"
 # per-frame scalars every frame dict carries besides the particle variables
-FRAME_SCALARS = ("time", "step", "dt", "kinetic_energy", "max_speed", "dt_limit")
+FRAME_SCALARS = ("time", "step", "dt", "kinetic_energy", "max_speed", "dt_limit", "viscous_iterations",
+                 "viscous_residual")
 
 @contextlib.contextmanager
 def file_lock(path: str | os.PathLike, exclusive: bool):
@@ -98,6 +101,10 @@ class TrajectoryWriter:
                     ("dt", "f8", "last time step", "s"),
                     ("kinetic_energy", "f8", "kinetic energy of the fluid", unit_energy),
                     ("max_speed", "f8", "largest fluid speed", "m s-1"),
+                    ("viscous_iterations", "f8",
+                     "conjugate-gradient iterations per implicit viscous step since the previous frame", "1"),
+                    ("viscous_residual", "f8",
+                     "largest residual of the implicit viscous steps since the previous frame, over the force scale", "1"),
                 ):
                     v = nc.createVariable(name, dtype, ("time",))
                     v.setncatts({"long_name": long_name, "units": units})

@@ -1,0 +1,438 @@
+"""Implicit viscous step: backward Euler for the viscous force, matrix-free over the
+neighbour lists pass A builds (in the spirit of Weiler, Koschier, Brand & Bender 2018,
+"A physically consistent implicit viscosity solver for SPH fluids", Comput. Graph.
+Forum 37, and Peer, Ihmsen, Cornelis & Teschner 2015).
+
+With the viscous acceleration of the default scheme (:mod:`sphflow.forces`)::
+
+    a_i(v) = sum_j m_j (eta_i + eta_j) / (rho_i rho_j) |F_ij| (v_j - v_i)         Morris laminar term
+           + sum_j m_j / (rho_i rho_j) F_ij (T_i + T_j) r_ij,   T = eta (grad v)^T  nested divergence
+    (grad v)_i = sum_k V_k (v_k - v_i) (x) F_ik r_ik
+
+the step after the non-viscous kicks (``v*``) solves for the new velocity::
+
+    (M + dt K) v = M v* + dt M c          K v = -M a(v) over the fluid unknowns,  c = a(0)
+
+``c`` holds the walls (their ghost velocities in both terms, their ``T`` from pass A),
+held fixed during the solve. Both terms are symmetric in the mass-weighted inner
+product: the Morris pair coefficient is symmetric in ``i, j``, and the symmetric-form
+divergence ``(T_i + T_j)`` is minus the adjoint of the difference gradient, so the nested
+term is ``-sum_i V_i eta_i tr(G_i(w) G_i(v))``. Conjugate gradients therefore run in the
+``M`` inner product on ``B v = v - dt a_lin(v)``, Jacobi-preconditioned with the Morris
+diagonal, warm-started from the velocity before the step (``v_half - dt/2 a``, the old
+velocity to O(dt^2): exact in a steady flow or a plug). The stopping test is on a force
+scale, not on ``|v|`` (near zero in a plug): the mass-weighted rms of the residual,
+divided by ``dt``, below ``tolerance * force_scale``.
+
+The viscosity is lagged: ``eta(|D|)`` from pass A at the half-step velocity (one linear
+solve per step). With ``picard_iterations > 1`` the law is iterated: ``|D|`` and ``eta``
+of fluid rows are recomputed from the new velocity (at each particle's temperature with
+a temperature-dependent law) and the system solved again, until the largest relative
+change of ``eta`` falls below ``picard_tolerance``. With ``wall_passes > 1`` the walls'
+ghost velocities are refitted to the new fluid velocities and the system solved again
+(an outer correction: the ghost fit is linear in the fluid velocities but not symmetric,
+so it is not put into the operator).
+"""
+
+from __future__ import annotations
+
+import math
+
+from sphflow._jit import jit, pjit, prange
+from sphflow.boundary import wall_ghost_velocity
+from sphflow.forces import MORRIS_FULL, minimum_image
+from sphflow.particles import FLUID
+from sphflow.rheology import viscosity_at
+
+
+@pjit
+def _transposed_gradient(ps, grid, nb, phys, x, walls_on, tg):
+    """``T_i = eta_i (grad x)_i^T`` of fluid rows into ``tg`` (row-major 3x3); wall rows get
+    their pass-A value (``stress_t``) with ``walls_on``, else 0; wall velocities enter
+    through ``x``'s wall rows (the caller zeroes them for the homogeneous operator)."""
+    pos = ps.pos
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    eta = ps.eta
+    stress_t = ps.stress_t
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            for a in range(9):
+                tg[i, a] = stress_t[i, a] if walls_on else 0.0
+            continue
+        gxx = 0.0
+        gxy = 0.0
+        gxz = 0.0
+        gyx = 0.0
+        gyy = 0.0
+        gyz = 0.0
+        gzx = 0.0
+        gzy = 0.0
+        gzz = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            vf = mass[j] / rho[j] * nbr_f[i, k]
+            du = vf * (x[j, 0] - x[i, 0])
+            dv = vf * (x[j, 1] - x[i, 1])
+            dw = vf * (x[j, 2] - x[i, 2])
+            gxx += du * rx
+            gxy += du * ry
+            gxz += du * rz
+            gyx += dv * rx
+            gyy += dv * ry
+            gyz += dv * rz
+            gzx += dw * rx
+            gzy += dw * ry
+            gzz += dw * rz
+        e = eta[i]
+        tg[i, 0] = e * gxx
+        tg[i, 1] = e * gyx
+        tg[i, 2] = e * gzx
+        tg[i, 3] = e * gxy
+        tg[i, 4] = e * gyy
+        tg[i, 5] = e * gzy
+        tg[i, 6] = e * gxz
+        tg[i, 7] = e * gyz
+        tg[i, 8] = e * gzz
+
+
+@pjit
+def _viscous_acceleration(ps, grid, nb, phys, x, tg, out):
+    """The viscous acceleration of fluid rows for the velocity field ``x`` (wall rows of
+    ``x`` and ``tg``: the walls' data, or zeros for the homogeneous operator)."""
+    pos = ps.pos
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    eta = ps.eta
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    nested = phys.scheme == MORRIS_FULL
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            out[i, 0] = 0.0
+            out[i, 1] = 0.0
+            out[i, 2] = 0.0
+            continue
+        inv_rhoi = 1.0 / rho[i]
+        etai = eta[i]
+        ax = 0.0
+        ay = 0.0
+        az = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            f = nbr_f[i, k]
+            mrr = mass[j] / rho[j] * inv_rhoi
+            fv = -mrr * (etai + eta[j]) * f
+            ax += fv * (x[j, 0] - x[i, 0])
+            ay += fv * (x[j, 1] - x[i, 1])
+            az += fv * (x[j, 2] - x[i, 2])
+            if nested:
+                rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                           px, py, pz, lx, ly, lz)
+                fs = mrr * f
+                ax += fs * ((tg[i, 0] + tg[j, 0]) * rx + (tg[i, 1] + tg[j, 1]) * ry + (tg[i, 2] + tg[j, 2]) * rz)
+                ay += fs * ((tg[i, 3] + tg[j, 3]) * rx + (tg[i, 4] + tg[j, 4]) * ry + (tg[i, 5] + tg[j, 5]) * rz)
+                az += fs * ((tg[i, 6] + tg[j, 6]) * rx + (tg[i, 7] + tg[j, 7]) * ry + (tg[i, 8] + tg[j, 8]) * rz)
+        out[i, 0] = ax
+        out[i, 1] = ay
+        out[i, 2] = az
+
+
+@jit
+def _apply(ps, grid, nb, phys, vs, x, out, dt):
+    """``out = B x = x - dt a_lin(x)`` on fluid rows (homogeneous: walls at zero)."""
+    kind = ps.kind
+    tg = vs.tg
+    for i in range(x.shape[0]):
+        if kind[i] != FLUID:
+            x[i, 0] = 0.0
+            x[i, 1] = 0.0
+            x[i, 2] = 0.0
+    if phys.scheme == MORRIS_FULL:
+        _transposed_gradient(ps, grid, nb, phys, x, False, tg)
+    _viscous_acceleration(ps, grid, nb, phys, x, tg, out)
+    _axpy_fluid(kind, x, -dt, out)
+
+
+@pjit
+def _axpy_fluid(kind, x, s, out):
+    """``out = x + s out`` on fluid rows (walls 0)."""
+    for i in prange(x.shape[0]):
+        if kind[i] == FLUID:
+            out[i, 0] = x[i, 0] + s * out[i, 0]
+            out[i, 1] = x[i, 1] + s * out[i, 1]
+            out[i, 2] = x[i, 2] + s * out[i, 2]
+        else:
+            out[i, 0] = 0.0
+            out[i, 1] = 0.0
+            out[i, 2] = 0.0
+
+
+@pjit
+def _dot_m(kind, mass, a, b):
+    """``sum_i m_i a_i . b_i`` over fluid rows."""
+    s = 0.0
+    for i in prange(a.shape[0]):
+        if kind[i] == FLUID:
+            s += mass[i] * (a[i, 0] * b[i, 0] + a[i, 1] * b[i, 1] + a[i, 2] * b[i, 2])
+    return s
+
+
+@pjit
+def _jacobi_diagonal(ps, nb, dt, diag):
+    """Inverse diagonal of ``B``: ``1 / (1 + dt sum_j m_j (eta_i + eta_j) |F_ij| / (rho_i rho_j))``."""
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    eta = ps.eta
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    for i in prange(rho.shape[0]):
+        if kind[i] != FLUID:
+            diag[i] = 0.0
+            continue
+        s = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            s -= mass[j] / (rho[j] * rho[i]) * (eta[i] + eta[j]) * nbr_f[i, k]
+        diag[i] = 1.0 / (1.0 + dt * s)
+
+
+@pjit
+def _precondition(kind, diag, r, z):
+    for i in prange(r.shape[0]):
+        d = diag[i] if kind[i] == FLUID else 0.0
+        z[i, 0] = d * r[i, 0]
+        z[i, 1] = d * r[i, 1]
+        z[i, 2] = d * r[i, 2]
+
+
+@pjit
+def _update(kind, x, p, r, q, alpha):
+    for i in prange(x.shape[0]):
+        if kind[i] == FLUID:
+            for a in range(3):
+                x[i, a] += alpha * p[i, a]
+                r[i, a] -= alpha * q[i, a]
+
+
+@pjit
+def _direction(kind, z, beta, p):
+    for i in prange(z.shape[0]):
+        if kind[i] == FLUID:
+            for a in range(3):
+                p[i, a] = z[i, a] + beta * p[i, a]
+
+
+@jit
+def _solve(ps, grid, nb, phys, vs, dt):
+    """Preconditioned CG on ``B x = b`` (``vs.b``) from the guess in ``vs.x``; returns
+    (iterations, mass-weighted rms residual / dt)."""
+    kind = ps.kind
+    mass = ps.mass
+    x = vs.x
+    r = vs.r
+    z = vs.z
+    p = vs.p
+    q = vs.q
+    b = vs.b
+    diag = vs.diag
+    target = vs.tolerance * vs.force_scale * dt
+    _apply(ps, grid, nb, phys, vs, x, q, dt)
+    for i in range(x.shape[0]):
+        for a in range(3):
+            r[i, a] = b[i, a] - q[i, a] if kind[i] == FLUID else 0.0
+    residual = math.sqrt(_dot_m(kind, mass, r, r) / vs.fluid_mass)
+    if residual <= target:
+        return 0, residual / dt
+    _jacobi_diagonal(ps, nb, dt, diag)
+    _precondition(kind, diag, r, z)
+    for i in range(x.shape[0]):
+        for a in range(3):
+            p[i, a] = z[i, a]
+    rz = _dot_m(kind, mass, r, z)
+    it = 0
+    while it < vs.max_iterations:
+        _apply(ps, grid, nb, phys, vs, p, q, dt)
+        pq = _dot_m(kind, mass, p, q)
+        if not pq > 0.0:
+            break  # not positive definite along p (or a breakdown): keep the iterate
+        alpha = rz / pq
+        _update(kind, x, p, r, q, alpha)
+        it += 1
+        residual = math.sqrt(_dot_m(kind, mass, r, r) / vs.fluid_mass)
+        if residual <= target:
+            break
+        _precondition(kind, diag, r, z)
+        rz_new = _dot_m(kind, mass, r, z)
+        _direction(kind, z, rz_new / rz, p)
+        rz = rz_new
+    return it, residual / dt
+
+
+@pjit
+def _update_viscosity(ps, grid, nb, phys, x):
+    """``|D|`` and ``eta`` of fluid rows from the velocity ``x`` (wall rows: their ghost
+    velocities); returns the largest relative change of ``eta``."""
+    pos = ps.pos
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    eta = ps.eta
+    shear_rate = ps.shear_rate
+    temp = ps.temp
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    law = phys.law_id
+    law_params = phys.law_params
+    thermal = phys.thermal
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    change = 0.0
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            continue
+        gxx = 0.0
+        gxy = 0.0
+        gxz = 0.0
+        gyx = 0.0
+        gyy = 0.0
+        gyz = 0.0
+        gzx = 0.0
+        gzy = 0.0
+        gzz = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            vf = mass[j] / rho[j] * nbr_f[i, k]
+            du = vf * (x[j, 0] - x[i, 0])
+            dv = vf * (x[j, 1] - x[i, 1])
+            dw = vf * (x[j, 2] - x[i, 2])
+            gxx += du * rx
+            gxy += du * ry
+            gxz += du * rz
+            gyx += dv * rx
+            gyy += dv * ry
+            gyz += dv * rz
+            gzx += dw * rx
+            gzy += dw * ry
+            gzz += dw * rz
+        dxx = 2.0 * gxx
+        dyy = 2.0 * gyy
+        dzz = 2.0 * gzz
+        dxy = gxy + gyx
+        dxz = gxz + gzx
+        dyz = gyz + gzy
+        g = math.sqrt(0.5 * (dxx * dxx + dyy * dyy + dzz * dzz) + dxy * dxy + dxz * dxz + dyz * dyz)
+        e = viscosity_at(law, law_params, thermal, temp[i], g)
+        change = max(change, abs(e - eta[i]) / max(e, eta[i]))
+        eta[i] = e
+        shear_rate[i] = g
+    return change
+
+
+@jit
+def explicit_part(ps, grid, nb, phys, vs, dt):
+    """``v += (1 - theta) dt a(v)`` on fluid rows: the explicit part of the theta scheme,
+    at the velocity before the step (the warm start), with this step's operator."""
+    vel = ps.vel
+    kind = ps.kind
+    c = vs.c
+    tg = vs.tg
+    for i in range(vel.shape[0]):
+        for a in range(3):
+            c[i, a] = vel[i, a] if kind[i] == FLUID else ps.vvisc[i, a]
+    if phys.scheme == MORRIS_FULL:
+        _transposed_gradient(ps, grid, nb, phys, c, True, tg)
+    _viscous_acceleration(ps, grid, nb, phys, c, tg, vs.q)
+    s = (1.0 - vs.theta) * dt
+    for i in range(vel.shape[0]):
+        if kind[i] == FLUID:
+            for a in range(3):
+                vel[i, a] += s * vs.q[i, a]
+
+
+@jit
+def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
+    """Replace the fluid velocities ``v*`` in ``ps.vel`` by the solution of the implicit
+    viscous step; the guess is in ``vs.x`` (the caller's). Adds the iterations to
+    ``log.viscous_iterations`` and keeps the largest residual in ``log.viscous_residual``."""
+    vel = ps.vel
+    vvisc = ps.vvisc
+    kind = ps.kind
+    x = vs.x
+    b = vs.b
+    c = vs.c
+    tg = vs.tg
+    for i in range(vel.shape[0]):
+        for a in range(3):
+            vs.vstar[i, a] = vel[i, a]
+    passes = 0
+    while True:
+        # b = v* + dt a(0): the walls' part, fluid at zero, walls at their ghost velocities and pass-A T
+        for i in range(vel.shape[0]):
+            for a in range(3):
+                c[i, a] = 0.0 if kind[i] == FLUID else vvisc[i, a]
+        if phys.scheme == MORRIS_FULL:
+            _transposed_gradient(ps, grid, nb, phys, c, True, tg)
+        _viscous_acceleration(ps, grid, nb, phys, c, tg, b)
+        for i in range(vel.shape[0]):
+            for a in range(3):
+                b[i, a] = vs.vstar[i, a] + dt * b[i, a] if kind[i] == FLUID else 0.0
+        picard = 0
+        while True:
+            iterations, residual = _solve(ps, grid, nb, phys, vs, dt)
+            log.viscous_iterations[0] += iterations
+            log.viscous_residual[0] = max(log.viscous_residual[0], residual / vs.force_scale)
+            picard += 1
+            if picard >= vs.picard_iterations:
+                break
+            for i in range(vel.shape[0]):
+                if kind[i] != FLUID:
+                    for a in range(3):
+                        x[i, a] = vvisc[i, a]
+            if _update_viscosity(ps, grid, nb, phys, x) < vs.picard_tolerance:
+                break
+        passes += 1
+        for i in range(vel.shape[0]):
+            if kind[i] == FLUID:
+                for a in range(3):
+                    vel[i, a] = x[i, a]
+        if passes >= vs.wall_passes:
+            break
+        # outer correction: refit the ghost velocities to the new fluid velocities
+        wall_ghost_velocity(ps, grid, nb, phys)
+    log.viscous_solves[0] += 1
