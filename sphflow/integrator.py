@@ -63,6 +63,18 @@ LEFT_DOMAIN = 5
 STEP_BUDGET = 6
 NEIGHBOUR_CAPACITY = 7  # not a failure: grow the lists and resume the step
 
+# Non-finite test that survives the engine's fastmath flags: with "reassoc" and "nsz"
+# together LLVM folds math.isfinite(x + y) to True (measured with Numba 0.68: a NaN
+# density or velocity passed scan_fluid and find_offender unseen), while an ordered
+# comparison is only folded under "nnan"/"ninf", which _jit never sets.
+_LARGEST = 1.7976931348623157e308
+
+
+@jit
+def _finite(x):
+    return abs(x) <= _LARGEST
+
+
 # time-step limits, indices into the counters
 LIMIT_SOUND = 0
 LIMIT_VISCOUS = 1
@@ -224,7 +236,7 @@ def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta):
         a = math.sqrt(acc[i, 0] ** 2 + acc[i, 1] ** 2 + acc[i, 2] ** 2)
         d = abs(rho[i] / rho0 - 1.0)
         s = v + a + d + pos[i, 0] + pos[i, 1] + pos[i, 2] + eta[i]
-        if not math.isfinite(s):
+        if not _finite(s):
             bad += 1
         else:
             vmax = max(vmax, v)
@@ -242,7 +254,7 @@ def find_offender(pos, vel, acc, rho, eta, kind, rho0, max_dev, c0):
             continue
         s = vel[i, 0] + vel[i, 1] + vel[i, 2] + acc[i, 0] + acc[i, 1] + acc[i, 2]
         s += rho[i] + pos[i, 0] + pos[i, 1] + pos[i, 2] + eta[i]
-        if not math.isfinite(s):
+        if not _finite(s):
             return i, NON_FINITE
     for i in range(pos.shape[0]):
         if kind[i] == FLUID and abs(rho[i] / rho0 - 1.0) > max_dev:
@@ -322,6 +334,9 @@ def advance(
                 tmp_vec, tmp_f, tmp_i, lo, inv_cell, ncell, heat[0] > 0.0,
             )
             if row >= 0:
+                # a NaN velocity reaches the position in this drift, before any scan
+                if not (_finite(pos[row, 0]) and _finite(pos[row, 1]) and _finite(pos[row, 2])):
+                    return t, steps, NON_FINITE, row
                 return t, steps, LEFT_DOMAIN, row
         # (Numba cannot take a conditional expression inside a long argument list)
         with_gradient = gradient_always or last
