@@ -9,6 +9,19 @@ Tolerances and why they are what they are:
   issue's acceptance threshold for Poiseuille; Couette (linear profile) is held to 0.1 %.
 * Hydrostatic tank: the weakly compressible fluid carries acoustic noise of relative
   density ~1e-4, which at ``c = 10 sqrt(2 g H)`` is ~2 % of ``rho0 g H`` in pressure.
+  Started in balance, a stepper that never moved would pass; so the tank is also started
+  out of balance, at uniform density rho0 (zero pressure), and must build the
+  hydrostatic pressure itself. The quarter-wave column oscillation this starts (period
+  ``4 H / c``, amplitude ~0.3 ``rho0 g H``) is damped by Monaghan's artificial viscosity
+  (alpha = 1) and by a viscous fluid's friction on the no-slip side walls (eta chosen
+  near critical damping: 100 Pa s in the 2D tank 0.1 m wide, 5 Pa s in the 3D one 0.03 m
+  wide; alpha alone left 20 % of ``rho0 g H`` after 30 acoustic times). A fluid at rest
+  has the hydrostatic pressure whatever its viscosity, so the reference is unchanged.
+  Measured from 10 (2D) and 9 (3D) acoustic times ``H / c`` on: 2D rms 0.43-0.54 %,
+  max 2.2-2.4 %; 3D rms 0.80-0.84 %, max 1.9-2.3 % (the same 3D tank started in
+  balance: 0.8 %, 1.9 %). Bounds: the in-balance ones (2 %, 4 %), and the mean fluid
+  pressure, which carries the fluid's weight, within 2 % of ``rho0 g H / 2`` (measured
+  -0.14 to +0.37 %; it starts at 0).
 * Dam break: Martin & Moyce's column was released by a gate that takes time to lift,
   on a floor with friction; an instantaneous, nearly inviscid release runs ahead of it,
   most while the surge forms. Measured largest lead: 8 % (a/10), 13 % (a/20), 16.4 %
@@ -109,7 +122,56 @@ def _check_hydrostatic(ds, depth, dx, g=9.81, rho0=1000.0):
 
 def test_hydrostatic_tank_2d():
     s = sphflow.scenes.hydrostatic(depth=0.1, width=0.1, dx=0.005, t_end=0.5, output_interval=0.1)
-    _check_hydrostatic(sphflow.run(s), 0.1, 0.005)
+    ds = sphflow.run(s)
+    _check_hydrostatic(ds, 0.1, 0.005)
+    assert float(ds.time[-1]) == pytest.approx(0.5) and ds.attrs["steps"] > 0
+
+
+def _from_uniform_density(scenario):
+    """The scenario with its fluid at uniform density rho0 (zero pressure): out of balance."""
+    spec = scenario.model_dump()
+    for block in spec["fluid"]:
+        block["hydrostatic"] = False
+    return sphflow.Scenario.model_validate(spec)
+
+
+def _check_settles_to_hydrostatic(ds, depth, settled_after, g=9.81, rho0=1000.0):
+    f = fluid_rows(ds)
+    up = "z" if "z" in ds else "y"
+    scale = rho0 * g * depth
+    # it really started out of balance: no pressure at all in the first frame
+    assert np.abs(ds.pressure.values[0, f]).max() < 1e-9 * scale
+    late = np.flatnonzero(ds.time.values >= settled_after)
+    assert late.size >= 3
+    for k in late:
+        p = ds.pressure.values[k, f]
+        p_ref = rho0 * g * (depth - ds[up].values[k, f])
+        assert np.sqrt(np.mean((p - p_ref) ** 2)) < 0.02 * scale, (float(ds.time[k]), "rms")
+        assert np.abs(p - p_ref).max() < 0.04 * scale, (float(ds.time[k]), "max")
+        assert p.mean() == pytest.approx(0.5 * scale, rel=0.02)
+    assert ds.max_speed.values[late].max() < 0.01 * np.sqrt(2 * g * depth)
+
+
+def test_hydrostatic_tank_2d_from_uniform_density():
+    """Starts at rho0 everywhere; must build rho0 g (H - y) (a stepper that does nothing keeps p = 0)."""
+    depth = 0.1
+    s = _from_uniform_density(sphflow.scenes.hydrostatic(
+        depth=depth, width=0.1, dx=0.005, t_end=0.1, output_interval=0.005, artificial_viscosity=1.0,
+        rheology={"model": "newtonian", "viscosity": 100.0}))
+    ds = sphflow.run(s)
+    acoustic = depth / ds.attrs["derived_sound_speed"]
+    _check_settles_to_hydrostatic(ds, depth, settled_after=10 * acoustic)
+
+
+def test_hydrostatic_tank_3d_from_uniform_density():
+    """The 3D engine against a reference: a 6 x 6 x 10 particle tank started at rho0 settles to rho0 g (H - z)."""
+    depth = 0.05
+    s = _from_uniform_density(sphflow.scenes.hydrostatic(
+        depth=depth, width=0.03, dx=0.005, dim=3, t_end=0.06, output_interval=0.003, artificial_viscosity=1.0,
+        rheology={"model": "newtonian", "viscosity": 5.0}))
+    ds = sphflow.run(s)
+    acoustic = depth / ds.attrs["derived_sound_speed"]
+    _check_settles_to_hydrostatic(ds, depth, settled_after=9 * acoustic)
 
 
 @pytest.mark.slow
