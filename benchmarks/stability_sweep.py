@@ -8,7 +8,8 @@ height H = 0.1 m) and on a dam break, the law in its jump-number form with the s
 shear rate ``sqrt(g/H)`` and yield stress ``0.1 rho g H``. Every point runs under a step
 budget; a point that cannot finish within it says so. For every point it records: the
 outcome and its reason, steps, wall time, the smallest time step and its limit, the
-steps each limit governed, the largest density deviation, the fluid-mass error, and the
+steps each limit governed, the largest density deviation, the fluid-mass error (fluid
+particles lost from a frame), the largest change of the fluid volume sum(m/rho), and the
 energy budget (kinetic + potential + viscous dissipation integrated over the frames,
 against the initial energy). Writes ``benchmarks/results/stability_sweep.csv``, ``.md``
 and a picture ``stability_sweep.png`` (steps to finish per (J, n), per case).
@@ -74,6 +75,32 @@ def energy_budget(ds, s: sphflow.Scenario) -> float:
     return float((e_kin[-1] + e_pot[-1] + dissipated[-1]) / e0 - 1.0)
 
 
+def fluid_mass_error(ds, s: sphflow.Scenario) -> float:
+    """Largest relative loss of fluid mass over the frames.
+
+    Particle masses are constants of the method, so the mass a frame holds is that of the
+    fluid particles still in it: finite position, velocity and density, inside the domain.
+    (Comparing the constant ``mass`` column with itself, as before, could never fail.)
+    """
+    f = ds.kind.values == 0
+    lo, hi = np.array(s.domain.lo), np.array(s.domain.hi)
+    axes = ("x", "y", "z")[: s.dim]
+    pos = np.stack([ds[a].values for a in axes], axis=-1)
+    present = f & np.all((pos >= lo) & (pos <= hi), axis=-1)
+    present &= np.all(np.isfinite(np.stack([ds[v].values for v in ("vx", "vy", "density")], -1)), axis=-1)
+    m = ds.mass.values
+    mass0 = m[f].sum()
+    return float(np.abs((m * present).sum(axis=1) - mass0).max() / mass0)
+
+
+def fluid_volume_change(ds) -> float:
+    """Largest ``|V / V0 - 1|`` of the fluid volume ``sum(m / rho)`` over the frames (weak compressibility)."""
+    f = ds.kind.values == 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        volume = (ds.mass.values[f] / ds.density.values[:, f]).sum(axis=1)
+    return float(np.nanmax(np.abs(volume / volume[0] - 1.0))) if np.isfinite(volume).any() else float("nan")
+
+
 def run_point(scene, j, n, per_height, mach, budget) -> dict:
     s = scenario(scene, j, n, per_height, mach, budget)
     row = dict(scene=scene, J=j, n=n, per_height=per_height, mach=mach)
@@ -96,7 +123,6 @@ def run_point(scene, j, n, per_height, mach, budget) -> dict:
         rest = float(a.get("stopped_at_rest_s", -1.0))
         reason = f"stopped at rest at t = {rest:.3g} s" if rest >= 0 else "reached t_end"
     f = ds.kind.values == 0
-    mass0 = ds.mass.values[f].sum()
     nonfinite = not all(np.all(np.isfinite(ds[v].values)) for v in ("x", "y", "vx", "vy", "density"))
     row.update(
         outcome=outcome, reason=reason, nan=nonfinite, steps=int(a["steps"]), wall_s=round(wall, 2),
@@ -106,8 +132,8 @@ def run_point(scene, j, n, per_height, mach, budget) -> dict:
         smallest_dt_limit=a["smallest_dt_limit"],
         **{f"steps_{k}": int(a[f"steps_limited_by_{k}"]) for k in ("sound", "viscous", "force")},
         max_density_deviation=float(np.abs(ds.density.values[:, f] / RHO0 - 1).max()),
-        # particle masses are constants of the method; this checks that none is lost or altered
-        mass_error=float(abs(ds.mass.values[f].sum() - mass0) / mass0),
+        mass_error=fluid_mass_error(ds, s),
+        volume_change=fluid_volume_change(ds),
         energy_residual=energy_budget(ds, s) if ds.sizes["time"] > 1 else float("nan"),
         particles=ds.sizes["particle"],
     )
@@ -150,7 +176,7 @@ def picture(rows: list[dict], path: Path) -> None:
 
 SHOW = ["scene", "per_height", "mach", "n", "J", "outcome", "steps", "wall_s", "sim_time_s", "wall_per_sim_s",
         "smallest_dt_s", "smallest_dt_limit", "steps_sound", "steps_viscous", "steps_force", "max_density_deviation",
-        "mass_error", "energy_residual", "nan"]
+        "mass_error", "volume_change", "energy_residual", "nan"]
 
 
 def _key(row: dict) -> tuple:
@@ -187,14 +213,15 @@ def cost_table(rows: list[dict]) -> list[str]:
 
 
 def write_report(rows: list[dict], budget: int, mode: str) -> None:
-    keys = list(rows[0])
+    keys = list(dict.fromkeys(k for r in rows for k in r))  # rows resumed from an older CSV may lack a column
     with (RESULTS / "stability_sweep.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
+        w = csv.DictWriter(fh, fieldnames=keys, restval="")
         w.writeheader()
         w.writerows(rows)
     lines = ["| " + " | ".join(SHOW) + " |", "|" + "---|" * len(SHOW)]
     for r in rows:
-        lines.append("| " + " | ".join(f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]) for k in SHOW) + " |")
+        cells = [r.get(k, "") for k in SHOW]
+        lines.append("| " + " | ".join(f"{v:.3g}" if isinstance(v, float) else str(v) for v in cells) + " |")
     nan = sum(bool(r["nan"]) for r in rows)
     worst_mass = max(r["mass_error"] for r in rows)
     outcomes = {o: sum(r["outcome"] == o for r in rows) for o in ("finished", "budget", "failed")}

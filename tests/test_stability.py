@@ -1,9 +1,13 @@
 """A small subset of the stability sweep (benchmarks/stability_sweep.py) in the default run.
 
 From a runny liquid (J = 0) to a nearly rigid solid (J = 1e4) on a coarse slump: no NaN,
-particle masses untouched, density within 3 % of rho0 (the weakly compressible target is
-1 %, the sweep measured at most 1.3 %), and a point that cannot finish within its step
-budget says so with the step count and the time reached.
+the fluid mass kept in every frame (every fluid particle finite and inside the domain,
+so the mass of those is the initial mass to round-off), density within 3 % of rho0 (the
+weakly compressible target is 1 %, the sweep measured at most 1.3 %), the fluid volume
+``sum(m / rho)`` within 1 % of its initial value in every frame (the mean compression
+of a column under its own weight is ``g H / (2 c^2)``, half the 1 % target at Mach 0.1;
+measured at most 0.20 %), and a point that cannot finish within its step budget says so
+with the step count and the time reached.
 """
 
 import math
@@ -29,8 +33,19 @@ def _sound(ds):
     f = ds.kind.values == 0
     for v in ("x", "y", "vx", "vy", "density", "viscosity", "shear_rate"):
         assert np.all(np.isfinite(ds[v].values)), v
-    assert np.all(ds.mass.values == ds.mass.values[0])
+    domain = sphflow.Scenario.model_validate_json(ds.attrs["scenario"]).domain
+    lo, hi = np.array(domain.lo), np.array(domain.hi)
+    pos = np.stack([ds.x.values, ds.y.values], axis=-1)
+    # fluid particles present in each frame: finite state inside the domain
+    present = f & np.all((pos >= lo) & (pos <= hi), axis=-1)
+    present &= np.all(np.isfinite(np.stack([ds[v].values for v in ("vx", "vy", "density")], -1)), axis=-1)
+    m = ds.mass.values
+    mass = (m * present).sum(axis=1)
+    assert np.all(present.sum(axis=1) == f.sum()), present.sum(axis=1)
+    assert np.allclose(mass, m[f].sum(), rtol=1e-12, atol=0.0), mass
     assert np.abs(ds.density.values[:, f] / 1000.0 - 1).max() < 0.03
+    volume = (m[f] / ds.density.values[:, f]).sum(axis=1)
+    assert np.abs(volume / volume[0] - 1).max() < 0.01, volume / volume[0] - 1
 
 
 @pytest.mark.parametrize("j,n", [(0.0, 0.5), (100.0, 0.2), (100.0, 1.0)])
