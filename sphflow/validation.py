@@ -69,8 +69,28 @@ def dam_break_front_errors(ds, a: float, gravity: float = 9.81) -> tuple[np.ndar
 
 
 def pashias_slump(t_star: float) -> float:
-    """Dimensionless slump ``s' = 1 - 2 t (1 - ln 2 t)``, ``t = tau0 / (rho g H)`` (Pashias et al. 1996)."""
+    """Dimensionless slump ``s' = 1 - 2 t (1 - ln 2 t)``, ``t = tau0 / (rho g H)`` (Pashias et al. 1996).
+
+    The column yields where the stress difference ``sigma_zz - sigma_xx`` reaches ``2 tau0``:
+    Tresca's criterion, which is also the von Mises one in plane strain, so this is the
+    relation of the 2D (plane-strain) column. For the axisymmetric cylinder use
+    :func:`pashias_slump_cylinder`.
+    """
     return 1.0 - 2.0 * t_star * (1.0 - math.log(2.0 * t_star))
+
+
+def pashias_slump_cylinder(t_star: float) -> float:
+    """Dimensionless slump of a cylinder with sphflow's yield measure: ``s' = 1 - sqrt(3) t (1 - ln(sqrt(3) t))``.
+
+    The engine yields where ``|S| = sqrt(tr(S S) / 2)`` (``S = eta D``, ``D = grad v + grad v^T``)
+    reaches ``tau0``: von Mises. Under the axisymmetric (uniaxial) stress of a slumping
+    cylinder the deviator is ``(2, -1, -1) d / 3`` for a stress difference ``d``, so
+    ``|S| = d / sqrt(3)`` and the column yields at ``d = sqrt(3) tau0``, not Pashias's
+    Tresca ``2 tau0``; his derivation with ``sqrt(3)`` in place of 2 gives this relation.
+    (In plane strain the deviator is ``(1, -1, 0) d / 2``, ``|S| = d / 2``: the two agree.)
+    """
+    k = math.sqrt(3.0) * t_star
+    return 1.0 - k * (1.0 - math.log(k))
 
 
 def slump_of(ds, height: float, dx: float) -> float:

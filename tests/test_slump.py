@@ -2,16 +2,23 @@
 
 Pashias et al. (1996), the slump-test relation (also the slump regime of Roussel &
 Coussot 2005): a column of height H and yield stress tau0 slumps by
-``s' = 1 - 2 t (1 - ln 2 t)`` with ``t = tau0 / (rho g H)``. The same relation follows in
-plane strain (the lower part yields where rho g z > 2 tau0 and widens in proportion),
-so it holds for the 2D column and the 3D cylinder alike.
+``s' = 1 - 2 t (1 - ln 2 t)`` with ``t = tau0 / (rho g H)``, the lower part yielding where
+the stress difference ``rho g z`` exceeds ``2 tau0`` (Tresca). sphflow's yield measure
+``|S| = sqrt(tr(S S) / 2)`` is von Mises: in plane strain it also yields at a stress
+difference of ``2 tau0``, so the 2D column is held to Pashias's relation
+(:func:`~sphflow.validation.pashias_slump`); under the axisymmetric stress of the 3D
+cylinder it yields at ``sqrt(3) tau0``, so the cylinder is held to
+``s' = 1 - sqrt(3) t (1 - ln(sqrt(3) t))``
+(:func:`~sphflow.validation.pashias_slump_cylinder`; 0.286 at t = 0.2, against
+Tresca's 0.233).
 
 Measured with the default scheme (morris_full), Bingham with Papanastasiou time
 100 sqrt(H/g), column as wide as high:
 
     2D, H/dx = 10: t = 0.1: s' = 0.450 (relation 0.478), t = 0.2: 0.126 (0.233)
     2D, H/dx = 20: t = 0.1: 0.468, t = 0.15: 0.317 (0.339), t = 0.2: 0.184
-    3D cylinder, H/dx = 10: t = 0.2: 0.300
+    3D cylinder, H/dx = 10: t = 0.2: 0.300 (von Mises relation 0.286; Tresca 0.233)
+    (figures from before the relation was split by geometry; the 3D run was not repeated)
 
 The deposit top is known to within half a spacing from the particle positions and the
 yield surface that sets the slump is resolved to about one spacing; the SPH slump
@@ -25,7 +32,7 @@ import numpy as np
 import pytest
 
 import sphflow
-from sphflow.validation import pashias_slump
+from sphflow.validation import pashias_slump, pashias_slump_cylinder
 
 H = 0.1
 G = 9.81
@@ -47,9 +54,15 @@ def slump(t_star, per_height, dim=2, **kw):
     return 1.0 - height / H, s, ds
 
 
+def reference_slump(t_star, dim):
+    """Pashias's relation for the plane-strain column (2D), its von Mises form for the cylinder (3D)."""
+    return pashias_slump(t_star) if dim == 2 else pashias_slump_cylinder(t_star)
+
+
 def _check(t_star, per_height, dim=2, **kw):
     s_sph, s, ds = slump(t_star, per_height, dim, **kw)
-    assert abs(s_sph - pashias(t_star)) <= 1.25 / per_height, (s_sph, pashias(t_star))
+    ref = reference_slump(t_star, dim)
+    assert abs(s_sph - ref) <= 1.25 / per_height, (s_sph, ref)
     # it stopped, and the run ended there, well before t_end
     assert ds.attrs["stopped_at_rest_s"] > 0
     assert float(ds.time[-1]) == pytest.approx(ds.attrs["stopped_at_rest_s"])
@@ -69,7 +82,17 @@ def test_slump_2d_three_yield_stresses(t_star):
 
 @pytest.mark.slow
 def test_slump_3d_cylinder():
+    """Against the von Mises relation 1 - sqrt(3) t (1 - ln(sqrt(3) t)) = 0.286 at t = 0.2."""
     _check(0.2, 10, dim=3, floor_length=0.3)
+
+
+def test_slump_reference_by_geometry():
+    # plane strain: Pashias (Tresca = von Mises there); the cylinder: von Mises, sqrt(3) for 2
+    assert reference_slump(0.2, 2) == pytest.approx(1 - 0.4 * (1 - math.log(0.4)), rel=1e-12)
+    assert reference_slump(0.2, 3) == pytest.approx(0.28635, abs=1e-5)
+    # a weaker yield (sqrt(3) tau0 < 2 tau0) means a larger slump at every t
+    for t in (0.05, 0.1, 0.2, 0.3):
+        assert reference_slump(t, 3) > reference_slump(t, 2)
 
 
 @pytest.mark.slow
