@@ -9,10 +9,16 @@
   error 0.003 K (the walls' ghost temperatures put the Dirichlet condition on the wall
   surface); tolerance 0.05 K. With wall particles simply at the wall temperature the
   slope was 5.5 % short at 20 across, so this test tells the two apart.
-* Exchange with the ambient from a disc at rest, Biot number 0.1: the mean temperature
-  decays at the rate of the first mode of the exact solution (``lam J1 = Bi J0``).
-  Measured -2.5 % at 20 particles across, -0.7 % at 40; tolerance 4 %. (A square is
-  first order worse, -5.4 % and -2.8 %: the colour gradient under-counts corners.)
+* Exchange with the ambient from a disc at rest, Biot number 0.5: the mean temperature
+  decays at the rate of the first mode of the exact solution (``lam J1 = Bi J0``,
+  ``rate = alpha lam^2 / R^2``), not at lumped cooling's ``2 Bi alpha / R^2`` (a uniform
+  disc losing ``h_a`` through its rim). The two are 2.5 % apart at Bi = 0.1, where this
+  test used to run with a 4 % tolerance that lumped cooling passed too; at Bi = 0.5
+  (lam = 0.9408) they are 13.0 % apart (27 % at Bi = 1). Measured against the exact
+  rate at 20 particles across: -2.5 % (Bi = 0.1), -0.1 % (0.5), +2.5 % (1); at 40:
+  +0.4 % (0.5), +1.6 % (1). Tolerance 4 %: the discretisation error over Bi = 0.1-1 at
+  20 across, and under a third of the gap lumped cooling would show. (A square is
+  first order worse, -5.4 % and -2.8 % at Bi = 0.1: the colour gradient under-counts corners.)
 """
 
 import math
@@ -92,11 +98,14 @@ def test_steady_linear_profile_between_hot_and_cold_walls():
 def test_ambient_exchange_cools_at_the_first_mode_rate():
     diameter, n = 0.1, 20
     radius, dx = diameter / 2, diameter / n
-    k, h_a = 500.0, 1000.0  # Biot number h R / k = 0.1
+    k, h_a = 500.0, 5000.0  # Biot number h R / k = 0.5
     alpha = k / (RHO * CP)
     biot = h_a * radius / k
     lam = brentq(lambda x: x * j1(x) - biot * j0(x), 1e-9, 2.0)  # first root for a cylinder
     rate = alpha * lam**2 / radius**2
+    # lumped cooling (uniform disc, rim loss 2 pi R h_a dT): 13 % faster here, outside the bound
+    lumped = 2.0 * biot * alpha / radius**2
+    assert lumped == pytest.approx(1.1299 * rate, rel=1e-3)
     t_end = 1.0 / rate
     s = _at_rest(
         domain={"lo": [-diameter, -diameter], "hi": [2 * diameter, 2 * diameter]},
@@ -112,6 +121,7 @@ def test_ambient_exchange_cools_at_the_first_mode_rate():
     # the decay rate between the middle and last frames, where the first mode dominates
     measured = math.log(excess[1] / excess[2]) / (t[2] - t[1])
     assert measured == pytest.approx(rate, rel=0.04)
+    assert measured != pytest.approx(lumped, rel=0.04)
 
 
 def test_isothermal_run_does_no_heat_work():
