@@ -65,6 +65,18 @@ LEFT_DOMAIN = 5
 STEP_BUDGET = 6
 NEIGHBOUR_CAPACITY = 7  # not a failure: grow the lists and resume the step
 
+# Non-finite test that survives the engine's fastmath flags: with "reassoc" and "nsz"
+# together LLVM folds math.isfinite(x + y) to True (measured with Numba 0.68: a NaN
+# density or velocity passed scan_fluid and find_offender unseen), while an ordered
+# comparison is only folded under "nnan"/"ninf", which _jit never sets.
+_LARGEST = 1.7976931348623157e308
+
+
+@jit
+def _finite(x):
+    return abs(x) <= _LARGEST
+
+
 # time-step limits, indices into the counters
 LIMIT_SOUND = 0
 LIMIT_VISCOUS = 1
@@ -230,7 +242,7 @@ def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta):
         a = math.sqrt(acc[i, 0] ** 2 + acc[i, 1] ** 2 + acc[i, 2] ** 2)
         d = abs(rho[i] / rho0 - 1.0)
         s = v + a + d + pos[i, 0] + pos[i, 1] + pos[i, 2] + eta[i]
-        if not math.isfinite(s):
+        if not _finite(s):
             bad += 1
         else:
             vmax = max(vmax, v)
@@ -248,7 +260,7 @@ def find_offender(pos, vel, acc, rho, eta, kind, rho0, max_dev, c0):
             continue
         s = vel[i, 0] + vel[i, 1] + vel[i, 2] + acc[i, 0] + acc[i, 1] + acc[i, 2]
         s += rho[i] + pos[i, 0] + pos[i, 1] + pos[i, 2] + eta[i]
-        if not math.isfinite(s):
+        if not _finite(s):
             return i, NON_FINITE
     for i in range(pos.shape[0]):
         if kind[i] == FLUID and abs(rho[i] / rho0 - 1.0) > max_dev:
@@ -345,6 +357,9 @@ def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chu
             drift(pos, vel, dt, grid.lo, grid.length, grid.periodic)
             row = sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers, phys.heat_on)
             if row >= 0:
+                # a NaN velocity reaches the position in this drift, before any scan
+                if not (_finite(pos[row, 0]) and _finite(pos[row, 1]) and _finite(pos[row, 2])):
+                    return t, steps, NON_FINITE, row
                 return t, steps, LEFT_DOMAIN, row
         with_gradient = ctl.gradient_always or last
         largest = evaluate_rates(ps, grid, nb, phys, with_gradient, dt, not implicit)

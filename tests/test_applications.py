@@ -15,6 +15,7 @@ from sphflow.analysis import debris_front, melt_progress
 from sphflow.derived import derive
 from sphflow.particles import build_particles
 from sphflow.rheology import LAWS, thermal_parameters, viscosity_at
+from sphflow.fields import FLUID, fluid_mask
 
 
 def _rotate(points, degrees):
@@ -55,8 +56,8 @@ def test_overlapping_blocks_never_stack_particles(tilt):
                {"lo": [0.1, -0.1], "hi": [0.3, 0.05], "tilt": 5.0}],
     )
     st = build_particles(s, derive(s))
-    assert _closest_pair(st.pos[st.kind == 0]) > 0.5 * dx
-    assert _closest_pair(st.pos[st.kind != 0]) > 0.4 * dx  # across tilts the lattices meet at an angle
+    assert _closest_pair(st.pos[st.kind == FLUID]) > 0.5 * dx
+    assert _closest_pair(st.pos[st.kind != FLUID]) > 0.4 * dx  # across tilts the lattices meet at an angle
 
 
 def test_tilted_slump_matches_the_upright_one():
@@ -69,7 +70,7 @@ def test_tilted_slump_matches_the_upright_one():
     results = []
     for s, degrees in ((upright, 0.0), (_tilted(upright, -30.0, 0.03), -30.0)):
         ds = sphflow.run(s)
-        f = ds.kind.values == 0
+        f = fluid_mask(ds)
         q = _rotate(np.stack([ds.x.values[-1, f], ds.y.values[-1, f]]), -degrees)
         results.append((q[1].max(), q[0].max() - q[0].min()))
     (h0, w0), (h1, w1) = results
@@ -86,7 +87,7 @@ def test_melting_object_melts_spreads_and_the_heat_switch_matters():
     assert hot.attrs["steps_limited_by_viscous"] > 0  # the cold solid's plateau viscosity set the step
     cold = sphflow.run(scenes.melting(dx=0.01, t_end=0.5, heat=False))
     assert "temperature" not in cold
-    f = cold.kind.values == 0
+    f = fluid_mask(cold)
     # without heat it stays at J_solid = 300: below its yield stress it only creeps at the
     # plateau viscosity (measured: 15 % lower after 0.5 s, five gravitational times, where
     # the heated one lost more than 40 %)
@@ -97,7 +98,7 @@ def test_melting_object_melts_spreads_and_the_heat_switch_matters():
 def test_melting_scene_shapes_in_3d(shape):
     s = scenes.melting(shape=shape, dim=3, dx=0.0125, t_end=0.002)
     st = build_particles(s, derive(s))
-    fluid = st.kind == 0
+    fluid = st.kind == FLUID
     volume = {"box": 0.1**3, "cylinder": math.pi * 0.05**2 * 0.1, "sphere": 4 / 3 * math.pi * 0.05**3}[shape]
     assert fluid.sum() * 0.0125**3 == pytest.approx(volume, rel=0.12)
     ds = sphflow.run(s)
@@ -110,7 +111,7 @@ def test_melting_a_users_mesh(tmp_path):
     trimesh.creation.torus(major_radius=1.0, minor_radius=0.4).export(path)
     s = scenes.melting(shape="mesh", mesh=str(path), dim=3, size=0.1, height=0.04, dx=0.005, t_end=0.002)
     st = build_particles(s, derive(s))
-    pts = st.pos[st.kind == 0]
+    pts = st.pos[st.kind == FLUID]
     # scaled to fit 0.1 across: the torus's hole (radius 0.6/1.4 of the half-size) is empty
     r = np.hypot(pts[:, 0], pts[:, 1])
     assert r.min() > 0.6 / 1.4 * 0.05 - 0.005 and r.max() < 0.05 + 1e-9
@@ -133,7 +134,7 @@ def test_debris_flow_runs_out_past_the_toe():
     assert float(front.front_speed.max()) < math.sqrt(2 * 9.81 * drop)
     # no fluid got into the obstacle or the ground (particles sliding along a face may come
     # closer than the usual half spacing, so the bound is half a spacing inside)
-    f = ds.kind.values == 0
+    f = fluid_mask(ds)
     x, y = ds.x.values[:, f], ds.y.values[:, f]
     ob, half = s.walls[-1], 0.5 * s.dx
     inside = (x > ob.lo[0] + half) & (x < ob.hi[0] - half) & (y < ob.hi[1] - half)
@@ -141,7 +142,7 @@ def test_debris_flow_runs_out_past_the_toe():
     assert y.min() > -0.5 * s.dx
     # every wall layer the fluid can reach has its surface on the fluid's side
     st = build_particles(s, derive(s))
-    wall = st.kind != 0
+    wall = st.kind != FLUID
     th = math.radians(30)
     floor = wall & (st.pos[:, 0] > 0.05) & (st.pos[:, 0] < 0.25) & (st.pos[:, 1] > -3 * s.dx)
     assert (st.to_surface[floor, 1] > 0).all()
@@ -156,7 +157,7 @@ def test_lava_flow_cools_and_stiffens():
     s = scenes.debris_flow(slope_length=0.4, floor_length=0.8, dx=0.0125, t_end=0.3, heat=True,
                            ambient_exchange=2000.0)
     ds = sphflow.run(s)
-    f = ds.kind.values == 0
+    f = fluid_mask(ds)
     temp = ds.temperature.values[:, f]
     assert temp[0].min() == 1400.0 and temp[-1].mean() < 1300.0
     # cooled by the ground at 300 K, never below it (the maximum principle)
@@ -179,14 +180,14 @@ def test_debris_flow_in_3d_builds_a_flume():
     s = scenes.debris_flow(dim=3, dx=0.025, slope_length=0.4, floor_length=0.4, t_end=0.01)
     st = build_particles(s, derive(s))
     assert len(s.walls) == 8  # slope, back, floor, end and two side walls on slope and floor
-    fluid = st.pos[st.kind == 0]
+    fluid = st.pos[st.kind == FLUID]
     assert fluid[:, 1].min() > 0 and fluid[:, 1].max() < 0.2
     # the 3D tilt turns x into the vertical z: the mass lies on the slope, a layer
     # 0.1 m deep measured along the slope's normal, starting with its layer pressure
     th = math.radians(30)
     above = fluid[:, 0] * math.sin(th) + fluid[:, 2] * math.cos(th)
     assert above.min() == pytest.approx(0.5 * s.dx, abs=1e-9) and above.max() == pytest.approx(0.1 - 0.5 * s.dx, abs=1e-9)
-    p = (st.rho[st.kind == 0] - s.material.rho0) * derive(s).sound_speed**2
+    p = (st.rho[st.kind == FLUID] - s.material.rho0) * derive(s).sound_speed**2
     layer = s.material.rho0 * 9.81 * math.cos(th) * (0.1 - above)
     np.testing.assert_allclose(p, layer, rtol=1e-9, atol=1e-6)
     assert sphflow.run(s).attrs["status"] == "succeeded"
