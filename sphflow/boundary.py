@@ -170,8 +170,10 @@ def wall_pressure_adami2012(ps, grid, nb, phys):
 
 
 @pjit
-def wall_ghost_velocity(ps, grid, nb, phys):
-    """Set ``vvisc`` of wall rows to the ghost velocity; copy ``vel`` into ``vvisc`` for fluid rows.
+def wall_ghost_velocity(ps, grid, nb, phys, v):
+    """Set ``vvisc`` of wall rows to the ghost velocity continuing the fluid velocity ``v``
+    (``ps.vel``; the velocity at the start of the step for the implicit viscous step);
+    copy ``v`` into ``vvisc`` for fluid rows.
 
     With the heat model a linear fit of the same kind continues the fluid temperature into
     walls held at a fixed temperature, ``T_ghost = T_wall + G . (x_w - x_s)``, into ``tghost``: the
@@ -208,9 +210,14 @@ def wall_ghost_velocity(ps, grid, nb, phys):
     n = pos.shape[0]
     h2 = h * h
     for i in prange(n):
-        vvisc[i, 0] = vel[i, 0]
-        vvisc[i, 1] = vel[i, 1]
-        vvisc[i, 2] = vel[i, 2]
+        if kind[i] == FLUID:
+            vvisc[i, 0] = v[i, 0]
+            vvisc[i, 1] = v[i, 1]
+            vvisc[i, 2] = v[i, 2]
+        else:
+            vvisc[i, 0] = vel[i, 0]
+            vvisc[i, 1] = vel[i, 1]
+            vvisc[i, 2] = vel[i, 2]
         if heat_on:
             tghost[i] = temp[i]
         if kind[i] != WALL or not fluid_in_reach(cell_of[i], fluid_before, run_first, run_last, run_count):
@@ -275,9 +282,9 @@ def wall_ghost_velocity(ps, grid, nb, phys):
                 w = mass[j] / rho[j] * kernel_shape(kid, dim, math.sqrt(r2) / h)
                 # offsets in units of h keep the moment matrix well scaled
                 _poly_basis((xj - csx) / h, (yj - csy) / h, (zj - csz) / h, dim, basis)
-                du = vel[j, 0] - vel[i, 0]
-                dv = vel[j, 1] - vel[i, 1]
-                dw = vel[j, 2] - vel[i, 2]
+                du = v[j, 0] - vel[i, 0]
+                dv = v[j, 1] - vel[i, 1]
+                dw = v[j, 2] - vel[i, 2]
                 for a in range(nbasis):
                     wa = w * basis[a]
                     for b in range(nbasis):

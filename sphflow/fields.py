@@ -28,6 +28,7 @@ KIND_MEANINGS = {FLUID: "fluid", WALL: "wall"}
 NOT_CARRIED = ""  # recomputed every step
 CARRIED = "always"
 CARRIED_WITH_HEAT = "heat"  # only runs with the heat model carry them
+CARRIED_WITH_IMPLICIT = "implicit"  # only runs with the implicit viscous step carry them
 
 
 class ParticleArray(NamedTuple):
@@ -52,6 +53,8 @@ PARTICLE_ARRAYS: tuple[ParticleArray, ...] = (
     ParticleArray("pid", 0, "i8", "1", "particle id: the particle's row in the trajectory", CARRIED),
     ParticleArray("temp", 0, "f8", "K", "temperature; adiabatic walls: the fluid's around them", CARRIED_WITH_HEAT),
     ParticleArray("fixed_temp", 0, "i8", "1", "1 on walls held at a fixed temperature", CARRIED_WITH_HEAT),
+    ParticleArray("vel_old", 3, "f8", "m s-1", "velocity at the start of the step (implicit viscous step)",
+                  CARRIED_WITH_IMPLICIT),
     # rates and derived per-particle quantities, recomputed every step
     ParticleArray("acc", 3, "f8", "m s-2", "dv/dt"),
     ParticleArray("drho", 0, "f8", "kg m-3 s-1", "drho/dt"),
@@ -77,7 +80,7 @@ def allocate_arrays(n: int) -> dict[str, np.ndarray]:
 
 
 def carried(when: str, columns: int, dtype: str) -> tuple[str, ...]:
-    """Names of the arrays the cell sort permutes (``when``: CARRIED or CARRIED_WITH_HEAT)
+    """Names of the arrays the cell sort permutes (``when``: CARRIED, CARRIED_WITH_HEAT, CARRIED_WITH_IMPLICIT)
     of one shape and type; the sort takes each such group as one tuple."""
     return tuple(a.name for a in PARTICLE_ARRAYS if a.carried == when and a.columns == columns and a.dtype == dtype)
 

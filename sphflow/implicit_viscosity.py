@@ -365,74 +365,75 @@ def _update_viscosity(ps, grid, nb, phys, x):
 
 
 @jit
-def explicit_part(ps, grid, nb, phys, vs, dt):
-    """``v += (1 - theta) dt a(v)`` on fluid rows: the explicit part of the theta scheme,
-    at the velocity before the step (the warm start), with this step's operator."""
-    vel = ps.vel
-    kind = ps.kind
-    c = vs.c
-    tg = vs.tg
-    for i in range(vel.shape[0]):
-        for a in range(3):
-            c[i, a] = vel[i, a] if kind[i] == FLUID else ps.vvisc[i, a]
-    if phys.scheme == MORRIS_FULL:
-        _transposed_gradient(ps, grid, nb, phys, c, True, tg)
-    _viscous_acceleration(ps, grid, nb, phys, c, tg, vs.q)
-    s = (1.0 - vs.theta) * dt
-    for i in range(vel.shape[0]):
-        if kind[i] == FLUID:
-            for a in range(3):
-                vel[i, a] += s * vs.q[i, a]
-
-
-@jit
 def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
-    """Replace the fluid velocities ``v*`` in ``ps.vel`` by the solution of the implicit
-    viscous step; the guess is in ``vs.x`` (the caller's). Adds the iterations to
-    ``log.viscous_iterations`` and keeps the largest residual in ``log.viscous_residual``."""
+    """The theta step for the viscous force, after the non-viscous kicks.
+
+    Expects ``ps.vel = v*`` (``v(t) + dt/2 (a_nv(t) + a_nv(t + dt))``: the leapfrog of
+    the other forces) and ``ps.vel_old = v(t)``, with the operator (``eta``, ghost
+    velocities, wall ``T``) of pass A taken at ``v(t)``. Solves
+    ``v = v* + dt ((1 - theta) a(v(t)) + theta a(v))`` from the guess ``v(t)``. Adds the
+    iterations to ``log.viscous_iterations`` and keeps the largest residual in
+    ``log.viscous_residual``.
+    """
     vel = ps.vel
     vvisc = ps.vvisc
+    vel_old = ps.vel_old
     kind = ps.kind
     x = vs.x
     b = vs.b
     c = vs.c
     tg = vs.tg
-    for i in range(vel.shape[0]):
+    a_old = vs.a_old
+    vstar = vs.vstar
+    theta = vs.theta
+    n = vel.shape[0]
+    # the explicit part, a(v(t)), walls at their ghost velocities (vvisc holds v(t) on fluid rows)
+    if theta < 1.0:
+        if phys.scheme == MORRIS_FULL:
+            _transposed_gradient(ps, grid, nb, phys, vvisc, True, tg)
+        _viscous_acceleration(ps, grid, nb, phys, vvisc, tg, a_old)
+    for i in range(n):
         for a in range(3):
-            vs.vstar[i, a] = vel[i, a]
+            if kind[i] == FLUID:
+                vstar[i, a] = vel[i, a] + (1.0 - theta) * dt * a_old[i, a] if theta < 1.0 else vel[i, a]
+                x[i, a] = vel_old[i, a]
+            else:
+                vstar[i, a] = 0.0
+                x[i, a] = 0.0
+    tdt = theta * dt
     passes = 0
     while True:
-        # b = v* + dt a(0): the walls' part, fluid at zero, walls at their ghost velocities and pass-A T
-        for i in range(vel.shape[0]):
+        # b = v*' + theta dt a(0): the walls' part, fluid at zero, walls at their ghost velocities and pass-A T
+        for i in range(n):
             for a in range(3):
                 c[i, a] = 0.0 if kind[i] == FLUID else vvisc[i, a]
         if phys.scheme == MORRIS_FULL:
             _transposed_gradient(ps, grid, nb, phys, c, True, tg)
         _viscous_acceleration(ps, grid, nb, phys, c, tg, b)
-        for i in range(vel.shape[0]):
+        for i in range(n):
             for a in range(3):
-                b[i, a] = vs.vstar[i, a] + dt * b[i, a] if kind[i] == FLUID else 0.0
+                b[i, a] = vstar[i, a] + tdt * b[i, a] if kind[i] == FLUID else 0.0
         picard = 0
         while True:
-            iterations, residual = _solve(ps, grid, nb, phys, vs, dt)
+            iterations, residual = _solve(ps, grid, nb, phys, vs, tdt)
             log.viscous_iterations[0] += iterations
             log.viscous_residual[0] = max(log.viscous_residual[0], residual / vs.force_scale)
             picard += 1
             if picard >= vs.picard_iterations:
                 break
-            for i in range(vel.shape[0]):
+            for i in range(n):
                 if kind[i] != FLUID:
                     for a in range(3):
                         x[i, a] = vvisc[i, a]
             if _update_viscosity(ps, grid, nb, phys, x) < vs.picard_tolerance:
                 break
         passes += 1
-        for i in range(vel.shape[0]):
+        for i in range(n):
             if kind[i] == FLUID:
                 for a in range(3):
                     vel[i, a] = x[i, a]
         if passes >= vs.wall_passes:
             break
         # outer correction: refit the ghost velocities to the new fluid velocities
-        wall_ghost_velocity(ps, grid, nb, phys)
+        wall_ghost_velocity(ps, grid, nb, phys, vel)
     log.viscous_solves[0] += 1

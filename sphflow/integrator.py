@@ -50,10 +50,10 @@ import math
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity, wall_pressure_adami2012
 from sphflow.forces import accelerations, density_rate_and_gradient, heat_rates, pressure_morris1997
-from sphflow.implicit_viscosity import explicit_part, implicit_viscous_step
+from sphflow.implicit_viscosity import implicit_viscous_step
 from sphflow.neighbours import bin_particles, counting_sort, wrap
 from sphflow.particles import FLUID
-from sphflow.state import AUTO, IMPLICIT
+from sphflow.state import AUTO, EXPLICIT, IMPLICIT
 
 # advance() outcomes
 REACHED_TARGET = 0
@@ -93,16 +93,6 @@ def kick(vel, acc, kind, half_dt):
             vel[i, 0] += half_dt * acc[i, 0]
             vel[i, 1] += half_dt * acc[i, 1]
             vel[i, 2] += half_dt * acc[i, 2]
-
-
-@pjit
-def warm_start(x, vel, acc, kind, s):
-    """``x = v + s a`` on fluid rows."""
-    for i in prange(vel.shape[0]):
-        if kind[i] == FLUID:
-            x[i, 0] = vel[i, 0] + s * acc[i, 0]
-            x[i, 1] = vel[i, 1] + s * acc[i, 1]
-            x[i, 2] = vel[i, 2] + s * acc[i, 2]
 
 
 @pjit
@@ -152,14 +142,15 @@ def _permute(a, order, tmp):
 
 
 @jit
-def sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers, heat_on):
+def sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers, implicit_vectors,
+                 heat_on, implicit_on):
     """Bin, counting-sort and permute the carried arrays into cell order; returns a bad
     row or -1.
 
     The carried arrays come as tuples by shape and type, built from
     :data:`sphflow.fields.PARTICLE_ARRAYS` (``pos`` is among ``vectors``, ``kind`` among
     ``integers``: they are given again for the binning and the fluid count); the heat
-    ones travel only when there is a heat model. Also counts the fluid rows before each
+    ones travel only when there is a heat model, the implicit step's only with it. Also counts the fluid rows before each
     cell into ``fluid_before`` (ncells + 1).
     """
     cell_of = nb.cell_of
@@ -182,6 +173,9 @@ def sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, 
             _permute(a, order, tmp_f)
         for a in heat_integers:
             _permute(a, order, tmp_i)
+    if implicit_on:
+        for a in implicit_vectors:
+            _permute_rows(a, order, tmp_vec)
     _permute(cell_of, order, tmp_i)
     for a in integers:
         _permute(a, order, tmp_i)
@@ -195,7 +189,7 @@ def sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, 
 
 
 @jit
-def evaluate_rates(ps, grid, nb, phys, with_gradient, dt, viscous):
+def evaluate_rates(ps, grid, nb, phys, with_gradient, dt, viscous, fit_velocity):
     """Rates at the current (sorted) state: pass A, the density drift by ``dt``, pass B,
     and with heat the temperature step by ``dt``.
 
@@ -203,8 +197,11 @@ def evaluate_rates(ps, grid, nb, phys, with_gradient, dt, viscous):
     after pass A has happened (the density is not drifted) and the caller grows the
     lists and calls again. ``dt = 0`` changes no density (the start of a run). Without
     ``viscous`` pass B leaves out the viscous force (the implicit step adds it).
+    ``fit_velocity`` is the fluid velocity the viscous terms see (the ghost velocities,
+    the velocity gradient, ``|D|`` and ``eta``): ``ps.vel``, or for the implicit step the
+    velocity at the start of the step (its viscosity is lagged by one step).
     """
-    wall_ghost_velocity(ps, grid, nb, phys)
+    wall_ghost_velocity(ps, grid, nb, phys, fit_velocity)
     largest = density_rate_and_gradient(ps, grid, nb, phys, with_gradient)
     if largest > nb.nbr.shape[1]:
         return largest
@@ -319,7 +316,13 @@ def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chu
     h = phys.h
     c0 = phys.c0
     rho0 = phys.rho0
-    vectors, scalars, integers, heat_scalars, heat_integers = sort_args
+    vectors = sort_args[0]
+    scalars = sort_args[1]
+    integers = sort_args[2]
+    heat_scalars = sort_args[3]
+    heat_integers = sort_args[4]
+    implicit_vectors = sort_args[5]
+    implicit_on = vs.mode != EXPLICIT
     steps = 0
     vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta)
     while t < t_target:
@@ -353,33 +356,28 @@ def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chu
                 dt = t_target - t
             log.dt[0] = dt
             log.lands[0] = last
+            if implicit:
+                copy_fluid(vel, ps.vel_old, kind)
             kick(vel, acc, kind, 0.5 * dt)
             drift(pos, vel, dt, grid.lo, grid.length, grid.periodic)
-            row = sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers, phys.heat_on)
+            row = sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers,
+                               implicit_vectors, phys.heat_on, implicit_on)
             if row >= 0:
                 # a NaN velocity reaches the position in this drift, before any scan
                 if not (_finite(pos[row, 0]) and _finite(pos[row, 1]) and _finite(pos[row, 2])):
                     return t, steps, NON_FINITE, row
                 return t, steps, LEFT_DOMAIN, row
         with_gradient = ctl.gradient_always or last
-        largest = evaluate_rates(ps, grid, nb, phys, with_gradient, dt, not implicit)
+        if implicit:
+            largest = evaluate_rates(ps, grid, nb, phys, with_gradient, dt, False, ps.vel_old)
+        else:
+            largest = evaluate_rates(ps, grid, nb, phys, with_gradient, dt, True, vel)
         log.largest_neighbours[0] = largest
         if largest > nb.nbr.shape[1]:
             return t, steps, NEIGHBOUR_CAPACITY, -1
+        kick(vel, acc, kind, 0.5 * dt)
         if implicit:
-            # guess: the velocity before the step, x = v_half - dt/2 a = v(t) + O(dt^2); the
-            # walls' ghost velocities are refitted to it (pass A fitted them to v_half, which
-            # lacks the viscous half-kicks: dt/2 |g| off in a steady channel, 2 % of its speed)
-            warm_start(vs.x, vel, acc, kind, -0.5 * dt)
-            copy_fluid(vs.x, vel, kind)
-            wall_ghost_velocity(ps, grid, nb, phys)
-            if vs.theta < 1.0:
-                explicit_part(ps, grid, nb, phys, vs, dt)
-            kick(vel, acc, kind, dt)
-        else:
-            kick(vel, acc, kind, 0.5 * dt)
-        if implicit:
-            implicit_viscous_step(ps, grid, nb, phys, vs, vs.theta * dt, log)
+            implicit_viscous_step(ps, grid, nb, phys, vs, dt, log)
         t = t_target if last else t + dt
         steps += 1
         vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta)

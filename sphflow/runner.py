@@ -14,7 +14,7 @@ import xarray as xr
 
 from sphflow import __version__, run_status
 from sphflow.derived import Derived, derive
-from sphflow.fields import CARRIED, CARRIED_WITH_HEAT, FLUID, KIND_MEANINGS, OUTPUT_FIELDS, carried, frame_columns
+from sphflow.fields import CARRIED, CARRIED_WITH_HEAT, CARRIED_WITH_IMPLICIT, FLUID, KIND_MEANINGS, OUTPUT_FIELDS, carried, frame_columns
 from sphflow.forces import MORRIS, MORRIS_FULL, VISCOUS_SCHEMES
 from sphflow.integrator import (
     CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_NAMES, NEIGHBOUR_CAPACITY, NON_FINITE,
@@ -143,7 +143,8 @@ class Simulation:
         self._carried = tuple(
             tuple(getattr(st, name) for name in carried(when, columns, dtype))
             for when, columns, dtype in ((CARRIED, 3, "f8"), (CARRIED, 0, "f8"), (CARRIED, 0, "i8"),
-                                         (CARRIED_WITH_HEAT, 0, "f8"), (CARRIED_WITH_HEAT, 0, "i8"))
+                                         (CARRIED_WITH_HEAT, 0, "f8"), (CARRIED_WITH_HEAT, 0, "i8"),
+                                         (CARRIED_WITH_IMPLICIT, 3, "f8"))
         )
         # temperature is written only when there is a heat model
         self.output_fields = [f for f in s.output_fields if not OUTPUT_FIELDS[f].heat_only or s.heat is not None]
@@ -167,7 +168,7 @@ class Simulation:
         pass B; no density or temperature drift). For tests and analysis that set the
         state by hand."""
         row = sort_by_cell(self.grid, self.neighbours, self.state.pos, self.state.kind, *self._carried,
-                           self.physics.heat_on)
+                           self.physics.heat_on, self.viscous_solver.mode != EXPLICIT)
         if row >= 0:
             raise ValueError(f"particle {self.state.pid[row]} lies outside the domain")
         while self._evaluate_once(with_gradient) > self.neighbours.capacity:
@@ -181,7 +182,7 @@ class Simulation:
 
     def _evaluate_once(self, with_gradient: bool) -> int:
         largest = evaluate_rates(self.state, self.grid, self.neighbours, self.physics, with_gradient, 0.0,
-                                 self.viscous_solver.mode != IMPLICIT)
+                                 self.viscous_solver.mode != IMPLICIT, self.state.vel)
         self.log.largest_neighbours[0] = largest
         return int(largest)
 
@@ -310,7 +311,7 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles) -> ViscousSolver:
         force_scale=_force_scale(s, d), fluid_mass=float(st.mass[fluid].sum()),
         max_iterations=int(num.implicit_max_iterations), picard_iterations=int(num.picard_iterations),
         picard_tolerance=float(num.picard_tolerance), wall_passes=int(num.implicit_wall_passes),
-        **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar")},
+        **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar", "a_old")},
         tg=np.zeros((rows, 9)), diag=np.zeros(rows),
     )
 

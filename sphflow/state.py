@@ -193,6 +193,7 @@ class ViscousSolver(NamedTuple):
     q: np.ndarray  # (n, 3) B p
     b: np.ndarray  # (n, 3) right-hand side v* + dt a(0)
     c: np.ndarray  # (n, 3) walls' velocities for a(0)
-    vstar: np.ndarray  # (n, 3) the velocity after the non-viscous kicks
+    vstar: np.ndarray  # (n, 3) the velocity after the non-viscous kicks and the explicit part
+    a_old: np.ndarray  # (n, 3) viscous acceleration at the velocity before the step (theta < 1)
     tg: np.ndarray  # (n, 9) eta (grad x)^T
     diag: np.ndarray  # (n,) inverse Jacobi diagonal
