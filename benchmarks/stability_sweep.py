@@ -44,8 +44,11 @@ def rheology(j: float, n: float, height: float) -> dict:
     return {"model": "mendes_dutra", "J": j, "n": n, "shear_rate_scale": gamma_s, "viscosity_scale": tau0 / gamma_s}
 
 
+SOLVER = "explicit"  # numerics.viscosity_solver of the sweep (--solver)
+
+
 def scenario(scene: str, j: float, n: float, per_height: int, mach: float, budget: int) -> sphflow.Scenario:
-    numerics = dict(mach=mach, max_steps=budget)
+    numerics = dict(mach=mach, max_steps=budget, viscosity_solver=SOLVER)
     if scene == "slump":
         return sphflow.scenes.slump(column_width=H, column_height=H, dx=H / per_height,
                                     rheology=rheology(j, n, H), t_end=0.6, output_interval=0.02, **numerics)
@@ -132,6 +135,8 @@ def run_point(scene, j, n, per_height, mach, budget) -> dict:
         wall_per_sim_s=round(wall / max(float(ds.time.values[-1]) if reached is None else reached, 1e-12), 1), smallest_dt_s=float(a["smallest_dt_s"]),
         smallest_dt_limit=a["smallest_dt_limit"],
         **{f"steps_{k}": int(a[f"steps_limited_by_{k}"]) for k in ("sound", "viscous", "force")},
+        implicit_steps=int(a.get("implicit_viscous_steps", 0)),
+        cg_iterations_per_step=float(a.get("implicit_viscous_iterations_per_step", 0.0)),
         max_density_deviation=float(np.abs(ds.density.values[:, f] / RHO0 - 1).max()),
         mass_error=fluid_mass_error(ds, s),
         volume_change=fluid_volume_change(ds),
@@ -176,7 +181,7 @@ def picture(rows: list[dict], path: Path) -> None:
 
 
 SHOW = ["scene", "per_height", "mach", "n", "J", "outcome", "steps", "wall_s", "sim_time_s", "wall_per_sim_s",
-        "smallest_dt_s", "smallest_dt_limit", "steps_sound", "steps_viscous", "steps_force", "max_density_deviation",
+        "smallest_dt_s", "smallest_dt_limit", "steps_sound", "steps_viscous", "steps_force", "cg_iterations_per_step", "max_density_deviation",
         "mass_error", "volume_change", "energy_residual", "nan"]
 
 
@@ -239,8 +244,13 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--resume", action="store_true", help="keep the points of an interrupted run and do the rest")
+    ap.add_argument("--solver", choices=("explicit", "implicit", "auto"), default="explicit",
+                    help="numerics.viscosity_solver; other than explicit, results go to results/implicit/ (or auto/)")
     args = ap.parse_args()
-    global RESULTS
+    global RESULTS, SOLVER
+    SOLVER = args.solver
+    if args.solver != "explicit":
+        RESULTS = RESULTS / args.solver
     if args.quick:  # quick results never overwrite the full ones
         RESULTS = RESULTS / "quick"
     RESULTS.mkdir(parents=True, exist_ok=True)

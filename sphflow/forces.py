@@ -356,7 +356,7 @@ def accelerations(ps, grid, nb, phys, viscous):
 
 
 @pjit
-def heat_rates(ps, grid, nb, phys):
+def heat_rates(ps, grid, nb, phys, dt):
     """``dT/dt`` of fluid rows over the stored neighbour lists (walls get 0); only called
     with a heat model, so an isothermal run does none of it. Conduction reads the
     ghost temperatures ``tghost`` (fixed-temperature walls).
@@ -375,7 +375,8 @@ def heat_rates(ps, grid, nb, phys):
     integrates to one, but the particles sample only the fluid side, where ``c`` falls to
     1/2 (the surface lies half a spacing out, where the kernel is symmetric): so the
     surface per volume is ``2 |grad c_i|`` (with ``|grad c|`` alone a square cooled at half
-    the exact rate).
+    the exact rate). With a step ``dt > 0`` the rate is limited so that the particle ends
+    the step within the temperatures it mixes (0: the rate itself).
     """
     pos = ps.pos
     rho = ps.rho
@@ -393,6 +394,7 @@ def heat_rates(ps, grid, nb, phys):
     cp = phys.heat_capacity
     t_amb = phys.ambient_temperature
     h_amb = phys.ambient_exchange
+    t_fixed = ps.temp  # fixed-temperature walls: their temperature
     px = periodic[0]
     py = periodic[1]
     pz = periodic[2]
@@ -422,7 +424,27 @@ def heat_rates(ps, grid, nb, phys):
         q = 2.0 * k_cond * lap
         if h_amb > 0.0:
             q += 2.0 * h_amb * math.sqrt(cgx * cgx + cgy * cgy + cgz * cgz) * (t_amb - ti)
-        dtemp[i] = q / (rho[i] * cp)
+        rate = q / (rho[i] * cp)
+        if dt > 0.0:
+            # local maximum principle: the step ends within the temperatures it mixes
+            # (itself, its fluid neighbours, the fixed walls' own temperatures, the
+            # ambient). A splashed particle beside a wall, with too few fluid particles
+            # around the mirror point for a sound ghost fit, was taken to 40 K next to
+            # 300 K ground; elsewhere the bound is not reached (a linear profile: each
+            # particle lies between its neighbours)
+            lo = ti
+            hi = ti
+            if h_amb > 0.0:
+                lo = min(lo, t_amb)
+                hi = max(hi, t_amb)
+            for k in range(nbr_n[i]):
+                j = nbr[i, k]
+                if kind[j] == FLUID or fixed_temp[j] != 0:
+                    tj = temp[j] if kind[j] == FLUID else t_fixed[j]
+                    lo = min(lo, tj)
+                    hi = max(hi, tj)
+            rate = (min(max(ti + dt * rate, lo), hi) - ti) / dt
+        dtemp[i] = rate
 
 
 @pjit

@@ -111,9 +111,10 @@ def _transposed_gradient(ps, grid, nb, phys, x, walls_on, tg):
 
 
 @pjit
-def _viscous_acceleration(ps, grid, nb, phys, x, tg, out):
-    """The viscous acceleration of fluid rows for the velocity field ``x`` (wall rows of
-    ``x`` and ``tg``: the walls' data, or zeros for the homogeneous operator)."""
+def _viscous_acceleration(ps, grid, nb, phys, x, tg, out, s):
+    """``out = a(x)`` on fluid rows for the velocity field ``x`` (wall rows of ``x`` and
+    ``tg``: the walls' data, or zeros for the homogeneous operator); with ``s != 0``
+    instead ``out = x + s a(x)``. Returns ``sum_i m_i x_i . out_i`` over fluid rows."""
     pos = ps.pos
     rho = ps.rho
     mass = ps.mass
@@ -131,6 +132,9 @@ def _viscous_acceleration(ps, grid, nb, phys, x, tg, out):
     lx = length[0]
     ly = length[1]
     lz = length[2]
+    xo = 1.0 if s != 0.0 else 0.0
+    so = s if s != 0.0 else 1.0
+    dot = 0.0
     for i in prange(pos.shape[0]):
         if kind[i] != FLUID:
             out[i, 0] = 0.0
@@ -157,39 +161,23 @@ def _viscous_acceleration(ps, grid, nb, phys, x, tg, out):
                 ax += fs * ((tg[i, 0] + tg[j, 0]) * rx + (tg[i, 1] + tg[j, 1]) * ry + (tg[i, 2] + tg[j, 2]) * rz)
                 ay += fs * ((tg[i, 3] + tg[j, 3]) * rx + (tg[i, 4] + tg[j, 4]) * ry + (tg[i, 5] + tg[j, 5]) * rz)
                 az += fs * ((tg[i, 6] + tg[j, 6]) * rx + (tg[i, 7] + tg[j, 7]) * ry + (tg[i, 8] + tg[j, 8]) * rz)
-        out[i, 0] = ax
-        out[i, 1] = ay
-        out[i, 2] = az
+        ox = xo * x[i, 0] + so * ax
+        oy = xo * x[i, 1] + so * ay
+        oz = xo * x[i, 2] + so * az
+        out[i, 0] = ox
+        out[i, 1] = oy
+        out[i, 2] = oz
+        dot += mass[i] * (x[i, 0] * ox + x[i, 1] * oy + x[i, 2] * oz)
+    return dot
 
 
 @jit
 def _apply(ps, grid, nb, phys, vs, x, out, dt):
-    """``out = B x = x - dt a_lin(x)`` on fluid rows (homogeneous: walls at zero)."""
-    kind = ps.kind
-    tg = vs.tg
-    for i in range(x.shape[0]):
-        if kind[i] != FLUID:
-            x[i, 0] = 0.0
-            x[i, 1] = 0.0
-            x[i, 2] = 0.0
+    """``out = B x = x - dt a_lin(x)`` on fluid rows (homogeneous: ``x`` is zero on wall
+    rows); returns ``sum_i m_i x_i . (B x)_i``."""
     if phys.scheme == MORRIS_FULL:
-        _transposed_gradient(ps, grid, nb, phys, x, False, tg)
-    _viscous_acceleration(ps, grid, nb, phys, x, tg, out)
-    _axpy_fluid(kind, x, -dt, out)
-
-
-@pjit
-def _axpy_fluid(kind, x, s, out):
-    """``out = x + s out`` on fluid rows (walls 0)."""
-    for i in prange(x.shape[0]):
-        if kind[i] == FLUID:
-            out[i, 0] = x[i, 0] + s * out[i, 0]
-            out[i, 1] = x[i, 1] + s * out[i, 1]
-            out[i, 2] = x[i, 2] + s * out[i, 2]
-        else:
-            out[i, 0] = 0.0
-            out[i, 1] = 0.0
-            out[i, 2] = 0.0
+        _transposed_gradient(ps, grid, nb, phys, x, False, vs.tg)
+    return _viscous_acceleration(ps, grid, nb, phys, x, vs.tg, out, -dt)
 
 
 @pjit
@@ -224,35 +212,43 @@ def _jacobi_diagonal(ps, nb, dt, diag):
 
 
 @pjit
-def _precondition(kind, diag, r, z):
-    for i in prange(r.shape[0]):
-        d = diag[i] if kind[i] == FLUID else 0.0
-        z[i, 0] = d * r[i, 0]
-        z[i, 1] = d * r[i, 1]
-        z[i, 2] = d * r[i, 2]
-
-
-@pjit
-def _update(kind, x, p, r, q, alpha):
+def _step(kind, mass, diag, x, p, r, q, z, alpha):
+    """``x += alpha p``, ``r -= alpha q``, ``z = D^-1 r`` on fluid rows; returns
+    ``(r . r)_M`` and ``(r . z)_M``."""
+    rr = 0.0
+    rz = 0.0
     for i in prange(x.shape[0]):
-        if kind[i] == FLUID:
-            for a in range(3):
-                x[i, a] += alpha * p[i, a]
-                r[i, a] -= alpha * q[i, a]
+        if kind[i] != FLUID:
+            continue
+        d = diag[i]
+        m = mass[i]
+        for a in range(3):
+            x[i, a] += alpha * p[i, a]
+            ra = r[i, a] - alpha * q[i, a]
+            r[i, a] = ra
+            za = d * ra
+            z[i, a] = za
+            rr += m * ra * ra
+            rz += m * ra * za
+    return rr, rz
 
 
 @pjit
 def _direction(kind, z, beta, p):
+    """``p = z + beta p`` on fluid rows (walls stay 0)."""
     for i in prange(z.shape[0]):
         if kind[i] == FLUID:
             for a in range(3):
                 p[i, a] = z[i, a] + beta * p[i, a]
+        else:
+            for a in range(3):
+                p[i, a] = 0.0
 
 
 @jit
-def _solve(ps, grid, nb, phys, vs, dt):
-    """Preconditioned CG on ``B x = b`` (``vs.b``) from the guess in ``vs.x``; returns
-    (iterations, mass-weighted rms residual / dt)."""
+def _cg(ps, grid, nb, phys, vs, dt):
+    """Jacobi-preconditioned CG in the mass inner product on ``B x = b``, from ``vs.x``
+    with its residual in ``vs.r``; returns (iterations, mass-weighted rms residual / dt)."""
     kind = ps.kind
     mass = ps.mass
     x = vs.x
@@ -260,39 +256,42 @@ def _solve(ps, grid, nb, phys, vs, dt):
     z = vs.z
     p = vs.p
     q = vs.q
-    b = vs.b
     diag = vs.diag
     target = vs.tolerance * vs.force_scale * dt
-    _apply(ps, grid, nb, phys, vs, x, q, dt)
-    for i in range(x.shape[0]):
-        for a in range(3):
-            r[i, a] = b[i, a] - q[i, a] if kind[i] == FLUID else 0.0
-    residual = math.sqrt(_dot_m(kind, mass, r, r) / vs.fluid_mass)
-    if residual <= target:
-        return 0, residual / dt
     _jacobi_diagonal(ps, nb, dt, diag)
-    _precondition(kind, diag, r, z)
-    for i in range(x.shape[0]):
-        for a in range(3):
-            p[i, a] = z[i, a]
-    rz = _dot_m(kind, mass, r, z)
+    rr, rz = _step(kind, mass, diag, x, p, r, q, z, 0.0)
+    residual = math.sqrt(rr / vs.fluid_mass)
     it = 0
-    while it < vs.max_iterations:
-        _apply(ps, grid, nb, phys, vs, p, q, dt)
-        pq = _dot_m(kind, mass, p, q)
+    if residual > target:
+        _direction(kind, z, 0.0, p)
+    while residual > target and it < vs.max_iterations:
+        pq = _apply(ps, grid, nb, phys, vs, p, q, dt)
         if not pq > 0.0:
             break  # not positive definite along p (or a breakdown): keep the iterate
         alpha = rz / pq
-        _update(kind, x, p, r, q, alpha)
+        rr, rz_new = _step(kind, mass, diag, x, p, r, q, z, alpha)
         it += 1
-        residual = math.sqrt(_dot_m(kind, mass, r, r) / vs.fluid_mass)
+        residual = math.sqrt(rr / vs.fluid_mass)
         if residual <= target:
             break
-        _precondition(kind, diag, r, z)
-        rz_new = _dot_m(kind, mass, r, z)
         _direction(kind, z, rz_new / rz, p)
         rz = rz_new
     return it, residual / dt
+
+
+@jit
+def _residual(ps, grid, nb, phys, vs, dt):
+    """``r = b - B x`` on fluid rows (walls 0), for a restart from ``vs.x``."""
+    kind = ps.kind
+    x = vs.x
+    for i in range(x.shape[0]):
+        if kind[i] != FLUID:
+            for a in range(3):
+                x[i, a] = 0.0
+    _apply(ps, grid, nb, phys, vs, x, vs.q, dt)
+    for i in range(x.shape[0]):
+        for a in range(3):
+            vs.r[i, a] = vs.b[i, a] - vs.q[i, a] if kind[i] == FLUID else 0.0
 
 
 @pjit
@@ -365,57 +364,71 @@ def _update_viscosity(ps, grid, nb, phys, x):
 
 
 @jit
+def _walls_rhs(ps, grid, nb, phys, vs, tdt):
+    """``b = v*' + theta dt a(0)``: the walls' part, fluid at zero, walls at their ghost
+    velocities and pass-A ``T`` (for a restart of the solve)."""
+    kind = ps.kind
+    c = vs.c
+    b = vs.b
+    for i in range(c.shape[0]):
+        for a in range(3):
+            c[i, a] = 0.0 if kind[i] == FLUID else ps.vvisc[i, a]
+    if phys.scheme == MORRIS_FULL:
+        _transposed_gradient(ps, grid, nb, phys, c, True, vs.tg)
+    _viscous_acceleration(ps, grid, nb, phys, c, vs.tg, b, 0.0)
+    for i in range(c.shape[0]):
+        for a in range(3):
+            b[i, a] = vs.vstar[i, a] + tdt * b[i, a] if kind[i] == FLUID else 0.0
+
+
+@jit
 def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     """The theta step for the viscous force, after the non-viscous kicks.
 
     Expects ``ps.vel = v*`` (``v(t) + dt/2 (a_nv(t) + a_nv(t + dt))``: the leapfrog of
     the other forces) and ``ps.vel_old = v(t)``, with the operator (``eta``, ghost
-    velocities, wall ``T``) of pass A taken at ``v(t)``. Solves
-    ``v = v* + dt ((1 - theta) a(v(t)) + theta a(v))`` from the guess ``v(t)``. Adds the
-    iterations to ``log.viscous_iterations`` and keeps the largest residual in
-    ``log.viscous_residual``.
+    velocities, wall ``T``) of pass A taken at ``v(t)`` (``ps.vvisc``). Solves
+    ``v = v* + dt ((1 - theta) a(v(t)) + theta a(v))`` from the guess ``v(t)``, whose
+    residual needs one application of the operator: with ``a(v) = a_lin(v) + a(0)``,
+    ``r0 = v* - v(t) + dt a(v(t))``. Adds the iterations to ``log.viscous_iterations``
+    and keeps the largest residual in ``log.viscous_residual``.
     """
     vel = ps.vel
     vvisc = ps.vvisc
     vel_old = ps.vel_old
     kind = ps.kind
     x = vs.x
-    b = vs.b
-    c = vs.c
+    r = vs.r
     tg = vs.tg
     a_old = vs.a_old
     vstar = vs.vstar
     theta = vs.theta
+    tdt = theta * dt
     n = vel.shape[0]
-    # the explicit part, a(v(t)), walls at their ghost velocities (vvisc holds v(t) on fluid rows)
-    if theta < 1.0:
-        if phys.scheme == MORRIS_FULL:
-            _transposed_gradient(ps, grid, nb, phys, vvisc, True, tg)
-        _viscous_acceleration(ps, grid, nb, phys, vvisc, tg, a_old)
+    # a(v(t)) with the walls (vvisc: v(t) on fluid rows, ghost velocities on walls)
+    if phys.scheme == MORRIS_FULL:
+        _transposed_gradient(ps, grid, nb, phys, vvisc, True, tg)
+    _viscous_acceleration(ps, grid, nb, phys, vvisc, tg, a_old, 0.0)
     for i in range(n):
         for a in range(3):
             if kind[i] == FLUID:
-                vstar[i, a] = vel[i, a] + (1.0 - theta) * dt * a_old[i, a] if theta < 1.0 else vel[i, a]
+                vstar[i, a] = vel[i, a] + (1.0 - theta) * dt * a_old[i, a]
                 x[i, a] = vel_old[i, a]
+                r[i, a] = vel[i, a] - vel_old[i, a] + dt * a_old[i, a]
             else:
                 vstar[i, a] = 0.0
                 x[i, a] = 0.0
-    tdt = theta * dt
+                r[i, a] = 0.0
     passes = 0
+    restart = False
     while True:
-        # b = v*' + theta dt a(0): the walls' part, fluid at zero, walls at their ghost velocities and pass-A T
-        for i in range(n):
-            for a in range(3):
-                c[i, a] = 0.0 if kind[i] == FLUID else vvisc[i, a]
-        if phys.scheme == MORRIS_FULL:
-            _transposed_gradient(ps, grid, nb, phys, c, True, tg)
-        _viscous_acceleration(ps, grid, nb, phys, c, tg, b)
-        for i in range(n):
-            for a in range(3):
-                b[i, a] = vstar[i, a] + tdt * b[i, a] if kind[i] == FLUID else 0.0
         picard = 0
         while True:
-            iterations, residual = _solve(ps, grid, nb, phys, vs, tdt)
+            if restart:
+                _walls_rhs(ps, grid, nb, phys, vs, tdt)
+                _residual(ps, grid, nb, phys, vs, tdt)
+            iterations, residual = _cg(ps, grid, nb, phys, vs, tdt)
+            restart = True
             log.viscous_iterations[0] += iterations
             log.viscous_residual[0] = max(log.viscous_residual[0], residual / vs.force_scale)
             picard += 1

@@ -211,7 +211,7 @@ def evaluate_rates(ps, grid, nb, phys, with_gradient, dt, viscous, fit_velocity)
     wall_pressure_adami2012(ps, grid, nb, phys)
     accelerations(ps, grid, nb, phys, viscous)
     if phys.heat_on:
-        heat_rates(ps, grid, nb, phys)
+        heat_rates(ps, grid, nb, phys, dt)
         if dt > 0.0:
             drift_fluid(ps.temp, ps.dtemp, ps.kind, dt)
     return largest

@@ -22,6 +22,7 @@ Kernels:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -118,3 +119,41 @@ def kernel_gradient(name: str, dim: int, r_vec: np.ndarray, h: float) -> np.ndar
     q = np.linalg.norm(r_vec, axis=-1) / h
     g = np.array([kernel_gradient_shape(k.kid, dim, float(qq)) for qq in q.ravel()]).reshape(q.shape)
     return k.gradient_normalisation(dim, h) * g[..., None] * r_vec
+
+
+@functools.lru_cache(maxsize=256)
+def explicit_viscous_bound(name: str, dim: int, h_over_dx: float, scheme: str = "morris_full") -> float:
+    """The largest stable ``viscous_dt_factor`` of the explicit viscous step on the square
+    lattice (``dt = factor h^2 rho0 / eta``; ``h`` the support radius).
+
+    For a Fourier mode ``v = a exp(i k . x)`` on the lattice the viscous terms decay at
+    the rate ``(eta / rho) s(k)`` with, over the lattice offsets ``r`` within ``h``
+    (``F(r) = r . grad W / r^2 < 0``, ``V = dx^d``)::
+
+        morris:         s = 2 S,              S(k) = sum V |F| (1 - cos k.r)
+        morris_full:    s = 2 S + |g|^2       g(k) = sum V F r sin(k.r)  (compressive modes, a || g)
+        stress_tensor:  s = 2 |g|^2
+
+    The velocity is stepped by forward Euler in the viscous terms (the kick-drift-kick
+    takes them at the half-step velocity), stable for ``dt (eta / rho) max s <= 2``, so the
+    bound is ``2 / (h^2 max_k s)``, the maximum taken over 17 points per axis of the
+    Brillouin zone (the largest is at its edge for the Morris terms). Wendland C2 at
+    h = 3 dx: 0.077 (2D), 0.073 (3D).
+    """
+    kernel = KERNELS[name]
+    h = float(h_over_dx)  # in units of dx
+    reach = int(math.ceil(h)) + 1
+    axes = np.arange(-reach, reach + 1, dtype=float)
+    offsets = np.stack(np.meshgrid(*([axes] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
+    r2 = np.einsum("ij,ij->i", offsets, offsets)
+    offsets = offsets[(r2 > 0) & (r2 < h * h)]
+    q = np.sqrt(np.einsum("ij,ij->i", offsets, offsets)) / h
+    f = kernel.gradient_normalisation(dim, h) * np.array([kernel_gradient_shape(kernel.kid, dim, x) for x in q])
+    ks = np.linspace(0.0, math.pi, 17)
+    waves = np.stack(np.meshgrid(*([ks] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
+    phase = waves @ offsets.T  # (waves, offsets)
+    s_morris = (np.abs(f) * (1.0 - np.cos(phase))).sum(axis=1)
+    g = (f * np.sin(phase)) @ offsets
+    g2 = np.einsum("ij,ij->i", g, g)
+    rate = {"morris": 2.0 * s_morris, "morris_full": 2.0 * s_morris + g2, "stress_tensor": 2.0 * g2}[scheme]
+    return float(2.0 / (h * h * rate.max()))

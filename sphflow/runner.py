@@ -332,8 +332,10 @@ def _controls(s: Scenario, d: Derived, scheme: int) -> Controls:
         # The velocity gradient is needed every step unless the viscosity is constant
         # and the Morris term (which does not use S) carries it; then only frames need it.
         gradient_always=not (scheme == MORRIS and s.material.rheology.model == "newtonian"),
-        # with a temperature-dependent law a cold wall is stiffer than the fluid on it
-        walls_eta=s.material.thermal is not None,
+        # walls in reach of fluid enter the pair terms with their own viscosity: with a
+        # temperature-dependent law (a cold wall) or a shear-thickening one they can be
+        # stiffer than any fluid particle
+        walls_eta=True,
     )
 
 

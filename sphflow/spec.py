@@ -14,7 +14,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from sphflow.fields import OUTPUT_FIELDS
-from sphflow.kernels import KERNELS
+from sphflow.kernels import KERNELS, explicit_viscous_bound
 
 Vector = list[float]
 
@@ -516,7 +516,11 @@ class Numerics(BaseModel):
     )
     cfl: float = Field(default=0.1, gt=0.0, le=0.5, description="Sound (CFL) limit factor: dt <= cfl h / (c + |v|max) [-], (0, 0.5].")
     viscous_dt_factor: float = Field(
-        default=0.02, gt=0.0, le=0.25, description="Viscous limit factor: dt <= factor h^2 rho0 / eta_max [-], (0, 0.25]."
+        default=0.05, gt=0.0, le=0.25,
+        description="Viscous limit factor of the explicit viscous step: dt <= factor h^2 rho0 / eta_max [-], (0, 0.25], "
+        "and at most the lattice stability bound of the kernel, h/dx and dimension (Wendland C2 at h = 3 dx: 0.077 "
+        "in 2D, 0.073 in 3D; sextic 0.120 / 0.108; cubic spline 0.088 / 0.082). The default 0.05 is at most 0.75 of "
+        "every bound.",
     )
     viscosity_solver: Literal["explicit", "implicit", "auto"] = Field(
         default="explicit",
@@ -531,7 +535,7 @@ class Numerics(BaseModel):
         "backward Euler (first order, damps stiff modes fully), 0.5 Crank-Nicolson (second order, stiff modes ring).",
     )
     implicit_tolerance: float = Field(
-        default=1e-5, gt=0.0, le=1e-1,
+        default=1e-4, gt=0.0, le=1e-1,
         description="Implicit viscous step: stop when the residual (mass-weighted rms, as an acceleration) is below "
         "this times the force scale (the body force |g|; without one nu U / L^2) [-], (0, 0.1].",
     )
@@ -676,6 +680,21 @@ class Scenario(BaseModel):
                 raise ValueError(
                     f"periodic axis {a} is {length:g} m long; it must be at least 3 kernel radii (3 h = {3 * h:g} m)"
                 )
+        num = self.numerics
+        if num.viscosity_solver != "implicit":
+            scheme = "morris" if num.viscous_scheme == "morris_full" and self.material.rheology.model == "newtonian" \
+                else num.viscous_scheme
+            bound = explicit_viscous_bound(num.kernel, d, num.h_over_dx, scheme)
+            if num.viscous_dt_factor > bound:
+                raise ValueError(
+                    f"numerics.viscous_dt_factor = {num.viscous_dt_factor:g} is above the explicit viscous step's "
+                    f"stability bound {bound:.4f} for the {num.kernel} kernel at h/dx = {num.h_over_dx:g} in {d}D "
+                    f"({scheme} scheme; from the largest eigenvalue of the viscous operator on the lattice): the run "
+                    "would end in noise. Lower it, or take viscosity_solver = 'implicit' (no viscous limit)"
+                )
+        if num.viscosity_solver != "explicit" and num.viscous_scheme == "stress_tensor":
+            raise ValueError("numerics.viscosity_solver: the implicit viscous step takes the morris and morris_full "
+                             "schemes, not stress_tensor")
         if self.output_interval is not None and self.output_interval > self.t_end * (1 + 1e-12):
             raise ValueError(f"output_interval ({self.output_interval} s) exceeds t_end ({self.t_end} s)")
         return self

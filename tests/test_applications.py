@@ -161,7 +161,7 @@ def test_lava_flow_cools_and_stiffens():
     temp = ds.temperature.values[:, f]
     assert temp[0].min() == 1400.0 and temp[-1].mean() < 1300.0
     # cooled by the ground at 300 K, never below it (the maximum principle)
-    assert 300.0 < temp[-1].min() < 1000.0
+    assert 300.0 <= temp[-1].min() < 1000.0
     # each particle's viscosity is its law at its own temperature and shear rate, J(T)
     # between J = 300 (melt) and 1000 (below the solidus): re-evaluated as it cools (the
     # frame's temperature is one step newer than the viscosity, hence the tolerance)

@@ -1,0 +1,127 @@
+"""The implicit viscous step against the explicit one on stiff yield-stress columns.
+
+    python benchmarks/implicit_viscosity.py            # H/dx = 20, J = 10, 1e3, 1e4 (about 15 min)
+    python benchmarks/implicit_viscosity.py --quick    # H/dx = 10
+    python benchmarks/implicit_viscosity.py --melting  # the 3D melting run at J_solid = 1e4 (long)
+
+The stability sweep's slump (a square Mendes-Dutra column, tau0 = 0.1 rho g H, n = 0.5,
+run until it stops or 0.6 s), side by side in one process after a warm-up that compiles
+everything: the explicit scheme at the old default factor 0.02 and at the new 0.05, and
+the implicit step at its defaults. Deposit height and half-width against the explicit
+run at 0.02; wall time and its ratios; the J = 10 -> 1e4 wall-time ratio per solver.
+Results: results/implicit_viscosity.{csv,md} (quick: results/quick/).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+import sphflow
+from sphflow.fields import fluid_mask
+
+RESULTS = Path(__file__).resolve().parent / "results"
+H, G, RHO0 = 0.1, 9.81, 1000.0
+SOLVERS = (("explicit", 0.02), ("explicit", 0.05), ("implicit", 0.05))
+
+
+def slump(j: float, per_height: int, solver: str, factor: float, t_end: float = 0.6) -> sphflow.Scenario:
+    gamma = math.sqrt(G / H)
+    tau0 = 0.1 * RHO0 * G * H
+    law = {"model": "mendes_dutra", "J": j, "n": 0.5, "shear_rate_scale": gamma, "viscosity_scale": tau0 / gamma}
+    return sphflow.scenes.slump(column_width=H, column_height=H, dx=H / per_height, rheology=law, t_end=t_end,
+                                output_interval=0.02, viscosity_solver=solver, viscous_dt_factor=factor)
+
+
+def measure(s: sphflow.Scenario) -> dict:
+    t0 = time.perf_counter()
+    ds = sphflow.run(s)
+    wall = time.perf_counter() - t0
+    f = fluid_mask(ds)
+    x, y = ds.x.values[-1, f], ds.y.values[-1, f]
+    a = ds.attrs
+    return dict(wall_s=wall, steps=int(a["steps"]), sim_time_s=float(ds.time.values[-1]),
+                iterations_per_step=float(a["implicit_viscous_iterations_per_step"]),
+                height=float(y.max()), half_width=float(0.5 * (x.max() - x.min())),
+                particles=int(ds.sizes["particle"]), status=a["status"])
+
+
+def slumps(per_height: int) -> list[dict]:
+    # warm-up: compile (or load) every path once, so no timing below counts compilation
+    for solver, factor in SOLVERS:
+        sphflow.run(slump(10.0, 10, solver, factor, t_end=0.02))
+    rows = []
+    for j in (10.0, 1e3, 1e4):
+        for solver, factor in SOLVERS:
+            row = dict(J=j, per_height=per_height, solver=solver, factor=factor,
+                       **measure(slump(j, per_height, solver, factor)))
+            rows.append(row)
+            print(" ".join(f"{k}={v:.5g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
+    return rows
+
+
+def report(rows: list[dict], path: Path) -> None:
+    keys = list(rows[0])
+    with path.with_suffix(".csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    lines = [f"# Implicit viscous step on stiff slumps (H/dx = {rows[0]['per_height']})", "",
+             "| J | solver | factor | steps | CG it./step | wall [s] | speed-up vs 0.02 | vs 0.05 | height [m] | "
+             "vs 0.02 | half-width [m] | vs 0.02 |", "|" + "---|" * 12]
+    for j in sorted({r["J"] for r in rows}):
+        by = {(r["solver"], r["factor"]): r for r in rows if r["J"] == j}
+        ref, ref5 = by[("explicit", 0.02)], by[("explicit", 0.05)]
+        for (solver, factor), r in by.items():
+            lines.append(
+                f"| {j:g} | {solver} | {factor:g} | {r['steps']:,} | {r['iterations_per_step']:.1f} | {r['wall_s']:.2f} "
+                f"| {ref['wall_s'] / r['wall_s']:.1f}x | {ref5['wall_s'] / r['wall_s']:.1f}x | {r['height']:.5f} "
+                f"| {100 * (r['height'] / ref['height'] - 1):+.2f} % | {r['half_width']:.5f} "
+                f"| {100 * (r['half_width'] / ref['half_width'] - 1):+.2f} % |")
+    lines += ["", "Wall time J = 1e4 over J = 10, same scene:", ""]
+    for solver, factor in SOLVERS:
+        w = {r["J"]: r["wall_s"] for r in rows if (r["solver"], r["factor"]) == (solver, factor)}
+        lines.append(f"- {solver} (factor {factor:g}): {w[1e4] / w[10.0]:.1f}x")
+    path.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def melting(out: Path) -> None:
+    """The README's 3D melting run with a solid that stays solid (J_solid = 1e4), implicit,
+    and the explicit scheme on its first 0.02 s for the speed-up."""
+    base = dict(dim=3, shape="cylinder", dx=0.0041667, plate_length=0.2, J_solid=1e4)
+    lines = ["# 3D melting, J_solid = 1e4", ""]
+    for solver, t_end in (("explicit", 0.02), ("implicit", 0.02), ("implicit", 0.5)):
+        s = sphflow.scenes.melting(**base, t_end=t_end, viscosity_solver=solver)
+        t0 = time.perf_counter()
+        ds = sphflow.run(s, output=out.parent / f"melt3d_{solver}_{t_end:g}.nc", progress=True)
+        wall = time.perf_counter() - t0
+        a = ds.attrs
+        line = (f"- {solver} to {t_end:g} s: {a['steps']:,} steps, {wall:.0f} s wall, "
+                f"{a['implicit_viscous_iterations_per_step']:.1f} CG iterations per step, "
+                f"{a['particles_fluid']:,} fluid + {a['particles_wall']:,} wall particles, threads {a['threads']}")
+        print(line, flush=True)
+        lines.append(line)
+        out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="H/dx = 10")
+    ap.add_argument("--melting", action="store_true", help="the 3D melting run instead")
+    args = ap.parse_args()
+    results = RESULTS / "quick" if args.quick else RESULTS
+    results.mkdir(parents=True, exist_ok=True)
+    if args.melting:
+        melting(results / "implicit_melting")
+        return
+    report(slumps(10 if args.quick else 20), results / "implicit_viscosity")
+
+
+if __name__ == "__main__":
+    main()

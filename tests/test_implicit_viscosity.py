@@ -1,0 +1,198 @@
+"""The implicit viscous step against the explicit one, and the explicit step's stability bound.
+
+Each implicit run is compared with the explicit scheme on the same scene, so a broken
+operator, a wrong sign of the walls' part or a lost half-kick shows up as a different
+flow; tolerances are relative to the explicit run's own error against the reference.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+import sphflow
+from sphflow import implicit_viscosity as iv
+from sphflow.fields import FLUID, fluid_mask
+from sphflow.runner import Simulation
+from sphflow.validation import couette_error, poiseuille_error
+
+WIDTH, NU, FORCE = 1e-3, 1e-6, 1e-4
+
+
+def _frame_errors(ds, error, *args):
+    return np.array([error(ds, *args, frame=k) for k in range(1, ds.sizes["time"])])
+
+
+def test_poiseuille_start_up_at_every_frame():
+    """Plane Poiseuille from rest, 20 across, to 2 viscous times: the implicit step (10x
+    longer steps, set by the sound speed) follows the start-up series at every frame
+    within 10 % of the explicit scheme's error (which is the kernel's lattice moment,
+    0.26 %). Backward Euler (theta = 1) is 5x worse early on: the theta = 0.6 default is
+    what keeps the transient."""
+    runs = {}
+    for solver in ("explicit", "implicit"):
+        s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=FORCE, t_end=1.0,
+                                      viscosity_solver=solver)
+        runs[solver] = sphflow.run(s)
+    exp, imp = (_frame_errors(runs[k], poiseuille_error, WIDTH, FORCE, NU) for k in ("explicit", "implicit"))
+    assert np.all(imp <= 1.1 * exp), (imp, exp)
+    assert runs["implicit"].attrs["steps"] * 5 < runs["explicit"].attrs["steps"]
+    assert runs["implicit"].attrs["implicit_viscous_steps"] == runs["implicit"].attrs["steps"]
+    assert runs["implicit"].viscous_iterations.values[1:].min() > 0
+    assert runs["implicit"].viscous_residual.values.max() <= 1e-4  # the tolerance, over the body force
+
+
+def test_couette_start_up_at_every_frame():
+    """Couette start-up (wall-driven: the residual is measured on nu U / W^2), same bound."""
+    errs = {}
+    for solver in ("explicit", "implicit"):
+        s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 20, wall_velocity=1e-3, t_end=0.5,
+                                   viscosity_solver=solver)
+        errs[solver] = _frame_errors(sphflow.run(s), couette_error, WIDTH, 1e-3, NU)
+    assert np.all(errs["implicit"] <= 1.1 * errs["explicit"] + 1e-4), errs
+
+
+# the yield-stress channels of test_viscoplastic.py: wall stress 2.5 tau0, plug half-width 0.2 W
+TAU0, GAMMA_S = 1e-3, 0.1
+CHANNEL_FORCE = 2 * 2.5 * TAU0 / (1000.0 * WIDTH)
+
+
+def _md(j):
+    return {"model": "mendes_dutra", "J": j, "n": 0.5, "shear_rate_scale": GAMMA_S, "viscosity_scale": TAU0 / GAMMA_S}
+
+
+@pytest.mark.parametrize("rheology,t_end", [
+    ({"model": "bingham", "tau0": TAU0, "plastic_viscosity": 0.01, "m": 50.0}, 0.12),
+    (_md(1.0), 0.25),
+    (_md(10.0), 0.25),
+], ids=["bingham", "mendes_dutra_J1", "mendes_dutra_J10"])
+def test_yield_stress_channel_error_no_worse_than_explicit(rheology, t_end):
+    """Yield-stress channels from rest, 20 across, against the inverted flow curve: the
+    implicit run's L2 error at most 10 % above the explicit run's (plus 0.1 % for the
+    solver tolerance), and the two profiles within 1 % of the centreline speed."""
+    from sphflow.analytic import channel_profile
+
+    err, profile = {}, {}
+    for solver in ("explicit", "implicit"):
+        s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=CHANNEL_FORCE, rheology=rheology,
+                                      rho0=1000.0, t_end=t_end, output_interval=t_end / 2, viscosity_solver=solver)
+        ds = sphflow.run(s)
+        f = fluid_mask(ds)
+        y, u = ds.y.values[-1, f], ds.vx.values[-1, f]
+        law = s.material.rheology
+        u_ref = channel_profile(y, WIDTH, CHANNEL_FORCE, 1000.0, law.model, law.law_parameters())
+        err[solver] = float(np.sqrt(np.sum((u - u_ref) ** 2) / np.sum(u_ref**2)))
+        profile[solver] = u[np.argsort(y)]
+    assert err["implicit"] <= 1.1 * err["explicit"] + 1e-3, err
+    assert np.abs(profile["implicit"] - profile["explicit"]).max() < 0.01 * profile["explicit"].max()
+
+
+def _deposit(ds):
+    f = fluid_mask(ds)
+    x, y = ds.x.values[-1, f], ds.y.values[-1, f]
+    return y.max(), 0.5 * (x.max() - x.min())
+
+
+def _stiff_slump(j: float, **numerics):
+    h = 0.1
+    gamma = math.sqrt(9.81 / h)
+    tau0 = 0.1 * 1000.0 * 9.81 * h
+    law = {"model": "mendes_dutra", "J": j, "n": 0.5, "shear_rate_scale": gamma, "viscosity_scale": tau0 / gamma}
+    return sphflow.scenes.slump(column_width=h, column_height=h, dx=h / 10, rheology=law, t_end=0.6,
+                                output_interval=0.02, **numerics)
+
+
+def test_stiff_slump_deposit_matches_the_explicit_run():
+    """J = 1e3 column (the stability sweep's slump at H/dx = 10): the implicit deposit's
+    height and half-width within 1 % of the explicit run's, in 1/10 of its steps."""
+    exp = sphflow.run(_stiff_slump(1e3))
+    imp = sphflow.run(_stiff_slump(1e3, viscosity_solver="implicit"))
+    for a, b in zip(_deposit(imp), _deposit(exp)):
+        assert a == pytest.approx(b, rel=0.01)
+    assert imp.attrs["steps"] * 10 < exp.attrs["steps"]
+    assert exp.attrs["steps_limited_by_viscous"] > 0.9 * exp.attrs["steps"]
+    assert imp.attrs["steps_limited_by_viscous"] == 0
+
+
+def test_picard_iterations_and_auto():
+    """Iterating the law (Picard) changes the lagged deposit by under 1 %; auto takes the
+    implicit step where the viscous limit is far below the others (the stiff column) and
+    the explicit one where it is not (water)."""
+    lagged = _deposit(sphflow.run(_stiff_slump(1e3, viscosity_solver="implicit")))
+    picard = sphflow.run(_stiff_slump(1e3, viscosity_solver="implicit", picard_iterations=4))
+    for a, b in zip(_deposit(picard), lagged):
+        assert a == pytest.approx(b, rel=0.01)
+    assert picard.attrs["implicit_viscous_iterations_per_step"] > 0
+    auto = sphflow.run(_stiff_slump(1e3, viscosity_solver="auto"))
+    assert auto.attrs["implicit_viscous_steps"] > 0.9 * auto.attrs["steps"]
+    water = sphflow.run(sphflow.scenes.dam_break(dx=0.057 / 10, t_end=0.05, viscosity_solver="auto"))
+    assert water.attrs["implicit_viscous_steps"] == 0
+
+
+@pytest.mark.parametrize("scene", ["slump", "periodic_channel_3d"])
+def test_operator_is_symmetric_and_positive_in_the_mass_inner_product(scene):
+    """``<y, B x>_M = <x, B y>_M`` and ``<x, B x>_M > <x, x>_M`` for random fields (fluid
+    rows; walls held at zero), with a yield-stress law, the nested term, walls and, in
+    3D, periodic axes: what conjugate gradients needs."""
+    law = {"model": "mendes_dutra", "J": 100.0, "n": 0.5, "tau0": 50.0, "K": 5.0}
+    if scene == "slump":
+        s = sphflow.scenes.slump(dx=0.01, rheology=law, viscosity_solver="implicit")
+    else:
+        s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 8, body_force=FORCE, rheology=law, dim=3, t_end=1.0,
+                                      viscosity_solver="implicit")
+    sim = Simulation(s)
+    st = sim.state
+    rng = np.random.default_rng(3)
+    st.vel[st.kind == FLUID] += rng.normal(scale=0.01, size=((st.kind == FLUID).sum(), 3))
+    if s.dim == 2:
+        st.vel[:, 2] = 0.0
+    sim.evaluate(with_gradient=True)
+    assert sim.physics.scheme == 2  # morris_full: the nested term is in the operator
+    fluid = st.kind == FLUID
+    dt = 1e3 * sim.controls.visc_factor * sim.derived.h**2 * s.material.rho0 / st.eta[fluid].max()
+    x, y = (np.where(fluid[:, None], rng.normal(size=(st.n, 3)), 0.0) for _ in range(2))
+    if s.dim == 2:
+        x[:, 2] = y[:, 2] = 0.0
+    bx, by = np.zeros_like(x), np.zeros_like(y)
+    xbx = iv._apply(st, sim.grid, sim.neighbours, sim.physics, sim.viscous_solver, x, bx, dt)
+    iv._apply(st, sim.grid, sim.neighbours, sim.physics, sim.viscous_solver, y, by, dt)
+    m = st.mass[:, None]
+    ybx, xby = float(np.sum(m * y * bx)), float(np.sum(m * x * by))
+    assert ybx == pytest.approx(xby, rel=1e-10)
+    assert xbx > float(np.sum(m * x * x))  # the viscous part dissipates
+    assert xbx > 10 * float(np.sum(m * x * x))  # and at this dt it dominates: a stiff system
+
+
+def test_unstable_explicit_factor_is_refused_with_its_bound():
+    """At 0.08 the explicit Morris step (Wendland C2, h = 3 dx, 2D: bound 0.0767) ends in
+    noise; the spec refuses it, naming the field and the bound. The implicit step has
+    no viscous limit and takes any factor."""
+    with pytest.raises(ValidationError, match=r"viscous_dt_factor = 0.08 is above .* bound 0.0767"):
+        sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=FORCE, t_end=1.0, viscous_dt_factor=0.08)
+    sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=FORCE, t_end=1.0, viscous_dt_factor=0.08,
+                              viscosity_solver="implicit")
+    with pytest.raises(ValidationError, match="bound 0.1077"):
+        sphflow.scenes.hydrostatic(dim=3, kernel="sextic", viscous_dt_factor=0.11)
+    with pytest.raises(ValidationError, match="not stress_tensor"):
+        sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=FORCE, t_end=1.0,
+                                  viscous_scheme="stress_tensor", viscosity_solver="implicit")
+
+
+def test_explicit_bound_is_sharp():
+    """Just below the bound the explicit Poiseuille run is clean; just above it (forced
+    past the spec by a hand-built Simulation) the 2 dx mode grows: the bound is the
+    real limit, not a guess."""
+    from sphflow.kernels import explicit_viscous_bound
+
+    bound = explicit_viscous_bound("wendland_c2", 2, 3.0, "morris")
+    errs = []
+    for factor in (0.97 * bound, 1.05 * bound):
+        s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=FORCE, t_end=0.5,
+                                      viscous_dt_factor=min(factor, 0.97 * bound))
+        s.numerics.viscous_dt_factor = factor  # past the validator on purpose
+        sim = Simulation(s)
+        sim.advance(0.5, 10**6)
+        fluid = sim.state.kind == FLUID
+        errs.append(float(np.abs(sim.state.vel[fluid, 1]).max()))
+    assert errs[0] < 1e-6 and errs[1] > 1e-3
