@@ -9,10 +9,18 @@ With the viscous acceleration of the default scheme (:mod:`sphflow.forces`)::
            + sum_j m_j / (rho_i rho_j) F_ij (T_i + T_j) r_ij,   T = eta (grad v)^T  nested divergence
     (grad v)_i = sum_k V_k (v_k - v_i) (x) F_ik r_ik
 
-the step after the non-viscous kicks (``v*``) solves for the new velocity::
+the step after the non-viscous kicks (``v*``) solves for the new velocity, with the
+Morris term by the theta scheme and the nested term by backward Euler::
 
-    (M + dt K) v = M v* + dt M c          K v = -M a(v) over the fluid unknowns,  c = a(0)
+    (M + dt K) v = M v* + dt M ((1 - theta) a_morris(v(t)) + c)
+    K v = -M (theta a_morris + a_nested)(v) over the fluid unknowns,  c = (theta a_morris + a_nested)(0)
 
+For constant viscosity (Morris term alone) theta = 0.6 keeps the Poiseuille start-up at
+the explicit scheme's error at every frame (backward Euler: 5x larger early on, with 10x
+longer steps) and still damps a stiff mode by -(1 - theta)/theta per step. With the
+nested term (a shear-dependent law) theta < 1 rang: a Mendes-Dutra channel grew a
+transverse velocity of 10-15 % of the flow, with theta < 1 on both terms or on the
+Morris term alone; so the runner takes theta = 1 there (backward Euler).
 ``c`` holds the walls (their ghost velocities in both terms, their ``T`` from pass A),
 held fixed during the solve. Both terms are symmetric in the mass-weighted inner
 product: the Morris pair coefficient is symmetric in ``i, j``, and the symmetric-form
@@ -110,11 +118,42 @@ def _transposed_gradient(ps, grid, nb, phys, x, walls_on, tg):
         tg[i, 8] = e * gzz
 
 
+# walls in the Morris term of _viscous_acceleration
+WALLS_GIVEN = 0
+WALLS_MIRROR = 1
+WALLS_AT_ZERO = 2
+_MIRROR_CAP = 2.0
+# wall-coupling rate x dt above which a row takes the per-pair mirror (measured: the held
+# ghost was stable on Poiseuille at about 2 and blew a slow Couette start-up up at 5)
+MIRROR_RATE = 2.0
+
+
+@jit
+def _mirror_ratio(rx, ry, rz, sx, sy, sz):
+    """``beta = d_w / d_i`` of a fluid-wall pair (Morris et al. 1997): the wall particle's
+    distance to its surface over the fluid particle's (``r = x_i - x_w``, ``s`` the
+    wall's offset to its surface point), capped at 2; 0 for a wall with no surface."""
+    d_w = math.sqrt(sx * sx + sy * sy + sz * sz)
+    if d_w == 0.0:
+        return 0.0
+    d_i = ((rx - sx) * sx + (ry - sy) * sy + (rz - sz) * sz) / d_w
+    if d_i * _MIRROR_CAP <= d_w:
+        return _MIRROR_CAP
+    return d_w / d_i
+
+
 @pjit
-def _viscous_acceleration(ps, grid, nb, phys, x, tg, out, s):
-    """``out = a(x)`` on fluid rows for the velocity field ``x`` (wall rows of ``x`` and
-    ``tg``: the walls' data, or zeros for the homogeneous operator); with ``s != 0``
-    instead ``out = x + s a(x)``. Returns ``sum_i m_i x_i . out_i`` over fluid rows."""
+def _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, out, add_x, sm, sn, walls):
+    """``out = [x] + sm a_morris(x) + sn a_nested(x)`` on fluid rows (``x`` added with
+    ``add_x``) for the velocity field ``x``. Returns ``sum_i m_i x_i . out_i``.
+
+    Walls in the Morris term (``walls``): WALLS_GIVEN takes their velocity from ``x``'s
+    wall rows (the ghost velocities at the start of the step); WALLS_MIRROR is the
+    homogeneous part of the per-pair mirror, ``x_w = -beta x_i`` (a diagonal term);
+    WALLS_AT_ZERO the rest of it with the fluid at zero, ``x_w = g_w + beta v_i(t)``
+    (``g_w`` from ``ps.vvisc``). The mirror acts only on rows with ``vs.mirror`` set
+    (elsewhere ``beta = 0``: the ghost velocity held). In the nested term wall rows of ``x`` and ``tg`` are
+    taken as given (zeros for the homogeneous operator)."""
     pos = ps.pos
     rho = ps.rho
     mass = ps.mass
@@ -132,8 +171,11 @@ def _viscous_acceleration(ps, grid, nb, phys, x, tg, out, s):
     lx = length[0]
     ly = length[1]
     lz = length[2]
-    xo = 1.0 if s != 0.0 else 0.0
-    so = s if s != 0.0 else 1.0
+    xo = 1.0 if add_x else 0.0
+    to_surface = ps.to_surface
+    vvisc = ps.vvisc
+    vel_old = ps.vel_old
+    mirror = vs.mirror
     dot = 0.0
     for i in prange(pos.shape[0]):
         if kind[i] != FLUID:
@@ -146,24 +188,42 @@ def _viscous_acceleration(ps, grid, nb, phys, x, tg, out, s):
         ax = 0.0
         ay = 0.0
         az = 0.0
+        bx = 0.0
+        by = 0.0
+        bz = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
             f = nbr_f[i, k]
             mrr = mass[j] / rho[j] * inv_rhoi
             fv = -mrr * (etai + eta[j]) * f
-            ax += fv * (x[j, 0] - x[i, 0])
-            ay += fv * (x[j, 1] - x[i, 1])
-            az += fv * (x[j, 2] - x[i, 2])
-            if nested:
+            if nested or (walls != WALLS_GIVEN and kind[j] != FLUID):
                 rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
                                            px, py, pz, lx, ly, lz)
+            if walls == WALLS_GIVEN or kind[j] == FLUID:
+                ax += fv * (x[j, 0] - x[i, 0])
+                ay += fv * (x[j, 1] - x[i, 1])
+                az += fv * (x[j, 2] - x[i, 2])
+            else:
+                beta = 0.0
+                if mirror[i] > 0.0:
+                    beta = _mirror_ratio(rx, ry, rz, to_surface[j, 0], to_surface[j, 1], to_surface[j, 2])
+                if walls == WALLS_MIRROR:
+                    c = -fv * (1.0 + beta)
+                    ax += c * x[i, 0]
+                    ay += c * x[i, 1]
+                    az += c * x[i, 2]
+                else:
+                    ax += fv * (vvisc[j, 0] + beta * vel_old[i, 0] - x[i, 0])
+                    ay += fv * (vvisc[j, 1] + beta * vel_old[i, 1] - x[i, 1])
+                    az += fv * (vvisc[j, 2] + beta * vel_old[i, 2] - x[i, 2])
+            if nested:
                 fs = mrr * f
-                ax += fs * ((tg[i, 0] + tg[j, 0]) * rx + (tg[i, 1] + tg[j, 1]) * ry + (tg[i, 2] + tg[j, 2]) * rz)
-                ay += fs * ((tg[i, 3] + tg[j, 3]) * rx + (tg[i, 4] + tg[j, 4]) * ry + (tg[i, 5] + tg[j, 5]) * rz)
-                az += fs * ((tg[i, 6] + tg[j, 6]) * rx + (tg[i, 7] + tg[j, 7]) * ry + (tg[i, 8] + tg[j, 8]) * rz)
-        ox = xo * x[i, 0] + so * ax
-        oy = xo * x[i, 1] + so * ay
-        oz = xo * x[i, 2] + so * az
+                bx += fs * ((tg[i, 0] + tg[j, 0]) * rx + (tg[i, 1] + tg[j, 1]) * ry + (tg[i, 2] + tg[j, 2]) * rz)
+                by += fs * ((tg[i, 3] + tg[j, 3]) * rx + (tg[i, 4] + tg[j, 4]) * ry + (tg[i, 5] + tg[j, 5]) * rz)
+                bz += fs * ((tg[i, 6] + tg[j, 6]) * rx + (tg[i, 7] + tg[j, 7]) * ry + (tg[i, 8] + tg[j, 8]) * rz)
+        ox = xo * x[i, 0] + sm * ax + sn * bx
+        oy = xo * x[i, 1] + sm * ay + sn * by
+        oz = xo * x[i, 2] + sm * az + sn * bz
         out[i, 0] = ox
         out[i, 1] = oy
         out[i, 2] = oz
@@ -173,11 +233,11 @@ def _viscous_acceleration(ps, grid, nb, phys, x, tg, out, s):
 
 @jit
 def _apply(ps, grid, nb, phys, vs, x, out, dt):
-    """``out = B x = x - dt a_lin(x)`` on fluid rows (homogeneous: ``x`` is zero on wall
-    rows); returns ``sum_i m_i x_i . (B x)_i``."""
+    """``out = B x = x - dt (theta a_morris + a_nested)(x)`` on fluid rows (homogeneous:
+    ``x`` is zero on wall rows); returns ``sum_i m_i x_i . (B x)_i``."""
     if phys.scheme == MORRIS_FULL:
         _transposed_gradient(ps, grid, nb, phys, x, False, vs.tg)
-    return _viscous_acceleration(ps, grid, nb, phys, x, vs.tg, out, -dt)
+    return _viscous_acceleration(ps, grid, nb, phys, vs, x, vs.tg, out, True, -vs.theta * dt, -dt, WALLS_MIRROR)
 
 
 @pjit
@@ -188,6 +248,32 @@ def _dot_m(kind, mass, a, b):
         if kind[i] == FLUID:
             s += mass[i] * (a[i, 0] * b[i, 0] + a[i, 1] * b[i, 1] + a[i, 2] * b[i, 2])
     return s
+
+
+@pjit
+def _wall_coupling(ps, grid, nb, dt, mirror):
+    """Rows whose coupling to the walls in the step, ``dt sum_w m_w (eta_i + eta_w)
+    |F_iw| / (rho_i rho_w)``, exceeds MIRROR_RATE: there the ghost velocities, held at the
+    start of the step, would be an explicit stiff term, so the per-pair mirror follows
+    the fluid velocity within the step."""
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    eta = ps.eta
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    for i in prange(rho.shape[0]):
+        mirror[i] = 0.0
+        if kind[i] != FLUID:
+            continue
+        s = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            if kind[j] != FLUID:
+                s -= mass[j] / (rho[j] * rho[i]) * (eta[i] + eta[j]) * nbr_f[i, k]
+        if dt * s > MIRROR_RATE:
+            mirror[i] = 1.0
 
 
 @pjit
@@ -258,7 +344,7 @@ def _cg(ps, grid, nb, phys, vs, dt):
     q = vs.q
     diag = vs.diag
     target = vs.tolerance * vs.force_scale * dt
-    _jacobi_diagonal(ps, nb, dt, diag)
+    _jacobi_diagonal(ps, nb, vs.theta * dt, diag)
     rr, rz = _step(kind, mass, diag, x, p, r, q, z, 0.0)
     residual = math.sqrt(rr / vs.fluid_mass)
     it = 0
@@ -364,9 +450,9 @@ def _update_viscosity(ps, grid, nb, phys, x):
 
 
 @jit
-def _walls_rhs(ps, grid, nb, phys, vs, tdt):
-    """``b = v*' + theta dt a(0)``: the walls' part, fluid at zero, walls at their ghost
-    velocities and pass-A ``T`` (for a restart of the solve)."""
+def _walls_rhs(ps, grid, nb, phys, vs, dt):
+    """``b = v*' + dt (theta a_morris + a_nested)(0)``: the walls' part, fluid at zero,
+    walls at their ghost velocities and pass-A ``T`` (for a restart of the solve)."""
     kind = ps.kind
     c = vs.c
     b = vs.b
@@ -375,10 +461,10 @@ def _walls_rhs(ps, grid, nb, phys, vs, tdt):
             c[i, a] = 0.0 if kind[i] == FLUID else ps.vvisc[i, a]
     if phys.scheme == MORRIS_FULL:
         _transposed_gradient(ps, grid, nb, phys, c, True, vs.tg)
-    _viscous_acceleration(ps, grid, nb, phys, c, vs.tg, b, 0.0)
+    _viscous_acceleration(ps, grid, nb, phys, vs, c, vs.tg, b, False, vs.theta, 1.0, WALLS_AT_ZERO)
     for i in range(c.shape[0]):
         for a in range(3):
-            b[i, a] = vs.vstar[i, a] + tdt * b[i, a] if kind[i] == FLUID else 0.0
+            b[i, a] = vs.vstar[i, a] + dt * b[i, a] if kind[i] == FLUID else 0.0
 
 
 @jit
@@ -388,9 +474,9 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     Expects ``ps.vel = v*`` (``v(t) + dt/2 (a_nv(t) + a_nv(t + dt))``: the leapfrog of
     the other forces) and ``ps.vel_old = v(t)``, with the operator (``eta``, ghost
     velocities, wall ``T``) of pass A taken at ``v(t)`` (``ps.vvisc``). Solves
-    ``v = v* + dt ((1 - theta) a(v(t)) + theta a(v))`` from the guess ``v(t)``, whose
-    residual needs one application of the operator: with ``a(v) = a_lin(v) + a(0)``,
-    ``r0 = v* - v(t) + dt a(v(t))``. Adds the iterations to ``log.viscous_iterations``
+    ``v = v* + dt ((1 - theta) a_morris(v(t)) + theta a_morris(v) + a_nested(v))`` from
+    the guess ``v(t)``, whose residual needs one application of the operator: with
+    ``a(v) = a_lin(v) + a(0)``, ``r0 = v* - v(t) + dt a(v(t))``. Adds the iterations to ``log.viscous_iterations``
     and keeps the largest residual in ``log.viscous_residual``.
     """
     vel = ps.vel
@@ -403,31 +489,36 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     a_old = vs.a_old
     vstar = vs.vstar
     theta = vs.theta
-    tdt = theta * dt
     n = vel.shape[0]
+    nested = phys.scheme == MORRIS_FULL
+    _wall_coupling(ps, grid, nb, theta * dt, vs.mirror)
     # a(v(t)) with the walls (vvisc: v(t) on fluid rows, ghost velocities on walls)
-    if phys.scheme == MORRIS_FULL:
+    if nested:
         _transposed_gradient(ps, grid, nb, phys, vvisc, True, tg)
-    _viscous_acceleration(ps, grid, nb, phys, vvisc, tg, a_old, 0.0)
+    _viscous_acceleration(ps, grid, nb, phys, vs, vvisc, tg, a_old, False, 1.0, 1.0, WALLS_GIVEN)
     for i in range(n):
         for a in range(3):
             if kind[i] == FLUID:
-                vstar[i, a] = vel[i, a] + (1.0 - theta) * dt * a_old[i, a]
                 x[i, a] = vel_old[i, a]
                 r[i, a] = vel[i, a] - vel_old[i, a] + dt * a_old[i, a]
             else:
-                vstar[i, a] = 0.0
                 x[i, a] = 0.0
                 r[i, a] = 0.0
+    if vs.picard_iterations > 1 or vs.wall_passes > 1:
+        # v*' for the restarts: v* + (1 - theta) dt a_morris(v(t))
+        _viscous_acceleration(ps, grid, nb, phys, vs, vvisc, tg, a_old, False, 1.0 - theta, 0.0, WALLS_GIVEN)
+        for i in range(n):
+            for a in range(3):
+                vstar[i, a] = vel[i, a] + dt * a_old[i, a] if kind[i] == FLUID else 0.0
     passes = 0
     restart = False
     while True:
         picard = 0
         while True:
             if restart:
-                _walls_rhs(ps, grid, nb, phys, vs, tdt)
-                _residual(ps, grid, nb, phys, vs, tdt)
-            iterations, residual = _cg(ps, grid, nb, phys, vs, tdt)
+                _walls_rhs(ps, grid, nb, phys, vs, dt)
+                _residual(ps, grid, nb, phys, vs, dt)
+            iterations, residual = _cg(ps, grid, nb, phys, vs, dt)
             restart = True
             log.viscous_iterations[0] += iterations
             log.viscous_residual[0] = max(log.viscous_residual[0], residual / vs.force_scale)
@@ -447,6 +538,11 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
                     vel[i, a] = x[i, a]
         if passes >= vs.wall_passes:
             break
-        # outer correction: refit the ghost velocities to the new fluid velocities
+        # outer correction: refit the ghost velocities to the new fluid velocities (and
+        # measure the mirror's change of v_i from there)
+        for i in range(n):
+            if kind[i] == FLUID:
+                for a in range(3):
+                    vel_old[i, a] = vel[i, a]
         wall_ghost_velocity(ps, grid, nb, phys, vel)
     log.viscous_solves[0] += 1

@@ -131,7 +131,7 @@ class Simulation:
             self.scheme = MORRIS
         self.physics = _physics(s, d, self.scheme, self.gravity)
         self.controls = _controls(s, d, self.scheme)
-        self.viscous_solver = _viscous_solver(s, d, self.state)
+        self.viscous_solver = _viscous_solver(s, d, self.state, self.scheme)
         self.log = StepLog.start(len(LIMIT_NAMES))
         self._viscous_at_frame = (0, 0)
         self._counts_at_frame = self.log.limit_counts.copy()
@@ -299,20 +299,23 @@ def _force_scale(s: Scenario, d: Derived) -> float:
     return max(d.reference_viscosity / s.material.rho0 * d.reference_speed / d.reference_length**2, 1e-300)
 
 
-def _viscous_solver(s: Scenario, d: Derived, st: Particles) -> ViscousSolver:
+def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> ViscousSolver:
     """The implicit viscous step's settings and work arrays (no rows in explicit runs)."""
     num = s.numerics
+    theta = num.implicit_theta
+    if theta is None:
+        theta = 0.6 if scheme == MORRIS else 1.0
     mode = VISCOSITY_SOLVERS[num.viscosity_solver]
     rows = st.n if mode != EXPLICIT else 0
     fluid = st.kind == FLUID
     return ViscousSolver(
-        mode=mode, crossover=float(num.implicit_crossover), theta=float(num.implicit_theta),
+        mode=mode, crossover=float(num.implicit_crossover), theta=float(theta),
         tolerance=float(num.implicit_tolerance),
         force_scale=_force_scale(s, d), fluid_mass=float(st.mass[fluid].sum()),
         max_iterations=int(num.implicit_max_iterations), picard_iterations=int(num.picard_iterations),
         picard_tolerance=float(num.picard_tolerance), wall_passes=int(num.implicit_wall_passes),
         **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar", "a_old")},
-        tg=np.zeros((rows, 9)), diag=np.zeros(rows),
+        tg=np.zeros((rows, 9)), diag=np.zeros(rows), mirror=np.zeros(rows),
     )
 
 

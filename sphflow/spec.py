@@ -529,10 +529,13 @@ class Numerics(BaseModel):
         "schemes morris and morris_full), or 'auto' (implicit on the steps where the viscous limit is "
         "implicit_crossover times shorter than the others).",
     )
-    implicit_theta: float = Field(
-        default=0.6, ge=0.5, le=1.0,
-        description="Implicit viscous step: weight of the new velocity in the theta scheme [-], [0.5, 1]; 1 is "
-        "backward Euler (first order, damps stiff modes fully), 0.5 Crank-Nicolson (second order, stiff modes ring).",
+    implicit_theta: float | None = Field(
+        default=None, ge=0.5, le=1.0,
+        description="Implicit viscous step: weight of the new velocity in the theta scheme of the Morris term [-], "
+        "[0.5, 1]; 1 is backward Euler (first order, damps stiff modes fully), 0.5 Crank-Nicolson (second order, "
+        "stiff modes ring). The nested term is always backward Euler. Default: 0.6 for constant viscosity (the "
+        "Poiseuille start-up at the explicit error), 1 with a shear-dependent law (below 1 a yield-stress channel "
+        "grew a transverse velocity of 10 % of the flow).",
     )
     implicit_tolerance: float = Field(
         default=1e-4, gt=0.0, le=1e-1,

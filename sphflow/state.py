@@ -197,3 +197,4 @@ class ViscousSolver(NamedTuple):
     a_old: np.ndarray  # (n, 3) viscous acceleration at the velocity before the step (theta < 1)
     tg: np.ndarray  # (n, 9) eta (grad x)^T
     diag: np.ndarray  # (n,) inverse Jacobi diagonal
+    mirror: np.ndarray  # (n,) 1 on rows whose wall pairs take the per-pair mirror in the step

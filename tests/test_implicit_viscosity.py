@@ -37,20 +37,33 @@ def test_poiseuille_start_up_at_every_frame():
         runs[solver] = sphflow.run(s)
     exp, imp = (_frame_errors(runs[k], poiseuille_error, WIDTH, FORCE, NU) for k in ("explicit", "implicit"))
     assert np.all(imp <= 1.1 * exp), (imp, exp)
-    assert runs["implicit"].attrs["steps"] * 5 < runs["explicit"].attrs["steps"]
+    # the default explicit factor 0.05: 4x the implicit steps here (10x at the old 0.02)
+    assert runs["implicit"].attrs["steps"] * 3 < runs["explicit"].attrs["steps"]
     assert runs["implicit"].attrs["implicit_viscous_steps"] == runs["implicit"].attrs["steps"]
     assert runs["implicit"].viscous_iterations.values[1:].min() > 0
     assert runs["implicit"].viscous_residual.values.max() <= 1e-4  # the tolerance, over the body force
 
 
 def test_couette_start_up_at_every_frame():
-    """Couette start-up (wall-driven: the residual is measured on nu U / W^2), same bound."""
+    """Couette start-up (wall-driven: the residual is measured on nu U / W^2), against the
+    series at every frame: within 10 % of the explicit error, or below 0.1 % (the Couette
+    tolerance of test_flows.py). Below 0.1 % the explicit error itself moves by up to
+    4e-4 with its own step factor (0.02 or 0.05) at the same frame, so it is no yardstick
+    there; measured: the same to 2 % for the first three frames, then implicit 0.04-0.08 %
+    against explicit 0.01-0.08 %. A slow wall makes the sound step 40x the viscous one:
+    the ghost velocities held over the step were an explicit stiff term and blew that
+    run up; rows coupled that strongly to the walls take the per-pair mirror."""
     errs = {}
     for solver in ("explicit", "implicit"):
         s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 20, wall_velocity=1e-3, t_end=0.5,
                                    viscosity_solver=solver)
         errs[solver] = _frame_errors(sphflow.run(s), couette_error, WIDTH, 1e-3, NU)
-    assert np.all(errs["implicit"] <= 1.1 * errs["explicit"] + 1e-4), errs
+    assert np.all(errs["implicit"] <= np.maximum(1.1 * errs["explicit"], 1e-3)), errs
+    s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 20, wall_velocity=1.25e-5, t_end=0.4, output_interval=0.1,
+                               viscosity_solver="implicit")
+    slow = sphflow.run(s)
+    assert slow.attrs["steps"] < 40
+    assert np.all(_frame_errors(slow, couette_error, WIDTH, 1.25e-5, NU) < 4e-3)  # measured 0.07-0.37 %
 
 
 # the yield-stress channels of test_viscoplastic.py: wall stress 2.5 tau0, plug half-width 0.2 W
@@ -105,12 +118,13 @@ def _stiff_slump(j: float, **numerics):
 
 def test_stiff_slump_deposit_matches_the_explicit_run():
     """J = 1e3 column (the stability sweep's slump at H/dx = 10): the implicit deposit's
-    height and half-width within 1 % of the explicit run's, in 1/10 of its steps."""
+    height and half-width within 1 % of the explicit run's, in 1/5 of its steps (at the
+    default explicit factor 0.05)."""
     exp = sphflow.run(_stiff_slump(1e3))
     imp = sphflow.run(_stiff_slump(1e3, viscosity_solver="implicit"))
     for a, b in zip(_deposit(imp), _deposit(exp)):
         assert a == pytest.approx(b, rel=0.01)
-    assert imp.attrs["steps"] * 10 < exp.attrs["steps"]
+    assert imp.attrs["steps"] * 5 < exp.attrs["steps"]
     assert exp.attrs["steps_limited_by_viscous"] > 0.9 * exp.attrs["steps"]
     assert imp.attrs["steps_limited_by_viscous"] == 0
 
@@ -118,14 +132,16 @@ def test_stiff_slump_deposit_matches_the_explicit_run():
 def test_picard_iterations_and_auto():
     """Iterating the law (Picard) changes the lagged deposit by under 1 %; auto takes the
     implicit step where the viscous limit is far below the others (the stiff column) and
-    the explicit one where it is not (water)."""
+    the explicit one where it is not (water, the yielded column)."""
     lagged = _deposit(sphflow.run(_stiff_slump(1e3, viscosity_solver="implicit")))
     picard = sphflow.run(_stiff_slump(1e3, viscosity_solver="implicit", picard_iterations=4))
     for a, b in zip(_deposit(picard), lagged):
         assert a == pytest.approx(b, rel=0.01)
     assert picard.attrs["implicit_viscous_iterations_per_step"] > 0
     auto = sphflow.run(_stiff_slump(1e3, viscosity_solver="auto"))
-    assert auto.attrs["implicit_viscous_steps"] > 0.9 * auto.attrs["steps"]
+    # implicit while the column is stiff (the viscous limit 4x below the sound limit or more)
+    assert auto.attrs["implicit_viscous_steps"] > 0.2 * auto.attrs["steps"]
+    assert auto.attrs["steps_limited_by_viscous"] > 0  # and explicit once it has yielded
     water = sphflow.run(sphflow.scenes.dam_break(dx=0.057 / 10, t_end=0.05, viscosity_solver="auto"))
     assert water.attrs["implicit_viscous_steps"] == 0
 
@@ -180,19 +196,20 @@ def test_unstable_explicit_factor_is_refused_with_its_bound():
 
 
 def test_explicit_bound_is_sharp():
-    """Just below the bound the explicit Poiseuille run is clean; just above it (forced
-    past the spec by a hand-built Simulation) the 2 dx mode grows: the bound is the
-    real limit, not a guess."""
+    """Just below the bound the explicit Poiseuille run to 1 s keeps its 0.26 % error;
+    just above it (forced past the spec by hand) the 2 dx mode of the velocity grows into
+    noise (L2 error 4.4 at 1.05 times the bound): the bound is the real limit."""
+    from sphflow.analytic import poiseuille_startup
     from sphflow.kernels import explicit_viscous_bound
 
     bound = explicit_viscous_bound("wendland_c2", 2, 3.0, "morris")
     errs = []
     for factor in (0.97 * bound, 1.05 * bound):
-        s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=FORCE, t_end=0.5,
-                                      viscous_dt_factor=min(factor, 0.97 * bound))
+        s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=FORCE, t_end=1.0)
         s.numerics.viscous_dt_factor = factor  # past the validator on purpose
         sim = Simulation(s)
-        sim.advance(0.5, 10**6)
+        sim.advance(1.0, 10**6)
         fluid = sim.state.kind == FLUID
-        errs.append(float(np.abs(sim.state.vel[fluid, 1]).max()))
-    assert errs[0] < 1e-6 and errs[1] > 1e-3
+        ref = poiseuille_startup(sim.state.pos[fluid, 1], sim.t, WIDTH, FORCE, NU)
+        errs.append(float(np.sqrt(np.sum((sim.state.vel[fluid, 0] - ref) ** 2) / np.sum(ref**2))))
+    assert errs[0] < 0.005 and errs[1] > 1.0, errs
