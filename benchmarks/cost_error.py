@@ -7,7 +7,8 @@ For each case it sweeps resolution and kernel and, at one resolution, the main n
 options (sound speed via the Mach number, the CFL and viscous time-step factors, and
 density diffusion / artificial viscosity where the scene uses them), and records the
 error against the case's reference, wall time (compilation excluded: every case runs
-once briefly first), steps and particle-steps per second. Writes
+once briefly first), steps and particle-steps per second. The implicit viscous step runs
+beside the explicit one at every resolution (default kernel). Writes
 ``benchmarks/results/cost_error.csv``, ``cost_error.md`` (tables, observed convergence
 orders) and ``cost_error.png`` (error against wall time with each case's Pareto front;
 error against resolution).
@@ -104,6 +105,13 @@ CASES = {
 }
 
 
+IMPLICIT = {"viscosity_solver": "implicit"}
+
+
+def _label(options: dict) -> str:
+    return ";".join(f"{k}={v}" for k, v in options.items()) or "default"
+
+
 def measure(case, builder, n, quick, kernel, options) -> dict:
     s, error = builder(n, quick, kernel=kernel, **options)
     sphflow.run(s.model_copy(update={"t_end": s.t_end / 200, "output_interval": None, "stop_speed": None}))
@@ -114,7 +122,7 @@ def measure(case, builder, n, quick, kernel, options) -> dict:
     particles = ds.sizes["particle"]
     return {
         "case": case, "resolution": n, "kernel": kernel,
-        "options": ";".join(f"{k}={v}" for k, v in options.items()) or "default",
+        "options": _label(options),
         "particles": particles, "steps": steps, "wall_s": round(wall, 3), "error": error(ds),
         "particle_steps_per_s": round(particles * steps / wall), "sim_time_s": float(ds.time.values[-1]),
     }
@@ -192,6 +200,9 @@ def report(rows: list[dict], mode: str) -> str:
                          key=lambda r: r["resolution"])
             if len(pts) > 1:
                 orders.append(f"{kernel} {convergence_order(pts):.2f}")
+        pts = sorted((r for r in mine if r["options"] == _label(IMPLICIT)), key=lambda r: r["resolution"])
+        if len(pts) > 1:
+            orders.append(f"{KERNELS[0]} implicit viscosity {convergence_order(pts):.2f}")
         out += ["", f"Observed convergence order (default options): {', '.join(orders)}. "
                 "`*`: on the Pareto front (no run is both faster and more accurate).", ""]
     return "\n".join(out)
@@ -215,6 +226,9 @@ def main() -> None:
             for kernel in kernels:
                 rows.append(measure(case, builder, n, args.quick, kernel, {}))
                 print(rows[-1], flush=True)
+            # the implicit viscous step beside the explicit one, at every resolution
+            rows.append(measure(case, builder, n, args.quick, KERNELS[0], IMPLICIT))
+            print(rows[-1], flush=True)
         middle = resolutions[len(resolutions) // 2] if len(resolutions) > 1 else resolutions[0]
         for options in variations:
             rows.append(measure(case, builder, middle, args.quick, KERNELS[0], options))

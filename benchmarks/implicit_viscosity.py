@@ -6,7 +6,7 @@
 
 The stability sweep's slump (a square Mendes-Dutra column, tau0 = 0.1 rho g H, n = 0.5,
 run until it stops or 0.6 s), side by side in one process after a warm-up that compiles
-everything: the explicit scheme at the old default factor 0.02 and at the new 0.05, and
+everything: the explicit scheme at the old default factor 0.02 and at the new 0.04, and
 the implicit step at its defaults. Deposit height and half-width against the explicit
 run at 0.02; wall time and its ratios; the J = 10 -> 1e4 wall-time ratio per solver.
 Results: results/implicit_viscosity.{csv,md} (quick: results/quick/).
@@ -27,7 +27,7 @@ from sphflow.fields import fluid_mask
 
 RESULTS = Path(__file__).resolve().parent / "results"
 H, G, RHO0 = 0.1, 9.81, 1000.0
-SOLVERS = (("explicit", 0.02), ("explicit", 0.05), ("implicit", 0.05))
+SOLVERS = (("explicit", 0.02), ("explicit", 0.04), ("implicit", 0.04))
 
 
 def slump(j: float, per_height: int, solver: str, factor: float, t_end: float = 0.6) -> sphflow.Scenario:
@@ -72,11 +72,11 @@ def report(rows: list[dict], path: Path) -> None:
         w.writeheader()
         w.writerows(rows)
     lines = [f"# Implicit viscous step on stiff slumps (H/dx = {rows[0]['per_height']})", "",
-             "| J | solver | factor | steps | CG it./step | wall [s] | speed-up vs 0.02 | vs 0.05 | height [m] | "
+             "| J | solver | factor | steps | CG it./step | wall [s] | speed-up vs 0.02 | vs 0.04 | height [m] | "
              "vs 0.02 | half-width [m] | vs 0.02 |", "|" + "---|" * 12]
     for j in sorted({r["J"] for r in rows}):
         by = {(r["solver"], r["factor"]): r for r in rows if r["J"] == j}
-        ref, ref5 = by[("explicit", 0.02)], by[("explicit", 0.05)]
+        ref, ref5 = by[("explicit", 0.02)], by[("explicit", 0.04)]
         for (solver, factor), r in by.items():
             lines.append(
                 f"| {j:g} | {solver} | {factor:g} | {r['steps']:,} | {r['iterations_per_step']:.1f} | {r['wall_s']:.2f} "

@@ -15,12 +15,17 @@ Morris term by the theta scheme and the nested term by backward Euler::
     (M + dt K) v = M v* + dt M ((1 - theta) a_morris(v(t)) + c)
     K v = -M (theta a_morris + a_nested)(v) over the fluid unknowns,  c = (theta a_morris + a_nested)(0)
 
-For constant viscosity (Morris term alone) theta = 0.6 keeps the Poiseuille start-up at
-the explicit scheme's error at every frame (backward Euler: 5x larger early on, with 10x
-longer steps) and still damps a stiff mode by -(1 - theta)/theta per step. With the
-nested term (a shear-dependent law) theta < 1 rang: a Mendes-Dutra channel grew a
-transverse velocity of 10-15 % of the flow, with theta < 1 on both terms or on the
-Morris term alone; so the runner takes theta = 1 there (backward Euler).
+The Morris term's theta is chosen per step: the smallest, from ``implicit_theta`` (0.5
+for constant viscosity), for which the stiffest mode shrinks by at least half a step
+(it rings, with a negative ratio), ``(1 - (1 - theta) x) / (1 + theta x) >= -1/2`` with
+``x = dt lam_max``, ``lam_max`` the lattice eigenvalue over the diagonal (1.28 for
+Wendland C2 at h = 3 dx in 2D) times the largest diagonal: Crank-Nicolson where the step
+is mild (the Poiseuille start-up within the explicit error at every frame, 5x longer
+steps, x = 5.5), up to 2/3 where it is stiff (a fixed 0.55 left a slow Couette start-up at
+40x the viscous step 1.7 % off; backward Euler is 4x the explicit error early in the
+Poiseuille start-up). With the nested term (a shear-dependent law) theta < 1 rang: a
+Mendes-Dutra channel grew a transverse velocity of 10-15 % of the flow, with theta < 1
+on both terms or on the Morris term alone; so the runner takes theta = 1 there.
 ``c`` holds the walls (their ghost velocities in both terms, their ``T`` from pass A),
 held fixed during the solve. Both terms are symmetric in the mass-weighted inner
 product: the Morris pair coefficient is symmetric in ``i, j``, and the symmetric-form
@@ -126,6 +131,9 @@ _MIRROR_CAP = 2.0
 # wall-coupling rate x dt above which a row takes the per-pair mirror (measured: the held
 # ghost was stable on Poiseuille at about 2 and blew a slow Couette start-up up at 5)
 MIRROR_RATE = 2.0
+# the stiffest mode's largest amplitude ratio per step allowed to the theta scheme (it
+# rings with a negative ratio): theta = 2/3 at infinite stiffness
+RINGING = 0.5
 
 
 @jit
@@ -237,7 +245,8 @@ def _apply(ps, grid, nb, phys, vs, x, out, dt):
     ``x`` is zero on wall rows); returns ``sum_i m_i x_i . (B x)_i``."""
     if phys.scheme == MORRIS_FULL:
         _transposed_gradient(ps, grid, nb, phys, x, False, vs.tg)
-    return _viscous_acceleration(ps, grid, nb, phys, vs, x, vs.tg, out, True, -vs.theta * dt, -dt, WALLS_MIRROR)
+    return _viscous_acceleration(ps, grid, nb, phys, vs, x, vs.tg, out, True, -vs.theta_step[0] * dt, -dt,
+                                 WALLS_MIRROR)
 
 
 @pjit
@@ -251,11 +260,11 @@ def _dot_m(kind, mass, a, b):
 
 
 @pjit
-def _wall_coupling(ps, grid, nb, dt, mirror):
-    """Rows whose coupling to the walls in the step, ``dt sum_w m_w (eta_i + eta_w)
-    |F_iw| / (rho_i rho_w)``, exceeds MIRROR_RATE: there the ghost velocities, held at the
-    start of the step, would be an explicit stiff term, so the per-pair mirror follows
-    the fluid velocity within the step."""
+def _wall_coupling(ps, grid, nb, mirror):
+    """Per fluid row, its coupling rate to the walls ``sum_w m_w (eta_i + eta_w) |F_iw| /
+    (rho_i rho_w)`` into ``mirror`` (the caller turns it into the flag); returns the
+    largest Morris diagonal ``max_i sum_j m_j (eta_i + eta_j) |F_ij| / (rho_i rho_j)``
+    (half a bound on the operator's largest eigenvalue, by Gershgorin)."""
     rho = ps.rho
     mass = ps.mass
     kind = ps.kind
@@ -263,17 +272,22 @@ def _wall_coupling(ps, grid, nb, dt, mirror):
     nbr = nb.nbr
     nbr_f = nb.nbr_f
     nbr_n = nb.nbr_n
+    largest = 0.0
     for i in prange(rho.shape[0]):
         mirror[i] = 0.0
         if kind[i] != FLUID:
             continue
         s = 0.0
+        d = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
+            c = -mass[j] / (rho[j] * rho[i]) * (eta[i] + eta[j]) * nbr_f[i, k]
+            d += c
             if kind[j] != FLUID:
-                s -= mass[j] / (rho[j] * rho[i]) * (eta[i] + eta[j]) * nbr_f[i, k]
-        if dt * s > MIRROR_RATE:
-            mirror[i] = 1.0
+                s += c
+        mirror[i] = s
+        largest = max(largest, d)
+    return largest
 
 
 @pjit
@@ -344,7 +358,7 @@ def _cg(ps, grid, nb, phys, vs, dt):
     q = vs.q
     diag = vs.diag
     target = vs.tolerance * vs.force_scale * dt
-    _jacobi_diagonal(ps, nb, vs.theta * dt, diag)
+    _jacobi_diagonal(ps, nb, vs.theta_step[0] * dt, diag)
     rr, rz = _step(kind, mass, diag, x, p, r, q, z, 0.0)
     residual = math.sqrt(rr / vs.fluid_mass)
     it = 0
@@ -461,7 +475,7 @@ def _walls_rhs(ps, grid, nb, phys, vs, dt):
             c[i, a] = 0.0 if kind[i] == FLUID else ps.vvisc[i, a]
     if phys.scheme == MORRIS_FULL:
         _transposed_gradient(ps, grid, nb, phys, c, True, vs.tg)
-    _viscous_acceleration(ps, grid, nb, phys, vs, c, vs.tg, b, False, vs.theta, 1.0, WALLS_AT_ZERO)
+    _viscous_acceleration(ps, grid, nb, phys, vs, c, vs.tg, b, False, vs.theta_step[0], 1.0, WALLS_AT_ZERO)
     for i in range(c.shape[0]):
         for a in range(3):
             b[i, a] = vs.vstar[i, a] + dt * b[i, a] if kind[i] == FLUID else 0.0
@@ -488,10 +502,20 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     tg = vs.tg
     a_old = vs.a_old
     vstar = vs.vstar
-    theta = vs.theta
     n = vel.shape[0]
     nested = phys.scheme == MORRIS_FULL
-    _wall_coupling(ps, grid, nb, theta * dt, vs.mirror)
+    # theta for this step: the smallest (from vs.theta) that damps the stiffest mode by at
+    # least RINGING a step, (1 - (1 - theta) x) / (1 + theta x) >= -RINGING with x = dt lam,
+    # lam the lattice's largest eigenvalue over the diagonal (vs.stiffness_ratio) times
+    # the largest diagonal
+    stiffness = vs.stiffness_ratio * dt * _wall_coupling(ps, grid, nb, vs.mirror)
+    theta = vs.theta
+    if stiffness > 0.0:
+        theta = max(theta, (stiffness - 1.0 - RINGING) / (stiffness * (1.0 + RINGING)))
+    vs.theta_step[0] = theta
+    mirror = vs.mirror
+    for i in range(n):
+        mirror[i] = 1.0 if theta * dt * mirror[i] > MIRROR_RATE else 0.0
     # a(v(t)) with the walls (vvisc: v(t) on fluid rows, ghost velocities on walls)
     if nested:
         _transposed_gradient(ps, grid, nb, phys, vvisc, True, tg)

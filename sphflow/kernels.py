@@ -157,3 +157,19 @@ def explicit_viscous_bound(name: str, dim: int, h_over_dx: float, scheme: str = 
     g2 = np.einsum("ij,ij->i", g, g)
     rate = {"morris": 2.0 * s_morris, "morris_full": 2.0 * s_morris + g2, "stress_tensor": 2.0 * g2}[scheme]
     return float(2.0 / (h * h * rate.max()))
+
+
+def morris_stiffness_ratio(name: str, dim: int, h_over_dx: float) -> float:
+    """``max_k S(k) / sum V |F|`` on the lattice (see :func:`explicit_viscous_bound`): the
+    largest eigenvalue of the Morris operator over its diagonal (Wendland C2 at h = 3 dx:
+    about 1.3; Gershgorin's bound is 2)."""
+    kernel = KERNELS[name]
+    bound = explicit_viscous_bound(name, dim, h_over_dx, "morris")  # 1 / (h^2 max S), h in dx
+    h = float(h_over_dx)
+    reach = int(math.ceil(h)) + 1
+    axes = np.arange(-reach, reach + 1, dtype=float)
+    offsets = np.stack(np.meshgrid(*([axes] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
+    r2 = np.einsum("ij,ij->i", offsets, offsets)
+    q = np.sqrt(r2[(r2 > 0) & (r2 < h * h)]) / h
+    diag = np.abs(kernel.gradient_normalisation(dim, h) * np.array([kernel_gradient_shape(kernel.kid, dim, x) for x in q])).sum()
+    return float(1.0 / (h * h * bound) / diag)

@@ -16,6 +16,7 @@ from sphflow import __version__, run_status
 from sphflow.derived import Derived, derive
 from sphflow.fields import CARRIED, CARRIED_WITH_HEAT, CARRIED_WITH_IMPLICIT, FLUID, KIND_MEANINGS, OUTPUT_FIELDS, carried, frame_columns
 from sphflow.forces import MORRIS, MORRIS_FULL, VISCOUS_SCHEMES
+from sphflow.kernels import morris_stiffness_ratio
 from sphflow.integrator import (
     CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_NAMES, NEIGHBOUR_CAPACITY, NON_FINITE,
     REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, evaluate_rates, sort_by_cell, step_until,
@@ -304,18 +305,19 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
     num = s.numerics
     theta = num.implicit_theta
     if theta is None:
-        theta = 0.6 if scheme == MORRIS else 1.0
+        theta = 0.5 if scheme == MORRIS else 1.0
     mode = VISCOSITY_SOLVERS[num.viscosity_solver]
     rows = st.n if mode != EXPLICIT else 0
     fluid = st.kind == FLUID
     return ViscousSolver(
         mode=mode, crossover=float(num.implicit_crossover), theta=float(theta),
+        stiffness_ratio=morris_stiffness_ratio(num.kernel, s.dim, num.h_over_dx),
         tolerance=float(num.implicit_tolerance),
         force_scale=_force_scale(s, d), fluid_mass=float(st.mass[fluid].sum()),
         max_iterations=int(num.implicit_max_iterations), picard_iterations=int(num.picard_iterations),
         picard_tolerance=float(num.picard_tolerance), wall_passes=int(num.implicit_wall_passes),
         **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar", "a_old")},
-        tg=np.zeros((rows, 9)), diag=np.zeros(rows), mirror=np.zeros(rows),
+        tg=np.zeros((rows, 9)), diag=np.zeros(rows), mirror=np.zeros(rows), theta_step=np.ones(1),
     )
 
 

@@ -516,11 +516,11 @@ class Numerics(BaseModel):
     )
     cfl: float = Field(default=0.1, gt=0.0, le=0.5, description="Sound (CFL) limit factor: dt <= cfl h / (c + |v|max) [-], (0, 0.5].")
     viscous_dt_factor: float = Field(
-        default=0.05, gt=0.0, le=0.25,
+        default=0.04, gt=0.0, le=0.25,
         description="Viscous limit factor of the explicit viscous step: dt <= factor h^2 rho0 / eta_max [-], (0, 0.25], "
         "and at most the lattice stability bound of the kernel, h/dx and dimension (Wendland C2 at h = 3 dx: 0.077 "
-        "in 2D, 0.073 in 3D; sextic 0.120 / 0.108; cubic spline 0.088 / 0.082). The default 0.05 is at most 0.75 of "
-        "every bound.",
+        "in 2D, 0.073 in 3D; sextic 0.120 / 0.108; cubic spline 0.088 / 0.082). The default 0.04 is at most 0.6 of "
+        "every bound (0.05 tripled the Couette start-up error at t = 0.1 s, to 0.12 %).",
     )
     viscosity_solver: Literal["explicit", "implicit", "auto"] = Field(
         default="explicit",
@@ -531,11 +531,12 @@ class Numerics(BaseModel):
     )
     implicit_theta: float | None = Field(
         default=None, ge=0.5, le=1.0,
-        description="Implicit viscous step: weight of the new velocity in the theta scheme of the Morris term [-], "
-        "[0.5, 1]; 1 is backward Euler (first order, damps stiff modes fully), 0.5 Crank-Nicolson (second order, "
-        "stiff modes ring). The nested term is always backward Euler. Default: 0.6 for constant viscosity (the "
-        "Poiseuille start-up at the explicit error), 1 with a shear-dependent law (below 1 a yield-stress channel "
-        "grew a transverse velocity of 10 % of the flow).",
+        description="Implicit viscous step: the smallest weight of the new velocity in the theta scheme of the Morris "
+        "term [-], [0.5, 1]; each step takes the smallest theta above it for which the stiffest mode does not ring "
+        "(towards backward Euler, 1, where the step is stiff). The nested term is always backward Euler. Default: "
+        "0.5 for constant viscosity (Crank-Nicolson where the step is mild: the Poiseuille start-up within the "
+        "explicit error at every frame), 1 with a shear-dependent law (below 1 a yield-stress channel grew a "
+        "transverse velocity of 10 % of the flow).",
     )
     implicit_tolerance: float = Field(
         default=1e-4, gt=0.0, le=1e-1,

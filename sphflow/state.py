@@ -178,7 +178,8 @@ class ViscousSolver(NamedTuple):
 
     mode: int  # EXPLICIT, IMPLICIT or AUTO (implicit where the viscous limit is crossover times shorter)
     crossover: float  # auto: implicit when the other limits allow this many explicit viscous steps
-    theta: float  # implicit weight of the theta scheme (1: backward Euler)
+    theta: float  # smallest implicit weight of the Morris term's theta scheme (1: backward Euler)
+    stiffness_ratio: float  # the Morris operator's largest lattice eigenvalue over its diagonal
     tolerance: float  # residual (mass-weighted rms, as an acceleration) / force scale
     force_scale: float  # [m/s2] |g|, or nu U / L^2 without a body force
     fluid_mass: float  # [kg] total fluid mass (the residual's weight)
@@ -198,3 +199,4 @@ class ViscousSolver(NamedTuple):
     tg: np.ndarray  # (n, 9) eta (grad x)^T
     diag: np.ndarray  # (n,) inverse Jacobi diagonal
     mirror: np.ndarray  # (n,) 1 on rows whose wall pairs take the per-pair mirror in the step
+    theta_step: np.ndarray  # (1,) the theta of this step
