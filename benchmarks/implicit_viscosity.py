@@ -2,7 +2,7 @@
 
     python benchmarks/implicit_viscosity.py            # H/dx = 20, J = 10, 1e3, 1e4 (about 15 min)
     python benchmarks/implicit_viscosity.py --quick    # H/dx = 10
-    python benchmarks/implicit_viscosity.py --melting  # the 3D melting run at J_solid = 1e4 (long)
+    python benchmarks/implicit_viscosity.py --melting [T_END]  # the 3D melting run at J_solid = 1e4 (long)
 
 The stability sweep's slump (a square Mendes-Dutra column, tau0 = 0.1 rho g H, n = 0.5,
 run until it stops or 0.6 s), side by side in one process after a warm-up that compiles
@@ -90,34 +90,58 @@ def report(rows: list[dict], path: Path) -> None:
     print("\n".join(lines))
 
 
-def melting(out: Path) -> None:
-    """The README's 3D melting run with a solid that stays solid (J_solid = 1e4), implicit,
-    and the explicit scheme on its first 0.02 s for the speed-up."""
+def melting(out: Path, t_full: float) -> None:
+    """The README's 3D melting run with a solid that stays solid (J_solid = 1e4): the
+    explicit scheme for a step budget (its step is constant while the cold solid sets it,
+    so its time to 0.02 s is the budget's wall time scaled by the steps it needs), the
+    implicit step to 0.02 s, then to ``t_full``."""
     base = dict(dim=3, shape="cylinder", dx=0.0041667, plate_length=0.2, J_solid=1e4)
     lines = ["# 3D melting, J_solid = 1e4", ""]
-    for solver, t_end in (("explicit", 0.02), ("implicit", 0.02), ("implicit", 0.5)):
-        s = sphflow.scenes.melting(**base, t_end=t_end, viscosity_solver=solver)
-        t0 = time.perf_counter()
-        ds = sphflow.run(s, output=out.parent / f"melt3d_{solver}_{t_end:g}.nc", progress=True)
-        wall = time.perf_counter() - t0
-        a = ds.attrs
-        line = (f"- {solver} to {t_end:g} s: {a['steps']:,} steps, {wall:.0f} s wall, "
-                f"{a['implicit_viscous_iterations_per_step']:.1f} CG iterations per step, "
-                f"{a['particles_fluid']:,} fluid + {a['particles_wall']:,} wall particles, threads {a['threads']}")
+
+    def note(line):
         print(line, flush=True)
         lines.append(line)
         out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+
+    budget = 200
+    s = sphflow.scenes.melting(**base, t_end=0.02, max_steps=budget)
+    t0 = time.perf_counter()
+    try:
+        sphflow.run(s, output=out.parent / "melt3d_explicit.nc")
+    except sphflow.SimulationError:
+        pass
+    wall = time.perf_counter() - t0
+    ds = sphflow.open_run(out.parent / "melt3d_explicit.nc")
+    reached = float(ds.time.values[-1])
+    per_step = wall / budget
+    needed = budget * 0.02 / reached
+    note(f"- explicit: {budget} steps to t = {reached:.3g} s in {wall:.0f} s (compilation included): "
+         f"{needed:,.0f} steps and about {needed * per_step:,.0f} s to 0.02 s")
+    for t_end in (0.02, t_full):
+        s = sphflow.scenes.melting(**base, t_end=t_end, viscosity_solver="implicit")
+        t0 = time.perf_counter()
+        ds = sphflow.run(s, output=out.parent / f"melt3d_implicit_{t_end:g}.nc")
+        wall = time.perf_counter() - t0
+        a = ds.attrs
+        note(f"- implicit to {t_end:g} s: {a['steps']:,} steps, {wall:.0f} s wall, "
+             f"{a['implicit_viscous_iterations_per_step']:.1f} CG iterations per step, "
+             f"{a['particles_fluid']:,} fluid + {a['particles_wall']:,} wall particles, threads {a['threads']}; "
+             f"limits {a['steps_limited_by_sound']} sound / {a['steps_limited_by_thermal']} thermal / "
+             f"{a['steps_limited_by_force']} force")
+        if t_end == 0.02:
+            note(f"  speed-up to 0.02 s over the explicit estimate: {needed * per_step / wall:.0f}x")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="H/dx = 10")
-    ap.add_argument("--melting", action="store_true", help="the 3D melting run instead")
+    ap.add_argument("--melting", type=float, nargs="?", const=0.5, default=None, metavar="T_END",
+                    help="the 3D melting run instead, to T_END (default 0.5 s)")
     args = ap.parse_args()
     results = RESULTS / "quick" if args.quick else RESULTS
     results.mkdir(parents=True, exist_ok=True)
-    if args.melting:
-        melting(results / "implicit_melting")
+    if args.melting is not None:
+        melting(results / "implicit_melting", args.melting)
         return
     report(slumps(10 if args.quick else 20), results / "implicit_viscosity")
 

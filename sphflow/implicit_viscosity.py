@@ -51,11 +51,15 @@ from __future__ import annotations
 
 import math
 
+from numba import types
+from numba.extending import overload
+
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity
 from sphflow.forces import MORRIS_FULL, minimum_image
 from sphflow.particles import FLUID
 from sphflow.rheology import viscosity_at
+from sphflow.state import NoViscousSolver
 
 
 @pjit
@@ -570,3 +574,22 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
                     vel_old[i, a] = vel[i, a]
         wall_ghost_velocity(ps, grid, nb, phys, vel)
     log.viscous_solves[0] += 1
+
+
+def viscous_step(ps, grid, nb, phys, vs, dt, log):
+    """The implicit viscous step of a run with a ViscousSolver, nothing for an explicit
+    run (a NoViscousSolver): chosen by the record's type when the caller compiles, so an
+    explicit run never compiles the solver (it doubled the cold compile time)."""
+    raise NotImplementedError("called from compiled code only")
+
+
+@overload(viscous_step)
+def _viscous_step_for(ps, grid, nb, phys, vs, dt, log):
+    if isinstance(vs, types.BaseNamedTuple) and vs.instance_class is NoViscousSolver:
+        def nothing(ps, grid, nb, phys, vs, dt, log):
+            return None
+        return nothing
+
+    def solve(ps, grid, nb, phys, vs, dt, log):
+        implicit_viscous_step(ps, grid, nb, phys, vs, dt, log)
+    return solve

@@ -50,7 +50,7 @@ import math
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity, wall_pressure_adami2012
 from sphflow.forces import accelerations, density_rate_and_gradient, heat_rates, pressure_morris1997
-from sphflow.implicit_viscosity import implicit_viscous_step
+from sphflow.implicit_viscosity import viscous_step
 from sphflow.neighbours import bin_particles, counting_sort, wrap
 from sphflow.particles import FLUID
 from sphflow.state import AUTO, EXPLICIT, IMPLICIT
@@ -377,7 +377,7 @@ def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chu
             return t, steps, NEIGHBOUR_CAPACITY, -1
         kick(vel, acc, kind, 0.5 * dt)
         if implicit:
-            implicit_viscous_step(ps, grid, nb, phys, vs, dt, log)
+            viscous_step(ps, grid, nb, phys, vs, dt, log)
         t = t_target if last else t + dt
         steps += 1
         vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta)

@@ -26,7 +26,8 @@ from sphflow.particles import build_particles
 from sphflow.rheology import thermal_parameters
 from sphflow.spec import Scenario
 from sphflow.state import (
-    EXPLICIT, IMPLICIT, VISCOSITY_SOLVERS, Controls, Grid, Neighbours, Particles, Physics, StepLog, ViscousSolver,
+    EXPLICIT, IMPLICIT, VISCOSITY_SOLVERS, Controls, Grid, Neighbours, NoViscousSolver, Particles, Physics, StepLog,
+    ViscousSolver,
 )
 from sphflow.trajectory import TrajectoryWriter, open_run
 
@@ -300,14 +301,16 @@ def _force_scale(s: Scenario, d: Derived) -> float:
     return max(d.reference_viscosity / s.material.rho0 * d.reference_speed / d.reference_length**2, 1e-300)
 
 
-def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> ViscousSolver:
-    """The implicit viscous step's settings and work arrays (no rows in explicit runs)."""
+def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> ViscousSolver | NoViscousSolver:
+    """The implicit viscous step's settings and work arrays (none in explicit runs)."""
     num = s.numerics
     theta = num.implicit_theta
     if theta is None:
         theta = 0.5 if scheme == MORRIS else 1.0
     mode = VISCOSITY_SOLVERS[num.viscosity_solver]
-    rows = st.n if mode != EXPLICIT else 0
+    if mode == EXPLICIT:
+        return NoViscousSolver(EXPLICIT, 0.0)
+    rows = st.n
     fluid = st.kind == FLUID
     return ViscousSolver(
         mode=mode, crossover=float(num.implicit_crossover), theta=float(theta),

@@ -172,6 +172,14 @@ AUTO = 2
 VISCOSITY_SOLVERS = {"explicit": EXPLICIT, "implicit": IMPLICIT, "auto": AUTO}
 
 
+class NoViscousSolver(NamedTuple):
+    """The viscous-solver record of an explicit run: no work arrays, and its type keeps
+    the implicit step out of the compiled stepper (:func:`sphflow.implicit_viscosity.viscous_step`)."""
+
+    mode: int  # EXPLICIT
+    crossover: float  # unused
+
+
 class ViscousSolver(NamedTuple):
     """Settings and work arrays of the implicit viscous step (:mod:`sphflow.implicit_viscosity`);
     the arrays have no rows in explicit runs."""
