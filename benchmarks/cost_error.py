@@ -88,8 +88,8 @@ def slump(n, quick, **num):
 #:          error name)
 CASES = {
     "poiseuille": (poiseuille, (10, 20), (10, 20, 40),
-                   [{"mach": 0.05}, {"viscous_dt_factor": 0.04}, {"cfl": 0.2}], "velocity L2, start-up series"),
-    "couette": (couette, (10, 20), (10, 20, 40), [{"mach": 0.05}, {"viscous_dt_factor": 0.04}],
+                   [{"mach": 0.05}, {"viscous_dt_factor": 0.02}, {"cfl": 0.2}], "velocity L2, start-up series"),
+    "couette": (couette, (10, 20), (10, 20, 40), [{"mach": 0.05}, {"viscous_dt_factor": 0.02}],
                 "velocity L2, start-up series"),
     "mendes_dutra_channel": (channel(MENDES_DUTRA, 0.4), (10, 20), (10, 20, 40), [{"mach": 0.05}],
                              "velocity L2, inverted flow curve (J=1, n=0.5)"),
