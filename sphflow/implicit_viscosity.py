@@ -62,6 +62,39 @@ from sphflow.rheology import viscosity_at
 from sphflow.state import NoViscousSolver
 
 
+@jit
+def _velocity_gradient(i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz):
+    """``(grad x)_i = sum_j V_j (x_j - x_i) (x) F_ij r_ij`` over a fluid row's neighbour
+    list, as (d/dx, d/dy, d/dz of x_0, then of x_1, then of x_2)."""
+    gxx = 0.0
+    gxy = 0.0
+    gxz = 0.0
+    gyx = 0.0
+    gyy = 0.0
+    gyz = 0.0
+    gzx = 0.0
+    gzy = 0.0
+    gzz = 0.0
+    for k in range(nbr_n[i]):
+        j = nbr[i, k]
+        rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                   px, py, pz, lx, ly, lz)
+        vf = mass[j] / rho[j] * nbr_f[i, k]
+        du = vf * (x[j, 0] - x[i, 0])
+        dv = vf * (x[j, 1] - x[i, 1])
+        dw = vf * (x[j, 2] - x[i, 2])
+        gxx += du * rx
+        gxy += du * ry
+        gxz += du * rz
+        gyx += dv * rx
+        gyy += dv * ry
+        gyz += dv * rz
+        gzx += dw * rx
+        gzy += dw * ry
+        gzz += dw * rz
+    return gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz
+
+
 @pjit
 def _transposed_gradient(ps, grid, nb, phys, x, walls_on, tg):
     """``T_i = eta_i (grad x)_i^T`` of fluid rows into ``tg`` (row-major 3x3); wall rows get
@@ -89,32 +122,8 @@ def _transposed_gradient(ps, grid, nb, phys, x, walls_on, tg):
             for a in range(9):
                 tg[i, a] = stress_t[i, a] if walls_on else 0.0
             continue
-        gxx = 0.0
-        gxy = 0.0
-        gxz = 0.0
-        gyx = 0.0
-        gyy = 0.0
-        gyz = 0.0
-        gzx = 0.0
-        gzy = 0.0
-        gzz = 0.0
-        for k in range(nbr_n[i]):
-            j = nbr[i, k]
-            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
-                                       px, py, pz, lx, ly, lz)
-            vf = mass[j] / rho[j] * nbr_f[i, k]
-            du = vf * (x[j, 0] - x[i, 0])
-            dv = vf * (x[j, 1] - x[i, 1])
-            dw = vf * (x[j, 2] - x[i, 2])
-            gxx += du * rx
-            gxy += du * ry
-            gxz += du * rz
-            gyx += dv * rx
-            gyy += dv * ry
-            gyz += dv * rz
-            gzx += dw * rx
-            gzy += dw * ry
-            gzz += dw * rz
+        gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = _velocity_gradient(
+            i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz)
         e = eta[i]
         tg[i, 0] = e * gxx
         tg[i, 1] = e * gyx
@@ -427,32 +436,8 @@ def _update_viscosity(ps, grid, nb, phys, x):
     for i in prange(pos.shape[0]):
         if kind[i] != FLUID:
             continue
-        gxx = 0.0
-        gxy = 0.0
-        gxz = 0.0
-        gyx = 0.0
-        gyy = 0.0
-        gyz = 0.0
-        gzx = 0.0
-        gzy = 0.0
-        gzz = 0.0
-        for k in range(nbr_n[i]):
-            j = nbr[i, k]
-            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
-                                       px, py, pz, lx, ly, lz)
-            vf = mass[j] / rho[j] * nbr_f[i, k]
-            du = vf * (x[j, 0] - x[i, 0])
-            dv = vf * (x[j, 1] - x[i, 1])
-            dw = vf * (x[j, 2] - x[i, 2])
-            gxx += du * rx
-            gxy += du * ry
-            gxz += du * rz
-            gyx += dv * rx
-            gyy += dv * ry
-            gyz += dv * rz
-            gzx += dw * rx
-            gzy += dw * ry
-            gzz += dw * rz
+        gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = _velocity_gradient(
+            i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz)
         dxx = 2.0 * gxx
         dyy = 2.0 * gyy
         dzz = 2.0 * gzz
