@@ -30,7 +30,9 @@ The step is the smallest of three limits (Morris et al. 1997; Monaghan 1992), fo
 with heat::
 
     sound    dt <= cfl h / (c0 + |v|max)
-    viscous  dt <= viscous_dt_factor h^2 rho0 / eta_max      (largest fluid viscosity now)
+    viscous  dt <= viscous_dt_factor h^2 rho0 / eta_max      (largest viscosity now, walls in
+                                                              reach of fluid included; none
+                                                              with the implicit viscous step)
     force    dt <= force_dt_factor sqrt(h / |a|max)
     thermal  dt <= thermal_dt_factor h^2 rho0 c_p / k        (constant; inf without heat)
 
@@ -295,17 +297,18 @@ def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chu
     """Step from ``t`` until ``t_target``, ``max_chunk`` steps, or a failure.
 
     Expects the acceleration of the current state in ``ps.acc``; ``sort_args`` are the
-    five carried-array tuples of :func:`sort_by_cell`. Returns
+    six carried-array tuples of :func:`sort_by_cell`. Returns
     ``(t, steps, status, row)``; ``row`` is the offending row on failure, else -1.
     ``log`` (:class:`~sphflow.state.StepLog`) records the step, the smallest step and its
     limit, the limit counts and the largest neighbour count. On ``NEIGHBOUR_CAPACITY``
     the step stops after its drift; calling again with ``resume`` finishes it.
 
-    ``vs`` (:class:`~sphflow.state.ViscousSolver`) chooses the viscous step: explicit
-    (in pass B, under the viscous limit), implicit (after the second kick, with no
-    viscous limit; operator splitting: pressure, gravity and artificial viscosity by
-    the kick-drift-kick, then backward Euler for the viscous force), or per step the
-    cheaper of the two (auto).
+    ``vs`` (:class:`~sphflow.state.ViscousSolver`, or ``NoViscousSolver`` for explicit
+    runs) chooses the viscous step: explicit (in pass B, under the viscous limit),
+    implicit (after the second kick, with no viscous limit; operator splitting: pressure,
+    gravity and artificial viscosity by the kick-drift-kick, then the viscous force by
+    the theta scheme of :mod:`sphflow.implicit_viscosity`, its operator taken at the
+    velocity before the step), or per step the cheaper of the two (auto).
     """
     pos = ps.pos
     vel = ps.vel
