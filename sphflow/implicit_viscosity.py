@@ -1,4 +1,4 @@
-"""Implicit viscous step: backward Euler for the viscous force, matrix-free over the
+"""Implicit viscous step: the viscous force by a theta scheme, matrix-free over the
 neighbour lists pass A builds (in the spirit of Weiler, Koschier, Brand & Bender 2018,
 "A physically consistent implicit viscosity solver for SPH fluids", Comput. Graph.
 Forum 37, and Peer, Ihmsen, Cornelis & Teschner 2015).
@@ -27,18 +27,24 @@ Poiseuille start-up). With the nested term (a shear-dependent law) theta < 1 ran
 Mendes-Dutra channel grew a transverse velocity of 10-15 % of the flow, with theta < 1
 on both terms or on the Morris term alone; so the runner takes theta = 1 there.
 ``c`` holds the walls (their ghost velocities in both terms, their ``T`` from pass A),
-held fixed during the solve. Both terms are symmetric in the mass-weighted inner
+held at their fit to ``v(t)`` during the solve; where a row's coupling to the walls is
+stiff over the step (rate x dt > 2) a per-pair mirror (Morris et al. 1997,
+``x_w = g_w - (d_w / d_i) (x_i - v_i(t))``, a diagonal term) follows the fluid inside the
+step: the held ghosts alone were an explicit stiff term and blew a slow Couette
+start-up up at 40x the viscous step. Both terms are symmetric in the mass-weighted inner
 product: the Morris pair coefficient is symmetric in ``i, j``, and the symmetric-form
 divergence ``(T_i + T_j)`` is minus the adjoint of the difference gradient, so the nested
 term is ``-sum_i V_i eta_i tr(G_i(w) G_i(v))``. Conjugate gradients therefore run in the
-``M`` inner product on ``B v = v - dt a_lin(v)``, Jacobi-preconditioned with the Morris
-diagonal, warm-started from the velocity before the step (``v_half - dt/2 a``, the old
-velocity to O(dt^2): exact in a steady flow or a plug). The stopping test is on a force
-scale, not on ``|v|`` (near zero in a plug): the mass-weighted rms of the residual,
-divided by ``dt``, below ``tolerance * force_scale``.
+``M`` inner product on ``B v = v - dt (theta a_morris + a_nested)_lin(v)``, Jacobi-
+preconditioned with the Morris diagonal, warm-started from the velocity before the step
+(exact in a steady flow or a plug). The stopping test is on a force scale, not on ``|v|``
+(near zero in a plug): the mass-weighted rms of the residual, divided by ``dt``, below
+``tolerance * force_scale``.
 
-The viscosity is lagged: ``eta(|D|)`` from pass A at the half-step velocity (one linear
-solve per step). With ``picard_iterations > 1`` the law is iterated: ``|D|`` and ``eta``
+The viscosity is lagged one step: pass A takes ``eta(|D|)``, the ghost velocities and
+the wall ``T`` at the velocity before the step (one linear solve per step; at the
+half-step velocity, which in this splitting lacks the viscous half-kicks, a J = 1e3
+slump deposit came out 3 % off the explicit run). With ``picard_iterations > 1`` the law is iterated: ``|D|`` and ``eta``
 of fluid rows are recomputed from the new velocity (at each particle's temperature with
 a temperature-dependent law) and the system solved again, until the largest relative
 change of ``eta`` falls below ``picard_tolerance``. With ``wall_passes > 1`` the walls'
