@@ -53,7 +53,7 @@ class Particles(_ParticlesBase):
         return out
 
 
-Particles.__doc__ += "\n".join(
+Particles.__doc__ = Particles.__doc__.rstrip(" ") + "\n".join(
     f"        {a.name:<11} {'(n,)' if a.columns == 0 else f'(n, {a.columns})':<8} {a.dtype}  [{a.units}] {a.doc}"
     for a in PARTICLE_ARRAYS
 )
