@@ -198,7 +198,7 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
             dxy = gxy + gyx
             dxz = gxz + gzx
             dyz = gyz + gzy
-            g = math.sqrt(0.5 * (dxx * dxx + dyy * dyy + dzz * dzz) + dxy * dxy + dxz * dxz + dyz * dyz)
+            g = deformation_intensity(gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz)
             # a wall with no fluid within h is in no pair: 0 keeps it out of the largest viscosity
             e = viscosity_at(law, law_params, thermal, temp[i], g) if near_fluid else 0.0
             shear_rate[i] = g
@@ -223,6 +223,18 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
             stress_t[i, 7] = e * gyz
             stress_t[i, 8] = e * gzz
     return largest
+
+
+@jit
+def deformation_intensity(gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz):
+    """``|D| = sqrt(tr(D D) / 2)`` with ``D = grad v + grad v^T`` (``g_ab = d v_a / d x_b``)."""
+    dxx = 2.0 * gxx
+    dyy = 2.0 * gyy
+    dzz = 2.0 * gzz
+    dxy = gxy + gyx
+    dxz = gxz + gzx
+    dyz = gyz + gzy
+    return math.sqrt(0.5 * (dxx * dxx + dyy * dyy + dzz * dzz) + dxy * dxy + dxz * dxz + dyz * dyz)
 
 
 @jit

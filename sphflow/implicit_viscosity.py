@@ -62,7 +62,7 @@ from numba.extending import overload
 
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity
-from sphflow.forces import MORRIS_FULL, minimum_image
+from sphflow.forces import MORRIS_FULL, deformation_intensity, minimum_image
 from sphflow.particles import FLUID
 from sphflow.rheology import viscosity_at
 from sphflow.state import NoViscousSolver
@@ -269,21 +269,12 @@ def _apply(ps, grid, nb, phys, vs, x, out, dt):
 
 
 @pjit
-def _dot_m(kind, mass, a, b):
-    """``sum_i m_i a_i . b_i`` over fluid rows."""
-    s = 0.0
-    for i in prange(a.shape[0]):
-        if kind[i] == FLUID:
-            s += mass[i] * (a[i, 0] * b[i, 0] + a[i, 1] * b[i, 1] + a[i, 2] * b[i, 2])
-    return s
-
-
-@pjit
-def _wall_coupling(ps, grid, nb, mirror):
+def _wall_coupling(ps, grid, nb, mirror, diag):
     """Per fluid row, its coupling rate to the walls ``sum_w m_w (eta_i + eta_w) |F_iw| /
-    (rho_i rho_w)`` into ``mirror`` (the caller turns it into the flag); returns the
-    largest Morris diagonal ``max_i sum_j m_j (eta_i + eta_j) |F_ij| / (rho_i rho_j)``
-    (half a bound on the operator's largest eigenvalue, by Gershgorin)."""
+    (rho_i rho_w)`` into ``mirror`` (the caller turns it into the flag) and its Morris
+    diagonal ``d_i = sum_j m_j (eta_i + eta_j) |F_ij| / (rho_i rho_j)`` into ``diag`` (the
+    Jacobi preconditioner's sums); returns ``max_i d_i`` (half a bound on the operator's
+    largest eigenvalue, by Gershgorin)."""
     rho = ps.rho
     mass = ps.mass
     kind = ps.kind
@@ -294,6 +285,7 @@ def _wall_coupling(ps, grid, nb, mirror):
     largest = 0.0
     for i in prange(rho.shape[0]):
         mirror[i] = 0.0
+        diag[i] = 0.0
         if kind[i] != FLUID:
             continue
         s = 0.0
@@ -305,13 +297,15 @@ def _wall_coupling(ps, grid, nb, mirror):
             if kind[j] != FLUID:
                 s += c
         mirror[i] = s
+        diag[i] = d
         largest = max(largest, d)
     return largest
 
 
 @pjit
-def _jacobi_diagonal(ps, nb, dt, diag):
-    """Inverse diagonal of ``B``: ``1 / (1 + dt sum_j m_j (eta_i + eta_j) |F_ij| / (rho_i rho_j))``."""
+def _morris_diagonal(ps, nb, diag):
+    """``diag_i = sum_j m_j (eta_i + eta_j) |F_ij| / (rho_i rho_j)`` of fluid rows (again
+    after a Picard update has changed ``eta``)."""
     rho = ps.rho
     mass = ps.mass
     kind = ps.kind
@@ -323,11 +317,18 @@ def _jacobi_diagonal(ps, nb, dt, diag):
         if kind[i] != FLUID:
             diag[i] = 0.0
             continue
-        s = 0.0
+        d = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
-            s -= mass[j] / (rho[j] * rho[i]) * (eta[i] + eta[j]) * nbr_f[i, k]
-        diag[i] = 1.0 / (1.0 + dt * s)
+            d += -mass[j] / (rho[j] * rho[i]) * (eta[i] + eta[j]) * nbr_f[i, k]
+        diag[i] = d
+
+
+@pjit
+def _invert_diagonal(kind, dt, diag, inverse):
+    """The Jacobi preconditioner ``1 / (1 + dt diag_i)`` of ``B`` on fluid rows."""
+    for i in prange(diag.shape[0]):
+        inverse[i] = 1.0 / (1.0 + dt * diag[i]) if kind[i] == FLUID else 0.0
 
 
 @pjit
@@ -377,7 +378,7 @@ def _cg(ps, grid, nb, phys, vs, dt):
     q = vs.q
     diag = vs.diag
     target = vs.tolerance * vs.force_scale * dt
-    _jacobi_diagonal(ps, nb, vs.theta_step[0] * dt, diag)
+    _invert_diagonal(kind, vs.theta_step[0] * dt, vs.morris_diag, diag)
     rr, rz = _step(kind, mass, diag, x, p, r, q, z, 0.0)
     residual = math.sqrt(rr / vs.fluid_mass)
     it = 0
@@ -444,13 +445,7 @@ def _update_viscosity(ps, grid, nb, phys, x):
             continue
         gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = _velocity_gradient(
             i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz)
-        dxx = 2.0 * gxx
-        dyy = 2.0 * gyy
-        dzz = 2.0 * gzz
-        dxy = gxy + gyx
-        dxz = gxz + gzx
-        dyz = gyz + gzy
-        g = math.sqrt(0.5 * (dxx * dxx + dyy * dyy + dzz * dzz) + dxy * dxy + dxz * dxz + dyz * dyz)
+        g = deformation_intensity(gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz)
         e = viscosity_at(law, law_params, thermal, temp[i], g)
         change = max(change, abs(e - eta[i]) / max(e, eta[i]))
         eta[i] = e
@@ -503,7 +498,7 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     # least RINGING a step, (1 - (1 - theta) x) / (1 + theta x) >= -RINGING with x = dt lam,
     # lam the lattice's largest eigenvalue over the diagonal (vs.stiffness_ratio) times
     # the largest diagonal
-    stiffness = vs.stiffness_ratio * dt * _wall_coupling(ps, grid, nb, vs.mirror)
+    stiffness = vs.stiffness_ratio * dt * _wall_coupling(ps, grid, nb, vs.mirror, vs.morris_diag)
     theta = vs.theta
     if stiffness > 0.0:
         theta = max(theta, (stiffness - 1.0 - RINGING) / (stiffness * (1.0 + RINGING)))
@@ -548,7 +543,9 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
                 if kind[i] != FLUID:
                     for a in range(3):
                         x[i, a] = vvisc[i, a]
-            if _update_viscosity(ps, grid, nb, phys, x) < vs.picard_tolerance:
+            change = _update_viscosity(ps, grid, nb, phys, x)
+            _morris_diagonal(ps, nb, vs.morris_diag)  # the preconditioner follows eta
+            if change < vs.picard_tolerance:
                 break
         passes += 1
         for i in range(n):

@@ -161,10 +161,6 @@ class Simulation:
         """Neighbours a fluid particle's list holds now (grown on demand)."""
         return self.neighbours.capacity
 
-    @property
-    def limit_counts(self) -> np.ndarray:
-        return self.log.limit_counts
-
     def evaluate(self, with_gradient: bool = True) -> None:
         """Sort the current state by cell and evaluate its rates (walls, pass A, pressure,
         pass B; no density or temperature drift). For tests and analysis that set the
@@ -320,7 +316,7 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
         max_iterations=int(num.implicit_max_iterations), picard_iterations=int(num.picard_iterations),
         picard_tolerance=float(num.picard_tolerance), wall_passes=int(num.implicit_wall_passes),
         **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar", "a_old")},
-        tg=np.zeros((rows, 9)), diag=np.zeros(rows), mirror=np.zeros(rows), theta_step=np.ones(1),
+        tg=np.zeros((rows, 9)), diag=np.zeros(rows), morris_diag=np.zeros(rows), mirror=np.zeros(rows), theta_step=np.ones(1),
     )
 
 
