@@ -140,15 +140,8 @@ def explicit_viscous_bound(name: str, dim: int, h_over_dx: float, scheme: str = 
     Brillouin zone (the largest is at its edge for the Morris terms). Wendland C2 at
     h = 3 dx: 0.077 (2D), 0.073 (3D).
     """
-    kernel = KERNELS[name]
     h = float(h_over_dx)  # in units of dx
-    reach = int(math.ceil(h)) + 1
-    axes = np.arange(-reach, reach + 1, dtype=float)
-    offsets = np.stack(np.meshgrid(*([axes] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
-    r2 = np.einsum("ij,ij->i", offsets, offsets)
-    offsets = offsets[(r2 > 0) & (r2 < h * h)]
-    q = np.sqrt(np.einsum("ij,ij->i", offsets, offsets)) / h
-    f = kernel.gradient_normalisation(dim, h) * np.array([kernel_gradient_shape(kernel.kid, dim, x) for x in q])
+    offsets, f = _lattice_pairs(name, dim, h)
     ks = np.linspace(0.0, math.pi, 17)
     waves = np.stack(np.meshgrid(*([ks] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
     phase = waves @ offsets.T  # (waves, offsets)
@@ -163,13 +156,21 @@ def morris_stiffness_ratio(name: str, dim: int, h_over_dx: float) -> float:
     """``max_k S(k) / sum V |F|`` on the lattice (see :func:`explicit_viscous_bound`): the
     largest eigenvalue of the Morris operator over its diagonal (Wendland C2 at h = 3 dx:
     about 1.3; Gershgorin's bound is 2)."""
-    kernel = KERNELS[name]
     bound = explicit_viscous_bound(name, dim, h_over_dx, "morris")  # 1 / (h^2 max S), h in dx
     h = float(h_over_dx)
+    diag = np.abs(_lattice_pairs(name, dim, h)[1]).sum()
+    return float(1.0 / (h * h * bound) / diag)
+
+
+def _lattice_pairs(name: str, dim: int, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """The square lattice's offsets within ``h`` of a site (units of dx) and their
+    ``F = sigma g(q)`` (``grad W = F r``)."""
+    kernel = KERNELS[name]
     reach = int(math.ceil(h)) + 1
     axes = np.arange(-reach, reach + 1, dtype=float)
     offsets = np.stack(np.meshgrid(*([axes] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
     r2 = np.einsum("ij,ij->i", offsets, offsets)
-    q = np.sqrt(r2[(r2 > 0) & (r2 < h * h)]) / h
-    diag = np.abs(kernel.gradient_normalisation(dim, h) * np.array([kernel_gradient_shape(kernel.kid, dim, x) for x in q])).sum()
-    return float(1.0 / (h * h * bound) / diag)
+    offsets = offsets[(r2 > 0) & (r2 < h * h)]
+    q = np.sqrt(np.einsum("ij,ij->i", offsets, offsets)) / h
+    f = kernel.gradient_normalisation(dim, h) * np.array([kernel_gradient_shape(kernel.kid, dim, x) for x in q])
+    return offsets, f
