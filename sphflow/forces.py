@@ -19,8 +19,12 @@ or, with ``viscous_scheme = morris``, the Morris, Fox & Zhu (1997) eq. (8) lamin
 ``sum_j m_j (eta_i + eta_j) F_ij v_ij / (rho_i rho_j)`` here: Morris's ``0.01 h^2``
 regulariser guards a division that this form of the gradient does not have (it alone
 cost 1.5 % of the effective viscosity at h = 3 dx).
-Optional numerical terms: Monaghan (1992) artificial viscosity and Molteni & Colagrossi
-(2009) density diffusion. With a heat model, :func:`heat_rates` walks the same lists for
+Optional numerical terms: Monaghan (1992) artificial viscosity (on fluid-wall pairs with the
+wall's ghost velocity) and Molteni & Colagrossi (2009) density diffusion. Optional
+consistency terms: the kernel-gradient correction (Bonet & Lok 1999, ``B_i grad W`` in the
+velocity gradient, the pair mean ``(B_i + B_j)/2`` in the viscous pair terms; see
+:func:`correction_tensor`) and the harmonic pair viscosity of the Morris term
+(:func:`pair_viscosity`). With a heat model, :func:`heat_rates` walks the same lists for
 ``dT/dt`` (a separate pass, so isothermal runs carry no heat code in pass B).
 Wall particles enter with their Adami et al. (2012) pressure and density and their ghost
 velocity (:mod:`sphflow.boundary`); continuity sees their prescribed velocity (no
@@ -79,6 +83,7 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
     eta = ps.eta
     shear_rate = ps.shear_rate
     vorticity = ps.vorticity
+    kcorr = ps.kernel_correction
     cell_of = nb.cell_of
     cell_start = nb.cell_start
     fluid_before = nb.fluid_before
@@ -98,6 +103,7 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
     thermal = phys.thermal
     c0 = phys.c0
     diffusion = phys.diffusion
+    corrected = phys.corrected
     n = pos.shape[0]
     h2 = h * h
     inv_h = 1.0 / h
@@ -109,6 +115,8 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
     for i in prange(n):
         fluid_i = kind[i] == FLUID
         nbr_n[i] = 0
+        if corrected:
+            set_identity(kcorr, i)
         if not gradient:
             eta[i] = eta_rest if isothermal else viscosity_at(law, law_params, thermal, temp[i], 0.0)
             if not fluid_i:
@@ -144,6 +152,12 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
         gzx = 0.0
         gzy = 0.0
         gzz = 0.0
+        mxx = 0.0
+        myy = 0.0
+        mzz = 0.0
+        mxy = 0.0
+        mxz = 0.0
+        myz = 0.0
         count = 0
         near_fluid = fluid_i  # a wall row: whether any fluid particle lies within h
         c = cell_of[i]
@@ -171,6 +185,15 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
                     if diffusion > 0.0:
                         # fluid neighbours only: wall densities are extrapolated, not transported
                         dif += (kind[j] == FLUID) * vj * (rhoi - rho[j]) * f
+                if corrected and fluid_i:
+                    vf = -vj * f  # the moment M = -sum_j V_j F_ij r_ij (x) r_ij (positive)
+                    mxx += vf * rx * rx
+                    myy += vf * ry * ry
+                    mxy += vf * rx * ry
+                    if dim == 3:
+                        mzz += vf * rz * rz
+                        mxz += vf * rx * rz
+                        myz += vf * ry * rz
                 if gradient:
                     du = vj * f * (vvisc[j, 0] - uvi)
                     dv = vj * f * (vvisc[j, 1] - vvi)
@@ -191,6 +214,17 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
             drho[i] = rhoi * div + diff_coef * dif
         else:
             drho[i] = 0.0
+        if corrected and fluid_i:
+            bxx, byy, bzz, bxy, bxz, byz = correction_tensor(mxx, myy, mzz, mxy, mxz, myz, dim)
+            kcorr[i, 0] = bxx
+            kcorr[i, 1] = byy
+            kcorr[i, 2] = bzz
+            kcorr[i, 3] = bxy
+            kcorr[i, 4] = bxz
+            kcorr[i, 5] = byz
+            if gradient:
+                gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = corrected_gradient(
+                    gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz, kcorr, i)
         if gradient:
             dxx = 2.0 * gxx
             dyy = 2.0 * gyy
@@ -223,6 +257,145 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
             stress_t[i, 7] = e * gyz
             stress_t[i, 8] = e * gzz
     return largest
+
+
+# The correction is relaxed to the plain kernel as the moment's smallest eigenvalue falls
+# from _CORRECTED to _PLAIN (linearly in between): the top row of a free surface has 0.50
+# (corrected in full), a splashed particle with a few neighbours ~0 (B = M^-1 would
+# amplify its gradient without bound)
+_CORRECTED = 0.4
+_PLAIN = 0.2
+
+
+@jit
+def set_identity(kcorr, i):
+    """Row ``i`` of the correction tensors to the identity (the plain kernel)."""
+    kcorr[i, 0] = 1.0
+    kcorr[i, 1] = 1.0
+    kcorr[i, 2] = 1.0
+    kcorr[i, 3] = 0.0
+    kcorr[i, 4] = 0.0
+    kcorr[i, 5] = 0.0
+
+
+@jit
+def correction_tensor(mxx, myy, mzz, mxy, mxz, myz, dim):
+    """Bonet & Lok (1999) kernel-gradient correction ``B = M^-1`` of the moment
+    ``M = -sum_j V_j F_ij r_ij (x) r_ij`` (the identity for a complete kernel sum; the
+    Wendland C2 lattice at h = 3 dx gives 0.9974 I): with ``B grad W`` in place of
+    ``grad W`` the gradient of a linear field is exact. Relaxed to the identity as the
+    smallest eigenvalue ``lam`` of ``M`` falls from 0.4 to 0.2:
+    ``B = w M^-1 + (1 - w) I``, ``w = (lam - 0.2) / 0.2`` clipped to [0, 1]. In 2D the
+    ``zz`` entry is 1. Returns (xx, yy, zz, xy, xz, yz)."""
+    if dim == 2:
+        half_tr = 0.5 * (mxx + myy)
+        lam = half_tr - math.sqrt(0.25 * (mxx - myy) ** 2 + mxy * mxy)
+    else:
+        lam = _smallest_eigenvalue(mxx, myy, mzz, mxy, mxz, myz)
+    w = min(max((lam - _PLAIN) / (_CORRECTED - _PLAIN), 0.0), 1.0)
+    if w == 0.0:
+        return 1.0, 1.0, 1.0, 0.0, 0.0, 0.0
+    if dim == 2:
+        inv_det = 1.0 / (mxx * myy - mxy * mxy)
+        ixx = myy * inv_det
+        iyy = mxx * inv_det
+        izz = 1.0
+        ixy = -mxy * inv_det
+        ixz = 0.0
+        iyz = 0.0
+    else:
+        cxx = myy * mzz - myz * myz
+        cyy = mxx * mzz - mxz * mxz
+        czz = mxx * myy - mxy * mxy
+        cxy = mxz * myz - mxy * mzz
+        cxz = mxy * myz - mxz * myy
+        cyz = mxy * mxz - mxx * myz
+        inv_det = 1.0 / (mxx * cxx + mxy * cxy + mxz * cxz)
+        ixx = cxx * inv_det
+        iyy = cyy * inv_det
+        izz = czz * inv_det
+        ixy = cxy * inv_det
+        ixz = cxz * inv_det
+        iyz = cyz * inv_det
+    v = 1.0 - w
+    return w * ixx + v, w * iyy + v, w * izz + v, w * ixy, w * ixz, w * iyz
+
+
+@jit
+def _smallest_eigenvalue(axx, ayy, azz, axy, axz, ayz):
+    """The smallest eigenvalue of a symmetric 3x3 matrix (the trigonometric closed form,
+    Smith 1961)."""
+    p1 = axy * axy + axz * axz + ayz * ayz
+    q = (axx + ayy + azz) / 3.0
+    if p1 == 0.0:
+        return min(axx, min(ayy, azz))
+    bxx = axx - q
+    byy = ayy - q
+    bzz = azz - q
+    p = math.sqrt((bxx * bxx + byy * byy + bzz * bzz + 2.0 * p1) / 6.0)
+    det = bxx * (byy * bzz - ayz * ayz) - axy * (axy * bzz - ayz * axz) + axz * (axy * ayz - byy * axz)
+    r = min(max(det / (2.0 * p * p * p), -1.0), 1.0)
+    phi = math.acos(r) / 3.0
+    return q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+
+
+@jit
+def corrected_gradient(gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz, kcorr, i):
+    """``G B_i`` for a gradient summed with the plain kernel (``g_ab = d v_a / d x_b``;
+    ``B`` symmetric, so replacing ``grad W`` by ``B grad W`` multiplies on the right)."""
+    bxx = kcorr[i, 0]
+    byy = kcorr[i, 1]
+    bzz = kcorr[i, 2]
+    bxy = kcorr[i, 3]
+    bxz = kcorr[i, 4]
+    byz = kcorr[i, 5]
+    return (gxx * bxx + gxy * bxy + gxz * bxz, gxx * bxy + gxy * byy + gxz * byz, gxx * bxz + gxy * byz + gxz * bzz,
+            gyx * bxx + gyy * bxy + gyz * bxz, gyx * bxy + gyy * byy + gyz * byz, gyx * bxz + gyy * byz + gyz * bzz,
+            gzx * bxx + gzy * bxy + gzz * bxz, gzx * bxy + gzy * byy + gzz * byz, gzx * bxz + gzy * byz + gzz * bzz)
+
+
+@jit
+def pair_correction(kcorr, i, j, fluid_j, rx, ry, rz):
+    """The corrected pair direction ``g = (B_i + B_j)/2 r_ij`` (so ``F_ij g`` replaces
+    ``grad_i W_ij`` with a factor symmetric in ``i, j``: momentum stays conserved and the
+    viscous operator symmetric) and the Morris factor ``s = r . g / r^2`` (the
+    Laplacian's second moment along the pair). For a wall neighbour (not ``fluid_j``)
+    ``B_i`` alone: a wall particle's own kernel sum is cut off at the wall's outer edge,
+    and walls stand in for the fluid's continuation."""
+    if fluid_j:
+        bxx = 0.5 * (kcorr[i, 0] + kcorr[j, 0])
+        byy = 0.5 * (kcorr[i, 1] + kcorr[j, 1])
+        bzz = 0.5 * (kcorr[i, 2] + kcorr[j, 2])
+        bxy = 0.5 * (kcorr[i, 3] + kcorr[j, 3])
+        bxz = 0.5 * (kcorr[i, 4] + kcorr[j, 4])
+        byz = 0.5 * (kcorr[i, 5] + kcorr[j, 5])
+    else:
+        bxx = kcorr[i, 0]
+        byy = kcorr[i, 1]
+        bzz = kcorr[i, 2]
+        bxy = kcorr[i, 3]
+        bxz = kcorr[i, 4]
+        byz = kcorr[i, 5]
+    gx = bxx * rx + bxy * ry + bxz * rz
+    gy = bxy * rx + byy * ry + byz * rz
+    gz = bxz * rx + byz * ry + bzz * rz
+    s = (rx * gx + ry * gy + rz * gz) / (rx * rx + ry * ry + rz * rz)
+    return gx, gy, gz, s
+
+
+@jit
+def pair_viscosity(harmonic, eta_i, eta_j):
+    """The pair viscosity of the Morris term, as the sum ``eta_i + eta_j`` (Morris et al.
+    1997) or, with ``harmonic``, twice the harmonic mean ``4 eta_i eta_j / (eta_i + eta_j)``
+    (Cleary & Monaghan 1999 for conductivities): the pair is two resistances in series, so
+    the harmonic mean carries the stress across a jump of the viscosity (a plug edge)
+    where the sum lets the stiff side dominate."""
+    if harmonic == 1:
+        e = eta_i + eta_j
+        return 4.0 * eta_i * eta_j / e if e > 0.0 else 0.0
+    if harmonic == 2:
+        return 2.0 * math.sqrt(eta_i * eta_j)
+    return eta_i + eta_j
 
 
 @jit
@@ -271,11 +444,14 @@ def accelerations(ps, grid, nb, phys, viscous):
     stress_t = ps.stress_t
     eta = ps.eta
     acc = ps.acc
+    kcorr = ps.kernel_correction
     nbr = nb.nbr
     nbr_f = nb.nbr_f
     nbr_n = nb.nbr_n
     length = grid.length
     periodic = grid.periodic
+    corrected = phys.corrected
+    harmonic = phys.harmonic_viscosity
     gravity = phys.gravity
     scheme = phys.scheme
     alpha = phys.alpha
@@ -326,31 +502,44 @@ def accelerations(ps, grid, nb, phys, viscous):
             mj = mass[j]
             rhoj = rho[j]
             inv_rhoj = 1.0 / rhoj
-            # pressure, symmetric form; F_ij r_ij = grad_i W_ij
+            # pressure, symmetric form; F_ij r_ij = grad_i W_ij (not corrected: the kernel
+            # correction in this sum form blew the hydrostatic tank up at its free surface)
             fr = -mj * (pi_r2 + p[j] * inv_rhoj * inv_rhoj) * f
             if alpha > 0.0:
-                # approaching pairs only; min() rather than a branch the CPU cannot predict
-                vr = min((ui - vel[j, 0]) * rx + (vi - vel[j, 1]) * ry + (wi - vel[j, 2]) * rz, 0.0)
+                # approaching pairs only; min() rather than a branch the CPU cannot predict.
+                # A wall neighbour enters with its ghost velocity, the no-slip condition the
+                # viscous terms see, not with its own (a friction on the fluid sliding past)
+                if kind[j] == FLUID:
+                    vr = min((ui - vel[j, 0]) * rx + (vi - vel[j, 1]) * ry + (wi - vel[j, 2]) * rz, 0.0)
+                else:
+                    vr = min((ui - vvisc[j, 0]) * rx + (vi - vvisc[j, 1]) * ry + (wi - vvisc[j, 2]) * rz, 0.0)
                 fr += av_coef * mj * vr * f / ((rx * rx + ry * ry + rz * rz + eps2) * (rhoi + rhoj))
             ax += fr * rx
             ay += fr * ry
             az += fr * rz
             if not viscous:
                 continue
+            if corrected:
+                gx, gy, gz, sc = pair_correction(kcorr, i, j, kind[j] == FLUID, rx, ry, rz)
+            else:
+                gx = rx
+                gy = ry
+                gz = rz
+                sc = 1.0
             if scheme != STRESS_TENSOR:
                 # (r_ij . grad W) / r^2 is exactly F_ij: no 0.01 h^2 regulariser needed
-                fv = -mj * inv_rhoj * inv_rhoi * (etai + eta[j]) * f
+                fv = -mj * inv_rhoj * inv_rhoi * pair_viscosity(harmonic, etai, eta[j]) * f * sc
                 ax += fv * (vvisc[j, 0] - uvi)
                 ay += fv * (vvisc[j, 1] - vvi)
                 az += fv * (vvisc[j, 2] - wvi)
                 if scheme == MORRIS_FULL:
                     fs = mj * inv_rhoj * inv_rhoi * f
-                    ax += fs * ((stress_t[i, 0] + stress_t[j, 0]) * rx + (stress_t[i, 1] + stress_t[j, 1]) * ry
-                                + (stress_t[i, 2] + stress_t[j, 2]) * rz)
-                    ay += fs * ((stress_t[i, 3] + stress_t[j, 3]) * rx + (stress_t[i, 4] + stress_t[j, 4]) * ry
-                                + (stress_t[i, 5] + stress_t[j, 5]) * rz)
-                    az += fs * ((stress_t[i, 6] + stress_t[j, 6]) * rx + (stress_t[i, 7] + stress_t[j, 7]) * ry
-                                + (stress_t[i, 8] + stress_t[j, 8]) * rz)
+                    ax += fs * ((stress_t[i, 0] + stress_t[j, 0]) * gx + (stress_t[i, 1] + stress_t[j, 1]) * gy
+                                + (stress_t[i, 2] + stress_t[j, 2]) * gz)
+                    ay += fs * ((stress_t[i, 3] + stress_t[j, 3]) * gx + (stress_t[i, 4] + stress_t[j, 4]) * gy
+                                + (stress_t[i, 5] + stress_t[j, 5]) * gz)
+                    az += fs * ((stress_t[i, 6] + stress_t[j, 6]) * gx + (stress_t[i, 7] + stress_t[j, 7]) * gy
+                                + (stress_t[i, 8] + stress_t[j, 8]) * gz)
             else:
                 fs = mj * inv_rhoj * inv_rhoi * f
                 txx = sxx + stress[j, 0]
@@ -359,9 +548,9 @@ def accelerations(ps, grid, nb, phys, viscous):
                 txy = sxy + stress[j, 3]
                 txz = sxz + stress[j, 4]
                 tyz = syz + stress[j, 5]
-                ax += fs * (txx * rx + txy * ry + txz * rz)
-                ay += fs * (txy * rx + tyy * ry + tyz * rz)
-                az += fs * (txz * rx + tyz * ry + tzz * rz)
+                ax += fs * (txx * gx + txy * gy + txz * gz)
+                ay += fs * (txy * gx + tyy * gy + tyz * gz)
+                az += fs * (txz * gx + tyz * gy + tzz * gz)
         acc[i, 0] = ax + gravity[0]
         acc[i, 1] = ay + gravity[1]
         acc[i, 2] = az + gravity[2]

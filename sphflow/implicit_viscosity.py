@@ -62,16 +62,18 @@ from numba.extending import overload
 
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity
-from sphflow.forces import MORRIS_FULL, deformation_intensity, minimum_image
+from sphflow.forces import (MORRIS_FULL, corrected_gradient, deformation_intensity, minimum_image, pair_correction,
+                            pair_viscosity)
 from sphflow.particles import FLUID
 from sphflow.rheology import viscosity_at
 from sphflow.state import NoViscousSolver
 
 
 @jit
-def _velocity_gradient(i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz):
+def _velocity_gradient(i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz, corrected, kcorr):
     """``(grad x)_i = sum_j V_j (x_j - x_i) (x) F_ij r_ij`` over a fluid row's neighbour
-    list, as (d/dx, d/dy, d/dz of x_0, then of x_1, then of x_2)."""
+    list (times ``B_i`` with the kernel correction, as in pass A), as (d/dx, d/dy, d/dz
+    of x_0, then of x_1, then of x_2)."""
     gxx = 0.0
     gxy = 0.0
     gxz = 0.0
@@ -98,6 +100,8 @@ def _velocity_gradient(i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, 
         gzx += dw * rx
         gzy += dw * ry
         gzz += dw * rz
+    if corrected:
+        return corrected_gradient(gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz, kcorr, i)
     return gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz
 
 
@@ -112,11 +116,13 @@ def _transposed_gradient(ps, grid, nb, phys, x, walls_on, tg):
     kind = ps.kind
     eta = ps.eta
     stress_t = ps.stress_t
+    kcorr = ps.kernel_correction
     nbr = nb.nbr
     nbr_f = nb.nbr_f
     nbr_n = nb.nbr_n
     length = grid.length
     periodic = grid.periodic
+    corrected = phys.corrected
     px = periodic[0]
     py = periodic[1]
     pz = periodic[2]
@@ -129,7 +135,7 @@ def _transposed_gradient(ps, grid, nb, phys, x, walls_on, tg):
                 tg[i, a] = stress_t[i, a] if walls_on else 0.0
             continue
         gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = _velocity_gradient(
-            i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz)
+            i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz, corrected, kcorr)
         e = eta[i]
         tg[i, 0] = e * gxx
         tg[i, 1] = e * gyx
@@ -192,6 +198,9 @@ def _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, out, add_x, sm, sn, wal
     length = grid.length
     periodic = grid.periodic
     nested = phys.scheme == MORRIS_FULL
+    harmonic = phys.harmonic_viscosity
+    corrected = phys.corrected
+    kcorr = ps.kernel_correction
     px = periodic[0]
     py = periodic[1]
     pz = periodic[2]
@@ -222,10 +231,17 @@ def _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, out, add_x, sm, sn, wal
             j = nbr[i, k]
             f = nbr_f[i, k]
             mrr = mass[j] / rho[j] * inv_rhoi
-            fv = -mrr * (etai + eta[j]) * f
-            if nested or (walls != WALLS_GIVEN and kind[j] != FLUID):
+            fv = -mrr * pair_viscosity(harmonic, etai, eta[j]) * f
+            if corrected or nested or (walls != WALLS_GIVEN and kind[j] != FLUID):
                 rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
                                            px, py, pz, lx, ly, lz)
+            if corrected:
+                gx, gy, gz, sc = pair_correction(kcorr, i, j, kind[j] == FLUID, rx, ry, rz)
+                fv *= sc
+            elif nested:
+                gx = rx
+                gy = ry
+                gz = rz
             if walls == WALLS_GIVEN or kind[j] == FLUID:
                 ax += fv * (x[j, 0] - x[i, 0])
                 ay += fv * (x[j, 1] - x[i, 1])
@@ -245,9 +261,9 @@ def _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, out, add_x, sm, sn, wal
                     az += fv * (vvisc[j, 2] + beta * vel_old[i, 2] - x[i, 2])
             if nested:
                 fs = mrr * f
-                bx += fs * ((tg[i, 0] + tg[j, 0]) * rx + (tg[i, 1] + tg[j, 1]) * ry + (tg[i, 2] + tg[j, 2]) * rz)
-                by += fs * ((tg[i, 3] + tg[j, 3]) * rx + (tg[i, 4] + tg[j, 4]) * ry + (tg[i, 5] + tg[j, 5]) * rz)
-                bz += fs * ((tg[i, 6] + tg[j, 6]) * rx + (tg[i, 7] + tg[j, 7]) * ry + (tg[i, 8] + tg[j, 8]) * rz)
+                bx += fs * ((tg[i, 0] + tg[j, 0]) * gx + (tg[i, 1] + tg[j, 1]) * gy + (tg[i, 2] + tg[j, 2]) * gz)
+                by += fs * ((tg[i, 3] + tg[j, 3]) * gx + (tg[i, 4] + tg[j, 4]) * gy + (tg[i, 5] + tg[j, 5]) * gz)
+                bz += fs * ((tg[i, 6] + tg[j, 6]) * gx + (tg[i, 7] + tg[j, 7]) * gy + (tg[i, 8] + tg[j, 8]) * gz)
         ox = xo * x[i, 0] + sm * ax + sn * bx
         oy = xo * x[i, 1] + sm * ay + sn * by
         oz = xo * x[i, 2] + sm * az + sn * bz
@@ -268,8 +284,20 @@ def _apply(ps, grid, nb, phys, vs, x, out, dt):
                                  WALLS_MIRROR)
 
 
+@jit
+def _morris_factor(ps, grid, phys, i, j):
+    """The kernel correction's Morris factor ``s_ij`` of a pair (1 without the correction)."""
+    if not phys.corrected:
+        return 1.0
+    pos = ps.pos
+    rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                               grid.periodic[0], grid.periodic[1], grid.periodic[2],
+                               grid.length[0], grid.length[1], grid.length[2])
+    return pair_correction(ps.kernel_correction, i, j, ps.kind[j] == FLUID, rx, ry, rz)[3]
+
+
 @pjit
-def _wall_coupling(ps, grid, nb, mirror, diag):
+def _wall_coupling(ps, grid, nb, phys, mirror, diag):
     """Per fluid row, its coupling rate to the walls ``sum_w m_w (eta_i + eta_w) |F_iw| /
     (rho_i rho_w)`` into ``mirror`` (the caller turns it into the flag) and its Morris
     diagonal ``d_i = sum_j m_j (eta_i + eta_j) |F_ij| / (rho_i rho_j)`` into ``diag`` (the
@@ -292,7 +320,7 @@ def _wall_coupling(ps, grid, nb, mirror, diag):
         d = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
-            c = -mass[j] / (rho[j] * rho[i]) * (eta[i] + eta[j]) * nbr_f[i, k]
+            c = -mass[j] / (rho[j] * rho[i]) * pair_viscosity(phys.harmonic_viscosity, eta[i], eta[j]) * nbr_f[i, k] * _morris_factor(ps, grid, phys, i, j)
             d += c
             if kind[j] != FLUID:
                 s += c
@@ -303,7 +331,7 @@ def _wall_coupling(ps, grid, nb, mirror, diag):
 
 
 @pjit
-def _morris_diagonal(ps, nb, diag):
+def _morris_diagonal(ps, grid, nb, phys, diag):
     """``diag_i = sum_j m_j (eta_i + eta_j) |F_ij| / (rho_i rho_j)`` of fluid rows (again
     after a Picard update has changed ``eta``)."""
     rho = ps.rho
@@ -320,7 +348,7 @@ def _morris_diagonal(ps, nb, diag):
         d = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
-            d += -mass[j] / (rho[j] * rho[i]) * (eta[i] + eta[j]) * nbr_f[i, k]
+            d += -mass[j] / (rho[j] * rho[i]) * pair_viscosity(phys.harmonic_viscosity, eta[i], eta[j]) * nbr_f[i, k] * _morris_factor(ps, grid, phys, i, j)
         diag[i] = d
 
 
@@ -425,11 +453,13 @@ def _update_viscosity(ps, grid, nb, phys, x):
     eta = ps.eta
     shear_rate = ps.shear_rate
     temp = ps.temp
+    kcorr = ps.kernel_correction
     nbr = nb.nbr
     nbr_f = nb.nbr_f
     nbr_n = nb.nbr_n
     length = grid.length
     periodic = grid.periodic
+    corrected = phys.corrected
     law = phys.law_id
     law_params = phys.law_params
     thermal = phys.thermal
@@ -444,7 +474,7 @@ def _update_viscosity(ps, grid, nb, phys, x):
         if kind[i] != FLUID:
             continue
         gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = _velocity_gradient(
-            i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz)
+            i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz, corrected, kcorr)
         g = deformation_intensity(gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz)
         e = viscosity_at(law, law_params, thermal, temp[i], g)
         change = max(change, abs(e - eta[i]) / max(e, eta[i]))
@@ -498,7 +528,7 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     # least RINGING a step, (1 - (1 - theta) x) / (1 + theta x) >= -RINGING with x = dt lam,
     # lam the lattice's largest eigenvalue over the diagonal (vs.stiffness_ratio) times
     # the largest diagonal
-    stiffness = vs.stiffness_ratio * dt * _wall_coupling(ps, grid, nb, vs.mirror, vs.morris_diag)
+    stiffness = vs.stiffness_ratio * dt * _wall_coupling(ps, grid, nb, phys, vs.mirror, vs.morris_diag)
     theta = vs.theta
     if stiffness > 0.0:
         theta = max(theta, (stiffness - 1.0 - RINGING) / (stiffness * (1.0 + RINGING)))
@@ -544,7 +574,7 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
                     for a in range(3):
                         x[i, a] = vvisc[i, a]
             change = _update_viscosity(ps, grid, nb, phys, x)
-            _morris_diagonal(ps, nb, vs.morris_diag)  # the preconditioner follows eta
+            _morris_diagonal(ps, grid, nb, phys, vs.morris_diag)  # the preconditioner follows eta
             if change < vs.picard_tolerance:
                 break
         passes += 1

@@ -280,6 +280,7 @@ def _physics(s: Scenario, d: Derived, scheme: int, gravity: np.ndarray) -> Physi
         thermal=thermal_parameters(s.material), rho0=float(s.material.rho0), c0=float(d.sound_speed),
         gravity=np.ascontiguousarray(gravity, dtype=np.float64), scheme=int(scheme),
         alpha=float(num.artificial_viscosity), diffusion=float(num.density_diffusion),
+        corrected=bool(num.kernel_correction), harmonic_viscosity=("arithmetic", "harmonic", "geometric").index(num.viscosity_mean),
         heat_on=hm is not None,
         conductivity=float(hm.conductivity) if hm else 0.0,
         heat_capacity=float(hm.heat_capacity) if hm else 0.0,

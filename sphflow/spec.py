@@ -576,6 +576,20 @@ class Numerics(BaseModel):
         "'stress_tensor' (the seed's divergence of S = eta D; its nested first derivatives leave the 2 dx velocity "
         "mode undamped: 4.8 % L2 error on Poiseuille at 40 particles across, against 0.26 %).",
     )
+    viscosity_mean: Literal["arithmetic", "harmonic", "geometric"] = Field(
+        default="arithmetic",
+        description="Pair viscosity of the Morris term: 'arithmetic' (eta_i + eta_j, Morris et al. 1997) or "
+        "'harmonic' (4 eta_i eta_j / (eta_i + eta_j): the stress carried across a jump of the viscosity, as at a "
+        "plug edge, like two resistances in series).",
+    )
+    kernel_correction: bool = Field(
+        default=False,
+        description="Kernel-gradient correction (Bonet & Lok 1999): each fluid particle's gradient kernel times "
+        "B_i = (-sum_j V_j F_ij r_ij (x) r_ij)^-1 in the velocity gradient (so |D| and the viscosity) and, with "
+        "the pair mean (B_i + B_j)/2, in the viscous pair terms (explicit and implicit); relaxed to the plain "
+        "kernel as the moment's smallest eigenvalue falls from 0.4 to 0.2 (splashes, corners). The pressure term "
+        "stays uncorrected.",
+    )
     artificial_viscosity: float = Field(
         default=0.0, ge=0.0, le=1.0, description="Monaghan (1992) artificial viscosity alpha [-], [0, 1]; 0 switches it off."
     )

@@ -200,7 +200,9 @@ def test_unstable_explicit_factor_is_refused_with_its_bound():
 def test_explicit_bound_is_sharp():
     """Just below the bound the explicit Poiseuille run to 1 s keeps its 0.26 % error;
     just above it (forced past the spec by hand) the 2 dx mode of the velocity grows into
-    noise (L2 error 4.4 at 1.05 times the bound): the bound is the real limit."""
+    noise: the bound is the real limit. The mode is seeded, so the growth is the scheme's,
+    not the round-off's (unseeded, the L2 error at 1.05 times the bound was 4.4 or 0.65 as
+    a reordering of a product changed the round-off)."""
     from sphflow.analytic import poiseuille_startup
     from sphflow.kernels import explicit_viscous_bound
 
@@ -210,8 +212,12 @@ def test_explicit_bound_is_sharp():
         s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=FORCE, t_end=1.0)
         s.numerics.viscous_dt_factor = factor  # past the validator on purpose
         sim = Simulation(s)
-        sim.advance(1.0, 10**6)
         fluid = sim.state.kind == FLUID
+        # seed the lattice's 2 dx modes (a 1e-8 m/s checkerboard, 1e-3 of the final speed)
+        # so their growth does not hang on the round-off of the sums
+        cells = np.round(sim.state.pos[:, :2] / s.dx - 0.5).astype(int).sum(axis=1)
+        sim.state.vel[fluid, 0] += 1e-8 * (-1.0) ** cells[fluid]
+        sim.advance(1.0, 10**6)
         ref = poiseuille_startup(sim.state.pos[fluid, 1], sim.t, WIDTH, FORCE, NU)
         errs.append(float(np.sqrt(np.sum((sim.state.vel[fluid, 0] - ref) ** 2) / np.sum(ref**2))))
     assert errs[0] < 0.005 and errs[1] > 1.0, errs

@@ -106,7 +106,7 @@ def _check_kernel(name: str, dim: int) -> None:
 # ---------------------------------------------------------------------------- scenarios
 
 
-def _box2d(rheology, scheme, kernel, heat):
+def _box2d(rheology, scheme, kernel, heat, **numerics):
     """A closed 2D box (not periodic) of 3 wall layers, fluid to 0.8 of its height."""
     t = 0.3
     s = {
@@ -121,10 +121,10 @@ def _box2d(rheology, scheme, kernel, heat):
         ],
         "gravity": [0.7, -9.81],
     }
-    return _finish(s, rheology, scheme, kernel, heat, h_over_dx=3.0)
+    return _finish(s, rheology, scheme, kernel, heat, h_over_dx=3.0, **numerics)
 
 
-def _channel2d(rheology, scheme, kernel, heat):
+def _channel2d(rheology, scheme, kernel, heat, **numerics):
     """A 2D channel periodic along x (16 columns), the upper wall moving."""
     t, length = 0.3, 1.6
     s = {
@@ -137,10 +137,10 @@ def _channel2d(rheology, scheme, kernel, heat):
         ],
         "gravity": [2.0, -9.81],
     }
-    return _finish(s, rheology, scheme, kernel, heat, h_over_dx=3.0)
+    return _finish(s, rheology, scheme, kernel, heat, h_over_dx=3.0, **numerics)
 
 
-def _obstacle2d(rheology, scheme, kernel, heat):
+def _obstacle2d(rheology, scheme, kernel, heat, **numerics):
     """The 2D channel with a block on its floor against the periodic boundary x = 0: the
     mirror points of the block's walls at x = 0 lie across that boundary."""
     t, length = 0.3, 1.6
@@ -155,10 +155,10 @@ def _obstacle2d(rheology, scheme, kernel, heat):
         ],
         "gravity": [2.0, -9.81],
     }
-    return _finish(s, rheology, scheme, kernel, heat, h_over_dx=3.0)
+    return _finish(s, rheology, scheme, kernel, heat, h_over_dx=3.0, **numerics)
 
 
-def _channel3d(rheology, scheme, kernel, heat):
+def _channel3d(rheology, scheme, kernel, heat, **numerics):
     """A 3D channel periodic along x and z (7 x 7 columns, h = 2 dx), the upper wall moving."""
     t, length = 0.2, 0.7
     s = {
@@ -171,10 +171,10 @@ def _channel3d(rheology, scheme, kernel, heat):
         ],
         "gravity": [1.0, -9.81, 0.5],
     }
-    return _finish(s, rheology, scheme, kernel, heat, h_over_dx=2.0)
+    return _finish(s, rheology, scheme, kernel, heat, h_over_dx=2.0, **numerics)
 
 
-def _box3d(rheology, scheme, kernel, heat):
+def _box3d(rheology, scheme, kernel, heat, **numerics):
     """A closed 3D box (not periodic, h = 2 dx), fluid to 0.8 of its height."""
     t = 0.2
     walls = [{"lo": [-t, -t, -t], "hi": [0.5 + t, 0.5 + t, 0], **({"temperature": 340.0} if heat else {})},
@@ -191,13 +191,13 @@ def _box3d(rheology, scheme, kernel, heat):
         "walls": walls,
         "gravity": [0.4, -0.6, -9.81],
     }
-    return _finish(s, rheology, scheme, kernel, heat, h_over_dx=2.0)
+    return _finish(s, rheology, scheme, kernel, heat, h_over_dx=2.0, **numerics)
 
 
-def _finish(s, rheology, scheme, kernel, heat, h_over_dx):
+def _finish(s, rheology, scheme, kernel, heat, h_over_dx, **numerics):
     s["material"] = {"rho0": 1000.0, "rheology": rheology}
     s["numerics"] = {"kernel": kernel, "h_over_dx": h_over_dx, "viscous_scheme": scheme, "sound_speed": 12.0,
-                     "artificial_viscosity": 0.3, "density_diffusion": 0.2}
+                     "artificial_viscosity": 0.3, "density_diffusion": 0.2, **numerics}
     if heat:
         s["heat"] = {"conductivity": 0.8, "heat_capacity": 1500.0, "initial_temperature": 320.0,
                      "ambient_temperature": 290.0, "ambient_exchange": 40.0}
@@ -216,6 +216,14 @@ CASES = {
     "3d_channel_yield_stress_heat": (_channel3d, YIELD, "stress_tensor", "wendland_c2", True),
     "3d_box_yield_full": (_box3d, YIELD, "morris_full", "wendland_c2", False),
     "3d_box_newtonian_stress_cubic_heat": (_box3d, NEWTONIAN, "stress_tensor", "cubic_spline", True),
+    # the kernel correction (its relaxation near the free surface and the walls exercised
+    # by the displaced cloud) and the other pair viscosities
+    "2d_box_yield_corrected_geometric": (_box2d, YIELD, "morris_full", "wendland_c2", False,
+                                         {"kernel_correction": True, "viscosity_mean": "geometric"}),
+    "3d_box_yield_corrected_harmonic": (_box3d, YIELD, "morris_full", "wendland_c2", False,
+                                        {"kernel_correction": True, "viscosity_mean": "harmonic"}),
+    "2d_channel_yield_corrected_stress": (_channel2d, YIELD, "stress_tensor", "sextic", False,
+                                          {"kernel_correction": True}),
 }
 
 
@@ -226,9 +234,11 @@ class Case:
     """One random state: the inputs, the engine's outputs, both in particle-id order."""
 
     def __init__(self, name: str):
-        builder, rheology, scheme, kernel, heat = CASES[name]
+        builder, rheology, scheme, kernel, heat, *numerics = CASES[name]
         self.name, self.kernel, self.heat_on = name, kernel, heat
-        self.scenario = builder(rheology, scheme, kernel, heat)
+        self.scenario = builder(rheology, scheme, kernel, heat, **(numerics[0] if numerics else {}))
+        self.corrected = self.scenario.numerics.kernel_correction
+        self.viscosity_mean = self.scenario.numerics.viscosity_mean
         sim = self.sim = Simulation(self.scenario)
         st, sc, d = sim.state, self.scenario, sim.derived
         self.dim, self.h, self.c0, self.rho0 = sc.dim, d.h, d.sound_speed, sc.material.rho0
@@ -248,6 +258,11 @@ class Case:
         fluid = st.kind == FLUID
         pos = st.pos.copy()
         pos[fluid, :dim] += rng.uniform(-0.2, 0.2, (fluid.sum(), dim)) * dx
+        if self.corrected:
+            # a splash: two surface particles lifted 1.5 dx (relaxed or plain correction)
+            up = dim - 1
+            top = np.flatnonzero(fluid)[np.argsort(pos[fluid, up])[-2:]]
+            pos[top, up] += 1.5 * dx
         for a in range(dim):
             if self.periodic[a]:
                 pos[:, a] = self.lo[a] + np.mod(pos[:, a] - self.lo[a], self.length[a])
@@ -271,7 +286,8 @@ class Case:
 
         sim.evaluate(with_gradient=True)
         self.out = {k: st.by_id(k) for k in ("pos", "vel", "kind", "to_surface", "drho", "acc", "p", "rho", "vvisc",
-                                              "eta", "shear_rate", "stress", "stress_t", "temp", "tghost", "dtemp")}
+                                              "eta", "shear_rate", "stress", "stress_t", "temp", "tghost", "dtemp",
+                                              "kernel_correction")}
         assert np.array_equal(self.out["pos"], self.pos) and np.array_equal(self.out["kind"], self.kind)
         self._pairs()
 
@@ -464,9 +480,11 @@ def reference_pass_a(c: Case, vvisc: np.ndarray, diffusion: bool = True):
     psi = 2 * (c.rho_in[None, :] - c.rho_in[:, None])[..., None] * (-rij) / r2[..., None]
     drho += diffusion * delta * hs * c.c0 * np.einsum("j,ijk,ijk->i", vol * c.fluid, psi, grad_w)
     drho[~c.fluid] = 0.0
-    # velocity gradient (grad v)_ab = d v_a / d x_b = sum_j V_j (v_j - v_i)_a (grad_i W_ij)_b
+    # velocity gradient (grad v)_ab = d v_a / d x_b = sum_j V_j (v_j - v_i)_a (grad_i W_ij)_b,
+    # with the kernel correction (B_i grad_i W_ij)_b on fluid rows
     dv = vvisc[None, :, :] - vvisc[:, None, :]
     G = np.einsum("j,ija,ijb->iab", vol, dv, grad_w)
+    G = np.einsum("iac,icb->iab", G, reference_correction(c))
     D = G + np.transpose(G, (0, 2, 1))
     shear = np.sqrt(0.5 * np.einsum("iab,iba->i", D, D))
     eta = law_viscosity(c.rheology, c.law_params, shear)
@@ -477,6 +495,33 @@ def reference_pass_a(c: Case, vvisc: np.ndarray, diffusion: bool = True):
     stress = np.stack([S[:, 0, 0], S[:, 1, 1], S[:, 2, 2], S[:, 0, 1], S[:, 0, 2], S[:, 1, 2]], axis=1)
     stress_t = (eta[:, None, None] * np.transpose(G, (0, 2, 1))).reshape(-1, 9)
     return drho, shear, eta, stress, stress_t
+
+
+def reference_correction(c: Case) -> np.ndarray:
+    """Bonet & Lok's ``B_i = M_i^-1``, ``M_i = -sum_j V_j F_ij r_ij (x) r_ij`` (the pass-A
+    densities), relaxed to ``w B + (1 - w) I`` with ``w = (lam_min(M) - 0.2) / 0.2`` in [0, 1]
+    on fluid rows (the in-plane block in 2D); the identity elsewhere and when switched off."""
+    n, d = len(c.pos), c.dim
+    out = np.tile(np.eye(3), (n, 1, 1))
+    if not c.corrected:
+        return out
+    vol = c.mass / c.rho_in
+    m = -np.einsum("j,ij,ija,ijb->iab", vol, c.F, c.rij, c.rij)[:, :d, :d]
+    for i in np.flatnonzero(c.fluid):
+        w = np.clip((np.linalg.eigvalsh(m[i]).min() - 0.2) / 0.2, 0.0, 1.0)
+        if w > 0:
+            out[i, :d, :d] = w * np.linalg.inv(m[i]) + (1 - w) * np.eye(d)
+    return out
+
+
+def reference_pair_viscosity(c: Case, eta):
+    """The Morris pair viscosity: eta_i + eta_j, or 2x their harmonic or geometric mean."""
+    ei, ej = eta[:, None], eta[None, :]
+    if c.viscosity_mean == "harmonic":
+        return np.where(ei + ej > 0, 4 * ei * ej / np.where(ei + ej > 0, ei + ej, 1.0), 0.0)
+    if c.viscosity_mean == "geometric":
+        return 2 * np.sqrt(ei * ej)
+    return ei + ej
 
 
 def reference_pass_b(c: Case, rho, p, vvisc, eta, stress, stress_t, monaghan: bool = True):
@@ -490,7 +535,8 @@ def reference_pass_b(c: Case, rho, p, vvisc, eta, stress, stress_t, monaghan: bo
     # mu_ij = h_std v_ij . r_ij / (r^2 + 0.01 h_std^2) (the docstring's "h_std mu_ij" with mu_ij
     # written without its h_std) and h_std = h / 2
     alpha, hs = c.scenario.numerics.artificial_viscosity, 0.5 * h
-    vij = c.vel[:, None, :] - c.vel[None, :, :]
+    # a wall neighbour with its ghost velocity
+    vij = c.vel[:, None, :] - np.where(c.fluid[:, None], c.vel, vvisc)[None, :, :]
     vr = np.einsum("ijk,ijk->ij", vij, rij)
     mu = hs * vr / (np.einsum("ijk,ijk->ij", rij, rij) + 0.01 * hs**2)
     rho_bar = 0.5 * (rho[:, None] + rho[None, :])
@@ -499,12 +545,17 @@ def reference_pass_b(c: Case, rho, p, vvisc, eta, stress, stress_t, monaghan: bo
     inv = m[None, :] / (rho[:, None] * rho[None, :])
     names = {v: k for k, v in VISCOUS_SCHEMES.items()}
     scheme = names[c.scheme]
+    # viscous pair terms with the corrected kernel gradient F_ij (B_i + B_j)/2 r_ij (B_i alone
+    # for a wall neighbour)
+    b = reference_correction(c)
+    b_pair = np.where(c.fluid[None, :, None, None], 0.5 * (b[:, None] + b[None, :]), b[:, None])
+    grad_w = F[..., None] * np.einsum("ijab,ijb->ija", b_pair, rij)
     if scheme in ("morris", "morris_full"):
         # Morris et al. (1997) eq. (8): sum_j m_j (eta_i + eta_j) (r . grad W) / (rho_i rho_j r^2) v_ij
         r2 = np.where(c.near, np.einsum("ijk,ijk->ij", rij, rij), 1.0)
         rgw = np.einsum("ijk,ijk->ij", rij, grad_w) / r2
         vvij = vvisc[:, None, :] - vvisc[None, :, :]
-        acc += np.einsum("ij,ij,ijk->ik", inv * (eta[:, None] + eta[None, :]), rgw, vvij)
+        acc += np.einsum("ij,ij,ijk->ik", inv * reference_pair_viscosity(c, eta), rgw, vvij)
     if scheme == "morris_full":
         T = stress_t.reshape(-1, 3, 3)
         acc += np.einsum("ij,ijab,ijb->ia", inv, T[:, None] + T[None, :], grad_w)
@@ -591,6 +642,32 @@ def test_density_rate_and_gradient(case):
     if case.rheology == "mendes_dutra":  # a spread of viscosities: the law is exercised
         e = eta[case.fluid]
         assert e.max() > 1.5 * e.min()
+
+
+def test_kernel_correction(case):
+    """B_i against its reference; with the correction on, the displaced cloud with a splash
+    exercises full and relaxed (or plain) rows, and B_i makes the gradient of a linear
+    field exact on the fully corrected ones."""
+    if not case.corrected:  # the array is then not written (nothing reads it)
+        return
+    b = reference_correction(case)
+    six = np.stack([b[:, 0, 0], b[:, 1, 1], b[:, 2, 2], b[:, 0, 1], b[:, 0, 2], b[:, 1, 2]], axis=1)
+    assert_close(case.out["kernel_correction"], six, "B")
+    d = case.dim
+    vol = case.mass / case.rho_in
+    m = -np.einsum("j,ij,ija,ijb->iab", vol, case.F, case.rij, case.rij)[:, :d, :d]
+    lam = np.array([np.linalg.eigvalsh(m[i]).min() for i in np.flatnonzero(case.fluid)])
+    assert (lam >= 0.4).any()
+    if case.name.startswith("2d_box"):  # a free surface with room above it (in the 3D box the
+        # lid is within h of any splash, in the channel there is no surface: all rows in full)
+        assert (lam < 0.4).any(), np.sort(lam)[:4]
+    full = np.flatnonzero(case.fluid)[lam >= 0.4]
+    grad_w = case.F[..., None] * case.rij
+    a = np.arange(1, 10, dtype=float).reshape(3, 3)[:, :d]  # v = a x
+    dv = -np.einsum("ab,ijb->ija", a, case.rij[..., :d])  # v_j - v_i
+    g = np.einsum("j,ija,ijb->iab", vol, dv, grad_w)[:, :, :d]
+    g = np.einsum("iac,icb->iab", g, b[:, :d, :d])
+    assert np.abs(g[full] - a[None]).max() < 1e-10 * np.abs(a).max()
 
 
 def test_accelerations(case):
