@@ -7,8 +7,10 @@ For each case it sweeps resolution and kernel and, at one resolution, the main n
 options (sound speed via the Mach number, the CFL and viscous time-step factors, and
 density diffusion / artificial viscosity where the scene uses them), and records the
 error against the case's reference, wall time (compilation excluded: every case runs
-once briefly first), steps and particle-steps per second. The implicit viscous step runs
-beside the explicit one at every resolution (default kernel). Writes
+once briefly first), steps and particle-steps per second. The implicit viscous step and
+the consistency options (kernel correction, geometric pair viscosity, both: issue 13) run
+beside the default at every resolution (default kernel); ``--consistency`` runs only
+those rows. Writes
 ``benchmarks/results/cost_error.csv``, ``cost_error.md`` (tables, observed convergence
 orders) and ``cost_error.png`` (error against wall time with each case's Pareto front;
 error against resolution).
@@ -28,6 +30,7 @@ import numpy as np
 
 import sphflow
 from sphflow import validation
+from sphflow.fields import fluid_mask
 
 RESULTS = Path(__file__).resolve().parent / "results"
 KERNELS = ("wendland_c2", "sextic", "cubic_spline")
@@ -61,6 +64,7 @@ def channel(rheology, t_end):
 
 
 MENDES_DUTRA = {"model": "mendes_dutra", "J": 1.0, "n": 0.5, "shear_rate_scale": 0.1, "viscosity_scale": TAU0 / 0.1}
+MENDES_DUTRA_J10 = {**MENDES_DUTRA, "J": 10.0}
 BINGHAM = {"model": "bingham", "tau0": TAU0, "plastic_viscosity": 0.01, "m": 50.0}
 
 
@@ -73,6 +77,21 @@ def dam_break(n, quick, **num):
     t_end = 2.5 * math.sqrt(A / (2 * 9.81))  # T = 2.5 in Martin & Moyce's time
     s = sphflow.scenes.dam_break(column_width=A, dx=A / n, t_end=round(t_end, 4), output_interval=0.005, **num)
     return s, lambda ds: float(np.abs(validation.dam_break_front_errors(ds, A)[0]).max())
+
+
+def spread(n, quick, **num):
+    """Roussel & Coussot (2005) spread regime: tests/test_slump.py's column 2H wide, t = 0.04."""
+    t_star = 0.04
+    ts = math.sqrt(H / 9.81)
+    rheology = {"model": "bingham", "tau0": t_star * 1000 * 9.81 * H,
+                "plastic_viscosity": 0.01 * 1000 * math.sqrt(9.81 * H) * H, "m": 100 * ts}
+    s = sphflow.scenes.slump(column_width=2 * H, column_height=H, dx=H / n, rheology=rheology, **num)
+    length, _ = sphflow.analytic.spread_deposit_2d(2 * H * H, rheology["tau0"], 1000.0, 9.81)
+
+    def error(ds):
+        x = ds.x.values[-1, fluid_mask(ds)]
+        return abs((0.5 * (x.max() - x.min()) + 0.5 * s.dx) / length - 1)
+    return s, error
 
 
 def slump(n, quick, **num):
@@ -95,6 +114,8 @@ CASES = {
                              "velocity L2, inverted flow curve (J=1, n=0.5)"),
     "bingham_channel": (channel(BINGHAM, 0.12), (10, 20), (10, 20, 40), [{"mach": 0.05}],
                         "velocity L2, inverted flow curve"),
+    "mendes_dutra_j10_channel": (channel(MENDES_DUTRA_J10, 0.4), (10, 20), (10, 20, 40), [],
+                                 "velocity L2, inverted flow curve (J=10, n=0.5)"),
     "hydrostatic": (hydrostatic, (10, 20), (10, 20, 40), [{"density_diffusion": 0.1}, {"mach": 0.05}, {"cfl": 0.2}],
                     "rms pressure / (rho g H), worst frame"),
     "dam_break": (dam_break, (10, 20), (10, 20, 40),
@@ -102,7 +123,13 @@ CASES = {
                   "largest |front / Martin & Moyce - 1|, T <= 2.5"),
     "slump": (slump, (10,), (10, 20), [{"mach": 0.05}, {"viscous_scheme": "morris"}],
               "|s' - Pashias|, tau0 / (rho g H) = 0.15"),
+    "spread": (spread, (10,), (10, 20, 30), [], "|L / L_Roussel-Coussot - 1|, tau0 / (rho g H) = 0.04"),
 }
+#: cases with a shear-dependent viscosity (the pair-viscosity means differ only there)
+YIELDING = {"mendes_dutra_channel", "bingham_channel", "mendes_dutra_j10_channel", "slump", "spread"}
+#: the consistency options of issue 13, beside the default at every resolution (default kernel)
+CONSISTENCY = ({"kernel_correction": True}, {"viscosity_mean": "geometric"},
+               {"kernel_correction": True, "viscosity_mean": "geometric"})
 
 
 IMPLICIT = {"viscosity_solver": "implicit"}
@@ -168,18 +195,25 @@ def plots(rows: list[dict], path: Path) -> None:
         ax.set_xlabel("wall time [s]", fontsize=8)
         ax.set_ylabel("error", fontsize=8)
         ax = axes[1, j]
-        for kernel in KERNELS:
-            pts = sorted((r for r in mine if r["kernel"] == kernel and r["options"] == "default"),
-                         key=lambda r: r["resolution"])
-            if pts:
-                ax.loglog([r["resolution"] for r in pts], [r["error"] for r in pts], "o-", ms=4,
-                          label=f"{kernel} (order {convergence_order(pts):.2f})")
+        for (kernel, options), pts in _series(mine).items():
+            ax.loglog([r["resolution"] for r in pts], [r["error"] for r in pts], "o-", ms=4,
+                      label=f"{kernel} {options} ({convergence_order(pts):.2f})")
         ax.set_xlabel("particles across / per height", fontsize=8)
         ax.set_ylabel("error", fontsize=8)
         ax.legend(fontsize=6)
     axes[0, 0].legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+
+
+def _series(rows: list[dict]) -> dict:
+    """(kernel, options) -> its rows by resolution, where it was run at more than one."""
+    out = {}
+    for key in dict.fromkeys((r["kernel"], r["options"]) for r in rows):
+        pts = sorted((r for r in rows if (r["kernel"], r["options"]) == key), key=lambda r: r["resolution"])
+        if len({r["resolution"] for r in pts}) > 1:
+            out[key] = pts
+    return out
 
 
 def report(rows: list[dict], mode: str) -> str:
@@ -195,15 +229,9 @@ def report(rows: list[dict], mode: str) -> str:
             out.append(f"| {r['resolution']} | {r['kernel']} | {r['options']} | {r['particles']:,} | {r['steps']:,} "
                        f"| {r['wall_s']:.3g} | {r['error']:.3e}{mark} | {r['particle_steps_per_s']:,} |")
         orders = []
-        for kernel in KERNELS:
-            pts = sorted((r for r in mine if r["kernel"] == kernel and r["options"] == "default"),
-                         key=lambda r: r["resolution"])
-            if len(pts) > 1:
-                orders.append(f"{kernel} {convergence_order(pts):.2f}")
-        pts = sorted((r for r in mine if r["options"] == _label(IMPLICIT)), key=lambda r: r["resolution"])
-        if len(pts) > 1:
-            orders.append(f"{KERNELS[0]} implicit viscosity {convergence_order(pts):.2f}")
-        out += ["", f"Observed convergence order (default options): {', '.join(orders)}. "
+        for (kernel, options), pts in _series(mine).items():
+            orders.append(f"{kernel} {options} {convergence_order(pts):.2f}")
+        out += ["", f"Observed convergence orders: {', '.join(orders)}. "
                 "`*`: on the Pareto front (no run is both faster and more accurate).", ""]
     return "\n".join(out)
 
@@ -212,10 +240,14 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--cases", nargs="*", default=list(CASES))
+    ap.add_argument("--consistency", action="store_true",
+                    help="only the default kernel, with and without the consistency options (issue 13)")
     args = ap.parse_args()
     global RESULTS
     if args.quick:  # quick results never overwrite the full ones
         RESULTS = RESULTS / "quick"
+    if args.consistency:
+        RESULTS = RESULTS / "consistency"
     RESULTS.mkdir(parents=True, exist_ok=True)
     rows = []
     for case in args.cases:
@@ -223,12 +255,18 @@ def main() -> None:
         resolutions = res_quick if args.quick else res_full
         kernels = KERNELS[:2] if args.quick else KERNELS
         for n in resolutions:
-            for kernel in kernels:
+            for kernel in kernels[:1] if args.consistency else kernels:
                 rows.append(measure(case, builder, n, args.quick, kernel, {}))
                 print(rows[-1], flush=True)
-            # the implicit viscous step beside the explicit one, at every resolution
-            rows.append(measure(case, builder, n, args.quick, KERNELS[0], IMPLICIT))
-            print(rows[-1], flush=True)
+            # the consistency options, and the implicit viscous step, beside the default
+            extra = [o for o in CONSISTENCY if case in YIELDING or "viscosity_mean" not in o]
+            if not args.consistency:
+                extra.append(IMPLICIT)
+            for options in extra:
+                rows.append(measure(case, builder, n, args.quick, KERNELS[0], options))
+                print(rows[-1], flush=True)
+        if args.consistency:
+            variations = []
         middle = resolutions[len(resolutions) // 2] if len(resolutions) > 1 else resolutions[0]
         for options in variations:
             rows.append(measure(case, builder, middle, args.quick, KERNELS[0], options))

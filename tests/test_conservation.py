@@ -1,7 +1,8 @@
 """Conservation and determinism in a doubly periodic box: no walls, no gravity.
 
-Every pair term of the method (pressure, Morris viscosity, the nested divergence of
-``eta (grad v)^T``, Monaghan's artificial viscosity) is antisymmetric in the pair, and
+Every pair term of the method (pressure, Morris viscosity with any pair mean of the
+viscosities, the nested divergence of ``eta (grad v)^T``, Monaghan's artificial viscosity,
+with or without the kernel correction's symmetric pair factor) is antisymmetric in the pair, and
 the minimum-image separation of a periodic pair is the exact negative of its partner's,
 so the total momentum ``sum m v`` can change only by the round-off of summing ~30
 neighbour terms per particle: ~1e-16 of ``sum m |v|`` per step, a few 1e-15 after the
@@ -27,7 +28,7 @@ N = 20  # particles across: 400 in all (below the 600 where runs go serial, so t
 RHEOLOGY = {"model": "mendes_dutra", "tau0": 0.5, "K": 0.05, "n": 0.5, "eta0": 50.0}  # yields at ~10 1/s
 
 
-def periodic_box(t_end=0.1, threads=None, block_velocities=None) -> sphflow.Scenario:
+def periodic_box(t_end=0.1, threads=None, block_velocities=None, **extra) -> sphflow.Scenario:
     """A yield-stress fluid filling a doubly periodic box; blocks of it with their own velocities."""
     if block_velocities is None:
         fluid = [{"lo": [0.0, 0.0], "hi": [L, L], "hydrostatic": False}]
@@ -37,7 +38,7 @@ def periodic_box(t_end=0.1, threads=None, block_velocities=None) -> sphflow.Scen
         fluid = [{"lo": [i * w, j * w], "hi": [(i + 1) * w, (j + 1) * w], "hydrostatic": False,
                   "velocity": [float(v) for v in block_velocities[i * k + j]]}
                  for i in range(k) for j in range(k)]
-    numerics = {"reference_speed": 0.1, "reference_length": L, "artificial_viscosity": 0.1}
+    numerics = {"reference_speed": 0.1, "reference_length": L, "artificial_viscosity": 0.1, **extra}
     if threads is not None:
         numerics["threads"] = threads
     return sphflow.Scenario(
@@ -51,8 +52,13 @@ def _momentum(st):
     return (st.mass[:, None] * st.vel).sum(axis=0), float((st.mass * np.linalg.norm(st.vel, axis=1)).sum())
 
 
-def test_linear_momentum_conserved_in_a_periodic_box():
-    sim = Simulation(periodic_box())
+@pytest.mark.parametrize("consistency", [{}, {"kernel_correction": True, "viscosity_mean": "geometric"},
+                                         {"kernel_correction": True, "viscosity_mean": "harmonic"}],
+                         ids=["plain", "corrected-geometric", "corrected-harmonic"])
+def test_linear_momentum_conserved_in_a_periodic_box(consistency):
+    """Also with the kernel correction: its pair factor (B_i + B_j)/2 is symmetric, so the
+    viscous pair terms stay antisymmetric (a one-sided B_i moved it by 4e-4 of sum m |v|)."""
+    sim = Simulation(periodic_box(**consistency))
     st = sim.state
     fluid = st.kind == FLUID
     assert fluid.all()  # no walls: nothing outside the fluid takes momentum

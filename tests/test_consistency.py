@@ -1,0 +1,124 @@
+"""Consistent operators (issue 13): the kernel-gradient correction and the pair viscosity.
+
+The plain SPH sums are exact only where the kernel's support is full and its discrete
+second moment is one. On the Wendland C2 lattice at h = 3 dx the moment is 0.99740, so
+the Morris Laplacian is 0.26 % weak and Poiseuille's error stops at 0.26 % whatever the
+resolution; at a free surface the support is cut, and the top row's velocity gradient
+normal to the surface is half its value. The correction ``B_i = M_i^-1`` of
+:func:`sphflow.forces.correction_tensor` restores both (the gradient of a linear field
+becomes exact, the Laplacian's moment one).
+
+Measured (default kernel, this file's scenes): Poiseuille at 20 across 0.26 % -> 2.2e-6
+(explicit) and 4.6e-5 (implicit viscous step) at 1 s; the top row's |D| of a linear field
+-50 % -> round-off. Bingham channel at 20 across 1.1 % with the arithmetic pair viscosity,
+0.53 % with the geometric one.
+"""
+
+import numpy as np
+import pytest
+
+import sphflow
+from sphflow import validation
+from sphflow.fields import FLUID
+from sphflow.runner import Simulation
+
+from conftest import fluid_rows, relative_l2
+
+WIDTH, FORCE, NU = 1e-3, 1e-4, 1e-6
+
+
+def _lattice_moment(kernel="wendland_c2", h_over_dx=3.0):
+    """``-sum_j V_j F(r_j) x_j^2`` over the 2D unit lattice (dx = 1): the Laplacian's moment."""
+    n = int(np.ceil(h_over_dx))
+    x, y = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1))
+    r = np.hypot(x, y).ravel()
+    keep = (r > 0) & (r < h_over_dx)
+    g = sphflow.kernels.kernel_gradient(kernel, 2, np.stack([x.ravel(), y.ravel()], 1)[keep].astype(float),
+                                        h_over_dx)
+    # F_ij r_ij = grad W: the moment is -sum (grad W)_x x
+    return float(-(g[:, 0] * x.ravel()[keep]).sum())
+
+
+def _poiseuille(n, **numerics):
+    s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / n, body_force=FORCE, t_end=1.0, **numerics)
+    ds = sphflow.run(s)
+    return validation.poiseuille_error(ds, WIDTH, FORCE, NU), ds
+
+
+def test_poiseuille_error_is_the_lattice_moment_and_the_correction_removes_it():
+    """Without the correction the error is the moment's defect (0.26 %); with it, below
+    the issue's 0.02 % (measured 2.2e-6: the time discretisation and the wall fit)."""
+    defect = 1.0 - _lattice_moment()
+    assert defect == pytest.approx(0.0026, abs=2e-4)
+    plain, _ = _poiseuille(20)
+    assert plain == pytest.approx(defect, rel=0.05)
+    corrected, ds = _poiseuille(20, kernel_correction=True)
+    assert corrected < 2e-4
+    assert corrected < 0.01 * plain
+    # the start-up: better than the plain run at every frame. Measured 0.19 % at t = 0.05 s,
+    # decaying at about 7 /s to 2e-6 at 1 s (the plain run: 0.22-0.26 % at every frame). Not
+    # the operator's error, which the final value bounds; the cause of the early part is
+    # not established (the slowest mode alone would decay at pi^2 nu / W^2 = 9.9 /s)
+    _, ds_plain = _poiseuille(20)
+    frames = [validation.poiseuille_error(ds, WIDTH, FORCE, NU, frame=k) for k in range(1, ds.sizes["time"])]
+    plain_frames = [validation.poiseuille_error(ds_plain, WIDTH, FORCE, NU, frame=k)
+                    for k in range(1, ds.sizes["time"])]
+    assert all(c < p for c, p in zip(frames, plain_frames)), (frames, plain_frames)
+
+
+def test_correction_composes_with_the_implicit_viscous_step():
+    """The implicit operator uses the same corrected pair coefficient (its matrix-free
+    product and its Jacobi diagonal): at 1 s 4.6e-5 measured, against 0.25 % without."""
+    corrected, _ = _poiseuille(20, kernel_correction=True, viscosity_solver="implicit")
+    plain, _ = _poiseuille(20, viscosity_solver="implicit")
+    assert corrected < 2e-4 < plain
+
+
+def test_free_surface_gradient_of_a_linear_field():
+    """A resting column given the velocity v = A x: its top row has a cut kernel support
+    (moment about 0.5 normal to the surface), so the plain |D| there is about half the exact
+    value; with the correction every row away from the floor and the corners is exact."""
+    a = np.array([[0.3, 1.1, 0.0], [-0.4, -0.3, 0.0], [0.0, 0.0, 0.0]])
+    d = a + a.T
+    exact = np.sqrt(0.5 * np.sum(d * d))
+    out = {}
+    for corrected in (False, True):
+        s = sphflow.scenes.slump(column_width=0.1, column_height=0.1, dx=0.01, kernel_correction=corrected,
+                                 rheology={"model": "newtonian", "viscosity": 1.0})
+        sim = Simulation(s)
+        st = sim.state
+        fluid = st.kind == FLUID
+        st.vel[fluid] = st.pos[fluid] @ a.T
+        sim.evaluate(with_gradient=True)
+        h = sim.derived.h
+        x, y = st.pos[:, 0], st.pos[:, 1]
+        centre = 0.5 * (x[fluid].min() + x[fluid].max())
+        away = fluid & (y > y[fluid].min() + h) & (np.abs(x - centre) < 0.05 - h)
+        top = away & (y > y[fluid].max() - 0.5 * s.dx)
+        assert top.sum() >= 3 and away.sum() > 20
+        out[corrected] = (st.shear_rate[top] / exact - 1, st.shear_rate[away] / exact - 1)
+    top_plain, _ = out[False]
+    top_corr, away_corr = out[True]
+    assert np.all(top_plain < -0.2), top_plain  # the cut support: far too low
+    assert np.abs(away_corr).max() < 1e-9, np.abs(away_corr).max()
+    assert np.abs(top_corr).max() < 1e-9
+
+
+def test_geometric_pair_viscosity_on_a_bingham_channel():
+    """Wall stress 2.5 tau0, 20 across (tests/test_viscoplastic.py's Bingham case): the plug
+    edge is a jump of the viscosity; the arithmetic pair sum lets the stiff side dominate
+    (1.1 % slow), the geometric mean 0.53 %. Bound 0.8 %: 1.5x the measured value, below the
+    arithmetic one."""
+    from test_viscoplastic import BINGHAM, BODY_FORCE, RHO0, WIDTH as W
+    from sphflow.analytic import channel_profile
+
+    errors = {}
+    for mean in ("arithmetic", "geometric"):
+        s = sphflow.scenes.poiseuille(width=W, dx=W / 20, body_force=BODY_FORCE, rheology=BINGHAM, rho0=RHO0,
+                                      t_end=0.15, output_interval=0.075, viscosity_mean=mean)
+        ds = sphflow.run(s)
+        f = fluid_rows(ds)
+        y, u = ds.y.values[-1, f], ds.vx.values[-1, f]
+        law = s.material.rheology
+        errors[mean] = relative_l2(u, channel_profile(y, W, BODY_FORCE, RHO0, law.model, law.law_parameters()))
+    assert errors["geometric"] < 0.008 < errors["arithmetic"], errors
