@@ -354,6 +354,10 @@ def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chu
             if dt < log.smallest_dt[0]:
                 log.smallest_dt[0] = dt
                 log.smallest_limit[0] = limit
+            # the frame records the limits' step, not the one shortened to land on the frame
+            if dt < log.interval_smallest_dt[0]:
+                log.interval_smallest_dt[0] = dt
+                log.interval_smallest_limit[0] = limit
             last = t + dt >= t_target * (1.0 - 1e-14)
             if last:
                 dt = t_target - t

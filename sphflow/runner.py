@@ -50,26 +50,43 @@ class RunCancelled(Exception):
 
 @dataclass
 class Progress:
-    """What a progress callback receives after every chunk of steps."""
+    """What a progress callback receives after every chunk of steps.
+
+    The first chunk compiles the stepper (about half a minute on a fresh install, a few
+    seconds to load the cached code after that), so the rates and the time left are
+    taken from the chunks after it: ``warm`` is ``(wall_time, time, steps)`` when the
+    first chunk returned. Until a later chunk has returned they are unknown (0 and inf).
+    """
 
     time: float
     t_end: float
     steps: int
     wall_time: float
     frames: int
+    warm: tuple[float, float, int] | None = None
 
     @property
     def fraction(self) -> float:
         return min(1.0, self.time / self.t_end)
 
+    def _since_warm(self) -> tuple[float, float, int]:
+        """Wall time, simulated time and steps since the first chunk (zeros before it)."""
+        if self.warm is None:
+            return 0.0, 0.0, 0
+        return self.wall_time - self.warm[0], self.time - self.warm[1], self.steps - self.warm[2]
+
     @property
     def steps_per_second(self) -> float:
-        return self.steps / self.wall_time if self.wall_time > 0 else 0.0
+        wall, _, steps = self._since_warm()
+        return steps / wall if wall > 0 else 0.0
 
     @property
     def seconds_left(self) -> float:
-        f = self.fraction
-        return self.wall_time * (1.0 - f) / f if f > 0 else math.inf
+        """Wall time to ``t_end`` at the rate since the first chunk (inf while unknown)."""
+        wall, sim_time, _ = self._since_warm()
+        if wall <= 0 or sim_time <= 0:
+            return math.inf
+        return max(self.t_end - self.time, 0.0) * wall / sim_time
 
 
 @dataclass
@@ -137,6 +154,7 @@ class Simulation:
         self.log = StepLog.start(len(LIMIT_NAMES))
         self._viscous_at_frame = (0, 0)
         self._counts_at_frame = self.log.limit_counts.copy()
+        self._interval_start = (0.0, 0)  # (time, steps) at the previous frame
         # neighbour lists: start at 1.5 times the lattice count within h, grow on demand
         lattice = (math.pi if s.dim == 2 else 4.0 * math.pi / 3.0) * num.h_over_dx**s.dim
         self.neighbours = Neighbours.allocate(self.state.n, self.grid.ncells, int(1.5 * lattice) + 8)
@@ -214,8 +232,7 @@ class Simulation:
             "dt": float(self.log.dt[0]),
             "kinetic_energy": float(0.5 * np.sum(st.mass[fluid] * speed2[fluid])),
             "max_speed": float(np.sqrt(speed2[fluid].max())) if fluid.any() else 0.0,
-            # the limit that set the time step most often since the previous frame (-1: no step)
-            "dt_limit": self._governing_limit(),
+            **self._step_stats(),
             **self._viscous_stats(),
         }
         order = np.argsort(st.pid)
@@ -231,6 +248,23 @@ class Simulation:
         residual = float(self.log.viscous_residual[0])
         self.log.viscous_residual[0] = 0.0
         return {"viscous_iterations": di / ds if ds else 0.0, "viscous_residual": residual}
+
+    def _step_stats(self) -> dict:
+        """The steps since the previous frame: the smallest the limits set (and which), the mean
+        (the step shortened to land on the frame included), and the limit that set most of them."""
+        t0, steps0 = self._interval_start
+        taken = self.steps - steps0
+        self._interval_start = (self.t, self.steps)
+        smallest, limit = float(self.log.interval_smallest_dt[0]), int(self.log.interval_smallest_limit[0])
+        self.log.interval_smallest_dt[0] = math.inf
+        self.log.interval_smallest_limit[0] = -1
+        return {
+            "dt_min": smallest if taken else math.nan,
+            "dt_min_limit": limit if taken else -1,
+            "dt_mean": (self.t - t0) / taken if taken else math.nan,
+            # the limit that set the time step most often since the previous frame (-1: no step)
+            "dt_limit": self._governing_limit(),
+        }
 
     def _governing_limit(self) -> int:
         since = self.log.limit_counts - self._counts_at_frame
@@ -357,12 +391,20 @@ def _frame_times(t_end: float, interval: float) -> list[float]:
 def _progress_bar(t_end: float):
     from tqdm import tqdm
 
+    # the time left is ours (Progress.seconds_left), not tqdm's: tqdm's rate would count
+    # the compilation of the first chunk (an ETA of 1:40:33 at step 20 of a 38 s run)
     bar = tqdm(total=t_end, unit="s", unit_scale=False, dynamic_ncols=True,
-               bar_format="{l_bar}{bar}| t={n:.4g}/{total:.4g} s [{elapsed}<{remaining}{postfix}]")
+               bar_format="{l_bar}{bar}| t={n:.4g}/{total:.4g} s [{elapsed}{postfix}]", postfix="compiling")
 
     def update(p: Progress):
         bar.n = p.time
-        bar.set_postfix_str(f"{p.steps_per_second:,.0f} steps/s, step {p.steps}", refresh=False)
+        left = p.seconds_left
+        if math.isfinite(left):
+            bar.set_postfix_str(f"{tqdm.format_interval(left)} left, {p.steps_per_second:,.0f} steps/s, "
+                                f"step {p.steps}", refresh=False)
+        else:
+            bar.set_postfix_str(f"compiled ({p.warm[0]:.1f} s), step {p.steps}" if p.warm else "compiling",
+                                refresh=False)
         bar.refresh()
 
     return update, bar.close
@@ -448,18 +490,22 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
     moved = False
     last_flush = time.perf_counter()
     chunk = 20
+    warm = None  # (wall, time, steps) when the first chunk, the one that compiles, returned
     try:
         for t_frame in _frame_times(scenario.t_end, scenario.frame_interval()):
             while True:
                 tick = time.perf_counter()
                 status, row = sim.advance(t_frame, chunk)
-                elapsed = time.perf_counter() - tick
+                now = time.perf_counter()
+                elapsed = now - tick
+                if warm is None:
+                    warm = (now - wall0, sim.t, sim.steps)
                 # aim at about a quarter of a second per compiled call
                 if elapsed > 0:
                     chunk = int(min(max(chunk * 0.25 / elapsed, 1), 1_000_000))
                 if progress is not None:
-                    progress(Progress(sim.t, scenario.t_end, sim.steps, time.perf_counter() - wall0,
-                                      writer.frames_written + len(pending)))
+                    progress(Progress(sim.t, scenario.t_end, sim.steps, now - wall0,
+                                      writer.frames_written + len(pending), warm))
                 if status == REACHED_TARGET:
                     break
                 if status != CHUNK_DONE:

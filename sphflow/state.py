@@ -150,6 +150,8 @@ class StepLog(NamedTuple):
     dt: np.ndarray  # (1,) the step being taken [s]
     smallest_dt: np.ndarray  # (1,) smallest step so far [s]
     smallest_limit: np.ndarray  # (1,) int64 the limit that set it (-1: none yet)
+    interval_smallest_dt: np.ndarray  # (1,) smallest step since the last frame, before landing on it [s] (reset per frame)
+    interval_smallest_limit: np.ndarray  # (1,) int64 the limit that set it (-1: no step yet)
     lands: np.ndarray  # (1,) bool: the step lands on its target time
     implicit: np.ndarray  # (1,) bool: the step takes the implicit viscous step
     largest_neighbours: np.ndarray  # (1,) int64 largest neighbour count of the last pass A
@@ -160,7 +162,8 @@ class StepLog(NamedTuple):
 
     @classmethod
     def start(cls, limits: int) -> "StepLog":
-        return cls(np.zeros(1), np.array([math.inf]), np.array([-1], np.int64), np.zeros(1, np.bool_),
+        return cls(np.zeros(1), np.array([math.inf]), np.array([-1], np.int64), np.array([math.inf]),
+                   np.array([-1], np.int64), np.zeros(1, np.bool_),
                    np.zeros(1, np.bool_), np.zeros(1, np.int64), np.zeros(limits, np.int64),
                    np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1))
 

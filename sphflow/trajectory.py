@@ -14,7 +14,10 @@ Schema (``featureType = "trajectory"``):
   ``max_speed`` [m s-1], ``viscous_iterations`` and ``viscous_residual`` (implicit viscous
   step: CG iterations per step and the largest residual over the force scale since the
   previous frame; 0 for explicit steps), ``dt_limit`` (the time-step limit that governed most steps since
-  the previous frame; ``flag_meanings`` "none sound viscous force thermal");
+  the previous frame; ``flag_meanings`` "none sound viscous force thermal"), ``dt_min`` [s] and
+  ``dt_min_limit`` (the smallest step the limits set since the previous frame, and which limit set
+  it), ``dt_mean`` [s] (the frame interval over the steps taken in it); ``dt`` is the last step, the
+  one shortened to land on the frame time;
 * per particle: ``kind`` (``flag_values`` 0, 1; ``flag_meanings`` "fluid wall") and
   ``mass`` [kg; kg m-1 in 2D, per unit depth];
 * global attributes: ``featureType``, ``Conventions``, ``sphflow_version``,
@@ -45,8 +48,8 @@ from sphflow.integrator import LIMIT_NAMES
 
 CONVENTIONS = "CF-1.10"
 # per-frame scalars every frame dict carries besides the particle variables
-FRAME_SCALARS = ("time", "step", "dt", "kinetic_energy", "max_speed", "dt_limit", "viscous_iterations",
-                 "viscous_residual")
+FRAME_SCALARS = ("time", "step", "dt", "kinetic_energy", "max_speed", "dt_limit", "dt_min", "dt_min_limit",
+                 "dt_mean", "viscous_iterations", "viscous_residual")
 
 @contextlib.contextmanager
 def file_lock(path: str | os.PathLike, exclusive: bool):
@@ -98,7 +101,9 @@ class TrajectoryWriter:
                     v.setncatts({"long_name": long_name, "units": units})
                 for name, dtype, long_name, units in (
                     ("step", "i8", "time steps taken", "1"),
-                    ("dt", "f8", "last time step", "s"),
+                    ("dt", "f8", "last time step (shortened to land on the frame time)", "s"),
+                    ("dt_min", "f8", "smallest time step the limits set since the previous frame", "s"),
+                    ("dt_mean", "f8", "mean time step since the previous frame", "s"),
                     ("kinetic_energy", "f8", "kinetic energy of the fluid", unit_energy),
                     ("max_speed", "f8", "largest fluid speed", "m s-1"),
                     ("viscous_iterations", "f8",
@@ -108,12 +113,16 @@ class TrajectoryWriter:
                 ):
                     v = nc.createVariable(name, dtype, ("time",))
                     v.setncatts({"long_name": long_name, "units": units})
-                v = nc.createVariable("dt_limit", "i1", ("time",))
-                v.setncatts({
-                    "long_name": "time-step limit that governed most steps since the previous frame",
-                    "flag_values": np.arange(-1, len(LIMIT_NAMES), dtype="i1"),
-                    "flag_meanings": " ".join(["none", *LIMIT_NAMES]),
-                })
+                for name, long_name in (
+                    ("dt_limit", "time-step limit that governed most steps since the previous frame"),
+                    ("dt_min_limit", "time-step limit that set dt_min"),
+                ):
+                    v = nc.createVariable(name, "i1", ("time",))
+                    v.setncatts({
+                        "long_name": long_name,
+                        "flag_values": np.arange(-1, len(LIMIT_NAMES), dtype="i1"),
+                        "flag_meanings": " ".join(["none", *LIMIT_NAMES]),
+                    })
                 nc.setncatts({
                     "featureType": "trajectory",
                     "Conventions": CONVENTIONS,

@@ -52,3 +52,27 @@ def test_bad_override_names_field_and_reason(tmp_path):
     assert out.returncode == 2 and "dx" in out.stderr and "greater than 0" in out.stderr
     out = _cli("run", "nonsense.json", cwd=tmp_path)
     assert out.returncode != 0 and "neither a built-in scene" in out.stderr
+
+
+def test_python_m_sphflow_is_the_command_line():
+    out = subprocess.run([sys.executable, "-m", "sphflow", "scenes", "couette"], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert sphflow.Scenario.model_validate_json(out.stdout).name == "couette"
+    bad = subprocess.run([sys.executable, "-m", "sphflow", "run", "poiseuille", "-q", "--set", "dx=-1"],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "dx" in bad.stderr
+
+
+def test_progress_says_compiling_until_the_first_steps(tmp_path):
+    """The bar's first states are "compiling" and then the first chunk's compile time; a time
+    left appears only after that, from the steps after the first chunk."""
+    nc = tmp_path / "tank.nc"
+    out = _cli("run", "hydrostatic", "-o", str(nc), "--set", "depth=0.03", "--set", "width=0.03",
+               "--set", "dx=0.005", "--set", "t_end=0.05")
+    assert out.returncode == 0, out.stderr
+    states = [s.rsplit("[", 1)[-1] for s in out.stderr.replace("\r", "\n").splitlines() if "t=" in s]
+    first_left = next(i for i, s in enumerate(states) if " left, " in s)
+    assert first_left > 0
+    assert all("compiling" in s or "compiled (" in s for s in states[:first_left]), states[:first_left + 1]
+    assert any("compiling" in s for s in states[:first_left]) and "compiled (" in states[first_left - 1]

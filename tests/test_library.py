@@ -1,5 +1,6 @@
 """Direct library use beyond sphflow.run: the Simulation object, sweeps, overrides."""
 
+import math
 import subprocess
 import sys
 
@@ -36,3 +37,21 @@ def test_overrides_name_the_bad_key():
     with pytest.raises(OverrideError, match="not an index"):
         from_scene("dam_break", {"fluid.7.lo": [0, 0]})
     assert from_scene("dam_break", {"name": "mine", "numerics.cfl": 0.05}).name == "mine"
+
+
+def test_progress_rates_leave_the_first_chunk_out():
+    """The first chunk of steps compiles (or loads) the stepper: ``warm`` records where it
+    ended, and the rate and time left come from the chunks after it; before a second chunk
+    they are unknown rather than a guess that counts compilation."""
+    seen = []
+    s = sphflow.scenes.hydrostatic(depth=0.03, width=0.03, dx=0.005, t_end=0.05)
+    sphflow.run(s, progress=seen.append)
+    first = seen[0]
+    assert first.warm == (first.wall_time, first.time, first.steps) and first.steps > 0
+    assert first.seconds_left == math.inf and first.steps_per_second == 0.0
+    assert len(seen) > 2 and all(p.warm == first.warm for p in seen)
+    p = next(p for p in seen[1:] if p.wall_time > first.wall_time and p.time > first.time)
+    rate = (p.time - first.time) / (p.wall_time - first.wall_time)
+    assert p.seconds_left == pytest.approx((s.t_end - p.time) / rate, rel=1e-12)
+    assert p.steps_per_second == pytest.approx((p.steps - first.steps) / (p.wall_time - first.wall_time), rel=1e-12)
+    assert seen[-1].time == pytest.approx(s.t_end) and seen[-1].seconds_left == 0.0

@@ -56,6 +56,26 @@ def test_round_trip_matches_the_state(tmp_nc):
     assert np.allclose(ds.time.values, [0, 0.005, 0.01, 0.015, 0.02], rtol=0, atol=1e-15)
 
 
+def test_per_frame_step_records(tmp_nc):
+    """Over each frame interval: the smallest step the limits set and its limit, the mean step
+    and the steps taken. A tank at rest is sound-limited, ``dt = cfl h / (c0 + |v|max)`` with
+    |v| far below c0, so ``dt_min`` is ``cfl h / c0`` to 1 %; ``dt``, the last step, was cut
+    to land on the frame time and is no measure of the run's step."""
+    s = _tiny_tank(output_interval=0.004)
+    ds = sphflow.run(s, output=tmp_nc)
+    assert np.isnan(ds.dt_min.values[0]) and np.isnan(ds.dt_mean.values[0]) and ds.dt_min_limit.values[0] == -1
+    assert ds.dt_min_limit.attrs["flag_meanings"] == "none sound viscous force thermal"
+    sound = s.numerics.cfl * ds.attrs["derived_h"] / ds.attrs["derived_sound_speed"]
+    np.testing.assert_allclose(ds.dt_min.values[1:], sound, rtol=0.01)
+    assert np.all(ds.dt_min_limit.values[1:] == 0) and np.all(ds.dt_limit.values[1:] == 0)
+    taken = np.diff(ds.step.values)
+    np.testing.assert_allclose(ds.dt_mean.values[1:] * taken, np.diff(ds.time.values), rtol=1e-12)
+    # ceil(interval / dt) steps of which the last is shortened: the mean lies within a step of it
+    assert np.all(ds.dt_mean.values[1:] <= ds.dt_min.values[1:] * (1 + 1e-9))
+    assert np.all(ds.dt_mean.values[1:] > ds.dt_min.values[1:] * (taken - 1) / taken)
+    assert np.all(ds.dt.values[1:] <= ds.dt_min.values[1:] * (1 + 1e-9))
+
+
 def test_output_fields_select_variables(tmp_nc):
     ds = sphflow.run(_tiny_tank().model_copy(update={"output_fields": ["pressure"]}), output=tmp_nc)
     assert {"x", "y", "pressure"} <= set(ds.data_vars)

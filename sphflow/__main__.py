@@ -1,0 +1,7 @@
+"""``python -m sphflow ...``: the same command line as ``sphflow ...``."""
+
+import sys
+
+from sphflow.cli import main
+
+sys.exit(main())
