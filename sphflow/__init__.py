@@ -6,6 +6,7 @@ Library entry points::
     scenario = sphflow.scenes.poiseuille(width=1e-3, dx=2.5e-5)
     ds = sphflow.run(scenario, output="runs/poiseuille.nc", progress=True)
     ds = sphflow.open_run("runs/poiseuille.nc")
+    ds.sph.frame(-1), ds.sph.energy(), ds.sph.plot("speed")   # the ds.sph accessor (sphflow.accessor)
 """
 
 __version__ = "0.1.0"
@@ -24,5 +25,6 @@ from sphflow.trajectory import open_run  # noqa: E402
 from sphflow.runner import Progress, RunCancelled, SimulationError, run  # noqa: E402
 from sphflow import scenes  # noqa: E402
 from sphflow.sweeps import sweep  # noqa: E402
+from sphflow import accessor  # noqa: E402,F401 - registers the ds.sph accessor
 
 __all__ = ["Scenario", "run", "open_run", "scenes", "SimulationError", "RunCancelled", "Progress", "sweep", "__version__"]

@@ -1,4 +1,5 @@
-"""Measures of the application scenes, read from a trajectory (an :class:`xarray.Dataset`).
+"""Measures of the application scenes, read from a trajectory (an :class:`xarray.Dataset`)
+through its ``ds.sph`` accessor (:mod:`sphflow.accessor`).
 
 * :func:`debris_front`: run-out distance and front speed of a debris flow over time.
 * :func:`melt_progress`: how much of a melting object is above its solidus and liquidus,
@@ -10,12 +11,6 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
-from sphflow.fields import fluid_mask
-from sphflow.spec import Scenario
-
-
-def _scenario(ds: xr.Dataset) -> Scenario:
-    return Scenario.model_validate_json(ds.attrs["scenario"])
 
 
 def debris_front(ds: xr.Dataset) -> xr.Dataset:
@@ -27,8 +22,7 @@ def debris_front(ds: xr.Dataset) -> xr.Dataset:
     (0 until it gets there). The front speed is the
     centred difference of the front position between frames (one-sided at the ends).
     """
-    fluid = fluid_mask(ds)
-    front = ds.x.values[:, fluid].max(axis=1)
+    front = ds.sph.front("x").values
     t = ds.time.values
     speed = np.gradient(front, t) if len(t) > 1 else np.zeros_like(front)
     return xr.Dataset(
@@ -51,12 +45,11 @@ def melt_progress(ds: xr.Dataset) -> xr.Dataset:
     top of the fluid along the vertical axis and ``spread`` its largest horizontal
     distance from its initial centre.
     """
-    s = _scenario(ds)
+    s = ds.sph.scenario
     if s.material.thermal is None or s.material.thermal.model != "jump_ramp" or "temperature" not in ds:
         raise ValueError("melt_progress needs a run with the heat model and a jump_ramp material")
-    fluid = fluid_mask(ds)
+    fluid = ds.sph.fluid.values
     temp = ds.temperature.values[:, fluid]
-    up = "xyz"[s.dim - 1]
     plan = [ds[a].values[:, fluid] for a in "xyz"[: s.dim - 1]]
     centre = [p[0].mean() for p in plan]
     radius = np.sqrt(sum((p - c) ** 2 for p, c in zip(plan, centre)))
@@ -65,7 +58,7 @@ def melt_progress(ds: xr.Dataset) -> xr.Dataset:
         {
             "above_solidus": ("time", (temp > th.T_solid).mean(axis=1), {"long_name": "fraction above T_solid", "units": "1"}),
             "above_liquidus": ("time", (temp > th.T_liquid).mean(axis=1), {"long_name": "fraction above T_liquid", "units": "1"}),
-            "height": ("time", ds[up].values[:, fluid].max(axis=1), {"long_name": "top of the fluid", "units": "m"}),
+            "height": ("time", ds.sph.height().values, {"long_name": "top of the fluid", "units": "m"}),
             "spread": ("time", radius.max(axis=1), {"long_name": "largest horizontal distance from the initial centre", "units": "m"}),
             "mean_temperature": ("time", temp.mean(axis=1), {"long_name": "mean fluid temperature", "units": "K"}),
         },

@@ -151,10 +151,24 @@ def frame_columns(st, sim, dim: int, fields) -> dict[str, np.ndarray]:
     return out
 
 
+def kind_mask(ds, kind: str) -> np.ndarray:
+    """Boolean mask of the particles of one kind (``"fluid"``, ``"wall"``) of a trajectory, read
+    from the ``kind`` flag's meanings (the registry's codes for a file without them)."""
+    flag = ds["kind"]
+    meanings = str(flag.attrs.get("flag_meanings", "")).split()
+    values = flag.attrs.get("flag_values", sorted(KIND_MEANINGS))
+    if meanings:
+        if kind not in meanings:
+            raise ValueError(f"kind {kind!r}: this trajectory's particle kinds are {', '.join(meanings)}")
+        code = int(np.asarray(values)[meanings.index(kind)])
+    else:
+        codes = {name: code for code, name in KIND_MEANINGS.items()}
+        if kind not in codes:
+            raise ValueError(f"kind {kind!r}: choose one of {', '.join(codes)}")
+        code = codes[kind]
+    return np.asarray(flag.values) == code
+
+
 def fluid_mask(ds) -> np.ndarray:
     """Boolean mask of the fluid particles of a trajectory, read from the ``kind`` flag's meanings."""
-    kind = ds["kind"]
-    meanings = str(kind.attrs.get("flag_meanings", "")).split()
-    values = kind.attrs.get("flag_values", sorted(KIND_MEANINGS))
-    fluid = int(np.asarray(values)[meanings.index("fluid")]) if "fluid" in meanings else FLUID
-    return np.asarray(kind.values) == fluid
+    return kind_mask(ds, "fluid")

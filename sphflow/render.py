@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+import sphflow.accessor  # noqa: F401 - registers ds.sph
 from sphflow.fields import OUTPUT_FIELDS, fluid_mask
-from sphflow.spec import Scenario
 from sphflow.trajectory import open_run
 
 #: field -> (label, units): the output fields, and "speed" and "yielded" derived from them
@@ -31,36 +31,15 @@ FIELDS = {
 }
 
 
-def yield_stress(scenario: Scenario) -> float:
-    """The yield stress of the run's law [Pa]; ValueError for a law without one."""
-    law = scenario.material.rheology
-    tau0 = law.yield_stress()
-    if tau0 is None:
-        raise ValueError(f"field 'yielded' needs a yield-stress law; this run's rheology is {law.model!r}")
-    return tau0
-
-
 def field_values(ds, field: str) -> np.ndarray:
-    """The field for every frame and particle, shape (time, particle)."""
+    """The field for every frame and particle, shape (time, particle) (through ``ds.sph.field``)."""
     if field not in FIELDS:
         raise ValueError(f"field {field!r}: choose one of {', '.join(FIELDS)}")
-    if field == "speed":
-        comps = [c for c in ("vx", "vy", "vz") if c in ds]
-        if not comps:
-            raise ValueError("field 'speed' needs the velocity in the trajectory (output_fields)")
-        return np.sqrt(sum(ds[c].values ** 2 for c in comps))
-    if field == "yielded":
-        if "stress_intensity" not in ds:
-            raise ValueError("field 'yielded' needs stress_intensity in the trajectory (output_fields)")
-        tau0 = yield_stress(Scenario.model_validate_json(ds.attrs["scenario"]))
-        return (ds.stress_intensity.values > tau0).astype(float)
-    if field not in ds:
-        raise ValueError(f"field {field!r} is not in this trajectory (it has "
-                         f"{', '.join(v for v in FIELDS if v in ds or v == 'speed')})")
-    return ds[field].values
+    return ds.sph.field(field).values
 
 
-def _limits(values: np.ndarray, fluid: np.ndarray, field: str) -> tuple[float, float]:
+def colour_limits(values: np.ndarray, fluid: np.ndarray, field: str) -> tuple[float, float]:
+    """One colour scale for ``values`` (time, particle) over the fluid."""
     if field == "yielded":
         return 0.0, 1.0
     v = values[:, fluid]
@@ -71,15 +50,15 @@ def _limits(values: np.ndarray, fluid: np.ndarray, field: str) -> tuple[float, f
     return float(lo), float(hi if hi > lo else lo + 1e-12)
 
 
-def _frame_png(ds, k: int, values, fluid, limits, field: str, dpi: int) -> bytes:
-    from matplotlib.figure import Figure
-
+def draw_frame(fig, ds, k: int, values, fluid, field: str, *, limits, ax=None):
+    """Draw frame ``k`` on ``fig`` (into ``ax`` if given): fluid coloured by ``values[k]`` on
+    ``limits``, walls grey, a colour bar; a 2D scatter, or a 3D one for 3D runs. Returns the axes."""
     dim = 3 if "z" in ds else 2
-    label, units = FIELDS[field]
-    fig = Figure(figsize=(6.4, 4.2), dpi=dpi)
+    label, units = FIELDS.get(field, (ds[field].attrs.get("long_name", field) if field in ds else field,
+                                      ds[field].attrs.get("units", "") if field in ds else ""))
     x = ds.x.values[k]
     if dim == 2:
-        ax = fig.add_subplot()
+        ax = ax or fig.add_subplot()
         y = ds.y.values[k]
         ax.scatter(x[~fluid], y[~fluid], s=3, c="0.65", linewidths=0)
         sc = ax.scatter(x[fluid], y[fluid], s=5, c=values[k, fluid], cmap="viridis", vmin=limits[0],
@@ -90,7 +69,7 @@ def _frame_png(ds, k: int, values, fluid, limits, field: str, dpi: int) -> bytes
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
     else:
-        ax = fig.add_subplot(projection="3d")
+        ax = ax or fig.add_subplot(projection="3d")
         y, z = ds.y.values[k], ds.z.values[k]
         ax.scatter(x[~fluid], y[~fluid], z[~fluid], s=1, c="0.75", linewidths=0, alpha=0.3)
         sc = ax.scatter(x[fluid], y[fluid], z[fluid], s=3, c=values[k, fluid], cmap="viridis",
@@ -101,6 +80,14 @@ def _frame_png(ds, k: int, values, fluid, limits, field: str, dpi: int) -> bytes
         ax.set_box_aspect([np.ptp(ds[c].values) or 1.0 for c in ("x", "y", "z")])
     fig.colorbar(sc, ax=ax, label=f"{label} [{units}]", shrink=0.8)
     ax.set_title(f"{ds.attrs.get('title', '')}, t = {float(ds.time.values[k]):.4g} s", fontsize=9)
+    return ax
+
+
+def _frame_png(ds, k: int, values, fluid, limits, field: str, dpi: int) -> bytes:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.2), dpi=dpi)
+    draw_frame(fig, ds, k, values, fluid, field, limits=limits)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()
@@ -110,12 +97,26 @@ def frame_png(ds, field: str, dpi: int = 100) -> bytes:
     """The last frame of ``ds`` (e.g. a one-frame selection), on that frame's own colour scale."""
     values = field_values(ds, field)
     fluid = fluid_mask(ds)
-    return _frame_png(ds, ds.sizes["time"] - 1, values, fluid, _limits(values, fluid, field), field, dpi)
+    return _frame_png(ds, ds.sizes["time"] - 1, values, fluid, colour_limits(values, fluid, field), field, dpi)
 
 
 def diagnostics_png(ds, dpi: int = 100) -> bytes:
-    """Kinetic energy, largest speed and time step (coloured by its limit) against time."""
+    """:func:`diagnostics_figure` as a PNG."""
+    buf = io.BytesIO()
+    diagnostics_figure(ds, dpi).savefig(buf, format="png")
+    return buf.getvalue()
+
+
+def diagnostics_figure(ds, dpi: int = 100):
+    """Kinetic energy, largest speed and the time step against time (a matplotlib Figure).
+
+    The time-step panel draws, over each frame interval, the mean step (solid) and the
+    smallest step the limits set (dotted), each coloured by its limit: the steps the run
+    took, not the one shortened to land on the frame time (``dt``, which can be 1e-6 s).
+    Trajectories written before ``dt_min`` existed show ``dt`` per frame instead.
+    """
     from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
 
     from sphflow.integrator import LIMIT_NAMES
 
@@ -126,19 +127,37 @@ def diagnostics_png(ds, dpi: int = 100) -> bytes:
     axes[0].set_ylabel(f"kinetic energy [{ds.kinetic_energy.attrs.get('units', '')}]")
     axes[1].plot(t, ds.max_speed.values)
     axes[1].set_ylabel("largest speed [m/s]")
-    limit = ds.dt_limit.values if "dt_limit" in ds else np.full(t.size, -1)
-    for code, name in enumerate(LIMIT_NAMES):
-        sel = limit == code
-        if sel.any():
-            axes[2].semilogy(t[sel], ds.dt.values[sel], "o", ms=3, label=f"{name} limit")
-    axes[2].set_ylabel("time step [s]")
-    axes[2].set_xlabel("t [s]")
-    axes[2].legend(fontsize=7)
+    ax = axes[2]
+    colours = {code: f"C{code}" for code in range(len(LIMIT_NAMES))}
+    if "dt_min" in ds:
+        start = np.concatenate([[t[0]], t[:-1]])
+        handles = []
+        for code, name in enumerate(LIMIT_NAMES):
+            mean = ds.dt_limit.values == code
+            least = ds.dt_min_limit.values == code
+            if mean.any():
+                ax.hlines(ds.dt_mean.values[mean], start[mean], t[mean], colors=colours[code], lw=2)
+            if least.any():
+                ax.hlines(ds.dt_min.values[least], start[least], t[least], colors=colours[code], lw=1.2,
+                          linestyles="dotted")
+            if mean.any() or least.any():
+                handles.append(Line2D([], [], color=colours[code], lw=2, label=f"{name} limit"))
+        handles += [Line2D([], [], color="0.3", lw=2, label="mean step per frame"),
+                    Line2D([], [], color="0.3", lw=1.2, ls="dotted", label="smallest step per frame")]
+        ax.set_yscale("log")
+        ax.legend(handles=handles, fontsize=7)
+    else:
+        limit = ds.dt_limit.values if "dt_limit" in ds else np.full(t.size, -1)
+        for code, name in enumerate(LIMIT_NAMES):
+            sel = limit == code
+            if sel.any():
+                ax.semilogy(t[sel], ds.dt.values[sel], "o", ms=3, color=colours[code], label=f"{name} limit")
+        ax.legend(fontsize=7)
+    ax.set_ylabel("time step [s]")
+    ax.set_xlabel("t [s]")
     fig.suptitle(f"{ds.attrs.get('title', '')}: {ds.attrs.get('status', '')}, {ds.attrs.get('steps', '?')} steps",
                  fontsize=9)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    return buf.getvalue()
+    return fig
 
 
 def render(path: str | Path, out_dir: str | Path, *, field: str = "speed", every: int = 1, fps: float = 10.0,
@@ -153,7 +172,7 @@ def render(path: str | Path, out_dir: str | Path, *, field: str = "speed", every
     ds = open_run(path)
     values = field_values(ds, field)
     fluid = fluid_mask(ds)
-    limits = _limits(values, fluid, field)
+    limits = colour_limits(values, fluid, field)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     frames = []

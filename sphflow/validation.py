@@ -2,6 +2,7 @@
 
 Each takes a trajectory (``xarray.Dataset`` from :func:`sphflow.run`) and the case's
 parameters and returns a relative error against the reference named in its docstring.
+Selections and measures come from the trajectory's ``ds.sph`` accessor (:mod:`sphflow.accessor`).
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ import math
 import numpy as np
 
 from sphflow.analytic import channel_profile, couette_startup, martin_moyce_front, poiseuille_startup
-from sphflow.fields import fluid_mask
 
 
 def relative_l2(u, u_ref) -> float:
@@ -21,21 +21,21 @@ def relative_l2(u, u_ref) -> float:
 
 def poiseuille_error(ds, width: float, body_force: float, nu: float, frame: int = -1) -> float:
     """Relative L2 of the fluid velocity against the start-up series (Morris et al. 1997)."""
-    f = fluid_mask(ds)
+    f = ds.sph.fluid.values
     t = float(ds.time[frame])
     return relative_l2(ds.vx.values[frame, f], poiseuille_startup(ds.y.values[frame, f], t, width, body_force, nu))
 
 
 def couette_error(ds, width: float, wall_velocity: float, nu: float, frame: int = -1) -> float:
     """Relative L2 of the fluid velocity against the Couette start-up series."""
-    f = fluid_mask(ds)
+    f = ds.sph.fluid.values
     t = float(ds.time[frame])
     return relative_l2(ds.vx.values[frame, f], couette_startup(ds.y.values[frame, f], t, width, wall_velocity, nu))
 
 
 def channel_error(ds, scenario, width: float, body_force: float) -> float:
     """Relative L2 of the steady channel profile of any law against the inverted flow curve."""
-    f = fluid_mask(ds)
+    f = ds.sph.fluid.values
     law = scenario.material.rheology
     y, u = ds.y.values[-1, f], ds.vx.values[-1, f]
     u_ref = channel_profile(y, width, body_force, scenario.material.rho0, law.model, law.law_parameters())
@@ -44,11 +44,9 @@ def channel_error(ds, scenario, width: float, body_force: float) -> float:
 
 def hydrostatic_error(ds, depth: float, gravity: float = 9.81) -> float:
     """Largest rms pressure error over the frames after the first, relative to ``rho0 g H``."""
-    from sphflow.spec import Scenario
-
-    f = fluid_mask(ds)
-    rho0 = Scenario.model_validate_json(ds.attrs["scenario"]).material.rho0
-    up = "z" if "z" in ds else "y"
+    f = ds.sph.fluid.values
+    rho0 = ds.sph.scenario.material.rho0
+    up = ds.sph.up
     scale = rho0 * gravity * depth
     errs = [np.sqrt(np.mean((ds.pressure.values[k, f] - rho0 * gravity * (depth - ds[up].values[k, f])) ** 2))
             for k in range(1, ds.sizes["time"])]
@@ -57,9 +55,8 @@ def hydrostatic_error(ds, depth: float, gravity: float = 9.81) -> float:
 
 def dam_break_front_errors(ds, a: float, gravity: float = 9.81) -> tuple[np.ndarray, np.ndarray]:
     """Relative front error at Martin & Moyce's (1952) tabulated times ``T = t sqrt(2 g / a)``, and those times."""
-    f = fluid_mask(ds)
     t_star = ds.time.values * math.sqrt(2 * gravity / a)
-    front = ds.x.values[:, f].max(axis=1) / a
+    front = ds.sph.front("x").values / a
     ref = martin_moyce_front()
     inside = ref[:, 0] <= t_star[-1]
     return np.interp(ref[inside, 0], t_star, front) / ref[inside, 1] - 1.0, ref[inside, 0]
@@ -92,6 +89,4 @@ def pashias_slump_cylinder(t_star: float) -> float:
 
 def slump_of(ds, height: float, dx: float) -> float:
     """Dimensionless slump of the last frame: 1 - deposit top / H (top = highest particle + dx/2)."""
-    f = fluid_mask(ds)
-    up = "z" if "z" in ds else "y"
-    return 1.0 - (float(ds[up].values[-1, f].max()) + 0.5 * dx) / height
+    return 1.0 - (float(ds.sph.height()[-1]) + 0.5 * dx) / height

@@ -49,3 +49,31 @@ def test_render_refuses_what_the_run_lacks(slump_2d, tmp_path):
     assert main(["render", str(slump_2d), "-o", str(tmp_path / "c"), "--field", "nope"]) == 2
     assert main(["render", str(slump_2d), "-o", str(tmp_path / "d"), "--every", "2"]) == 0
     assert (tmp_path / "d" / "animation.gif").exists()
+
+
+def test_diagnostics_time_step_panel(slump_2d):
+    """The panel draws, for each frame interval (from the previous frame to this one), the mean
+    step (solid) and the smallest step (dotted) at the recorded values, coloured by their
+    limit; a file written before those records existed still gets the old per-frame ``dt``."""
+    import numpy as np
+
+    from sphflow.render import diagnostics_figure
+
+    ds = sphflow.open_run(slump_2d)
+    ax = diagnostics_figure(ds).axes[2]
+    t = ds.time.values
+    drawn = {}
+    for c in ax.collections:
+        style = "dotted" if c.get_linestyle()[0][1] is not None else "solid"
+        for seg in c.get_segments():
+            drawn[(style, round(seg[1, 0] / t[-1] * (len(t) - 1)))] = seg
+    assert len(drawn) == 2 * (len(t) - 1)  # frame 0 has no interval
+    for k in range(1, len(t)):
+        for style, values in (("solid", ds.dt_mean.values), ("dotted", ds.dt_min.values)):
+            seg = drawn[(style, k)]
+            np.testing.assert_allclose(seg[:, 0], [t[k - 1], t[k]])
+            np.testing.assert_allclose(seg[:, 1], values[k])
+    assert ax.get_yscale() == "log"
+    old = ds.drop_vars(["dt_min", "dt_min_limit", "dt_mean"])
+    lines = diagnostics_figure(old).axes[2].get_lines()
+    assert sum(len(line.get_xdata()) for line in lines) == len(t) - 1
