@@ -1,4 +1,5 @@
-"""Command line: ``sphflow run``, ``sphflow scenes``, ``sphflow serve``, ``sphflow worker``.
+"""Command line: ``sphflow run``, ``scenes``, ``render``, ``export``, ``serve``, ``worker``
+(also as ``python -m sphflow``).
 
     sphflow run dam_break -o runs/dam.nc --set dx=0.004 --set kernel=sextic
     sphflow serve --port 8000 --workers 2   # the run service with its local workers
@@ -6,6 +7,7 @@
     sphflow run my_spec.json --set numerics.cfl=0.05 --set t_end=0.2
     sphflow scenes              # list the built-in scenes
     sphflow scenes poiseuille   # print a scene's default spec as JSON
+    sphflow export runs/dam.nc --vtk -o runs/dam-vtk   # a ParaView time series
 
 ``--set`` values are read as JSON when they parse (numbers, lists, objects, true/false)
 and as strings otherwise. For a scene, a plain key is a keyword of the scene function
@@ -187,6 +189,18 @@ def cmd_render(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from sphflow.export import export_vtk
+
+    try:
+        paths = export_vtk(args.trajectory, args.output, every=args.every)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"sphflow: {len(paths['frames'])} VTK files and {paths['index']} (open it in ParaView)", file=sys.stderr)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sphflow", description="Viscoplastic SPH simulations.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -208,6 +222,13 @@ def main(argv: list[str] | None = None) -> int:
     p_render.add_argument("--fps", type=float, default=10.0, help="animation frames per second")
     p_render.add_argument("--format", choices=("gif", "mp4"), default="gif", help="animation format (mp4 needs ffmpeg)")
     p_render.set_defaults(func=cmd_render)
+    p_exp = sub.add_parser("export", help="a trajectory as files for other tools (--vtk: a ParaView time series)")
+    p_exp.add_argument("trajectory", metavar="RUN.nc")
+    p_exp.add_argument("--vtk", action="store_true", required=True,
+                       help="one .vtu per frame (every field as point data) and a .pvd index with the frame times")
+    p_exp.add_argument("-o", "--output", help="folder for the files (default: RUN-vtk/ beside the file)")
+    p_exp.add_argument("--every", type=int, default=1, help="export every N-th frame")
+    p_exp.set_defaults(func=cmd_export)
     p_serve = sub.add_parser("serve", help="the HTTP run service with local workers (or a Dask cluster)")
     p_serve.add_argument("--host", default="127.0.0.1")
     p_serve.add_argument("--port", type=int, default=8000)
