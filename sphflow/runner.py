@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 from dataclasses import dataclass, field
@@ -48,14 +49,22 @@ class RunCancelled(Exception):
     """Raised by a progress callback to stop a run on request; the file says ``cancelled``."""
 
 
+RATE_SPAN = 1.0  # [s] of steps after the first chunk before a rate is given
+
+
 @dataclass
 class Progress:
     """What a progress callback receives after every chunk of steps.
 
-    The first chunk compiles the stepper (about half a minute on a fresh install, a few
-    seconds to load the cached code after that), so the rates and the time left are
-    taken from the chunks after it: ``warm`` is ``(wall_time, time, steps)`` when the
-    first chunk returned. Until a later chunk has returned they are unknown (0 and inf).
+    The first chunk compiles the stepper (about a minute on a fresh install, a fraction of
+    a second to load the cached code after that), so the rates and the time left leave it
+    out: ``warm`` is ``(wall_time, time, steps)`` when the first chunk returned, and
+    ``window`` the same at the start of the span the rate is measured over: the later
+    half of the time since ``warm`` (a step's cost drifts during a run: it grows by half
+    over the default dam break, as the fluid spreads along the floor). For the first
+    :data:`RATE_SPAN` seconds after ``warm`` the rate and the time left are unknown (0 and
+    inf): the default dam break's first steps after compilation, its cheapest, gave an ETA
+    43 % short.
     """
 
     time: float
@@ -64,29 +73,49 @@ class Progress:
     wall_time: float
     frames: int
     warm: tuple[float, float, int] | None = None
+    window: tuple[float, float, int] | None = None
 
     @property
     def fraction(self) -> float:
         return min(1.0, self.time / self.t_end)
 
-    def _since_warm(self) -> tuple[float, float, int]:
-        """Wall time, simulated time and steps since the first chunk (zeros before it)."""
-        if self.warm is None:
+    def _since(self) -> tuple[float, float, int]:
+        """Wall time, simulated time and steps since the start of the window (zeros while unknown)."""
+        start = self.window or self.warm
+        if start is None or self.wall_time - self.warm[0] < RATE_SPAN:
             return 0.0, 0.0, 0
-        return self.wall_time - self.warm[0], self.time - self.warm[1], self.steps - self.warm[2]
+        return self.wall_time - start[0], self.time - start[1], self.steps - start[2]
 
     @property
     def steps_per_second(self) -> float:
-        wall, _, steps = self._since_warm()
+        wall, _, steps = self._since()
         return steps / wall if wall > 0 else 0.0
 
     @property
     def seconds_left(self) -> float:
-        """Wall time to ``t_end`` at the rate since the first chunk (inf while unknown)."""
-        wall, sim_time, _ = self._since_warm()
+        """Wall time to ``t_end`` at the rate over the window (inf while unknown)."""
+        wall, sim_time, _ = self._since()
         if wall <= 0 or sim_time <= 0:
             return math.inf
         return max(self.t_end - self.time, 0.0) * wall / sim_time
+
+
+class _RateWindow:
+    """Progress samples ``(wall, time, steps)`` since the first chunk, pruned as the window's
+    start (the midpoint between the first sample and the latest) moves on."""
+
+    def __init__(self, first: tuple[float, float, int]):
+        self.first = first
+        self.samples = collections.deque([first])
+
+    def add(self, sample: tuple[float, float, int]) -> tuple[float, float, int]:
+        """Record ``sample``; return the latest earlier sample at or before the midpoint."""
+        middle = 0.5 * (self.first[0] + sample[0])
+        while len(self.samples) > 1 and self.samples[1][0] <= middle:
+            self.samples.popleft()
+        start = self.samples[0]
+        self.samples.append(sample)
+        return start
 
 
 @dataclass
@@ -400,11 +429,12 @@ def _progress_bar(t_end: float):
         bar.n = p.time
         left = p.seconds_left
         if math.isfinite(left):
-            bar.set_postfix_str(f"{tqdm.format_interval(left)} left, {p.steps_per_second:,.0f} steps/s, "
-                                f"step {p.steps}", refresh=False)
+            # tenths below 10 s: a short run's whole remainder is a few seconds
+            shown = f"{left:.1f} s" if left < 10 else tqdm.format_interval(round(left))
+            bar.set_postfix_str(f"{shown} left, {p.steps_per_second:,.0f} steps/s, step {p.steps}", refresh=False)
         else:
-            bar.set_postfix_str(f"compiled ({p.warm[0]:.1f} s), step {p.steps}" if p.warm else "compiling",
-                                refresh=False)
+            bar.set_postfix_str(f"compiled ({p.warm[0]:.1f} s), measuring the rate, step {p.steps}" if p.warm
+                                else "compiling", refresh=False)
         bar.refresh()
 
     return update, bar.close
@@ -490,7 +520,7 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
     moved = False
     last_flush = time.perf_counter()
     chunk = 20
-    warm = None  # (wall, time, steps) when the first chunk, the one that compiles, returned
+    warm = window = None  # (wall, time, steps) when the first chunk, the one that compiles, returned
     try:
         for t_frame in _frame_times(scenario.t_end, scenario.frame_interval()):
             while True:
@@ -498,14 +528,18 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
                 status, row = sim.advance(t_frame, chunk)
                 now = time.perf_counter()
                 elapsed = now - tick
+                sample = (now - wall0, sim.t, sim.steps)
                 if warm is None:
-                    warm = (now - wall0, sim.t, sim.steps)
+                    warm, rate_window = sample, _RateWindow(sample)
+                    window = warm
+                else:
+                    window = rate_window.add(sample)
                 # aim at about a quarter of a second per compiled call
                 if elapsed > 0:
                     chunk = int(min(max(chunk * 0.25 / elapsed, 1), 1_000_000))
                 if progress is not None:
                     progress(Progress(sim.t, scenario.t_end, sim.steps, now - wall0,
-                                      writer.frames_written + len(pending), warm))
+                                      writer.frames_written + len(pending), warm, window))
                 if status == REACHED_TARGET:
                     break
                 if status != CHUNK_DONE:

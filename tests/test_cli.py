@@ -65,14 +65,15 @@ def test_python_m_sphflow_is_the_command_line():
 
 
 def test_progress_says_compiling_until_the_first_steps(tmp_path):
-    """The bar's first states are "compiling" and then the first chunk's compile time; a time
-    left appears only after that, from the steps after the first chunk."""
+    """The bar's first states are "compiling" and then the first chunk's compile time while
+    the rate is measured; a time left appears only after that, from the steps after the
+    first chunk (this run may end before one is shown)."""
     nc = tmp_path / "tank.nc"
     out = _cli("run", "hydrostatic", "-o", str(nc), "--set", "depth=0.03", "--set", "width=0.03",
                "--set", "dx=0.005", "--set", "t_end=0.05")
     assert out.returncode == 0, out.stderr
     states = [s.rsplit("[", 1)[-1] for s in out.stderr.replace("\r", "\n").splitlines() if "t=" in s]
-    first_left = next(i for i, s in enumerate(states) if " left, " in s)
-    assert first_left > 0
+    first_left = next((i for i, s in enumerate(states) if " left, " in s), len(states))
+    assert first_left > 1 and "compiling" in states[0] and "compiled (" in states[first_left - 1]
     assert all("compiling" in s or "compiled (" in s for s in states[:first_left]), states[:first_left + 1]
-    assert any("compiling" in s for s in states[:first_left]) and "compiled (" in states[first_left - 1]
+    assert all(" left, " in s for s in states[first_left:]), states
