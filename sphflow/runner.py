@@ -60,8 +60,9 @@ class Progress:
     a second to load the cached code after that), so the rates and the time left leave it
     out: ``warm`` is ``(wall_time, time, steps)`` when the first chunk returned, and
     ``window`` the same at the start of the span the rate is measured over: the later
-    half of the time since ``warm`` (a step's cost drifts during a run: it grows by half
-    over the default dam break, as the fluid spreads along the floor). For the first
+    half of the time since ``warm`` (a step's cost drifts during a run: over the default
+    dam break it grows by half, from 630 to 970 us on one thread, while the spreading fluid
+    brings 132, then 396 wall particles within reach, at constant neighbour counts). For the first
     :data:`RATE_SPAN` seconds after ``warm`` the rate and the time left are unknown (0 and
     inf): the default dam break's first steps after compilation, its cheapest, gave an ETA
     43 % short.
