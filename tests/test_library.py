@@ -1,5 +1,6 @@
 """Direct library use beyond sphflow.run: the Simulation object, sweeps, overrides."""
 
+import math
 import subprocess
 import sys
 
@@ -36,3 +37,32 @@ def test_overrides_name_the_bad_key():
     with pytest.raises(OverrideError, match="not an index"):
         from_scene("dam_break", {"fluid.7.lo": [0, 0]})
     assert from_scene("dam_break", {"name": "mine", "numerics.cfl": 0.05}).name == "mine"
+
+
+def test_progress_rates_leave_the_first_chunk_out(monkeypatch):
+    """The first chunk of steps compiles (or loads) the stepper: ``warm`` records where it
+    ended. The rate and the time left are unknown for RATE_SPAN seconds after it, then
+    measured over the later half of the time since it (``window``: the latest sample at
+    or before the midpoint), never over the compilation."""
+    import sphflow.runner as runner
+
+    seen = []
+    s = sphflow.scenes.hydrostatic(depth=0.03, width=0.03, dx=0.005, t_end=0.05)
+    sphflow.run(s, progress=seen.append)
+    first = seen[0]
+    assert first.warm == (first.wall_time, first.time, first.steps) and first.steps > 0
+    assert len(seen) > 2 and all(p.warm == first.warm for p in seen)
+    for p in seen:
+        if p.wall_time - first.wall_time < runner.RATE_SPAN:
+            assert p.seconds_left == math.inf and p.steps_per_second == 0.0
+    monkeypatch.setattr(runner, "RATE_SPAN", 0.0)  # the window's rate, on this short run
+    samples = [(p.wall_time, p.time, p.steps) for p in seen]
+    for i, p in enumerate(seen[1:], start=1):
+        start = samples.index(p.window)
+        middle = 0.5 * (first.wall_time + p.wall_time)
+        assert start < i and samples[start][0] <= middle and (start + 1 == i or samples[start + 1][0] > middle)
+        wall, sim_time = p.wall_time - p.window[0], p.time - p.window[1]
+        if wall > 0 and sim_time > 0:
+            assert p.seconds_left == pytest.approx((s.t_end - p.time) * wall / sim_time, rel=1e-12)
+            assert p.steps_per_second == pytest.approx((p.steps - p.window[2]) / wall, rel=1e-12)
+    assert seen[-1].time == pytest.approx(s.t_end) and seen[-1].seconds_left == 0.0
