@@ -16,7 +16,7 @@ from fastapi import FastAPI
 import sphflow
 from api.errors import install_handlers
 from api.lifecycle import lifespan
-from api.routes import results, runs, service, sweeps
+from api.routes import dashboard, results, runs, service, sweeps
 from api.settings import Settings
 from api.store import RunStore
 
@@ -36,7 +36,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
     app.state.settings = settings
     app.state.store = store
     install_handlers(app)
-    for group in (service, runs, results, sweeps):
+    for group in (service, runs, results, sweeps, dashboard):
         app.include_router(group.router)
     return app
 

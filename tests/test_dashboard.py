@@ -1,0 +1,319 @@
+"""The dashboard pages: rendered in-process (TestClient), and used in a real headless Chromium
+against `sphflow serve` with a real worker on loopback (Playwright drives Debian's chromium).
+
+The browser tests need /usr/bin/chromium (``apt-get install chromium``; .ci/run installs it)
+and the ``playwright`` package (test extra; its own browser downloads are never used). Without
+them they skip, except under CI (the ``CI`` variable set), where they fail instead.
+Screenshots go to ``test-artifacts/`` at the repository root (git-ignored).
+"""
+
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+
+import sphflow
+from api.app import create_app
+from api.routes.dashboard import scene_fields
+from api.settings import Settings
+from api.worker import execute
+from sphflow import scenes as scene_module
+
+ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
+CHROMIUM = os.environ.get("SPHFLOW_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+TINY = {"scene": "hydrostatic", "overrides": {"depth": 0.02, "width": 0.02, "dx": 0.002, "t_end": 0.01}}
+
+
+# --- the pages in-process ---------------------------------------------------------------------
+
+@pytest.fixture
+def service(tmp_path):
+    settings = Settings(runs_dir=tmp_path / "runs", workers=0)
+    app = create_app(settings, start_workers=False)
+    with TestClient(app) as client:
+        client.store, client.settings = app.state.store, settings
+        yield client
+
+
+def run_queued(client):
+    while (record := client.store.claim("local:test:0")) is not None:
+        execute(client.store, record, client.settings)
+
+
+def test_pages_render_runs_and_escape_names(service):
+    assert service.get("/", follow_redirects=False).headers["location"] == "/dashboard/"
+    empty = service.get("/dashboard/")
+    assert empty.status_code == 200 and "No runs yet" in empty.text
+    body = {"scene": "hydrostatic", "overrides": {**TINY["overrides"], "name": "<script>alert(1)</script>"}}
+    run_id = service.post("/runs", json=body).json()["id"]
+    page = service.get(f"/dashboard/runs/{run_id}")
+    assert page.status_code == 200 and "waiting for a worker" in page.text
+    assert "<script>alert" not in page.text and "&lt;script&gt;alert(1)&lt;/script&gt;" in page.text
+    assert "No frames yet" in page.text and "diagnostics.png" not in page.text
+    assert service.get(f"/dashboard/runs/{run_id}/diagnostics.png").status_code == 404
+
+    run_queued(service)
+    listing = service.get("/dashboard/?partial=true")
+    # the live part alone, polled slowly once nothing goes
+    assert listing.text.lstrip().startswith('<div data-poll="5000">') and "<html" not in listing.text
+    row = re.search(rf'<tr id="run-{run_id}".*?</tr>', listing.text, re.S).group(0)
+    assert "succeeded" in row and 'data-fraction="1.0000"' in row and "100 %" in row
+    done = service.get(f"/dashboard/runs/{run_id}", params={"field": "pressure"}).text
+    assert 'data-poll="0"' in done and "Cancel run" not in done  # a finished run is not refreshed
+    assert re.search(rf"/runs/{run_id}/preview.png\?field=pressure&amp;frames=\d+", done)
+    for link in ("trajectory.nc", "diagnostics", "frames/-1"):
+        assert f'href="/runs/{run_id}/{link}"' in done
+    png = service.get(f"/dashboard/runs/{run_id}/diagnostics.png")
+    assert png.status_code == 200 and png.content[:8] == b"\x89PNG\r\n\x1a\n"
+    assert service.get(f"/dashboard/runs/{run_id}", params={"field": "nope"}).status_code == 422
+    assert service.get("/dashboard/runs/0123456789abcdef0123456789abcdef").status_code == 404
+    assert service.get("/dashboard/static/dashboard.js").headers["content-type"].startswith("text/javascript")
+    assert service.get("/dashboard/static/..%2Fapp.py").status_code == 404
+    # the pages stay out of the OpenAPI document (the JSON API is the programs' interface)
+    assert not [p for p in service.get("/openapi.json").json()["paths"] if p.startswith("/dashboard")]
+
+
+def test_sweep_page_lists_points_with_their_values(service):
+    sweep = service.post("/sweeps", json={"base": TINY, "grid": {"dx": [0.002, 0.004]}}).json()
+    page = service.get(f"/dashboard/sweeps/{sweep['id']}").text
+    assert "2 points" in page and "2 queued" in page and f"/sweeps/{sweep['id']}/summary.nc" in page
+    assert all(f"/dashboard/runs/{r}" in page for r in sweep["runs"])
+    assert re.search(r"<td class=\"num\">0.004</td>", page)
+    run_queued(service)
+    assert "2 succeeded" in service.get(f"/dashboard/sweeps/{sweep['id']}?partial=true").text
+    listing = service.get("/dashboard/").text
+    assert f'href="/dashboard/sweeps/{sweep["id"]}"' in listing
+    assert service.get("/dashboard/sweeps/0123456789abcdef0123456789abcdef").status_code == 404
+
+
+def test_form_fields_of_every_scene():
+    for name in scene_module.SCENES:
+        fields = {f["key"]: f for f in scene_fields(name)}
+        assert {"dx", "name", "t_end", "output_interval"} <= set(fields), name
+        assert fields["dim"]["kind"] == "choice" and fields["dim"]["options"] == ["2", "3"]
+        assert fields["dx"]["kind"] == "number" and fields.get("rheology", {"kind": "json"})["kind"] == "json"
+    melting = {f["key"]: f for f in scene_fields("melting")}
+    assert melting["heat"]["kind"] == "bool" and melting["shape"]["default"] == '"box"'
+    assert {f["key"]: f for f in scene_fields("poiseuille")}["columns"]["kind"] == "integer"
+
+
+def test_token_field_only_when_the_service_has_a_token(tmp_path):
+    with TestClient(create_app(Settings(runs_dir=tmp_path / "a", token="s3cret"), start_workers=False)) as c:
+        assert 'id="token"' in c.get("/dashboard/submit").text
+    with TestClient(create_app(Settings(runs_dir=tmp_path / "b"), start_workers=False)) as c:
+        page = c.get("/dashboard/submit?scene=dam_break").text
+        assert 'id="token"' not in page and 'data-key="column_width"' in page
+        assert c.get("/dashboard/submit?scene=nope").status_code == 200  # falls back to the first form
+
+
+# --- the pages in a real browser ---------------------------------------------------------------
+
+def _browser_missing() -> str | None:
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return "the playwright package is not installed (pip install -e '.[test]')"
+    if not (os.path.exists(CHROMIUM) or shutil.which(CHROMIUM)):
+        return f"no Chromium at {CHROMIUM} (apt-get install chromium)"
+    return None
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def live_service(tmp_path_factory):
+    """`sphflow serve` with one real worker on a loopback port, progress recorded every 0.2 s."""
+    missing = _browser_missing()
+    if missing:
+        if os.environ.get("CI"):
+            pytest.fail(f"the browser tests must run in CI: {missing}")
+        pytest.skip(missing)
+    # compile (or load) the engine here, so the worker starts from the disk cache
+    sphflow.run(sphflow.scenes.hydrostatic(depth=0.02, width=0.02, dx=0.002, t_end=0.002))
+    port = _free_port()
+    env = {**os.environ, "SPHFLOW_HEARTBEAT_S": "0.2", "SPHFLOW_THREADS_PER_WORKER": "1"}
+    ARTIFACTS.mkdir(exist_ok=True)
+    log = open(ARTIFACTS / "dashboard-service.log", "w")  # the service's own output, kept for a failure
+    proc = subprocess.Popen([sys.executable, "-m", "sphflow.cli", "serve", "--host", "127.0.0.1", "--port",
+                             str(port), "--runs-dir", str(tmp_path_factory.mktemp("dash") / "runs"),
+                             "--workers", "1"], env=env, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    client = httpx.Client(base_url=url, timeout=30)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if client.get("/health").status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise RuntimeError("the service did not answer within 60 s")
+            time.sleep(0.2)
+        yield client
+    finally:
+        client.close()
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(60)
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def browser(live_service):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        chromium = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            yield chromium
+        finally:
+            chromium.close()
+
+
+@pytest.fixture
+def page(browser, live_service):
+    context = browser.new_context(base_url=str(live_service.base_url).rstrip("/"), viewport={"width": 1280, "height": 900})
+    context.set_default_timeout(60_000)
+    tab = context.new_page()
+    errors = []
+    tab.on("pageerror", lambda err: errors.append(str(err)))
+    yield tab
+    context.close()
+    assert not errors, f"JavaScript errors on the page: {errors}"
+
+
+def shot(page, name: str) -> Path:
+    ARTIFACTS.mkdir(exist_ok=True)
+    path = ARTIFACTS / name
+    page.screenshot(path=str(path), full_page=True)
+    return path
+
+
+def progress_of(tab, selector: str) -> tuple[str, float] | None:
+    """(status, fraction) that a page shows in its progress element, None while it has none."""
+    got = tab.evaluate("""sel => { const e = document.querySelector(sel);
+                                   return e ? [e.dataset.status, Number(e.dataset.fraction)] : null; }""", selector)
+    return tuple(got) if got else None
+
+
+def test_form_shows_validation_errors_next_to_their_fields(page, live_service):
+    before = live_service.get("/runs").json()["total"]
+    page.goto("/dashboard/submit")
+    page.fill("#o-depth", "0.02")
+    page.fill("#o-dx", "-1")
+    page.click("#submit")
+    dx_error = page.locator('[data-error-for="dx"]')
+    dx_error.filter(has_text="greater than 0").wait_for()
+    # next to its field: the message sits in the field's own row, and the input is marked
+    assert page.evaluate("""() => document.querySelector('[data-error-for="dx"]').parentElement
+                                  .contains(document.getElementById('o-dx'))""")
+    assert page.get_attribute("#o-dx", "aria-invalid") == "true"
+    assert page.locator('[data-error-for="depth"]').inner_text() == ""
+    shot(page, "dashboard-form-errors.png")
+    assert page.url.endswith("/dashboard/submit")
+    # a dotted spec path typed in the free text: its message goes under that box
+    page.fill("#o-dx", "")
+    page.fill("#extra", "numerics.cfl = 3")
+    page.click("#submit")
+    extra_error = page.locator('[data-error-for="extra"]')
+    extra_error.filter(has_text="numerics.cfl").wait_for()
+    assert "0.5" in extra_error.inner_text() and dx_error.inner_text() == ""  # the earlier message cleared
+    assert page.get_attribute("#o-dx", "aria-invalid") is None
+    # a service limit (particles) lands next to dx too
+    page.fill("#o-dx", "0.00001")
+    page.fill("#extra", "")
+    page.click("#submit")
+    dx_error.filter(has_text="at most 250,000").wait_for()
+    assert extra_error.inner_text() == ""
+    assert live_service.get("/runs").json()["total"] == before  # nothing was queued
+    # another scene: the form is rebuilt with its keywords
+    page.select_option("#scene", "dam_break")
+    page.wait_for_url("**/dashboard/submit?scene=dam_break")
+    assert page.locator("#o-column_width").get_attribute("placeholder") == "0.05715"
+
+
+def test_submit_from_the_form_watch_progress_open_the_finished_run(page, live_service):
+    (ARTIFACTS / "dashboard-runs-live.png").unlink(missing_ok=True)
+    # a run of a few seconds: long enough to be seen between 0 and 1 at 0.2 s heartbeats
+    page.goto("/dashboard/submit")
+    for key, value in {"depth": "0.02", "width": "0.02", "dx": "0.002", "t_end": "1.0",
+                       "output_interval": "0.05", "name": "dashboard-test"}.items():
+        page.fill(f"#o-{key}", value)
+    page.click("#submit")
+    page.wait_for_url(re.compile(r".*/dashboard/runs/[0-9a-f]{32}$"))
+    run_id = page.url.rsplit("/", 1)[1]
+    # the runs list in a second tab, refreshing by itself as well
+    listing = page.context.new_page()
+    listing.goto("/dashboard/")
+    seen, listed = [], []
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline:
+        now = progress_of(page, "#run-progress .progress")
+        row = progress_of(listing, f"#run-{run_id} .progress")
+        if now and (not seen or seen[-1] != now):
+            seen.append(now)
+        if row and (not listed or listed[-1] != row):
+            listed.append(row)
+            if row[0] == "running" and 0 < row[1] < 1 and not (ARTIFACTS / "dashboard-runs-live.png").exists():
+                shot(listing, "dashboard-runs-live.png")
+        if now and now[0] in ("succeeded", "failed", "cancelled") and row and row[0] == now[0]:
+            break
+        time.sleep(0.1)
+    assert seen and seen[-1] == ("succeeded", 1.0), (seen, live_service.get(f"/runs/{run_id}").json())
+    fractions = [f for _, f in seen]
+    assert fractions == sorted(fractions), seen
+    # the bar moved on the page, without a reload: seen running part-way before it finished
+    assert any(s == "running" and 0 < f < 1 for s, f in seen), seen
+    assert listed[-1] == ("succeeded", 1.0) and any(s != "succeeded" for s, _ in listed), listed
+    listing.close()
+
+    # the finished run's page: its pictures drawn, its downloads served
+    page.reload()
+    for img in ("#preview", "#diagnostics"):
+        page.wait_for_function("sel => { const i = document.querySelector(sel); "
+                               "return i && i.complete && i.naturalWidth > 300; }", arg=img)
+    text = page.inner_text("#live")
+    record = live_service.get(f"/runs/{run_id}").json()
+    assert "100 %" in text and f"{record['progress']['steps']} steps" in text and "21 frames" in text
+    href = page.get_attribute("#download-trajectory", "href")
+    nc = page.request.get(href)
+    assert nc.ok and nc.headers["content-type"] == "application/x-netcdf" and nc.body()[:4] == b"\x89HDF"
+    path = shot(page, "dashboard-run.png")
+    assert path.stat().st_size > 20_000
+    # another colour field: the preview is redrawn by it
+    page.select_option("#field", "pressure")
+    page.wait_for_url("**field=pressure")
+    page.wait_for_function("() => { const i = document.getElementById('preview'); "
+                           "return i && i.complete && i.naturalWidth > 300 && i.src.includes('field=pressure'); }")
+
+
+def test_sweep_page_follows_its_points(page, live_service):
+    body = {"base": TINY, "grid": {"dx": [0.002, 0.004]}}
+    sweep = live_service.post("/sweeps", json=body).json()
+    page.goto(f"/dashboard/sweeps/{sweep['id']}")
+    page.locator("#sweep-counts").filter(has_text="2 succeeded").wait_for(timeout=180_000)
+    rows = page.locator("tbody tr")
+    assert rows.count() == 2
+    assert [rows.nth(i).locator("td").nth(1).inner_text() for i in range(2)] == ["0.002", "0.004"]
+    summary = page.request.get(page.get_attribute("#download-summary", "href"))
+    assert summary.ok and summary.body()[:4] == b"\x89HDF"
+    shot(page, "dashboard-sweep.png")
+    rows.nth(1).locator("a").click()
+    page.wait_for_url(f"**/dashboard/runs/{sweep['runs'][1]}")
+    assert page.inner_text("#run-status") == "succeeded"
