@@ -188,7 +188,8 @@ def browser(live_service):
 
 @pytest.fixture
 def page(browser, live_service):
-    context = browser.new_context(base_url=str(live_service.base_url).rstrip("/"), viewport={"width": 1280, "height": 900})
+    context = browser.new_context(base_url=str(live_service.base_url).rstrip("/"),
+                                  viewport={"width": 1280, "height": 900})
     context.set_default_timeout(60_000)
     tab = context.new_page()
     errors = []
@@ -317,3 +318,15 @@ def test_sweep_page_follows_its_points(page, live_service):
     rows.nth(1).locator("a").click()
     page.wait_for_url(f"**/dashboard/runs/{sweep['runs'][1]}")
     assert page.inner_text("#run-status") == "succeeded"
+
+
+def test_cancel_button_stops_a_running_run(page, live_service):
+    long = {"scene": "hydrostatic", "overrides": {**TINY["overrides"], "t_end": 200.0, "output_interval": 0.05}}
+    run_id = live_service.post("/runs", json=long).json()["id"]
+    page.goto(f"/dashboard/runs/{run_id}")
+    page.locator("#run-status").filter(has_text="running").wait_for(timeout=120_000)
+    page.click("button.cancel")
+    page.locator("#run-status").filter(has_text="cancelled").wait_for(timeout=60_000)
+    record = live_service.get(f"/runs/{run_id}").json()
+    assert record["status"] == "cancelled" and record["progress"]["sim_time_s"] < 200.0
+    assert page.locator("button.cancel").count() == 0  # a run that has ended offers no cancel

@@ -73,6 +73,8 @@ def _page(request: Request, name: str, partial: bool, **context) -> HTMLResponse
 
 
 Partial = Annotated[bool, Query(description="Only the live part of the page.")]
+ColourBy = Annotated[typing.Literal[results.PREVIEW_FIELDS],  # type: ignore[valid-type]
+                     Query(description="Colour the preview by this field.")]
 
 
 @router.get("/dashboard/static/{name}", response_class=FileResponse)
@@ -108,7 +110,7 @@ def runs_page(request: Request, store: StoreDep, partial: Partial = False,
 
 @router.get("/dashboard/runs/{run_id}", response_class=HTMLResponse)
 def run_page(request: Request, run_id: RunId, store: StoreDep, partial: Partial = False,
-             field: Annotated[typing.Literal[results.PREVIEW_FIELDS], Query()] = "speed"):  # type: ignore[valid-type]
+             field: ColourBy = "speed"):
     run = Run.from_record(record_or_404(store, run_id), with_spec=True)
     has_file = store.trajectory(run_id).exists()
     return _page(request, "run.html", partial, run=run, has_file=has_file, field=field,
@@ -146,7 +148,7 @@ def _png(data: bytes) -> Response:
 
 @router.get("/dashboard/runs/{run_id}/preview.png", response_class=Response)
 def preview_picture(run_id: RunId, store: StoreDep,
-                    field: Annotated[typing.Literal[results.PREVIEW_FIELDS], Query()] = "speed",  # type: ignore[valid-type]
+                    field: ColourBy = "speed",
                     k: Annotated[int, Query(ge=-10**6, le=10**6)] = -1):
     """The picture of ``GET /runs/{id}/preview.png``, read in turn with the other pictures."""
     from sphflow.render import frame_png
