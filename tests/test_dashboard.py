@@ -253,8 +253,8 @@ def test_submit_from_the_form_watch_progress_open_the_finished_run(page, live_se
     (ARTIFACTS / "dashboard-runs-live.png").unlink(missing_ok=True)
     # a run of a few seconds: long enough to be seen between 0 and 1 at 0.2 s heartbeats
     page.goto("/dashboard/submit")
-    for key, value in {"depth": "0.02", "width": "0.02", "dx": "0.002", "t_end": "1.0",
-                       "output_interval": "0.05", "name": "dashboard-test"}.items():
+    for key, value in {"depth": "0.02", "width": "0.02", "dx": "0.002", "t_end": "1.5",
+                       "output_interval": "0.1", "name": "dashboard-test"}.items():
         page.fill(f"#o-{key}", value)
     page.click("#submit")
     page.wait_for_url(re.compile(r".*/dashboard/runs/[0-9a-f]{32}$"))
@@ -291,7 +291,8 @@ def test_submit_from_the_form_watch_progress_open_the_finished_run(page, live_se
                                "return i && i.complete && i.naturalWidth > 300; }", arg=img)
     text = page.inner_text("#live")
     record = live_service.get(f"/runs/{run_id}").json()
-    assert "100 %" in text and f"{record['progress']['steps']} steps" in text and "21 frames" in text
+    assert record["progress"]["frames"] == 16  # t = 0, 0.1, ..., 1.5
+    assert "100 %" in text and f"{record['progress']['steps']} steps" in text and "16 frames" in text
     href = page.get_attribute("#download-trajectory", "href")
     nc = page.request.get(href)
     assert nc.ok and nc.headers["content-type"] == "application/x-netcdf" and nc.body()[:4] == b"\x89HDF"
