@@ -20,7 +20,7 @@ or, with ``viscous_scheme = morris``, the Morris, Fox & Zhu (1997) eq. (8) lamin
 regulariser guards a division that this form of the gradient does not have (it alone
 cost 1.5 % of the effective viscosity at h = 3 dx).
 Optional numerical terms: Monaghan (1992) artificial viscosity (on fluid-wall pairs with the
-wall's ghost velocity) and Molteni & Colagrossi (2009) density diffusion. Optional
+wall's velocity, its ghost velocity, the fluid's mirrored or none: ``WALL_AV_*``) and Molteni & Colagrossi (2009) density diffusion. Optional
 consistency terms: the kernel-gradient correction (Bonet & Lok 1999, ``B_i grad W`` in the
 velocity gradient, the pair mean ``(B_i + B_j)/2`` in the viscous pair terms; see
 :func:`correction_tensor`) and the harmonic pair viscosity of the Morris term
@@ -47,6 +47,30 @@ STRESS_TENSOR = 0  # the seed's divergence of S = eta D
 MORRIS = 1  # Morris et al. (1997) laminar term: div(eta grad v)
 MORRIS_FULL = 2  # Morris term plus the nested divergence of eta (grad v)^T: the full div(eta D)
 VISCOUS_SCHEMES = {"stress_tensor": STRESS_TENSOR, "morris": MORRIS, "morris_full": MORRIS_FULL}
+
+# The artificial viscosity of a fluid-wall pair sees the wall particle's velocity as
+# (measured on the 2D dam break at a/20, front / back-wall height against Martin & Moyce,
+# mean |error|; the hydrostatic tank, at rest, is the same with all four):
+WALL_AV_WALL = 0  # its own: a friction on fluid sliding past (8.8 % / 7.3 %)
+WALL_AV_GHOST = 1  # its no-slip ghost velocity: twice the tangential friction (8.3 % / 13.8 %)
+WALL_AV_NORMAL = 2  # the fluid's own, mirrored in the wall: only the normal approach
+WALL_AV_OFF = 3  # none
+# (normal and off: the run-up jet on the far wall goes over the tank's 4a high wall at
+# t = 0.28-0.32 s, without the friction that held it in)
+WALL_AV = {"wall": WALL_AV_WALL, "ghost": WALL_AV_GHOST, "normal": WALL_AV_NORMAL, "off": WALL_AV_OFF}
+
+
+@jit
+def _normal_approach(ux, uy, uz, sx, sy, sz, rx, ry, rz):
+    """``v_ij . r_ij`` with the wall particle at the fluid's velocity mirrored in the wall
+    (``u`` the fluid's velocity relative to the wall, ``s`` the wall particle's offset to its
+    surface, along the normal): ``v_ij = 2 (u . n) n``, tangential motion left alone. A
+    wall with no surface in reach (``s = 0``) takes its own velocity."""
+    s2 = sx * sx + sy * sy + sz * sz
+    if s2 == 0.0:
+        return ux * rx + uy * ry + uz * rz
+    return 2.0 * (ux * sx + uy * sy + uz * sz) * (sx * rx + sy * ry + sz * rz) / s2
+
 
 # Smoothing lengths in the usual convention are half the support radius; the
 # artificial viscosity and density diffusion formulas are written on it.
@@ -452,6 +476,8 @@ def accelerations(ps, grid, nb, phys, viscous):
     periodic = grid.periodic
     corrected = phys.corrected
     harmonic = phys.harmonic_viscosity
+    wall_av = phys.wall_av
+    to_surface = ps.to_surface
     gravity = phys.gravity
     scheme = phys.scheme
     alpha = phys.alpha
@@ -507,12 +533,16 @@ def accelerations(ps, grid, nb, phys, viscous):
             fr = -mj * (pi_r2 + p[j] * inv_rhoj * inv_rhoj) * f
             if alpha > 0.0:
                 # approaching pairs only; min() rather than a branch the CPU cannot predict.
-                # A wall neighbour enters with its ghost velocity, the no-slip condition the
-                # viscous terms see, not with its own (a friction on the fluid sliding past)
-                if kind[j] == FLUID:
+                # A wall neighbour: see WALL_AV_*
+                if kind[j] == FLUID or wall_av == WALL_AV_WALL:
                     vr = min((ui - vel[j, 0]) * rx + (vi - vel[j, 1]) * ry + (wi - vel[j, 2]) * rz, 0.0)
-                else:
+                elif wall_av == WALL_AV_GHOST:
                     vr = min((ui - vvisc[j, 0]) * rx + (vi - vvisc[j, 1]) * ry + (wi - vvisc[j, 2]) * rz, 0.0)
+                elif wall_av == WALL_AV_NORMAL:
+                    vr = min(_normal_approach(ui - vel[j, 0], vi - vel[j, 1], wi - vel[j, 2], to_surface[j, 0],
+                                              to_surface[j, 1], to_surface[j, 2], rx, ry, rz), 0.0)
+                else:
+                    vr = 0.0
                 fr += av_coef * mj * vr * f / ((rx * rx + ry * ry + rz * rz + eps2) * (rhoi + rhoj))
             ax += fr * rx
             ay += fr * ry

@@ -593,6 +593,14 @@ class Numerics(BaseModel):
     artificial_viscosity: float = Field(
         default=0.0, ge=0.0, le=1.0, description="Monaghan (1992) artificial viscosity alpha [-], [0, 1]; 0 switches it off."
     )
+    wall_artificial_viscosity: Literal["wall", "ghost", "normal", "off"] = Field(
+        default="wall",
+        description="What the artificial viscosity of a fluid-wall pair sees as the wall's velocity: 'wall' (its own; "
+        "a friction on fluid sliding past), 'ghost' (its no-slip ghost velocity: twice that friction), 'normal' "
+        "(the fluid's velocity mirrored in the wall: only the normal approach is damped) or 'off'. Measured on the "
+        "2D dam break (sphflow.forces.WALL_AV_*): 'wall' keeps the back-wall column within 7 % of Martin & Moyce "
+        "on average, 'ghost' 14 %; with 'normal' or 'off' the run-up jet leaves the tank over its far wall.",
+    )
     density_diffusion: float = Field(
         default=0.0, ge=0.0, le=1.0,
         description="Molteni & Colagrossi (2009) delta-SPH density diffusion coefficient [-], [0, 1]; 0 switches it off.",

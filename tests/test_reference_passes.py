@@ -219,11 +219,13 @@ CASES = {
     # the kernel correction (its relaxation near the free surface and the walls exercised
     # by the displaced cloud) and the other pair viscosities
     "2d_box_yield_corrected_geometric": (_box2d, YIELD, "morris_full", "wendland_c2", False,
-                                         {"kernel_correction": True, "viscosity_mean": "geometric"}),
+                                         {"kernel_correction": True, "viscosity_mean": "geometric",
+                                          "wall_artificial_viscosity": "ghost"}),
     "3d_box_yield_corrected_harmonic": (_box3d, YIELD, "morris_full", "wendland_c2", False,
-                                        {"kernel_correction": True, "viscosity_mean": "harmonic"}),
+                                        {"kernel_correction": True, "viscosity_mean": "harmonic",
+                                         "wall_artificial_viscosity": "normal"}),
     "2d_channel_yield_corrected_stress": (_channel2d, YIELD, "stress_tensor", "sextic", False,
-                                          {"kernel_correction": True}),
+                                          {"kernel_correction": True, "wall_artificial_viscosity": "off"}),
 }
 
 
@@ -535,9 +537,23 @@ def reference_pass_b(c: Case, rho, p, vvisc, eta, stress, stress_t, monaghan: bo
     # mu_ij = h_std v_ij . r_ij / (r^2 + 0.01 h_std^2) (the docstring's "h_std mu_ij" with mu_ij
     # written without its h_std) and h_std = h / 2
     alpha, hs = c.scenario.numerics.artificial_viscosity, 0.5 * h
-    # a wall neighbour with its ghost velocity
-    vij = c.vel[:, None, :] - np.where(c.fluid[:, None], c.vel, vvisc)[None, :, :]
+    # a wall neighbour with its own velocity, its ghost velocity, the fluid's mirrored in the
+    # wall along the wall particle's offset to its surface, or none
+    mode = c.scenario.numerics.wall_artificial_viscosity
+    vij = c.vel[:, None, :] - c.vel[None, :, :]
+    wall_j = np.broadcast_to(~c.fluid[None, :], vij.shape[:2])
+    if mode == "ghost":
+        vij = np.where(wall_j[..., None], c.vel[:, None, :] - vvisc[None, :, :], vij)
+    elif mode == "normal":
+        s = c.to_surface
+        s2 = np.einsum("jk,jk->j", s, s)
+        n = np.where(s2[:, None] > 0, s / np.sqrt(np.where(s2 > 0, s2, 1.0))[:, None], 0.0)
+        un = np.einsum("ijk,jk->ij", vij, n)
+        mirrored = 2 * un[..., None] * n[None, :, :]
+        vij = np.where((wall_j & (s2[None, :] > 0))[..., None], mirrored, vij)
     vr = np.einsum("ijk,ijk->ij", vij, rij)
+    if mode == "off":
+        vr = np.where(wall_j, 0.0, vr)
     mu = hs * vr / (np.einsum("ijk,ijk->ij", rij, rij) + 0.01 * hs**2)
     rho_bar = 0.5 * (rho[:, None] + rho[None, :])
     pi = np.where(vr < 0, -alpha * c.c0 * mu / rho_bar, 0.0)
