@@ -220,17 +220,23 @@ def evaluate_rates(ps, grid, nb, phys, with_gradient, dt, viscous, fit_velocity)
 
 
 @pjit
-def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta):
+def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta, corrected, kcorr):
     """Reductions over fluid rows: max speed, max |a|, max eta, max |rho/rho0 - 1|, non-finite count.
 
     With ``walls_eta`` the largest viscosity includes the walls' (0 where no fluid is in
     reach): with a temperature-dependent law a cold wall is stiffer than the fluid on it,
-    and its viscosity enters the pair terms (Morris: ``eta_i + eta_j``).
+    and its viscosity enters the pair terms (Morris: ``eta_i + eta_j``). With the kernel
+    correction the viscosity is returned times the largest amplification of the viscous
+    pair terms, a Gershgorin bound on the largest eigenvalue of the ``B_i``: 1.003 inside
+    the fluid, about 2.5 at most at a free surface (the relaxation caps B at 1 / 0.4; the top
+    row has 2 normal to the surface), where the
+    uncorrected limit let the explicit step ring.
     """
     vmax = 0.0
     amax = 0.0
     emax = 0.0
     dmax = 0.0
+    bmax = 1.0
     bad = 0
     for i in prange(pos.shape[0]):
         if kind[i] != FLUID:
@@ -248,7 +254,18 @@ def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta):
             amax = max(amax, a)
             emax = max(emax, eta[i])
             dmax = max(dmax, d)
-    return vmax, amax, emax, dmax, bad
+            if corrected:
+                bmax = max(bmax, _largest_row_sum(kcorr, i))
+    return vmax, amax, emax * bmax, dmax, bad
+
+
+@jit
+def _largest_row_sum(kcorr, i):
+    """``max_a sum_b |B_ab|`` of row ``i``'s correction tensor (xx, yy, zz, xy, xz, yz)."""
+    xy = abs(kcorr[i, 3])
+    xz = abs(kcorr[i, 4])
+    yz = abs(kcorr[i, 5])
+    return max(abs(kcorr[i, 0]) + xy + xz, max(abs(kcorr[i, 1]) + xy + yz, abs(kcorr[i, 2]) + xz + yz))
 
 
 @jit
@@ -327,7 +344,7 @@ def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chu
     implicit_vectors = sort_args[5]
     implicit_on = vs.mode != EXPLICIT
     steps = 0
-    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta)
+    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.corrected, ps.kernel_correction)
     while t < t_target:
         if resume:
             resume = False
@@ -387,7 +404,7 @@ def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chu
             viscous_step(ps, grid, nb, phys, vs, dt, log)
         t = t_target if last else t + dt
         steps += 1
-        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta)
+        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.corrected, ps.kernel_correction)
         if bad > 0 or dmax > ctl.max_dev or vmax > c0:
             row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, ctl.max_dev, c0)
             return t, steps, status, row
