@@ -8,12 +8,15 @@ value is refused with the field and the reason.
 
 from __future__ import annotations
 
+import functools
 import inspect
 import json
-from typing import Any
+from typing import Annotated, Any
+
+from pydantic import TypeAdapter, ValidationError
 
 from sphflow import scenes as scene_module
-from sphflow.spec import Scenario
+from sphflow.spec import Numerics, Scenario
 
 
 class OverrideError(ValueError):
@@ -58,6 +61,29 @@ def _child(node, part: str, dotted: str):
     return node.setdefault(part, {})
 
 
+@functools.cache
+def _field_adapter(key: str) -> TypeAdapter | None:
+    for model in (Scenario, Numerics):
+        if key in model.model_fields:
+            info = model.model_fields[key]
+            return TypeAdapter(Annotated[info.annotation, *info.metadata] if info.metadata else info.annotation)
+    return None
+
+
+def check_spec_keyword(key: str, value: Any) -> None:
+    """A scene keyword that is also a spec field (dx, t_end, cfl, ...) must be valid for that field.
+
+    Checked before the scene runs, so a value the scene would turn into nonsense
+    elsewhere (dx = 1e308 makes an infinite wall) is refused naming the keyword."""
+    adapter = _field_adapter(key)
+    if adapter is None or value is None:
+        return
+    try:
+        adapter.validate_python(value, strict=True)
+    except ValidationError as err:
+        raise OverrideError(key, "; ".join(e["msg"] for e in err.errors())) from None
+
+
 def from_scene(scene: str, overrides: dict[str, Any] | None = None) -> Scenario:
     """A built-in scene with keyword overrides (plain keys) and spec-path overrides (dotted)."""
     overrides = overrides or {}
@@ -68,6 +94,7 @@ def from_scene(scene: str, overrides: dict[str, Any] | None = None) -> Scenario:
     for key in keywords:
         if key not in allowed:
             raise OverrideError(key, f"not a parameter of the {scene} scene; it takes {', '.join(sorted(allowed))}")
+        check_spec_keyword(key, keywords[key])
     scenario = scene_module.build(scene, **keywords)
     paths = {k: v for k, v in overrides.items() if "." in k}
     return with_paths(scenario, paths) if paths else scenario

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from typing import Any, Callable, Literal
 
-from pydantic import NonNegativeFloat, PositiveFloat, PositiveInt, validate_call
+from pydantic import ConfigDict, NonNegativeFloat, PositiveFloat, PositiveInt, validate_call
 
 from sphflow.analytic import channel_profile
 from sphflow.spec import FluidBlock, Newtonian, Numerics, Rheology, Scenario, WallBlock
@@ -27,7 +27,8 @@ SCENES: dict[str, Callable[..., Scenario]] = {}
 
 def _register(fn):
     """Register a scene; its arguments are validated (bad input names the parameter)."""
-    checked = validate_call(fn)
+    # strict: a string is no number ("1e-4" for dx is refused, naming dx); NaN and inf are no numbers either
+    checked = validate_call(fn, config=ConfigDict(strict=True, allow_inf_nan=False))
     SCENES[fn.__name__] = checked
     return checked
 

@@ -18,17 +18,28 @@ from sphflow.kernels import KERNELS, explicit_viscous_bound
 
 Vector = list[float]
 
-_STRICT = ConfigDict(extra="forbid", validate_assignment=False)
+# strict: a string is no number ("1e-4" for t_end is refused, naming t_end)
+_STRICT = ConfigDict(extra="forbid", validate_assignment=False, strict=True)
 
 FIELDS = tuple(OUTPUT_FIELDS)
 """Per-frame fields a trajectory may hold besides the positions (always written);
 ``temperature`` only in runs with the heat model (:data:`sphflow.fields.OUTPUT_FIELDS`)."""
 
 
-def _finite(values: list[float], what: str, bound: float = 1e6) -> list[float]:
+class SpecError(ValueError):
+    """A check across fields failed; ``loc`` is the path of the field it names (pydantic puts
+    such errors on the model, and the service adds ``loc`` so the answer names the field)."""
+
+    def __init__(self, loc: tuple, msg: str):
+        super().__init__(msg)
+        self.loc = loc
+
+
+def _finite(values: list[float], what: str, bound: float = 1e6, loc: tuple | None = None) -> list[float]:
     for v in values:
         if not math.isfinite(v) or abs(v) > bound:
-            raise ValueError(f"{what} must be finite numbers of magnitude at most {bound:g}, got {v}")
+            msg = f"{what} must be finite numbers of magnitude at most {bound:g}, got {v}"
+            raise SpecError(loc, msg) if loc else ValueError(msg)
     return values
 
 
@@ -654,35 +665,35 @@ class Scenario(BaseModel):
     def _consistent(self):
         d = self.dim
         if len(self.domain.lo) != d:
-            raise ValueError(f"domain.lo has {len(self.domain.lo)} components, dim is {d}")
+            raise SpecError(("domain", "lo"), f"domain.lo has {len(self.domain.lo)} components, dim is {d}")
         for name, blocks in (("fluid", self.fluid), ("walls", self.walls)):
             for k, b in enumerate(blocks):
                 if len(b.lo) != d:
-                    raise ValueError(f"{name}[{k}].lo has {len(b.lo)} components, dim is {d}")
+                    raise SpecError((name, k, "lo"), f"{name}[{k}].lo has {len(b.lo)} components, dim is {d}")
                 if b.velocity is not None and len(b.velocity) != d:
-                    raise ValueError(f"{name}[{k}].velocity has {len(b.velocity)} components, dim is {d}")
+                    raise SpecError((name, k, "velocity"), f"{name}[{k}].velocity has {len(b.velocity)} components, dim is {d}")
                 if b.velocity is not None:
-                    _finite(b.velocity, f"{name}[{k}].velocity", 1e4)
+                    _finite(b.velocity, f"{name}[{k}].velocity", 1e4, (name, k, "velocity"))
                 corners = b.corners(d)
                 for a in range(d):
                     if corners[:, a].min() < self.domain.lo[a] - 1e-12 or corners[:, a].max() > self.domain.hi[a] + 1e-12:
-                        raise ValueError(f"{name}[{k}] reaches outside the domain along axis {a}")
+                        raise SpecError((name, k), f"{name}[{k}] reaches outside the domain along axis {a}")
                 if b.temperature is not None and self.heat is None:
-                    raise ValueError(f"{name}[{k}].temperature is set but the scenario has no heat model ('heat')")
+                    raise SpecError((name, k, "temperature"), f"{name}[{k}].temperature is set but the scenario has no heat model ('heat')")
                 if getattr(b, "shape", None) == "mesh" and d != 3:
-                    raise ValueError(f"{name}[{k}] has shape 'mesh': surface meshes fill 3D scenarios only")
+                    raise SpecError((name, k, "shape"), f"{name}[{k}] has shape 'mesh': surface meshes fill 3D scenarios only")
         if self.material.thermal is not None and self.heat is None:
-            raise ValueError("material.thermal makes the viscosity depend on temperature: it needs the heat model ('heat')")
+            raise SpecError(("material", "thermal"), "material.thermal makes the viscosity depend on temperature: it needs the heat model ('heat')")
         if self.gravity is not None:
             if len(self.gravity) != d:
-                raise ValueError(f"gravity has {len(self.gravity)} components, dim is {d}")
-            _finite(self.gravity, "gravity")
+                raise SpecError(("gravity",), f"gravity has {len(self.gravity)} components, dim is {d}")
+            _finite(self.gravity, "gravity", loc=("gravity",))
         h = self.numerics.h_over_dx * self.dx
         for a, per in enumerate(self.periodic_axes()):
             length = self.domain.hi[a] - self.domain.lo[a]
             if per and length < 3.0 * h * (1.0 - 1e-9):
-                raise ValueError(
-                    f"periodic axis {a} is {length:g} m long; it must be at least 3 kernel radii (3 h = {3 * h:g} m)"
+                raise SpecError(
+                    ("domain", "periodic"), f"periodic axis {a} is {length:g} m long; it must be at least 3 kernel radii (3 h = {3 * h:g} m)"
                 )
         num = self.numerics
         if num.viscosity_solver != "implicit":
@@ -690,17 +701,17 @@ class Scenario(BaseModel):
                 else num.viscous_scheme
             bound = explicit_viscous_bound(num.kernel, d, num.h_over_dx, scheme)
             if num.viscous_dt_factor > bound:
-                raise ValueError(
-                    f"numerics.viscous_dt_factor = {num.viscous_dt_factor:g} is above the explicit viscous step's "
+                raise SpecError(
+                    ("numerics", "viscous_dt_factor"), f"numerics.viscous_dt_factor = {num.viscous_dt_factor:g} is above the explicit viscous step's "
                     f"stability bound {bound:.4f} for the {num.kernel} kernel at h/dx = {num.h_over_dx:g} in {d}D "
                     f"({scheme} scheme; from the largest eigenvalue of the viscous operator on the lattice): the run "
                     "would end in noise. Lower it, or take viscosity_solver = 'implicit' (no viscous limit)"
                 )
         if num.viscosity_solver != "explicit" and num.viscous_scheme == "stress_tensor":
-            raise ValueError("numerics.viscosity_solver: the implicit viscous step takes the morris and morris_full "
+            raise SpecError(("numerics", "viscosity_solver"), "numerics.viscosity_solver: the implicit viscous step takes the morris and morris_full "
                              "schemes, not stress_tensor")
         if self.output_interval is not None and self.output_interval > self.t_end * (1 + 1e-12):
-            raise ValueError(f"output_interval ({self.output_interval} s) exceeds t_end ({self.t_end} s)")
+            raise SpecError(("output_interval",), f"output_interval ({self.output_interval} s) exceeds t_end ({self.t_end} s)")
         return self
 
     # ------------------------------------------------------------------ derived views
