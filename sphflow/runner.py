@@ -400,6 +400,17 @@ def run(
     return open_run(output)
 
 
+def run_to_file(scenario: Scenario | dict | str, output: str | Path,
+                progress: bool | Callable[[Progress], None] = False) -> RunSummary:
+    """:func:`run` into ``output`` without reading the trajectory back (the service's workers:
+    a large file is never loaded into memory); returns the run's summary."""
+    if isinstance(scenario, str):
+        scenario = Scenario.model_validate_json(scenario)
+    elif isinstance(scenario, dict):
+        scenario = Scenario.model_validate(scenario)
+    return _run_to_file(scenario, Path(output), progress)
+
+
 # Below this many particles one thread is faster than two (measured on the 2-core kind,
 # particle-steps/s with 1 and 2 threads: 260 particles 0.72 M and 0.51 M, 460: 0.91 M and
 # 0.81 M, 860: 1.00 M and 1.15 M, 1,598: 1.21 M and 1.47 M): waking the pool costs more

@@ -56,11 +56,12 @@ def point_scenario(base: str | Scenario | dict, point: dict[str, Any], base_over
     return with_paths(base, {**(base_overrides or {}), **point})
 
 
-def summarise_run(path: str | Path, wall_time: float, error: str = "") -> dict:
-    """The summary row of one finished, failed or cancelled run from its trajectory."""
+def summarise_run(path: str | Path, wall_time: float, error: str = "", timeout: float | None = None) -> dict:
+    """The summary row of one finished, failed or cancelled run from its trajectory (locks waited for
+    at most ``timeout`` seconds)."""
     from sphflow.trajectory import open_run
 
-    ds = open_run(path)
+    ds = open_run(path, timeout)
     a = ds.attrs
     spec = Scenario.model_validate_json(a["scenario"])
     fluid = fluid_mask(ds)

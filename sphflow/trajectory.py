@@ -25,6 +25,11 @@ Frames are appended in batches, each under an exclusive lock on ``<file>.lock`` 
 with the file closed in between, so the file is valid after every batch: a crash keeps
 what was written, and a reader (holding a shared lock while it reads) can open the file
 of a running, finished or failed run.
+
+netCDF-C and HDF5 are not thread-safe (two threads reading at once can crash the
+process), so every call into them made here also holds :data:`NC_LOCK`, one lock for the
+whole process; :func:`file_lock` takes both, and gives up with :class:`LockTimeout`
+after ``timeout`` seconds when asked to.
 """
 
 from __future__ import annotations
@@ -33,6 +38,8 @@ import contextlib
 import fcntl
 import json
 import os
+import threading
+import time
 from pathlib import Path
 
 import netCDF4
@@ -48,14 +55,50 @@ CONVENTIONS = "CF-1.10"
 FRAME_SCALARS = ("time", "step", "dt", "kinetic_energy", "max_speed", "dt_limit", "viscous_iterations",
                  "viscous_residual")
 
+# one lock for every netCDF4 / HDF5 call in this process (re-entrant: a reader may call another)
+NC_LOCK = threading.RLock()
+
+
+class LockTimeout(TimeoutError):
+    """A trajectory (or the NetCDF library) stayed locked longer than the caller would wait."""
+
+
 @contextlib.contextmanager
-def file_lock(path: str | os.PathLike, exclusive: bool):
-    """Advisory lock on ``<path>.lock``: writers exclusive, readers shared."""
+def nc_lock(timeout: float | None = None):
+    """Hold :data:`NC_LOCK`; ``timeout`` seconds at most (None: wait as long as it takes)."""
+    if not NC_LOCK.acquire(timeout=-1 if timeout is None else max(timeout, 0.0)):
+        raise LockTimeout(f"the NetCDF library was busy with other reads for over {timeout:g} s")
+    try:
+        yield
+    finally:
+        NC_LOCK.release()
+
+
+@contextlib.contextmanager
+def file_lock(path: str | os.PathLike, exclusive: bool, timeout: float | None = None):
+    """Advisory lock on ``<path>.lock`` (writers exclusive, readers shared), then :data:`NC_LOCK`.
+
+    With ``timeout`` both are waited for that long in all, then :class:`LockTimeout`."""
+    deadline = None if timeout is None else time.monotonic() + timeout
     lock_path = f"{os.fspath(path)}.lock"
     with open(lock_path, "a+") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        mode = fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH
+        if deadline is None:
+            fcntl.flock(fh, mode)
+        else:
+            # flock has no timeout of its own: poll, so a reader never waits on a writer forever
+            while True:
+                try:
+                    fcntl.flock(fh, mode | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    if time.monotonic() >= deadline:
+                        raise LockTimeout(f"the trajectory stayed locked by its writer for over {timeout:g} s") \
+                            from None
+                    time.sleep(0.02)
         try:
-            yield
+            with nc_lock(None if deadline is None else deadline - time.monotonic()):
+                yield
         finally:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
@@ -157,7 +200,7 @@ def _clean_attributes(attrs: dict) -> dict:
     return out
 
 
-def open_run(path: str | os.PathLike) -> xr.Dataset:
+def open_run(path: str | os.PathLike, timeout: float | None = None) -> xr.Dataset:
     """Open a trajectory (of a running, finished or failed run) fully loaded into memory.
 
     The file is read under a shared lock and closed again, so a writer appending to it
@@ -167,13 +210,13 @@ def open_run(path: str | os.PathLike) -> xr.Dataset:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no trajectory at {path}")
-    with file_lock(path, exclusive=False):
+    with file_lock(path, exclusive=False, timeout=timeout):
         with xr.open_dataset(path, engine="netcdf4", cache=False) as ds:
             return ds.load()
 
 
 @contextlib.contextmanager
-def read_run(path: str | os.PathLike):
+def read_run(path: str | os.PathLike, timeout: float | None = None):
     """A lazily read trajectory, for taking a part of a large file (one frame, the scalars).
 
     The shared lock is held while the ``with`` block runs: keep it short, and load what
@@ -181,16 +224,23 @@ def read_run(path: str | os.PathLike):
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no trajectory at {path}")
-    with file_lock(path, exclusive=False):
+    with file_lock(path, exclusive=False, timeout=timeout):
         with xr.open_dataset(path, engine="netcdf4", cache=False) as ds:
             yield ds
 
 
-def run_outcome(path: str | os.PathLike) -> dict:
+def run_outcome(path: str | os.PathLike, timeout: float | None = None) -> dict:
     """The global attributes, the frame count and the last frame's time, without reading frames."""
-    with file_lock(path, exclusive=False):
+    with file_lock(path, exclusive=False, timeout=timeout):
         with netCDF4.Dataset(path, "r") as nc:
             attrs = {k: nc.getncattr(k) for k in nc.ncattrs()}
             frames = len(nc.dimensions["time"])
             last = float(nc["time"][frames - 1]) if frames else 0.0
     return {"attrs": attrs, "frames": frames, "time": last}
+
+
+def mark_outcome(path: str | os.PathLike, status: str, reason: str, timeout: float | None = None) -> None:
+    """Set the file's ``status`` and ``failure_reason`` (a run failed by the reaper, whose writer is gone)."""
+    with file_lock(path, exclusive=True, timeout=timeout):
+        with netCDF4.Dataset(path, "a") as nc:
+            nc.setncatts({"status": status, "failure_reason": reason})
