@@ -6,18 +6,44 @@ Everything here runs before a record exists; what passes is stored and queued by
 
 import json
 import math
+import shutil
 
-from fastapi import HTTPException
 from pydantic import ValidationError
 
-from api.errors import LimitError, RequestInvalid, validation_detail
+from api.errors import LimitError, RequestInvalid, ServiceError, validation_detail
 from api.models import SceneRequest, SweepRequest
 from api.settings import Settings
-from api.store import RunStore
-from sphflow import run_status
+from api.store import QueueFull, RunStore
+from sphflow.fields import frame_variables
 from sphflow.overrides import OverrideError, from_scene
 from sphflow.spec import Scenario
 from sphflow.sweeps import grid_points, point_scenario
+from sphflow.trajectory import FRAME_SCALARS
+
+# a file's own structure (header, particle ids, kind, mass, attributes) beside its frames
+FILE_OVERHEAD_BYTES = 1 << 20
+
+
+def particle_bound(s: Scenario) -> float:
+    """An upper bound on the particles of a scenario, from its blocks' extents alone (nothing built)."""
+    bound = 0.0
+    for block in [*s.fluid, *s.walls]:
+        sites = 1.0
+        for a in range(s.dim):
+            sites *= (block.hi[a] - block.lo[a]) / s.dx + 2.0
+        bound += sites
+    return bound
+
+
+def output_bounds(s: Scenario, particles: int) -> tuple[float, float]:
+    """Upper bounds on a run's frames and on its trajectory's size [bytes].
+
+    Frames: one per ``output_interval`` up to ``t_end``, the initial one and a last one;
+    bytes: 8 per particle and per-frame variable (the positions and the output fields),
+    the per-frame scalars, and the file's own structure. A run that stops early writes less."""
+    frames = math.floor(s.t_end / s.frame_interval()) + 2.0
+    per_frame = 8.0 * particles * len(frame_variables(s.dim, s.output_fields)) + 8.0 * len(FRAME_SCALARS)
+    return frames, frames * per_frame + 16.0 * particles + FILE_OVERHEAD_BYTES
 
 
 def count_particles(s: Scenario, cap: int) -> int:
@@ -25,12 +51,7 @@ def count_particles(s: Scenario, cap: int) -> int:
     from sphflow.derived import derive
     from sphflow.particles import build_particles
 
-    bound = 0.0
-    for block in [*s.fluid, *s.walls]:
-        sites = 1.0
-        for a in range(s.dim):
-            sites *= (block.hi[a] - block.lo[a]) / s.dx + 2.0
-        bound += sites
+    bound = particle_bound(s)
     if not math.isfinite(bound) or bound > 4 * cap:
         raise LimitError(422, ["body", "dx"], f"about {bound:.3g} particles; this service takes at most {cap:,}",
                          "limit.particles")
@@ -58,8 +79,15 @@ def scenario_from_request(body: SceneRequest | Scenario, loc: list) -> tuple[Sce
     return s, asked
 
 
-def admit(settings: Settings, body, loc: list) -> tuple[Scenario, int]:
-    """Validate a run request against the service limits; returns the scenario and its particles."""
+def _output_loc(body, loc: list) -> list:
+    """Where the request set the frame interval (or would set it)."""
+    if isinstance(body, SceneRequest) and "output_interval" in body.overrides:
+        return [*loc, "overrides", "output_interval"]
+    return [*loc, "output_interval"]
+
+
+def scenario_within_limits(settings: Settings, body, loc: list) -> Scenario:
+    """The scenario of a request, checked against every service limit that needs no particles."""
     try:
         s, asked_steps = scenario_from_request(body, loc)
     except LimitError as err:
@@ -80,6 +108,19 @@ def admit(settings: Settings, body, loc: list) -> tuple[Scenario, int]:
             raise LimitError(422, [*loc, "fluid", k, "mesh"], "surface mesh files are read from the local disk: "
                              "the service does not take them; run mesh scenes with the library or `sphflow run`",
                              "value_error")
+    if s.frame_interval() < settings.min_output_interval:
+        raise LimitError(422, _output_loc(body, loc), f"a frame every {s.frame_interval():g} s asked; this service "
+                         f"writes at most one every {settings.min_output_interval:g} s", "limit.output_interval")
+    frames, _ = output_bounds(s, 0)
+    if frames > settings.max_frames:
+        raise LimitError(422, _output_loc(body, loc), f"t_end / output_interval = {s.t_end:g} / "
+                         f"{s.frame_interval():g} s makes {frames:,.0f} frames; this service writes at most "
+                         f"{settings.max_frames:,} per run", "limit.frames")
+    return s
+
+
+def particles_within_limits(settings: Settings, s: Scenario, body, loc: list) -> tuple[int, int]:
+    """The particles of a scenario and the bound on its file's size, both within the limits."""
     try:
         particles = count_particles(s, settings.max_particles)
     except LimitError as err:
@@ -90,7 +131,20 @@ def admit(settings: Settings, body, loc: list) -> tuple[Scenario, int]:
     if particles > settings.max_particles:
         raise LimitError(422, [*loc, "dx"], f"{particles:,} particles; this service takes at most "
                          f"{settings.max_particles:,}", "limit.particles")
-    return s, particles
+    frames, size = output_bounds(s, particles)
+    if size > settings.max_run_bytes:
+        raise LimitError(422, _output_loc(body, loc), f"{frames:,.0f} frames of {particles:,} particles and "
+                         f"{len(frame_variables(s.dim, s.output_fields))} variables make up to {size / 1e9:,.2f} GB; "
+                         f"this service writes at most {settings.max_run_bytes / 1e9:,.2f} GB per run (fewer frames, "
+                         "particles or output_fields)", "limit.bytes")
+    return particles, int(size)
+
+
+def admit(settings: Settings, body, loc: list) -> tuple[Scenario, int, int]:
+    """Validate a run request against the service limits; returns the scenario, its particles and size bound."""
+    s = scenario_within_limits(settings, body, loc)
+    particles, size = particles_within_limits(settings, s, body, loc)
+    return s, particles, size
 
 
 def check_wall_time(settings: Settings, max_wall_time_s: float | None) -> None:
@@ -101,16 +155,35 @@ def check_wall_time(settings: Settings, max_wall_time_s: float | None) -> None:
                          "limit.wall_time")
 
 
-def check_queue(settings: Settings, store: RunStore, extra: int) -> None:
-    """429 when ``extra`` more runs would pass the queue cap."""
-    queued = store.count(run_status.QUEUED)
-    if queued + extra > settings.max_queued:
-        raise HTTPException(429, f"{queued} runs are queued and the limit is {settings.max_queued}; "
-                            "retry when some have started", headers={"Retry-After": "10"})
+def room_left(settings: Settings, store: RunStore) -> int:
+    """Bytes that queued and running runs may reserve in all: the folder's budget less what is on disk,
+    and no more than the file system's free space less its reserve."""
+    free = shutil.disk_usage(store.runs_dir).free - settings.disk_reserve_bytes
+    return int(min(settings.disk_budget_bytes - store.bytes_on_disk(), free))
 
 
-def admit_sweep(settings: Settings, store: RunStore, body: SweepRequest) -> list[tuple[Scenario, int]]:
-    """The scenario and particles of every grid point, or the first refusal (the queue cap before any point)."""
+def _queue(settings: Settings, store: RunStore, entries: list[dict], sweep=None) -> list[dict]:
+    """Insert runs with the queue cap and the disk budget checked in the same transaction."""
+    try:
+        return store.create_runs(entries, sweep=sweep, max_queued=settings.max_queued,
+                                 max_reserved_bytes=room_left(settings, store))
+    except QueueFull as err:
+        if err.kind == "queue":
+            raise ServiceError(429, "limit.queue", err.reason, {"Retry-After": "10"}) from err
+        raise ServiceError(429, "limit.disk", err.reason) from err
+
+
+def _entry(settings: Settings, s: Scenario, particles: int, size: int, max_wall_time_s: float | None,
+           sweep_index: int | None = None) -> dict:
+    return dict(spec_json=s.model_dump_json(), name=s.name, particles=particles, t_end=s.t_end,
+                max_wall_time_s=max_wall_time_s or settings.max_wall_time_s, sweep_index=sweep_index, est_bytes=size)
+
+
+def admit_sweep(settings: Settings, body: SweepRequest) -> list[tuple[Scenario, int, int]]:
+    """The scenario, particles and size bound of every grid point, or the first refusal.
+
+    The point count, then every point's scenario and the sum of their particle bounds are
+    checked before any point's particles are built (building is what takes time)."""
     count = math.prod(len(v) for v in body.grid.values())  # before building any point
     if count > settings.max_sweep_points:
         raise LimitError(422, ["body", "grid"], f"{count:,} points; this service takes at most "
@@ -119,10 +192,10 @@ def admit_sweep(settings: Settings, store: RunStore, body: SweepRequest) -> list
         points = grid_points(body.grid)
     except ValueError as err:
         raise LimitError(422, ["body", "grid"], str(err), "value_error") from err
-    check_queue(settings, store, len(points))
-    admitted = []
+    scenarios = []
     for index, point in enumerate(points):
         base = body.base
+        loc = ["body", "grid", f"point {index}"]
         if isinstance(base, SceneRequest):
             # built without re-validation: the merged overrides may outnumber a request's own
             req = SceneRequest.model_construct(scene=base.scene, overrides={**base.overrides, **point})
@@ -130,28 +203,31 @@ def admit_sweep(settings: Settings, store: RunStore, body: SweepRequest) -> list
             try:
                 req = point_scenario(base, point)
             except ValidationError as err:
-                raise RequestInvalid(validation_detail(err, ["body", "grid", f"point {index}"])) from err
+                raise RequestInvalid(validation_detail(err, loc)) from err
             except (KeyError, IndexError, ValueError, TypeError) as err:
                 raise LimitError(422, ["body", "grid"], f"point {index}: {err}", "value_error") from err
-        admitted.append(admit(settings, req, ["body", "grid", f"point {index}"]))
-    return admitted
+        scenarios.append((req, scenario_within_limits(settings, req, loc), loc))
+    bound = sum(particle_bound(s) for _, s, _ in scenarios)
+    if not math.isfinite(bound) or bound > settings.max_sweep_particles:
+        raise LimitError(422, ["body", "grid"], f"the points have up to {bound:,.0f} particles in all; this service "
+                         f"takes at most {settings.max_sweep_particles:,} per sweep", "limit.sweep_particles")
+    return [(s, *particles_within_limits(settings, s, req, loc)) for req, s, loc in scenarios]
 
 
 def submit_run(settings: Settings, store: RunStore, body, max_wall_time_s: float | None) -> dict:
     """Admit, store and queue one run; returns its record."""
     check_wall_time(settings, max_wall_time_s)
-    s, particles = admit(settings, body, ["body"])
-    check_queue(settings, store, 1)
-    return store.create(s.model_dump_json(), name=s.name, particles=particles, t_end=s.t_end,
-                        max_wall_time_s=max_wall_time_s or settings.max_wall_time_s)
+    s, particles, size = admit(settings, body, ["body"])
+    return _queue(settings, store, [_entry(settings, s, particles, size, max_wall_time_s)])[0]
 
 
 def submit_sweep(settings: Settings, store: RunStore, body: SweepRequest) -> str:
-    """Admit every point, then store the sweep and queue its runs; returns the sweep id."""
-    admitted = admit_sweep(settings, store, body)
-    base_json = json.loads(body.base.model_dump_json())
-    sweep_id = store.create_sweep(base_json, body.grid, len(admitted))
-    for index, (s, particles) in enumerate(admitted):
-        store.create(s.model_dump_json(), name=s.name, particles=particles, t_end=s.t_end,
-                     max_wall_time_s=settings.max_wall_time_s, sweep_id=sweep_id, sweep_index=index)
+    """Admit every point, then store the sweep and queue its runs, all or none; returns the sweep id."""
+    import uuid
+
+    admitted = admit_sweep(settings, body)
+    sweep_id = uuid.uuid4().hex
+    entries = [_entry(settings, s, particles, size, None, index) for index, (s, particles, size) in enumerate(admitted)]
+    sweep = {"base": json.loads(body.base.model_dump_json()), "grid": body.grid, "points": len(admitted)}
+    _queue(settings, store, entries, sweep=(sweep_id, sweep))
     return sweep_id

@@ -21,6 +21,16 @@ from pathlib import Path
 from sphflow.run_status import CANCELLED, FAILED, FINAL, QUEUED, RUNNING
 
 RUN_ID = re.compile(r"^[0-9a-f]{32}$")
+# columns added after the first release: added to an older database on open (nothing is lost)
+_ADDED_COLUMNS = {"est_bytes": "INTEGER NOT NULL DEFAULT 0", "file_problem": "TEXT NOT NULL DEFAULT ''"}
+
+
+class QueueFull(Exception):
+    """The queue cap or the disk budget would be passed; ``reason`` says which and by how much."""
+
+    def __init__(self, reason: str, kind: str):
+        super().__init__(reason)
+        self.reason, self.kind = reason, kind
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -46,7 +56,9 @@ CREATE TABLE IF NOT EXISTS runs (
     worker TEXT,
     heartbeat REAL,
     sweep_id TEXT,
-    sweep_index INTEGER
+    sweep_index INTEGER,
+    est_bytes INTEGER NOT NULL DEFAULT 0,  -- the admission's bound on the trajectory's size [bytes]
+    file_problem TEXT NOT NULL DEFAULT ''  -- what a read found wrong with the run's file, if anything
 );
 CREATE INDEX IF NOT EXISTS runs_status ON runs (status, seq);
 CREATE TABLE IF NOT EXISTS sweeps (
@@ -89,6 +101,10 @@ class RunStore:
         with self._connect() as db:
             db.execute("PRAGMA journal_mode=WAL")
             db.executescript(_SCHEMA)
+            have = {r["name"] for r in db.execute("PRAGMA table_info(runs)")}
+            for name, decl in _ADDED_COLUMNS.items():
+                if name not in have:
+                    db.execute(f"ALTER TABLE runs ADD COLUMN {name} {decl}")
 
     @contextmanager
     def _connect(self):
@@ -117,21 +133,86 @@ class RunStore:
     # ------------------------------------------------------------ records
 
     def create(self, spec_json: str, *, name: str, particles: int, t_end: float, max_wall_time_s: float,
-               sweep_id: str | None = None, sweep_index: int | None = None) -> dict:
-        run_id = uuid.uuid4().hex
-        folder = self.folder(run_id)
-        folder.mkdir()
-        # the spec is kept beside the results too, so a folder explains itself
-        (folder / "spec.json").write_text(spec_json)
+               sweep_id: str | None = None, sweep_index: int | None = None, est_bytes: int = 0,
+               max_queued: int | None = None, max_reserved_bytes: int | None = None) -> dict:
+        """Store and queue one run (see :meth:`create_runs`); returns its record."""
+        entry = dict(spec_json=spec_json, name=name, particles=particles, t_end=t_end,
+                     max_wall_time_s=max_wall_time_s, sweep_index=sweep_index, est_bytes=est_bytes)
+        return self.create_runs([entry], sweep=None if sweep_id is None else (sweep_id, None), max_queued=max_queued,
+                                max_reserved_bytes=max_reserved_bytes)[0]
+
+    def create_runs(self, entries: list[dict], *, sweep: tuple[str, dict | None] | None = None,
+                    max_queued: int | None = None, max_reserved_bytes: int | None = None) -> list[dict]:
+        """Store and queue runs (and their sweep) all at once, or none: raises :class:`QueueFull`.
+
+        The caps are checked and the rows inserted in one immediate transaction, so
+        concurrent submissions cannot pass them together: ``max_queued`` bounds the queued
+        runs, ``max_reserved_bytes`` the summed size bounds of queued and running runs.
+        ``sweep`` is ``(id, None)`` for runs of an existing sweep or ``(id, {base, grid,
+        points})`` to create it in the same transaction."""
+        ids = [uuid.uuid4().hex for _ in entries]
+        folders = [self.folder(i) for i in ids]
+        for folder, e in zip(folders, entries):
+            folder.mkdir()
+            # the spec is kept beside the results too, so a folder explains itself
+            (folder / "spec.json").write_text(e["spec_json"])
         now = time.time()
+        try:
+            with self._connect() as db:
+                db.execute("BEGIN IMMEDIATE")
+                try:
+                    self._check_caps(db, entries, max_queued, max_reserved_bytes)
+                    if sweep is not None and sweep[1] is not None:
+                        db.execute("INSERT INTO sweeps (id, created, base, grid, points) VALUES (?, ?, ?, ?, ?)",
+                                   (sweep[0], now, json.dumps(sweep[1]["base"]), json.dumps(sweep[1]["grid"]),
+                                    sweep[1]["points"]))
+                    for run_id, e in zip(ids, entries):
+                        db.execute(
+                            "INSERT INTO runs (id, seq, status, name, spec, particles, t_end, max_wall_time_s, created, "
+                            "sweep_id, sweep_index, est_bytes) "
+                            "VALUES (?, (SELECT COALESCE(MAX(seq), 0) + 1 FROM runs), ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                            (run_id, QUEUED, e["name"], e["spec_json"], e["particles"], e["t_end"],
+                             e["max_wall_time_s"], now, sweep[0] if sweep else None, e.get("sweep_index"),
+                             int(e.get("est_bytes", 0))))
+                    db.execute("COMMIT")
+                except BaseException:
+                    db.execute("ROLLBACK")
+                    raise
+        except BaseException:
+            for folder in folders:  # refused or failed: no folder without its record
+                (folder / "spec.json").unlink(missing_ok=True)
+                folder.rmdir()
+            raise
+        return [self.get(i) for i in ids]
+
+    @staticmethod
+    def _check_caps(db, entries: list[dict], max_queued: int | None, max_reserved_bytes: int | None) -> None:
+        if max_queued is not None:
+            queued = db.execute("SELECT COUNT(*) FROM runs WHERE status = ?", (QUEUED,)).fetchone()[0]
+            if queued + len(entries) > max_queued:
+                raise QueueFull(f"{queued} runs are queued and the limit is {max_queued}"
+                                + (f"; this sweep adds {len(entries)}" if len(entries) > 1 else "")
+                                + ": retry when some have started", "queue")
+        if max_reserved_bytes is not None:
+            reserved = db.execute("SELECT COALESCE(SUM(est_bytes), 0) FROM runs WHERE status IN (?, ?)",
+                                  (QUEUED, RUNNING)).fetchone()[0]
+            asked = sum(int(e.get("est_bytes", 0)) for e in entries)
+            if reserved + asked > max_reserved_bytes:
+                raise QueueFull(f"the disk budget of the runs folder is spent: {asked / 1e6:,.1f} MB asked, "
+                                f"{max(max_reserved_bytes - reserved, 0) / 1e6:,.1f} MB left after the runs on disk "
+                                f"and the {reserved / 1e6:,.1f} MB reserved by queued and running runs; delete "
+                                "finished runs or wait for runs to end", "disk")
+
+    def reserved_bytes(self) -> int:
+        """The summed size bounds of queued and running runs."""
         with self._connect() as db:
-            db.execute(
-                "INSERT INTO runs (id, seq, status, name, spec, particles, t_end, max_wall_time_s, created, sweep_id, "
-                "sweep_index) "
-                "VALUES (?, (SELECT COALESCE(MAX(seq), 0) + 1 FROM runs), ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (run_id, QUEUED, name, spec_json, particles, t_end, max_wall_time_s, now, sweep_id, sweep_index),
-            )
-        return self.get(run_id)
+            return db.execute("SELECT COALESCE(SUM(est_bytes), 0) FROM runs WHERE status IN (?, ?)",
+                              (QUEUED, RUNNING)).fetchone()[0]
+
+    def note_file_problem(self, run_id: str, problem: str) -> None:
+        """Record what a read found wrong with the run's file (shown in its record)."""
+        with self._connect() as db:
+            db.execute("UPDATE runs SET file_problem = ? WHERE id = ? AND file_problem != ?", (problem, run_id, problem))
 
     def get(self, run_id: str) -> dict | None:
         if not RUN_ID.match(run_id):
@@ -200,15 +281,22 @@ class RunStore:
                        f"{', ' + sets if sets else ''} WHERE id = ? AND status = ?",
                        (status, time.time(), reason, *counters.values(), run_id, RUNNING))
 
-    def requeue(self, run_id: str) -> str | None:
+    def requeue(self, run_id: str, max_attempts: int | None = None) -> str | None:
         """Put a run whose worker was asked to stop back at the head of the queue.
 
-        A run whose cancel was already requested is cancelled instead. Returns the new status."""
+        A run whose cancel was already requested is cancelled instead, and one started
+        ``max_attempts`` times already fails (it is not retried without end across
+        restarts). Returns the new status."""
         now = time.time()
         with self._connect() as db:
             db.execute("UPDATE runs SET status = ?, finished = ?, failure_reason = ? "
                        "WHERE id = ? AND status = ? AND cancel_requested = 1",
                        (CANCELLED, now, "cancelled on request while its worker stopped", run_id, RUNNING))
+            if max_attempts is not None:
+                db.execute("UPDATE runs SET status = ?, finished = ?, eta_s = NULL, failure_reason = "
+                           "'its worker was stopped ' || attempts || ' times before the run could finish "
+                           "(the limit is " + str(int(max_attempts)) + " attempts)' "
+                           "WHERE id = ? AND status = ? AND attempts >= ?", (FAILED, now, run_id, RUNNING, max_attempts))
             db.execute("UPDATE runs SET status = ?, started = NULL, worker = NULL, heartbeat = NULL, "
                        "sim_time = 0, steps = 0, frames = 0, wall_time = 0, eta_s = NULL "
                        "WHERE id = ? AND status = ?", (QUEUED, run_id, RUNNING))
@@ -280,6 +368,20 @@ class RunStore:
             db.execute("INSERT INTO sweeps (id, created, base, grid, points) VALUES (?, ?, ?, ?, ?)",
                        (sweep_id, time.time(), json.dumps(base), json.dumps(grid), points))
         return sweep_id
+
+    def bytes_on_disk(self) -> int:
+        """Bytes of every file in the runs folder (the database and every run's folder)."""
+        total = 0
+        for entry in os.scandir(self.runs_dir):
+            try:
+                if entry.is_dir(follow_symlinks=False):
+                    total += sum(f.stat(follow_symlinks=False).st_size for f in os.scandir(entry.path)
+                                 if f.is_file(follow_symlinks=False))
+                elif entry.is_file(follow_symlinks=False):
+                    total += entry.stat(follow_symlinks=False).st_size
+            except OSError:  # a folder removed while counting
+                continue
+        return total
 
     def get_sweep(self, sweep_id: str) -> dict | None:
         if not RUN_ID.match(sweep_id):
