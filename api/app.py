@@ -8,12 +8,16 @@ there, and every read endpoint serves what is on disk, also while a run is going
 
 The pieces: :mod:`api.routes` (the endpoints), :mod:`api.admission` (limits and the
 queue cap), :mod:`api.deps` (settings, store and the token check as dependencies),
-:mod:`api.errors` (the 422 answers), :mod:`api.lifecycle` (workers and supervision).
+:mod:`api.errors` (the error answers), :mod:`api.auth` (the token), :mod:`api.lifecycle`
+(workers and supervision), :mod:`api.supervisor` (the process tree of `sphflow serve`).
 """
+
+import os
 
 from fastapi import FastAPI
 
 import sphflow
+from api.auth import TokenGate
 from api.errors import install_handlers
 from api.lifecycle import lifespan
 from api.routes import results, runs, service, sweeps
@@ -36,13 +40,15 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
     app.state.settings = settings
     app.state.store = store
     install_handlers(app)
+    app.add_middleware(TokenGate, settings=settings)  # the token before the body (api.auth)
     for group in (service, runs, results, sweeps):
         app.include_router(group.router)
     return app
 
 
 def __getattr__(name: str):
-    # `uvicorn api.app:app` builds the app from the environment on first access
+    # `uvicorn api.app:app` builds the app from the environment on first access; under the
+    # supervisor of `sphflow serve` (api.supervisor) the backend runs there, not here
     if name == "app":
-        return create_app()
+        return create_app(start_workers=os.environ.get("SPHFLOW_API_ONLY") != "1")
     raise AttributeError(name)

@@ -5,13 +5,12 @@ The lookups (``record_or_404`` and the like) are plain calls inside the endpoint
 would turn a 422 for a bad query into a 404 for an unknown run.
 """
 
-import secrets
-from pathlib import Path as FilePath
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from api.auth import token_valid
 from api.settings import Settings
 from api.store import RunStore
 
@@ -30,20 +29,37 @@ async def get_store(request: Request) -> RunStore:
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[RunStore, Depends(get_store)]
 
-bearer = HTTPBearer(auto_error=False, description="Required on state-changing requests when a token is set.")
+bearer = HTTPBearer(auto_error=False, description="Required on state-changing requests when a token is set, "
+                    "and on every read but /health with --token-reads.")
+
+
+def _check(settings: Settings, credentials: HTTPAuthorizationCredentials | None) -> None:
+    # api.auth.TokenGate answers first; this repeats the check where the route declares it
+    if not token_valid(settings, None if credentials is None else f"Bearer {credentials.credentials}"):
+        raise HTTPException(401, "a valid bearer token is required for this request",
+                            headers={"WWW-Authenticate": "Bearer"})
 
 
 async def require_token(settings: SettingsDep,
                         credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]):
     """401 unless the request carries the service's bearer token (when one is set)."""
-    if settings.token is None:
-        return
-    if credentials is None or not secrets.compare_digest(credentials.credentials.encode(), settings.token.encode()):
-        raise HTTPException(401, "a valid bearer token is required for this request",
-                            headers={"WWW-Authenticate": "Bearer"})
+    _check(settings, credentials)
+
+
+async def require_read_token(settings: SettingsDep,
+                             credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]):
+    """With ``token_reads``: 401 unless the request carries the token."""
+    if settings.token_reads:
+        _check(settings, credentials)
 
 
 Writes = [Depends(require_token)]  # the dependencies of every state-changing endpoint
+Reads = [Depends(require_read_token)]  # those of every read but /health
+
+
+def trusted(request: Request) -> bool:
+    """Whether the caller may see the service's inner details (worker host:pid): no token set, or it has it."""
+    return token_valid(request.app.state.settings, request.headers.get("authorization"))
 
 
 def record_or_404(store: RunStore, run_id: str) -> dict:
@@ -51,13 +67,6 @@ def record_or_404(store: RunStore, run_id: str) -> dict:
     if record is None:
         raise HTTPException(404, f"no run {run_id}")
     return record
-
-
-def trajectory_or_404(store: RunStore, record: dict) -> FilePath:
-    path = store.trajectory(record["id"])
-    if not path.exists():
-        raise HTTPException(404, f"run {record['id']} is {record['status']} and has no trajectory yet")
-    return path
 
 
 def sweep_or_404(store: RunStore, sweep_id: str) -> dict:

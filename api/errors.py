@@ -1,8 +1,17 @@
-"""The service's own refusals and how they are answered (422 bodies shaped like FastAPI's)."""
+"""The service's own refusals and how they are answered (422 bodies shaped like FastAPI's).
+
+Every error answer is JSON with ``detail``; the service's own ones also carry a stable
+``code`` (``limit.queue``, ``trajectory.unreadable``, ...) that clients may branch on.
+"""
+
+import math
 
 from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 
 class LimitError(Exception):
@@ -19,9 +28,37 @@ class RequestInvalid(Exception):
         self.detail = detail
 
 
+class ServiceError(Exception):
+    """An answer other than 422 with a stable ``code``: a full queue, a busy or broken file, ..."""
+
+    def __init__(self, status: int, code: str, msg: str, headers: dict | None = None):
+        super().__init__(msg)
+        self.status, self.code, self.msg, self.headers = status, code, msg, headers
+
+
+def _loc(e: dict) -> list:
+    """The error's location, extended by the field a cross-field check names (``SpecError.loc``)."""
+    extra = getattr((e.get("ctx") or {}).get("error"), "loc", None)
+    loc = list(e["loc"])
+    return [*loc, *extra] if extra else loc
+
+
+def _jsonable(value):
+    """The offending input as JSON can carry it (NaN and infinities as text)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if value is None or isinstance(value, (str, int, float, bool)):
+        return value
+    return str(value)
+
+
 def validation_detail(err: ValidationError, prefix: list) -> list[dict]:
     """The errors of ``err`` as FastAPI's 422 detail, each location under ``prefix``."""
-    return [{"loc": [*prefix, *e["loc"]], "msg": e["msg"], "type": e["type"]} for e in err.errors()]
+    return [{"loc": [*prefix, *_loc(e)], "msg": e["msg"], "type": e["type"]} for e in err.errors()]
 
 
 async def on_limit(request: Request, err: LimitError):
@@ -32,6 +69,47 @@ async def on_invalid(request: Request, err: RequestInvalid):
     return JSONResponse({"detail": err.detail}, 422)
 
 
+async def on_service_error(request: Request, err: ServiceError):
+    return JSONResponse({"detail": err.msg, "code": err.code}, err.status, headers=err.headers)
+
+
+async def on_request_invalid(request: Request, err: RequestValidationError):
+    # FastAPI's own answer echoes the input, which fails to encode when it holds NaN (a 500)
+    detail = []
+    for e in err.errors():
+        item = {"type": e["type"], "loc": _loc(e), "msg": e["msg"]}
+        if "input" in e:
+            item["input"] = _jsonable(e["input"])
+        detail.append(item)
+    return JSONResponse({"detail": detail}, 422)
+
+
+def _flat(routes):
+    """The routes of the app, those of included routers among them."""
+    for route in routes:
+        if hasattr(route, "original_router"):
+            yield from _flat(route.original_router.routes)
+        else:
+            yield route
+
+
+async def on_http_error(request: Request, err: StarletteHTTPException):
+    headers = dict(err.headers or {})
+    if err.status_code == 405:
+        # Starlette names the methods of the first route matching the path only
+        methods = set()
+        for route in _flat(request.app.router.routes):
+            match, _ = route.matches({**request.scope, "method": "GET"})
+            if match != Match.NONE and getattr(route, "methods", None):
+                methods |= set(route.methods)
+        if methods:
+            headers["Allow"] = ", ".join(sorted(methods))
+    return JSONResponse({"detail": err.detail}, err.status_code, headers=headers or None)
+
+
 def install_handlers(app: FastAPI) -> None:
     app.add_exception_handler(LimitError, on_limit)
     app.add_exception_handler(RequestInvalid, on_invalid)
+    app.add_exception_handler(ServiceError, on_service_error)
+    app.add_exception_handler(RequestValidationError, on_request_invalid)
+    app.add_exception_handler(StarletteHTTPException, on_http_error)

@@ -58,16 +58,20 @@ class Run(BaseModel):
     created: float = Field(description="Submission time, seconds since the Unix epoch.")
     started: float | None = Field(description="Start time (epoch seconds); null while queued.")
     finished: float | None = Field(description="End time (epoch seconds); null until it ends.")
-    worker: str | None = Field(description="The worker running or having run it.")
+    worker: str | None = Field(description="The worker running or having run it (its kind alone, e.g. 'local', "
+                               "to a caller without the token when one is set).")
     max_wall_time_s: float = Field(description="Wall-time cap of this run [s].")
     sweep_id: str | None = Field(description="The sweep the run belongs to, if any.")
     links: dict[str, str] = Field(description="URLs of the run's results.")
     spec: dict | None = Field(None, description="The full scenario spec (in GET /runs/{id}).")
+    file_problem: str = Field("", description="What a read found wrong with the run's trajectory file (a stable "
+                              "code, then the reason); empty when nothing was.")
 
     @classmethod
-    def from_record(cls, r: dict, with_spec: bool = False) -> Run:
+    def from_record(cls, r: dict, with_spec: bool = False, show_worker: bool = True) -> Run:
         import json
 
+        worker = r["worker"] if show_worker or r["worker"] is None else r["worker"].partition(":")[0]
         base = f"/runs/{r['id']}"
         return cls(
             id=r["id"], status=r["status"], name=r["name"], particles=r["particles"],
@@ -77,11 +81,11 @@ class Run(BaseModel):
                 wall_time_s=r["wall_time"], seconds_left=r["eta_s"],
             ),
             failure_reason=r["failure_reason"], cancel_requested=bool(r["cancel_requested"]),
-            created=r["created"], started=r["started"], finished=r["finished"], worker=r["worker"],
+            created=r["created"], started=r["started"], finished=r["finished"], worker=worker,
             max_wall_time_s=r["max_wall_time_s"], sweep_id=r["sweep_id"],
             links={"self": base, "trajectory": f"{base}/trajectory.nc", "frames": f"{base}/frames/{{k}}",
                    "diagnostics": f"{base}/diagnostics", "preview": f"{base}/preview.png", "cancel": f"{base}/cancel"},
-            spec=json.loads(r["spec"]) if with_spec else None,
+            spec=json.loads(r["spec"]) if with_spec else None, file_problem=r.get("file_problem", ""),
         )
 
 
@@ -150,3 +154,4 @@ class Health(BaseModel):
     backend: str = Field(description="local workers or the Dask scheduler address.")
     queued: int = Field(description="Runs waiting.")
     running: int = Field(description="Runs in progress.")
+    restarts: int = Field(0, description="Times the supervisor of `sphflow serve` restarted the API process.")

@@ -2,10 +2,10 @@
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Body, HTTPException, Query, Response
+from fastapi import APIRouter, Body, HTTPException, Query, Request, Response
 
 from api.admission import submit_run
-from api.deps import RunId, SettingsDep, StoreDep, Writes, record_or_404
+from api.deps import Reads, RunId, SettingsDep, StoreDep, Writes, record_or_404, trusted
 from api.models import Run, RunList, RunRequest
 from api.store import RunStore
 from sphflow import run_status
@@ -26,21 +26,22 @@ def submit(body: Annotated[RunRequest, Body(description="A full Scenario, or {sc
     return Run.from_record(record)
 
 
-@router.get("/runs", response_model=RunList)
-def list_runs(store: StoreDep,
+@router.get("/runs", response_model=RunList, dependencies=Reads)
+def list_runs(store: StoreDep, request: Request,
               status: Annotated[Literal[run_status.ALL] | None,  # type: ignore[valid-type]
                                 Query(description="Only runs with this status.")] = None,
               limit: Annotated[int, Query(ge=1, le=500, description="Page size.")] = 50,
               offset: Annotated[int, Query(ge=0, le=10**9, description="Runs to skip.")] = 0):
     """Runs, newest first, optionally filtered by status, paginated."""
     rows, total = store.list(status, limit, offset)
-    return RunList(runs=[Run.from_record(r) for r in rows], total=total, limit=limit, offset=offset)
+    show = trusted(request)
+    return RunList(runs=[Run.from_record(r, show_worker=show) for r in rows], total=total, limit=limit, offset=offset)
 
 
-@router.get("/runs/{run_id}", response_model=Run, responses={404: {"description": "no such run"}})
-def get_run(run_id: RunId, store: StoreDep):
-    """Status, progress, failure reason, timestamps and the spec."""
-    return Run.from_record(record_or_404(store, run_id), with_spec=True)
+@router.get("/runs/{run_id}", response_model=Run, dependencies=Reads, responses={404: {"description": "no such run"}})
+def get_run(run_id: RunId, store: StoreDep, request: Request):
+    """Status, progress, failure reason, timestamps, the spec, and what is wrong with its file, if anything."""
+    return Run.from_record(record_or_404(store, run_id), with_spec=True, show_worker=trusted(request))
 
 
 def cancel(store: RunStore, run_id: str) -> Run:

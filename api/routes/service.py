@@ -1,11 +1,12 @@
 """Service endpoints: health, the built-in scenes, the spec's JSON schema."""
 
 import json
+import os
 
 from fastapi import APIRouter
 
 import sphflow
-from api.deps import SettingsDep, StoreDep
+from api.deps import Reads, SettingsDep, StoreDep
 from api.models import Health
 from sphflow import run_status
 from sphflow import scenes as scene_module
@@ -19,10 +20,11 @@ def health(settings: SettingsDep, store: StoreDep):
     """Liveness, the backend and the queue length."""
     return Health(status="ok", version=sphflow.__version__,
                   backend=settings.dask_scheduler or f"local ({settings.workers} workers)",
-                  queued=store.count(run_status.QUEUED), running=store.count(run_status.RUNNING))
+                  queued=store.count(run_status.QUEUED), running=store.count(run_status.RUNNING),
+                  restarts=int(os.environ.get("SPHFLOW_API_RESTARTS", "0")))
 
 
-@router.get("/scenes")
+@router.get("/scenes", dependencies=Reads)
 def scenes() -> dict[str, dict]:
     """Built-in scenes: description, keyword parameters and default spec."""
     import inspect
@@ -36,7 +38,7 @@ def scenes() -> dict[str, dict]:
     return out
 
 
-@router.get("/schema")
+@router.get("/schema", dependencies=Reads)
 def schema() -> dict:
     """JSON schema of the Scenario spec (also in the OpenAPI document)."""
     return Scenario.model_json_schema()
