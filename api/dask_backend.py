@@ -2,14 +2,20 @@
 
 A dispatcher thread in the service claims queued runs (worker ``dask:<scheduler>``) up
 to ``dask_concurrency`` at a time and submits each as a task. The task runs the scenario
-on a Dask worker into a temporary file and returns the file's bytes, which the
-dispatcher writes into the run's folder: nothing assumes a shared filesystem. While it
-runs, the task publishes its progress in a Dask ``Variable`` and watches another for a
-cancel request; the dispatcher copies progress into the database and forwards cancels.
+on a Dask worker and writes its trajectory to the storage the settings name
+(``dask_storage``): a folder (by default the runs folder itself, for a cluster on this
+machine or a shared disk, where the service reads the frames as they are written), or
+an fsspec URL (``s3://bucket/prefix``) both sides reach, from which the dispatcher
+copies the file into the run's folder in chunks. The task returns only where the file
+is, never its bytes. While it runs, the task publishes its progress in a Dask
+``Variable`` and watches another for a cancel request; the dispatcher copies progress
+into the database and forwards cancels.
 """
 
 from __future__ import annotations
 
+import os
+import shutil
 import tempfile
 import threading
 from pathlib import Path
@@ -25,8 +31,21 @@ def _variable_names(run_id: str) -> tuple[str, str]:
     return f"sphflow-progress-{run_id}", f"sphflow-cancel-{run_id}"
 
 
-def run_on_dask_worker(run_id: str, spec_json: str, heartbeat_s: float, max_wall_time_s: float) -> dict:
-    """The task: run the scenario, return ``{status, reason, trajectory bytes}``."""
+def _local_folder(storage: str) -> Path | None:
+    """The local path a storage (or a file in it) names, or None for a remote (fsspec) URL."""
+    if storage.startswith("file://"):
+        return Path(storage[len("file://"):])
+    return None if "://" in storage else Path(storage)
+
+
+def storage_target(storage: str, run_id: str) -> str:
+    """Where the run's trajectory goes in the storage."""
+    return f"{storage.rstrip('/')}/{run_id}/trajectory.nc"
+
+
+def run_on_dask_worker(run_id: str, spec_json: str, heartbeat_s: float, max_wall_time_s: float,
+                       storage: str) -> dict:
+    """The task: run the scenario into the storage, return ``{status, reason, trajectory (its URL or None)}``."""
     from distributed import Variable
 
     import sphflow
@@ -46,11 +65,24 @@ def run_on_dask_worker(run_id: str, spec_json: str, heartbeat_s: float, max_wall
         if cancel:
             raise sphflow.RunCancelled("cancelled on request while running")
 
-    with tempfile.TemporaryDirectory(prefix="sphflow-dask-") as tmp:
-        path = Path(tmp) / "trajectory.nc"
+    target = storage_target(storage, run_id)
+    folder = _local_folder(storage)
+    if folder is not None:
+        path = folder / run_id / "trajectory.nc"
+        path.parent.mkdir(parents=True, exist_ok=True)
         status, reason = run_spec(spec_json, path, watch)
-        data = path.read_bytes() if path.exists() else b""
-    return {"status": status, "reason": reason, "trajectory": data, "wall_time": pace.elapsed()}
+        written = path.exists()
+    else:
+        import fsspec
+
+        with tempfile.TemporaryDirectory(prefix="sphflow-dask-") as tmp:
+            path = Path(tmp) / "trajectory.nc"
+            status, reason = run_spec(spec_json, path, watch)
+            written = path.exists()
+            if written:
+                with open(path, "rb") as src, fsspec.open(target, "wb") as dst:
+                    shutil.copyfileobj(src, dst, 1 << 20)  # in chunks: never the whole file in memory
+    return {"status": status, "reason": reason, "trajectory": target if written else None, "wall_time": pace.elapsed()}
 
 
 class DaskDispatcher:
@@ -60,6 +92,7 @@ class DaskDispatcher:
         from distributed import Client
 
         self.settings, self.store = settings, store
+        self.storage = settings.dask_storage or str(store.runs_dir)
         self.client = Client(settings.dask_scheduler, timeout=30)
         # the scheduler's address names the worker (the reaper treats every dask: run as
         # lost when a service restarts: run one service per runs folder)
@@ -78,7 +111,7 @@ class DaskDispatcher:
         for run_id, future in list(self.in_flight.items()):
             future.cancel()
             self._forget(run_id)
-            self.store.requeue(run_id)
+            self.store.requeue(run_id, self.settings.max_attempts)
         self.in_flight.clear()
         self.client.close()
 
@@ -99,7 +132,7 @@ class DaskDispatcher:
         Variable(cancel_name, client=self.client).set(False)
         self.in_flight[run_id] = self.client.submit(
             run_on_dask_worker, run_id, record["spec"], self.settings.heartbeat_s,
-            min(record["max_wall_time_s"], self.settings.max_wall_time_s),
+            min(record["max_wall_time_s"], self.settings.max_wall_time_s), self.storage,
             key=f"sphflow-run-{run_id}", pure=False,
         )
 
@@ -115,11 +148,23 @@ class DaskDispatcher:
         counters = {"wall_time": result["wall_time"]}
         if result["trajectory"]:
             path = self.store.trajectory(run_id)
-            part = path.with_suffix(".part")
-            part.write_bytes(result["trajectory"])
-            part.replace(path)
+            self._fetch(result["trajectory"], path)
             counters.update(run_counters(path))
         self.store.finish(run_id, result["status"], reason=result["reason"], **counters)
+
+    def _fetch(self, source: str, path: Path) -> None:
+        """Bring the task's file into the run's folder, in chunks (nothing to do when it was written there)."""
+        local = _local_folder(source)  # the file itself, when the storage is a folder
+        if local is not None and os.path.realpath(local) == os.path.realpath(path):
+            return
+        import fsspec
+
+        part = path.with_suffix(".part")
+        with fsspec.open(source, "rb") as src, open(part, "wb") as dst:
+            shutil.copyfileobj(src, dst, 1 << 20)
+        part.replace(path)
+        fs, _, (where,) = fsspec.get_fs_token_paths(source)
+        fs.rm(where)  # the storage held it only on its way here
 
     def _poll(self, run_id: str) -> None:
         from distributed import Variable

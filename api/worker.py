@@ -48,9 +48,10 @@ class _Watch:
 def run_spec(spec_json: str, path, watch) -> tuple[str, str]:
     """Run a spec into ``path``; the outcome as (status, reason). Shared with the Dask task."""
     import sphflow
+    from sphflow.runner import run_to_file
 
     try:
-        sphflow.run(spec_json, output=path, progress=watch)
+        run_to_file(spec_json, path, watch)
     except _Stop:
         raise
     except sphflow.RunCancelled as exc:
@@ -87,7 +88,7 @@ def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: 
     try:
         status, reason = run_spec(record["spec"], path, watch)
     except _Stop:
-        status = store.requeue(run_id)
+        status = store.requeue(run_id, settings.max_attempts)
         if status == QUEUED:
             path.unlink(missing_ok=True)  # it starts again from the beginning
         return status
@@ -148,7 +149,8 @@ def spawn_workers(settings: Settings, count: int, share: int | None = None) -> l
     return [subprocess.Popen([sys.executable, "-m", "api.worker"], env=env) for _ in range(count)]
 
 
-def stop_workers(processes: list[subprocess.Popen], timeout: float = 30.0, store: RunStore | None = None) -> None:
+def stop_workers(processes: list[subprocess.Popen], timeout: float = 30.0, store: RunStore | None = None,
+                 max_attempts: int | None = None) -> None:
     """SIGTERM, wait (a running run is requeued), then kill what is left and requeue its run."""
     for p in processes:
         if p.poll() is None:
@@ -163,7 +165,7 @@ def stop_workers(processes: list[subprocess.Popen], timeout: float = 30.0, store
             p.wait()
             if store is not None:
                 for run_id in store.running_on(f"local:{socket.gethostname()}:{p.pid}"):
-                    store.requeue(run_id)
+                    store.requeue(run_id, max_attempts)
 
 
 if __name__ == "__main__":

@@ -137,19 +137,21 @@ def _service_settings(args):
     from api.settings import Settings
 
     return Settings.from_env(runs_dir=args.runs_dir, workers=getattr(args, "workers", None),
-                             dask_scheduler=getattr(args, "dask_scheduler", None), token=getattr(args, "token", None))
+                             dask_scheduler=getattr(args, "dask_scheduler", None), token=getattr(args, "token", None),
+                             token_reads=getattr(args, "token_reads", None) or None)
 
 
 def cmd_serve(args) -> int:
-    import uvicorn
-
-    from api.app import create_app
+    from api.supervisor import serve
 
     settings = _service_settings(args)
+    if settings.token_reads and settings.token is None:
+        print("error: --token-reads needs a token (--token or SPHFLOW_TOKEN)", file=sys.stderr)
+        return 2
     print(f"sphflow: serving on http://{args.host}:{args.port} (runs in {settings.runs_dir.resolve()}, "
           f"{'Dask at ' + settings.dask_scheduler if settings.dask_scheduler else f'{settings.workers} local workers'})",
           file=sys.stderr)
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="warning")
+    serve(settings, args.host, args.port)
     return 0
 
 
@@ -215,6 +217,9 @@ def main(argv: list[str] | None = None) -> int:
     p_serve.add_argument("--workers", type=int, help="local worker processes (default 1, or SPHFLOW_WORKERS)")
     p_serve.add_argument("--dask-scheduler", help="send runs to this Dask scheduler instead (tcp://host:port)")
     p_serve.add_argument("--token", help="bearer token required for state-changing requests (or SPHFLOW_TOKEN)")
+    p_serve.add_argument("--token-reads", action="store_true",
+                         help="require the token on every read too, all but /health and the API docs "
+                              "(or SPHFLOW_TOKEN_READS=1)")
     p_serve.set_defaults(func=cmd_serve)
     p_work = sub.add_parser("worker", help="worker processes alone, taking runs from the queue in --runs-dir")
     p_work.add_argument("--runs-dir", help="run database and files (default runs/, or SPHFLOW_RUNS_DIR)")
