@@ -29,6 +29,8 @@ from sphflow.render import FIELDS
 from sphflow.trajectory import LockTimeout, read_run
 
 PREVIEW_FIELDS = tuple(FIELDS)
+# what every trajectory holds (sphflow.trajectory): a file without them is no trajectory
+TRAJECTORY_VARIABLES = frozenset({"time", "particle", "kind", "mass", "x", "y", "step", "dt"})
 # matplotlib is not thread-safe either: one picture at a time
 _RENDER_LOCK = threading.Lock()
 
@@ -149,4 +151,8 @@ def download(store: RunStore, run_id: str, timeout: float) -> tuple[Path, Layout
     """What a download of the run's trajectory holds (the frames written so far), checked readable."""
     _, path = run_file(store, run_id)
     with reading(store, run_id, path):
-        return path, layout(path, timeout)
+        lay = layout(path, timeout)
+        missing = sorted(TRAJECTORY_VARIABLES - {v.name for v in lay.variables})
+        if missing:
+            raise KeyError(f"no variable {', '.join(missing)}")
+        return path, lay
