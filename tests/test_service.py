@@ -3,6 +3,7 @@ processes, HTTP on loopback; restart recovery; 20 concurrent submissions; the Da
 on a real distributed.LocalCluster. Every wait is a bounded poll.
 """
 
+import json
 import os
 import signal
 import socket
@@ -243,3 +244,204 @@ def test_dask_cluster_runs_and_sweeps(tmp_path):
         assert (summary.status.values == "succeeded").all()
         assert summary.sim_time_s.sel(t_end=0.02).values == pytest.approx([0.02, 0.02])
         assert (summary.particles.sel(dx=0.004) < summary.particles.sel(dx=0.002)).all()
+
+
+# ------------------------------------------------------------------ the service under attack (issue 16)
+
+
+def api_pid(service) -> int:
+    """The API process under the supervisor of `sphflow serve` (its uvicorn child)."""
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+                with open(f"/proc/{entry}/cmdline", "rb") as fh:
+                    cmdline = fh.read()
+            except OSError:
+                continue
+            if ppid == service.proc.pid and b"uvicorn" in cmdline:
+                return int(entry)
+    raise AssertionError("no API process under the supervisor")
+
+
+def finished_run(runs) -> str:
+    """A finished run in ``runs``, executed in this process as a worker would."""
+    from api.settings import Settings
+    from api.store import RunStore
+    from api.worker import execute
+    from sphflow.overrides import from_scene
+
+    store = RunStore(runs)
+    s = from_scene("hydrostatic", {**TINY["overrides"], "depth": 0.04, "width": 0.04})
+    record = store.create(s.model_dump_json(), name="x", particles=1, t_end=s.t_end, max_wall_time_s=60)
+    execute(store, store.claim("local:test:0"), Settings(runs_dir=runs, workers=0))
+    return record["id"]
+
+
+def test_concurrent_reads_do_not_crash_the_service(tmp_path):
+    """Eight threads reading frames, diagnostics, previews and the trajectory at once: before the
+    NetCDF lock this crashed the service (exit -11) within the first few requests."""
+    run_id = finished_run(tmp_path / "runs")
+    service = Service(tmp_path / "runs", workers=0)
+    try:
+        pid = api_pid(service)
+        paths = [f"/runs/{run_id}/frames/-1", f"/runs/{run_id}/frames/3?variables=x,y", f"/runs/{run_id}/diagnostics",
+                 f"/runs/{run_id}/preview.png", f"/runs/{run_id}/trajectory.nc"]
+
+        def get(path):
+            with httpx.Client(base_url=service.url, timeout=60) as c:
+                return c.get(path).status_code
+
+        with ThreadPoolExecutor(8) as pool:
+            codes = list(pool.map(get, paths * 16))
+        assert codes == [200] * 80
+        health = service.client.get("/health").json()
+        assert health["restarts"] == 0 and api_pid(service) == pid
+    finally:
+        service.stop()
+
+
+def test_queue_cap_holds_under_bursts(tmp_path):
+    """30 submissions at once against a cap of 5, three times: exactly 5 queued each time."""
+    import threading
+
+    service = Service(tmp_path / "runs", workers=0, max_queued=5)
+    try:
+        for burst in range(3):
+            start = threading.Barrier(30)
+
+            def submit(k):
+                start.wait()
+                with httpx.Client(base_url=service.url, timeout=60) as c:
+                    return c.post("/runs", json=TINY)
+
+            with ThreadPoolExecutor(30) as pool:
+                answers = list(pool.map(submit, range(30)))
+            codes = sorted(a.status_code for a in answers)
+            assert codes == [202] * 5 + [429] * 25, (burst, codes)
+            assert all(a.json()["code"] == "limit.queue" for a in answers if a.status_code == 429)
+            assert service.client.get("/health").json()["queued"] == 5
+            for a in answers:  # empty the queue for the next burst
+                if a.status_code == 202:
+                    assert service.client.delete(f"/runs/{a.json()['id']}").status_code == 202
+        assert service.client.get("/runs", params={"status": "cancelled"}).json()["total"] == 15
+    finally:
+        service.stop()
+
+
+def test_a_crashed_api_process_is_restarted_and_its_workers_keep_their_runs(tmp_path):
+    service = Service(tmp_path / "runs")
+    try:
+        long_id = service.client.post("/runs", json=LONG).json()["id"]
+        before = service.wait(long_id, lambda r: r["status"] == "running" and r["progress"]["frames"] >= 2)
+        old = api_pid(service)
+        os.kill(old, signal.SIGSEGV)  # what the unserialised NetCDF reads did
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                health = service.client.get("/health").json()
+                if health["restarts"] == 1:
+                    break
+            except httpx.TransportError:
+                pass
+            assert time.monotonic() < deadline, "the API process was not restarted"
+            time.sleep(0.2)
+        assert api_pid(service) != old
+        # the run goes on, on the same worker, started once
+        after = service.wait(long_id, lambda r: r["progress"]["frames"] > before["progress"]["frames"] + 2)
+        assert after["status"] == "running" and after["worker"] == before["worker"] and after["started"] == before["started"]
+        # a run failing with a simulation error through the service
+        budget = {"scene": "hydrostatic", "overrides": {**TINY["overrides"], "max_steps": 10}}
+        failing = service.client.post("/runs", json=budget).json()["id"]
+        assert service.client.delete(f"/runs/{long_id}").status_code == 202
+        assert service.wait(long_id, lambda r: r["status"] != "running", 20)["status"] == "cancelled"
+        failed = service.wait(failing, lambda r: r["status"] in ("succeeded", "failed"))
+        assert failed["status"] == "failed" and "step budget of 10 steps" in failed["failure_reason"]
+        assert download(service, failing, tmp_path).attrs["status"] == "failed"
+    finally:
+        service.stop()
+
+
+def test_supervisor_respawns_a_dead_worker_and_the_reaper_marks_the_file(tmp_path):
+    service = Service(tmp_path / "runs")
+    try:
+        long_id = service.client.post("/runs", json=LONG).json()["id"]
+        record = service.wait(long_id, lambda r: r["status"] == "running" and r["progress"]["frames"] >= 2)
+        worker_pid = int(record["worker"].rsplit(":", 1)[1])
+        os.kill(worker_pid, signal.SIGKILL)
+        dead = service.wait(long_id, lambda r: r["status"] != "running", 30)
+        assert dead["status"] == "failed" and f"worker process {worker_pid} died" in dead["failure_reason"]
+        ds = download(service, long_id, tmp_path)
+        assert ds.attrs["status"] == "failed" and f"worker process {worker_pid} died" in ds.attrs["failure_reason"]
+        # a new worker takes the next run
+        next_id = service.client.post("/runs", json=TINY).json()["id"]
+        done = service.wait(next_id, lambda r: r["status"] in ("succeeded", "failed"))
+        assert done["status"] == "succeeded" and not done["worker"].endswith(f":{worker_pid}")
+    finally:
+        service.stop()
+
+
+def test_two_fuzz_clients_at_once(tmp_path):
+    """A cheap version of tools/fuzz_service.py: two schemathesis clients and two readers at once."""
+    out = subprocess.run([sys.executable, "tools/fuzz_service.py", "--clients", "2", "--seconds", "12",
+                          "--readers", "2", "--json", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=300, cwd=os.path.dirname(os.path.dirname(__file__)))
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert summary["passes"] >= 2 and summary["requests"] > 50, summary
+    assert summary["server_errors"] == 0 and summary["checks"].get("failure", 0) == 0, summary["failures"]
+    assert summary["api_restarts"] == 0 and summary["supervisor_alive_at_end"], summary
+    assert set(summary["readers"]) == {"200"}, summary["readers"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("clients", [2, 8])
+def test_fuzz_clients_for_five_minutes(tmp_path, clients):
+    out = subprocess.run([sys.executable, "tools/fuzz_service.py", "--clients", str(clients), "--seconds", "300",
+                          "--json", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=900, cwd=os.path.dirname(os.path.dirname(__file__)))
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert summary["server_errors"] == 0 and summary["api_restarts"] == 0, summary
+    assert summary["supervisor_alive_at_end"], summary
+
+
+def test_dask_storage_url_and_a_dying_dask_worker(tmp_path):
+    """Trajectories go through the storage the client names (an fsspec URL here), never as one
+    object; a Dask worker killed under a run fails that run, and the next run still goes."""
+    import dask
+    from distributed import Client, LocalCluster
+    from fastapi.testclient import TestClient
+
+    from api.app import create_app
+    from api.settings import Settings
+
+    storage = tmp_path / "shared"
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), \
+            LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                         dashboard_address=None) as cluster:
+        settings = Settings(runs_dir=tmp_path / "runs", dask_scheduler=cluster.scheduler_address,
+                            dask_storage=f"local://{storage}")
+
+        def wait(http, run_id, until, timeout=120):
+            deadline = time.monotonic() + timeout
+            while not until(record := http.get(f"/runs/{run_id}").json()):
+                assert time.monotonic() < deadline, record
+                time.sleep(0.2)
+            return record
+
+        with TestClient(create_app(settings)) as http:
+            run_id = http.post("/runs", json=TINY).json()["id"]
+            record = wait(http, run_id, lambda r: r["status"] not in ("queued", "running"))
+            assert record["status"] == "succeeded", record["failure_reason"]
+            assert sphflow.open_run(tmp_path / "runs" / run_id / "trajectory.nc").sizes["time"] == 21
+            assert not (storage / run_id / "trajectory.nc").exists()  # fetched, then removed from the storage
+            long_id = http.post("/runs", json=LONG).json()["id"]
+            wait(http, long_id, lambda r: r["progress"]["steps"] > 0)
+            with Client(cluster) as client:
+                (pid,) = client.run(os.getpid).values()
+            os.kill(pid, signal.SIGKILL)
+            dead = wait(http, long_id, lambda r: r["status"] != "running", 60)
+            assert dead["status"] == "failed" and "KilledWorker" in dead["failure_reason"], dead
+            # the nanny starts another worker; the dispatcher goes on with it
+            again = http.post("/runs", json=TINY).json()["id"]
+            assert wait(http, again, lambda r: r["status"] not in ("queued", "running"))["status"] == "succeeded"
