@@ -4,12 +4,15 @@
 * :mod:`api.routes` -- the endpoints: ``service``, ``runs``, ``results``, ``sweeps``;
 * :mod:`api.admission` -- the scenario of a request, the service limits, the queue cap, submission;
 * :mod:`api.deps` -- settings, store and the bearer-token check as FastAPI dependencies;
-* :mod:`api.errors` -- the service's own 422 refusals and their handlers;
-* :mod:`api.lifecycle` -- local workers or the Dask dispatcher, and the supervisor, over the app's life;
+* :mod:`api.auth` -- the bearer token, checked before a request's body (writes only, or reads too);
+* :mod:`api.errors` -- the service's own refusals (422s, stable codes) and their handlers;
+* :mod:`api.lifecycle` -- local workers or the Dask dispatcher, and the reaper thread (``Backend``);
+* :mod:`api.supervisor` -- `sphflow serve`: the supervisor process, the API process it restarts, the workers;
+* :mod:`api.reads` -- reads of run files off the event loop, a few threads at a time, with a timeout;
 * :mod:`api.store` -- run and sweep records in SQLite (WAL), which is also the queue;
 * :mod:`api.worker` -- worker processes (``sphflow worker``), cancel and wall-time checks;
 * :mod:`api.progress` -- the progress record (time left, wall-time cap) of the local and Dask workers;
 * :mod:`api.dask_backend` -- the same runs on a Dask distributed cluster;
-* :mod:`api.results` -- snapshots, frames, diagnostics and previews from a trajectory;
+* :mod:`api.results` -- frames, diagnostics, previews and downloads of a trajectory, broken files' codes;
 * :mod:`api.settings` -- the settings shared by all of them (``SPHFLOW_*`` variables).
 """
