@@ -22,6 +22,7 @@ from sphflow.trajectory import FRAME_SCALARS
 
 # a file's own structure (header, particle ids, kind, mass, attributes) beside its frames
 FILE_OVERHEAD_BYTES = 1 << 20
+CHUNK_INDEX_BYTES = 64.0
 
 
 def particle_bound(s: Scenario) -> float:
@@ -39,10 +40,13 @@ def output_bounds(s: Scenario, particles: int) -> tuple[float, float]:
     """Upper bounds on a run's frames and on its trajectory's size [bytes].
 
     Frames: one per ``output_interval`` up to ``t_end``, the initial one and a last one;
-    bytes: 8 per particle and per-frame variable (the positions and the output fields),
-    the per-frame scalars, and the file's own structure. A run that stops early writes less."""
+    bytes per frame: 8 per particle and per-frame variable (the positions and the output
+    fields), 8 per scalar, and HDF5's index of the frame's chunks (measured at 40-50 bytes
+    per chunk; 64 counted); then the file's own structure. A run that stops early writes less."""
     frames = math.floor(s.t_end / s.frame_interval()) + 2.0
-    per_frame = 8.0 * particles * len(frame_variables(s.dim, s.output_fields)) + 8.0 * len(FRAME_SCALARS)
+    variables = len(frame_variables(s.dim, s.output_fields))
+    per_frame = 8.0 * particles * variables + (8.0 + CHUNK_INDEX_BYTES) * len(FRAME_SCALARS) \
+        + CHUNK_INDEX_BYTES * variables
     return frames, frames * per_frame + 16.0 * particles + FILE_OVERHEAD_BYTES
 
 

@@ -81,7 +81,7 @@ def test_output_interval_frames_and_bytes_are_capped_naming_the_field(tmp_path):
         spec["output_interval"] = 1e-9
         r = service.post("/runs", json=spec)
         assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "output_interval"]
-        # 400 frames of 232 particles x 10 variables (3.4 MB each 100 frames): past 5 MB
+        # 402 frames of 232 particles x 10 variables (8 MB): past 5 MB
         r = service.post("/runs", json={"scene": "hydrostatic", "overrides": {**TINY["overrides"], "t_end": 0.4,
                                                                             "output_interval": 0.001}})
         assert r.status_code == 422 and r.json()["detail"][0]["type"] == "limit.bytes", r.text
@@ -90,21 +90,28 @@ def test_output_interval_frames_and_bytes_are_capped_naming_the_field(tmp_path):
         r = service.post("/runs", json={"scene": "hydrostatic", "overrides": {
             **TINY["overrides"], "t_end": 0.4, "output_interval": 0.001, "output_fields": ["density"]}})
         assert r.status_code == 202, r.text
-        assert service.store.reserved_bytes() == service.store.get(r.json()["id"])["est_bytes"] > 0
+        run_id = r.json()["id"]
+        assert service.store.reserved_bytes() == service.store.get(run_id)["est_bytes"] > 0
         assert service.get("/runs").json()["total"] == 1
+        # many small frames: the bound holds HDF5's own index of them too
+        run_queued(service)
+        assert service.get(f"/runs/{run_id}").json()["progress"]["frames"] == 401
+        assert service.store.trajectory(run_id).stat().st_size <= service.store.get(run_id)["est_bytes"]
 
 
 def test_disk_budget_refuses_submissions_when_full(tmp_path):
     with make_service(tmp_path, disk_budget_bytes=3_500_000) as service:
-        # each TINY run may write up to ~1.2 MB (22 frames, file structure included)
+        # each TINY run may write up to ~1.5 MB (22 frames, file structure included)
         answers = [service.post("/runs", json=TINY) for _ in range(4)]
         assert [a.status_code for a in answers] == [202, 202, 429, 429], [a.text for a in answers]
         refused = answers[2].json()
         assert refused["code"] == "limit.disk" and "disk budget" in refused["detail"]
         assert service.get("/runs").json()["total"] == 2
-        # runs that end free their reservation; what they wrote counts instead
+        # runs that end free their reservation; what they wrote counts instead, and is within it
         run_queued(service)
         assert service.store.reserved_bytes() == 0
+        for run in service.get("/runs").json()["runs"]:
+            assert 0 < service.store.trajectory(run["id"]).stat().st_size <= service.store.get(run["id"])["est_bytes"]
         assert service.post("/runs", json=TINY).status_code == 202
     # the file system's own free space: a reserve larger than any disk refuses everything
     with make_service(tmp_path / "full", disk_reserve_bytes=10**18) as service:
