@@ -362,13 +362,6 @@ class RunStore:
 
     # ------------------------------------------------------------ sweeps
 
-    def create_sweep(self, base: dict, grid: dict, points: int) -> str:
-        sweep_id = uuid.uuid4().hex
-        with self._connect() as db:
-            db.execute("INSERT INTO sweeps (id, created, base, grid, points) VALUES (?, ?, ?, ?, ?)",
-                       (sweep_id, time.time(), json.dumps(base), json.dumps(grid), points))
-        return sweep_id
-
     def bytes_on_disk(self) -> int:
         """Bytes of every file in the runs folder (the database and every run's folder)."""
         total = 0

@@ -91,6 +91,10 @@ def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: 
         status = store.requeue(run_id, settings.max_attempts)
         if status == QUEUED:
             path.unlink(missing_ok=True)  # it starts again from the beginning
+        elif status == FAILED and path.is_file():  # out of attempts: the file says why, as the record does
+            from sphflow.trajectory import mark_outcome
+
+            mark_outcome(path, FAILED, store.get(run_id)["failure_reason"])
         return status
     finally:
         done.set()

@@ -372,3 +372,24 @@ def test_reaper_fails_silent_and_dead_workers_and_marks_their_files(service):
         attrs = run_outcome(service.store.trajectory(run_id))["attrs"]
         assert attrs["status"] == status, run_id
     assert "fell silent" in run_outcome(service.store.trajectory(silent))["attrs"]["failure_reason"]
+
+
+def test_an_older_database_gains_the_new_columns_and_keeps_its_runs(tmp_path):
+    import sqlite3
+
+    from api.store import _SCHEMA
+
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    old_schema = _SCHEMA.replace("sweep_index INTEGER,\n    est_bytes INTEGER NOT NULL DEFAULT 0,  -- the admission's "
+                                    "bound on the trajectory's size [bytes]\n    file_problem TEXT NOT NULL DEFAULT ''  "
+                                    "-- what a read found wrong with the run's file, if anything", "sweep_index INTEGER")
+    assert "est_bytes" not in old_schema
+    with sqlite3.connect(runs / "runs.sqlite") as db:
+        db.executescript(old_schema)
+        db.execute("INSERT INTO runs (id, seq, status, name, spec, particles, t_end, max_wall_time_s, created) "
+                   "VALUES (?, 1, 'succeeded', 'old', '{}', 7, 1.0, 10.0, 0.0)", ("a" * 32,))
+    store = RunStore(runs)
+    record = store.get("a" * 32)
+    assert record["name"] == "old" and record["particles"] == 7
+    assert record["est_bytes"] == 0 and record["file_problem"] == ""
