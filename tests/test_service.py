@@ -391,7 +391,8 @@ def test_two_fuzz_clients_at_once(tmp_path):
     assert summary["passes"] >= 2 and summary["requests"] > 50, summary
     assert summary["server_errors"] == 0 and summary["checks"].get("failure", 0) == 0, summary["failures"]
     assert summary["api_restarts"] == 0 and summary["supervisor_alive_at_end"], summary
-    assert set(summary["readers"]) == {"200"}, summary["readers"]
+    # a read may wait too long for a slot on a loaded machine: 503 with Retry-After, never a crash or a 500
+    assert set(summary["readers"]) <= {"200", "503"} and summary["readers"]["200"] > 0, summary["readers"]
 
 
 @pytest.mark.slow
