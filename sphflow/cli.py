@@ -26,7 +26,7 @@ from pydantic import ValidationError
 
 from sphflow import scenes as scene_module
 from sphflow.fields import OUTPUT_FIELDS
-from sphflow.overrides import from_scene, with_paths
+from sphflow.overrides import OverrideError, from_scene, with_paths
 from sphflow.integrator import LIMIT_NAMES
 from sphflow.render import FIELDS as RENDER_FIELDS
 from sphflow.runner import SimulationError, run
@@ -77,6 +77,9 @@ def cmd_run(args) -> int:
         scenario = build_scenario(args.target, _parse_sets(args.set))
     except ValidationError as err:
         print(_format_validation(err), file=sys.stderr)
+        return 2
+    except OverrideError as err:
+        print(f"error: --set {err.key}: {err.reason}", file=sys.stderr)
         return 2
     except TypeError as err:
         print(f"error: {err}", file=sys.stderr)
