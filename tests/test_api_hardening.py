@@ -112,7 +112,14 @@ def test_disk_budget_refuses_submissions_when_full(tmp_path):
         assert service.store.reserved_bytes() == 0
         for run in service.get("/runs").json()["runs"]:
             assert 0 < service.store.trajectory(run["id"]).stat().st_size <= service.store.get(run["id"])["est_bytes"]
-        assert service.post("/runs", json=TINY).status_code == 202
+        # an attacker submitting until refused, round after round: the folder never passes its budget
+        for _ in range(10):
+            accepted = sum(service.post("/runs", json=TINY).status_code == 202 for _ in range(5))
+            run_queued(service)
+            assert service.store.bytes_on_disk() <= service.settings.disk_budget_bytes
+            if accepted == 0:
+                break
+        assert accepted == 0 and service.get("/runs").json()["total"] >= 3
     # the file system's own free space: a reserve larger than any disk refuses everything
     with make_service(tmp_path / "full", disk_reserve_bytes=10**18) as service:
         r = service.post("/runs", json=TINY)

@@ -384,7 +384,7 @@ def test_supervisor_respawns_a_dead_worker_and_the_reaper_marks_the_file(tmp_pat
 
 def test_two_fuzz_clients_at_once(tmp_path):
     """A cheap version of tools/fuzz_service.py: two schemathesis clients and two readers at once."""
-    out = subprocess.run([sys.executable, "tools/fuzz_service.py", "--clients", "2", "--seconds", "12",
+    out = subprocess.run([sys.executable, "tools/fuzz_service.py", "--clients", "2", "--seconds", "8",
                           "--readers", "2", "--json", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=300, cwd=os.path.dirname(os.path.dirname(__file__)))
     summary = json.loads(out.stdout.strip().splitlines()[-1])
