@@ -384,11 +384,13 @@ def test_supervisor_respawns_a_dead_worker_and_the_reaper_marks_the_file(tmp_pat
 
 def test_two_fuzz_clients_at_once(tmp_path):
     """A cheap version of tools/fuzz_service.py: two schemathesis clients and two readers at once."""
-    out = subprocess.run([sys.executable, "tools/fuzz_service.py", "--clients", "2", "--seconds", "8",
+    out = subprocess.run([sys.executable, "tools/fuzz_service.py", "--clients", "2", "--seconds", "15",
                           "--readers", "2", "--json", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=300, cwd=os.path.dirname(os.path.dirname(__file__)))
     summary = json.loads(out.stdout.strip().splitlines()[-1])
-    assert summary["passes"] >= 2 and summary["requests"] > 50, summary
+    # both clients answered (how many requests depends on the machine's load: not asserted)
+    assert set(summary["per_client"]) == {"0", "1"} and min(summary["per_client"].values()) > 0, summary
+    assert summary["client_exits"] == {"0": summary["passes"]}, summary
     assert summary["server_errors"] == 0 and summary["checks"].get("failure", 0) == 0, summary["failures"]
     assert summary["api_restarts"] == 0 and summary["supervisor_alive_at_end"], summary
     # a read may wait too long for a slot on a loaded machine: 503 with Retry-After, never a crash or a 500

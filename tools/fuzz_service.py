@@ -93,7 +93,7 @@ def _readers(url: str, run_id: str, deadline: float, threads: int, counts: colle
 
 
 def _tally(results: list) -> dict:
-    statuses, checks = collections.Counter(), collections.Counter()
+    statuses, checks, per_client = collections.Counter(), collections.Counter(), collections.Counter()
     failures = []
     for r in results:
         path = Path(r["report"])
@@ -107,6 +107,7 @@ def _tally(results: list) -> dict:
             for case_id, interaction in (finished["recorder"].get("interactions") or {}).items():
                 response = interaction.get("response")
                 statuses[response["status_code"] if response else "no response"] += 1
+                per_client[str(r.get("client"))] += 1
             for case_id, results_ in (finished["recorder"].get("checks") or {}).items():
                 for check in results_:
                     checks[check["status"]] += 1
@@ -115,7 +116,7 @@ def _tally(results: list) -> dict:
                         failures.append(f"{case.get('method')} {case.get('path')}: {check['name']}")
     return {"requests": sum(statuses.values()), "statuses": dict(sorted(statuses.items(), key=str)),
             "server_errors": sum(n for s, n in statuses.items() if isinstance(s, int) and s >= 500),
-            "checks": dict(checks), "failures": failures}
+            "checks": dict(checks), "failures": failures, "per_client": dict(per_client)}
 
 
 def fuzz(clients: int, seconds: float, readers: int, out: Path, workers: int = 1) -> dict:
