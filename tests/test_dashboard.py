@@ -295,7 +295,7 @@ def test_submit_from_the_form_watch_progress_open_the_finished_run(page, live_se
     assert "100 %" in text and f"{record['progress']['steps']} steps" in text and "16 frames" in text
     href = page.get_attribute("#download-trajectory", "href")
     nc = page.request.get(href)
-    assert nc.ok and nc.headers["content-type"] == "application/x-netcdf" and nc.body()[:4] == b"\x89HDF"
+    assert nc.ok and nc.headers["content-type"] == "application/x-netcdf" and nc.body()[:4] == b"CDF\x05"  # streamed as CDF-5 (api.routes.results)
     path = shot(page, "dashboard-run.png")
     assert path.stat().st_size > 20_000
     # another colour field: the preview is redrawn by it

@@ -18,7 +18,6 @@ import datetime
 import inspect
 import json
 import math
-import threading
 import typing
 from pathlib import Path
 from typing import Annotated, Any
@@ -27,8 +26,8 @@ from fastapi import APIRouter, HTTPException, Query, Request, Response
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
 from fastapi.templating import Jinja2Templates
 
-from api import results
-from api.deps import RunId, SettingsDep, StoreDep, SweepId, record_or_404, sweep_or_404, trajectory_or_404
+from api import reads, results
+from api.deps import RunId, SettingsDep, StoreDep, SweepId, record_or_404, sweep_or_404
 from api.models import Run
 from sphflow import run_status
 from sphflow import scenes as scene_module
@@ -118,28 +117,19 @@ def run_page(request: Request, run_id: RunId, store: StoreDep, partial: Partial 
                  spec_json=json.dumps(run.spec, indent=2))
 
 
-#: netCDF-C and HDF5 are not safe to call from two threads at once, and endpoints run in a thread
-#: pool: a run page asks for its two pictures together, so the dashboard's reads take turns here
-#: (only the reading: the drawing runs outside)
-_READING = threading.Lock()
-
-
-def _scalars(path: Path):
-    """The per-frame scalars of a trajectory (no per-particle variable is read)."""
+def _diagnostics_png(store, run_id: str, timeout: float) -> bytes:
+    """The diagnostics plot from the per-frame scalars only (no per-particle variable is
+    read), read under the service's NetCDF lock with its timeout and file-problem answers
+    (:mod:`api.results`), drawn outside it."""
+    from sphflow.render import diagnostics_png
     from sphflow.trajectory import read_run
 
-    with _READING, read_run(path) as ds:
-        return ds[[v for v in ds.data_vars if "particle" not in ds[v].dims]].load()
-
-
-def _one_frame(path: Path, k: int):
-    from sphflow.trajectory import read_run
-
-    with _READING, read_run(path) as ds:
-        count = ds.sizes["time"]
-        if not -count <= k < count:
-            raise HTTPException(404, f"frame {k} does not exist: the run has {count} frames so far")
-        return ds.isel(time=[k % count]).load()
+    _, path = results.run_file(store, run_id)
+    with results.reading(store, run_id, path), read_run(path, timeout) as ds:
+        scalars = ds[[v for v in ds.data_vars if "particle" not in ds[v].dims]].load()
+    if scalars.sizes.get("time", 0) == 0:
+        raise HTTPException(404, f"run {run_id} has no frames yet")
+    return diagnostics_png(scalars)
 
 
 def _png(data: bytes) -> Response:
@@ -147,28 +137,19 @@ def _png(data: bytes) -> Response:
 
 
 @router.get("/dashboard/runs/{run_id}/preview.png", response_class=Response)
-def preview_picture(run_id: RunId, store: StoreDep,
-                    field: ColourBy = "speed",
-                    k: Annotated[int, Query(ge=-10**6, le=10**6)] = -1):
-    """The picture of ``GET /runs/{id}/preview.png``, read in turn with the other pictures."""
-    from sphflow.render import frame_png
-
-    frame = _one_frame(trajectory_or_404(store, record_or_404(store, run_id)), k)
-    try:
-        return _png(frame_png(frame, field))
-    except ValueError as err:  # a field this run does not have
-        raise HTTPException(422, str(err)) from err
+async def preview_picture(run_id: RunId, store: StoreDep, request: Request,
+                          field: ColourBy = "speed",
+                          k: Annotated[int, Query(ge=-10**6, le=10**6)] = -1):
+    """The picture of ``GET /runs/{id}/preview.png`` (the same read, off the event loop)."""
+    return _png(await reads.off_thread(request, results.preview_png, store, run_id, field, k,
+                                       request.app.state.settings.read_timeout_s))
 
 
 @router.get("/dashboard/runs/{run_id}/diagnostics.png", response_class=Response)
-def diagnostics_picture(run_id: RunId, store: StoreDep):
+async def diagnostics_picture(run_id: RunId, store: StoreDep, request: Request):
     """The run's diagnostics plot (``sphflow render``'s), from the per-frame scalars only."""
-    from sphflow.render import diagnostics_png
-
-    scalars = _scalars(trajectory_or_404(store, record_or_404(store, run_id)))
-    if scalars.sizes.get("time", 0) == 0:
-        raise HTTPException(404, f"run {run_id} has no frames yet")
-    return _png(diagnostics_png(scalars))
+    return _png(await reads.off_thread(request, _diagnostics_png, store, run_id,
+                                       request.app.state.settings.read_timeout_s))
 
 
 @router.get("/dashboard/sweeps/{sweep_id}", response_class=HTMLResponse)
