@@ -23,8 +23,8 @@ Optional numerical terms: Monaghan (1992) artificial viscosity (on fluid-wall pa
 wall's velocity, its ghost velocity, the fluid's mirrored or none: ``WALL_AV_*``) and Molteni & Colagrossi (2009) density diffusion. Optional
 consistency terms: the kernel-gradient correction (Bonet & Lok 1999, ``B_i grad W`` in the
 velocity gradient, the pair mean ``(B_i + B_j)/2`` in the viscous pair terms; see
-:func:`correction_tensor`) and the harmonic pair viscosity of the Morris term
-(:func:`pair_viscosity`). With a heat model, :func:`heat_rates` walks the same lists for
+:func:`correction_tensor`). The Morris term's pair viscosity is a mean of the two
+(:func:`pair_viscosity`, geometric by default). With a heat model, :func:`heat_rates` walks the same lists for
 ``dT/dt`` (a separate pass, so isothermal runs carry no heat code in pass B).
 Wall particles enter with their Adami et al. (2012) pressure and density and their ghost
 velocity (:mod:`sphflow.boundary`); continuity sees their prescribed velocity (no
@@ -407,18 +407,26 @@ def pair_correction(kcorr, i, j, fluid_j, rx, ry, rz):
     return gx, gy, gz, s
 
 
+# the pair viscosity of the Morris term (numerics.viscosity_mean)
+MEAN_ARITHMETIC = 0
+MEAN_HARMONIC = 1
+MEAN_GEOMETRIC = 2
+VISCOSITY_MEANS = {"arithmetic": MEAN_ARITHMETIC, "harmonic": MEAN_HARMONIC, "geometric": MEAN_GEOMETRIC}
+
+
 @jit
-def pair_viscosity(harmonic, eta_i, eta_j):
-    """The pair viscosity of the Morris term, as the sum ``eta_i + eta_j`` (Morris et al.
-    1997) or, with ``harmonic``, twice the harmonic mean ``4 eta_i eta_j / (eta_i + eta_j)``
-    (Cleary & Monaghan 1999 for conductivities): the pair is two resistances in series, so
-    the harmonic mean carries the stress across a jump of the viscosity (a plug edge)
-    where the sum lets the stiff side dominate."""
-    if harmonic == 1:
+def pair_viscosity(mean, eta_i, eta_j):
+    """The pair viscosity of the Morris term as twice a mean of ``eta_i`` and ``eta_j``:
+    the sum ``eta_i + eta_j`` (Morris et al. 1997), ``4 eta_i eta_j / (eta_i + eta_j)``
+    (harmonic: two resistances in series, as Cleary & Monaghan 1999 take conductivities)
+    or ``2 sqrt(eta_i eta_j)`` (geometric, between the two). All agree for a constant
+    viscosity; across a steep change (a plug edge) the sum follows the stiff side and the
+    harmonic mean the soft one (measured on channels: docs/benchmarks.md)."""
+    if mean == MEAN_GEOMETRIC:
+        return 2.0 * math.sqrt(eta_i * eta_j)
+    if mean == MEAN_HARMONIC:
         e = eta_i + eta_j
         return 4.0 * eta_i * eta_j / e if e > 0.0 else 0.0
-    if harmonic == 2:
-        return 2.0 * math.sqrt(eta_i * eta_j)
     return eta_i + eta_j
 
 
@@ -475,7 +483,7 @@ def accelerations(ps, grid, nb, phys, viscous):
     length = grid.length
     periodic = grid.periodic
     corrected = phys.corrected
-    harmonic = phys.harmonic_viscosity
+    mean = phys.viscosity_mean
     wall_av = phys.wall_av
     to_surface = ps.to_surface
     gravity = phys.gravity
@@ -558,7 +566,7 @@ def accelerations(ps, grid, nb, phys, viscous):
                 sc = 1.0
             if scheme != STRESS_TENSOR:
                 # (r_ij . grad W) / r^2 is exactly F_ij: no 0.01 h^2 regulariser needed
-                fv = -mj * inv_rhoj * inv_rhoi * pair_viscosity(harmonic, etai, eta[j]) * f * sc
+                fv = -mj * inv_rhoj * inv_rhoi * pair_viscosity(mean, etai, eta[j]) * f * sc
                 ax += fv * (vvisc[j, 0] - uvi)
                 ay += fv * (vvisc[j, 1] - vvi)
                 az += fv * (vvisc[j, 2] - wvi)

@@ -198,7 +198,7 @@ def _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, out, add_x, sm, sn, wal
     length = grid.length
     periodic = grid.periodic
     nested = phys.scheme == MORRIS_FULL
-    harmonic = phys.harmonic_viscosity
+    mean = phys.viscosity_mean
     corrected = phys.corrected
     kcorr = ps.kernel_correction
     px = periodic[0]
@@ -231,7 +231,7 @@ def _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, out, add_x, sm, sn, wal
             j = nbr[i, k]
             f = nbr_f[i, k]
             mrr = mass[j] / rho[j] * inv_rhoi
-            fv = -mrr * pair_viscosity(harmonic, etai, eta[j]) * f
+            fv = -mrr * pair_viscosity(mean, etai, eta[j]) * f
             if corrected or nested or (walls != WALLS_GIVEN and kind[j] != FLUID):
                 rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
                                            px, py, pz, lx, ly, lz)
@@ -320,7 +320,7 @@ def _wall_coupling(ps, grid, nb, phys, mirror, diag):
         d = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
-            c = -mass[j] / (rho[j] * rho[i]) * pair_viscosity(phys.harmonic_viscosity, eta[i], eta[j]) * nbr_f[i, k] * _morris_factor(ps, grid, phys, i, j)
+            c = -mass[j] / (rho[j] * rho[i]) * pair_viscosity(phys.viscosity_mean, eta[i], eta[j]) * nbr_f[i, k] * _morris_factor(ps, grid, phys, i, j)
             d += c
             if kind[j] != FLUID:
                 s += c
@@ -348,7 +348,7 @@ def _morris_diagonal(ps, grid, nb, phys, diag):
         d = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
-            d += -mass[j] / (rho[j] * rho[i]) * pair_viscosity(phys.harmonic_viscosity, eta[i], eta[j]) * nbr_f[i, k] * _morris_factor(ps, grid, phys, i, j)
+            d += -mass[j] / (rho[j] * rho[i]) * pair_viscosity(phys.viscosity_mean, eta[i], eta[j]) * nbr_f[i, k] * _morris_factor(ps, grid, phys, i, j)
         diag[i] = d
 
 

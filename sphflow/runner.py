@@ -16,7 +16,7 @@ import xarray as xr
 from sphflow import __version__, run_status
 from sphflow.derived import Derived, derive
 from sphflow.fields import CARRIED, CARRIED_WITH_HEAT, CARRIED_WITH_IMPLICIT, FLUID, KIND_MEANINGS, OUTPUT_FIELDS, carried, frame_columns
-from sphflow.forces import MORRIS, MORRIS_FULL, VISCOUS_SCHEMES, WALL_AV
+from sphflow.forces import MORRIS, MORRIS_FULL, VISCOSITY_MEANS, VISCOUS_SCHEMES, WALL_AV
 from sphflow.kernels import morris_stiffness_ratio
 from sphflow.integrator import (
     CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_NAMES, NEIGHBOUR_CAPACITY, NON_FINITE,
@@ -344,7 +344,7 @@ def _physics(s: Scenario, d: Derived, scheme: int, gravity: np.ndarray) -> Physi
         thermal=thermal_parameters(s.material), rho0=float(s.material.rho0), c0=float(d.sound_speed),
         gravity=np.ascontiguousarray(gravity, dtype=np.float64), scheme=int(scheme),
         alpha=float(num.artificial_viscosity), diffusion=float(num.density_diffusion),
-        corrected=bool(num.kernel_correction), harmonic_viscosity=("arithmetic", "harmonic", "geometric").index(num.viscosity_mean),
+        corrected=bool(num.kernel_correction), viscosity_mean=VISCOSITY_MEANS[num.viscosity_mean],
         wall_av=WALL_AV[num.wall_artificial_viscosity],
         heat_on=hm is not None,
         conductivity=float(hm.conductivity) if hm else 0.0,

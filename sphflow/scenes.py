@@ -124,6 +124,16 @@ def _tank_walls(plan: list[float], wall_top: float, t: float) -> list[WallBlock]
     return walls
 
 
+def _channel_correction(numerics: dict, rheology) -> None:
+    """Poiseuille of a Newtonian fluid takes the kernel correction by default: it removes the
+    lattice moment's 0.26 % (2e-6 left at 20 and 40 across). Not Couette, whose error is
+    1e-7 either way and whose start-up error it raises (0.17 % against under 0.1 % at
+    t = 0.1 s, 20 across); not the yield-stress channels and slumps, where it costs
+    accuracy (docs/benchmarks.md, issue 13)."""
+    if rheology.model == "newtonian":
+        numerics.setdefault("kernel_correction", True)
+
+
 def _channel(width: float, dx: float, dim: int, columns: int | None, numerics: dict,
              top_velocity: list[float] | None) -> dict:
     """Fluid between walls at y = 0 and y = width, periodic along x (and z in 3D)."""
@@ -154,7 +164,8 @@ def poiseuille(width: PositiveFloat = 1e-3, dx: PositiveFloat | None = None, bod
 
     Driven by ``body_force`` [m/s2] along x from rest. Default rheology: Newtonian with
     kinematic viscosity 1e-6 m2/s; default ``dx = width / 40``. ``columns``: particles
-    along the periodic length (default enough for 3 kernel radii).
+    along the periodic length (default enough for 3 kernel radii). A Newtonian fluid
+    takes the kernel correction unless ``kernel_correction`` says otherwise.
     """
     dx = width / 40 if dx is None else dx
     numerics, common = _split(kw, "poiseuille")
@@ -166,6 +177,7 @@ def poiseuille(width: PositiveFloat = 1e-3, dx: PositiveFloat | None = None, bod
         if math.isfinite(u_max) and u_max > 0:
             numerics["reference_speed"] = float(u_max)
     numerics.setdefault("reference_length", width)
+    _channel_correction(numerics, rheo)
     return _scenario(
         "poiseuille", dim, common, numerics,
         **_channel(width, dx, dim, columns, numerics, None),
@@ -187,10 +199,11 @@ def couette(width: PositiveFloat = 1e-3, dx: PositiveFloat | None = None, wall_v
     numerics, common = _split(kw, "couette")
     numerics.setdefault("reference_speed", abs(wall_velocity))
     numerics.setdefault("reference_length", width)
+    rheo = _rheology(rheology)
     return _scenario(
         "couette", dim, common, numerics,
         **_channel(width, dx, dim, columns, numerics, _vec(dim, x=wall_velocity)),
-        material={"rho0": rho0, "rheology": _rheology(rheology)},
+        material={"rho0": rho0, "rheology": rheo},
         gravity=[0.0] * dim,
         dx=dx, t_end=t_end,
     )

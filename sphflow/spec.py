@@ -588,10 +588,13 @@ class Numerics(BaseModel):
         "mode undamped: 4.8 % L2 error on Poiseuille at 40 particles across, against 0.26 %).",
     )
     viscosity_mean: Literal["arithmetic", "harmonic", "geometric"] = Field(
-        default="arithmetic",
-        description="Pair viscosity of the Morris term: 'arithmetic' (eta_i + eta_j, Morris et al. 1997) or "
-        "'harmonic' (4 eta_i eta_j / (eta_i + eta_j): the stress carried across a jump of the viscosity, as at a "
-        "plug edge, like two resistances in series).",
+        default="geometric",
+        description="Pair viscosity of the Morris term (the same for constant viscosity): 'geometric' "
+        "(2 sqrt(eta_i eta_j)), 'arithmetic' (eta_i + eta_j, Morris et al. 1997) or 'harmonic' "
+        "(4 eta_i eta_j / (eta_i + eta_j), two resistances in series). Where the viscosity varies steeply (a plug "
+        "edge) the arithmetic sum lets the stiff side dominate (Mendes-Dutra J = 10 channel 7.8 % slow at 20 "
+        "across) and the harmonic one the soft side (5.5 % fast); the geometric 2.3 %, and the Roussel & Coussot "
+        "spread converges with it (docs/benchmarks.md).",
     )
     kernel_correction: bool = Field(
         default=False,

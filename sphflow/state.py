@@ -126,7 +126,7 @@ class Physics(NamedTuple):
     alpha: float  # Monaghan artificial viscosity coefficient
     diffusion: float  # Molteni & Colagrossi density diffusion coefficient
     wall_av: int  # artificial viscosity on fluid-wall pairs (sphflow.forces.WALL_AV_*)
-    harmonic_viscosity: int  # the Morris pair viscosity as twice the harmonic mean (sphflow.forces.pair_viscosity)
+    viscosity_mean: int  # the Morris pair viscosity's mean (sphflow.forces.MEAN_*)
     corrected: bool  # kernel-gradient correction B_i in the gradient and the pair terms (sphflow.forces)
     heat_on: bool  # the heat model; False skips every heat computation
     conductivity: float  # k [W/(m K)]

@@ -46,11 +46,15 @@ def _poiseuille(n, **numerics):
 
 
 def test_poiseuille_error_is_the_lattice_moment_and_the_correction_removes_it():
-    """Without the correction the error is the moment's defect (0.26 %); with it, below
-    the issue's 0.02 % (measured 2.2e-6: the time discretisation and the wall fit)."""
+    """Without the correction the error is the moment's defect (0.26 %); with it (the
+    Poiseuille scene's default for a Newtonian fluid), below the issue's 0.02 % (measured
+    2.2e-6: the time discretisation and the wall fit)."""
+    assert sphflow.scenes.poiseuille().numerics.kernel_correction
+    assert not sphflow.scenes.poiseuille(rheology={"model": "bingham", "tau0": 1e-3, "plastic_viscosity": 0.01,
+                                                   "m": 50.0}).numerics.kernel_correction
     defect = 1.0 - _lattice_moment()
     assert defect == pytest.approx(0.0026, abs=2e-4)
-    plain, _ = _poiseuille(20)
+    plain, _ = _poiseuille(20, kernel_correction=False)
     assert plain == pytest.approx(defect, rel=0.05)
     corrected, ds = _poiseuille(20, kernel_correction=True)
     assert corrected < 2e-4
@@ -59,7 +63,7 @@ def test_poiseuille_error_is_the_lattice_moment_and_the_correction_removes_it():
     # decaying at about 7 /s to 2e-6 at 1 s (the plain run: 0.22-0.26 % at every frame). Not
     # the operator's error, which the final value bounds; the cause of the early part is
     # not established (the slowest mode alone would decay at pi^2 nu / W^2 = 9.9 /s)
-    _, ds_plain = _poiseuille(20)
+    _, ds_plain = _poiseuille(20, kernel_correction=False)
     frames = [validation.poiseuille_error(ds, WIDTH, FORCE, NU, frame=k) for k in range(1, ds.sizes["time"])]
     plain_frames = [validation.poiseuille_error(ds_plain, WIDTH, FORCE, NU, frame=k)
                     for k in range(1, ds.sizes["time"])]
@@ -70,7 +74,7 @@ def test_correction_composes_with_the_implicit_viscous_step():
     """The implicit operator uses the same corrected pair coefficient (its matrix-free
     product and its Jacobi diagonal): at 1 s 4.6e-5 measured, against 0.25 % without."""
     corrected, _ = _poiseuille(20, kernel_correction=True, viscosity_solver="implicit")
-    plain, _ = _poiseuille(20, viscosity_solver="implicit")
+    plain, _ = _poiseuille(20, viscosity_solver="implicit", kernel_correction=False)
     assert corrected < 2e-4 < plain
 
 

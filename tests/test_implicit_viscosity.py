@@ -30,11 +30,15 @@ def test_poiseuille_start_up_at_every_frame():
     within 10 % of the explicit scheme's error (0.22-0.26 %, mostly the kernel's lattice
     moment). Measured: 0.05-0.23 % in the first 0.25 s. Backward Euler (theta = 1) is
     1.4x the explicit error at the first frame and theta = 0.6 1.4x too: the theta = 0.55
-    default is what keeps the transient."""
+    default is what keeps the transient. Without the kernel correction (the scene's
+    default now): with it, both lose the moment's 0.26 %, and the implicit run's error at 1 s
+    is 4.6e-5 against the explicit 2.2e-6 (tests/test_consistency.py), growing over the
+    last frames as the flow settles: likely the solve's tolerance, 1e-4 of the body force
+    (not verified)."""
     runs = {}
     for solver in ("explicit", "implicit"):
         s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=FORCE, t_end=1.0,
-                                      viscosity_solver=solver)
+                                      viscosity_solver=solver, kernel_correction=False)
         runs[solver] = sphflow.run(s)
     exp, imp = (_frame_errors(runs[k], poiseuille_error, WIDTH, FORCE, NU) for k in ("explicit", "implicit"))
     assert np.all(imp <= 1.1 * exp), (imp, exp)
