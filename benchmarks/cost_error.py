@@ -242,6 +242,8 @@ def main() -> None:
     ap.add_argument("--cases", nargs="*", default=list(CASES))
     ap.add_argument("--consistency", action="store_true",
                     help="only the default kernel, with and without the consistency options (issue 13)")
+    ap.add_argument("--merge", action="store_true",
+                    help="keep the other cases' rows of the existing CSV (rerun some cases only)")
     args = ap.parse_args()
     global RESULTS
     if args.quick:  # quick results never overwrite the full ones
@@ -271,6 +273,15 @@ def main() -> None:
         for options in variations:
             rows.append(measure(case, builder, middle, args.quick, KERNELS[0], options))
             print(rows[-1], flush=True)
+    if args.merge and (RESULTS / "cost_error.csv").exists():
+        with (RESULTS / "cost_error.csv").open() as fh:
+            kept = [r for r in csv.DictReader(fh) if r["case"] not in args.cases]
+        for r in kept:
+            for k in ("resolution", "particles", "steps", "particle_steps_per_s"):
+                r[k] = int(float(r[k]))
+            for k in ("wall_s", "error", "sim_time_s"):
+                r[k] = float(r[k])
+        rows = [r for case in CASES for r in kept + rows if r["case"] == case]
     with (RESULTS / "cost_error.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
