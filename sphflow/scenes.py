@@ -11,13 +11,14 @@ has a full kernel support.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Callable, Literal
 
 from pydantic import ConfigDict, NonNegativeFloat, PositiveFloat, PositiveInt, validate_call
 
 from sphflow.analytic import channel_profile
-from sphflow.spec import FluidBlock, Newtonian, Numerics, Rheology, Scenario, WallBlock
+from sphflow.spec import FluidBlock, Newtonian, Numerics, Rheology, Scenario, WallBlock, plain_python
 
 _NUMERICS_FIELDS = set(Numerics.model_fields)
 _COMMON = {"t_end", "output_interval", "output_fields", "name"}
@@ -29,8 +30,14 @@ def _register(fn):
     """Register a scene; its arguments are validated (bad input names the parameter)."""
     # strict: a string is no number ("1e-4" for dx is refused, naming dx); NaN and inf are no numbers either
     checked = validate_call(fn, config=ConfigDict(strict=True, allow_inf_nan=False))
-    SCENES[fn.__name__] = checked
-    return checked
+
+    @functools.wraps(fn)
+    def scene(*args, **kwargs):
+        # tuples and NumPy numbers are fine from Python callers (strings are still refused)
+        return checked(*plain_python(list(args)), **plain_python(kwargs))
+
+    SCENES[fn.__name__] = scene
+    return scene
 
 
 def _split(kwargs: dict[str, Any], scene: str) -> tuple[dict, dict]:

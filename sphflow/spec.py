@@ -26,6 +26,21 @@ FIELDS = tuple(OUTPUT_FIELDS)
 ``temperature`` only in runs with the heat model (:data:`sphflow.fields.OUTPUT_FIELDS`)."""
 
 
+def plain_python(value):
+    """``value`` with tuples as lists and NumPy arrays and scalars as Python ones, through
+    dicts and lists: the spec is strict (a string is no number), and these are what a
+    library caller naturally passes for lists and numbers."""
+    if isinstance(value, dict):
+        return {k: plain_python(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain_python(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return plain_python(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
 class SpecError(ValueError):
     """A check across fields failed; ``loc`` is the path of the field it names (pydantic puts
     such errors on the model, and the service adds ``loc`` so the answer names the field)."""
@@ -647,6 +662,11 @@ class Scenario(BaseModel):
     """A complete simulation: geometry, material, numerics and output."""
 
     model_config = _STRICT
+
+    @model_validator(mode="before")
+    @classmethod
+    def _plain_input(cls, data):
+        return plain_python(data) if isinstance(data, dict) else data
 
     name: str = Field(default="custom", max_length=200, description="Label of the run [-].")
     dim: Literal[2, 3] = Field(default=2, description="Spatial dimension [-]: 2 or 3.")

@@ -129,3 +129,19 @@ def test_scene_keyword_errors_name_the_parameter():
     # numerics keywords reach the spec
     s = sphflow.scenes.hydrostatic(kernel="sextic", cfl=0.05, h_over_dx=2.5)
     assert (s.numerics.kernel, s.numerics.cfl, s.numerics.h_over_dx) == ("sextic", 0.05, 2.5)
+
+
+def test_python_callers_may_pass_tuples_and_numpy_numbers_but_not_strings():
+    """The spec is strict about numbers (a string is refused, naming its field) but takes
+    what Python code naturally passes: tuples for lists, NumPy arrays and scalars."""
+    import numpy as np
+
+    s = sphflow.scenes.poiseuille(columns=np.int64(12), dx=np.float64(2.5e-5))
+    assert s.dx == 2.5e-5 and type(s.dx) is float
+    d = sphflow.scenes.dam_break().model_dump()
+    assert sphflow.Scenario.model_validate({**d, "gravity": (0.0, -9.81)}).gravity == [0.0, -9.81]
+    assert sphflow.Scenario(**{**d, "gravity": np.array([0.0, -9.81])}).gravity == [0.0, -9.81]
+    with pytest.raises(ValidationError, match=r"dx\n.*valid number"):
+        sphflow.scenes.dam_break(dx="1e-3")
+    with pytest.raises(ValidationError, match=r"t_end\n.*valid number"):
+        sphflow.Scenario.model_validate({**d, "t_end": "1e-4"})
