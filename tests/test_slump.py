@@ -119,9 +119,11 @@ def test_spread_regime_2d_roussel_coussot():
         top at x = 0:      +12%     +17%     +18%   (the spike)
         wall, steps:       38 s 4 k 55 s 29 k 265 s 78 k
 
-    The half-length moves away from the prediction as dx shrinks, so this is not a
-    convergence claim: the bound is a regression bound at H/dx = 20, twice the measured
-    1.45%. The creep of the regularised law (about H / m) adds ~0.7% to L per second
+    With the arithmetic pair viscosity (the default before issue 13) the half-length moved
+    away from the prediction as dx shrank (the table above); with the geometric one
+    (default now) |L_sph / L - 1| is 2.5 / 1.1 / 0.34 % at H/dx 10 / 20 / 30, converging
+    (test_spread_regime_converges). The bound here is a regression bound at H/dx = 20,
+    twice the arithmetic run's 1.45%. The creep of the regularised law (about H / m) adds ~0.7% to L per second
     after the stop at t = 0.04 (H/dx = 10); at t = 0.02 (L / H_f = 9.8) the stop comes while the
     deposit still creeps and L_sph is 6.6% short at H/dx = 20 and 30 (3.4% short after
     3 s at H/dx = 20), which is why the test stays at t = 0.04. The mean top is bounded by half a
@@ -146,3 +148,25 @@ def test_spread_regime_2d_roussel_coussot():
     assert ds.attrs["stopped_at_rest_s"] > 0
     assert float(ds.time[-1]) < 0.5 * s.t_end
     assert ds.max_speed.values[-1] < s.stop_speed
+
+
+def _spread_half_length_error(per_height):
+    t_star, width = 0.04, 2 * H
+    ts = math.sqrt(H / G)
+    rheology = {"model": "bingham", "tau0": t_star * RHO0 * G * H,
+                "plastic_viscosity": 0.01 * RHO0 * math.sqrt(G * H) * H, "m": 100 * ts}
+    s = sphflow.scenes.slump(column_width=width, column_height=H, dx=H / per_height, rheology=rheology, dim=2)
+    length, _ = sphflow.analytic.spread_deposit_2d(width * H, rheology["tau0"], RHO0, G)
+    ds = sphflow.run(s)
+    x = ds.x.values[-1, fluid_mask(ds)]
+    return abs((0.5 * (x.max() - x.min()) + 0.5 * s.dx) / length - 1.0)
+
+
+@pytest.mark.slow
+def test_spread_regime_converges():
+    """The Roussel & Coussot half-length error falls with resolution, H/dx 10 -> 20 -> 30
+    (measured 2.5 / 1.1 / 0.34 % with the geometric pair viscosity; the arithmetic sum gave
+    0.0 / 1.3 / 3.4 %, moving away). Each step must lower it, and H/dx = 30 be within 1 %."""
+    errors = [_spread_half_length_error(n) for n in (10, 20, 30)]
+    assert errors[0] > errors[1] > errors[2], errors
+    assert errors[2] < 0.01, errors
