@@ -386,20 +386,13 @@ def pair_correction(kcorr, i, j, fluid_j, rx, ry, rz):
     Laplacian's second moment along the pair). For a wall neighbour (not ``fluid_j``)
     ``B_i`` alone: a wall particle's own kernel sum is cut off at the wall's outer edge,
     and walls stand in for the fluid's continuation."""
-    if fluid_j:
-        bxx = 0.5 * (kcorr[i, 0] + kcorr[j, 0])
-        byy = 0.5 * (kcorr[i, 1] + kcorr[j, 1])
-        bzz = 0.5 * (kcorr[i, 2] + kcorr[j, 2])
-        bxy = 0.5 * (kcorr[i, 3] + kcorr[j, 3])
-        bxz = 0.5 * (kcorr[i, 4] + kcorr[j, 4])
-        byz = 0.5 * (kcorr[i, 5] + kcorr[j, 5])
-    else:
-        bxx = kcorr[i, 0]
-        byy = kcorr[i, 1]
-        bzz = kcorr[i, 2]
-        bxy = kcorr[i, 3]
-        bxz = kcorr[i, 4]
-        byz = kcorr[i, 5]
+    w = 0.5 if fluid_j else 0.0  # the share of B_j
+    bxx = kcorr[i, 0] + w * (kcorr[j, 0] - kcorr[i, 0])
+    byy = kcorr[i, 1] + w * (kcorr[j, 1] - kcorr[i, 1])
+    bzz = kcorr[i, 2] + w * (kcorr[j, 2] - kcorr[i, 2])
+    bxy = kcorr[i, 3] + w * (kcorr[j, 3] - kcorr[i, 3])
+    bxz = kcorr[i, 4] + w * (kcorr[j, 4] - kcorr[i, 4])
+    byz = kcorr[i, 5] + w * (kcorr[j, 5] - kcorr[i, 5])
     gx = bxx * rx + bxy * ry + bxz * rz
     gy = bxy * rx + byy * ry + byz * rz
     gz = bxz * rx + byz * ry + bzz * rz
