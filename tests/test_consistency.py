@@ -126,3 +126,28 @@ def test_geometric_pair_viscosity_on_a_bingham_channel():
         law = s.material.rheology
         errors[mean] = relative_l2(u, channel_profile(y, W, BODY_FORCE, RHO0, law.model, law.law_parameters()))
     assert errors["geometric"] < 0.008 < errors["arithmetic"], errors
+
+
+def test_correction_tensor_against_numpy():
+    """The closed forms of :func:`sphflow.forces.correction_tensor` (2D and 3D smallest
+    eigenvalue, inverse, relaxation) against numpy on random symmetric positive moments,
+    from nearly singular to full (so the relaxation's three regimes are all met)."""
+    from sphflow.forces import correction_tensor
+
+    rng = np.random.default_rng(13)
+    seen = set()
+    for dim in (2, 3):
+        for _ in range(300):
+            q, _r = np.linalg.qr(rng.normal(size=(dim, dim)))
+            m = q @ np.diag(rng.uniform(0.05, 1.2, dim)) @ q.T
+            lam = np.linalg.eigvalsh(m).min()
+            w = np.clip((lam - 0.2) / 0.2, 0.0, 1.0)
+            seen.add(0 if w == 0 else 2 if w == 1 else 1)
+            ref = np.eye(3)
+            ref[:dim, :dim] = w * np.linalg.inv(m) + (1 - w) * np.eye(dim) if w > 0 else np.eye(dim)
+            full = np.zeros((3, 3))
+            full[:dim, :dim] = m
+            b = correction_tensor(full[0, 0], full[1, 1], full[2, 2], full[0, 1], full[0, 2], full[1, 2], dim)
+            got = np.array([[b[0], b[3], b[4]], [b[3], b[1], b[5]], [b[4], b[5], b[2]]])
+            assert np.allclose(got, ref, rtol=1e-9, atol=1e-9), (dim, m, got, ref)
+    assert seen == {0, 1, 2}
