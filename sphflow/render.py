@@ -120,7 +120,7 @@ def diagnostics_figure(ds, dpi: int = 100):
 
     from sphflow.integrator import LIMIT_NAMES
 
-    fig = Figure(figsize=(6.4, 6.0), dpi=dpi)
+    fig = Figure(figsize=(6.4, 6.0), dpi=dpi, layout="constrained")  # no clipped axis labels
     axes = fig.subplots(3, 1, sharex=True)
     t = ds.time.values
     axes[0].plot(t, ds.kinetic_energy.values)
