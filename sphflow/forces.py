@@ -139,8 +139,8 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
     for i in prange(n):
         fluid_i = kind[i] == FLUID
         nbr_n[i] = 0
-        if corrected:
-            set_identity(kcorr, i)
+        if corrected and not fluid_i:
+            set_identity(kcorr, i)  # fluid rows get theirs after the neighbour sum
         if not gradient:
             eta[i] = eta_rest if isothermal else viscosity_at(law, law_params, thermal, temp[i], 0.0)
             if not fluid_i:

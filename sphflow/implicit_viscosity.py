@@ -285,28 +285,29 @@ def _apply(ps, grid, nb, phys, vs, x, out, dt):
 
 
 @jit
-def _morris_factor(ps, grid, phys, i, j):
-    """The kernel correction's Morris factor ``s_ij`` of a pair (1 without the correction)."""
+def _morris_rate(ps, grid, phys, i, j, f):
+    """The Morris term's pair rate ``m_j eta_ij |F_ij| s_ij / (rho_i rho_j)`` (``eta_ij`` the
+    pair viscosity, ``s_ij`` the kernel correction's factor, 1 without it), as in
+    :func:`_viscous_acceleration`."""
+    rate = -ps.mass[j] / (ps.rho[j] * ps.rho[i]) * pair_viscosity(phys.viscosity_mean, ps.eta[i], ps.eta[j]) * f
     if not phys.corrected:
-        return 1.0
+        return rate
     pos = ps.pos
     rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
                                grid.periodic[0], grid.periodic[1], grid.periodic[2],
                                grid.length[0], grid.length[1], grid.length[2])
-    return pair_correction(ps.kernel_correction, i, j, ps.kind[j] == FLUID, rx, ry, rz)[3]
+    return rate * pair_correction(ps.kernel_correction, i, j, ps.kind[j] == FLUID, rx, ry, rz)[3]
 
 
 @pjit
 def _wall_coupling(ps, grid, nb, phys, mirror, diag):
-    """Per fluid row, its coupling rate to the walls ``sum_w m_w (eta_i + eta_w) |F_iw| /
-    (rho_i rho_w)`` into ``mirror`` (the caller turns it into the flag) and its Morris
-    diagonal ``d_i = sum_j m_j (eta_i + eta_j) |F_ij| / (rho_i rho_j)`` into ``diag`` (the
-    Jacobi preconditioner's sums); returns ``max_i d_i`` (half a bound on the operator's
-    largest eigenvalue, by Gershgorin)."""
+    """Per fluid row, its coupling rate to the walls (the sum of :func:`_morris_rate` over
+    its wall neighbours) into ``mirror`` (the caller turns it into the flag) and its Morris
+    diagonal ``d_i`` (the sum over all neighbours) into ``diag`` (the Jacobi
+    preconditioner's sums); returns ``max_i d_i`` (half a bound on the operator's largest
+    eigenvalue, by Gershgorin)."""
     rho = ps.rho
-    mass = ps.mass
     kind = ps.kind
-    eta = ps.eta
     nbr = nb.nbr
     nbr_f = nb.nbr_f
     nbr_n = nb.nbr_n
@@ -320,7 +321,7 @@ def _wall_coupling(ps, grid, nb, phys, mirror, diag):
         d = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
-            c = -mass[j] / (rho[j] * rho[i]) * pair_viscosity(phys.viscosity_mean, eta[i], eta[j]) * nbr_f[i, k] * _morris_factor(ps, grid, phys, i, j)
+            c = _morris_rate(ps, grid, phys, i, j, nbr_f[i, k])
             d += c
             if kind[j] != FLUID:
                 s += c
@@ -332,12 +333,10 @@ def _wall_coupling(ps, grid, nb, phys, mirror, diag):
 
 @pjit
 def _morris_diagonal(ps, grid, nb, phys, diag):
-    """``diag_i = sum_j m_j (eta_i + eta_j) |F_ij| / (rho_i rho_j)`` of fluid rows (again
-    after a Picard update has changed ``eta``)."""
+    """The Morris diagonal ``d_i`` (the sum of :func:`_morris_rate` over the neighbours) of
+    fluid rows (again after a Picard update has changed ``eta``)."""
     rho = ps.rho
-    mass = ps.mass
     kind = ps.kind
-    eta = ps.eta
     nbr = nb.nbr
     nbr_f = nb.nbr_f
     nbr_n = nb.nbr_n
@@ -348,7 +347,7 @@ def _morris_diagonal(ps, grid, nb, phys, diag):
         d = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
-            d += -mass[j] / (rho[j] * rho[i]) * pair_viscosity(phys.viscosity_mean, eta[i], eta[j]) * nbr_f[i, k] * _morris_factor(ps, grid, phys, i, j)
+            d += _morris_rate(ps, grid, phys, i, j, nbr_f[i, k])
         diag[i] = d
 
 

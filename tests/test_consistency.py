@@ -20,6 +20,7 @@ import pytest
 import sphflow
 from sphflow import validation
 from sphflow.fields import FLUID
+from sphflow.kernels import _lattice_pairs
 from sphflow.runner import Simulation
 
 from conftest import fluid_rows, relative_l2
@@ -29,14 +30,8 @@ WIDTH, FORCE, NU = 1e-3, 1e-4, 1e-6
 
 def _lattice_moment(kernel="wendland_c2", h_over_dx=3.0):
     """``-sum_j V_j F(r_j) x_j^2`` over the 2D unit lattice (dx = 1): the Laplacian's moment."""
-    n = int(np.ceil(h_over_dx))
-    x, y = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1))
-    r = np.hypot(x, y).ravel()
-    keep = (r > 0) & (r < h_over_dx)
-    g = sphflow.kernels.kernel_gradient(kernel, 2, np.stack([x.ravel(), y.ravel()], 1)[keep].astype(float),
-                                        h_over_dx)
-    # F_ij r_ij = grad W: the moment is -sum (grad W)_x x
-    return float(-(g[:, 0] * x.ravel()[keep]).sum())
+    offsets, f = _lattice_pairs(kernel, 2, h_over_dx)
+    return float(-(f * offsets[:, 0] ** 2).sum())
 
 
 def _poiseuille(n, **numerics):
