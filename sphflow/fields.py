@@ -88,6 +88,9 @@ def carried(when: str, columns: int, dtype: str) -> tuple[str, ...]:
 
 
 def _fluid_pressure(st, sim) -> np.ndarray:
+    # the incompressible solver's pressure as solved (walls 0: they mirror it per pair)
+    if getattr(sim, "pressure_solver", None) is not None:
+        return st.p.copy()
     # the EOS at the full-step density (walls keep their extrapolated value)
     c2 = sim.derived.sound_speed**2
     return np.where(st.kind == FLUID, c2 * (st.rho - sim.scenario.material.rho0), st.p)

@@ -84,7 +84,8 @@ LIMIT_SOUND = 0
 LIMIT_VISCOUS = 1
 LIMIT_FORCE = 2
 LIMIT_THERMAL = 3
-LIMIT_NAMES = ("sound", "viscous", "force", "thermal")
+LIMIT_COURANT = 4  # the incompressible pressure solver's dt <= courant h / |v|max (sphflow.pressure_solver)
+LIMIT_NAMES = ("sound", "viscous", "force", "thermal", "courant")
 
 
 @pjit

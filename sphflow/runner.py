@@ -26,8 +26,8 @@ from sphflow.particles import build_particles
 from sphflow.rheology import thermal_parameters
 from sphflow.spec import Scenario
 from sphflow.state import (
-    EXPLICIT, IMPLICIT, VISCOSITY_SOLVERS, Controls, Grid, Neighbours, NoViscousSolver, Particles, Physics, StepLog,
-    ViscousSolver,
+    EXPLICIT, IMPLICIT, PRESSURE_SOLVERS, VISCOSITY_SOLVERS, WCSPH, Controls, Grid, Neighbours, NoViscousSolver,
+    Particles, Physics, PressureSolver, StepLog, ViscousSolver,
 )
 from sphflow.trajectory import TrajectoryWriter, open_run
 
@@ -83,6 +83,9 @@ class RunSummary:
     smallest_dt_limit: str = ""
     viscous_solves: int = 0  # implicit viscous steps
     viscous_iterations: int = 0  # their conjugate-gradient iterations, all together
+    pressure_solves: int = 0  # incompressible pressure solves (one a step)
+    pressure_iterations: int = 0  # their Jacobi iterations, all together
+    pressure_error: float = 0.0  # largest average density error reached by a solve
     frames: int = 0
     status: str = run_status.RUNNING
     failure_reason: str = ""
@@ -101,6 +104,10 @@ class RunSummary:
             "implicit_viscous_iterations": self.viscous_iterations,
             "implicit_viscous_iterations_per_step": self.viscous_iterations / max(self.viscous_solves, 1),
             "stopped_at_rest_s": self.stopped_at_rest,
+            "pressure_solves": self.pressure_solves,
+            "pressure_iterations": self.pressure_iterations,
+            "pressure_iterations_per_step": self.pressure_iterations / max(self.pressure_solves, 1),
+            "pressure_density_error_max": self.pressure_error,
         }
         for name, count in self.limit_counts.items():
             out[f"steps_limited_by_{name}"] = count
@@ -134,8 +141,10 @@ class Simulation:
         self.physics = _physics(s, d, self.scheme, self.gravity)
         self.controls = _controls(s, d, self.scheme)
         self.viscous_solver = _viscous_solver(s, d, self.state, self.scheme)
+        self.pressure_solver = _pressure_solver(s, d, self.state)
         self.log = StepLog.start(len(LIMIT_NAMES))
         self._viscous_at_frame = (0, 0)
+        self._pressure_at_frame = (0, 0)
         self._counts_at_frame = self.log.limit_counts.copy()
         # neighbour lists: start at 1.5 times the lattice count within h, grow on demand
         lattice = (math.pi if s.dim == 2 else 4.0 * math.pi / 3.0) * num.h_over_dx**s.dim
@@ -153,6 +162,13 @@ class Simulation:
         self.t = 0.0
         self.steps = 0
         self.evaluate(with_gradient=True)
+        if self.pressure_solver is not None:
+            # incompressible: the density starts at rho0 and the pressure the block asked
+            # for (hydrostatic or 0) is the solver's warm start
+            st = self.state
+            fluid = st.kind == FLUID
+            st.p[:] = np.where(fluid, self.derived.sound_speed**2 * (st.rho - s.material.rho0), 0.0)
+            st.rho[:] = s.material.rho0
 
     # ------------------------------------------------------------ compiled-call plumbing
 
@@ -188,11 +204,22 @@ class Simulation:
         """Step towards ``t_target`` (at most ``max_chunk`` steps); returns (status, row)."""
         resume = False
         while True:
-            t, steps, status, row = step_until(
-                self.state, self.grid, self.neighbours, self.physics, self.controls, self.viscous_solver, self.log,
-                self._carried,
-                self.t, float(t_target), int(max_chunk), int(self.scenario.numerics.max_steps - self.steps), resume,
-            )
+            if self.pressure_solver is None:
+                t, steps, status, row = step_until(
+                    self.state, self.grid, self.neighbours, self.physics, self.controls, self.viscous_solver,
+                    self.log, self._carried,
+                    self.t, float(t_target), int(max_chunk), int(self.scenario.numerics.max_steps - self.steps),
+                    resume,
+                )
+            else:
+                from sphflow.pressure_solver import step_until_incompressible
+
+                t, steps, status, row = step_until_incompressible(
+                    self.state, self.grid, self.neighbours, self.physics, self.controls, self.viscous_solver,
+                    self.pressure_solver, self.log, self._carried,
+                    self.t, float(t_target), int(max_chunk), int(self.scenario.numerics.max_steps - self.steps),
+                    resume,
+                )
             self.t = t
             self.steps += steps
             max_chunk -= steps
@@ -217,6 +244,7 @@ class Simulation:
             # the limit that set the time step most often since the previous frame (-1: no step)
             "dt_limit": self._governing_limit(),
             **self._viscous_stats(),
+            **self._pressure_stats(),
         }
         order = np.argsort(st.pid)
         for name, values in frame_columns(st, self, self.scenario.dim, self.output_fields).items():
@@ -231,6 +259,16 @@ class Simulation:
         residual = float(self.log.viscous_residual[0])
         self.log.viscous_residual[0] = 0.0
         return {"viscous_iterations": di / ds if ds else 0.0, "viscous_residual": residual}
+
+    def _pressure_stats(self) -> dict:
+        """Incompressible pressure solves since the previous frame: mean Jacobi iterations, largest density error."""
+        solves, iterations = int(self.log.pressure_solves[0]), int(self.log.pressure_iterations[0])
+        ds, di = solves - self._pressure_at_frame[0], iterations - self._pressure_at_frame[1]
+        self._pressure_at_frame = (solves, iterations)
+        err = float(self.log.pressure_error[0])
+        self.log.pressure_error[0] = 0.0
+        self._pressure_error_max = max(getattr(self, "_pressure_error_max", 0.0), err)
+        return {"pressure_iterations": di / ds if ds else 0.0, "density_error": err}
 
     def _governing_limit(self) -> int:
         since = self.log.limit_counts - self._counts_at_frame
@@ -318,6 +356,41 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
         picard_tolerance=float(num.picard_tolerance), wall_passes=int(num.implicit_wall_passes),
         **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar", "a_old")},
         tg=np.zeros((rows, 9)), diag=np.zeros(rows), morris_diag=np.zeros(rows), mirror=np.zeros(rows), theta_step=np.ones(1),
+    )
+
+
+def _lattice_density(s: Scenario, d: Derived) -> float:
+    """The summation density ``m sum_j W(|x_j|)`` of a particle in the full square lattice of
+    spacing dx (itself included): the incompressible solver's target, so that the lattice
+    the scene starts from is at rest (Wendland C2 at h = 3 dx: within 0.1 % of rho0)."""
+    from sphflow.kernels import KERNELS, kernel_value
+
+    reach = int(math.ceil(s.numerics.h_over_dx)) + 1
+    axes = np.arange(-reach, reach + 1, dtype=float) * s.dx
+    offsets = np.stack(np.meshgrid(*([axes] * s.dim), indexing="ij"), axis=-1).reshape(-1, s.dim)
+    r = np.sqrt(np.einsum("ij,ij->i", offsets, offsets))
+    r = r[r < d.h]
+    return float(d.particle_mass_fluid * kernel_value(s.numerics.kernel, s.dim, r, d.h).sum())
+
+
+def _pressure_solver(s: Scenario, d: Derived, st: Particles) -> PressureSolver | None:
+    """The incompressible pressure solver's settings and work arrays (None for WCSPH)."""
+    num = s.numerics
+    mode = PRESSURE_SOLVERS[num.pressure_solver]
+    if mode == WCSPH:
+        return None
+    n = st.n
+    return PressureSolver(
+        summation=num.pressure_density == "summation", divergence=num.pressure_solver == "dfsph",
+        rho_rest=_lattice_density(s, d) if num.pressure_density == "summation" else float(s.material.rho0),
+        kernel_sigma=float(d.kernel_sigma), rho_sum=np.zeros(n),
+        free_surface=float(num.free_surface_density), lattice_density=_lattice_density(s, d), free=np.zeros(n),
+        rho_base=np.full(n, _lattice_density(s, d) if num.pressure_density == "summation" else float(s.material.rho0)),
+        p_div=np.zeros(n),
+        mode=mode, courant=float(num.courant), tolerance=float(num.pressure_tolerance),
+        max_error=float(num.pressure_max_error), max_iterations=int(num.pressure_max_iterations), min_iterations=2, omega=float(num.pressure_relaxation),
+        p_min=0.0 if num.pressure_clamp else -math.inf, warm_start=float(num.pressure_warm_start),
+        rho_star=np.zeros(n), rho_pred=np.zeros(n), diag=np.zeros(n), p_new=np.zeros(n), ap=np.zeros((n, 3)),
     )
 
 
@@ -498,6 +571,9 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
         summary.smallest_dt = float(sim.log.smallest_dt[0])
         summary.viscous_solves = int(sim.log.viscous_solves[0])
         summary.viscous_iterations = int(sim.log.viscous_iterations[0])
+        summary.pressure_solves = int(sim.log.pressure_solves[0])
+        summary.pressure_iterations = int(sim.log.pressure_iterations[0])
+        summary.pressure_error = max(getattr(sim, "_pressure_error_max", 0.0), float(sim.log.pressure_error[0]))
         summary.smallest_dt_limit = LIMIT_NAMES[int(sim.log.smallest_limit[0])] if sim.log.smallest_limit[0] >= 0 else ""
         summary.frames = writer.frames_written
         writer.finish(summary.as_attributes())

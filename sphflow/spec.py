@@ -564,6 +564,56 @@ class Numerics(BaseModel):
         description="Auto: take the implicit viscous step when the other limits allow this many explicit viscous "
         "steps [-], [1, 1e4].",
     )
+    pressure_solver: Literal["wcsph", "iisph", "dfsph"] = Field(
+        default="wcsph",
+        description="Pressure: 'wcsph' (weakly compressible, Morris EOS p = c^2 (rho - rho0), step under the sound "
+        "limit) or 'iisph' (implicit incompressible SPH, Ihmsen et al. 2014: pressure from a discrete Poisson "
+        "equation by relaxed Jacobi each step, dt <= courant h / |v|max; sphflow.pressure_solver) or 'dfsph' (the same "
+        "density solve after a divergence-free solve on the velocity, Bender & Koschier 2017).",
+    )
+    courant: float = Field(
+        default=0.1, gt=0.0, le=0.5,
+        description="Incompressible solver: Courant factor, dt <= courant h / |v|max with h the kernel support "
+        "radius [-], (0, 0.5] (0.1 at h = 3 dx moves a particle at most 0.3 dx a step).",
+    )
+    pressure_tolerance: float = Field(
+        default=1e-3, gt=0.0, le=0.1,
+        description="Incompressible solver: stop when the average density error mean(max(rho - rho0, 0)) / rho0 "
+        "is below this [-], (0, 0.1] (0.1 %, DFSPH's default).",
+    )
+    pressure_max_error: float = Field(
+        default=0.01, gt=0.0, le=1.0,
+        description="Incompressible solver: and when the largest density error is below this [-], (0, 1] (the average "
+        "alone let a particle splashing onto the floor pass through the wall).",
+    )
+    pressure_max_iterations: int = Field(
+        default=100, ge=2, le=100_000, description="Incompressible solver: Jacobi iterations per step [-]."
+    )
+    pressure_density: Literal["continuity", "summation"] = Field(
+        default="summation",
+        description="Incompressible solver: the density the solve holds at rho0: 'continuity' (drifted with the "
+        "velocity, as WCSPH's: full at a free surface) or 'summation' (m sum_j W_ij, target the full lattice's sum; "
+        "short by up to 25 % in the top rows at h = 3 dx, which then settle).",
+    )
+    free_surface_density: float = Field(
+        default=0.9, gt=0.0, lt=1.0,
+        description="Incompressible solver with the continuity density: a particle whose kernel sum m sum_j W_ij is "
+        "below this fraction of the full lattice's is on the free surface, where p = 0 [-], (0, 1).",
+    )
+    pressure_clamp: bool = Field(
+        default=True,
+        description="Incompressible solver: clamp the pressure at 0 (no tension, Ihmsen et al. 2014): the summation "
+        "density falls short at a free surface, where the pressure is then 0.",
+    )
+    pressure_warm_start: float = Field(
+        default=1.0, ge=0.0, le=1.0,
+        description="Incompressible solver: the first Jacobi iterate is this times the previous step's pressure [-], "
+        "[0, 1] (0.5 as Ihmsen et al. 2014; 1 made the warm start an integral controller on the density error: a tank "
+        "at rest oscillated and blew up).",
+    )
+    pressure_relaxation: float = Field(
+        default=0.5, gt=0.0, le=1.0, description="Incompressible solver: Jacobi relaxation omega [-], (0, 1]."
+    )
     force_dt_factor: float = Field(
         default=0.125, gt=0.0, le=0.5, description="Force limit factor: dt <= factor sqrt(h / |a|max) [-], (0, 0.5]."
     )

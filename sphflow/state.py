@@ -159,12 +159,17 @@ class StepLog(NamedTuple):
     viscous_solves: np.ndarray  # (1,) int64 implicit viscous steps so far
     viscous_iterations: np.ndarray  # (1,) int64 their conjugate-gradient iterations, all together
     viscous_residual: np.ndarray  # (1,) largest residual reached / force scale (reset per frame)
+    pressure_solves: np.ndarray  # (1,) int64 pressure solves so far (incompressible solver)
+    pressure_iterations: np.ndarray  # (1,) int64 their Jacobi iterations, all together
+    pressure_error: np.ndarray  # (1,) largest average density error reached (reset per frame)
+    divergence_iterations: np.ndarray  # (1,) int64 Jacobi iterations of the divergence-free solves
 
     @classmethod
     def start(cls, limits: int) -> "StepLog":
         return cls(np.zeros(1), np.array([math.inf]), np.array([-1], np.int64), np.zeros(1, np.bool_),
                    np.zeros(1, np.bool_), np.zeros(1, np.int64), np.zeros(limits, np.int64),
-                   np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1))
+                   np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1),
+                   np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1), np.zeros(1, np.int64))
 
 
 # viscosity solvers (ViscousSolver.mode)
@@ -211,3 +216,40 @@ class ViscousSolver(NamedTuple):
     morris_diag: np.ndarray  # (n,) the Morris operator's diagonal sums (per unit dt)
     mirror: np.ndarray  # (n,) 1 on rows whose wall pairs take the per-pair mirror in the step
     theta_step: np.ndarray  # (1,) the theta of this step
+
+
+# pressure solvers (PressureSolver.mode)
+WCSPH = 0
+IISPH = 1
+DFSPH = 2
+PRESSURE_SOLVERS = {"wcsph": WCSPH, "iisph": IISPH, "dfsph": DFSPH}
+
+
+class PressureSolver(NamedTuple):
+    """Settings and work arrays of the incompressible pressure solve (:mod:`sphflow.pressure_solver`);
+    only runs with ``pressure_solver = "iisph"`` build one (WCSPH runs use the explicit stepper)."""
+
+    mode: int  # IISPH
+    courant: float  # dt <= courant h / |v|max
+    tolerance: float  # average density error (relative) to stop at
+    max_error: float  # and the largest one
+    max_iterations: int
+    min_iterations: int
+    omega: float  # Jacobi relaxation
+    p_min: float  # lowest pressure [Pa]: 0 (clamped, no tension) or -inf
+    warm_start: float  # the first iterate is this times the previous step's pressure
+    divergence: bool  # a divergence-free solve on v(t) first (DFSPH's), then the density solve
+    summation: bool  # density by summation (else the continuity density, drifted with the velocity)
+    rho_rest: float  # the solve's target: rho0, or with summation the full lattice's sum [kg/m3]
+    kernel_sigma: float  # kernel normalisation sigma_d / h^d
+    free_surface: float  # continuity: rows with rho_sum below this times lattice_density are free surface (p = 0)
+    lattice_density: float  # the full lattice's summation density [kg/m3]
+    rho_sum: np.ndarray  # (n,) summation density at x(t)
+    free: np.ndarray  # (n,) 1 on free-surface rows (continuity density)
+    rho_base: np.ndarray  # (n,) rho_rest everywhere (the divergence solve's base)
+    p_div: np.ndarray  # (n,) the divergence solve's pressure (warm start)
+    rho_star: np.ndarray  # (n,) density predicted with the non-pressure velocity
+    rho_pred: np.ndarray  # (n,) density predicted with the pressure of the last sweep
+    diag: np.ndarray  # (n,) Jacobi diagonal a_ii
+    p_new: np.ndarray  # (n,) the next iterate (also keeps the warm start during pass B)
+    ap: np.ndarray  # (n, 3) pressure acceleration

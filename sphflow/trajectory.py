@@ -13,8 +13,10 @@ Schema (``featureType = "trajectory"``):
 * per frame ``(time,)``: ``step``, ``dt`` [s], ``kinetic_energy`` [J; J m-1 in 2D],
   ``max_speed`` [m s-1], ``viscous_iterations`` and ``viscous_residual`` (implicit viscous
   step: CG iterations per step and the largest residual over the force scale since the
-  previous frame; 0 for explicit steps), ``dt_limit`` (the time-step limit that governed most steps since
-  the previous frame; ``flag_meanings`` "none sound viscous force thermal");
+  previous frame; 0 for explicit steps), ``pressure_iterations`` and ``density_error``
+  (incompressible pressure solver: Jacobi iterations per step and the largest average
+  density error reached since the previous frame; 0 for WCSPH), ``dt_limit`` (the time-step limit that governed most steps since
+  the previous frame; ``flag_meanings`` "none sound viscous force thermal courant");
 * per particle: ``kind`` (``flag_values`` 0, 1; ``flag_meanings`` "fluid wall") and
   ``mass`` [kg; kg m-1 in 2D, per unit depth];
 * global attributes: ``featureType``, ``Conventions``, ``sphflow_version``,
@@ -46,7 +48,7 @@ from sphflow.integrator import LIMIT_NAMES
 CONVENTIONS = "CF-1.10"
 # per-frame scalars every frame dict carries besides the particle variables
 FRAME_SCALARS = ("time", "step", "dt", "kinetic_energy", "max_speed", "dt_limit", "viscous_iterations",
-                 "viscous_residual")
+                 "viscous_residual", "pressure_iterations", "density_error")
 
 @contextlib.contextmanager
 def file_lock(path: str | os.PathLike, exclusive: bool):
@@ -105,6 +107,11 @@ class TrajectoryWriter:
                      "conjugate-gradient iterations per implicit viscous step since the previous frame", "1"),
                     ("viscous_residual", "f8",
                      "largest residual of the implicit viscous steps since the previous frame, over the force scale", "1"),
+                    ("pressure_iterations", "f8",
+                     "Jacobi iterations per incompressible pressure solve since the previous frame (0: WCSPH)", "1"),
+                    ("density_error", "f8",
+                     "largest average density error mean(max(rho - rho0, 0)) / rho0 reached by the incompressible "
+                     "pressure solves since the previous frame (0: WCSPH)", "1"),
                 ):
                     v = nc.createVariable(name, dtype, ("time",))
                     v.setncatts({"long_name": long_name, "units": units})

@@ -1,0 +1,551 @@
+"""Incompressible pressure: implicit incompressible SPH (IISPH, Ihmsen, Cornelis, Solenthaler,
+Horvath & Teschner 2014, IEEE TVCG 20) by relaxed Jacobi, matrix-free over the neighbour
+lists pass A builds; the time step is set by the flow (a Courant number on the velocity),
+not by an artificial sound speed. ``pressure_solver = "iisph"`` (the measured choice, see
+below) or ``"dfsph"`` (the same density solve after a divergence-free solve on ``v(t)``, as in
+Bender & Koschier 2017).
+
+One step from ``t`` to ``t + dt`` (symplectic Euler; operator splitting, in this order: the
+explicit non-pressure forces, then the implicit viscous step when it is on, then pressure)::
+
+    sort by cell at x(t); wall ghost velocities; pass A at v(t)      -> lists, |D|, eta
+    rho_i = m_i W(0) + sum_j m_j W_ij                                 (summation, walls included)
+    (heat: dT/dt over the lists, T += dt dT/dt)
+    pass B with p = 0                                                 -> a_np = g + viscous + AV
+    v* = v(t) + dt a_np    (implicit viscosity: v* = v(t) + dt (g + AV), then the theta step of
+                            sphflow.implicit_viscosity on v*, its viscosity lagged at v(t))
+    rho*_i = rho_i + dt rho0 sum_j V_j (v*_i - v*_j) . grad_i W_ij          (V_j = m_j / rho0)
+    solve for p >= 0:  rho*_i + dt^2 A_i(p) = rho_rest
+    v(t + dt) = v* + dt a^p(p);   x(t + dt) = x(t) + dt v(t + dt)
+
+with the pressure acceleration and its density rate (``grad_i W_ij = F_ij r_ij``; the
+operators take ``rho = rho0``: the fluid is incompressible)::
+
+    a^p_i = - sum_j m_j (p_i + p_j) / rho0^2 grad_i W_ij,    p_j = p_i on walls (Akinci et al. 2012)
+    A_i(p) = rho0 sum_j V_j (a^p_i - a^p_j) . grad_i W_ij                   (a^p = 0 on walls)
+
+Relaxed Jacobi (Ihmsen et al. eq. 13), ``omega = 0.5``::
+
+    p_i <- max(0, p_i + omega (s_i - A_i(p)) / a_ii),   s_i = (rho_rest - rho*_i) / dt^2,
+    a_ii = dA_i/dp_i = rho0 [ sum_j V_j d_i . grad_i W_ij - sum_f V_f m_i / rho0^2 |grad_i W_if|^2 ]
+    d_i  = - sum_f m_f / rho0^2 grad_i W_if - sum_w 2 m_w / rho0^2 grad_i W_iw
+
+``rho_rest`` is the summation density of the full lattice (Wendland C2 at h = 3 dx: 1005.1 for
+rho0 = 1000), so the lattice the scene starts from is at rest. Clamping ``p >= 0`` makes the
+free surface, where the kernel sum falls short, pressure-free. The iteration stops when the
+average predicted density error ``mean_i max(rho_pred_i - rho_rest, 0) / rho_rest`` (fluid rows)
+is below the tolerance (0.1 %) and the largest below ``pressure_max_error`` (1 %), after at least
+two iterations, or at the iteration limit. The first iterate is the previous step's pressure
+(``pressure_warm_start`` times it; the pressures travel with the cell sort).
+
+The time step: ``dt <= courant h / |v|max`` (h the kernel support radius), the force limit
+``dt <= force_dt_factor sqrt(h / |a_np|)`` with the non-pressure acceleration and at least the
+body force (a fluid at rest does not take an unbounded step; with the total acceleration,
+the solver's pressure noise shortened the step, which raised the noise: a runaway), and the
+viscous and thermal limits of :mod:`sphflow.integrator` (no viscous limit with the implicit
+viscous step). The density check of the explicit stepper does not apply (``rho`` stays rho0);
+the speed check against ``c0`` stays as a sanity bound.
+
+What was measured on the way (benchmarks/results/pressure_solver.md has the figures): the
+hydrostatic mirror ``p_w = p_i - rho0 g . r_iw`` (Adami-consistent, exact at rest) made the
+dam break blow up at a/10, a/20 and a/40 within 0.05-0.15 s; ``p_w = p_i`` runs all three.
+The DFSPH variant (divergence solve first, clamped, warm-started) blew up at all three; so
+IISPH is the default of the two. The continuity density (``pressure_density = "continuity"``,
+with ``p = 0`` on rows whose kernel sum is short, ``free_surface_density``) let the bulk
+density drift low under the clamp. Known shortfall: a tank at rest does not stay at rest
+(the summation density is short in the top three rows at h = 3 dx, which then fall and
+stir the tank: 0.4-0.8 m/s in a 0.1 m tank); see tests/test_pressure_solver.py.
+"""
+
+from __future__ import annotations
+
+import math
+
+from sphflow._jit import jit, pjit, prange
+from sphflow.boundary import wall_ghost_velocity
+from sphflow.forces import accelerations, density_rate_and_gradient, heat_rates, minimum_image
+from sphflow.implicit_viscosity import viscous_step
+from sphflow.kernels import kernel_shape
+from sphflow.integrator import (
+    CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_COURANT, LIMIT_FORCE, LIMIT_THERMAL, LIMIT_VISCOUS,
+    NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, _finite, _permute, _permute_rows, copy_fluid, drift,
+    drift_fluid, find_offender, scan_fluid, sort_by_cell,
+)
+from sphflow.particles import FLUID
+from sphflow.state import AUTO, EXPLICIT, IMPLICIT
+
+
+@jit
+def courant_time_step(vmax, amax, gmag, emax, h, rho0, courant, visc_factor, force_factor, thermal_dt, viscous):
+    """The governing limit and its step: Courant on the speed, force (at least the body
+    force ``gmag``), viscous (with ``viscous``) and thermal."""
+    dt = math.inf
+    limit = LIMIT_COURANT
+    if vmax > 0.0:
+        dt = courant * h / vmax
+    a = max(amax, gmag)
+    if a > 0.0:
+        df = force_factor * math.sqrt(h / a)
+        if df < dt:
+            dt = df
+            limit = LIMIT_FORCE
+    if viscous and emax > 0.0:
+        dv = visc_factor * h * h * rho0 / emax
+        if dv < dt:
+            dt = dv
+            limit = LIMIT_VISCOUS
+    if thermal_dt < dt:
+        dt = thermal_dt
+        limit = LIMIT_THERMAL
+    return dt, limit
+
+
+@pjit
+def summation_density(ps, grid, nb, phys, sigma, rho_sum):
+    """``rho_i = m_i W(0) + sum_j m_j W_ij`` on fluid rows, walls included (their mass is the
+    fluid's: the same lattice); 0 on wall rows. ``sigma`` is the kernel normalisation."""
+    pos = ps.pos
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    h = phys.h
+    kid = phys.kernel_id
+    dim = phys.dim
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    inv_h = 1.0 / h
+    w0 = kernel_shape(kid, dim, 0.0)
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            rho_sum[i] = 0.0
+            continue
+        s = mass[i] * w0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            s += mass[j] * kernel_shape(kid, dim, math.sqrt(rx * rx + ry * ry + rz * rz) * inv_h)
+        rho_sum[i] = sigma * s
+
+
+@pjit
+def free_surface(rho_sum, kind, threshold, rho0, rho, p, p_div, free):
+    """Flag the free surface, ``rho_sum < threshold`` (the kernel sum short of the lattice's):
+    those rows take ``p = 0`` and ``rho = rho0`` (ISPH's Dirichlet condition, Shao & Lo 2003);
+    without it the continuity density keeps the top row full and the symmetric pressure
+    force lifts it off the fluid, or tension holds a splash."""
+    for i in prange(rho_sum.shape[0]):
+        if kind[i] == FLUID and rho_sum[i] < threshold:
+            free[i] = 1.0
+            p[i] = 0.0
+            p_div[i] = 0.0
+            rho[i] = rho0
+        else:
+            free[i] = 0.0
+
+
+@pjit
+def copy_density(src, kind, dst):
+    for i in prange(src.shape[0]):
+        if kind[i] == FLUID:
+            dst[i] = src[i]
+
+
+@pjit
+def predicted_density(ps, grid, nb, phys, dt, rho_sum, rho_star):
+    """``rho*_i = rho_sum_i + dt rho0 sum_j V_j (v_i - v_j) . grad_i W_ij`` on fluid rows
+    with the current ``ps.vel`` (walls: their own velocity; ``ps.rho`` is rho0 on every
+    row in an incompressible run); 0 on wall rows."""
+    pos = ps.pos
+    vel = ps.vel
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            rho_star[i] = 0.0
+            continue
+        div = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            div += mass[j] / rho[j] * nbr_f[i, k] * ((vel[i, 0] - vel[j, 0]) * rx + (vel[i, 1] - vel[j, 1]) * ry
+                                                      + (vel[i, 2] - vel[j, 2]) * rz)
+        rho_star[i] = rho_sum[i] + dt * rho[i] * div
+
+
+@pjit
+def jacobi_diagonal(ps, grid, nb, phys, diag):
+    """``a_ii = dA_i / dp_i`` of fluid rows (module docstring; negative), 0 on walls."""
+    pos = ps.pos
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    rho0 = phys.rho0
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    inv_rho0_2 = 1.0 / (rho0 * rho0)
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            diag[i] = 0.0
+            continue
+        inv_ri2 = 1.0 / (rho[i] * rho[i])
+        dx = 0.0
+        dy = 0.0
+        dz = 0.0
+        own = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            f = nbr_f[i, k]
+            if kind[j] == FLUID:
+                c = -mass[j] * inv_ri2 * f
+                own += mass[j] / rho[j] * mass[i] * inv_ri2 * f * f * (rx * rx + ry * ry + rz * rz)
+            else:
+                c = -mass[j] * (inv_ri2 + inv_rho0_2) * f
+            dx += c * rx
+            dy += c * ry
+            dz += c * rz
+        s = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            s += mass[j] / rho[j] * nbr_f[i, k] * (dx * rx + dy * ry + dz * rz)
+        diag[i] = rho[i] * (s - own)
+
+
+@pjit
+def pressure_acceleration(ps, grid, nb, phys, p, hydrostatic, ap):
+    """``a^p`` of fluid rows from the pressures ``p`` (walls by the per-pair mirror, with its
+    hydrostatic term when ``hydrostatic``); 0 on walls."""
+    pos = ps.pos
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    rho0 = phys.rho0
+    gravity = phys.gravity
+    gx = gravity[0] if hydrostatic else 0.0
+    gy = gravity[1] if hydrostatic else 0.0
+    gz = gravity[2] if hydrostatic else 0.0
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    inv_rho0_2 = 1.0 / (rho0 * rho0)
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            ap[i, 0] = 0.0
+            ap[i, 1] = 0.0
+            ap[i, 2] = 0.0
+            continue
+        rhoi = rho[i]
+        pi = p[i]
+        pi_r2 = pi / (rhoi * rhoi)
+        ax = 0.0
+        ay = 0.0
+        az = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            if kind[j] == FLUID:
+                pj_r2 = p[j] / (rho[j] * rho[j])
+            else:
+                # the wall's mirror is never below 0: a wall particle above the free surface
+                # would otherwise pull the fluid up the wall
+                pj_r2 = max(pi - rhoi * (gx * rx + gy * ry + gz * rz), 0.0) * inv_rho0_2
+            c = -mass[j] * (pi_r2 + pj_r2) * nbr_f[i, k]
+            ax += c * rx
+            ay += c * ry
+            az += c * rz
+        ap[i, 0] = ax
+        ap[i, 1] = ay
+        ap[i, 2] = az
+
+
+@pjit
+def jacobi_sweep(ps, grid, nb, phys, p, ap, rho_star, diag, dt, omega, p_min, rho_rest, free, p_new, rho_pred):
+    """One relaxed Jacobi update from ``a^p`` of ``ps.p``: ``rho_pred = rho* + dt^2 A(p)``,
+    ``p_new = max(0, p + omega (s - A) / a_ii)``; returns the summed positive density
+    error ``sum_i max(rho_pred_i - rho0, 0)`` over fluid rows and the largest one."""
+    pos = ps.pos
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    rho0 = rho_rest
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    dt2 = dt * dt
+    err = 0.0
+    largest = 0.0
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            p_new[i] = p[i]
+            rho_pred[i] = rho[i]
+            continue
+        if free[i] != 0.0:
+            # a free-surface particle: p = 0 (Dirichlet), its density rho0 by definition
+            p_new[i] = 0.0
+            rho_pred[i] = rho0
+            continue
+        axi = ap[i, 0]
+        ayi = ap[i, 1]
+        azi = ap[i, 2]
+        s = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            s += mass[j] / rho[j] * nbr_f[i, k] * ((axi - ap[j, 0]) * rx + (ayi - ap[j, 1]) * ry
+                                                    + (azi - ap[j, 2]) * rz)
+        a_i = rho[i] * s
+        pred = rho_star[i] + dt2 * a_i
+        rho_pred[i] = pred
+        e = max(pred - rho0, 0.0) if p_min == 0.0 else abs(pred - rho0)
+        err += e
+        largest = max(largest, e)
+        d = diag[i]
+        if d < 0.0:
+            p_new[i] = max(p[i] + omega * ((rho0 - rho_star[i]) / dt2 - a_i) / d, p_min)
+        else:
+            p_new[i] = 0.0  # an isolated particle: no neighbour to push
+    return err, largest
+
+
+@jit
+def solve_pressure(ps, grid, nb, phys, pv, p, hydrostatic, p_min, dt, fluid_count):
+    """Relaxed Jacobi on ``rho* + dt^2 A(p) = rho_rest`` (``rho*`` in ``pv.rho_star``) from
+    the warm start in ``p``; leaves ``a^p`` of the accepted pressures in ``pv.ap`` and
+    their density in ``pv.rho_pred`` (the Jacobi diagonal in ``pv.diag`` is the caller's).
+    Returns (iterations, average density error reached)."""
+    kind = ps.kind
+    p_new = pv.p_new
+    it = 0
+    err = 0.0
+    inv = 1.0 / (pv.rho_rest * max(fluid_count, 1))
+    while True:
+        pressure_acceleration(ps, grid, nb, phys, p, hydrostatic, pv.ap)
+        total, largest = jacobi_sweep(ps, grid, nb, phys, p, pv.ap, pv.rho_star, pv.diag, dt, pv.omega, p_min,
+                                      pv.rho_rest, pv.free, p_new, pv.rho_pred)
+        err = total * inv
+        it += 1
+        converged = err <= pv.tolerance and largest <= pv.max_error * pv.rho_rest
+        if (converged and it >= pv.min_iterations) or it >= pv.max_iterations:
+            break
+        for i in range(p.shape[0]):
+            if kind[i] == FLUID:
+                p[i] = p_new[i]
+    return it, err
+
+
+@pjit
+def _finish(vel, ap, kind, dt):
+    """``v += dt a^p`` on fluid rows (``acc`` keeps the non-pressure acceleration: the
+    force limit reads it)."""
+    for i in prange(vel.shape[0]):
+        if kind[i] == FLUID:
+            for a in range(3):
+                vel[i, a] += dt * ap[i, a]
+
+
+@pjit
+def _zero_pressure(p, keep, kind):
+    """``keep = p`` and ``p = 0`` (the non-pressure pass B)."""
+    for i in prange(p.shape[0]):
+        keep[i] = p[i]
+        p[i] = 0.0
+
+
+@pjit
+def _restore_pressure(p, keep, kind, warm):
+    """The warm start ``p = warm p(t - dt)``."""
+    for i in prange(p.shape[0]):
+        p[i] = warm * keep[i] if kind[i] == FLUID else 0.0
+
+
+@pjit
+def _scale(p, kind, warm):
+    for i in prange(p.shape[0]):
+        p[i] = warm * p[i] if kind[i] == FLUID else 0.0
+
+
+@pjit
+def _kick_full(vel, acc, kind, dt):
+    for i in prange(vel.shape[0]):
+        if kind[i] == FLUID:
+            vel[i, 0] += dt * acc[i, 0]
+            vel[i, 1] += dt * acc[i, 1]
+            vel[i, 2] += dt * acc[i, 2]
+
+
+@jit
+def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t, t_target, max_chunk, steps_left,
+                              resume):
+    """Step with the IISPH pressure from ``t`` until ``t_target``, ``max_chunk`` steps, or a
+    failure; the same contract as :func:`sphflow.integrator.step_until` (returns
+    ``(t, steps, status, row)``), with ``pv`` the :class:`~sphflow.state.PressureSolver`.
+    The state is expected sorted by cell; each step starts with pass A, so a
+    ``NEIGHBOUR_CAPACITY`` stop leaves the state untouched and ``resume`` restarts the step.
+    Iterations and the density error reached go to ``log.pressure_*``.
+    """
+    pos = ps.pos
+    vel = ps.vel
+    acc = ps.acc
+    rho = ps.rho
+    eta = ps.eta
+    kind = ps.kind
+    h = phys.h
+    c0 = phys.c0
+    rho0 = phys.rho0
+    gvec = phys.gravity
+    gmag = math.sqrt(gvec[0] ** 2 + gvec[1] ** 2 + gvec[2] ** 2)
+    vectors = sort_args[0]
+    scalars = sort_args[1]
+    integers = sort_args[2]
+    heat_scalars = sort_args[3]
+    heat_integers = sort_args[4]
+    implicit_vectors = sort_args[5]
+    implicit_on = vs.mode != EXPLICIT
+    fluid_count = 0
+    for i in range(kind.shape[0]):
+        if kind[i] == FLUID:
+            fluid_count += 1
+    steps = 0
+    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta)
+    while t < t_target:
+        if resume:
+            resume = False
+            dt = log.dt[0]
+            last = log.lands[0]
+            implicit = log.implicit[0]
+        else:
+            if steps >= max_chunk:
+                return t, steps, CHUNK_DONE, -1
+            if steps >= steps_left:
+                return t, steps, STEP_BUDGET, -1
+            implicit = vs.mode == IMPLICIT
+            dt, limit = courant_time_step(vmax, amax, gmag, emax, h, rho0, pv.courant, ctl.visc_factor,
+                                          ctl.force_factor, ctl.thermal_dt, not implicit)
+            if vs.mode == AUTO and limit == LIMIT_VISCOUS:
+                dt_i, limit_i = courant_time_step(vmax, amax, gmag, emax, h, rho0, pv.courant, ctl.visc_factor,
+                                                  ctl.force_factor, ctl.thermal_dt, False)
+                if dt_i > vs.crossover * dt:
+                    implicit = True
+                    dt = dt_i
+                    limit = limit_i
+            log.implicit[0] = implicit
+            log.limit_counts[limit] += 1
+            if dt < log.smallest_dt[0]:
+                log.smallest_dt[0] = dt
+                log.smallest_limit[0] = limit
+            last = t + dt >= t_target * (1.0 - 1e-14)
+            if last:
+                dt = t_target - t
+            log.dt[0] = dt
+            log.lands[0] = last
+        # pass A at x(t), v(t): lists, |D| and eta (the viscosity of this step)
+        with_gradient = ctl.gradient_always or last
+        wall_ghost_velocity(ps, grid, nb, phys, vel)
+        largest = density_rate_and_gradient(ps, grid, nb, phys, with_gradient)
+        log.largest_neighbours[0] = largest
+        if largest > nb.nbr.shape[1]:
+            return t, steps, NEIGHBOUR_CAPACITY, -1
+        summation_density(ps, grid, nb, phys, pv.kernel_sigma, pv.rho_sum)
+        if not pv.summation:
+            free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, rho0, rho, ps.p, pv.p_div, pv.free)
+            copy_density(rho, kind, pv.rho_sum)
+        if phys.heat_on:
+            heat_rates(ps, grid, nb, phys, dt)
+            drift_fluid(ps.temp, ps.dtemp, kind, dt)
+        jacobi_diagonal(ps, grid, nb, phys, pv.diag)
+        if pv.divergence:
+            # divergence-free solve (Bender & Koschier 2017) on v(t): target D v = 0, i.e.
+            # rho0 + dt D(v) + dt^2 A(p_div) = rho0; no hydrostatic term (a velocity correction)
+            _scale(pv.p_div, kind, pv.warm_start)
+            predicted_density(ps, grid, nb, phys, dt, pv.rho_base, pv.rho_star)
+            it_v, err_v = solve_pressure(ps, grid, nb, phys, pv, pv.p_div, False, pv.p_min, dt, fluid_count)
+            _finish(vel, pv.ap, kind, dt)
+            log.divergence_iterations[0] += it_v
+        # non-pressure forces (pressure zeroed for pass B, the warm start kept aside)
+        _zero_pressure(ps.p, pv.p_new, kind)
+        accelerations(ps, grid, nb, phys, not implicit)
+        _restore_pressure(ps.p, pv.p_new, kind, pv.warm_start)
+        if implicit:
+            copy_fluid(vel, ps.vel_old, kind)
+        _kick_full(vel, acc, kind, dt)
+        if implicit:
+            viscous_step(ps, grid, nb, phys, vs, dt, log)
+        # pressure: rho* with v*, the Poisson solve, the projection
+        predicted_density(ps, grid, nb, phys, dt, pv.rho_sum, pv.rho_star)
+        iterations, err = solve_pressure(ps, grid, nb, phys, pv, ps.p, False, pv.p_min, dt, fluid_count)
+        log.pressure_solves[0] += 1
+        log.pressure_iterations[0] += iterations
+        log.pressure_error[0] = max(log.pressure_error[0], err)
+        _finish(vel, pv.ap, kind, dt)
+        if not pv.summation:
+            copy_density(pv.rho_pred, kind, rho)  # the continuity density with v(t + dt)
+        drift(pos, vel, dt, grid.lo, grid.length, grid.periodic)
+        row = sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers,
+                           implicit_vectors, phys.heat_on, implicit_on)
+        if row >= 0:
+            if not (_finite(pos[row, 0]) and _finite(pos[row, 1]) and _finite(pos[row, 2])):
+                return t, steps, NON_FINITE, row
+            return t, steps, LEFT_DOMAIN, row
+        # the warm start and the non-pressure acceleration travel with the sort
+        _permute(ps.p, nb.order, nb.scratch_f)
+        if pv.divergence:
+            _permute(pv.p_div, nb.order, nb.scratch_f)
+        _permute_rows(acc, nb.order, nb.scratch_vec)
+        t = t_target if last else t + dt
+        steps += 1
+        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta)
+        if bad > 0 or dmax > ctl.max_dev or vmax > c0:
+            row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, ctl.max_dev, c0)
+            return t, steps, status, row
+    return t, steps, REACHED_TARGET, -1
