@@ -46,15 +46,24 @@ viscous and thermal limits of :mod:`sphflow.integrator` (no viscous limit with t
 viscous step). The density check of the explicit stepper does not apply (``rho`` stays rho0);
 the speed check against ``c0`` stays as a sanity bound.
 
-What was measured on the way (benchmarks/results/pressure_solver.md has the figures): the
-hydrostatic mirror ``p_w = p_i - rho0 g . r_iw`` (Adami-consistent, exact at rest) made the
-dam break blow up at a/10, a/20 and a/40 within 0.05-0.15 s; ``p_w = p_i`` runs all three.
-The DFSPH variant (divergence solve first, clamped, warm-started) blew up at all three; so
-IISPH is the default of the two. The continuity density (``pressure_density = "continuity"``,
-with ``p = 0`` on rows whose kernel sum is short, ``free_surface_density``) let the bulk
-density drift low under the clamp. Known shortfall: a tank at rest does not stay at rest
-(the summation density is short in the top three rows at h = 3 dx, which then fall and
-stir the tank: 0.4-0.8 m/s in a 0.1 m tank); see tests/test_pressure_solver.py.
+What was measured on the way (benchmarks/results/pressure_solver.md has the figures). The
+runs are fragile: whether a dam break reaches its end or a particle by the floor is kicked
+above the sound speed changes with round-off (a runtime flag in place of a literal False
+flipped a/10 from failing to passing). With ``p_w = p_i`` (the default) a/10 and a/40 ran
+and a/20 failed; with the hydrostatic mirror ``wall_pressure_mirror = "hydrostatic"``
+(``p_w = max(p_i - rho0 g . r_iw, 0)``, Adami's term per pair, exact at rest) a/20 and the
+1 m x 2 m column at dx = 0.02 ran and a/10, a/40 failed. Halving the relaxation for the
+rest of a solve when its largest error grows (a diverging patch) made more of them run.
+The DFSPH variant (divergence solve first, clamped, warm-started) blew up at a/10, a/20 and
+a/40; so IISPH is the choice. The continuity density (``pressure_density = "continuity"``,
+``p = 0`` on rows whose kernel sum is short, ``free_surface_density``) let the bulk density
+drift low under the clamp; unclamped, tension at the surge front blew it up. A warm start
+of half the previous pressure (Ihmsen et al.) lost the hydrostatic pressure between steps
+at the loose tolerance; the full previous pressure is the default. Known shortfall: a tank
+at rest does not stay at rest (the summation density is short in the top three rows at
+h = 3 dx; clamped at p = 0 they fall and stir the tank: 0.4-0.8 m/s in a 0.1 m tank), and
+for the same reason a 10-row J = 1e3 slump deposits 23 % lower than with WCSPH; see
+tests/test_pressure_solver.py.
 """
 
 from __future__ import annotations
@@ -369,11 +378,18 @@ def solve_pressure(ps, grid, nb, phys, pv, p, hydrostatic, p_min, dt, fluid_coun
     it = 0
     err = 0.0
     inv = 1.0 / (pv.rho_rest * max(fluid_count, 1))
+    omega = pv.omega
+    previous = math.inf
     while True:
         pressure_acceleration(ps, grid, nb, phys, p, hydrostatic, pv.ap)
-        total, largest = jacobi_sweep(ps, grid, nb, phys, p, pv.ap, pv.rho_star, pv.diag, dt, pv.omega, p_min,
+        total, largest = jacobi_sweep(ps, grid, nb, phys, p, pv.ap, pv.rho_star, pv.diag, dt, omega, p_min,
                                       pv.rho_rest, pv.free, p_new, pv.rho_pred)
         err = total * inv
+        if largest > previous:
+            # the largest error grew: the Jacobi iteration is diverging somewhere (a disordered
+            # patch by a wall); halve the relaxation for the rest of this solve
+            omega = max(0.5 * omega, 0.05)
+        previous = largest
         it += 1
         converged = err <= pv.tolerance and largest <= pv.max_error * pv.rho_rest
         if (converged and it >= pv.min_iterations) or it >= pv.max_iterations:
@@ -523,7 +539,8 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
             viscous_step(ps, grid, nb, phys, vs, dt, log)
         # pressure: rho* with v*, the Poisson solve, the projection
         predicted_density(ps, grid, nb, phys, dt, pv.rho_sum, pv.rho_star)
-        iterations, err = solve_pressure(ps, grid, nb, phys, pv, ps.p, False, pv.p_min, dt, fluid_count)
+        iterations, err = solve_pressure(ps, grid, nb, phys, pv, ps.p, pv.hydrostatic_walls, pv.p_min, dt,
+                                           fluid_count)
         log.pressure_solves[0] += 1
         log.pressure_iterations[0] += iterations
         log.pressure_error[0] = max(log.pressure_error[0], err)

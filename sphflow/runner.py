@@ -381,6 +381,7 @@ def _pressure_solver(s: Scenario, d: Derived, st: Particles) -> PressureSolver |
         return None
     n = st.n
     return PressureSolver(
+        hydrostatic_walls=num.wall_pressure_mirror == "hydrostatic",
         summation=num.pressure_density == "summation", divergence=num.pressure_solver == "dfsph",
         rho_rest=_lattice_density(s, d) if num.pressure_density == "summation" else float(s.material.rho0),
         kernel_sigma=float(d.kernel_sigma), rho_sum=np.zeros(n),

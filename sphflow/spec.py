@@ -600,6 +600,11 @@ class Numerics(BaseModel):
         description="Incompressible solver with the continuity density: a particle whose kernel sum m sum_j W_ij is "
         "below this fraction of the full lattice's is on the free surface, where p = 0 [-], (0, 1).",
     )
+    wall_pressure_mirror: Literal["fluid", "hydrostatic"] = Field(
+        default="fluid",
+        description="Incompressible solver: a wall particle's pressure in a fluid-wall pair, the fluid's p_i "
+        "(Akinci et al. 2012) or p_i - rho0 g . r_iw (Adami's hydrostatic term, per pair).",
+    )
     pressure_clamp: bool = Field(
         default=True,
         description="Incompressible solver: clamp the pressure at 0 (no tension, Ihmsen et al. 2014): the summation "

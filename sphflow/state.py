@@ -238,6 +238,7 @@ class PressureSolver(NamedTuple):
     omega: float  # Jacobi relaxation
     p_min: float  # lowest pressure [Pa]: 0 (clamped, no tension) or -inf
     warm_start: float  # the first iterate is this times the previous step's pressure
+    hydrostatic_walls: bool  # wall mirror p_w = max(p_i - rho0 g . r_iw, 0) (else p_w = p_i)
     divergence: bool  # a divergence-free solve on v(t) first (DFSPH's), then the density solve
     summation: bool  # density by summation (else the continuity density, drifted with the velocity)
     rho_rest: float  # the solve's target: rho0, or with summation the full lattice's sum [kg/m3]

@@ -1,0 +1,181 @@
+"""sphflow's incompressible pressure solver against SPlisHSPlasH's DFSPH (issue 14's must-show).
+
+    .venv/bin/python benchmarks/pressure_solver.py [--dx 0.02] [--tf 0.7] [--skip-wcsph]
+
+One invocation, one thread each, one code at a time, each in its own subprocess:
+
+* sphflow, ``numerics.pressure_solver = "iisph"`` (its defaults otherwise: Wendland C2,
+  h = 3 dx, alpha = 0.02, Courant 0.1), with each of the two wall mirrors;
+* sphflow WCSPH (the seed's method and the reference; Mach 0.1);
+* SPlisHSPlasH 2.19 (pysplishsplash, ``benchmarks/peers/.venv``: ``bash
+  benchmarks/peers/setup.sh`` or ``pip install pysplishsplash`` there), ``simulationMethod`` 4
+  (DFSPH) with its own defaults for the solver and the time step (CFL), volume-map walls
+  (the scene of benchmarks/peers/run_peers.py, whose WCSPH settings are dropped).
+
+The scene is the peers' 2D dam break: a 1 m x 2 m water column (Martin & Moyce's n^2 = 2,
+whose front the package tabulates) at the left wall of a tank 4 m long, spacing ``dx``,
+to ``t``. Wall times: sphflow's ``run()`` after an in-process warm-up run (compilation
+excluded), SPlisHSPlasH's own "Time sum: SimStep". Front error: the largest fluid x over a
+(the wall surface is x = 0 in both) against Martin & Moyce at their tabulated times
+``T = t sqrt(2 g / a)`` up to t, interpolated between frames every 0.01 s; mean and max
+of ``|Z / Z_MM - 1|``. Results to benchmarks/results/pressure_solver.md (and .csv).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE / "peers"))
+from run_peers import SPLASH, gldispatch, vtk_points  # noqa: E402
+
+G, A, H, L = 9.81, 1.0, 2.0, 4.0
+
+
+def martin_moyce_errors(t: np.ndarray, front: np.ndarray) -> tuple[float, float]:
+    from sphflow.analytic import martin_moyce_front
+
+    ref = martin_moyce_front()
+    t_star = t * math.sqrt(2 * G / A)
+    inside = ref[:, 0] <= t_star[-1] + 1e-9
+    rel = np.interp(ref[inside, 0], t_star, front / A) / ref[inside, 1] - 1.0
+    return float(np.abs(rel).mean()), float(np.abs(rel).max())
+
+
+SPHFLOW_CASE = r"""
+import json, sys, time, numpy as np, sphflow
+from sphflow.fields import fluid_mask
+dx, tf, solver = float(sys.argv[1]), float(sys.argv[2]), sys.argv[3]
+kw = {} if solver == "wcsph" else {"pressure_solver": solver, **json.loads(sys.argv[4])}
+s = sphflow.scenes.dam_break(column_width=1.0, column_height=2.0, tank_length=4.0, dx=dx, t_end=tf,
+                             output_interval=0.01, threads=1, **kw)
+sphflow.run(s.model_copy(update={"t_end": 0.02, "output_interval": None}))
+t0 = time.perf_counter()
+ds = sphflow.run(s)
+wall = time.perf_counter() - t0
+f = fluid_mask(ds)
+out = dict(steps=int(ds.attrs["steps"]), wall_s=wall, fluid=int(f.sum()), t=ds.time.values.tolist(),
+           front=ds.x.values[:, f].max(axis=1).tolist(),
+           iterations_per_step=float(ds.attrs["pressure_iterations_per_step"]),
+           density_error_max=float(ds.attrs["pressure_density_error_max"]))
+print("RESULT " + json.dumps(out))
+"""
+
+
+def run_sphflow(dx: float, tf: float, solver: str, label: str = "", **numerics) -> dict:
+    env = dict(os.environ, NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    res = subprocess.run([sys.executable, "-c", SPHFLOW_CASE, repr(dx), repr(tf), solver, json.dumps(numerics)],
+                         env=env, capture_output=True, text=True)
+    for line in reversed(res.stdout.splitlines()):
+        if line.startswith("RESULT "):
+            r = json.loads(line[7:])
+            mean, worst = martin_moyce_errors(np.array(r["t"]), np.array(r["front"]))
+            return dict(code=f"sphflow {solver.upper()}{label}", status="ok", steps=r["steps"], wall_s=r["wall_s"],
+                        fluid=r["fluid"], front_mean=mean, front_max=worst,
+                        iterations=r["iterations_per_step"] if solver != "wcsph" else None,
+                        density_error=r["density_error_max"] if solver != "wcsph" else None)
+    return dict(code=f"sphflow {solver.upper()}{label}",
+                status="failed: " + (res.stderr.strip().splitlines() or ["?"])[-1][:160])
+
+
+def run_splash(dx: float, tf: float, work: Path) -> dict:
+    import re
+
+    work.mkdir(parents=True, exist_ok=True)
+    r = dx / 2
+    box = HERE / "peers" / ".venv" / "bin" / "data" / "models" / "UnitBox.obj"
+    scene = {
+        "Configuration": {
+            "sim2D": True, "particleRadius": r, "simulationMethod": 4, "gravitation": [0, -G, 0],
+            "stopAt": tf, "boundaryHandlingMethod": 2, "enablePartioExport": False, "enableVTKExport": True,
+            "dataExportFPS": 100, "particleAttributes": "velocity",
+        },
+        "Materials": [{"id": "Fluid", "density0": 1000, "viscosityMethod": 1, "viscosity": 1e-6}],
+        "RigidBodies": [{
+            "geometryFile": str(box), "translation": [2, 2, 0], "scale": [4, 4, 1], "isDynamic": False,
+            "isWall": True, "mapInvert": True, "mapThickness": 0.0, "mapResolution": [80, 80, 1],
+        }],
+        "FluidBlocks": [{"denseMode": 0, "start": [-r, -r, -0.5], "end": [A, H, 0.5]}],
+    }
+    path = work / "dam_break_dfsph.json"
+    path.write_text(json.dumps(scene, indent=1))
+    env = dict(os.environ, OMP_NUM_THREADS="1", OMP_WAIT_POLICY="PASSIVE")
+    lib = gldispatch()
+    if lib:
+        env["LD_PRELOAD"] = lib
+    out = work / "out"
+    res = subprocess.run([str(SPLASH), "--no-gui", "--no-cache", "--output-dir", str(out), str(path.resolve())],
+                         env=env, capture_output=True, text=True)
+    text = res.stdout + res.stderr
+    (work / "run.log").write_text(text)
+    tot = re.search(r"Time sum: SimStep: ([\d.eE+-]+) ms", text)
+    avg = re.search(r"Average time: SimStep: ([\d.eE+-]+) ms", text)
+    nf = re.search(r"Number of fluid particles: (\d+)", text)
+    if res.returncode != 0 or not (tot and avg):
+        return dict(code="SPlisHSPlasH DFSPH", status=f"failed rc={res.returncode}")
+    frames = sorted((out / "vtk").glob("ParticleData_Fluid_*.vtk"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    front = np.array([vtk_points(p)[:, 0].max() for p in frames])
+    t = np.arange(len(frames)) / 100.0
+    mean, worst = martin_moyce_errors(t[t <= tf + 1e-9], front[t <= tf + 1e-9])
+    return dict(code="SPlisHSPlasH DFSPH", status="ok", steps=int(round(float(tot.group(1)) / float(avg.group(1)))),
+                wall_s=float(tot.group(1)) / 1000, fluid=int(nf.group(1)) if nf else None,
+                front_mean=mean, front_max=worst, iterations=None, density_error=None)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--dx", type=float, default=0.02)
+    ap.add_argument("--tf", type=float, default=0.7)
+    ap.add_argument("--skip-wcsph", action="store_true")
+    ap.add_argument("--out", type=Path, default=HERE / "results" / "pressure_solver")
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    load = os.getloadavg()[0]
+    rows = [run_sphflow(args.dx, args.tf, "iisph", " (walls p_w = p_i, the default)"),
+            run_sphflow(args.dx, args.tf, "iisph", " (walls p_w = p_i - rho0 g.r)", wall_pressure_mirror="hydrostatic"),
+            run_splash(args.dx, args.tf, Path("/tmp/psolve_splash_run"))]
+    if not args.skip_wcsph:
+        rows.append(run_sphflow(args.dx, args.tf, "wcsph"))
+    ref = next((r for r in rows if r["code"] == "SPlisHSPlasH DFSPH" and r["status"] == "ok"), None)
+    for r in rows:
+        if ref and r["status"] == "ok":
+            r["wall_vs_splash"] = r["wall_s"] / ref["wall_s"]
+    keys = ["code", "status", "fluid", "steps", "wall_s", "wall_vs_splash", "front_mean", "front_max", "iterations",
+            "density_error"]
+
+    def fmt(v):
+        if v is None:
+            return ""
+        if isinstance(v, float):
+            return f"{v:.3g}"
+        return str(v)
+
+    lines = [f"# Pressure solver: 2D dam break, 1 m x 2 m column, 4 m tank, dx = {args.dx}, t = {args.tf} s, one thread",
+             "", f"`benchmarks/pressure_solver.py`, one invocation ({time.perf_counter() - t0:.0f} s, load average "
+             f"{load:.2f} at the start, on a 2-core machine shared with other jobs). wall_s: sphflow's run() after "
+             "an in-process warm-up (no compilation), SPlisHSPlasH's SimStep total. front: |Z/Z_MM - 1| against "
+             "Martin & Moyce (1952), n^2 = 2, at their times up to t. iterations: Jacobi iterations per step; "
+             "density_error: the largest average density error a step's solve ended with.", "",
+             "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(fmt(r.get(k)) for k in keys) + " |" for r in rows]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    with open(args.out.with_suffix(".csv"), "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,65 @@
+"""J = 1e3 Mendes-Dutra slump (tests/test_implicit_viscosity.py's stiff column, H/dx = 10, t = 0.6 s)
+with the implicit viscous step: WCSPH against the incompressible pressure solver, side by
+side in one process, one thread (issue 14, must-show 3). Deposit: height and half-width of
+the last frame; wall time of run() after a warm-up run of each configuration.
+
+    .venv/bin/python benchmarks/pressure_solver_slump.py
+"""
+
+import math
+import time
+
+import numba
+import numpy as np
+
+import sphflow
+from sphflow.fields import fluid_mask
+
+
+def stiff_slump(j: float = 1e3, **numerics):
+    h = 0.1
+    gamma = math.sqrt(9.81 / h)
+    tau0 = 0.1 * 1000.0 * 9.81 * h
+    law = {"model": "mendes_dutra", "J": j, "n": 0.5, "shear_rate_scale": gamma, "viscosity_scale": tau0 / gamma}
+    return sphflow.scenes.slump(column_width=h, column_height=h, dx=h / 10, rheology=law, t_end=0.6,
+                                output_interval=0.02, threads=1, viscosity_solver="implicit", **numerics)
+
+
+def deposit(ds):
+    f = fluid_mask(ds)
+    x, y = ds.x.values[-1, f], ds.y.values[-1, f]
+    return float(y.max()), float(0.5 * (x.max() - x.min()))
+
+
+def main():
+    numba.set_num_threads(1)
+    rows = []
+    for label, kw in (("implicit viscosity + WCSPH", {}), ("implicit viscosity + IISPH", {"pressure_solver": "iisph"})):
+        s = stiff_slump(**kw)
+        sphflow.run(s.model_copy(update={"t_end": 0.02, "output_interval": None}))
+        t0 = time.perf_counter()
+        try:
+            ds = sphflow.run(s)
+        except Exception as exc:  # noqa: BLE001 - report, do not hide
+            rows.append((label, f"failed: {exc}"))
+            continue
+        wall = time.perf_counter() - t0
+        hgt, half = deposit(ds)
+        rows.append((label, ds.attrs["steps"], wall, hgt, half, ds.attrs["pressure_iterations_per_step"],
+                     ds.attrs["implicit_viscous_iterations_per_step"]))
+    ok = [r for r in rows if len(r) > 2]
+    print("| run | steps | wall_s | deposit height [m] | half-width [m] | pressure it/step | viscous CG it/step |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        if len(r) == 2:
+            print(f"| {r[0]} | {r[1]} | | | | | |")
+        else:
+            print(f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.4f} | {r[4]:.4f} | {r[5]:.2f} | {r[6]:.1f} |")
+    if len(ok) == 2:
+        a, b = ok
+        print(f"\nwall ratio IISPH / WCSPH = {b[2] / a[2]:.2f}; deposit height {b[3] / a[3] - 1:+.2%}, "
+              f"half-width {b[4] / a[4] - 1:+.2%} against the WCSPH run")
+
+
+if __name__ == "__main__":
+    main()
