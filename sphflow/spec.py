@@ -569,7 +569,8 @@ class Numerics(BaseModel):
         description="Pressure: 'wcsph' (weakly compressible, Morris EOS p = c^2 (rho - rho0), step under the sound "
         "limit) or 'iisph' (implicit incompressible SPH, Ihmsen et al. 2014: pressure from a discrete Poisson "
         "equation by relaxed Jacobi each step, dt <= courant h / |v|max; sphflow.pressure_solver) or 'dfsph' (the same "
-        "density solve after a divergence-free solve on the velocity, Bender & Koschier 2017).",
+        "density solve after a divergence-free solve on the velocity, after Bender & Koschier 2017; measured less "
+        "robust than 'iisph').",
     )
     courant: float = Field(
         default=0.1, gt=0.0, le=0.5,
@@ -592,8 +593,9 @@ class Numerics(BaseModel):
     pressure_density: Literal["continuity", "summation"] = Field(
         default="summation",
         description="Incompressible solver: the density the solve holds at rho0: 'continuity' (drifted with the "
-        "velocity, as WCSPH's: full at a free surface) or 'summation' (m sum_j W_ij, target the full lattice's sum; "
-        "short by up to 25 % in the top rows at h = 3 dx, which then settle).",
+        "velocity, as WCSPH's, with p = 0 where the kernel sum is short: measured unstable) or 'summation' "
+        "(m sum_j W_ij, target the full lattice's sum; short by up to 25 % in the top rows at h = 3 dx, which then "
+        "fall: a tank at rest does not stay at rest).",
     )
     free_surface_density: float = Field(
         default=0.9, gt=0.0, lt=1.0,
@@ -603,7 +605,8 @@ class Numerics(BaseModel):
     wall_pressure_mirror: Literal["fluid", "hydrostatic"] = Field(
         default="fluid",
         description="Incompressible solver: a wall particle's pressure in a fluid-wall pair, the fluid's p_i "
-        "(Akinci et al. 2012) or p_i - rho0 g . r_iw (Adami's hydrostatic term, per pair).",
+        "(Akinci et al. 2012) or max(p_i - rho0 g . r_iw, 0) (Adami's hydrostatic term, per pair); which of the two "
+        "runs a given dam break to its end varied with resolution (benchmarks/results/pressure_solver.md).",
     )
     pressure_clamp: bool = Field(
         default=True,
@@ -613,8 +616,8 @@ class Numerics(BaseModel):
     pressure_warm_start: float = Field(
         default=1.0, ge=0.0, le=1.0,
         description="Incompressible solver: the first Jacobi iterate is this times the previous step's pressure [-], "
-        "[0, 1] (0.5 as Ihmsen et al. 2014; 1 made the warm start an integral controller on the density error: a tank "
-        "at rest oscillated and blew up).",
+        "[0, 1] (Ihmsen et al. 2014 take 0.5; at the 0.1 % tolerance that lost the hydrostatic pressure between "
+        "steps: a column's pressure fell to 60 % of rho0 g H in one step).",
     )
     pressure_relaxation: float = Field(
         default=0.5, gt=0.0, le=1.0, description="Incompressible solver: Jacobi relaxation omega [-], (0, 1]."
