@@ -34,7 +34,10 @@ def deposit(ds):
 def main():
     numba.set_num_threads(1)
     rows = []
-    for label, kw in (("implicit viscosity + WCSPH", {}), ("implicit viscosity + IISPH", {"pressure_solver": "iisph"})):
+    configurations = (("implicit viscosity + WCSPH", {}), ("implicit viscosity + IISPH", {"pressure_solver": "iisph"}),
+                      ("implicit viscosity + IISPH, tolerance 1e-5",
+                       {"pressure_solver": "iisph", "pressure_tolerance": 1e-5, "pressure_max_iterations": 1000}))
+    for label, kw in configurations:
         s = stiff_slump(**kw)
         sphflow.run(s.model_copy(update={"t_end": 0.02, "output_interval": None}))
         t0 = time.perf_counter()
@@ -55,10 +58,11 @@ def main():
             print(f"| {r[0]} | {r[1]} | | | | | |")
         else:
             print(f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.4f} | {r[4]:.4f} | {r[5]:.2f} | {r[6]:.1f} |")
-    if len(ok) == 2:
-        a, b = ok
-        print(f"\nwall ratio IISPH / WCSPH = {b[2] / a[2]:.2f}; deposit height {b[3] / a[3] - 1:+.2%}, "
-              f"half-width {b[4] / a[4] - 1:+.2%} against the WCSPH run")
+    if ok and ok[0][0].endswith("WCSPH"):
+        a = ok[0]
+        for b in ok[1:]:
+            print(f"\n{b[0]}: wall ratio to WCSPH {b[2] / a[2]:.2f}; deposit height {b[3] / a[3] - 1:+.2%}, "
+                  f"half-width {b[4] / a[4] - 1:+.2%} against the WCSPH run")
 
 
 if __name__ == "__main__":

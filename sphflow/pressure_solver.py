@@ -6,14 +6,17 @@ below) or ``"dfsph"`` (the same density solve after a divergence-free solve on `
 Bender & Koschier 2017).
 
 One step from ``t`` to ``t + dt`` (symplectic Euler; operator splitting, in this order: the
-explicit non-pressure forces, then the implicit viscous step when it is on, then pressure)::
+explicit non-pressure forces, then the implicit viscous step when it is on (on the velocity
+predicted with the previous step's pressure, which is taken out again after it), then
+pressure)::
 
     sort by cell at x(t); wall ghost velocities; pass A at v(t)      -> lists, |D|, eta
     rho_i = m_i W(0) + sum_j m_j W_ij                                 (summation, walls included)
     (heat: dT/dt over the lists, T += dt dT/dt)
     pass B with p = 0                                                 -> a_np = g + viscous + AV
-    v* = v(t) + dt a_np    (implicit viscosity: v* = v(t) + dt (g + AV), then the theta step of
-                            sphflow.implicit_viscosity on v*, its viscosity lagged at v(t))
+    v* = v(t) + dt a_np    (implicit viscosity: v* = v(t) + dt (g + AV + a^p(p(t - dt))), the
+                            theta step of sphflow.implicit_viscosity on it, its viscosity lagged
+                            at v(t), then v* -= dt a^p(p(t - dt)))
     rho*_i = rho_i + dt rho0 sum_j V_j (v*_i - v*_j) . grad_i W_ij          (V_j = m_j / rho0)
     solve for p >= 0:  rho*_i + dt^2 A_i(p) = rho_rest
     v(t + dt) = v* + dt a^p(p);   x(t + dt) = x(t) + dt v(t + dt)
@@ -536,7 +539,14 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
             copy_fluid(vel, ps.vel_old, kind)
         _kick_full(vel, acc, kind, dt)
         if implicit:
+            # the viscous step sees the velocity predicted with the previous pressure (an
+            # incremental splitting): on v(t) + dt g alone it took up part of the weight
+            # through the no-slip walls in every step (a tank at rest held 41 % of its
+            # weight by viscosity at eta = 100 Pa s, nu dt / L^2 = 0.05)
+            pressure_acceleration(ps, grid, nb, phys, ps.p, pv.hydrostatic_walls, pv.ap)
+            _finish(vel, pv.ap, kind, dt)
             viscous_step(ps, grid, nb, phys, vs, dt, log)
+            _finish(vel, pv.ap, kind, -dt)
         # pressure: rho* with v*, the Poisson solve, the projection
         predicted_density(ps, grid, nb, phys, dt, pv.rho_sum, pv.rho_star)
         iterations, err = solve_pressure(ps, grid, nb, phys, pv, ps.p, pv.hydrostatic_walls, pv.p_min, dt,

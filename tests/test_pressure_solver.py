@@ -9,10 +9,17 @@ Tolerances and why:
   density-error tolerance (0.1 %), and the time step must be the flow's: on average at
   least 5x the sound-speed step 0.1 h / c0 WCSPH takes on the same scene (measured: 260
   steps, 8.2x; the sound limit alone would take about 2,100).
-* Hydrostatic tank: expected to fail today (strict xfail, so that a fix shows). The
-  summation density is short in the top three rows at h = 3 dx; clamped at p = 0 they fall
-  and stir the tank (0.4-0.8 m/s in a 0.1 m tank, pressure gradient 35-65 % of rho0 g).
-  The bounds are the WCSPH test's (test_flows.py): rms pressure error 2 % of rho0 g H.
+* Hydrostatic tank with eta = 100 Pa s and the implicit viscous step (the WCSPH test's
+  damped tank, test_flows.py): the pressure must carry the fluid's weight, mean fluid
+  pressure within 3 % of rho0 g H / 2 over the last half second's frames and the fluid
+  at rest (largest speed below 1 % of sqrt(2 g H), as the WCSPH test). Measured at a
+  solver tolerance of 1e-5: +0.7 to +1.1 %, speed 4e-3 of the bound's 1.4e-2. With the
+  viscous step taken on v(t) + dt g (the first splitting) the pressure carried 59 % of the
+  weight, the walls' viscous drag the rest: the test guards that splitting. At the
+  default tolerance (1e-3) the pressure swings by -28 % to +12 % between frames.
+* The same tank against WCSPH's bounds (rms pressure error 2 % of rho0 g H at every frame):
+  not met (strict xfail, so that a fix shows): 2.2-3.3 % rms at tolerance 1e-5, 5-16 % at
+  the default, against WCSPH's 0.65 %.
 """
 
 import numpy as np
@@ -48,15 +55,24 @@ def test_dam_break_front_iisph():
     assert s.t_end / ds.attrs["steps"] > 5 * sound_dt
 
 
-@pytest.mark.xfail(strict=True, reason="IISPH tank at rest stirs itself: summation density short in the top rows")
-def test_hydrostatic_tank_iisph_with_implicit_viscosity():
-    """The same damped tank as the WCSPH test (eta = 100 Pa s), here with the implicit viscous step."""
+def _damped_tank(depth, **numerics):
+    return sphflow.scenes.hydrostatic(depth=depth, width=0.1, dx=0.005, t_end=0.5, output_interval=0.05,
+                                      rheology={"model": "newtonian", "viscosity": 100.0}, pressure_solver="iisph",
+                                      viscosity_solver="implicit", **numerics)
+
+
+def test_hydrostatic_tank_iisph_carries_the_weight():
     depth = 0.1
-    s = sphflow.scenes.hydrostatic(depth=depth, width=0.1, dx=0.005, t_end=0.5, output_interval=0.05,
-                                   rheology={"model": "newtonian", "viscosity": 100.0}, pressure_solver="iisph",
-                                   viscosity_solver="implicit")
-    ds = sphflow.run(s)
-    assert hydrostatic_error(ds, depth) < 0.02
+    ds = sphflow.run(_damped_tank(depth, pressure_tolerance=1e-5, pressure_max_iterations=1000))
     f = fluid_rows(ds)
-    assert ds.max_speed.values[-1] < 0.01 * np.sqrt(2 * 9.81 * depth)
-    assert f.sum() > 0
+    late = ds.time.values >= 0.25
+    mean_p = ds.pressure.values[late][:, f].mean(axis=1)
+    assert np.all(np.abs(mean_p / (0.5 * 1000.0 * 9.81 * depth) - 1.0) < 0.03), mean_p
+    assert ds.max_speed.values[late].max() < 0.01 * np.sqrt(2 * 9.81 * depth)
+
+
+@pytest.mark.xfail(strict=True, reason="IISPH pressure noise at the solver tolerance: 2-3 % rms at 1e-5, WCSPH 0.65 %")
+def test_hydrostatic_tank_iisph_as_accurate_as_wcsph():
+    depth = 0.1
+    ds = sphflow.run(_damped_tank(depth, pressure_tolerance=1e-5, pressure_max_iterations=1000))
+    assert hydrostatic_error(ds, depth) < 0.02
