@@ -165,7 +165,8 @@ def main() -> None:
              f"{load:.2f} at the start, on a 2-core machine shared with other jobs). wall_s: sphflow's run() after "
              "an in-process warm-up (no compilation), SPlisHSPlasH's SimStep total. front: |Z/Z_MM - 1| against "
              "Martin & Moyce (1952), n^2 = 2, at their times up to t. iterations: Jacobi iterations per step; "
-             "density_error: the largest average density error a step's solve ended with.", "",
+             "density_error: the largest average density error a step's solve ended with. What the figures "
+             "mean for the issue, robustness, the tank at rest and the slump: pressure_solver_notes.md.", "",
              "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     lines += ["| " + " | ".join(fmt(r.get(k)) for k in keys) + " |" for r in rows]
     args.out.parent.mkdir(parents=True, exist_ok=True)
