@@ -1,4 +1,5 @@
-"""Command line: ``sphflow run``, ``sphflow scenes``, ``sphflow serve``, ``sphflow worker``.
+"""Command line: ``sphflow run``, ``scenes``, ``render``, ``export``, ``serve``, ``worker``
+(also as ``python -m sphflow``).
 
     sphflow run dam_break -o runs/dam.nc --set dx=0.004 --set kernel=sextic
     sphflow serve --port 8000 --workers 2   # the run service with its local workers
@@ -6,6 +7,7 @@
     sphflow run my_spec.json --set numerics.cfl=0.05 --set t_end=0.2
     sphflow scenes              # list the built-in scenes
     sphflow scenes poiseuille   # print a scene's default spec as JSON
+    sphflow export runs/dam.nc --vtk -o runs/dam-vtk   # a ParaView time series
 
 ``--set`` values are read as JSON when they parse (numbers, lists, objects, true/false)
 and as strings otherwise. For a scene, a plain key is a keyword of the scene function
@@ -26,7 +28,7 @@ from pydantic import ValidationError
 
 from sphflow import scenes as scene_module
 from sphflow.fields import OUTPUT_FIELDS
-from sphflow.overrides import from_scene, with_paths
+from sphflow.overrides import OverrideError, from_scene, with_paths
 from sphflow.integrator import LIMIT_NAMES
 from sphflow.render import FIELDS as RENDER_FIELDS
 from sphflow.runner import SimulationError, run
@@ -77,6 +79,9 @@ def cmd_run(args) -> int:
         scenario = build_scenario(args.target, _parse_sets(args.set))
     except ValidationError as err:
         print(_format_validation(err), file=sys.stderr)
+        return 2
+    except OverrideError as err:
+        print(f"error: --set {err.key}: {err.reason}", file=sys.stderr)
         return 2
     except TypeError as err:
         print(f"error: {err}", file=sys.stderr)
@@ -137,19 +142,21 @@ def _service_settings(args):
     from api.settings import Settings
 
     return Settings.from_env(runs_dir=args.runs_dir, workers=getattr(args, "workers", None),
-                             dask_scheduler=getattr(args, "dask_scheduler", None), token=getattr(args, "token", None))
+                             dask_scheduler=getattr(args, "dask_scheduler", None), token=getattr(args, "token", None),
+                             token_reads=getattr(args, "token_reads", None) or None)
 
 
 def cmd_serve(args) -> int:
-    import uvicorn
-
-    from api.app import create_app
+    from api.supervisor import serve
 
     settings = _service_settings(args)
+    if settings.token_reads and settings.token is None:
+        print("error: --token-reads needs a token (--token or SPHFLOW_TOKEN)", file=sys.stderr)
+        return 2
     print(f"sphflow: serving on http://{args.host}:{args.port} (runs in {settings.runs_dir.resolve()}, "
           f"{'Dask at ' + settings.dask_scheduler if settings.dask_scheduler else f'{settings.workers} local workers'})",
           file=sys.stderr)
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="warning")
+    serve(settings, args.host, args.port)
     return 0
 
 
@@ -187,6 +194,18 @@ def cmd_render(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from sphflow.export import export_vtk
+
+    try:
+        paths = export_vtk(args.trajectory, args.output, every=args.every)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"sphflow: {len(paths['frames'])} VTK files and {paths['index']} (open it in ParaView)", file=sys.stderr)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sphflow", description="Viscoplastic SPH simulations.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -208,6 +227,13 @@ def main(argv: list[str] | None = None) -> int:
     p_render.add_argument("--fps", type=float, default=10.0, help="animation frames per second")
     p_render.add_argument("--format", choices=("gif", "mp4"), default="gif", help="animation format (mp4 needs ffmpeg)")
     p_render.set_defaults(func=cmd_render)
+    p_exp = sub.add_parser("export", help="a trajectory as files for other tools (--vtk: a ParaView time series)")
+    p_exp.add_argument("trajectory", metavar="RUN.nc")
+    p_exp.add_argument("--vtk", action="store_true", required=True,
+                       help="one .vtu per frame (every field as point data) and a .pvd index with the frame times")
+    p_exp.add_argument("-o", "--output", help="folder for the files (default: RUN-vtk/ beside the file)")
+    p_exp.add_argument("--every", type=int, default=1, help="export every N-th frame")
+    p_exp.set_defaults(func=cmd_export)
     p_serve = sub.add_parser("serve", help="the HTTP run service with local workers (or a Dask cluster)")
     p_serve.add_argument("--host", default="127.0.0.1")
     p_serve.add_argument("--port", type=int, default=8000)
@@ -215,6 +241,9 @@ def main(argv: list[str] | None = None) -> int:
     p_serve.add_argument("--workers", type=int, help="local worker processes (default 1, or SPHFLOW_WORKERS)")
     p_serve.add_argument("--dask-scheduler", help="send runs to this Dask scheduler instead (tcp://host:port)")
     p_serve.add_argument("--token", help="bearer token required for state-changing requests (or SPHFLOW_TOKEN)")
+    p_serve.add_argument("--token-reads", action="store_true",
+                         help="require the token on every read too, all but /health and the API docs "
+                              "(or SPHFLOW_TOKEN_READS=1)")
     p_serve.set_defaults(func=cmd_serve)
     p_work = sub.add_parser("worker", help="worker processes alone, taking runs from the queue in --runs-dir")
     p_work.add_argument("--runs-dir", help="run database and files (default runs/, or SPHFLOW_RUNS_DIR)")

@@ -20,11 +20,11 @@ or, with ``viscous_scheme = morris``, the Morris, Fox & Zhu (1997) eq. (8) lamin
 regulariser guards a division that this form of the gradient does not have (it alone
 cost 1.5 % of the effective viscosity at h = 3 dx).
 Optional numerical terms: Monaghan (1992) artificial viscosity (on fluid-wall pairs with the
-wall's ghost velocity) and Molteni & Colagrossi (2009) density diffusion. Optional
+wall's velocity, its ghost velocity, the fluid's mirrored or none: ``WALL_AV_*``) and Molteni & Colagrossi (2009) density diffusion. Optional
 consistency terms: the kernel-gradient correction (Bonet & Lok 1999, ``B_i grad W`` in the
 velocity gradient, the pair mean ``(B_i + B_j)/2`` in the viscous pair terms; see
-:func:`correction_tensor`) and the harmonic pair viscosity of the Morris term
-(:func:`pair_viscosity`). With a heat model, :func:`heat_rates` walks the same lists for
+:func:`correction_tensor`). The Morris term's pair viscosity is a mean of the two
+(:func:`pair_viscosity`, geometric by default). With a heat model, :func:`heat_rates` walks the same lists for
 ``dT/dt`` (a separate pass, so isothermal runs carry no heat code in pass B).
 Wall particles enter with their Adami et al. (2012) pressure and density and their ghost
 velocity (:mod:`sphflow.boundary`); continuity sees their prescribed velocity (no
@@ -47,6 +47,30 @@ STRESS_TENSOR = 0  # the seed's divergence of S = eta D
 MORRIS = 1  # Morris et al. (1997) laminar term: div(eta grad v)
 MORRIS_FULL = 2  # Morris term plus the nested divergence of eta (grad v)^T: the full div(eta D)
 VISCOUS_SCHEMES = {"stress_tensor": STRESS_TENSOR, "morris": MORRIS, "morris_full": MORRIS_FULL}
+
+# The artificial viscosity of a fluid-wall pair sees the wall particle's velocity as
+# (measured on the 2D dam break at a/20, front / back-wall height against Martin & Moyce,
+# mean |error|; the hydrostatic tank, at rest, is the same with all four):
+WALL_AV_WALL = 0  # its own: a friction on fluid sliding past (8.8 % / 7.3 %)
+WALL_AV_GHOST = 1  # its no-slip ghost velocity: twice the tangential friction (8.3 % / 13.8 %)
+WALL_AV_NORMAL = 2  # the fluid's own, mirrored in the wall: only the normal approach
+WALL_AV_OFF = 3  # none
+# (normal and off: the run-up jet on the far wall goes over the tank's 4a high wall at
+# t = 0.28-0.32 s, without the friction that held it in)
+WALL_AV = {"wall": WALL_AV_WALL, "ghost": WALL_AV_GHOST, "normal": WALL_AV_NORMAL, "off": WALL_AV_OFF}
+
+
+@jit
+def _normal_approach(ux, uy, uz, sx, sy, sz, rx, ry, rz):
+    """``v_ij . r_ij`` with the wall particle at the fluid's velocity mirrored in the wall
+    (``u`` the fluid's velocity relative to the wall, ``s`` the wall particle's offset to its
+    surface, along the normal): ``v_ij = 2 (u . n) n``, tangential motion left alone. A
+    wall with no surface in reach (``s = 0``) takes its own velocity."""
+    s2 = sx * sx + sy * sy + sz * sz
+    if s2 == 0.0:
+        return ux * rx + uy * ry + uz * rz
+    return 2.0 * (ux * sx + uy * sy + uz * sz) * (sx * rx + sy * ry + sz * rz) / s2
+
 
 # Smoothing lengths in the usual convention are half the support radius; the
 # artificial viscosity and density diffusion formulas are written on it.
@@ -362,20 +386,13 @@ def pair_correction(kcorr, i, j, fluid_j, rx, ry, rz):
     Laplacian's second moment along the pair). For a wall neighbour (not ``fluid_j``)
     ``B_i`` alone: a wall particle's own kernel sum is cut off at the wall's outer edge,
     and walls stand in for the fluid's continuation."""
-    if fluid_j:
-        bxx = 0.5 * (kcorr[i, 0] + kcorr[j, 0])
-        byy = 0.5 * (kcorr[i, 1] + kcorr[j, 1])
-        bzz = 0.5 * (kcorr[i, 2] + kcorr[j, 2])
-        bxy = 0.5 * (kcorr[i, 3] + kcorr[j, 3])
-        bxz = 0.5 * (kcorr[i, 4] + kcorr[j, 4])
-        byz = 0.5 * (kcorr[i, 5] + kcorr[j, 5])
-    else:
-        bxx = kcorr[i, 0]
-        byy = kcorr[i, 1]
-        bzz = kcorr[i, 2]
-        bxy = kcorr[i, 3]
-        bxz = kcorr[i, 4]
-        byz = kcorr[i, 5]
+    w = 0.5 if fluid_j else 0.0  # the share of B_j
+    bxx = kcorr[i, 0] + w * (kcorr[j, 0] - kcorr[i, 0])
+    byy = kcorr[i, 1] + w * (kcorr[j, 1] - kcorr[i, 1])
+    bzz = kcorr[i, 2] + w * (kcorr[j, 2] - kcorr[i, 2])
+    bxy = kcorr[i, 3] + w * (kcorr[j, 3] - kcorr[i, 3])
+    bxz = kcorr[i, 4] + w * (kcorr[j, 4] - kcorr[i, 4])
+    byz = kcorr[i, 5] + w * (kcorr[j, 5] - kcorr[i, 5])
     gx = bxx * rx + bxy * ry + bxz * rz
     gy = bxy * rx + byy * ry + byz * rz
     gz = bxz * rx + byz * ry + bzz * rz
@@ -383,18 +400,26 @@ def pair_correction(kcorr, i, j, fluid_j, rx, ry, rz):
     return gx, gy, gz, s
 
 
+# the pair viscosity of the Morris term (numerics.viscosity_mean)
+MEAN_ARITHMETIC = 0
+MEAN_HARMONIC = 1
+MEAN_GEOMETRIC = 2
+VISCOSITY_MEANS = {"arithmetic": MEAN_ARITHMETIC, "harmonic": MEAN_HARMONIC, "geometric": MEAN_GEOMETRIC}
+
+
 @jit
-def pair_viscosity(harmonic, eta_i, eta_j):
-    """The pair viscosity of the Morris term, as the sum ``eta_i + eta_j`` (Morris et al.
-    1997) or, with ``harmonic``, twice the harmonic mean ``4 eta_i eta_j / (eta_i + eta_j)``
-    (Cleary & Monaghan 1999 for conductivities): the pair is two resistances in series, so
-    the harmonic mean carries the stress across a jump of the viscosity (a plug edge)
-    where the sum lets the stiff side dominate."""
-    if harmonic == 1:
+def pair_viscosity(mean, eta_i, eta_j):
+    """The pair viscosity of the Morris term as twice a mean of ``eta_i`` and ``eta_j``:
+    the sum ``eta_i + eta_j`` (Morris et al. 1997), ``4 eta_i eta_j / (eta_i + eta_j)``
+    (harmonic: two resistances in series, as Cleary & Monaghan 1999 take conductivities)
+    or ``2 sqrt(eta_i eta_j)`` (geometric, between the two). All agree for a constant
+    viscosity; across a steep change (a plug edge) the sum follows the stiff side and the
+    harmonic mean the soft one (measured on channels: docs/benchmarks.md)."""
+    if mean == MEAN_GEOMETRIC:
+        return 2.0 * math.sqrt(eta_i * eta_j)
+    if mean == MEAN_HARMONIC:
         e = eta_i + eta_j
         return 4.0 * eta_i * eta_j / e if e > 0.0 else 0.0
-    if harmonic == 2:
-        return 2.0 * math.sqrt(eta_i * eta_j)
     return eta_i + eta_j
 
 
@@ -451,7 +476,9 @@ def accelerations(ps, grid, nb, phys, viscous):
     length = grid.length
     periodic = grid.periodic
     corrected = phys.corrected
-    harmonic = phys.harmonic_viscosity
+    mean = phys.viscosity_mean
+    wall_av = phys.wall_av
+    to_surface = ps.to_surface
     gravity = phys.gravity
     scheme = phys.scheme
     alpha = phys.alpha
@@ -507,12 +534,16 @@ def accelerations(ps, grid, nb, phys, viscous):
             fr = -mj * (pi_r2 + p[j] * inv_rhoj * inv_rhoj) * f
             if alpha > 0.0:
                 # approaching pairs only; min() rather than a branch the CPU cannot predict.
-                # A wall neighbour enters with its ghost velocity, the no-slip condition the
-                # viscous terms see, not with its own (a friction on the fluid sliding past)
-                if kind[j] == FLUID:
+                # A wall neighbour: see WALL_AV_*
+                if kind[j] == FLUID or wall_av == WALL_AV_WALL:
                     vr = min((ui - vel[j, 0]) * rx + (vi - vel[j, 1]) * ry + (wi - vel[j, 2]) * rz, 0.0)
-                else:
+                elif wall_av == WALL_AV_GHOST:
                     vr = min((ui - vvisc[j, 0]) * rx + (vi - vvisc[j, 1]) * ry + (wi - vvisc[j, 2]) * rz, 0.0)
+                elif wall_av == WALL_AV_NORMAL:
+                    vr = min(_normal_approach(ui - vel[j, 0], vi - vel[j, 1], wi - vel[j, 2], to_surface[j, 0],
+                                              to_surface[j, 1], to_surface[j, 2], rx, ry, rz), 0.0)
+                else:
+                    vr = 0.0
                 fr += av_coef * mj * vr * f / ((rx * rx + ry * ry + rz * rz + eps2) * (rhoi + rhoj))
             ax += fr * rx
             ay += fr * ry
@@ -528,7 +559,7 @@ def accelerations(ps, grid, nb, phys, viscous):
                 sc = 1.0
             if scheme != STRESS_TENSOR:
                 # (r_ij . grad W) / r^2 is exactly F_ij: no 0.01 h^2 regulariser needed
-                fv = -mj * inv_rhoj * inv_rhoi * pair_viscosity(harmonic, etai, eta[j]) * f * sc
+                fv = -mj * inv_rhoj * inv_rhoi * pair_viscosity(mean, etai, eta[j]) * f * sc
                 ax += fv * (vvisc[j, 0] - uvi)
                 ay += fv * (vvisc[j, 1] - vvi)
                 az += fv * (vvisc[j, 2] - wvi)

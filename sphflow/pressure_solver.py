@@ -476,7 +476,7 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
         if kind[i] == FLUID:
             fluid_count += 1
     steps = 0
-    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta)
+    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.corrected, ps.kernel_correction)
     while t < t_target:
         if resume:
             resume = False
@@ -503,6 +503,9 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
             if dt < log.smallest_dt[0]:
                 log.smallest_dt[0] = dt
                 log.smallest_limit[0] = limit
+            if dt < log.interval_smallest_dt[0]:
+                log.interval_smallest_dt[0] = dt
+                log.interval_smallest_limit[0] = limit
             last = t + dt >= t_target * (1.0 - 1e-14)
             if last:
                 dt = t_target - t
@@ -571,7 +574,7 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
         _permute_rows(acc, nb.order, nb.scratch_vec)
         t = t_target if last else t + dt
         steps += 1
-        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta)
+        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.corrected, ps.kernel_correction)
         if bad > 0 or dmax > ctl.max_dev or vmax > c0:
             row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, ctl.max_dev, c0)
             return t, steps, status, row

@@ -125,7 +125,8 @@ class Physics(NamedTuple):
     scheme: int  # viscous scheme (sphflow.forces)
     alpha: float  # Monaghan artificial viscosity coefficient
     diffusion: float  # Molteni & Colagrossi density diffusion coefficient
-    harmonic_viscosity: int  # the Morris pair viscosity as twice the harmonic mean (sphflow.forces.pair_viscosity)
+    wall_av: int  # artificial viscosity on fluid-wall pairs (sphflow.forces.WALL_AV_*)
+    viscosity_mean: int  # the Morris pair viscosity's mean (sphflow.forces.MEAN_*)
     corrected: bool  # kernel-gradient correction B_i in the gradient and the pair terms (sphflow.forces)
     heat_on: bool  # the heat model; False skips every heat computation
     conductivity: float  # k [W/(m K)]
@@ -152,6 +153,8 @@ class StepLog(NamedTuple):
     dt: np.ndarray  # (1,) the step being taken [s]
     smallest_dt: np.ndarray  # (1,) smallest step so far [s]
     smallest_limit: np.ndarray  # (1,) int64 the limit that set it (-1: none yet)
+    interval_smallest_dt: np.ndarray  # (1,) smallest step since the last frame, before landing on it [s] (reset per frame)
+    interval_smallest_limit: np.ndarray  # (1,) int64 the limit that set it (-1: no step yet)
     lands: np.ndarray  # (1,) bool: the step lands on its target time
     implicit: np.ndarray  # (1,) bool: the step takes the implicit viscous step
     largest_neighbours: np.ndarray  # (1,) int64 largest neighbour count of the last pass A
@@ -166,7 +169,8 @@ class StepLog(NamedTuple):
 
     @classmethod
     def start(cls, limits: int) -> "StepLog":
-        return cls(np.zeros(1), np.array([math.inf]), np.array([-1], np.int64), np.zeros(1, np.bool_),
+        return cls(np.zeros(1), np.array([math.inf]), np.array([-1], np.int64), np.array([math.inf]),
+                   np.array([-1], np.int64), np.zeros(1, np.bool_),
                    np.zeros(1, np.bool_), np.zeros(1, np.int64), np.zeros(limits, np.int64),
                    np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1),
                    np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1), np.zeros(1, np.int64))

@@ -15,8 +15,12 @@ Schema (``featureType = "trajectory"``):
   step: CG iterations per step and the largest residual over the force scale since the
   previous frame; 0 for explicit steps), ``pressure_iterations`` and ``density_error``
   (incompressible pressure solver: Jacobi iterations per step and the largest average
-  density error reached since the previous frame; 0 for WCSPH), ``dt_limit`` (the time-step limit that governed most steps since
-  the previous frame; ``flag_meanings`` "none sound viscous force thermal courant");
+  density error reached since the previous frame; 0 for WCSPH), ``dt_limit`` (the time-step
+  limit that governed most steps since the previous frame; ``flag_meanings`` "none sound
+  viscous force thermal courant"), ``dt_min`` [s] and ``dt_min_limit`` (the smallest step
+  the limits set since the previous frame, and which limit set it), ``dt_mean`` [s] (the
+  frame interval over the steps taken in it); ``dt`` is the last step, the one shortened to
+  land on the frame time;
 * per particle: ``kind`` (``flag_values`` 0, 1; ``flag_meanings`` "fluid wall") and
   ``mass`` [kg; kg m-1 in 2D, per unit depth];
 * global attributes: ``featureType``, ``Conventions``, ``sphflow_version``,
@@ -27,6 +31,11 @@ Frames are appended in batches, each under an exclusive lock on ``<file>.lock`` 
 with the file closed in between, so the file is valid after every batch: a crash keeps
 what was written, and a reader (holding a shared lock while it reads) can open the file
 of a running, finished or failed run.
+
+netCDF-C and HDF5 are not thread-safe (two threads reading at once can crash the
+process), so every call into them made here also holds :data:`NC_LOCK`, one lock for the
+whole process; :func:`file_lock` takes both, and gives up with :class:`LockTimeout`
+after ``timeout`` seconds when asked to.
 """
 
 from __future__ import annotations
@@ -35,6 +44,8 @@ import contextlib
 import fcntl
 import json
 import os
+import threading
+import time
 from pathlib import Path
 
 import netCDF4
@@ -47,17 +58,53 @@ from sphflow.integrator import LIMIT_NAMES
 
 CONVENTIONS = "CF-1.10"
 # per-frame scalars every frame dict carries besides the particle variables
-FRAME_SCALARS = ("time", "step", "dt", "kinetic_energy", "max_speed", "dt_limit", "viscous_iterations",
-                 "viscous_residual", "pressure_iterations", "density_error")
+FRAME_SCALARS = ("time", "step", "dt", "kinetic_energy", "max_speed", "dt_limit", "dt_min", "dt_min_limit",
+                 "dt_mean", "viscous_iterations", "viscous_residual", "pressure_iterations", "density_error")
+
+# one lock for every netCDF4 / HDF5 call in this process (re-entrant: a reader may call another)
+NC_LOCK = threading.RLock()
+
+
+class LockTimeout(TimeoutError):
+    """A trajectory (or the NetCDF library) stayed locked longer than the caller would wait."""
+
 
 @contextlib.contextmanager
-def file_lock(path: str | os.PathLike, exclusive: bool):
-    """Advisory lock on ``<path>.lock``: writers exclusive, readers shared."""
+def nc_lock(timeout: float | None = None):
+    """Hold :data:`NC_LOCK`; ``timeout`` seconds at most (None: wait as long as it takes)."""
+    if not NC_LOCK.acquire(timeout=-1 if timeout is None else max(timeout, 0.0)):
+        raise LockTimeout(f"the NetCDF library was busy with other reads for over {timeout:g} s")
+    try:
+        yield
+    finally:
+        NC_LOCK.release()
+
+
+@contextlib.contextmanager
+def file_lock(path: str | os.PathLike, exclusive: bool, timeout: float | None = None):
+    """Advisory lock on ``<path>.lock`` (writers exclusive, readers shared), then :data:`NC_LOCK`.
+
+    With ``timeout`` both are waited for that long in all, then :class:`LockTimeout`."""
+    deadline = None if timeout is None else time.monotonic() + timeout
     lock_path = f"{os.fspath(path)}.lock"
     with open(lock_path, "a+") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        mode = fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH
+        if deadline is None:
+            fcntl.flock(fh, mode)
+        else:
+            # flock has no timeout of its own: poll, so a reader never waits on a writer forever
+            while True:
+                try:
+                    fcntl.flock(fh, mode | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    if time.monotonic() >= deadline:
+                        raise LockTimeout(f"the trajectory stayed locked by its writer for over {timeout:g} s") \
+                            from None
+                    time.sleep(0.02)
         try:
-            yield
+            with nc_lock(None if deadline is None else deadline - time.monotonic()):
+                yield
         finally:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
@@ -100,7 +147,9 @@ class TrajectoryWriter:
                     v.setncatts({"long_name": long_name, "units": units})
                 for name, dtype, long_name, units in (
                     ("step", "i8", "time steps taken", "1"),
-                    ("dt", "f8", "last time step", "s"),
+                    ("dt", "f8", "last time step (shortened to land on the frame time)", "s"),
+                    ("dt_min", "f8", "smallest time step the limits set since the previous frame", "s"),
+                    ("dt_mean", "f8", "mean time step since the previous frame", "s"),
                     ("kinetic_energy", "f8", "kinetic energy of the fluid", unit_energy),
                     ("max_speed", "f8", "largest fluid speed", "m s-1"),
                     ("viscous_iterations", "f8",
@@ -115,12 +164,16 @@ class TrajectoryWriter:
                 ):
                     v = nc.createVariable(name, dtype, ("time",))
                     v.setncatts({"long_name": long_name, "units": units})
-                v = nc.createVariable("dt_limit", "i1", ("time",))
-                v.setncatts({
-                    "long_name": "time-step limit that governed most steps since the previous frame",
-                    "flag_values": np.arange(-1, len(LIMIT_NAMES), dtype="i1"),
-                    "flag_meanings": " ".join(["none", *LIMIT_NAMES]),
-                })
+                for name, long_name in (
+                    ("dt_limit", "time-step limit that governed most steps since the previous frame"),
+                    ("dt_min_limit", "time-step limit that set dt_min"),
+                ):
+                    v = nc.createVariable(name, "i1", ("time",))
+                    v.setncatts({
+                        "long_name": long_name,
+                        "flag_values": np.arange(-1, len(LIMIT_NAMES), dtype="i1"),
+                        "flag_meanings": " ".join(["none", *LIMIT_NAMES]),
+                    })
                 nc.setncatts({
                     "featureType": "trajectory",
                     "Conventions": CONVENTIONS,
@@ -164,7 +217,7 @@ def _clean_attributes(attrs: dict) -> dict:
     return out
 
 
-def open_run(path: str | os.PathLike) -> xr.Dataset:
+def open_run(path: str | os.PathLike, timeout: float | None = None) -> xr.Dataset:
     """Open a trajectory (of a running, finished or failed run) fully loaded into memory.
 
     The file is read under a shared lock and closed again, so a writer appending to it
@@ -174,13 +227,13 @@ def open_run(path: str | os.PathLike) -> xr.Dataset:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no trajectory at {path}")
-    with file_lock(path, exclusive=False):
+    with file_lock(path, exclusive=False, timeout=timeout):
         with xr.open_dataset(path, engine="netcdf4", cache=False) as ds:
             return ds.load()
 
 
 @contextlib.contextmanager
-def read_run(path: str | os.PathLike):
+def read_run(path: str | os.PathLike, timeout: float | None = None):
     """A lazily read trajectory, for taking a part of a large file (one frame, the scalars).
 
     The shared lock is held while the ``with`` block runs: keep it short, and load what
@@ -188,16 +241,23 @@ def read_run(path: str | os.PathLike):
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no trajectory at {path}")
-    with file_lock(path, exclusive=False):
+    with file_lock(path, exclusive=False, timeout=timeout):
         with xr.open_dataset(path, engine="netcdf4", cache=False) as ds:
             yield ds
 
 
-def run_outcome(path: str | os.PathLike) -> dict:
+def run_outcome(path: str | os.PathLike, timeout: float | None = None) -> dict:
     """The global attributes, the frame count and the last frame's time, without reading frames."""
-    with file_lock(path, exclusive=False):
+    with file_lock(path, exclusive=False, timeout=timeout):
         with netCDF4.Dataset(path, "r") as nc:
             attrs = {k: nc.getncattr(k) for k in nc.ncattrs()}
             frames = len(nc.dimensions["time"])
             last = float(nc["time"][frames - 1]) if frames else 0.0
     return {"attrs": attrs, "frames": frames, "time": last}
+
+
+def mark_outcome(path: str | os.PathLike, status: str, reason: str, timeout: float | None = None) -> None:
+    """Set the file's ``status`` and ``failure_reason`` (a run failed by the reaper, whose writer is gone)."""
+    with file_lock(path, exclusive=True, timeout=timeout):
+        with netCDF4.Dataset(path, "a") as nc:
+            nc.setncatts({"status": status, "failure_reason": reason})
