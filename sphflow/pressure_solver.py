@@ -75,7 +75,7 @@ import math
 
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity
-from sphflow.forces import accelerations, density_rate_and_gradient, heat_rates, minimum_image
+from sphflow.forces import accelerations, correction_tensor, density_rate_and_gradient, heat_rates, minimum_image
 from sphflow.implicit_viscosity import viscous_step
 from sphflow.kernels import kernel_shape
 from sphflow.integrator import (
@@ -84,7 +84,7 @@ from sphflow.integrator import (
     drift_fluid, find_offender, scan_fluid, sort_by_cell,
 )
 from sphflow.particles import FLUID
-from sphflow.state import AUTO, EXPLICIT, IMPLICIT
+from sphflow.state import AUTO, EXPLICIT, IMPLICIT, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC, MIRROR_NEUMANN
 
 
 @jit
@@ -256,10 +256,37 @@ def jacobi_diagonal(ps, grid, nb, phys, diag):
         diag[i] = rho[i] * (s - own)
 
 
+@jit
+def _mirror_rate(vel, v_start, to_surface, i, j, rx, ry, rz):
+    """ISPH's wall condition for fluid ``i`` and wall ``j``: ``p_i - p_w = rho0 q / dt`` with
+    ``q = (v*_i - v_i(t)) . r_iw + min((v_i(t) - v_w) . n, 0) (n . r_iw)``: the step's non-pressure
+    acceleration (at rest ``dt g``: Adami's hydrostatic mirror) and the approach along the
+    wall normal ``n`` (``to_surface``; all of ``v_i(t) - v_w`` where the wall particle has no
+    surface in reach) to be stopped in this step. Gliding along the wall and leaving it are
+    not resisted: with the whole relative velocity the mirror braked a dam-break surge on the
+    floor by a fraction of its speed every step."""
+    q = (vel[i, 0] - v_start[i, 0]) * rx + (vel[i, 1] - v_start[i, 1]) * ry + (vel[i, 2] - v_start[i, 2]) * rz
+    ux = v_start[i, 0] - vel[j, 0]
+    uy = v_start[i, 1] - vel[j, 1]
+    uz = v_start[i, 2] - vel[j, 2]
+    sx = to_surface[j, 0]
+    sy = to_surface[j, 1]
+    sz = to_surface[j, 2]
+    s2 = sx * sx + sy * sy + sz * sz
+    if s2 == 0.0:
+        return q + ux * rx + uy * ry + uz * rz
+    un = ux * sx + uy * sy + uz * sz
+    if un < 0.0:
+        q += un * (sx * rx + sy * ry + sz * rz) / s2
+    return q
+
+
 @pjit
-def pressure_acceleration(ps, grid, nb, phys, p, hydrostatic, ap):
-    """``a^p`` of fluid rows from the pressures ``p`` (walls by the per-pair mirror, with its
-    hydrostatic term when ``hydrostatic``); 0 on walls."""
+def pressure_acceleration(ps, grid, nb, phys, p, mirror, v_start, kc, inv_dt, ap):
+    """``a^p`` of fluid rows from the pressures ``p``; 0 on walls. The wall's pressure in a
+    fluid-wall pair (never below 0): ``mirror`` MIRROR_FLUID ``p_w = p_i``, MIRROR_HYDROSTATIC
+    ``p_i - rho0 g . r_iw``, MIRROR_NEUMANN the ISPH projection's (:func:`_mirror_rate`,
+    ``v_start`` the velocity at the start of the step)."""
     pos = ps.pos
     rho = ps.rho
     mass = ps.mass
@@ -271,6 +298,10 @@ def pressure_acceleration(ps, grid, nb, phys, p, hydrostatic, ap):
     periodic = grid.periodic
     rho0 = phys.rho0
     gravity = phys.gravity
+    vel = ps.vel
+    to_surface = ps.to_surface
+    hydrostatic = mirror == MIRROR_HYDROSTATIC
+    neumann = mirror == MIRROR_NEUMANN
     gx = gravity[0] if hydrostatic else 0.0
     gy = gravity[1] if hydrostatic else 0.0
     gz = gravity[2] if hydrostatic else 0.0
@@ -297,6 +328,20 @@ def pressure_acceleration(ps, grid, nb, phys, p, hydrostatic, ap):
             j = nbr[i, k]
             rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
                                        px, py, pz, lx, ly, lz)
+            if neumann:
+                # ISPH: the difference form -sum_j V_j (p_j - p_i) grad W_ij / rho0 (exact for a
+                # linear pressure on a full lattice, up to its moment; the sum form pushes a row
+                # whose kernel is cut by the free surface outward) and the Neumann mirror
+                # unclamped (its hydrostatic continuation above the surface has the right slope)
+                if kind[j] == FLUID:
+                    dp = p[j] - pi
+                else:
+                    dp = -rho0 * inv_dt * _mirror_rate(vel, v_start, to_surface, i, j, rx, ry, rz)
+                c = -mass[j] * dp * inv_rho0_2 * nbr_f[i, k]
+                ax += c * rx
+                ay += c * ry
+                az += c * rz
+                continue
             if kind[j] == FLUID:
                 pj_r2 = p[j] / (rho[j] * rho[j])
             else:
@@ -307,9 +352,16 @@ def pressure_acceleration(ps, grid, nb, phys, p, hydrostatic, ap):
             ax += c * rx
             ay += c * ry
             az += c * rz
-        ap[i, 0] = ax
-        ap[i, 1] = ay
-        ap[i, 2] = az
+        if neumann:
+            # Bonet & Lok's correction: the gradient of a linear pressure exact also where the
+            # kernel is cut (the free surface's top rows, corners)
+            ap[i, 0] = kc[i, 0] * ax + kc[i, 3] * ay + kc[i, 4] * az
+            ap[i, 1] = kc[i, 3] * ax + kc[i, 1] * ay + kc[i, 5] * az
+            ap[i, 2] = kc[i, 4] * ax + kc[i, 5] * ay + kc[i, 2] * az
+        else:
+            ap[i, 0] = ax
+            ap[i, 1] = ay
+            ap[i, 2] = az
 
 
 @pjit
@@ -359,7 +411,9 @@ def jacobi_sweep(ps, grid, nb, phys, p, ap, rho_star, diag, dt, omega, p_min, rh
         a_i = rho[i] * s
         pred = rho_star[i] + dt2 * a_i
         rho_pred[i] = pred
-        e = max(pred - rho0, 0.0) if p_min == 0.0 else abs(pred - rho0)
+        # the complementarity residual: an expanded particle counts while its pressure is
+        # above the clamp (it could still be compressed), not once it sits at p = p_min
+        e = abs(pred - rho0) if p[i] > p_min else max(pred - rho0, 0.0)
         err += e
         largest = max(largest, e)
         d = diag[i]
@@ -371,7 +425,7 @@ def jacobi_sweep(ps, grid, nb, phys, p, ap, rho_star, diag, dt, omega, p_min, rh
 
 
 @jit
-def solve_pressure(ps, grid, nb, phys, pv, p, hydrostatic, p_min, dt, fluid_count):
+def solve_pressure(ps, grid, nb, phys, pv, p, mirror, p_min, dt, fluid_count):
     """Relaxed Jacobi on ``rho* + dt^2 A(p) = rho_rest`` (``rho*`` in ``pv.rho_star``) from
     the warm start in ``p``; leaves ``a^p`` of the accepted pressures in ``pv.ap`` and
     their density in ``pv.rho_pred`` (the Jacobi diagonal in ``pv.diag`` is the caller's).
@@ -384,7 +438,7 @@ def solve_pressure(ps, grid, nb, phys, pv, p, hydrostatic, p_min, dt, fluid_coun
     omega = pv.omega
     previous = math.inf
     while True:
-        pressure_acceleration(ps, grid, nb, phys, p, hydrostatic, pv.ap)
+        pressure_acceleration(ps, grid, nb, phys, p, mirror, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
         total, largest = jacobi_sweep(ps, grid, nb, phys, p, pv.ap, pv.rho_star, pv.diag, dt, omega, p_min,
                                       pv.rho_rest, pv.free, p_new, pv.rho_pred)
         err = total * inv
@@ -401,6 +455,447 @@ def solve_pressure(ps, grid, nb, phys, pv, p, hydrostatic, p_min, dt, fluid_coun
             if kind[i] == FLUID:
                 p[i] = p_new[i]
     return it, err
+
+
+@pjit
+def gradient_correction(ps, grid, nb, phys, kc):
+    """ISPH: Bonet & Lok's ``B_i`` (:func:`sphflow.forces.correction_tensor`) of fluid rows over
+    all their neighbours, walls included (the Neumann mirror gives them a pressure), with
+    ``V_j = m_j / rho0``; the identity on wall rows."""
+    pos = ps.pos
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    rho0 = phys.rho0
+    dim = phys.dim
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            kc[i, 0] = 1.0
+            kc[i, 1] = 1.0
+            kc[i, 2] = 1.0
+            kc[i, 3] = 0.0
+            kc[i, 4] = 0.0
+            kc[i, 5] = 0.0
+            continue
+        mxx = 0.0
+        myy = 0.0
+        mzz = 0.0
+        mxy = 0.0
+        mxz = 0.0
+        myz = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            c = -mass[j] / rho0 * nbr_f[i, k]
+            mxx += c * rx * rx
+            myy += c * ry * ry
+            mzz += c * rz * rz
+            mxy += c * rx * ry
+            mxz += c * rx * rz
+            myz += c * ry * rz
+        if dim == 2:
+            mzz = 1.0
+        bxx, byy, bzz, bxy, bxz, byz = correction_tensor(mxx, myy, mzz, mxy, mxz, myz, dim)
+        kc[i, 0] = bxx
+        kc[i, 1] = byy
+        kc[i, 2] = bzz
+        kc[i, 3] = bxy
+        kc[i, 4] = bxz
+        kc[i, 5] = byz
+
+
+@jit
+def _solve_sym3(axx, ayy, azz, axy, axz, ayz, bx, by, bz):
+    """``A^-1 b`` for a symmetric 3x3 ``A`` by cofactors; (0, 0, 0, False) when ``A`` is
+    (nearly) singular."""
+    cxx = ayy * azz - ayz * ayz
+    cxy = axz * ayz - axy * azz
+    cxz = axy * ayz - axz * ayy
+    det = axx * cxx + axy * cxy + axz * cxz
+    scale = axx * ayy * azz
+    if not (abs(det) > 1e-6 * abs(scale)) or scale == 0.0:
+        return 0.0, 0.0, 0.0, False
+    cyy = axx * azz - axz * axz
+    cyz = axy * axz - axx * ayz
+    czz = axx * ayy - axy * axy
+    inv = 1.0 / det
+    return ((cxx * bx + cxy * by + cxz * bz) * inv, (cxy * bx + cyy * by + cyz * bz) * inv,
+            (cxz * bx + cyz * by + czz * bz) * inv, True)
+
+
+@pjit
+def surface_pressure(ps, grid, nb, phys, free, p, depth, p_surf):
+    """ISPH: the pressure of free-surface rows (``p_surf``; 0 on other rows). The surface, where
+    ``p = 0``, lies ``depth`` (half a particle spacing) beyond the particle along the pressure
+    gradient, so ``p_s = depth |grad p|``, with the gradient of the kernel-weighted linear
+    least-squares fit to its interior fluid neighbours (exact for a linear pressure, by a wall
+    too); capped at the neighbours' weighted mean ``p_bar``. Where the fit is singular (fewer
+    than dim + 1 neighbours in general position): ``p_bar depth / (depth + D)``, the line to
+    zero from the neighbours' mean a distance ``D`` inside. ``p = 0`` at the particle itself
+    put the surface half a spacing too deep (a tank's pressure 0.3 rho g dx low everywhere,
+    its top rows pushed up)."""
+    pos = ps.pos
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    h = phys.h
+    kid = phys.kernel_id
+    dim = phys.dim
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    inv_h = 1.0 / h
+    for i in prange(pos.shape[0]):
+        p_surf[i] = 0.0
+        if kind[i] != FLUID or free[i] == 0.0:
+            continue
+        sw = 0.0
+        sp = 0.0
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            if kind[j] != FLUID or free[j] != 0.0:
+                continue
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            w = kernel_shape(kid, dim, math.sqrt(rx * rx + ry * ry + rz * rz) * inv_h)
+            sw += w
+            sp += w * p[j]
+            sx += w * rx
+            sy += w * ry
+            sz += w * rz
+        if sw <= 0.0:
+            continue
+        p_bar = max(sp / sw, 0.0)
+        # x_i - x_bar
+        ox = sx / sw
+        oy = sy / sw
+        oz = sz / sw
+        cxx = 0.0
+        cyy = 0.0
+        czz = 0.0
+        cxy = 0.0
+        cxz = 0.0
+        cyz = 0.0
+        bx = 0.0
+        by = 0.0
+        bz = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            if kind[j] != FLUID or free[j] != 0.0:
+                continue
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            w = kernel_shape(kid, dim, math.sqrt(rx * rx + ry * ry + rz * rz) * inv_h)
+            # x_j - x_bar = (x_i - x_bar) - r_ij
+            ex = ox - rx
+            ey = oy - ry
+            ez = oz - rz
+            dp = p[j] - sp / sw
+            cxx += w * ex * ex
+            cyy += w * ey * ey
+            czz += w * ez * ez
+            cxy += w * ex * ey
+            cxz += w * ex * ez
+            cyz += w * ey * ez
+            bx += w * dp * ex
+            by += w * dp * ey
+            bz += w * dp * ez
+        if dim == 2:
+            czz = cxx + cyy
+            cxz = 0.0
+            cyz = 0.0
+            bz = 0.0
+        gx, gy, gz, ok = _solve_sym3(cxx, cyy, czz, cxy, cxz, cyz, bx, by, bz)
+        if ok:
+            p_surf[i] = min(depth * math.sqrt(gx * gx + gy * gy + gz * gz), p_bar)
+        else:
+            p_surf[i] = p_bar * depth / (depth + math.sqrt(ox * ox + oy * oy + oz * oz))
+
+
+@pjit
+def ppe_diagonal(ps, grid, nb, phys, free, diag):
+    """ISPH: the diagonal ``K_ii = sum_{j fluid} w_ij`` of the compact pressure Laplacian on
+    unknown rows (fluid, not free surface), ``w_ij = -2 m_i m_j F_ij / rho0^2 >= 0``; 0 elsewhere.
+    A fluid row with no fluid neighbour joins the free surface (``p = 0``): the fluid does
+    not determine its pressure."""
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    rho0 = phys.rho0
+    inv_rho0_2 = 1.0 / (rho0 * rho0)
+    for i in prange(mass.shape[0]):
+        if kind[i] != FLUID or free[i] != 0.0:
+            diag[i] = 0.0
+            continue
+        d = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            if kind[j] == FLUID:
+                d -= 2.0 * mass[j] * nbr_f[i, k]
+        d *= mass[i] * inv_rho0_2
+        if d <= 0.0:
+            free[i] = 1.0
+            d = 0.0
+        diag[i] = d
+
+
+@pjit
+def ppe_source(ps, grid, nb, phys, free, p_surf, ap, v_start, rho_sum, to_rho0, relax, dt, b):
+    """ISPH: the right-hand side of ``K p = b`` on unknown rows (0 elsewhere), ``ps.vel`` = v*
+    on fluid rows and the wall's own velocity on wall rows::
+
+        b_i = m_i / (rho0 dt^2) [rho_i - rho0 + dt sum_{j fluid} m_j F_ij (v*_i - v*_j) . r_ij]
+              + 2 m_i / (rho0 dt) sum_w m_w F_iw (v*_i - v_w) . r_iw
+
+    the first term the density the fluid neighbours predict (its own continuity density
+    ``rho_i`` included, so an error left by an earlier step is taken out), the second the
+    walls' Neumann mirror ``p_i - p_w = rho0 (v*_i - v_w) . r_iw / dt`` moved to the right (at
+    rest ``v* = dt g``: the hydrostatic mirror, for which ``p = rho0 g (H - z)`` solves the system
+    exactly on a flat floor)."""
+    pos = ps.pos
+    vel = ps.vel
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    to_surface = ps.to_surface
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    rho0 = phys.rho0
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID or free[i] != 0.0:
+            b[i] = 0.0
+            continue
+        div = 0.0
+        wall = 0.0
+        dirichlet = 0.0
+        m1x = 0.0
+        m1y = 0.0
+        m1z = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            mf = mass[j] * nbr_f[i, k]
+            m1x += mf * rx
+            m1y += mf * ry
+            m1z += mf * rz
+            if kind[j] == FLUID:
+                div += mf * ((vel[i, 0] - vel[j, 0]) * rx + (vel[i, 1] - vel[j, 1]) * ry + (vel[i, 2] - vel[j, 2]) * rz)
+                if free[j] != 0.0:
+                    dirichlet += mf * p_surf[j]
+            else:
+                wall += mf * _mirror_rate(vel, v_start, to_surface, i, j, rx, ry, rz)
+        # the first-moment term: sum_j w_ij (x_j - x_i) . grad p with the lagged gradient
+        # -rho0 a^p (zero where the kernel is complete, walls counted by their mirror)
+        first = 2.0 * mass[i] / rho0 * (m1x * ap[i, 0] + m1y * ap[i, 1] + m1z * ap[i, 2])
+        b[i] = (mass[i] / (rho0 * dt * dt) * (relax * max(rho_sum[i] * to_rho0 - rho0, 0.0) + dt * div) + 2.0 * mass[i] / (rho0 * dt) * wall
+                - 2.0 * mass[i] / (rho0 * rho0) * dirichlet + first)
+
+
+@pjit
+def ppe_product(ps, grid, nb, phys, free, x, out):
+    """ISPH: ``out = K x``, ``(K x)_i = sum_{j fluid} w_ij (x_i - x_j)`` on unknown rows, 0 elsewhere
+    (``x`` is 0 on free-surface and wall rows: a free-surface neighbour is the Dirichlet
+    condition ``p = 0``; walls are in ``b``). ``K`` is symmetric (``w_ij = w_ji``) and positive
+    definite where every connected patch of fluid touches the free surface."""
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    rho0 = phys.rho0
+    scale = -2.0 / (rho0 * rho0)
+    for i in prange(mass.shape[0]):
+        if kind[i] != FLUID or free[i] != 0.0:
+            out[i] = 0.0
+            continue
+        xi = x[i]
+        s = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            if kind[j] == FLUID:
+                s += mass[j] * nbr_f[i, k] * (xi - x[j])
+        out[i] = scale * mass[i] * s
+
+
+@pjit
+def _residual(b, kx, diag, free, kind, r, z):
+    """``r = b - K x``, ``z = r / diag`` on unknown rows (0 elsewhere); returns ``r . z``."""
+    rz = 0.0
+    for i in prange(r.shape[0]):
+        if kind[i] == FLUID and free[i] == 0.0 and diag[i] > 0.0:
+            ri = b[i] - kx[i]
+            r[i] = ri
+            z[i] = ri / diag[i]
+            rz += ri * z[i]
+        else:
+            r[i] = 0.0
+            z[i] = 0.0
+    return rz
+
+
+@pjit
+def _density_error(r, mass, kind, free, scale):
+    """The density error the residual leaves, ``|r_i| dt^2 / m_i`` relative to rho0 (``scale`` =
+    dt^2): returns its sum and largest value over unknown rows."""
+    total = 0.0
+    largest = 0.0
+    for i in prange(r.shape[0]):
+        if kind[i] == FLUID and free[i] == 0.0:
+            e = abs(r[i]) * scale / mass[i]
+            total += e
+            largest = max(largest, e)
+    return total, largest
+
+
+@pjit
+def _dot(a, b):
+    s = 0.0
+    for i in prange(a.shape[0]):
+        s += a[i] * b[i]
+    return s
+
+
+@pjit
+def _axpy(alpha, x, y):
+    """``y += alpha x``."""
+    for i in prange(x.shape[0]):
+        y[i] += alpha * x[i]
+
+
+@pjit
+def _cg_update(alpha, d, q, p, r, z, diag):
+    """``p += alpha d``, ``r -= alpha q``, ``z = r / diag``; returns ``r . z``."""
+    rz = 0.0
+    for i in prange(p.shape[0]):
+        p[i] += alpha * d[i]
+        ri = r[i] - alpha * q[i]
+        r[i] = ri
+        zi = ri / diag[i] if diag[i] > 0.0 else 0.0
+        z[i] = zi
+        rz += ri * zi
+    return rz
+
+
+@pjit
+def _cg_direction(beta, z, d):
+    for i in prange(d.shape[0]):
+        d[i] = z[i] + beta * d[i]
+
+
+@pjit
+def _ppe_start(p, kind, free, p_min):
+    """The warm start: the previous pressure on unknown rows (not below ``p_min``), 0 on
+    free-surface and wall rows."""
+    for i in prange(p.shape[0]):
+        if kind[i] == FLUID and free[i] == 0.0:
+            p[i] = max(p[i], p_min)
+        else:
+            p[i] = 0.0
+
+
+@pjit
+def _clamp(p, kind, p_min):
+    for i in prange(p.shape[0]):
+        if kind[i] == FLUID and p[i] < p_min:
+            p[i] = p_min
+
+
+@pjit
+def _set_surface(p, p_surf, free):
+    for i in prange(p.shape[0]):
+        if free[i] != 0.0:
+            p[i] = p_surf[i]
+
+
+@jit
+def lagged_gradient(ps, grid, nb, phys, pv, dt):
+    """ISPH: ``a^p`` of the pressure in ``ps.p`` (the previous step's) into ``pv.ap``, with the
+    kernel correction ``pv.kc`` and the free surface's interpolated pressures (also written
+    into ``ps.p``); ``ps.vel`` is the predicted velocity."""
+    gradient_correction(ps, grid, nb, phys, pv.kc)
+    surface_pressure(ps, grid, nb, phys, pv.free, ps.p, 0.5 * pv.spacing, pv.p_new)
+    _set_surface(ps.p, pv.p_new, pv.free)
+    pressure_acceleration(ps, grid, nb, phys, ps.p, MIRROR_NEUMANN, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
+
+
+@jit
+def project(ps, grid, nb, phys, pv, dt, fluid_count):
+    """ISPH projection (module docstring): solve ``K p = b`` by Jacobi-preconditioned conjugate
+    gradients from the previous pressure, until the average density error the residual leaves
+    is below ``pv.tolerance`` and the largest below ``pv.max_error`` (``fluid_count`` fluid
+    rows), at most ``pv.max_iterations``; clamp at ``pv.p_min``; leave ``a^p`` (the Neumann wall
+    mirror) in ``pv.ap``. ``ps.vel`` is v*. Returns (iterations, average density error reached)."""
+    kind = ps.kind
+    mass = ps.mass
+    free = pv.free
+    diag = pv.diag
+    b = pv.rho_star
+    p = ps.p
+    r = pv.cg[0]
+    z = pv.cg[1]
+    d = pv.cg[2]
+    q = pv.cg[3]
+    ppe_diagonal(ps, grid, nb, phys, free, diag)
+    lagged_gradient(ps, grid, nb, phys, pv, dt)
+    depth = 0.5 * pv.spacing
+    ppe_source(ps, grid, nb, phys, free, pv.p_new, pv.ap, pv.v_start, pv.rho_sum, phys.rho0 / pv.lattice_density,
+               pv.compression_relaxation, dt, b)
+    _ppe_start(p, kind, free, -math.inf)
+    ppe_product(ps, grid, nb, phys, free, p, q)
+    rz = _residual(b, q, diag, free, kind, r, z)
+    inv = 1.0 / max(fluid_count, 1)
+    total, largest = _density_error(r, mass, kind, free, dt * dt)
+    it = 0
+    for i in range(d.shape[0]):
+        d[i] = z[i]
+    while not (total * inv <= pv.tolerance and largest <= pv.max_error) and it < pv.max_iterations:
+        ppe_product(ps, grid, nb, phys, free, d, q)
+        dq = _dot(d, q)
+        if dq <= 0.0:
+            break
+        alpha = rz / dq
+        rz_new = _cg_update(alpha, d, q, p, r, z, diag)
+        total, largest = _density_error(r, mass, kind, free, dt * dt)
+        beta = rz_new / rz if rz > 0.0 else 0.0
+        rz = rz_new
+        _cg_direction(beta, z, d)
+        it += 1
+    _clamp(p, kind, pv.p_min)
+    surface_pressure(ps, grid, nb, phys, free, p, depth, pv.p_new)
+    _set_surface(p, pv.p_new, free)
+    pressure_acceleration(ps, grid, nb, phys, p, MIRROR_NEUMANN, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
+    return it, total * inv
 
 
 @pjit
@@ -519,19 +1014,23 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
         if largest > nb.nbr.shape[1]:
             return t, steps, NEIGHBOUR_CAPACITY, -1
         summation_density(ps, grid, nb, phys, pv.kernel_sigma, pv.rho_sum)
-        if not pv.summation:
+        if pv.mode == ISPH:
+            # the free surface by the kernel sum; the sum also measures compression
+            free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, rho0, rho, ps.p, pv.p_div, pv.free)
+        elif not pv.summation:
             free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, rho0, rho, ps.p, pv.p_div, pv.free)
             copy_density(rho, kind, pv.rho_sum)
         if phys.heat_on:
             heat_rates(ps, grid, nb, phys, dt)
             drift_fluid(ps.temp, ps.dtemp, kind, dt)
-        jacobi_diagonal(ps, grid, nb, phys, pv.diag)
+        if pv.mode != ISPH:
+            jacobi_diagonal(ps, grid, nb, phys, pv.diag)
         if pv.divergence:
             # divergence-free solve (Bender & Koschier 2017) on v(t): target D v = 0, i.e.
             # rho0 + dt D(v) + dt^2 A(p_div) = rho0; no hydrostatic term (a velocity correction)
             _scale(pv.p_div, kind, pv.warm_start)
             predicted_density(ps, grid, nb, phys, dt, pv.rho_base, pv.rho_star)
-            it_v, err_v = solve_pressure(ps, grid, nb, phys, pv, pv.p_div, False, pv.p_min, dt, fluid_count)
+            it_v, err_v = solve_pressure(ps, grid, nb, phys, pv, pv.p_div, MIRROR_FLUID, pv.p_min, dt, fluid_count)
             _finish(vel, pv.ap, kind, dt)
             log.divergence_iterations[0] += it_v
         # non-pressure forces (pressure zeroed for pass B, the warm start kept aside)
@@ -540,25 +1039,32 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
         _restore_pressure(ps.p, pv.p_new, kind, pv.warm_start)
         if implicit:
             copy_fluid(vel, ps.vel_old, kind)
+        if pv.mode == ISPH:
+            copy_fluid(vel, pv.v_start, kind)
         _kick_full(vel, acc, kind, dt)
         if implicit:
             # the viscous step sees the velocity predicted with the previous pressure (an
             # incremental splitting): on v(t) + dt g alone it took up part of the weight
             # through the no-slip walls in every step (a tank at rest held 41 % of its
             # weight by viscosity at eta = 100 Pa s, nu dt / L^2 = 0.05)
-            pressure_acceleration(ps, grid, nb, phys, ps.p, pv.hydrostatic_walls, pv.ap)
+            if pv.mode == ISPH:
+                lagged_gradient(ps, grid, nb, phys, pv, dt)
+            else:
+                pressure_acceleration(ps, grid, nb, phys, ps.p, pv.wall_mirror, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
             _finish(vel, pv.ap, kind, dt)
             viscous_step(ps, grid, nb, phys, vs, dt, log)
             _finish(vel, pv.ap, kind, -dt)
         # pressure: rho* with v*, the Poisson solve, the projection
-        predicted_density(ps, grid, nb, phys, dt, pv.rho_sum, pv.rho_star)
-        iterations, err = solve_pressure(ps, grid, nb, phys, pv, ps.p, pv.hydrostatic_walls, pv.p_min, dt,
-                                           fluid_count)
+        if pv.mode == ISPH:
+            iterations, err = project(ps, grid, nb, phys, pv, dt, fluid_count)
+        else:
+            predicted_density(ps, grid, nb, phys, dt, pv.rho_sum, pv.rho_star)
+            iterations, err = solve_pressure(ps, grid, nb, phys, pv, ps.p, pv.wall_mirror, pv.p_min, dt, fluid_count)
         log.pressure_solves[0] += 1
         log.pressure_iterations[0] += iterations
         log.pressure_error[0] = max(log.pressure_error[0], err)
         _finish(vel, pv.ap, kind, dt)
-        if not pv.summation:
+        if pv.mode != ISPH and not pv.summation:
             copy_density(pv.rho_pred, kind, rho)  # the continuity density with v(t + dt)
         drift(pos, vel, dt, grid.lo, grid.length, grid.periodic)
         row = sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers,

@@ -27,7 +27,7 @@ from sphflow.particles import build_particles
 from sphflow.rheology import thermal_parameters
 from sphflow.spec import Scenario
 from sphflow.state import (
-    EXPLICIT, IMPLICIT, PRESSURE_SOLVERS, VISCOSITY_SOLVERS, WCSPH, Controls, Grid, Neighbours, NoViscousSolver,
+    EXPLICIT, IMPLICIT, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC, MIRROR_NEUMANN, PRESSURE_SOLVERS, VISCOSITY_SOLVERS, WCSPH, Controls, Grid, Neighbours, NoViscousSolver,
     Particles, Physics, PressureSolver, StepLog, ViscousSolver,
 )
 from sphflow.trajectory import TrajectoryWriter, open_run
@@ -445,13 +445,18 @@ def _pressure_solver(s: Scenario, d: Derived, st: Particles) -> PressureSolver |
     if mode == WCSPH:
         return None
     n = st.n
+    # ISPH holds the continuity density at rho0 (the summation one falls short at a free surface)
+    summation = num.pressure_density == "summation" and mode != ISPH
+    rho_rest = _lattice_density(s, d) if summation else float(s.material.rho0)
     return PressureSolver(
-        hydrostatic_walls=num.wall_pressure_mirror == "hydrostatic",
-        summation=num.pressure_density == "summation", divergence=num.pressure_solver == "dfsph",
-        rho_rest=_lattice_density(s, d) if num.pressure_density == "summation" else float(s.material.rho0),
-        kernel_sigma=float(d.kernel_sigma), rho_sum=np.zeros(n),
+        wall_mirror=(MIRROR_NEUMANN if mode == ISPH else
+                     MIRROR_HYDROSTATIC if num.wall_pressure_mirror == "hydrostatic" else MIRROR_FLUID),
+        summation=summation, divergence=num.pressure_solver == "dfsph",
+        rho_rest=rho_rest, kernel_sigma=float(d.kernel_sigma), rho_sum=np.zeros(n),
         free_surface=float(num.free_surface_density), lattice_density=_lattice_density(s, d), free=np.zeros(n),
-        rho_base=np.full(n, _lattice_density(s, d) if num.pressure_density == "summation" else float(s.material.rho0)),
+        rho_base=np.full(n, rho_rest), v_start=np.zeros((n, 3)), kc=np.zeros((n, 6)),
+        compression_relaxation=float(num.compression_relaxation),
+        spacing=float((d.particle_mass_fluid / s.material.rho0) ** (1.0 / s.dim)), cg=np.zeros((4, n)),
         p_div=np.zeros(n),
         mode=mode, courant=float(num.courant), tolerance=float(num.pressure_tolerance),
         max_error=float(num.pressure_max_error), max_iterations=int(num.pressure_max_iterations), min_iterations=2, omega=float(num.pressure_relaxation),

@@ -590,13 +590,15 @@ class Numerics(BaseModel):
         description="Auto: take the implicit viscous step when the other limits allow this many explicit viscous "
         "steps [-], [1, 1e4].",
     )
-    pressure_solver: Literal["wcsph", "iisph", "dfsph"] = Field(
+    pressure_solver: Literal["wcsph", "iisph", "dfsph", "isph"] = Field(
         default="wcsph",
         description="Pressure: 'wcsph' (weakly compressible, Morris EOS p = c^2 (rho - rho0), step under the sound "
         "limit) or 'iisph' (implicit incompressible SPH, Ihmsen et al. 2014: pressure from a discrete Poisson "
         "equation by relaxed Jacobi each step, dt <= courant h / |v|max; sphflow.pressure_solver) or 'dfsph' (the same "
         "density solve after a divergence-free solve on the velocity, after Bender & Koschier 2017; measured less "
-        "robust than 'iisph').",
+        "robust than 'iisph') or 'isph' (a projection: the compact pressure Laplacian of Cummins & Rudman 1999 "
+        "solved by conjugate gradients, p = 0 on the free surface, the walls' Neumann mirror, the continuity "
+        "density held at rho0).",
     )
     courant: float = Field(
         default=0.1, gt=0.0, le=0.5,
@@ -638,6 +640,12 @@ class Numerics(BaseModel):
         default=True,
         description="Incompressible solver: clamp the pressure at 0 (no tension, Ihmsen et al. 2014): the summation "
         "density falls short at a free surface, where the pressure is then 0.",
+    )
+    compression_relaxation: float = Field(
+        default=0.1, gt=0.0, le=1.0,
+        description="ISPH: the share of a particle's compression (its kernel sum above the full lattice's) "
+        "the projection takes out per step, besides making the velocity divergence-free [-], (0, 1]; all of it "
+        "(1) kicked the particles of a dam break's corners and front apart.",
     )
     pressure_warm_start: float = Field(
         default=1.0, ge=0.0, le=1.0,

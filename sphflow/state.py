@@ -226,7 +226,12 @@ class ViscousSolver(NamedTuple):
 WCSPH = 0
 IISPH = 1
 DFSPH = 2
-PRESSURE_SOLVERS = {"wcsph": WCSPH, "iisph": IISPH, "dfsph": DFSPH}
+ISPH = 3
+PRESSURE_SOLVERS = {"wcsph": WCSPH, "iisph": IISPH, "dfsph": DFSPH, "isph": ISPH}
+# a wall particle's pressure in a fluid-wall pair of the incompressible solvers (PressureSolver.wall_mirror)
+MIRROR_FLUID = 0
+MIRROR_HYDROSTATIC = 1
+MIRROR_NEUMANN = 2
 
 
 class PressureSolver(NamedTuple):
@@ -242,7 +247,7 @@ class PressureSolver(NamedTuple):
     omega: float  # Jacobi relaxation
     p_min: float  # lowest pressure [Pa]: 0 (clamped, no tension) or -inf
     warm_start: float  # the first iterate is this times the previous step's pressure
-    hydrostatic_walls: bool  # wall mirror p_w = max(p_i - rho0 g . r_iw, 0) (else p_w = p_i)
+    wall_mirror: int  # MIRROR_FLUID p_w = p_i, MIRROR_HYDROSTATIC max(p_i - rho0 g . r_iw, 0) (ISPH: MIRROR_NEUMANN)
     divergence: bool  # a divergence-free solve on v(t) first (DFSPH's), then the density solve
     summation: bool  # density by summation (else the continuity density, drifted with the velocity)
     rho_rest: float  # the solve's target: rho0, or with summation the full lattice's sum [kg/m3]
@@ -258,3 +263,8 @@ class PressureSolver(NamedTuple):
     diag: np.ndarray  # (n,) Jacobi diagonal a_ii
     p_new: np.ndarray  # (n,) the next iterate (also keeps the warm start during pass B)
     ap: np.ndarray  # (n, 3) pressure acceleration
+    v_start: np.ndarray  # (n, 3) ISPH: the velocity at the start of the step (the walls' mirror)
+    compression_relaxation: float  # ISPH: the share of the kernel sum's compression taken out per step
+    spacing: float  # ISPH: the particle spacing (m / rho0)^(1/dim) [m] (the free surface lies half of it out)
+    kc: np.ndarray  # (n, 6) ISPH: the pressure gradient's kernel correction B_i (xx, yy, zz, xy, xz, yz)
+    cg: np.ndarray  # (4, n) ISPH: conjugate-gradient work vectors (residual, preconditioned, direction, product)
