@@ -4,8 +4,9 @@
 
 One invocation, one thread each, one code at a time, each in its own subprocess:
 
-* sphflow, ``numerics.pressure_solver = "iisph"`` (its defaults otherwise: Wendland C2,
-  h = 3 dx, alpha = 0.02, Courant 0.1), with each of the two wall mirrors;
+* sphflow, ``numerics.pressure_solver = "isph"`` (the projection; its defaults otherwise:
+  Wendland C2, h = 3 dx, alpha = 0.02, Courant 0.1) and ``"iisph"`` with each of its two wall
+  mirrors;
 * sphflow WCSPH (the seed's method and the reference; Mach 0.1);
 * SPlisHSPlasH 2.19 (pysplishsplash, ``benchmarks/peers/.venv``: ``bash
   benchmarks/peers/setup.sh`` or ``pip install pysplishsplash`` there), ``simulationMethod`` 4
@@ -141,7 +142,8 @@ def main() -> None:
     args = ap.parse_args()
     t0 = time.perf_counter()
     load = os.getloadavg()[0]
-    rows = [run_sphflow(args.dx, args.tf, "iisph", " (walls p_w = p_i, the default)"),
+    rows = [run_sphflow(args.dx, args.tf, "isph"),
+            run_sphflow(args.dx, args.tf, "iisph", " (walls p_w = p_i, the default)"),
             run_sphflow(args.dx, args.tf, "iisph", " (walls p_w = p_i - rho0 g.r)", wall_pressure_mirror="hydrostatic"),
             run_splash(args.dx, args.tf, Path("/tmp/psolve_splash_run"))]
     if not args.skip_wcsph:
@@ -164,7 +166,7 @@ def main() -> None:
              "", f"`benchmarks/pressure_solver.py`, one invocation ({time.perf_counter() - t0:.0f} s, load average "
              f"{load:.2f} at the start, on a 2-core machine shared with other jobs). wall_s: sphflow's run() after "
              "an in-process warm-up (no compilation), SPlisHSPlasH's SimStep total. front: |Z/Z_MM - 1| against "
-             "Martin & Moyce (1952), n^2 = 2, at their times up to t. iterations: Jacobi iterations per step; "
+             "Martin & Moyce (1952), n^2 = 2, at their times up to t. iterations: CG (ISPH) or Jacobi (IISPH) iterations per step; "
              "density_error: the largest average density error a step's solve ended with. What the figures "
              "mean for the issue, robustness, the tank at rest and the slump: pressure_solver_notes.md.", "",
              "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]

@@ -34,7 +34,8 @@ def deposit(ds):
 def main():
     numba.set_num_threads(1)
     rows = []
-    configurations = (("implicit viscosity + WCSPH", {}), ("implicit viscosity + IISPH", {"pressure_solver": "iisph"}),
+    configurations = (("implicit viscosity + WCSPH", {}), ("implicit viscosity + ISPH", {"pressure_solver": "isph"}),
+                      ("implicit viscosity + IISPH", {"pressure_solver": "iisph"}),
                       ("implicit viscosity + IISPH, tolerance 1e-5",
                        {"pressure_solver": "iisph", "pressure_tolerance": 1e-5, "pressure_max_iterations": 1000}))
     for label, kw in configurations:

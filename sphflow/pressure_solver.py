@@ -257,15 +257,18 @@ def jacobi_diagonal(ps, grid, nb, phys, diag):
 
 
 @jit
-def _mirror_rate(vel, v_start, to_surface, i, j, rx, ry, rz):
+def _mirror_rate(gx, gy, gz, dt, vel, v_start, to_surface, i, j, rx, ry, rz):
     """ISPH's wall condition for fluid ``i`` and wall ``j``: ``p_i - p_w = rho0 q / dt`` with
-    ``q = (v*_i - v_i(t)) . r_iw + min((v_i(t) - v_w) . n, 0) (n . r_iw)``: the step's non-pressure
-    acceleration (at rest ``dt g``: Adami's hydrostatic mirror) and the approach along the
-    wall normal ``n`` (``to_surface``; all of ``v_i(t) - v_w`` where the wall particle has no
-    surface in reach) to be stopped in this step. Gliding along the wall and leaving it are
-    not resisted: with the whole relative velocity the mirror braked a dam-break surge on the
-    floor by a fraction of its speed every step."""
-    q = (vel[i, 0] - v_start[i, 0]) * rx + (vel[i, 1] - v_start[i, 1]) * ry + (vel[i, 2] - v_start[i, 2]) * rz
+    ``q = dt g . r_iw + min((v_i(t) - v_w) . n, 0) (n . r_iw)``: the body force (Adami et al.'s
+    hydrostatic mirror; exact at rest) and the approach along the wall normal ``n``
+    (``to_surface``; all of ``v_i(t) - v_w`` where the wall particle has no surface in reach)
+    to be stopped in this step. Gliding along the wall and leaving it are not resisted: with
+    the whole relative velocity the mirror braked a dam-break surge on the floor by a
+    fraction of its speed every step. Not the fluid's other forces: with the implicit viscous
+    step's no-slip reaction in it, the mirror's pressure cancelled that reaction and a viscous
+    block's bottom row slid out along the floor (0.8 dx in 0.3 s, against 0.5 dx for the top
+    corners with WCSPH)."""
+    q = dt * (gx * rx + gy * ry + gz * rz)
     ux = v_start[i, 0] - vel[j, 0]
     uy = v_start[i, 1] - vel[j, 1]
     uz = v_start[i, 2] - vel[j, 2]
@@ -336,7 +339,8 @@ def pressure_acceleration(ps, grid, nb, phys, p, mirror, v_start, kc, inv_dt, ap
                 if kind[j] == FLUID:
                     dp = p[j] - pi
                 else:
-                    dp = -rho0 * inv_dt * _mirror_rate(vel, v_start, to_surface, i, j, rx, ry, rz)
+                    dp = -rho0 * inv_dt * _mirror_rate(gravity[0], gravity[1], gravity[2], 1.0 / inv_dt, vel, v_start, to_surface,
+                                                      i, j, rx, ry, rz)
                 c = -mass[j] * dp * inv_rho0_2 * nbr_f[i, k]
                 ax += c * rx
                 ay += c * ry
@@ -632,7 +636,7 @@ def surface_pressure(ps, grid, nb, phys, free, p, depth, p_surf):
 
 
 @pjit
-def ppe_diagonal(ps, grid, nb, phys, free, diag):
+def ppe_diagonal(ps, grid, nb, phys, free, stiff, diag):
     """ISPH: the diagonal ``K_ii = sum_{j fluid} w_ij`` of the compact pressure Laplacian on
     unknown rows (fluid, not free surface), ``w_ij = -2 m_i m_j F_ij / rho0^2 >= 0``; 0 elsewhere.
     A fluid row with no fluid neighbour joins the free surface (``p = 0``): the fluid does
@@ -657,6 +661,8 @@ def ppe_diagonal(ps, grid, nb, phys, free, diag):
         if d <= 0.0:
             free[i] = 1.0
             d = 0.0
+        else:
+            d += stiff * mass[i]
         diag[i] = d
 
 
@@ -685,6 +691,7 @@ def ppe_source(ps, grid, nb, phys, free, p_surf, ap, v_start, rho_sum, to_rho0, 
     length = grid.length
     periodic = grid.periodic
     rho0 = phys.rho0
+    gravity = phys.gravity
     px = periodic[0]
     py = periodic[1]
     pz = periodic[2]
@@ -714,7 +721,7 @@ def ppe_source(ps, grid, nb, phys, free, p_surf, ap, v_start, rho_sum, to_rho0, 
                 if free[j] != 0.0:
                     dirichlet += mf * p_surf[j]
             else:
-                wall += mf * _mirror_rate(vel, v_start, to_surface, i, j, rx, ry, rz)
+                wall += mf * _mirror_rate(gravity[0], gravity[1], gravity[2], dt, vel, v_start, to_surface, i, j, rx, ry, rz)
         # the first-moment term: sum_j w_ij (x_j - x_i) . grad p with the lagged gradient
         # -rho0 a^p (zero where the kernel is complete, walls counted by their mirror)
         first = 2.0 * mass[i] / rho0 * (m1x * ap[i, 0] + m1y * ap[i, 1] + m1z * ap[i, 2])
@@ -723,7 +730,7 @@ def ppe_source(ps, grid, nb, phys, free, p_surf, ap, v_start, rho_sum, to_rho0, 
 
 
 @pjit
-def ppe_product(ps, grid, nb, phys, free, x, out):
+def ppe_product(ps, grid, nb, phys, free, stiff, x, out):
     """ISPH: ``out = K x``, ``(K x)_i = sum_{j fluid} w_ij (x_i - x_j)`` on unknown rows, 0 elsewhere
     (``x`` is 0 on free-surface and wall rows: a free-surface neighbour is the Dirichlet
     condition ``p = 0``; walls are in ``b``). ``K`` is symmetric (``w_ij = w_ji``) and positive
@@ -745,7 +752,7 @@ def ppe_product(ps, grid, nb, phys, free, x, out):
             j = nbr[i, k]
             if kind[j] == FLUID:
                 s += mass[j] * nbr_f[i, k] * (xi - x[j])
-        out[i] = scale * mass[i] * s
+        out[i] = scale * mass[i] * s + stiff * mass[i] * xi
 
 
 @pjit
@@ -838,6 +845,15 @@ def _set_surface(p, p_surf, free):
             p[i] = p_surf[i]
 
 
+@pjit
+def _add_compressibility(b, p_old, mass, kind, free, stiff):
+    """``b += stiff m_i p_old`` on unknown rows: with ``stiff m_i`` on the diagonal, the
+    compressibility term ``stiff m_i (p - p_old)``."""
+    for i in prange(b.shape[0]):
+        if kind[i] == FLUID and free[i] == 0.0:
+            b[i] += stiff * mass[i] * p_old[i]
+
+
 @jit
 def lagged_gradient(ps, grid, nb, phys, pv, dt):
     """ISPH: ``a^p`` of the pressure in ``ps.p`` (the previous step's) into ``pv.ap``, with the
@@ -866,13 +882,19 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count):
     z = pv.cg[1]
     d = pv.cg[2]
     q = pv.cg[3]
-    ppe_diagonal(ps, grid, nb, phys, free, diag)
+    # the artificial compressibility m_i / (rho0 c0^2 dt^2) on the change of pressure from the
+    # warm start (the scene's sound speed): K stays positive definite where a patch of fluid
+    # has no free surface, and a solve to a tight tolerance no longer threw a corner of a
+    # dam break apart; at rest it changes nothing
+    stiff = 1.0 / (phys.rho0 * phys.c0 * phys.c0 * dt * dt)
+    ppe_diagonal(ps, grid, nb, phys, free, stiff, diag)
     lagged_gradient(ps, grid, nb, phys, pv, dt)
     depth = 0.5 * pv.spacing
     ppe_source(ps, grid, nb, phys, free, pv.p_new, pv.ap, pv.v_start, pv.rho_sum, phys.rho0 / pv.lattice_density,
                pv.compression_relaxation, dt, b)
     _ppe_start(p, kind, free, -math.inf)
-    ppe_product(ps, grid, nb, phys, free, p, q)
+    _add_compressibility(b, p, ps.mass, kind, free, stiff)
+    ppe_product(ps, grid, nb, phys, free, stiff, p, q)
     rz = _residual(b, q, diag, free, kind, r, z)
     inv = 1.0 / max(fluid_count, 1)
     total, largest = _density_error(r, mass, kind, free, dt * dt)
@@ -880,7 +902,7 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count):
     for i in range(d.shape[0]):
         d[i] = z[i]
     while not (total * inv <= pv.tolerance and largest <= pv.max_error) and it < pv.max_iterations:
-        ppe_product(ps, grid, nb, phys, free, d, q)
+        ppe_product(ps, grid, nb, phys, free, stiff, d, q)
         dq = _dot(d, q)
         if dq <= 0.0:
             break
@@ -1064,6 +1086,11 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
         log.pressure_iterations[0] += iterations
         log.pressure_error[0] = max(log.pressure_error[0], err)
         _finish(vel, pv.ap, kind, dt)
+        if pv.mode == ISPH:
+            # the force limit on the total acceleration: an impact's pressure too (without, a
+            # dam-break surge hitting the far wall ran away: the pressure that stops the
+            # approach in one step grows as the step shrinks with the speed it causes)
+            _finish(acc, pv.ap, kind, 1.0)
         if pv.mode != ISPH and not pv.summation:
             copy_density(pv.rho_pred, kind, rho)  # the continuity density with v(t + dt)
         drift(pos, vel, dt, grid.lo, grid.length, grid.periodic)

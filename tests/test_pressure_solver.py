@@ -36,16 +36,14 @@ def test_default_pressure_solver_is_wcsph():
     assert sphflow.scenes.dam_break().numerics.pressure_solver == "wcsph"
 
 
-def test_dam_break_front_iisph():
+def test_dam_break_front_isph():
     a = 0.05715
-    s = sphflow.scenes.dam_break(column_width=a, dx=a / 10, output_interval=0.005, pressure_solver="iisph")
+    s = sphflow.scenes.dam_break(column_width=a, dx=a / 10, output_interval=0.005, pressure_solver="isph")
     ds = sphflow.run(s)
     rel, t_star = dam_break_front_errors(ds, a)
     assert len(rel) == len(martin_moyce_front())
     assert np.all(np.abs(rel) < 0.20), dict(zip(t_star, rel))
-    # every step's solve reached the tolerance, in at least the two iterations asked for
-    it = ds.pressure_iterations.values[1:]
-    assert np.all(it >= 2.0)
+    # every step's solve reached the tolerance (the warm start may already meet it)
     assert ds.density_error.values.max() <= s.numerics.pressure_tolerance
     assert ds.attrs["pressure_solves"] == ds.attrs["steps"]
     # the step is the flow's: mostly the Courant limit, far above WCSPH's sound limit
@@ -53,6 +51,36 @@ def test_dam_break_front_iisph():
     h, c0 = ds.attrs["derived_h"], ds.attrs["derived_sound_speed"]
     sound_dt = s.numerics.cfl * h / c0
     assert s.t_end / ds.attrs["steps"] > 5 * sound_dt
+
+
+@pytest.mark.parametrize("viscosity", [1e-3, 100.0])
+def test_hydrostatic_tank_isph_stays_at_rest(viscosity):
+    """The hydrostatic pressure is the discrete solution of the projection (walls' mirror, the
+    free surface half a spacing out, the first-moment term), so a tank at rest stays at rest
+    to round-off: measured rms pressure error ~1e-16 rho0 g H, largest speed 2e-11 m/s, drift
+    1e-10 dx (water) and 1e-13 m/s, 1e-12 dx (eta = 100 Pa s, implicit viscous step); WCSPH:
+    1.2 % / 4.5e-3 m/s / 0.09 dx and 0.65 % / 3.7e-5 m/s / 0.004 dx. The bounds are 1e6 times
+    round-off, far below WCSPH's."""
+    depth, dx = 0.1, 0.005
+    numerics = {"viscosity_solver": "implicit"} if viscosity > 1.0 else {}
+    s = sphflow.scenes.hydrostatic(depth=depth, width=0.1, dx=dx, t_end=0.5, output_interval=0.05,
+                                   rheology={"model": "newtonian", "viscosity": viscosity}, pressure_solver="isph",
+                                   **numerics)
+    ds = sphflow.run(s)
+    assert hydrostatic_error(ds, depth) < 1e-8
+    assert ds.max_speed.values.max() < 1e-6
+    f = fluid_rows(ds)
+    drift = np.hypot(ds.x.values[-1, f] - ds.x.values[0, f], ds.y.values[-1, f] - ds.y.values[0, f])
+    assert drift.max() < 1e-6 * dx
+
+
+def test_hydrostatic_tank_isph_3d_stays_at_rest():
+    depth, dx = 0.05, 0.01
+    s = sphflow.scenes.hydrostatic(dim=3, depth=depth, width=0.05, dx=dx, t_end=0.2, output_interval=0.05,
+                                   pressure_solver="isph")
+    ds = sphflow.run(s)
+    assert hydrostatic_error(ds, depth) < 1e-8
+    assert ds.max_speed.values.max() < 1e-6
 
 
 def _damped_tank(depth, **numerics):
