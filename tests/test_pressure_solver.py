@@ -46,8 +46,11 @@ def test_dam_break_front_isph():
     # every step's solve reached the tolerance (the warm start may already meet it)
     assert ds.density_error.values.max() <= s.numerics.pressure_tolerance
     assert ds.attrs["pressure_solves"] == ds.attrs["steps"]
-    # the step is the flow's: mostly the Courant limit, far above WCSPH's sound limit
-    assert ds.attrs["steps_limited_by_courant"] > 0.9 * ds.attrs["steps"]
+    # the step is the flow's (the Courant limit, or the force limit on the total acceleration
+    # where the pressure stops a wall impact: measured 195 and 31 of 226 steps), never the sound
+    # speed's, and on average far above WCSPH's sound limit
+    assert ds.attrs["steps_limited_by_sound"] == 0
+    assert ds.attrs["steps_limited_by_courant"] > 0.75 * ds.attrs["steps"]
     h, c0 = ds.attrs["derived_h"], ds.attrs["derived_sound_speed"]
     sound_dt = s.numerics.cfl * h / c0
     assert s.t_end / ds.attrs["steps"] > 5 * sound_dt
