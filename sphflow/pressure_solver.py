@@ -1,9 +1,47 @@
-"""Incompressible pressure: implicit incompressible SPH (IISPH, Ihmsen, Cornelis, Solenthaler,
-Horvath & Teschner 2014, IEEE TVCG 20) by relaxed Jacobi, matrix-free over the neighbour
-lists pass A builds; the time step is set by the flow (a Courant number on the velocity),
-not by an artificial sound speed. ``pressure_solver = "iisph"`` (the measured choice, see
-below) or ``"dfsph"`` (the same density solve after a divergence-free solve on ``v(t)``, as in
-Bender & Koschier 2017).
+"""Incompressible pressure, matrix-free over the neighbour lists pass A builds; the time step is
+set by the flow (a Courant number on the velocity), not by an artificial sound speed.
+
+``pressure_solver = "isph"`` (the measured choice): a projection with the compact pressure
+Laplacian (Cummins & Rudman 1999, J. Comput. Phys. 152; Shao & Lo 2003) solved by
+Jacobi-preconditioned conjugate gradients. ``"iisph"``: implicit incompressible SPH (Ihmsen,
+Cornelis, Solenthaler, Horvath & Teschner 2014, IEEE TVCG 20) by relaxed Jacobi; ``"dfsph"``:
+the same density solve after a divergence-free solve on ``v(t)`` (Bender & Koschier 2017).
+
+ISPH, one step (the splitting as below: explicit forces, the implicit viscous step on the
+velocity predicted with the previous pressure, then the projection)::
+
+    free surface: m sum_j W_ij below free_surface_density of the full lattice's  -> p = p_s
+    K p = b,   (K p)_i = sum_{j fluid} w_ij (p_i - p_j) + k_i (p_i - p_i(t - dt)),
+               w_ij = -2 m_i m_j F_ij / rho0^2,  k_i = m_i / (rho0 c0^2 dt^2)
+    b_i = m_i / (rho0 dt^2) [gamma max(rho_sum_i rho0 / rho_lattice - rho0, 0)
+                             + dt sum_{j fluid} m_j F_ij (v*_i - v*_j) . r_ij]      divergence, compression
+          + 2 m_i / (rho0 dt) sum_w m_w F_iw q_iw                                  walls (Neumann mirror)
+          - 2 m_i / rho0^2 sum_{j free} m_j F_ij p_s,j                             free surface (Dirichlet)
+          + 2 m_i / rho0 (sum_j m_j F_ij r_ij) . a^p_i(p(t - dt))                  first moment, lagged
+    a^p_i = -B_i sum_j (m_j / rho0^2) (p_j - p_i) F_ij r_ij,   v(t + dt) = v* + dt a^p
+
+The walls' mirror ``p_i - p_w = rho0 q_iw / dt``, ``q = dt g . r_iw + min((v_i - v_w) . n, 0) (n . r_iw)``
+(:func:`_mirror_rate`): hydrostatic at rest, and the normal approach stopped. ``p_s``, the
+free-surface particles' pressure, puts ``p = 0`` half a spacing beyond them along the
+gradient of a least-squares fit to their interior neighbours (:func:`surface_pressure`). The
+first-moment term makes ``K`` exact for a linear pressure where the kernel is cut by the free
+surface (the compact Laplacian is not), with the gradient of the previous pressure; ``B_i``
+is Bonet & Lok's correction (the gradient of a linear field exact there too). Together:
+a hydrostatic pressure solves the discrete system exactly, and a tank at rest stays at rest
+to round-off (tests/test_pressure_solver.py). ``k_i`` is an artificial compressibility on
+the change of pressure (the scene's sound speed ``c0``): positive definite ``K`` also for
+fluid with no free surface (channels), and robustness. ``gamma``
+(``compression_relaxation``, 0.1) takes out a share of the measured compression (the kernel
+sum above the lattice's, which is short at a free surface, hence only its excess) per step;
+at 1 and 0.3 dam breaks failed. The pressure is clamped at ``p >= 0`` (``pressure_clamp``).
+The force limit counts the pressure acceleration (a wall impact ran away without).
+Measured (benchmarks/results/pressure_solver.md, pressure_solver_notes.md): the three test
+dam breaks (a/10, a/20, a/40) run to their end at Courant 0.05-0.2; the 1 m x 2 m column of
+the peers' benchmark in 0.45 of SPlisHSPlasH DFSPH's wall time. Known shortfall: a
+viscoplastic slump's deposit depends on the step (Pashias t = 0.1, H/dx = 20: s' 0.55 at the
+default force factor 0.125, 0.50 at 0.03, against 0.478).
+
+IISPH and DFSPH:
 
 One step from ``t`` to ``t + dt`` (symplectic Euler; operator splitting, in this order: the
 explicit non-pressure forces, then the implicit viscous step when it is on (on the velocity
@@ -415,9 +453,7 @@ def jacobi_sweep(ps, grid, nb, phys, p, ap, rho_star, diag, dt, omega, p_min, rh
         a_i = rho[i] * s
         pred = rho_star[i] + dt2 * a_i
         rho_pred[i] = pred
-        # the complementarity residual: an expanded particle counts while its pressure is
-        # above the clamp (it could still be compressed), not once it sits at p = p_min
-        e = abs(pred - rho0) if p[i] > p_min else max(pred - rho0, 0.0)
+        e = max(pred - rho0, 0.0) if p_min == 0.0 else abs(pred - rho0)
         err += e
         largest = max(largest, e)
         d = diag[i]
