@@ -608,7 +608,8 @@ class Numerics(BaseModel):
     pressure_tolerance: float = Field(
         default=1e-3, gt=0.0, le=0.1,
         description="Incompressible solver: stop when the average density error mean(max(rho - rho0, 0)) / rho0 "
-        "is below this [-], (0, 0.1] (0.1 %, DFSPH's default).",
+        "(ISPH: the density error the residual leaves, |r_i| dt^2 / m_i) is below this [-], (0, 0.1] (0.1 %, DFSPH's "
+        "default).",
     )
     pressure_max_error: float = Field(
         default=0.01, gt=0.0, le=1.0,
@@ -627,8 +628,9 @@ class Numerics(BaseModel):
     )
     free_surface_density: float = Field(
         default=0.9, gt=0.0, lt=1.0,
-        description="Incompressible solver with the continuity density: a particle whose kernel sum m sum_j W_ij is "
-        "below this fraction of the full lattice's is on the free surface, where p = 0 [-], (0, 1).",
+        description="ISPH, and IISPH with the continuity density: a particle whose kernel sum m sum_j W_ij is "
+        "below this fraction of the full lattice's is on the free surface (ISPH: its pressure puts p = 0 half a "
+        "spacing beyond it; IISPH: p = 0) [-], (0, 1).",
     )
     wall_pressure_mirror: Literal["fluid", "hydrostatic"] = Field(
         default="fluid",
