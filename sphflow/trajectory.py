@@ -13,11 +13,14 @@ Schema (``featureType = "trajectory"``):
 * per frame ``(time,)``: ``step``, ``dt`` [s], ``kinetic_energy`` [J; J m-1 in 2D],
   ``max_speed`` [m s-1], ``viscous_iterations`` and ``viscous_residual`` (implicit viscous
   step: CG iterations per step and the largest residual over the force scale since the
-  previous frame; 0 for explicit steps), ``dt_limit`` (the time-step limit that governed most steps since
-  the previous frame; ``flag_meanings`` "none sound viscous force thermal"), ``dt_min`` [s] and
-  ``dt_min_limit`` (the smallest step the limits set since the previous frame, and which limit set
-  it), ``dt_mean`` [s] (the frame interval over the steps taken in it); ``dt`` is the last step, the
-  one shortened to land on the frame time;
+  previous frame; 0 for explicit steps), ``pressure_iterations`` and ``density_error``
+  (incompressible pressure solver: Jacobi iterations per step and the largest average
+  density error reached since the previous frame; 0 for WCSPH), ``dt_limit`` (the time-step
+  limit that governed most steps since the previous frame; ``flag_meanings`` "none sound
+  viscous force thermal courant"), ``dt_min`` [s] and ``dt_min_limit`` (the smallest step
+  the limits set since the previous frame, and which limit set it), ``dt_mean`` [s] (the
+  frame interval over the steps taken in it); ``dt`` is the last step, the one shortened to
+  land on the frame time;
 * per particle: ``kind`` (``flag_values`` 0, 1; ``flag_meanings`` "fluid wall") and
   ``mass`` [kg; kg m-1 in 2D, per unit depth];
 * global attributes: ``featureType``, ``Conventions``, ``sphflow_version``,
@@ -56,7 +59,7 @@ from sphflow.integrator import LIMIT_NAMES
 CONVENTIONS = "CF-1.10"
 # per-frame scalars every frame dict carries besides the particle variables
 FRAME_SCALARS = ("time", "step", "dt", "kinetic_energy", "max_speed", "dt_limit", "dt_min", "dt_min_limit",
-                 "dt_mean", "viscous_iterations", "viscous_residual")
+                 "dt_mean", "viscous_iterations", "viscous_residual", "pressure_iterations", "density_error")
 
 # one lock for every netCDF4 / HDF5 call in this process (re-entrant: a reader may call another)
 NC_LOCK = threading.RLock()
@@ -153,6 +156,11 @@ class TrajectoryWriter:
                      "conjugate-gradient iterations per implicit viscous step since the previous frame", "1"),
                     ("viscous_residual", "f8",
                      "largest residual of the implicit viscous steps since the previous frame, over the force scale", "1"),
+                    ("pressure_iterations", "f8",
+                     "Jacobi iterations per incompressible pressure solve since the previous frame (0: WCSPH)", "1"),
+                    ("density_error", "f8",
+                     "largest average density error mean(max(rho - rho0, 0)) / rho0 reached by the incompressible "
+                     "pressure solves since the previous frame (0: WCSPH)", "1"),
                 ):
                     v = nc.createVariable(name, dtype, ("time",))
                     v.setncatts({"long_name": long_name, "units": units})

@@ -1,0 +1,1150 @@
+"""Incompressible pressure, matrix-free over the neighbour lists pass A builds; the time step is
+set by the flow (a Courant number on the velocity), not by an artificial sound speed.
+
+``pressure_solver = "isph"`` (the measured choice): a projection with the compact pressure
+Laplacian (Cummins & Rudman 1999, J. Comput. Phys. 152; Shao & Lo 2003) solved by
+Jacobi-preconditioned conjugate gradients. ``"iisph"``: implicit incompressible SPH (Ihmsen,
+Cornelis, Solenthaler, Horvath & Teschner 2014, IEEE TVCG 20) by relaxed Jacobi; ``"dfsph"``:
+the same density solve after a divergence-free solve on ``v(t)`` (Bender & Koschier 2017).
+
+ISPH, one step (the splitting as below: explicit forces, the implicit viscous step on the
+velocity predicted with the previous pressure, then the projection)::
+
+    free surface: m sum_j W_ij below free_surface_density of the full lattice's  -> p = p_s
+    K p = b,   (K p)_i = sum_{j fluid} w_ij (p_i - p_j) + k_i (p_i - p_i(t - dt)),
+               w_ij = -2 m_i m_j F_ij / rho0^2,  k_i = m_i / (rho0 c0^2 dt^2)
+    b_i = m_i / (rho0 dt^2) [gamma max(rho_sum_i rho0 / rho_lattice - rho0, 0)
+                             + dt sum_{j fluid} m_j F_ij (v*_i - v*_j) . r_ij]      divergence, compression
+          + 2 m_i / (rho0 dt) sum_w m_w F_iw q_iw                                  walls (Neumann mirror)
+          - 2 m_i / rho0^2 sum_{j free} m_j F_ij p_s,j                             free surface (Dirichlet)
+          + 2 m_i / rho0 (sum_j m_j F_ij r_ij) . a^p_i(p(t - dt))                  first moment, lagged
+    a^p_i = -B_i sum_j (m_j / rho0^2) (p_j - p_i) F_ij r_ij,   v(t + dt) = v* + dt a^p
+
+The walls' mirror ``p_i - p_w = rho0 q_iw / dt``, ``q = dt g . r_iw + min((v_i - v_w) . n, 0) (n . r_iw)``
+(:func:`_mirror_rate`): hydrostatic at rest, and the normal approach stopped. ``p_s``, the
+free-surface particles' pressure, puts ``p = 0`` half a spacing beyond them along the
+gradient of a least-squares fit to their interior neighbours (:func:`surface_pressure`). The
+first-moment term makes ``K`` exact for a linear pressure where the kernel is cut by the free
+surface (the compact Laplacian is not), with the gradient of the previous pressure; ``B_i``
+is Bonet & Lok's correction (the gradient of a linear field exact there too). Together:
+a hydrostatic pressure solves the discrete system exactly, and a tank at rest stays at rest
+to round-off (tests/test_pressure_solver.py). ``k_i`` is an artificial compressibility on
+the change of pressure (the scene's sound speed ``c0``): positive definite ``K`` also for
+fluid with no free surface (channels), and robustness. ``gamma``
+(``compression_relaxation``, 0.1) takes out a share of the measured compression (the kernel
+sum above the lattice's, which is short at a free surface, hence only its excess) per step;
+at 1 and 0.3 dam breaks failed. The pressure is clamped at ``p >= 0`` (``pressure_clamp``).
+The force limit counts the pressure acceleration (a wall impact ran away without).
+Measured (benchmarks/results/pressure_solver.md, pressure_solver_notes.md): the three test
+dam breaks (a/10, a/20, a/40) run to their end at Courant 0.05-0.2; the 1 m x 2 m column of
+the peers' benchmark in 0.45 of SPlisHSPlasH DFSPH's wall time. Known shortfall: a
+viscoplastic slump's deposit depends on the step (Pashias t = 0.1, H/dx = 20: s' 0.55 at the
+default force factor 0.125, 0.50 at 0.03, against 0.478).
+
+IISPH and DFSPH:
+
+One step from ``t`` to ``t + dt`` (symplectic Euler; operator splitting, in this order: the
+explicit non-pressure forces, then the implicit viscous step when it is on (on the velocity
+predicted with the previous step's pressure, which is taken out again after it), then
+pressure)::
+
+    sort by cell at x(t); wall ghost velocities; pass A at v(t)      -> lists, |D|, eta
+    rho_i = m_i W(0) + sum_j m_j W_ij                                 (summation, walls included)
+    (heat: dT/dt over the lists, T += dt dT/dt)
+    pass B with p = 0                                                 -> a_np = g + viscous + AV
+    v* = v(t) + dt a_np    (implicit viscosity: v* = v(t) + dt (g + AV + a^p(p(t - dt))), the
+                            theta step of sphflow.implicit_viscosity on it, its viscosity lagged
+                            at v(t), then v* -= dt a^p(p(t - dt)))
+    rho*_i = rho_i + dt rho0 sum_j V_j (v*_i - v*_j) . grad_i W_ij          (V_j = m_j / rho0)
+    solve for p >= 0:  rho*_i + dt^2 A_i(p) = rho_rest
+    v(t + dt) = v* + dt a^p(p);   x(t + dt) = x(t) + dt v(t + dt)
+
+with the pressure acceleration and its density rate (``grad_i W_ij = F_ij r_ij``; the
+operators take ``rho = rho0``: the fluid is incompressible)::
+
+    a^p_i = - sum_j m_j (p_i + p_j) / rho0^2 grad_i W_ij,    p_j = p_i on walls (Akinci et al. 2012)
+    A_i(p) = rho0 sum_j V_j (a^p_i - a^p_j) . grad_i W_ij                   (a^p = 0 on walls)
+
+Relaxed Jacobi (Ihmsen et al. eq. 13), ``omega = 0.5``::
+
+    p_i <- max(0, p_i + omega (s_i - A_i(p)) / a_ii),   s_i = (rho_rest - rho*_i) / dt^2,
+    a_ii = dA_i/dp_i = rho0 [ sum_j V_j d_i . grad_i W_ij - sum_f V_f m_i / rho0^2 |grad_i W_if|^2 ]
+    d_i  = - sum_f m_f / rho0^2 grad_i W_if - sum_w 2 m_w / rho0^2 grad_i W_iw
+
+``rho_rest`` is the summation density of the full lattice (Wendland C2 at h = 3 dx: 1005.1 for
+rho0 = 1000), so the lattice the scene starts from is at rest. Clamping ``p >= 0`` makes the
+free surface, where the kernel sum falls short, pressure-free. The iteration stops when the
+average predicted density error ``mean_i max(rho_pred_i - rho_rest, 0) / rho_rest`` (fluid rows)
+is below the tolerance (0.1 %) and the largest below ``pressure_max_error`` (1 %), after at least
+two iterations, or at the iteration limit. The first iterate is the previous step's pressure
+(``pressure_warm_start`` times it; the pressures travel with the cell sort).
+
+The time step: ``dt <= courant h / |v|max`` (h the kernel support radius), the force limit
+``dt <= force_dt_factor sqrt(h / |a_np|)`` with the non-pressure acceleration and at least the
+body force (a fluid at rest does not take an unbounded step; with the total acceleration,
+the solver's pressure noise shortened the step, which raised the noise: a runaway), and the
+viscous and thermal limits of :mod:`sphflow.integrator` (no viscous limit with the implicit
+viscous step). The density check of the explicit stepper does not apply (``rho`` stays rho0);
+the speed check against ``c0`` stays as a sanity bound.
+
+What was measured on the way (benchmarks/results/pressure_solver.md has the figures). The
+runs are fragile: whether a dam break reaches its end or a particle by the floor is kicked
+above the sound speed changes with round-off (a runtime flag in place of a literal False
+flipped a/10 from failing to passing). With ``p_w = p_i`` (the default) a/10 and a/40 ran
+and a/20 failed; with the hydrostatic mirror ``wall_pressure_mirror = "hydrostatic"``
+(``p_w = max(p_i - rho0 g . r_iw, 0)``, Adami's term per pair, exact at rest) a/20 and the
+1 m x 2 m column at dx = 0.02 ran and a/10, a/40 failed. Halving the relaxation for the
+rest of a solve when its largest error grows (a diverging patch) made more of them run.
+The DFSPH variant (divergence solve first, clamped, warm-started) blew up at a/10, a/20 and
+a/40; so IISPH is the choice. The continuity density (``pressure_density = "continuity"``,
+``p = 0`` on rows whose kernel sum is short, ``free_surface_density``) let the bulk density
+drift low under the clamp; unclamped, tension at the surge front blew it up. A warm start
+of half the previous pressure (Ihmsen et al.) lost the hydrostatic pressure between steps
+at the loose tolerance; the full previous pressure is the default. Known shortfall: a tank
+at rest does not stay at rest (the summation density is short in the top three rows at
+h = 3 dx; clamped at p = 0 they fall and stir the tank: 0.4-0.8 m/s in a 0.1 m tank), and
+for the same reason a 10-row J = 1e3 slump deposits 23 % lower than with WCSPH; see
+tests/test_pressure_solver.py.
+"""
+
+from __future__ import annotations
+
+import math
+
+from sphflow._jit import jit, pjit, prange
+from sphflow.boundary import wall_ghost_velocity
+from sphflow.forces import accelerations, correction_tensor, density_rate_and_gradient, heat_rates, minimum_image
+from sphflow.implicit_viscosity import viscous_step
+from sphflow.kernels import kernel_shape
+from sphflow.integrator import (
+    CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_COURANT, LIMIT_FORCE, LIMIT_THERMAL, LIMIT_VISCOUS,
+    NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, _finite, _permute, _permute_rows, copy_fluid, drift,
+    drift_fluid, find_offender, scan_fluid, sort_by_cell,
+)
+from sphflow.particles import FLUID
+from sphflow.state import AUTO, EXPLICIT, IMPLICIT, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC, MIRROR_NEUMANN
+
+
+@jit
+def courant_time_step(vmax, amax, gmag, emax, h, rho0, courant, visc_factor, force_factor, thermal_dt, viscous):
+    """The governing limit and its step: Courant on the speed, force (at least the body
+    force ``gmag``), viscous (with ``viscous``) and thermal."""
+    dt = math.inf
+    limit = LIMIT_COURANT
+    if vmax > 0.0:
+        dt = courant * h / vmax
+    a = max(amax, gmag)
+    if a > 0.0:
+        df = force_factor * math.sqrt(h / a)
+        if df < dt:
+            dt = df
+            limit = LIMIT_FORCE
+    if viscous and emax > 0.0:
+        dv = visc_factor * h * h * rho0 / emax
+        if dv < dt:
+            dt = dv
+            limit = LIMIT_VISCOUS
+    if thermal_dt < dt:
+        dt = thermal_dt
+        limit = LIMIT_THERMAL
+    return dt, limit
+
+
+@pjit
+def summation_density(ps, grid, nb, phys, sigma, rho_sum):
+    """``rho_i = m_i W(0) + sum_j m_j W_ij`` on fluid rows, walls included (their mass is the
+    fluid's: the same lattice); 0 on wall rows. ``sigma`` is the kernel normalisation."""
+    pos = ps.pos
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    h = phys.h
+    kid = phys.kernel_id
+    dim = phys.dim
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    inv_h = 1.0 / h
+    w0 = kernel_shape(kid, dim, 0.0)
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            rho_sum[i] = 0.0
+            continue
+        s = mass[i] * w0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            s += mass[j] * kernel_shape(kid, dim, math.sqrt(rx * rx + ry * ry + rz * rz) * inv_h)
+        rho_sum[i] = sigma * s
+
+
+@pjit
+def free_surface(rho_sum, kind, threshold, rho0, rho, p, p_div, free):
+    """Flag the free surface, ``rho_sum < threshold`` (the kernel sum short of the lattice's):
+    those rows take ``p = 0`` and ``rho = rho0`` (ISPH's Dirichlet condition, Shao & Lo 2003);
+    without it the continuity density keeps the top row full and the symmetric pressure
+    force lifts it off the fluid, or tension holds a splash."""
+    for i in prange(rho_sum.shape[0]):
+        if kind[i] == FLUID and rho_sum[i] < threshold:
+            free[i] = 1.0
+            p[i] = 0.0
+            p_div[i] = 0.0
+            rho[i] = rho0
+        else:
+            free[i] = 0.0
+
+
+@pjit
+def copy_density(src, kind, dst):
+    for i in prange(src.shape[0]):
+        if kind[i] == FLUID:
+            dst[i] = src[i]
+
+
+@pjit
+def predicted_density(ps, grid, nb, phys, dt, rho_sum, rho_star):
+    """``rho*_i = rho_sum_i + dt rho0 sum_j V_j (v_i - v_j) . grad_i W_ij`` on fluid rows
+    with the current ``ps.vel`` (walls: their own velocity; ``ps.rho`` is rho0 on every
+    row in an incompressible run); 0 on wall rows."""
+    pos = ps.pos
+    vel = ps.vel
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            rho_star[i] = 0.0
+            continue
+        div = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            div += mass[j] / rho[j] * nbr_f[i, k] * ((vel[i, 0] - vel[j, 0]) * rx + (vel[i, 1] - vel[j, 1]) * ry
+                                                      + (vel[i, 2] - vel[j, 2]) * rz)
+        rho_star[i] = rho_sum[i] + dt * rho[i] * div
+
+
+@pjit
+def jacobi_diagonal(ps, grid, nb, phys, diag):
+    """``a_ii = dA_i / dp_i`` of fluid rows (module docstring; negative), 0 on walls."""
+    pos = ps.pos
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    rho0 = phys.rho0
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    inv_rho0_2 = 1.0 / (rho0 * rho0)
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            diag[i] = 0.0
+            continue
+        inv_ri2 = 1.0 / (rho[i] * rho[i])
+        dx = 0.0
+        dy = 0.0
+        dz = 0.0
+        own = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            f = nbr_f[i, k]
+            if kind[j] == FLUID:
+                c = -mass[j] * inv_ri2 * f
+                own += mass[j] / rho[j] * mass[i] * inv_ri2 * f * f * (rx * rx + ry * ry + rz * rz)
+            else:
+                c = -mass[j] * (inv_ri2 + inv_rho0_2) * f
+            dx += c * rx
+            dy += c * ry
+            dz += c * rz
+        s = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            s += mass[j] / rho[j] * nbr_f[i, k] * (dx * rx + dy * ry + dz * rz)
+        diag[i] = rho[i] * (s - own)
+
+
+@jit
+def _mirror_rate(gx, gy, gz, dt, vel, v_start, to_surface, i, j, rx, ry, rz):
+    """ISPH's wall condition for fluid ``i`` and wall ``j``: ``p_i - p_w = rho0 q / dt`` with
+    ``q = dt g . r_iw + min((v_i(t) - v_w) . n, 0) (n . r_iw)``: the body force (Adami et al.'s
+    hydrostatic mirror; exact at rest) and the approach along the wall normal ``n``
+    (``to_surface``; all of ``v_i(t) - v_w`` where the wall particle has no surface in reach)
+    to be stopped in this step. Gliding along the wall and leaving it are not resisted: with
+    the whole relative velocity the mirror braked a dam-break surge on the floor by a
+    fraction of its speed every step. Not the fluid's other forces: with the implicit viscous
+    step's no-slip reaction in it, the mirror's pressure cancelled that reaction and a viscous
+    block's bottom row slid out along the floor (0.8 dx in 0.3 s, against 0.5 dx for the top
+    corners with WCSPH)."""
+    q = dt * (gx * rx + gy * ry + gz * rz)
+    ux = v_start[i, 0] - vel[j, 0]
+    uy = v_start[i, 1] - vel[j, 1]
+    uz = v_start[i, 2] - vel[j, 2]
+    sx = to_surface[j, 0]
+    sy = to_surface[j, 1]
+    sz = to_surface[j, 2]
+    s2 = sx * sx + sy * sy + sz * sz
+    if s2 == 0.0:
+        return q + ux * rx + uy * ry + uz * rz
+    un = ux * sx + uy * sy + uz * sz
+    if un < 0.0:
+        q += un * (sx * rx + sy * ry + sz * rz) / s2
+    return q
+
+
+@pjit
+def pressure_acceleration(ps, grid, nb, phys, p, mirror, v_start, kc, inv_dt, ap):
+    """``a^p`` of fluid rows from the pressures ``p``; 0 on walls. The wall's pressure in a
+    fluid-wall pair (never below 0): ``mirror`` MIRROR_FLUID ``p_w = p_i``, MIRROR_HYDROSTATIC
+    ``p_i - rho0 g . r_iw``, MIRROR_NEUMANN the ISPH projection's (:func:`_mirror_rate`,
+    ``v_start`` the velocity at the start of the step)."""
+    pos = ps.pos
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    rho0 = phys.rho0
+    gravity = phys.gravity
+    vel = ps.vel
+    to_surface = ps.to_surface
+    hydrostatic = mirror == MIRROR_HYDROSTATIC
+    neumann = mirror == MIRROR_NEUMANN
+    gx = gravity[0] if hydrostatic else 0.0
+    gy = gravity[1] if hydrostatic else 0.0
+    gz = gravity[2] if hydrostatic else 0.0
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    inv_rho0_2 = 1.0 / (rho0 * rho0)
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            ap[i, 0] = 0.0
+            ap[i, 1] = 0.0
+            ap[i, 2] = 0.0
+            continue
+        rhoi = rho[i]
+        pi = p[i]
+        pi_r2 = pi / (rhoi * rhoi)
+        ax = 0.0
+        ay = 0.0
+        az = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            if neumann:
+                # ISPH: the difference form -sum_j V_j (p_j - p_i) grad W_ij / rho0 (exact for a
+                # linear pressure on a full lattice, up to its moment; the sum form pushes a row
+                # whose kernel is cut by the free surface outward) and the Neumann mirror
+                # unclamped (its hydrostatic continuation above the surface has the right slope)
+                if kind[j] == FLUID:
+                    dp = p[j] - pi
+                else:
+                    dp = -rho0 * inv_dt * _mirror_rate(gravity[0], gravity[1], gravity[2], 1.0 / inv_dt, vel, v_start, to_surface,
+                                                      i, j, rx, ry, rz)
+                c = -mass[j] * dp * inv_rho0_2 * nbr_f[i, k]
+                ax += c * rx
+                ay += c * ry
+                az += c * rz
+                continue
+            if kind[j] == FLUID:
+                pj_r2 = p[j] / (rho[j] * rho[j])
+            else:
+                # the wall's mirror is never below 0: a wall particle above the free surface
+                # would otherwise pull the fluid up the wall
+                pj_r2 = max(pi - rhoi * (gx * rx + gy * ry + gz * rz), 0.0) * inv_rho0_2
+            c = -mass[j] * (pi_r2 + pj_r2) * nbr_f[i, k]
+            ax += c * rx
+            ay += c * ry
+            az += c * rz
+        if neumann:
+            # Bonet & Lok's correction: the gradient of a linear pressure exact also where the
+            # kernel is cut (the free surface's top rows, corners)
+            ap[i, 0] = kc[i, 0] * ax + kc[i, 3] * ay + kc[i, 4] * az
+            ap[i, 1] = kc[i, 3] * ax + kc[i, 1] * ay + kc[i, 5] * az
+            ap[i, 2] = kc[i, 4] * ax + kc[i, 5] * ay + kc[i, 2] * az
+        else:
+            ap[i, 0] = ax
+            ap[i, 1] = ay
+            ap[i, 2] = az
+
+
+@pjit
+def jacobi_sweep(ps, grid, nb, phys, p, ap, rho_star, diag, dt, omega, p_min, rho_rest, free, p_new, rho_pred):
+    """One relaxed Jacobi update from ``a^p`` of ``ps.p``: ``rho_pred = rho* + dt^2 A(p)``,
+    ``p_new = max(0, p + omega (s - A) / a_ii)``; returns the summed positive density
+    error ``sum_i max(rho_pred_i - rho0, 0)`` over fluid rows and the largest one."""
+    pos = ps.pos
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    rho0 = rho_rest
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    dt2 = dt * dt
+    err = 0.0
+    largest = 0.0
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            p_new[i] = p[i]
+            rho_pred[i] = rho[i]
+            continue
+        if free[i] != 0.0:
+            # a free-surface particle: p = 0 (Dirichlet), its density rho0 by definition
+            p_new[i] = 0.0
+            rho_pred[i] = rho0
+            continue
+        axi = ap[i, 0]
+        ayi = ap[i, 1]
+        azi = ap[i, 2]
+        s = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            s += mass[j] / rho[j] * nbr_f[i, k] * ((axi - ap[j, 0]) * rx + (ayi - ap[j, 1]) * ry
+                                                    + (azi - ap[j, 2]) * rz)
+        a_i = rho[i] * s
+        pred = rho_star[i] + dt2 * a_i
+        rho_pred[i] = pred
+        e = max(pred - rho0, 0.0) if p_min == 0.0 else abs(pred - rho0)
+        err += e
+        largest = max(largest, e)
+        d = diag[i]
+        if d < 0.0:
+            p_new[i] = max(p[i] + omega * ((rho0 - rho_star[i]) / dt2 - a_i) / d, p_min)
+        else:
+            p_new[i] = 0.0  # an isolated particle: no neighbour to push
+    return err, largest
+
+
+@jit
+def solve_pressure(ps, grid, nb, phys, pv, p, mirror, p_min, dt, fluid_count):
+    """Relaxed Jacobi on ``rho* + dt^2 A(p) = rho_rest`` (``rho*`` in ``pv.rho_star``) from
+    the warm start in ``p``; leaves ``a^p`` of the accepted pressures in ``pv.ap`` and
+    their density in ``pv.rho_pred`` (the Jacobi diagonal in ``pv.diag`` is the caller's).
+    Returns (iterations, average density error reached)."""
+    kind = ps.kind
+    p_new = pv.p_new
+    it = 0
+    err = 0.0
+    inv = 1.0 / (pv.rho_rest * max(fluid_count, 1))
+    omega = pv.omega
+    previous = math.inf
+    while True:
+        pressure_acceleration(ps, grid, nb, phys, p, mirror, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
+        total, largest = jacobi_sweep(ps, grid, nb, phys, p, pv.ap, pv.rho_star, pv.diag, dt, omega, p_min,
+                                      pv.rho_rest, pv.free, p_new, pv.rho_pred)
+        err = total * inv
+        if largest > previous:
+            # the largest error grew: the Jacobi iteration is diverging somewhere (a disordered
+            # patch by a wall); halve the relaxation for the rest of this solve
+            omega = max(0.5 * omega, 0.05)
+        previous = largest
+        it += 1
+        converged = err <= pv.tolerance and largest <= pv.max_error * pv.rho_rest
+        if (converged and it >= pv.min_iterations) or it >= pv.max_iterations:
+            break
+        for i in range(p.shape[0]):
+            if kind[i] == FLUID:
+                p[i] = p_new[i]
+    return it, err
+
+
+@pjit
+def gradient_correction(ps, grid, nb, phys, kc):
+    """ISPH: Bonet & Lok's ``B_i`` (:func:`sphflow.forces.correction_tensor`) of fluid rows over
+    all their neighbours, walls included (the Neumann mirror gives them a pressure), with
+    ``V_j = m_j / rho0``; the identity on wall rows."""
+    pos = ps.pos
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    rho0 = phys.rho0
+    dim = phys.dim
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID:
+            kc[i, 0] = 1.0
+            kc[i, 1] = 1.0
+            kc[i, 2] = 1.0
+            kc[i, 3] = 0.0
+            kc[i, 4] = 0.0
+            kc[i, 5] = 0.0
+            continue
+        mxx = 0.0
+        myy = 0.0
+        mzz = 0.0
+        mxy = 0.0
+        mxz = 0.0
+        myz = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            c = -mass[j] / rho0 * nbr_f[i, k]
+            mxx += c * rx * rx
+            myy += c * ry * ry
+            mzz += c * rz * rz
+            mxy += c * rx * ry
+            mxz += c * rx * rz
+            myz += c * ry * rz
+        if dim == 2:
+            mzz = 1.0
+        bxx, byy, bzz, bxy, bxz, byz = correction_tensor(mxx, myy, mzz, mxy, mxz, myz, dim)
+        kc[i, 0] = bxx
+        kc[i, 1] = byy
+        kc[i, 2] = bzz
+        kc[i, 3] = bxy
+        kc[i, 4] = bxz
+        kc[i, 5] = byz
+
+
+@jit
+def _solve_sym3(axx, ayy, azz, axy, axz, ayz, bx, by, bz):
+    """``A^-1 b`` for a symmetric 3x3 ``A`` by cofactors; (0, 0, 0, False) when ``A`` is
+    (nearly) singular."""
+    cxx = ayy * azz - ayz * ayz
+    cxy = axz * ayz - axy * azz
+    cxz = axy * ayz - axz * ayy
+    det = axx * cxx + axy * cxy + axz * cxz
+    scale = axx * ayy * azz
+    if not (abs(det) > 1e-6 * abs(scale)) or scale == 0.0:
+        return 0.0, 0.0, 0.0, False
+    cyy = axx * azz - axz * axz
+    cyz = axy * axz - axx * ayz
+    czz = axx * ayy - axy * axy
+    inv = 1.0 / det
+    return ((cxx * bx + cxy * by + cxz * bz) * inv, (cxy * bx + cyy * by + cyz * bz) * inv,
+            (cxz * bx + cyz * by + czz * bz) * inv, True)
+
+
+@pjit
+def surface_pressure(ps, grid, nb, phys, free, p, depth, p_surf):
+    """ISPH: the pressure of free-surface rows (``p_surf``; 0 on other rows). The surface, where
+    ``p = 0``, lies ``depth`` (half a particle spacing) beyond the particle along the pressure
+    gradient, so ``p_s = depth |grad p|``, with the gradient of the kernel-weighted linear
+    least-squares fit to its interior fluid neighbours (exact for a linear pressure, by a wall
+    too); capped at the neighbours' weighted mean ``p_bar``. Where the fit is singular (fewer
+    than dim + 1 neighbours in general position): ``p_bar depth / (depth + D)``, the line to
+    zero from the neighbours' mean a distance ``D`` inside. ``p = 0`` at the particle itself
+    put the surface half a spacing too deep (a tank's pressure 0.3 rho g dx low everywhere,
+    its top rows pushed up)."""
+    pos = ps.pos
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    h = phys.h
+    kid = phys.kernel_id
+    dim = phys.dim
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    inv_h = 1.0 / h
+    for i in prange(pos.shape[0]):
+        p_surf[i] = 0.0
+        if kind[i] != FLUID or free[i] == 0.0:
+            continue
+        sw = 0.0
+        sp = 0.0
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            if kind[j] != FLUID or free[j] != 0.0:
+                continue
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            w = kernel_shape(kid, dim, math.sqrt(rx * rx + ry * ry + rz * rz) * inv_h)
+            sw += w
+            sp += w * p[j]
+            sx += w * rx
+            sy += w * ry
+            sz += w * rz
+        if sw <= 0.0:
+            continue
+        p_bar = max(sp / sw, 0.0)
+        # x_i - x_bar
+        ox = sx / sw
+        oy = sy / sw
+        oz = sz / sw
+        cxx = 0.0
+        cyy = 0.0
+        czz = 0.0
+        cxy = 0.0
+        cxz = 0.0
+        cyz = 0.0
+        bx = 0.0
+        by = 0.0
+        bz = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            if kind[j] != FLUID or free[j] != 0.0:
+                continue
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            w = kernel_shape(kid, dim, math.sqrt(rx * rx + ry * ry + rz * rz) * inv_h)
+            # x_j - x_bar = (x_i - x_bar) - r_ij
+            ex = ox - rx
+            ey = oy - ry
+            ez = oz - rz
+            dp = p[j] - sp / sw
+            cxx += w * ex * ex
+            cyy += w * ey * ey
+            czz += w * ez * ez
+            cxy += w * ex * ey
+            cxz += w * ex * ez
+            cyz += w * ey * ez
+            bx += w * dp * ex
+            by += w * dp * ey
+            bz += w * dp * ez
+        if dim == 2:
+            czz = cxx + cyy
+            cxz = 0.0
+            cyz = 0.0
+            bz = 0.0
+        gx, gy, gz, ok = _solve_sym3(cxx, cyy, czz, cxy, cxz, cyz, bx, by, bz)
+        if ok:
+            p_surf[i] = min(depth * math.sqrt(gx * gx + gy * gy + gz * gz), p_bar)
+        else:
+            p_surf[i] = p_bar * depth / (depth + math.sqrt(ox * ox + oy * oy + oz * oz))
+
+
+@pjit
+def ppe_diagonal(ps, grid, nb, phys, free, stiff, diag):
+    """ISPH: the diagonal ``K_ii = sum_{j fluid} w_ij`` of the compact pressure Laplacian on
+    unknown rows (fluid, not free surface), ``w_ij = -2 m_i m_j F_ij / rho0^2 >= 0``; 0 elsewhere.
+    A fluid row with no fluid neighbour joins the free surface (``p = 0``): the fluid does
+    not determine its pressure."""
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    rho0 = phys.rho0
+    inv_rho0_2 = 1.0 / (rho0 * rho0)
+    for i in prange(mass.shape[0]):
+        if kind[i] != FLUID or free[i] != 0.0:
+            diag[i] = 0.0
+            continue
+        d = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            if kind[j] == FLUID:
+                d -= 2.0 * mass[j] * nbr_f[i, k]
+        d *= mass[i] * inv_rho0_2
+        if d <= 0.0:
+            free[i] = 1.0
+            d = 0.0
+        else:
+            d += stiff * mass[i]
+        diag[i] = d
+
+
+@pjit
+def ppe_source(ps, grid, nb, phys, free, p_surf, ap, v_start, rho_sum, to_rho0, relax, dt, b):
+    """ISPH: the right-hand side of ``K p = b`` on unknown rows (0 elsewhere), ``ps.vel`` = v*
+    on fluid rows and the wall's own velocity on wall rows::
+
+        b_i = m_i / (rho0 dt^2) [rho_i - rho0 + dt sum_{j fluid} m_j F_ij (v*_i - v*_j) . r_ij]
+              + 2 m_i / (rho0 dt) sum_w m_w F_iw (v*_i - v_w) . r_iw
+
+    the first term the density the fluid neighbours predict (its own continuity density
+    ``rho_i`` included, so an error left by an earlier step is taken out), the second the
+    walls' Neumann mirror ``p_i - p_w = rho0 (v*_i - v_w) . r_iw / dt`` moved to the right (at
+    rest ``v* = dt g``: the hydrostatic mirror, for which ``p = rho0 g (H - z)`` solves the system
+    exactly on a flat floor)."""
+    pos = ps.pos
+    vel = ps.vel
+    rho = ps.rho
+    mass = ps.mass
+    kind = ps.kind
+    to_surface = ps.to_surface
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    length = grid.length
+    periodic = grid.periodic
+    rho0 = phys.rho0
+    gravity = phys.gravity
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    for i in prange(pos.shape[0]):
+        if kind[i] != FLUID or free[i] != 0.0:
+            b[i] = 0.0
+            continue
+        div = 0.0
+        wall = 0.0
+        dirichlet = 0.0
+        m1x = 0.0
+        m1y = 0.0
+        m1z = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            mf = mass[j] * nbr_f[i, k]
+            m1x += mf * rx
+            m1y += mf * ry
+            m1z += mf * rz
+            if kind[j] == FLUID:
+                div += mf * ((vel[i, 0] - vel[j, 0]) * rx + (vel[i, 1] - vel[j, 1]) * ry + (vel[i, 2] - vel[j, 2]) * rz)
+                if free[j] != 0.0:
+                    dirichlet += mf * p_surf[j]
+            else:
+                wall += mf * _mirror_rate(gravity[0], gravity[1], gravity[2], dt, vel, v_start, to_surface, i, j, rx, ry, rz)
+        # the first-moment term: sum_j w_ij (x_j - x_i) . grad p with the lagged gradient
+        # -rho0 a^p (zero where the kernel is complete, walls counted by their mirror)
+        first = 2.0 * mass[i] / rho0 * (m1x * ap[i, 0] + m1y * ap[i, 1] + m1z * ap[i, 2])
+        b[i] = (mass[i] / (rho0 * dt * dt) * (relax * max(rho_sum[i] * to_rho0 - rho0, 0.0) + dt * div) + 2.0 * mass[i] / (rho0 * dt) * wall
+                - 2.0 * mass[i] / (rho0 * rho0) * dirichlet + first)
+
+
+@pjit
+def ppe_product(ps, grid, nb, phys, free, stiff, x, out):
+    """ISPH: ``out = K x``, ``(K x)_i = sum_{j fluid} w_ij (x_i - x_j)`` on unknown rows, 0 elsewhere
+    (``x`` is 0 on free-surface and wall rows: a free-surface neighbour is the Dirichlet
+    condition ``p = 0``; walls are in ``b``). ``K`` is symmetric (``w_ij = w_ji``) and positive
+    definite where every connected patch of fluid touches the free surface."""
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    rho0 = phys.rho0
+    scale = -2.0 / (rho0 * rho0)
+    for i in prange(mass.shape[0]):
+        if kind[i] != FLUID or free[i] != 0.0:
+            out[i] = 0.0
+            continue
+        xi = x[i]
+        s = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            if kind[j] == FLUID:
+                s += mass[j] * nbr_f[i, k] * (xi - x[j])
+        out[i] = scale * mass[i] * s + stiff * mass[i] * xi
+
+
+@pjit
+def _residual(b, kx, diag, free, kind, r, z):
+    """``r = b - K x``, ``z = r / diag`` on unknown rows (0 elsewhere); returns ``r . z``."""
+    rz = 0.0
+    for i in prange(r.shape[0]):
+        if kind[i] == FLUID and free[i] == 0.0 and diag[i] > 0.0:
+            ri = b[i] - kx[i]
+            r[i] = ri
+            z[i] = ri / diag[i]
+            rz += ri * z[i]
+        else:
+            r[i] = 0.0
+            z[i] = 0.0
+    return rz
+
+
+@pjit
+def _density_error(r, mass, kind, free, scale):
+    """The density error the residual leaves, ``|r_i| dt^2 / m_i`` relative to rho0 (``scale`` =
+    dt^2): returns its sum and largest value over unknown rows."""
+    total = 0.0
+    largest = 0.0
+    for i in prange(r.shape[0]):
+        if kind[i] == FLUID and free[i] == 0.0:
+            e = abs(r[i]) * scale / mass[i]
+            total += e
+            largest = max(largest, e)
+    return total, largest
+
+
+@pjit
+def _dot(a, b):
+    s = 0.0
+    for i in prange(a.shape[0]):
+        s += a[i] * b[i]
+    return s
+
+
+@pjit
+def _axpy(alpha, x, y):
+    """``y += alpha x``."""
+    for i in prange(x.shape[0]):
+        y[i] += alpha * x[i]
+
+
+@pjit
+def _cg_update(alpha, d, q, p, r, z, diag):
+    """``p += alpha d``, ``r -= alpha q``, ``z = r / diag``; returns ``r . z``."""
+    rz = 0.0
+    for i in prange(p.shape[0]):
+        p[i] += alpha * d[i]
+        ri = r[i] - alpha * q[i]
+        r[i] = ri
+        zi = ri / diag[i] if diag[i] > 0.0 else 0.0
+        z[i] = zi
+        rz += ri * zi
+    return rz
+
+
+@pjit
+def _cg_direction(beta, z, d):
+    for i in prange(d.shape[0]):
+        d[i] = z[i] + beta * d[i]
+
+
+@pjit
+def _ppe_start(p, kind, free, p_min):
+    """The warm start: the previous pressure on unknown rows (not below ``p_min``), 0 on
+    free-surface and wall rows."""
+    for i in prange(p.shape[0]):
+        if kind[i] == FLUID and free[i] == 0.0:
+            p[i] = max(p[i], p_min)
+        else:
+            p[i] = 0.0
+
+
+@pjit
+def _clamp(p, kind, p_min):
+    for i in prange(p.shape[0]):
+        if kind[i] == FLUID and p[i] < p_min:
+            p[i] = p_min
+
+
+@pjit
+def _set_surface(p, p_surf, free):
+    for i in prange(p.shape[0]):
+        if free[i] != 0.0:
+            p[i] = p_surf[i]
+
+
+@pjit
+def _add_compressibility(b, p_old, mass, kind, free, stiff):
+    """``b += stiff m_i p_old`` on unknown rows: with ``stiff m_i`` on the diagonal, the
+    compressibility term ``stiff m_i (p - p_old)``."""
+    for i in prange(b.shape[0]):
+        if kind[i] == FLUID and free[i] == 0.0:
+            b[i] += stiff * mass[i] * p_old[i]
+
+
+@jit
+def lagged_gradient(ps, grid, nb, phys, pv, dt):
+    """ISPH: ``a^p`` of the pressure in ``ps.p`` (the previous step's) into ``pv.ap``, with the
+    kernel correction ``pv.kc`` and the free surface's interpolated pressures (also written
+    into ``ps.p``); ``ps.vel`` is the predicted velocity."""
+    gradient_correction(ps, grid, nb, phys, pv.kc)
+    surface_pressure(ps, grid, nb, phys, pv.free, ps.p, 0.5 * pv.spacing, pv.p_new)
+    _set_surface(ps.p, pv.p_new, pv.free)
+    pressure_acceleration(ps, grid, nb, phys, ps.p, MIRROR_NEUMANN, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
+
+
+@jit
+def project(ps, grid, nb, phys, pv, dt, fluid_count):
+    """ISPH projection (module docstring): solve ``K p = b`` by Jacobi-preconditioned conjugate
+    gradients from the previous pressure, until the average density error the residual leaves
+    is below ``pv.tolerance`` and the largest below ``pv.max_error`` (``fluid_count`` fluid
+    rows), at most ``pv.max_iterations``; clamp at ``pv.p_min``; leave ``a^p`` (the Neumann wall
+    mirror) in ``pv.ap``. ``ps.vel`` is v*. Returns (iterations, average density error reached)."""
+    kind = ps.kind
+    mass = ps.mass
+    free = pv.free
+    diag = pv.diag
+    b = pv.rho_star
+    p = ps.p
+    r = pv.cg[0]
+    z = pv.cg[1]
+    d = pv.cg[2]
+    q = pv.cg[3]
+    # the artificial compressibility m_i / (rho0 c0^2 dt^2) on the change of pressure from the
+    # warm start (the scene's sound speed): K stays positive definite where a patch of fluid
+    # has no free surface, and a solve to a tight tolerance no longer threw a corner of a
+    # dam break apart; at rest it changes nothing
+    stiff = 1.0 / (phys.rho0 * phys.c0 * phys.c0 * dt * dt)
+    ppe_diagonal(ps, grid, nb, phys, free, stiff, diag)
+    lagged_gradient(ps, grid, nb, phys, pv, dt)
+    depth = 0.5 * pv.spacing
+    ppe_source(ps, grid, nb, phys, free, pv.p_new, pv.ap, pv.v_start, pv.rho_sum, phys.rho0 / pv.lattice_density,
+               pv.compression_relaxation, dt, b)
+    _ppe_start(p, kind, free, -math.inf)
+    _add_compressibility(b, p, ps.mass, kind, free, stiff)
+    ppe_product(ps, grid, nb, phys, free, stiff, p, q)
+    rz = _residual(b, q, diag, free, kind, r, z)
+    inv = 1.0 / max(fluid_count, 1)
+    total, largest = _density_error(r, mass, kind, free, dt * dt)
+    it = 0
+    for i in range(d.shape[0]):
+        d[i] = z[i]
+    while not (total * inv <= pv.tolerance and largest <= pv.max_error) and it < pv.max_iterations:
+        ppe_product(ps, grid, nb, phys, free, stiff, d, q)
+        dq = _dot(d, q)
+        if dq <= 0.0:
+            break
+        alpha = rz / dq
+        rz_new = _cg_update(alpha, d, q, p, r, z, diag)
+        total, largest = _density_error(r, mass, kind, free, dt * dt)
+        beta = rz_new / rz if rz > 0.0 else 0.0
+        rz = rz_new
+        _cg_direction(beta, z, d)
+        it += 1
+    _clamp(p, kind, pv.p_min)
+    surface_pressure(ps, grid, nb, phys, free, p, depth, pv.p_new)
+    _set_surface(p, pv.p_new, free)
+    pressure_acceleration(ps, grid, nb, phys, p, MIRROR_NEUMANN, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
+    return it, total * inv
+
+
+@pjit
+def _finish(vel, ap, kind, dt):
+    """``v += dt a^p`` on fluid rows (``acc`` keeps the non-pressure acceleration: the
+    force limit reads it)."""
+    for i in prange(vel.shape[0]):
+        if kind[i] == FLUID:
+            for a in range(3):
+                vel[i, a] += dt * ap[i, a]
+
+
+@pjit
+def _zero_pressure(p, keep, kind):
+    """``keep = p`` and ``p = 0`` (the non-pressure pass B)."""
+    for i in prange(p.shape[0]):
+        keep[i] = p[i]
+        p[i] = 0.0
+
+
+@pjit
+def _restore_pressure(p, keep, kind, warm):
+    """The warm start ``p = warm p(t - dt)``."""
+    for i in prange(p.shape[0]):
+        p[i] = warm * keep[i] if kind[i] == FLUID else 0.0
+
+
+@pjit
+def _scale(p, kind, warm):
+    for i in prange(p.shape[0]):
+        p[i] = warm * p[i] if kind[i] == FLUID else 0.0
+
+
+@pjit
+def _kick_full(vel, acc, kind, dt):
+    for i in prange(vel.shape[0]):
+        if kind[i] == FLUID:
+            vel[i, 0] += dt * acc[i, 0]
+            vel[i, 1] += dt * acc[i, 1]
+            vel[i, 2] += dt * acc[i, 2]
+
+
+@jit
+def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t, t_target, max_chunk, steps_left,
+                              resume):
+    """Step with the IISPH pressure from ``t`` until ``t_target``, ``max_chunk`` steps, or a
+    failure; the same contract as :func:`sphflow.integrator.step_until` (returns
+    ``(t, steps, status, row)``), with ``pv`` the :class:`~sphflow.state.PressureSolver`.
+    The state is expected sorted by cell; each step starts with pass A, so a
+    ``NEIGHBOUR_CAPACITY`` stop leaves the state untouched and ``resume`` restarts the step.
+    Iterations and the density error reached go to ``log.pressure_*``.
+    """
+    pos = ps.pos
+    vel = ps.vel
+    acc = ps.acc
+    rho = ps.rho
+    eta = ps.eta
+    kind = ps.kind
+    h = phys.h
+    c0 = phys.c0
+    rho0 = phys.rho0
+    gvec = phys.gravity
+    gmag = math.sqrt(gvec[0] ** 2 + gvec[1] ** 2 + gvec[2] ** 2)
+    vectors = sort_args[0]
+    scalars = sort_args[1]
+    integers = sort_args[2]
+    heat_scalars = sort_args[3]
+    heat_integers = sort_args[4]
+    implicit_vectors = sort_args[5]
+    implicit_on = vs.mode != EXPLICIT
+    fluid_count = 0
+    for i in range(kind.shape[0]):
+        if kind[i] == FLUID:
+            fluid_count += 1
+    steps = 0
+    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.corrected, ps.kernel_correction)
+    while t < t_target:
+        if resume:
+            resume = False
+            dt = log.dt[0]
+            last = log.lands[0]
+            implicit = log.implicit[0]
+        else:
+            if steps >= max_chunk:
+                return t, steps, CHUNK_DONE, -1
+            if steps >= steps_left:
+                return t, steps, STEP_BUDGET, -1
+            implicit = vs.mode == IMPLICIT
+            dt, limit = courant_time_step(vmax, amax, gmag, emax, h, rho0, pv.courant, ctl.visc_factor,
+                                          ctl.force_factor, ctl.thermal_dt, not implicit)
+            if vs.mode == AUTO and limit == LIMIT_VISCOUS:
+                dt_i, limit_i = courant_time_step(vmax, amax, gmag, emax, h, rho0, pv.courant, ctl.visc_factor,
+                                                  ctl.force_factor, ctl.thermal_dt, False)
+                if dt_i > vs.crossover * dt:
+                    implicit = True
+                    dt = dt_i
+                    limit = limit_i
+            log.implicit[0] = implicit
+            log.limit_counts[limit] += 1
+            if dt < log.smallest_dt[0]:
+                log.smallest_dt[0] = dt
+                log.smallest_limit[0] = limit
+            if dt < log.interval_smallest_dt[0]:
+                log.interval_smallest_dt[0] = dt
+                log.interval_smallest_limit[0] = limit
+            last = t + dt >= t_target * (1.0 - 1e-14)
+            if last:
+                dt = t_target - t
+            log.dt[0] = dt
+            log.lands[0] = last
+        # pass A at x(t), v(t): lists, |D| and eta (the viscosity of this step)
+        with_gradient = ctl.gradient_always or last
+        wall_ghost_velocity(ps, grid, nb, phys, vel)
+        largest = density_rate_and_gradient(ps, grid, nb, phys, with_gradient)
+        log.largest_neighbours[0] = largest
+        if largest > nb.nbr.shape[1]:
+            return t, steps, NEIGHBOUR_CAPACITY, -1
+        summation_density(ps, grid, nb, phys, pv.kernel_sigma, pv.rho_sum)
+        if pv.mode == ISPH:
+            # the free surface by the kernel sum; the sum also measures compression
+            free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, rho0, rho, ps.p, pv.p_div, pv.free)
+        elif not pv.summation:
+            free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, rho0, rho, ps.p, pv.p_div, pv.free)
+            copy_density(rho, kind, pv.rho_sum)
+        if phys.heat_on:
+            heat_rates(ps, grid, nb, phys, dt)
+            drift_fluid(ps.temp, ps.dtemp, kind, dt)
+        if pv.mode != ISPH:
+            jacobi_diagonal(ps, grid, nb, phys, pv.diag)
+        if pv.divergence:
+            # divergence-free solve (Bender & Koschier 2017) on v(t): target D v = 0, i.e.
+            # rho0 + dt D(v) + dt^2 A(p_div) = rho0; no hydrostatic term (a velocity correction)
+            _scale(pv.p_div, kind, pv.warm_start)
+            predicted_density(ps, grid, nb, phys, dt, pv.rho_base, pv.rho_star)
+            it_v, err_v = solve_pressure(ps, grid, nb, phys, pv, pv.p_div, MIRROR_FLUID, pv.p_min, dt, fluid_count)
+            _finish(vel, pv.ap, kind, dt)
+            log.divergence_iterations[0] += it_v
+        # non-pressure forces (pressure zeroed for pass B, the warm start kept aside)
+        _zero_pressure(ps.p, pv.p_new, kind)
+        accelerations(ps, grid, nb, phys, not implicit)
+        _restore_pressure(ps.p, pv.p_new, kind, pv.warm_start)
+        if implicit:
+            copy_fluid(vel, ps.vel_old, kind)
+        if pv.mode == ISPH:
+            copy_fluid(vel, pv.v_start, kind)
+        _kick_full(vel, acc, kind, dt)
+        if implicit:
+            # the viscous step sees the velocity predicted with the previous pressure (an
+            # incremental splitting): on v(t) + dt g alone it took up part of the weight
+            # through the no-slip walls in every step (a tank at rest held 41 % of its
+            # weight by viscosity at eta = 100 Pa s, nu dt / L^2 = 0.05)
+            if pv.mode == ISPH:
+                lagged_gradient(ps, grid, nb, phys, pv, dt)
+            else:
+                pressure_acceleration(ps, grid, nb, phys, ps.p, pv.wall_mirror, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
+            _finish(vel, pv.ap, kind, dt)
+            viscous_step(ps, grid, nb, phys, vs, dt, log)
+            _finish(vel, pv.ap, kind, -dt)
+        # pressure: rho* with v*, the Poisson solve, the projection
+        if pv.mode == ISPH:
+            iterations, err = project(ps, grid, nb, phys, pv, dt, fluid_count)
+        else:
+            predicted_density(ps, grid, nb, phys, dt, pv.rho_sum, pv.rho_star)
+            iterations, err = solve_pressure(ps, grid, nb, phys, pv, ps.p, pv.wall_mirror, pv.p_min, dt, fluid_count)
+        log.pressure_solves[0] += 1
+        log.pressure_iterations[0] += iterations
+        log.pressure_error[0] = max(log.pressure_error[0], err)
+        _finish(vel, pv.ap, kind, dt)
+        if pv.mode == ISPH:
+            # the force limit on the total acceleration: an impact's pressure too (without, a
+            # dam-break surge hitting the far wall ran away: the pressure that stops the
+            # approach in one step grows as the step shrinks with the speed it causes)
+            _finish(acc, pv.ap, kind, 1.0)
+        if pv.mode != ISPH and not pv.summation:
+            copy_density(pv.rho_pred, kind, rho)  # the continuity density with v(t + dt)
+        drift(pos, vel, dt, grid.lo, grid.length, grid.periodic)
+        row = sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers,
+                           implicit_vectors, phys.heat_on, implicit_on)
+        if row >= 0:
+            if not (_finite(pos[row, 0]) and _finite(pos[row, 1]) and _finite(pos[row, 2])):
+                return t, steps, NON_FINITE, row
+            return t, steps, LEFT_DOMAIN, row
+        # the warm start and the non-pressure acceleration travel with the sort
+        _permute(ps.p, nb.order, nb.scratch_f)
+        if pv.divergence:
+            _permute(pv.p_div, nb.order, nb.scratch_f)
+        _permute_rows(acc, nb.order, nb.scratch_vec)
+        t = t_target if last else t + dt
+        steps += 1
+        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.corrected, ps.kernel_correction)
+        if bad > 0 or dmax > ctl.max_dev or vmax > c0:
+            row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, ctl.max_dev, c0)
+            return t, steps, status, row
+    return t, steps, REACHED_TARGET, -1

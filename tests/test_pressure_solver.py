@@ -1,0 +1,109 @@
+"""The incompressible pressure solver (``numerics.pressure_solver = "iisph"``, sphflow.pressure_solver).
+
+Tolerances and why:
+
+* Dam break against Martin & Moyce (1952), a/10: the same 20 % bound as the WCSPH test in
+  test_flows.py, for the same reason (an instantaneous, nearly inviscid release runs ahead
+  of the gate-released experiment while the surge forms). Measured with IISPH: mean 7.0 %,
+  max 9.7 % (WCSPH at a/10: max 8 %). The solve must end every step within its average
+  density-error tolerance (0.1 %), and the time step must be the flow's: on average at
+  least 5x the sound-speed step 0.1 h / c0 WCSPH takes on the same scene (measured: 260
+  steps, 8.2x; the sound limit alone would take about 2,100).
+* Hydrostatic tank with eta = 100 Pa s and the implicit viscous step (the WCSPH test's
+  damped tank, test_flows.py): the pressure must carry the fluid's weight, mean fluid
+  pressure within 3 % of rho0 g H / 2 over the last half second's frames and the fluid
+  at rest (largest speed below 1 % of sqrt(2 g H), as the WCSPH test). Measured at a
+  solver tolerance of 1e-5: +0.7 to +1.1 %, speed 4e-3 of the bound's 1.4e-2. With the
+  viscous step taken on v(t) + dt g (the first splitting) the pressure carried 59 % of the
+  weight, the walls' viscous drag the rest: the test guards that splitting. At the
+  default tolerance (1e-3) the pressure swings by -28 % to +12 % between frames.
+* The same tank against WCSPH's bounds (rms pressure error 2 % of rho0 g H at every frame):
+  not met (strict xfail, so that a fix shows): 2.2-3.3 % rms at tolerance 1e-5, 5-16 % at
+  the default, against WCSPH's 0.65 %.
+"""
+
+import numpy as np
+import pytest
+
+import sphflow
+from sphflow.analytic import martin_moyce_front
+from sphflow.validation import dam_break_front_errors, hydrostatic_error
+
+from conftest import fluid_rows
+
+
+def test_default_pressure_solver_is_wcsph():
+    assert sphflow.scenes.dam_break().numerics.pressure_solver == "wcsph"
+
+
+def test_dam_break_front_isph():
+    a = 0.05715
+    s = sphflow.scenes.dam_break(column_width=a, dx=a / 10, output_interval=0.005, pressure_solver="isph")
+    ds = sphflow.run(s)
+    rel, t_star = dam_break_front_errors(ds, a)
+    assert len(rel) == len(martin_moyce_front())
+    assert np.all(np.abs(rel) < 0.20), dict(zip(t_star, rel))
+    # every step's solve reached the tolerance (the warm start may already meet it)
+    assert ds.density_error.values.max() <= s.numerics.pressure_tolerance
+    assert ds.attrs["pressure_solves"] == ds.attrs["steps"]
+    # the step is the flow's (the Courant limit, or the force limit on the total acceleration
+    # where the pressure stops a wall impact: measured 195 and 31 of 226 steps), never the sound
+    # speed's, and on average far above WCSPH's sound limit
+    assert ds.attrs["steps_limited_by_sound"] == 0
+    assert ds.attrs["steps_limited_by_courant"] > 0.75 * ds.attrs["steps"]
+    h, c0 = ds.attrs["derived_h"], ds.attrs["derived_sound_speed"]
+    sound_dt = s.numerics.cfl * h / c0
+    assert s.t_end / ds.attrs["steps"] > 5 * sound_dt
+
+
+@pytest.mark.parametrize("viscosity", [1e-3, 100.0])
+def test_hydrostatic_tank_isph_stays_at_rest(viscosity):
+    """The hydrostatic pressure is the discrete solution of the projection (walls' mirror, the
+    free surface half a spacing out, the first-moment term), so a tank at rest stays at rest
+    to round-off: measured rms pressure error ~1e-16 rho0 g H, largest speed 2e-11 m/s, drift
+    1e-10 dx (water) and 1e-13 m/s, 1e-12 dx (eta = 100 Pa s, implicit viscous step); WCSPH:
+    1.2 % / 4.5e-3 m/s / 0.09 dx and 0.65 % / 3.7e-5 m/s / 0.004 dx. The bounds are 1e6 times
+    round-off, far below WCSPH's."""
+    depth, dx = 0.1, 0.005
+    numerics = {"viscosity_solver": "implicit"} if viscosity > 1.0 else {}
+    s = sphflow.scenes.hydrostatic(depth=depth, width=0.1, dx=dx, t_end=0.5, output_interval=0.05,
+                                   rheology={"model": "newtonian", "viscosity": viscosity}, pressure_solver="isph",
+                                   **numerics)
+    ds = sphflow.run(s)
+    assert hydrostatic_error(ds, depth) < 1e-8
+    assert ds.max_speed.values.max() < 1e-6
+    f = fluid_rows(ds)
+    drift = np.hypot(ds.x.values[-1, f] - ds.x.values[0, f], ds.y.values[-1, f] - ds.y.values[0, f])
+    assert drift.max() < 1e-6 * dx
+
+
+def test_hydrostatic_tank_isph_3d_stays_at_rest():
+    depth, dx = 0.05, 0.01
+    s = sphflow.scenes.hydrostatic(dim=3, depth=depth, width=0.05, dx=dx, t_end=0.2, output_interval=0.05,
+                                   pressure_solver="isph")
+    ds = sphflow.run(s)
+    assert hydrostatic_error(ds, depth) < 1e-8
+    assert ds.max_speed.values.max() < 1e-6
+
+
+def _damped_tank(depth, **numerics):
+    return sphflow.scenes.hydrostatic(depth=depth, width=0.1, dx=0.005, t_end=0.5, output_interval=0.05,
+                                      rheology={"model": "newtonian", "viscosity": 100.0}, pressure_solver="iisph",
+                                      viscosity_solver="implicit", **numerics)
+
+
+def test_hydrostatic_tank_iisph_carries_the_weight():
+    depth = 0.1
+    ds = sphflow.run(_damped_tank(depth, pressure_tolerance=1e-5, pressure_max_iterations=1000))
+    f = fluid_rows(ds)
+    late = ds.time.values >= 0.25
+    mean_p = ds.pressure.values[late][:, f].mean(axis=1)
+    assert np.all(np.abs(mean_p / (0.5 * 1000.0 * 9.81 * depth) - 1.0) < 0.03), mean_p
+    assert ds.max_speed.values[late].max() < 0.01 * np.sqrt(2 * 9.81 * depth)
+
+
+@pytest.mark.xfail(strict=True, reason="IISPH pressure noise at the solver tolerance: 2-3 % rms at 1e-5, WCSPH 0.65 %")
+def test_hydrostatic_tank_iisph_as_accurate_as_wcsph():
+    depth = 0.1
+    ds = sphflow.run(_damped_tank(depth, pressure_tolerance=1e-5, pressure_max_iterations=1000))
+    assert hydrostatic_error(ds, depth) < 0.02
