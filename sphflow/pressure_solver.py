@@ -21,7 +21,8 @@ velocity predicted with the previous pressure, then the projection)::
     a^p_i = -B_i sum_j (m_j / rho0^2) (p_j - p_i) F_ij r_ij,   v(t + dt) = v* + dt a^p
 
 The walls' mirror ``p_i - p_w = rho0 q_iw / dt``, ``q = dt g . r_iw + min((v_i - v_w) . n, 0) (n . r_iw)``
-(:func:`_mirror_rate`): hydrostatic at rest, and the normal approach stopped. ``p_s``, the
+(:func:`_mirror_rate`; ``g`` without its components along periodic axes): hydrostatic at rest,
+and the normal approach stopped. ``p_s``, the
 free-surface particles' pressure, puts ``p = 0`` half a spacing beyond them along the
 gradient of a least-squares fit to their interior neighbours (:func:`surface_pressure`). The
 first-moment term makes ``K`` exact for a linear pressure where the kernel is cut by the free
@@ -349,6 +350,11 @@ def pressure_acceleration(ps, grid, nb, phys, p, mirror, v_start, kc, inv_dt, ap
     px = periodic[0]
     py = periodic[1]
     pz = periodic[2]
+    # the walls' mirror holds the body force, but not along a periodic axis: a periodic
+    # pressure has no mean gradient there, the walls' friction carries it (a channel)
+    mgx = 0.0 if px else gravity[0]
+    mgy = 0.0 if py else gravity[1]
+    mgz = 0.0 if pz else gravity[2]
     lx = length[0]
     ly = length[1]
     lz = length[2]
@@ -377,7 +383,7 @@ def pressure_acceleration(ps, grid, nb, phys, p, mirror, v_start, kc, inv_dt, ap
                 if kind[j] == FLUID:
                     dp = p[j] - pi
                 else:
-                    dp = -rho0 * inv_dt * _mirror_rate(gravity[0], gravity[1], gravity[2], 1.0 / inv_dt, vel, v_start, to_surface,
+                    dp = -rho0 * inv_dt * _mirror_rate(mgx, mgy, mgz, 1.0 / inv_dt, vel, v_start, to_surface,
                                                       i, j, rx, ry, rz)
                 c = -mass[j] * dp * inv_rho0_2 * nbr_f[i, k]
                 ax += c * rx
@@ -731,6 +737,11 @@ def ppe_source(ps, grid, nb, phys, free, p_surf, ap, v_start, rho_sum, to_rho0, 
     px = periodic[0]
     py = periodic[1]
     pz = periodic[2]
+    # the walls' mirror holds the body force, but not along a periodic axis: a periodic
+    # pressure has no mean gradient there, the walls' friction carries it (a channel)
+    mgx = 0.0 if px else gravity[0]
+    mgy = 0.0 if py else gravity[1]
+    mgz = 0.0 if pz else gravity[2]
     lx = length[0]
     ly = length[1]
     lz = length[2]
@@ -757,7 +768,7 @@ def ppe_source(ps, grid, nb, phys, free, p_surf, ap, v_start, rho_sum, to_rho0, 
                 if free[j] != 0.0:
                     dirichlet += mf * p_surf[j]
             else:
-                wall += mf * _mirror_rate(gravity[0], gravity[1], gravity[2], dt, vel, v_start, to_surface, i, j, rx, ry, rz)
+                wall += mf * _mirror_rate(mgx, mgy, mgz, dt, vel, v_start, to_surface, i, j, rx, ry, rz)
         # the first-moment term: sum_j w_ij (x_j - x_i) . grad p with the lagged gradient
         # -rho0 a^p (zero where the kernel is complete, walls counted by their mirror)
         first = 2.0 * mass[i] / rho0 * (m1x * ap[i, 0] + m1y * ap[i, 1] + m1z * ap[i, 2])

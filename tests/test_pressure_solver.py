@@ -27,7 +27,7 @@ import pytest
 
 import sphflow
 from sphflow.analytic import martin_moyce_front
-from sphflow.validation import dam_break_front_errors, hydrostatic_error
+from sphflow.validation import couette_error, dam_break_front_errors, hydrostatic_error, poiseuille_error
 
 from conftest import fluid_rows
 
@@ -107,3 +107,24 @@ def test_hydrostatic_tank_iisph_as_accurate_as_wcsph():
     depth = 0.1
     ds = sphflow.run(_damped_tank(depth, pressure_tolerance=1e-5, pressure_max_iterations=1000))
     assert hydrostatic_error(ds, depth) < 0.02
+
+
+@pytest.mark.parametrize("flow", ["poiseuille", "couette"])
+def test_channel_start_up_isph_as_wcsph(flow):
+    """Periodic channels (no free surface: the artificial compressibility keeps the system
+    definite; the walls' mirror does not take the body force along the periodic axis): the
+    start-up series at every frame as WCSPH's, within 10 % of its error plus 2e-5. Measured at
+    10 across: Poiseuille 7.7e-6 at 1 s against WCSPH's 4.8e-6, 7.66e-3 against 7.50e-3 at the
+    second frame; Couette 3.6e-6 against 3.8e-6. (With the whole body force in the mirror,
+    Poiseuille was 1.5 % off.)"""
+    width = 1e-3
+    scene = getattr(sphflow.scenes, flow)
+    error = poiseuille_error if flow == "poiseuille" else couette_error
+    args = (width, 1e-4, 1e-6) if flow == "poiseuille" else (width, 1.25e-5, 1e-6)
+    ref = sphflow.run(scene(dx=width / 10))
+    ds = sphflow.run(scene(dx=width / 10, pressure_solver="isph"))
+    assert ds.sizes["time"] == ref.sizes["time"]
+    for k in range(1, ds.sizes["time"]):
+        e, e_ref = error(ds, *args, frame=k), error(ref, *args, frame=k)
+        assert abs(e - e_ref) <= 0.1 * e_ref + 2e-5, (k, e, e_ref)
+    assert ds.attrs["steps_limited_by_sound"] == 0
