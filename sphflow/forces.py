@@ -128,6 +128,9 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
     c0 = phys.c0
     diffusion = phys.diffusion
     corrected = phys.corrected
+    wall_fit_gradient = phys.wall_fit_gradient
+    ghost_gradient = ps.ghost_gradient
+    ghost_fitted = ps.ghost_fitted
     n = pos.shape[0]
     h2 = h * h
     inv_h = 1.0 / h
@@ -249,6 +252,18 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
             if gradient:
                 gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = corrected_gradient(
                     gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz, kcorr, i)
+        if gradient and wall_fit_gradient and not fluid_i and ghost_fitted[i] != 0:
+            # the gradient of the ghost velocity's fit at the wall particle (sphflow.boundary):
+            # the wall's own kernel sum is cut off at the wall's outer edge
+            gxx = ghost_gradient[i, 0]
+            gxy = ghost_gradient[i, 1]
+            gxz = ghost_gradient[i, 2]
+            gyx = ghost_gradient[i, 3]
+            gyy = ghost_gradient[i, 4]
+            gyz = ghost_gradient[i, 5]
+            gzx = ghost_gradient[i, 6]
+            gzy = ghost_gradient[i, 7]
+            gzz = ghost_gradient[i, 8]
         if gradient:
             dxx = 2.0 * gxx
             dyy = 2.0 * gyy
@@ -404,7 +419,15 @@ def pair_correction(kcorr, i, j, fluid_j, rx, ry, rz):
 MEAN_ARITHMETIC = 0
 MEAN_HARMONIC = 1
 MEAN_GEOMETRIC = 2
-VISCOSITY_MEANS = {"arithmetic": MEAN_ARITHMETIC, "harmonic": MEAN_HARMONIC, "geometric": MEAN_GEOMETRIC}
+MEAN_PAIR_SHEAR_RATE = 3  # the law at the pair's own shear rate (pass B only: pair_shear_rate_viscosity)
+VISCOSITY_MEANS = {"arithmetic": MEAN_ARITHMETIC, "harmonic": MEAN_HARMONIC, "geometric": MEAN_GEOMETRIC,
+                   "pair_shear_rate": MEAN_PAIR_SHEAR_RATE}
+
+# pair_shear_rate: the bounds of the ratio |v_ij| / |G r_ij|, and the predicted difference
+# (relative to |G| r) below which the ratio is 1
+_RATIO_LO = 0.5
+_RATIO_HI = 2.0
+_PREDICTED_MIN = 0.1
 
 
 @jit
@@ -421,6 +444,54 @@ def pair_viscosity(mean, eta_i, eta_j):
         e = eta_i + eta_j
         return 4.0 * eta_i * eta_j / e if e > 0.0 else 0.0
     return eta_i + eta_j
+
+
+@jit
+def pair_shear_rate_viscosity(law, law_params, thermal, temperature, stress_t, shear_rate, eta, i, j, rx, ry, rz,
+                              dux, duy, duz):
+    """Twice the law's viscosity at the pair's shear rate (``viscosity_mean = pair_shear_rate``).
+
+    The particles' ``|D|`` is the kernel's average of the shear over its support, and a
+    mean of their viscosities is a mean over two supports: where ``|D|`` is convex (a
+    shear-thinning profile bending into a plug) both lie above the shear between the
+    two. The pair's own shear rate rescales their mean ``|D|`` by how far the velocity
+    difference ``du = v_j - v_i`` departs from the one their mean gradient
+    ``G = (G_i + G_j) / 2`` predicts, ``-G r_ij``::
+
+        g_ij = (|D|_i + |D|_j) / 2 * |du| / |G r_ij|
+
+    In a channel (``u(y)``) this is the secant ``|u_j - u_i| / |y_j - y_i|`` whatever the
+    smoothing. The ratio is bounded to [0.5, 2], and taken as 1 where ``|G r_ij|`` is under
+    0.1 ``|G| r`` (a pair across the shear: its difference says nothing of the rate) or a
+    viscosity is 0. ``G`` is read back from ``stress_t = eta G^T`` (row-major).
+    """
+    ei = eta[i]
+    ej = eta[j]
+    ratio = 1.0
+    if ei > 0.0 and ej > 0.0:
+        ai = 0.5 / ei
+        aj = 0.5 / ej
+        # G_ab = stress_t[3 b + a] / eta
+        gxx = stress_t[i, 0] * ai + stress_t[j, 0] * aj
+        gyx = stress_t[i, 1] * ai + stress_t[j, 1] * aj
+        gzx = stress_t[i, 2] * ai + stress_t[j, 2] * aj
+        gxy = stress_t[i, 3] * ai + stress_t[j, 3] * aj
+        gyy = stress_t[i, 4] * ai + stress_t[j, 4] * aj
+        gzy = stress_t[i, 5] * ai + stress_t[j, 5] * aj
+        gxz = stress_t[i, 6] * ai + stress_t[j, 6] * aj
+        gyz = stress_t[i, 7] * ai + stress_t[j, 7] * aj
+        gzz = stress_t[i, 8] * ai + stress_t[j, 8] * aj
+        px = gxx * rx + gxy * ry + gxz * rz
+        py = gyx * rx + gyy * ry + gyz * rz
+        pz = gzx * rx + gzy * ry + gzz * rz
+        predicted = math.sqrt(px * px + py * py + pz * pz)
+        g_norm = math.sqrt(gxx * gxx + gxy * gxy + gxz * gxz + gyx * gyx + gyy * gyy + gyz * gyz
+                           + gzx * gzx + gzy * gzy + gzz * gzz)
+        if predicted > _PREDICTED_MIN * g_norm * math.sqrt(rx * rx + ry * ry + rz * rz):
+            actual = math.sqrt(dux * dux + duy * duy + duz * duz)
+            ratio = min(max(actual / predicted, _RATIO_LO), _RATIO_HI)
+    g = 0.5 * (shear_rate[i] + shear_rate[j]) * ratio
+    return 2.0 * viscosity_at(law, law_params, thermal, temperature, g)
 
 
 @jit
@@ -477,6 +548,11 @@ def accelerations(ps, grid, nb, phys, viscous):
     periodic = grid.periodic
     corrected = phys.corrected
     mean = phys.viscosity_mean
+    shear_rate = ps.shear_rate
+    temp = ps.temp
+    law = phys.law_id
+    law_params = phys.law_params
+    thermal = phys.thermal
     wall_av = phys.wall_av
     to_surface = ps.to_surface
     gravity = phys.gravity
@@ -559,10 +635,18 @@ def accelerations(ps, grid, nb, phys, viscous):
                 sc = 1.0
             if scheme != STRESS_TENSOR:
                 # (r_ij . grad W) / r^2 is exactly F_ij: no 0.01 h^2 regulariser needed
-                fv = -mj * inv_rhoj * inv_rhoi * pair_viscosity(mean, etai, eta[j]) * f * sc
-                ax += fv * (vvisc[j, 0] - uvi)
-                ay += fv * (vvisc[j, 1] - vvi)
-                az += fv * (vvisc[j, 2] - wvi)
+                dux = vvisc[j, 0] - uvi
+                duy = vvisc[j, 1] - vvi
+                duz = vvisc[j, 2] - wvi
+                if mean == MEAN_PAIR_SHEAR_RATE:
+                    pe = pair_shear_rate_viscosity(law, law_params, thermal, 0.5 * (temp[i] + temp[j]), stress_t,
+                                                   shear_rate, eta, i, j, rx, ry, rz, dux, duy, duz)
+                else:
+                    pe = pair_viscosity(mean, etai, eta[j])
+                fv = -mj * inv_rhoj * inv_rhoi * pe * f * sc
+                ax += fv * dux
+                ay += fv * duy
+                az += fv * duz
                 if scheme == MORRIS_FULL:
                     fs = mj * inv_rhoj * inv_rhoi * f
                     ax += fs * ((stress_t[i, 0] + stress_t[j, 0]) * gx + (stress_t[i, 1] + stress_t[j, 1]) * gy

@@ -345,6 +345,7 @@ def _physics(s: Scenario, d: Derived, scheme: int, gravity: np.ndarray) -> Physi
         gravity=np.ascontiguousarray(gravity, dtype=np.float64), scheme=int(scheme),
         alpha=float(num.artificial_viscosity), diffusion=float(num.density_diffusion),
         corrected=bool(num.kernel_correction), viscosity_mean=VISCOSITY_MEANS[num.viscosity_mean],
+        wall_fit_gradient=num.wall_gradient == "fit",
         wall_av=WALL_AV[num.wall_artificial_viscosity],
         heat_on=hm is not None,
         conductivity=float(hm.conductivity) if hm else 0.0,

@@ -132,13 +132,25 @@ def _tank_walls(plan: list[float], wall_top: float, t: float) -> list[WallBlock]
 
 
 def _channel_correction(numerics: dict, rheology) -> None:
-    """Poiseuille of a Newtonian fluid takes the kernel correction by default: it removes the
-    lattice moment's 0.26 % (2e-6 left at 20 and 40 across). Not Couette, whose error is
-    1e-7 either way and whose start-up error it raises (0.17 % against under 0.1 % at
-    t = 0.1 s, 20 across); not the yield-stress channels and slumps, where it costs
-    accuracy (docs/benchmarks.md, issue 13)."""
+    """Poiseuille takes the kernel correction by default: for a Newtonian fluid it removes
+    the lattice moment's 0.26 % (2e-6 left at 20 and 40 across). Not Couette, whose error
+    is 1e-7 either way and whose start-up error it raises (0.17 % against under 0.1 % at
+    t = 0.1 s, 20 across); not the slumps, where it costs accuracy (docs/benchmarks.md,
+    issue 13).
+
+    A shear-dependent law (the yield-stress channels) takes, with the explicit viscous
+    step, the correction with the walls' velocity gradient from their ghost fit and the
+    pair viscosity at the pair's shear rate: the three together (the correction alone,
+    or with the implicit step, cost accuracy there). Measured at 10 / 20 / 40 across, wall stress 2.5 tau0 (docs/benchmarks.md):
+    Mendes-Dutra J = 10 10.3 / 2.26 / 0.58 % -> 2.80 / 0.55 / (see docs) %, J = 1 1.27 /
+    0.43 / 0.31 % -> 2.11 / 0.22 / 0.077 %, Bingham 2.35 / 0.53 / 0.081 % -> 0.70 /
+    0.23 / 0.060 %."""
     if rheology.model == "newtonian":
         numerics.setdefault("kernel_correction", True)
+    elif numerics.get("viscosity_solver", "explicit") == "explicit":
+        numerics.setdefault("kernel_correction", True)
+        numerics.setdefault("wall_gradient", "fit")
+        numerics.setdefault("viscosity_mean", "pair_shear_rate")
 
 
 def _channel(width: float, dx: float, dim: int, columns: int | None, numerics: dict,

@@ -602,14 +602,28 @@ class Numerics(BaseModel):
         "'stress_tensor' (the seed's divergence of S = eta D; its nested first derivatives leave the 2 dx velocity "
         "mode undamped: 4.8 % L2 error on Poiseuille at 40 particles across, against 0.26 %).",
     )
-    viscosity_mean: Literal["arithmetic", "harmonic", "geometric"] = Field(
+    viscosity_mean: Literal["arithmetic", "harmonic", "geometric", "pair_shear_rate"] = Field(
         default="geometric",
         description="Pair viscosity of the Morris term (the same for constant viscosity): 'geometric' "
         "(2 sqrt(eta_i eta_j)), 'arithmetic' (eta_i + eta_j, Morris et al. 1997) or 'harmonic' "
         "(4 eta_i eta_j / (eta_i + eta_j), two resistances in series). Where the viscosity varies steeply (a plug "
         "edge) the arithmetic sum lets the stiff side dominate (Mendes-Dutra J = 10 channel 7.8 % slow at 20 "
         "across) and the harmonic one the soft side (5.5 % fast); the geometric 2.3 %, and the Roussel & Coussot "
-        "spread converges with it (docs/benchmarks.md).",
+        "spread converges with it (docs/benchmarks.md). 'pair_shear_rate': twice the law at the pair's own shear "
+        "rate, the two particles' mean |D| times |v_j - v_i| / |G (x_j - x_i)| (G the mean of their velocity "
+        "gradients; the ratio bounded to [0.5, 2], and 1 where the predicted difference is under 0.1 |G| r): in a "
+        "channel it is the secant shear rate (u_j - u_i) / (y_j - y_i), free of the kernel's smoothing of a convex "
+        "|D| profile (Mendes-Dutra J = 10 channel 0.55 % at 20 across with wall_gradient = 'fit' and the kernel "
+        "correction); the explicit viscous step only (the implicit step's operator must stay linear). The yield-"
+        "stress channels take it by default (sphflow.scenes.poiseuille).",
+    )
+    wall_gradient: Literal["sum", "fit"] = Field(
+        default="sum",
+        description="Velocity gradient of wall particles (their |D|, viscosity and stresses): 'sum' (the kernel sum "
+        "over their neighbours with the ghost velocities, cut off at the wall's outer edge: on a Mendes-Dutra "
+        "J = 10 channel at 20 across |D| 17-71 % low on the three wall layers) or 'fit' (the gradient of the ghost "
+        "velocity's least-squares fit at the particle; where the fit is singular, the sum). Only shear-dependent "
+        "viscosities and the stress_tensor / morris_full schemes read it.",
     )
     kernel_correction: bool = Field(
         default=False,
@@ -752,6 +766,10 @@ class Scenario(BaseModel):
                     f"({scheme} scheme; from the largest eigenvalue of the viscous operator on the lattice): the run "
                     "would end in noise. Lower it, or take viscosity_solver = 'implicit' (no viscous limit)"
                 )
+        if num.viscosity_solver != "explicit" and num.viscosity_mean == "pair_shear_rate":
+            raise SpecError(("numerics", "viscosity_mean"), "numerics.viscosity_mean = 'pair_shear_rate' depends on the "
+                            "velocity differences; the implicit viscous step needs a linear operator: take "
+                            "viscosity_solver = 'explicit' or another mean")
         if num.viscosity_solver != "explicit" and num.viscous_scheme == "stress_tensor":
             raise SpecError(("numerics", "viscosity_solver"), "numerics.viscosity_solver: the implicit viscous step takes the morris and morris_full "
                              "schemes, not stress_tensor")

@@ -128,6 +128,7 @@ class Physics(NamedTuple):
     wall_av: int  # artificial viscosity on fluid-wall pairs (sphflow.forces.WALL_AV_*)
     viscosity_mean: int  # the Morris pair viscosity's mean (sphflow.forces.MEAN_*)
     corrected: bool  # kernel-gradient correction B_i in the gradient and the pair terms (sphflow.forces)
+    wall_fit_gradient: bool  # wall rows' velocity gradient from their ghost fit (sphflow.boundary)
     heat_on: bool  # the heat model; False skips every heat computation
     conductivity: float  # k [W/(m K)]
     heat_capacity: float  # c_p [J/(kg K)]

@@ -226,6 +226,13 @@ CASES = {
                                          "wall_artificial_viscosity": "normal"}),
     "2d_channel_yield_corrected_stress": (_channel2d, YIELD, "stress_tensor", "sextic", False,
                                           {"kernel_correction": True, "wall_artificial_viscosity": "off"}),
+    # the walls' gradient from their ghost fit and the pair viscosity at the pair's shear
+    # rate (the yield-stress channels' defaults), 2D and 3D
+    "2d_channel_yield_fit_pair_rate": (_channel2d, YIELD, "morris_full", "wendland_c2", False,
+                                       {"kernel_correction": True, "wall_gradient": "fit",
+                                        "viscosity_mean": "pair_shear_rate"}),
+    "3d_box_yield_fit_pair_rate_morris": (_box3d, YIELD, "morris", "wendland_c2", False,
+                                          {"wall_gradient": "fit", "viscosity_mean": "pair_shear_rate"}),
 }
 
 
@@ -241,6 +248,7 @@ class Case:
         self.scenario = builder(rheology, scheme, kernel, heat, **(numerics[0] if numerics else {}))
         self.corrected = self.scenario.numerics.kernel_correction
         self.viscosity_mean = self.scenario.numerics.viscosity_mean
+        self.wall_fit_gradient = self.scenario.numerics.wall_gradient == "fit"
         sim = self.sim = Simulation(self.scenario)
         st, sc, d = sim.state, self.scenario, sim.derived
         self.dim, self.h, self.c0, self.rho0 = sc.dim, d.h, d.sound_speed, sc.material.rho0
@@ -289,7 +297,7 @@ class Case:
         sim.evaluate(with_gradient=True)
         self.out = {k: st.by_id(k) for k in ("pos", "vel", "kind", "to_surface", "drho", "acc", "p", "rho", "vvisc",
                                               "eta", "shear_rate", "stress", "stress_t", "temp", "tghost", "dtemp",
-                                              "kernel_correction")}
+                                              "kernel_correction", "ghost_gradient", "ghost_fitted")}
         assert np.array_equal(self.out["pos"], self.pos) and np.array_equal(self.out["kind"], self.kind)
         self._pairs()
 
@@ -375,6 +383,15 @@ def _basis(off: np.ndarray, dim: int) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
+def _basis_gradient(off: np.ndarray, dim: int) -> np.ndarray:
+    """d(monomial)/d(x_b) of :func:`_basis` at one offset (3,): shape (monomials, dim)."""
+    x, y, z = off
+    if dim == 2:
+        return np.array([[1, 0], [0, 1], [2 * x, 0], [y, x], [0, 2 * y]], float)
+    return np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [2 * x, 0, 0], [0, 2 * y, 0], [0, 0, 2 * z],
+                     [y, x, 0], [z, 0, x], [0, z, y]], float)
+
+
 # Fits whose moment matrix (offsets in units of h) has a condition number below WELL are
 # compared at RTOL; above SINGULAR (fewer fluid particles than unknowns, cond ~1e17) the
 # engine must keep the wall velocity. In between the engine's pivot test (relative pivot
@@ -409,6 +426,8 @@ def reference_walls(c: Case, hydrostatic: bool = True) -> dict:
     temp = c.temp_in.copy()
     cond_v = np.zeros(n)
     cond_t = np.zeros(n)
+    ghost_grad = np.zeros((n, 3, 3))  # d v_a / d x_b of the fit at the wall particle
+    fitted = np.zeros(n, bool)
     fl = np.flatnonzero(c.fluid)
     volume = c.mass / c.rho_in
     for w in np.flatnonzero(c.wall):
@@ -448,7 +467,11 @@ def reference_walls(c: Case, hydrostatic: bool = True) -> dict:
         coef, cond_v[w] = _fit(B, wgt, c.vel[fl][sel] - c.vel[w])
         if coef is not None:
             vv[w] = c.vel[w] + at_wall @ coef
-    return {"p": p, "rho": rho, "vvisc": vv, "tghost": tg, "temp": temp, "cond_v": cond_v, "cond_t": cond_t}
+            fitted[w] = True
+            # P(x) = sum_k coef_k basis_k((x - x_s) / h): d P_a / d x_b = sum_k coef_ka dbasis_k/dX_b / h
+            ghost_grad[w, :, :dim] = coef.T @ _basis_gradient(-s / h, dim) / h
+    return {"p": p, "rho": rho, "vvisc": vv, "tghost": tg, "temp": temp, "cond_v": cond_v, "cond_t": cond_t,
+            "ghost_grad": ghost_grad, "fitted": fitted}
 
 
 def assert_fit(engine, reference, fallback, cond, what):
@@ -467,8 +490,10 @@ def assert_fit(engine, reference, fallback, cond, what):
     return int(well.sum()), int((~well & ~singular).sum()), int(singular.sum())
 
 
-def reference_pass_a(c: Case, vvisc: np.ndarray, diffusion: bool = True):
-    """drho/dt (continuity + Molteni & Colagrossi), grad v from ``vvisc``, D, |D|, eta, S, T."""
+def reference_pass_a(c: Case, vvisc: np.ndarray, diffusion: bool = True, ghost_grad=None, fitted=None):
+    """drho/dt (continuity + Molteni & Colagrossi), grad v from ``vvisc``, D, |D|, eta, S, T.
+    With ``wall_gradient = fit``, wall rows with a fit (``fitted``) take ``ghost_grad``
+    (n, 3, 3) as their velocity gradient."""
     h = c.h
     vol = c.mass / c.rho_in  # pass A reads the walls' stored densities
     F, rij = c.F, c.rij
@@ -487,6 +512,8 @@ def reference_pass_a(c: Case, vvisc: np.ndarray, diffusion: bool = True):
     dv = vvisc[None, :, :] - vvisc[:, None, :]
     G = np.einsum("j,ija,ijb->iab", vol, dv, grad_w)
     G = np.einsum("iac,icb->iab", G, reference_correction(c))
+    if c.wall_fit_gradient and ghost_grad is not None:
+        G = np.where((c.wall & fitted)[:, None, None], ghost_grad, G)
     D = G + np.transpose(G, (0, 2, 1))
     shear = np.sqrt(0.5 * np.einsum("iab,iba->i", D, D))
     eta = law_viscosity(c.rheology, c.law_params, shear)
@@ -516,9 +543,23 @@ def reference_correction(c: Case) -> np.ndarray:
     return out
 
 
-def reference_pair_viscosity(c: Case, eta):
-    """The Morris pair viscosity: eta_i + eta_j, or 2x their harmonic or geometric mean."""
+def reference_pair_viscosity(c: Case, eta, shear=None, stress_t=None, vvisc=None):
+    """The Morris pair viscosity: eta_i + eta_j, or 2x their harmonic or geometric mean, or
+    2 eta(g_ij) at the pair's shear rate g_ij = (|D|_i + |D|_j)/2 |v_j - v_i| / |G r_ij|,
+    G = (G_i + G_j)/2 read from T = eta G^T, the ratio clipped to [0.5, 2] and 1 where
+    |G r_ij| <= 0.1 |G| r or an eta is 0."""
     ei, ej = eta[:, None], eta[None, :]
+    if c.viscosity_mean == "pair_shear_rate":
+        safe = np.where(eta > 0, eta, 1.0)
+        g = np.transpose(stress_t.reshape(-1, 3, 3), (0, 2, 1)) / safe[:, None, None]  # G_ab
+        gm = 0.5 * (g[:, None] + g[None, :])
+        pred = np.linalg.norm(np.einsum("ijab,ijb->ija", gm, c.rij), axis=-1)
+        actual = np.linalg.norm(vvisc[None, :, :] - vvisc[:, None, :], axis=-1)
+        gnorm = np.sqrt(np.einsum("ijab,ijab->ij", gm, gm))
+        use = (ei > 0) & (ej > 0) & (pred > 0.1 * gnorm * np.linalg.norm(c.rij, axis=-1))
+        ratio = np.where(use, np.clip(actual / np.where(use, pred, 1.0), 0.5, 2.0), 1.0)
+        rate = 0.5 * (shear[:, None] + shear[None, :]) * ratio
+        return 2 * law_viscosity(c.rheology, c.law_params, rate.ravel()).reshape(rate.shape)
     if c.viscosity_mean == "harmonic":
         return np.where(ei + ej > 0, 4 * ei * ej / np.where(ei + ej > 0, ei + ej, 1.0), 0.0)
     if c.viscosity_mean == "geometric":
@@ -526,7 +567,7 @@ def reference_pair_viscosity(c: Case, eta):
     return ei + ej
 
 
-def reference_pass_b(c: Case, rho, p, vvisc, eta, stress, stress_t, monaghan: bool = True):
+def reference_pass_b(c: Case, rho, p, vvisc, eta, stress, stress_t, monaghan: bool = True, shear=None):
     """dv/dt of fluid rows: pressure, the viscous scheme, Monaghan (1992) viscosity, gravity."""
     h, F, rij = c.h, c.F, c.rij
     m = c.mass
@@ -571,7 +612,7 @@ def reference_pass_b(c: Case, rho, p, vvisc, eta, stress, stress_t, monaghan: bo
         r2 = np.where(c.near, np.einsum("ijk,ijk->ij", rij, rij), 1.0)
         rgw = np.einsum("ijk,ijk->ij", rij, grad_w) / r2
         vvij = vvisc[:, None, :] - vvisc[None, :, :]
-        acc += np.einsum("ij,ij,ijk->ik", inv * reference_pair_viscosity(c, eta), rgw, vvij)
+        acc += np.einsum("ij,ij,ijk->ik", inv * reference_pair_viscosity(c, eta, shear, stress_t, vvisc), rgw, vvij)
     if scheme == "morris_full":
         T = stress_t.reshape(-1, 3, 3)
         acc += np.einsum("ij,ijab,ijb->ia", inv, T[:, None] + T[None, :], grad_w)
@@ -628,6 +669,14 @@ def test_ghost_velocity_and_temperature(case, request):
     ref = reference_walls(case)
     out, wall = case.out, case.wall
     assert_fit(out["vvisc"][wall], ref["vvisc"][wall], case.vel[wall], ref["cond_v"][wall], "ghost velocity")
+    # the fit's gradient at the wall particle, where both solved the fit
+    both = wall & ref["fitted"] & (out["ghost_fitted"] == 1)
+    assert np.array_equal(out["ghost_fitted"][wall & (ref["cond_v"] < WELL) & (ref["cond_v"] > 0)], 
+                          ref["fitted"][wall & (ref["cond_v"] < WELL) & (ref["cond_v"] > 0)].astype(int))
+    assert not out["ghost_fitted"][wall & (ref["cond_v"] > SINGULAR)].any()
+    well = both & (ref["cond_v"] < WELL)
+    assert well.sum() > 0
+    assert_close(out["ghost_gradient"], ref["ghost_grad"].reshape(-1, 9), "ghost fit gradient", well)
     assert np.array_equal(out["vvisc"][case.fluid], case.vel[case.fluid])
     # the fit is exercised, not only its fallback
     assert np.sum(wall & (ref["cond_v"] > 0) & (ref["cond_v"] < WELL)) > 0.5 * case.wall_near_fluid.sum()
@@ -643,11 +692,14 @@ def test_ghost_velocity_and_temperature(case, request):
 def test_density_rate_and_gradient(case):
     """Pass A from the engine's (checked) ghost velocities: drho/dt, |D|, eta, S, T."""
     out = case.out
-    drho, shear, eta, stress, stress_t = reference_pass_a(case, out["vvisc"])
+    ghost = dict(ghost_grad=out["ghost_gradient"].reshape(-1, 3, 3), fitted=out["ghost_fitted"] == 1)
+    drho, shear, eta, stress, stress_t = reference_pass_a(case, out["vvisc"], **ghost)
     assert_close(out["drho"], drho, "drho/dt")
-    assert rel_gap(reference_pass_a(case, out["vvisc"], diffusion=False)[0], drho) > 1e3 * RTOL
+    assert rel_gap(reference_pass_a(case, out["vvisc"], diffusion=False, **ghost)[0], drho) > 1e3 * RTOL
+    if case.wall_fit_gradient:  # the walls' fitted gradients are visible in their |D|
+        assert rel_gap(reference_pass_a(case, out["vvisc"])[1], shear, case.wall_near_fluid) > 1e3 * RTOL
     # the ghost velocities matter: the gradient from the walls' own velocities is far off
-    assert rel_gap(reference_pass_a(case, out["vel"])[3], stress) > 1e3 * RTOL
+    assert rel_gap(reference_pass_a(case, out["vel"], **ghost)[3], stress) > 1e3 * RTOL
     # walls with fluid in reach but none within h are in no pair; their |D| is an
     # by-product of the cell search (it sums wall neighbours only): compare where read
     read = case.fluid | case.wall_near_fluid | ~case.reach
@@ -690,11 +742,13 @@ def test_accelerations(case):
     """Pass B from the engine's (checked) wall pressures, densities, ghost velocities and stresses."""
     out = case.out
     rho = np.where(case.fluid, case.rho_in, out["rho"])  # walls: the density the wall step set
-    acc = reference_pass_b(case, rho, out["p"], out["vvisc"], out["eta"], out["stress"], out["stress_t"])
+    acc = reference_pass_b(case, rho, out["p"], out["vvisc"], out["eta"], out["stress"], out["stress_t"],
+                           shear=out["shear_rate"])
     assert_close(out["acc"], acc, "dv/dt")
     args = (case, rho, out["p"], out["vvisc"], out["eta"], out["stress"], out["stress_t"])
-    assert rel_gap(reference_pass_b(*args, monaghan=False), acc) > 1e3 * RTOL
-    if case.scheme == VISCOUS_SCHEMES["morris_full"]:  # the nested divergence is visible
+    assert rel_gap(reference_pass_b(*args, monaghan=False, shear=out["shear_rate"]), acc) > 1e3 * RTOL
+    if case.scheme == VISCOUS_SCHEMES["morris_full"] and case.viscosity_mean != "pair_shear_rate":
+        # the nested divergence is visible (pair_shear_rate reads G from T as well)
         assert rel_gap(reference_pass_b(*args[:6], 0 * out["stress_t"]), acc) > 1e3 * RTOL
 
 
