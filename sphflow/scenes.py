@@ -139,17 +139,18 @@ def _channel_correction(numerics: dict, rheology) -> None:
     issue 13).
 
     A shear-dependent law (the yield-stress channels) takes, with the explicit viscous
-    step, the correction with the walls' velocity gradient from their ghost fit and the
-    pair viscosity at the pair's shear rate: the three together (the correction alone,
-    or with the implicit step, cost accuracy there). Measured at 10 / 20 / 40 across, wall stress 2.5 tau0 (docs/benchmarks.md):
-    Mendes-Dutra J = 10 10.3 / 2.26 / 0.58 % -> 2.80 / 0.55 / (see docs) %, J = 1 1.27 /
-    0.43 / 0.31 % -> 2.11 / 0.22 / 0.077 %, Bingham 2.35 / 0.53 / 0.081 % -> 0.70 /
-    0.23 / 0.060 %."""
+    step, the correction with the pair viscosity at the pair's shear rate (the correction
+    alone, or with the implicit step, cost accuracy there). Measured at 10 / 20 / 40
+    across, wall stress 2.5 tau0 (docs/benchmarks.md): Mendes-Dutra J = 10 10.3 / 2.26 /
+    0.58 % -> 2.80 / 0.55 / 0.20 %, J = 1 1.27 / 0.43 / 0.31 % -> 2.11 / 0.22 / 0.077 %,
+    Bingham 2.35 / 0.53 / 0.081 % -> 0.70 / 0.23 / 0.060 %. (The walls' fitted gradient,
+    ``wall_gradient = fit``, changes nothing here: in a channel the pair rate is the
+    secant rate whatever the walls' gradient.)
+    """
     if rheology.model == "newtonian":
         numerics.setdefault("kernel_correction", True)
     elif numerics.get("viscosity_solver", "explicit") == "explicit":
         numerics.setdefault("kernel_correction", True)
-        numerics.setdefault("wall_gradient", "fit")
         numerics.setdefault("viscosity_mean", "pair_shear_rate")
 
 

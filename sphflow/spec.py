@@ -613,8 +613,8 @@ class Numerics(BaseModel):
         "rate, the two particles' mean |D| times |v_j - v_i| / |G (x_j - x_i)| (G the mean of their velocity "
         "gradients; the ratio bounded to [0.5, 2], and 1 where the predicted difference is under 0.1 |G| r): in a "
         "channel it is the secant shear rate (u_j - u_i) / (y_j - y_i), free of the kernel's smoothing of a convex "
-        "|D| profile (Mendes-Dutra J = 10 channel 0.55 % at 20 across with wall_gradient = 'fit' and the kernel "
-        "correction); the explicit viscous step only (the implicit step's operator must stay linear). The yield-"
+        "|D| profile (Mendes-Dutra J = 10 channel with the kernel correction 2.80 / 0.55 / 0.20 % at 10 / 20 / 40 "
+        "across, against 10.3 / 2.26 / 0.58 % with 'geometric' and the plain kernel); the explicit viscous step only (the implicit step's operator must stay linear). The yield-"
         "stress channels take it by default (sphflow.scenes.poiseuille).",
     )
     wall_gradient: Literal["sum", "fit"] = Field(
@@ -622,8 +622,9 @@ class Numerics(BaseModel):
         description="Velocity gradient of wall particles (their |D|, viscosity and stresses): 'sum' (the kernel sum "
         "over their neighbours with the ghost velocities, cut off at the wall's outer edge: on a Mendes-Dutra "
         "J = 10 channel at 20 across |D| 17-71 % low on the three wall layers) or 'fit' (the gradient of the ghost "
-        "velocity's least-squares fit at the particle; where the fit is singular, the sum). Only shear-dependent "
-        "viscosities and the stress_tensor / morris_full schemes read it.",
+        "velocity's least-squares fit at the particle, 4-27 % low there; where the fit is singular, the sum). Only "
+        "shear-dependent viscosities and the stress_tensor / morris_full schemes read it. Not a default anywhere: "
+        "no validation case measured better with it (the channels with pair_shear_rate do not depend on it).",
     )
     kernel_correction: bool = Field(
         default=False,

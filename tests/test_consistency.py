@@ -45,8 +45,13 @@ def test_poiseuille_error_is_the_lattice_moment_and_the_correction_removes_it():
     Poiseuille scene's default for a Newtonian fluid), below the issue's 0.02 % (measured
     2.2e-6: the time discretisation and the wall fit)."""
     assert sphflow.scenes.poiseuille().numerics.kernel_correction
-    assert not sphflow.scenes.poiseuille(rheology={"model": "bingham", "tau0": 1e-3, "plastic_viscosity": 0.01,
-                                                   "m": 50.0}).numerics.kernel_correction
+    bingham = {"model": "bingham", "tau0": 1e-3, "plastic_viscosity": 0.01, "m": 50.0}
+    # a shear-dependent law: with the pair shear rate, or (implicit step, where the pair
+    # rule is not available) without the correction
+    num = sphflow.scenes.poiseuille(rheology=bingham).numerics
+    assert num.kernel_correction and num.viscosity_mean == "pair_shear_rate"
+    num = sphflow.scenes.poiseuille(rheology=bingham, viscosity_solver="implicit").numerics
+    assert not num.kernel_correction and num.viscosity_mean == "geometric"
     defect = 1.0 - _lattice_moment()
     assert defect == pytest.approx(0.0026, abs=2e-4)
     plain, _ = _poiseuille(20, kernel_correction=False)
@@ -114,13 +119,38 @@ def test_geometric_pair_viscosity_on_a_bingham_channel():
     errors = {}
     for mean in ("arithmetic", "geometric"):
         s = sphflow.scenes.poiseuille(width=W, dx=W / 20, body_force=BODY_FORCE, rheology=BINGHAM, rho0=RHO0,
-                                      t_end=0.15, output_interval=0.075, viscosity_mean=mean)
+                                      t_end=0.15, output_interval=0.075, viscosity_mean=mean,
+                                      kernel_correction=False)
         ds = sphflow.run(s)
         f = fluid_rows(ds)
         y, u = ds.y.values[-1, f], ds.vx.values[-1, f]
         law = s.material.rheology
         errors[mean] = relative_l2(u, channel_profile(y, W, BODY_FORCE, RHO0, law.model, law.law_parameters()))
     assert errors["geometric"] < 0.008 < errors["arithmetic"], errors
+
+
+def _md_j10_channel_error(n, **numerics):
+    """benchmarks/cost_error.py's Mendes-Dutra J = 10 channel (n = 0.5, wall stress 2.5 tau0) at t = 0.4 s."""
+    tau0, width = 1e-3, 1e-3
+    force = 2 * 2.5 * tau0 / (1000.0 * width)
+    law = {"model": "mendes_dutra", "J": 10.0, "n": 0.5, "shear_rate_scale": 0.1, "viscosity_scale": tau0 / 0.1}
+    s = sphflow.scenes.poiseuille(width=width, dx=width / n, body_force=force, rheology=law, t_end=0.4,
+                                  output_interval=0.2, **numerics)
+    return validation.channel_error(sphflow.run(s), s, width, force)
+
+
+def test_yield_stress_channel_defaults_on_mendes_dutra_j10():
+    """The channel scene's defaults for a shear-dependent law (kernel correction, the pair
+    viscosity at the pair's shear rate) against the geometric mean with the plain kernel
+    (the defaults before), at 10 across (cheap; the plug edge is 2 dx from the wall there).
+    Measured 2.80 % against 10.3 % (20 / 40 across: 0.55 / 0.20 % against 2.26 / 0.58 %,
+    docs/benchmarks.md). Bound: 1.5x the new value, below the old one."""
+    new = _md_j10_channel_error(10)
+    old = _md_j10_channel_error(10, kernel_correction=False, viscosity_mean="geometric")
+    assert new < 0.042 < 0.08 < old, (new, old)
+    # the correction alone does not do it (measured 10.6 %)
+    corrected_only = _md_j10_channel_error(10, viscosity_mean="geometric")
+    assert corrected_only > 2 * new, (corrected_only, new)
 
 
 def test_correction_tensor_against_numpy():
