@@ -8,9 +8,10 @@ options (sound speed via the Mach number, the CFL and viscous time-step factors,
 density diffusion / artificial viscosity where the scene uses them), and records the
 error against the case's reference, wall time (compilation excluded: every case runs
 once briefly first), steps and particle-steps per second. The implicit viscous step and
-the consistency options (kernel correction, geometric pair viscosity, both: issue 13) run
-beside the default at every resolution (default kernel); ``--consistency`` runs only
-those rows. Writes
+the consistency options (kernel correction, geometric pair viscosity, both: issue 13; for
+the yield-stress channels, whose defaults are the correction with the pair shear rate, the
+defaults before and each part alone) run beside the default at every resolution (default
+kernel); ``--consistency`` runs only those rows. Writes
 ``benchmarks/results/cost_error.csv``, ``cost_error.md`` (tables, observed convergence
 orders) and ``cost_error.png`` (error against wall time with each case's Pareto front;
 error against resolution).
@@ -130,6 +131,12 @@ YIELDING = {"mendes_dutra_channel", "bingham_channel", "mendes_dutra_j10_channel
 #: the consistency options of issue 13, beside the default at every resolution (default kernel)
 CONSISTENCY = ({"kernel_correction": True}, {"viscosity_mean": "geometric"},
                {"kernel_correction": True, "viscosity_mean": "geometric"})
+#: the yield-stress channels' defaults are the correction with the pair shear rate (sphflow.scenes.poiseuille):
+#: beside them, the defaults before (plain kernel, geometric mean), the correction with the geometric mean,
+#: and the pair shear rate on the plain kernel
+CHANNELS = {"mendes_dutra_channel", "bingham_channel", "mendes_dutra_j10_channel"}
+CHANNEL_CONSISTENCY = ({"kernel_correction": False, "viscosity_mean": "geometric"}, {"viscosity_mean": "geometric"},
+                       {"kernel_correction": False})
 
 
 IMPLICIT = {"viscosity_solver": "implicit"}
@@ -261,7 +268,8 @@ def main() -> None:
                 rows.append(measure(case, builder, n, args.quick, kernel, {}))
                 print(rows[-1], flush=True)
             # the consistency options, and the implicit viscous step, beside the default
-            extra = [o for o in CONSISTENCY if case in YIELDING or "viscosity_mean" not in o]
+            extra = list(CHANNEL_CONSISTENCY) if case in CHANNELS else \
+                [o for o in CONSISTENCY if case in YIELDING or "viscosity_mean" not in o]
             if not args.consistency:
                 extra.append(IMPLICIT)
             for options in extra:
