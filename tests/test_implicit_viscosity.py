@@ -89,13 +89,16 @@ def _md(j):
 def test_yield_stress_channel_error_no_worse_than_explicit(rheology, t_end):
     """Yield-stress channels from rest, 20 across, against the inverted flow curve: the
     implicit run's L2 error at most 10 % above the explicit run's (plus 0.1 % for the
-    solver tolerance), and the two profiles within 1 % of the centreline speed."""
+    solver tolerance), and the two profiles within 1 % of the centreline speed. Both with
+    the operator the implicit step takes (the explicit channel's default pair shear rate
+    is explicit only)."""
     from sphflow.analytic import channel_profile
 
     err, profile = {}, {}
     for solver in ("explicit", "implicit"):
         s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=CHANNEL_FORCE, rheology=rheology,
-                                      rho0=1000.0, t_end=t_end, output_interval=t_end / 2, viscosity_solver=solver)
+                                      rho0=1000.0, t_end=t_end, output_interval=t_end / 2, viscosity_solver=solver,
+                                      kernel_correction=False, viscosity_mean="geometric")
         ds = sphflow.run(s)
         f = fluid_mask(ds)
         y, u = ds.y.values[-1, f], ds.vx.values[-1, f]
