@@ -24,7 +24,8 @@ wall's velocity, its ghost velocity, the fluid's mirrored or none: ``WALL_AV_*``
 consistency terms: the kernel-gradient correction (Bonet & Lok 1999, ``B_i grad W`` in the
 velocity gradient, the pair mean ``(B_i + B_j)/2`` in the viscous pair terms; see
 :func:`correction_tensor`). The Morris term's pair viscosity is a mean of the two
-(:func:`pair_viscosity`, geometric by default). With a heat model, :func:`heat_rates` walks the same lists for
+(:func:`pair_viscosity`, geometric by default) or the law at the pair's own shear rate
+(:func:`pair_shear_rate_viscosity`, the yield-stress channels' default). With a heat model, :func:`heat_rates` walks the same lists for
 ``dT/dt`` (a separate pass, so isothermal runs carry no heat code in pass B).
 Wall particles enter with their Adami et al. (2012) pressure and density and their ghost
 velocity (:mod:`sphflow.boundary`); continuity sees their prescribed velocity (no
