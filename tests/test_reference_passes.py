@@ -676,7 +676,10 @@ def test_ghost_velocity_and_temperature(case, request):
     assert not out["ghost_fitted"][wall & (ref["cond_v"] > SINGULAR)].any()
     well = both & (ref["cond_v"] < WELL)
     assert well.sum() > 0
-    assert_close(out["ghost_gradient"], ref["ghost_grad"].reshape(-1, 9), "ghost fit gradient", well)
+    if case.wall_fit_gradient:
+        assert_close(out["ghost_gradient"], ref["ghost_grad"].reshape(-1, 9), "ghost fit gradient", well)
+    else:  # computed only where pass A reads it (wall_gradient = "fit")
+        assert not np.any(out["ghost_gradient"][wall])
     assert np.array_equal(out["vvisc"][case.fluid], case.vel[case.fluid])
     # the fit is exercised, not only its fallback
     assert np.sum(wall & (ref["cond_v"] > 0) & (ref["cond_v"] < WELL)) > 0.5 * case.wall_near_fluid.sum()
