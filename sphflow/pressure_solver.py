@@ -118,8 +118,8 @@ from sphflow.forces import accelerations, correction_tensor, density_rate_and_gr
 from sphflow.implicit_viscosity import viscous_step
 from sphflow.kernels import kernel_shape
 from sphflow.integrator import (
-    CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_COURANT, LIMIT_FORCE, LIMIT_THERMAL, LIMIT_VISCOUS,
-    NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, _finite, _permute, _permute_rows, copy_fluid, drift,
+    CHUNK_DONE, LEFT_DOMAIN, LIMIT_COURANT, LIMIT_FORCE, LIMIT_THERMAL, LIMIT_VISCOUS,
+    NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET, STEP_BUDGET, _finite, _permute, _permute_rows, copy_fluid, drift,
     drift_fluid, find_offender, scan_fluid, sort_by_cell,
 )
 from sphflow.particles import FLUID
@@ -710,20 +710,14 @@ def ppe_diagonal(ps, grid, nb, phys, free, stiff, diag):
 
 @pjit
 def ppe_source(ps, grid, nb, phys, free, p_surf, ap, v_start, rho_sum, to_rho0, relax, dt, b):
-    """ISPH: the right-hand side of ``K p = b`` on unknown rows (0 elsewhere), ``ps.vel`` = v*
-    on fluid rows and the wall's own velocity on wall rows::
-
-        b_i = m_i / (rho0 dt^2) [rho_i - rho0 + dt sum_{j fluid} m_j F_ij (v*_i - v*_j) . r_ij]
-              + 2 m_i / (rho0 dt) sum_w m_w F_iw (v*_i - v_w) . r_iw
-
-    the first term the density the fluid neighbours predict (its own continuity density
-    ``rho_i`` included, so an error left by an earlier step is taken out), the second the
-    walls' Neumann mirror ``p_i - p_w = rho0 (v*_i - v_w) . r_iw / dt`` moved to the right (at
-    rest ``v* = dt g``: the hydrostatic mirror, for which ``p = rho0 g (H - z)`` solves the system
-    exactly on a flat floor)."""
+    """ISPH: the right-hand side of ``K p = b`` on unknown rows (0 elsewhere; the module
+    docstring has the formula), ``ps.vel`` = v* on fluid rows and the wall's own velocity on
+    wall rows: the compression ``relax max(rho_sum to_rho0 - rho0, 0)`` (the kernel sum's
+    excess over the lattice's) and the divergence of v* over fluid neighbours, the walls'
+    mirror (:func:`_mirror_rate`) and the free-surface neighbours' pressures ``p_surf`` moved
+    to the right, and the first-moment term with the lagged pressure acceleration ``ap``."""
     pos = ps.pos
     vel = ps.vel
-    rho = ps.rho
     mass = ps.mass
     kind = ps.kind
     to_surface = ps.to_surface
