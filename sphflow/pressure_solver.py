@@ -903,7 +903,7 @@ def lagged_gradient(ps, grid, nb, phys, pv, dt):
     gradient_correction(ps, grid, nb, phys, pv.kc)
     surface_pressure(ps, grid, nb, phys, pv.free, ps.p, 0.5 * pv.spacing, pv.p_new)
     _set_surface(ps.p, pv.p_new, pv.free)
-    pressure_acceleration(ps, grid, nb, phys, ps.p, MIRROR_NEUMANN, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
+    pressure_acceleration(ps, grid, nb, phys, ps.p, pv.wall_mirror, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
 
 
 @jit
@@ -957,7 +957,7 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count):
     _clamp(p, kind, pv.p_min)
     surface_pressure(ps, grid, nb, phys, free, p, depth, pv.p_new)
     _set_surface(p, pv.p_new, free)
-    pressure_acceleration(ps, grid, nb, phys, p, MIRROR_NEUMANN, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
+    pressure_acceleration(ps, grid, nb, phys, p, pv.wall_mirror, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
     return it, total * inv
 
 
