@@ -311,6 +311,28 @@ def time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor, the
 
 
 @jit
+def record_step(log, implicit, dt, limit, t, t_target):
+    """Log a step's solver and governing limit (counts, the smallest step overall and in the
+    frame interval: the limits' step, not the one shortened to land on the frame), shorten it
+    to land on ``t_target`` when it would reach it; keep dt and the landing for a resumed
+    step. Returns (dt, last)."""
+    log.implicit[0] = implicit
+    log.limit_counts[limit] += 1
+    if dt < log.smallest_dt[0]:
+        log.smallest_dt[0] = dt
+        log.smallest_limit[0] = limit
+    if dt < log.interval_smallest_dt[0]:
+        log.interval_smallest_dt[0] = dt
+        log.interval_smallest_limit[0] = limit
+    last = t + dt >= t_target * (1.0 - 1e-14)
+    if last:
+        dt = t_target - t
+    log.dt[0] = dt
+    log.lands[0] = last
+    return dt, last
+
+
+@jit
 def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chunk, steps_left, resume):
     """Step from ``t`` until ``t_target``, ``max_chunk`` steps, or a failure.
 
@@ -367,20 +389,7 @@ def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chu
                     implicit = True
                     dt = dt_i
                     limit = limit_i
-            log.implicit[0] = implicit
-            log.limit_counts[limit] += 1
-            if dt < log.smallest_dt[0]:
-                log.smallest_dt[0] = dt
-                log.smallest_limit[0] = limit
-            # the frame records the limits' step, not the one shortened to land on the frame
-            if dt < log.interval_smallest_dt[0]:
-                log.interval_smallest_dt[0] = dt
-                log.interval_smallest_limit[0] = limit
-            last = t + dt >= t_target * (1.0 - 1e-14)
-            if last:
-                dt = t_target - t
-            log.dt[0] = dt
-            log.lands[0] = last
+            dt, last = record_step(log, implicit, dt, limit, t, t_target)
             if implicit:
                 copy_fluid(vel, ps.vel_old, kind)
             kick(vel, acc, kind, 0.5 * dt)

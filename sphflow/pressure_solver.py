@@ -120,7 +120,7 @@ from sphflow.kernels import kernel_shape
 from sphflow.integrator import (
     CHUNK_DONE, LEFT_DOMAIN, LIMIT_COURANT, LIMIT_FORCE, LIMIT_THERMAL, LIMIT_VISCOUS,
     NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET, STEP_BUDGET, _finite, _permute, _permute_rows, copy_fluid, drift,
-    drift_fluid, find_offender, scan_fluid, sort_by_cell,
+    drift_fluid, find_offender, record_step, scan_fluid, sort_by_cell,
 )
 from sphflow.particles import FLUID
 from sphflow.state import AUTO, EXPLICIT, IMPLICIT, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC, MIRROR_NEUMANN
@@ -1056,19 +1056,7 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
                     implicit = True
                     dt = dt_i
                     limit = limit_i
-            log.implicit[0] = implicit
-            log.limit_counts[limit] += 1
-            if dt < log.smallest_dt[0]:
-                log.smallest_dt[0] = dt
-                log.smallest_limit[0] = limit
-            if dt < log.interval_smallest_dt[0]:
-                log.interval_smallest_dt[0] = dt
-                log.interval_smallest_limit[0] = limit
-            last = t + dt >= t_target * (1.0 - 1e-14)
-            if last:
-                dt = t_target - t
-            log.dt[0] = dt
-            log.lands[0] = last
+            dt, last = record_step(log, implicit, dt, limit, t, t_target)
         # pass A at x(t), v(t): lists, |D| and eta (the viscosity of this step)
         with_gradient = ctl.gradient_always or last
         wall_ghost_velocity(ps, grid, nb, phys, vel)
