@@ -128,3 +128,30 @@ def test_channel_start_up_isph_as_wcsph(flow):
         e, e_ref = error(ds, *args, frame=k), error(ref, *args, frame=k)
         assert abs(e - e_ref) <= 0.1 * e_ref + 2e-5, (k, e, e_ref)
     assert ds.attrs["steps_limited_by_sound"] == 0
+
+
+def _top(ds):
+    f = fluid_rows(ds)
+    return ds.y.values[:, f].max(axis=1)
+
+
+def test_cold_solid_isph_only_creeps_at_its_plateau_viscosity():
+    """Issue 12's solid that stays solid: the melting scene's object without heat at
+    J_solid = 1e4 (plateau viscosity 1e4 Pa s, below its yield stress everywhere) with both
+    implicit solvers loses under 1 % of its height in 0.5 s (measured 0.76 %; WCSPH with the
+    implicit viscous step 1.59 %, Mach 0.05 1.27 %: its acoustic compression). What it loses
+    after the first frames is Stokes creep, so its rate falls as 1 / eta0: ten times the
+    plateau viscosity creeps about ten times slower (measured 10.2x; the bound 5x-20x leaves
+    room for the top particle's 0.006 dx resolution of the slower run)."""
+    loss = {}
+    for j in (1e4, 1e5):
+        s = sphflow.scenes.melting(dx=0.01, t_end=0.5, heat=False, J_solid=j, viscosity_solver="implicit",
+                                   pressure_solver="isph")
+        ds = sphflow.run(s)
+        assert ds.attrs["status"] == "succeeded" and ds.attrs["steps_limited_by_sound"] == 0
+        top = _top(ds)
+        loss[j] = 1.0 - top / top[0]
+    assert loss[1e4][-1] < 0.01, loss[1e4]
+    k = len(loss[1e4]) // 8  # from 1/8 of the run: the first frames settle the surface (0.15-0.2 %)
+    creep = {j: v[-1] - v[k] for j, v in loss.items()}
+    assert creep[1e5] > 0.0 and 5.0 < creep[1e4] / creep[1e5] < 20.0, creep
