@@ -3,6 +3,7 @@
     python benchmarks/implicit_viscosity.py            # H/dx = 20, J = 10, 1e3, 1e4 (about 15 min)
     python benchmarks/implicit_viscosity.py --quick    # H/dx = 10
     python benchmarks/implicit_viscosity.py --melting [T_END]  # the 3D melting run at J_solid = 1e4 (long)
+    python benchmarks/implicit_viscosity.py --melting --pressure isph  # the same with the ISPH pressure (10 min)
 
 The stability sweep's slump (a square Mendes-Dutra column, tau0 = 0.1 rho g H, n = 0.5,
 run until it stops or 0.6 s), side by side in one process after a warm-up that compiles
@@ -90,13 +91,14 @@ def report(rows: list[dict], path: Path) -> None:
     print("\n".join(lines))
 
 
-def melting(out: Path, t_full: float) -> None:
+def melting(out: Path, t_full: float, pressure: str = "wcsph") -> None:
     """The README's 3D melting run with a solid that stays solid (J_solid = 1e4): the
     explicit scheme for a step budget (its step is constant while the cold solid sets it,
     so its time to 0.02 s is the budget's wall time scaled by the steps it needs), the
-    implicit step to 0.02 s, then to ``t_full``."""
-    base = dict(dim=3, shape="cylinder", dx=0.0041667, plate_length=0.2, J_solid=1e4)
-    lines = ["# 3D melting, J_solid = 1e4", ""]
+    implicit step to 0.02 s, then to ``t_full``; both with the ``pressure`` solver."""
+    base = dict(dim=3, shape="cylinder", dx=0.0041667, plate_length=0.2, J_solid=1e4, pressure_solver=pressure)
+    lines = [f"# 3D melting, J_solid = 1e4, pressure solver {pressure}", ""]
+    tag = "" if pressure == "wcsph" else f"_{pressure}"
 
     def note(line):
         print(line, flush=True)
@@ -107,11 +109,11 @@ def melting(out: Path, t_full: float) -> None:
     s = sphflow.scenes.melting(**base, t_end=0.02, max_steps=budget)
     t0 = time.perf_counter()
     try:
-        sphflow.run(s, output=out.parent / "melt3d_explicit.nc")
+        sphflow.run(s, output=out.parent / f"melt3d_explicit{tag}.nc")
     except sphflow.SimulationError:
         pass
     wall = time.perf_counter() - t0
-    ds = sphflow.open_run(out.parent / "melt3d_explicit.nc")
+    ds = sphflow.open_run(out.parent / f"melt3d_explicit{tag}.nc")
     reached = float(ds.time.values[-1])
     per_step = wall / budget
     needed = budget * 0.02 / reached
@@ -120,14 +122,15 @@ def melting(out: Path, t_full: float) -> None:
     for t_end in (0.02, t_full):
         s = sphflow.scenes.melting(**base, t_end=t_end, viscosity_solver="implicit")
         t0 = time.perf_counter()
-        ds = sphflow.run(s, output=out.parent / f"melt3d_implicit_{t_end:g}.nc")
+        ds = sphflow.run(s, output=out.parent / f"melt3d_implicit{tag}_{t_end:g}.nc")
         wall = time.perf_counter() - t0
         a = ds.attrs
         note(f"- implicit to {t_end:g} s: {a['steps']:,} steps, {wall:.0f} s wall, "
              f"{a['implicit_viscous_iterations_per_step']:.1f} CG iterations per step, "
              f"{a['particles_fluid']:,} fluid + {a['particles_wall']:,} wall particles, threads {a['threads']}; "
              f"limits {a['steps_limited_by_sound']} sound / {a['steps_limited_by_thermal']} thermal / "
-             f"{a['steps_limited_by_force']} force")
+             f"{a['steps_limited_by_force']} force / {a['steps_limited_by_courant']} Courant"
+             + (f"; {a['pressure_iterations_per_step']:.2f} pressure iterations per step" if pressure != "wcsph" else ""))
         if t_end == 0.02:
             note(f"  speed-up to 0.02 s over the explicit estimate: {needed * per_step / wall:.0f}x")
 
@@ -137,11 +140,14 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="H/dx = 10")
     ap.add_argument("--melting", type=float, nargs="?", const=0.5, default=None, metavar="T_END",
                     help="the 3D melting run instead, to T_END (default 0.5 s)")
+    ap.add_argument("--pressure", choices=("wcsph", "isph"), default="wcsph",
+                    help="the melting run's pressure solver (default wcsph)")
     args = ap.parse_args()
     results = RESULTS / "quick" if args.quick else RESULTS
     results.mkdir(parents=True, exist_ok=True)
     if args.melting is not None:
-        melting(results / "implicit_melting", args.melting)
+        tag = "" if args.pressure == "wcsph" else f"_{args.pressure}"
+        melting(results / f"implicit_melting{tag}", args.melting, args.pressure)
         return
     report(slumps(10 if args.quick else 20), results / "implicit_viscosity")
 
