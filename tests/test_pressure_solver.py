@@ -1,25 +1,18 @@
-"""The incompressible pressure solver (``numerics.pressure_solver = "iisph"``, sphflow.pressure_solver).
+"""The incompressible pressure solvers (``numerics.pressure_solver = "isph"`` and the
+experimental ``"iisph"``, sphflow.pressure_solver). Each test's docstring states its
+tolerance and why; in short:
 
-Tolerances and why:
-
-* Dam break against Martin & Moyce (1952), a/10: the same 20 % bound as the WCSPH test in
-  test_flows.py, for the same reason (an instantaneous, nearly inviscid release runs ahead
-  of the gate-released experiment while the surge forms). Measured with IISPH: mean 7.0 %,
-  max 9.7 % (WCSPH at a/10: max 8 %). The solve must end every step within its average
-  density-error tolerance (0.1 %), and the time step must be the flow's: on average at
-  least 5x the sound-speed step 0.1 h / c0 WCSPH takes on the same scene (measured: 260
-  steps, 8.2x; the sound limit alone would take about 2,100).
-* Hydrostatic tank with eta = 100 Pa s and the implicit viscous step (the WCSPH test's
-  damped tank, test_flows.py): the pressure must carry the fluid's weight, mean fluid
-  pressure within 3 % of rho0 g H / 2 over the last half second's frames and the fluid
-  at rest (largest speed below 1 % of sqrt(2 g H), as the WCSPH test). Measured at a
-  solver tolerance of 1e-5: +0.7 to +1.1 %, speed 4e-3 of the bound's 1.4e-2. With the
-  viscous step taken on v(t) + dt g (the first splitting) the pressure carried 59 % of the
-  weight, the walls' viscous drag the rest: the test guards that splitting. At the
-  default tolerance (1e-3) the pressure swings by -28 % to +12 % between frames.
-* The same tank against WCSPH's bounds (rms pressure error 2 % of rho0 g H at every frame):
-  not met (strict xfail, so that a fix shows): 2.2-3.3 % rms at tolerance 1e-5, 5-16 % at
-  the default, against WCSPH's 0.65 %.
+* ISPH dam break against Martin & Moyce (1952), a/10: the same 20 % bound as the WCSPH test
+  in test_flows.py, for the same reason (an instantaneous, nearly inviscid release runs ahead
+  of the gate-released experiment while the surge forms); every solve within its tolerance and
+  the step the flow's (at least 5x WCSPH's sound step).
+* ISPH tanks at rest (2D water and damped, 3D): exact to round-off, so bounds 1e6 times it.
+* ISPH channels: the start-up series at every frame within 10 % of WCSPH's error + 2e-5.
+* ISPH with the implicit viscous step on a cold J_solid = 1e4 object: under 1 % height loss
+  in 0.5 s (issue 12's solid that stays solid), creeping at 1 / eta0.
+* IISPH's damped tank: the pressure carries the weight within 3 % at a tight tolerance; its
+  accuracy against WCSPH's bound is a strict xfail (2-3 % rms at 1e-5, WCSPH 0.65 %), so a fix
+  shows.
 """
 
 import numpy as np
