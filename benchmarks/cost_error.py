@@ -11,7 +11,10 @@ once briefly first), steps and particle-steps per second. The implicit viscous s
 the consistency options (kernel correction, geometric pair viscosity, both: issue 13; for
 the yield-stress channels, whose defaults are the correction with the pair shear rate, the
 defaults before and each part alone) run beside the default at every resolution (default
-kernel); ``--consistency`` runs only those rows. Writes
+kernel); ``--consistency`` runs only those rows. ``--pressure`` runs only the pressure
+solvers side by side (issue 14): WCSPH and ISPH, each with the implicit viscous step too
+where the case has viscosity that sets a step, default kernel, into
+``benchmarks/results/pressure/``; a run that fails is a row with its reason. Writes
 ``benchmarks/results/cost_error.csv``, ``cost_error.md`` (tables, observed convergence
 orders) and ``cost_error.png`` (error against wall time with each case's Pareto front;
 error against resolution).
@@ -140,17 +143,29 @@ CHANNEL_CONSISTENCY = ({"kernel_correction": False, "viscosity_mean": "geometric
 
 
 IMPLICIT = {"viscosity_solver": "implicit"}
+ISPH = {"pressure_solver": "isph"}
+#: cases where the viscous limit can set the step (the implicit viscous step is a row there)
+VISCOUS = {"poiseuille", "couette", "slump", "spread"} | CHANNELS
 
 
 def _label(options: dict) -> str:
     return ";".join(f"{k}={v}" for k, v in options.items()) or "default"
 
 
-def measure(case, builder, n, quick, kernel, options) -> dict:
+def measure(case, builder, n, quick, kernel, options, failures=False) -> dict:
+    """One run's row; with ``failures`` a run that fails is a row with error NaN and the
+    reason (in ``failed``), otherwise the error propagates."""
     s, error = builder(n, quick, kernel=kernel, **options)
-    sphflow.run(s.model_copy(update={"t_end": s.t_end / 200, "output_interval": None, "stop_speed": None}))
-    t0 = time.perf_counter()
-    ds = sphflow.run(s)
+    try:
+        sphflow.run(s.model_copy(update={"t_end": s.t_end / 200, "output_interval": None, "stop_speed": None}))
+        t0 = time.perf_counter()
+        ds = sphflow.run(s)
+    except sphflow.SimulationError as exc:
+        if not failures:
+            raise
+        return {"case": case, "resolution": n, "kernel": kernel, "options": _label(options), "particles": 0,
+                "steps": 0, "wall_s": math.nan, "error": math.nan, "particle_steps_per_s": 0, "sim_time_s": math.nan,
+                "failed": str(exc)}
     wall = time.perf_counter() - t0
     steps = int(ds.attrs["steps"])
     particles = ds.sizes["particle"]
@@ -159,6 +174,7 @@ def measure(case, builder, n, quick, kernel, options) -> dict:
         "options": _label(options),
         "particles": particles, "steps": steps, "wall_s": round(wall, 3), "error": error(ds),
         "particle_steps_per_s": round(particles * steps / wall), "sim_time_s": float(ds.time.values[-1]),
+        **({"failed": ""} if failures else {}),
     }
 
 
@@ -172,9 +188,9 @@ def convergence_order(rows: list[dict]) -> float:
 
 
 def pareto(rows: list[dict]) -> list[dict]:
-    """Rows no other row beats in both wall time and error."""
+    """Rows no other row beats in both wall time and error (failed runs left out)."""
     front, best = [], math.inf
-    for r in sorted(rows, key=lambda r: (r["wall_s"], r["error"])):
+    for r in sorted((r for r in rows if not r.get("failed")), key=lambda r: (r["wall_s"], r["error"])):
         if r["error"] < best:
             front.append(r)
             best = r["error"]
@@ -216,8 +232,9 @@ def plots(rows: list[dict], path: Path) -> None:
 def _series(rows: list[dict]) -> dict:
     """(kernel, options) -> its rows by resolution, where it was run at more than one."""
     out = {}
-    for key in dict.fromkeys((r["kernel"], r["options"]) for r in rows):
-        pts = sorted((r for r in rows if (r["kernel"], r["options"]) == key), key=lambda r: r["resolution"])
+    ok = [r for r in rows if not r.get("failed")]
+    for key in dict.fromkeys((r["kernel"], r["options"]) for r in ok):
+        pts = sorted((r for r in ok if (r["kernel"], r["options"]) == key), key=lambda r: r["resolution"])
         if len({r["resolution"] for r in pts}) > 1:
             out[key] = pts
     return out
@@ -232,6 +249,9 @@ def report(rows: list[dict], mode: str) -> str:
                 "|---|---|---|---|---|---|---|---|"]
         front = {id(r) for r in pareto(mine)}
         for r in mine:
+            if r.get("failed"):
+                out.append(f"| {r['resolution']} | {r['kernel']} | {r['options']} | failed: {r['failed']} | | | | |")
+                continue
             mark = " *" if id(r) in front else ""
             out.append(f"| {r['resolution']} | {r['kernel']} | {r['options']} | {r['particles']:,} | {r['steps']:,} "
                        f"| {r['wall_s']:.3g} | {r['error']:.3e}{mark} | {r['particle_steps_per_s']:,} |")
@@ -249,6 +269,8 @@ def main() -> None:
     ap.add_argument("--cases", nargs="*", default=list(CASES))
     ap.add_argument("--consistency", action="store_true",
                     help="only the default kernel, with and without the consistency options (issue 13)")
+    ap.add_argument("--pressure", action="store_true",
+                    help="only the default kernel, WCSPH against ISPH (and each with the implicit viscous step)")
     ap.add_argument("--merge", action="store_true",
                     help="keep the other cases' rows of the existing CSV (rerun some cases only)")
     args = ap.parse_args()
@@ -257,11 +279,20 @@ def main() -> None:
         RESULTS = RESULTS / "quick"
     if args.consistency:
         RESULTS = RESULTS / "consistency"
+    if args.pressure:
+        RESULTS = RESULTS / "pressure"
     RESULTS.mkdir(parents=True, exist_ok=True)
     rows = []
     for case in args.cases:
         builder, res_quick, res_full, variations, _ = CASES[case]
         resolutions = res_quick if args.quick else res_full
+        if args.pressure:
+            solvers = [{}, ISPH] + ([IMPLICIT, {**ISPH, **IMPLICIT}] if case in VISCOUS else [])
+            for n in resolutions:
+                for options in solvers:
+                    rows.append(measure(case, builder, n, args.quick, KERNELS[0], options, failures=True))
+                    print(rows[-1], flush=True)
+            continue
         kernels = KERNELS[:2] if args.quick else KERNELS
         for n in resolutions:
             for kernel in kernels[:1] if args.consistency else kernels:
