@@ -27,11 +27,15 @@ Poiseuille start-up). With the nested term (a shear-dependent law) theta < 1 ran
 Mendes-Dutra channel grew a transverse velocity of 10-15 % of the flow, with theta < 1
 on both terms or on the Morris term alone; so the runner takes theta = 1 there.
 ``c`` holds the walls (their ghost velocities in both terms, their ``T`` from pass A),
-held at their fit to ``v(t)`` during the solve; where a row's coupling to the walls is
-stiff over the step (rate x dt > 2) a per-pair mirror (Morris et al. 1997,
-``x_w = g_w - (d_w / d_i) (x_i - v_i(t))``, a diagonal term) follows the fluid inside the
-step: the held ghosts alone were an explicit stiff term and blew a slow Couette
-start-up up at 40x the viscous step. Both terms are symmetric in the mass-weighted inner
+held at their fit to ``v(t)`` during the solve, and every fluid row with wall neighbours
+takes a per-pair mirror (Morris et al. 1997, ``x_w = g_w - (d_w / d_i) (x_i - v_i(t))``,
+a diagonal term) that follows the fluid inside the step. The held ghosts alone are an
+explicit term: they blew a slow Couette start-up up at 40x the viscous step, and where
+they were kept on rows coupled weakly to the walls (rate x dt <= 2, the rule before)
+a slow Couette at 10 across sat 21 % off at 1 s (its row by the moving wall at 0.56 U
+for 0.95 U) and Poiseuille at 40 across with the kernel correction grew a velocity 27x
+the flow's by 1 s, both reported as succeeded; with the mirror on every row they are
+2.8e-6 and 5.8e-6 (at 3 s). Both terms are symmetric in the mass-weighted inner
 product: the Morris pair coefficient is symmetric in ``i, j``, and the symmetric-form
 divergence ``(T_i + T_j)`` is minus the adjoint of the difference gradient, so the nested
 term is ``-sum_i V_i eta_i tr(G_i(w) G_i(v))``. Conjugate gradients therefore run in the
@@ -153,9 +157,6 @@ WALLS_GIVEN = 0
 WALLS_MIRROR = 1
 WALLS_AT_ZERO = 2
 _MIRROR_CAP = 2.0
-# wall-coupling rate x dt above which a row takes the per-pair mirror (measured: the held
-# ghost was stable on Poiseuille at about 2 and blew a slow Couette start-up up at 5)
-MIRROR_RATE = 2.0
 # the stiffest mode's largest amplitude ratio per step allowed to the theta scheme (it
 # rings with a negative ratio): theta = 2/3 at infinite stiffness
 RINGING = 0.5
@@ -184,8 +185,7 @@ def _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, out, add_x, sm, sn, wal
     wall rows (the ghost velocities at the start of the step); WALLS_MIRROR is the
     homogeneous part of the per-pair mirror, ``x_w = -beta x_i`` (a diagonal term);
     WALLS_AT_ZERO the rest of it with the fluid at zero, ``x_w = g_w + beta v_i(t)``
-    (``g_w`` from ``ps.vvisc``). The mirror acts only on rows with ``vs.mirror`` set
-    (elsewhere ``beta = 0``: the ghost velocity held). In the nested term wall rows of ``x`` and ``tg`` are
+    (``g_w`` from ``ps.vvisc``), on every fluid-wall pair. In the nested term wall rows of ``x`` and ``tg`` are
     taken as given (zeros for the homogeneous operator)."""
     pos = ps.pos
     rho = ps.rho
@@ -211,7 +211,6 @@ def _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, out, add_x, sm, sn, wal
     to_surface = ps.to_surface
     vvisc = ps.vvisc
     vel_old = ps.vel_old
-    mirror = vs.mirror
     dot = 0.0
     for i in prange(pos.shape[0]):
         if kind[i] != FLUID:
@@ -247,9 +246,7 @@ def _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, out, add_x, sm, sn, wal
                 ay += fv * (x[j, 1] - x[i, 1])
                 az += fv * (x[j, 2] - x[i, 2])
             else:
-                beta = 0.0
-                if mirror[i] > 0.0:
-                    beta = _mirror_ratio(rx, ry, rz, to_surface[j, 0], to_surface[j, 1], to_surface[j, 2])
+                beta = _mirror_ratio(rx, ry, rz, to_surface[j, 0], to_surface[j, 1], to_surface[j, 2])
                 if walls == WALLS_MIRROR:
                     c = -fv * (1.0 + beta)
                     ax += c * x[i, 0]
@@ -300,46 +297,17 @@ def _morris_rate(ps, grid, phys, i, j, f):
 
 
 @pjit
-def _wall_coupling(ps, grid, nb, phys, mirror, diag):
-    """Per fluid row, its coupling rate to the walls (the sum of :func:`_morris_rate` over
-    its wall neighbours) into ``mirror`` (the caller turns it into the flag) and its Morris
-    diagonal ``d_i`` (the sum over all neighbours) into ``diag`` (the Jacobi
-    preconditioner's sums); returns ``max_i d_i`` (half a bound on the operator's largest
-    eigenvalue, by Gershgorin)."""
+def _morris_diagonal(ps, grid, nb, phys, diag):
+    """The Morris diagonal ``d_i`` (the sum of :func:`_morris_rate` over the neighbours) of
+    fluid rows, the Jacobi preconditioner's sums (again after a Picard update has changed
+    ``eta``); returns ``max_i d_i`` (half a bound on the operator's largest eigenvalue, by
+    Gershgorin)."""
     rho = ps.rho
     kind = ps.kind
     nbr = nb.nbr
     nbr_f = nb.nbr_f
     nbr_n = nb.nbr_n
     largest = 0.0
-    for i in prange(rho.shape[0]):
-        mirror[i] = 0.0
-        diag[i] = 0.0
-        if kind[i] != FLUID:
-            continue
-        s = 0.0
-        d = 0.0
-        for k in range(nbr_n[i]):
-            j = nbr[i, k]
-            c = _morris_rate(ps, grid, phys, i, j, nbr_f[i, k])
-            d += c
-            if kind[j] != FLUID:
-                s += c
-        mirror[i] = s
-        diag[i] = d
-        largest = max(largest, d)
-    return largest
-
-
-@pjit
-def _morris_diagonal(ps, grid, nb, phys, diag):
-    """The Morris diagonal ``d_i`` (the sum of :func:`_morris_rate` over the neighbours) of
-    fluid rows (again after a Picard update has changed ``eta``)."""
-    rho = ps.rho
-    kind = ps.kind
-    nbr = nb.nbr
-    nbr_f = nb.nbr_f
-    nbr_n = nb.nbr_n
     for i in prange(rho.shape[0]):
         if kind[i] != FLUID:
             diag[i] = 0.0
@@ -349,6 +317,8 @@ def _morris_diagonal(ps, grid, nb, phys, diag):
             j = nbr[i, k]
             d += _morris_rate(ps, grid, phys, i, j, nbr_f[i, k])
         diag[i] = d
+        largest = max(largest, d)
+    return largest
 
 
 @pjit
@@ -527,14 +497,11 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     # least RINGING a step, (1 - (1 - theta) x) / (1 + theta x) >= -RINGING with x = dt lam,
     # lam the lattice's largest eigenvalue over the diagonal (vs.stiffness_ratio) times
     # the largest diagonal
-    stiffness = vs.stiffness_ratio * dt * _wall_coupling(ps, grid, nb, phys, vs.mirror, vs.morris_diag)
+    stiffness = vs.stiffness_ratio * dt * _morris_diagonal(ps, grid, nb, phys, vs.morris_diag)
     theta = vs.theta
     if stiffness > 0.0:
         theta = max(theta, (stiffness - 1.0 - RINGING) / (stiffness * (1.0 + RINGING)))
     vs.theta_step[0] = theta
-    mirror = vs.mirror
-    for i in range(n):
-        mirror[i] = 1.0 if theta * dt * mirror[i] > MIRROR_RATE else 0.0
     # a(v(t)) with the walls (vvisc: v(t) on fluid rows, ghost velocities on walls)
     if nested:
         _transposed_gradient(ps, grid, nb, phys, vvisc, True, tg)

@@ -219,7 +219,6 @@ class ViscousSolver(NamedTuple):
     tg: np.ndarray  # (n, 9) eta (grad x)^T
     diag: np.ndarray  # (n,) inverse Jacobi diagonal
     morris_diag: np.ndarray  # (n,) the Morris operator's diagonal sums (per unit dt)
-    mirror: np.ndarray  # (n,) 1 on rows whose wall pairs take the per-pair mirror in the step
     theta_step: np.ndarray  # (1,) the theta of this step
 
 

@@ -52,13 +52,16 @@ def test_poiseuille_start_up_at_every_frame():
 def test_couette_start_up_at_every_frame():
     """Couette start-up (wall-driven: the residual is measured on nu U / W^2), against the
     series at every frame. The wall is where the implicit step lags: its ghost velocities
-    are fitted at the start of the step (rows coupled strongly to the walls take a
-    per-pair mirror within it). Measured L2: the first four frames (to 0.1 s, the wall's
-    jump) 0.72 / 0.32 / 0.16 / 0.07 % against the explicit 0.58 / 0.24 / 0.13 / 0.07 %
-    (1.25-1.3x: not within 10 %), later 0.03-0.08 % against 0.01-0.08 %, where the explicit
-    error moves by 4e-4 with its own step factor (0.02 to 0.05). Bounds: 1.35x the
-    explicit error, or 0.1 % (the Couette tolerance of test_flows.py). A slow wall makes
-    the sound step 40x the viscous one: the held ghosts alone blew that run up."""
+    are fitted at the start of the step (every row with wall neighbours takes a per-pair
+    mirror within it). Measured L2: the first four frames (to 0.1 s, the wall's jump)
+    0.34 / 0.15 / 0.08 / 0.07 % against the explicit 0.58 / 0.24 / 0.13 / 0.075 %, later
+    0.04-0.095 % against 0.013-0.037 % (up to 7x where the explicit error passes through
+    its minimum), where the explicit error moves by 4e-4 with its own step factor (0.02 to
+    0.05). Bounds: 1.35x the explicit error, or 0.1 % (the Couette tolerance of
+    test_flows.py). A slow wall makes the sound step 40x the viscous one: the held ghosts
+    alone blew that run up at 20 across; at 10 across, with the mirror only on rows
+    coupled strongly to the walls, its row by the moving wall sat at 0.56 U (0.95 U
+    expected) and the run ended 21 % off at 1 s, reported as succeeded (now 2.8e-6)."""
     errs = {}
     for solver in ("explicit", "implicit"):
         s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 20, wall_velocity=1e-3, t_end=0.5,
@@ -70,6 +73,26 @@ def test_couette_start_up_at_every_frame():
     slow = sphflow.run(s)
     assert slow.attrs["steps"] < 40
     assert np.all(_frame_errors(slow, couette_error, WIDTH, 1.25e-5, NU) < 4e-3)  # measured 0.07-0.37 %
+    s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 10, wall_velocity=1.25e-5, t_end=1.0, output_interval=0.25,
+                               viscosity_solver="implicit")
+    coarse = sphflow.run(s)
+    assert couette_error(coarse, WIDTH, 1.25e-5, NU) < 1e-4  # the steady profile by 1 s (W^2 / nu): 2.8e-6
+
+
+def test_poiseuille_40_across_with_the_correction_stays_bounded():
+    """The Poiseuille scene's default (kernel correction) at 40 across with the implicit step:
+    the start-up is monotone, so no frame may be faster than the steady centreline speed
+    F W^2 / (8 nu), and by 1 s (W^2 / nu) the profile is the steady one. With the mirror only
+    on rows coupled strongly to the walls a mode grew from the walls to 27x the flow's speed
+    by 1 s, reported as succeeded; measured now: largest speed 1.0000x, L2 3.9e-5 at 1 s
+    (explicit 2.8e-6; the tail follows the solve's 1e-4 tolerance: 5.8e-6 at 3 s)."""
+    s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 40, body_force=FORCE, t_end=1.0, output_interval=0.1,
+                                  viscosity_solver="implicit")
+    assert s.numerics.kernel_correction
+    ds = sphflow.run(s)
+    u_steady = FORCE * WIDTH**2 / (8 * NU)
+    assert ds.max_speed.values.max() < 1.01 * u_steady
+    assert poiseuille_error(ds, WIDTH, FORCE, NU) < 2e-4
 
 
 # the yield-stress channels of test_viscoplastic.py: wall stress 2.5 tau0, plug half-width 0.2 W
