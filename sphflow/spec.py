@@ -565,9 +565,12 @@ class Numerics(BaseModel):
         "transverse velocity of 10 % of the flow).",
     )
     implicit_tolerance: float = Field(
-        default=1e-4, gt=0.0, le=1e-1,
+        default=1e-5, gt=0.0, le=1e-1,
         description="Implicit viscous step: stop when the residual (mass-weighted rms, as an acceleration) is below "
-        "this times the force scale (the body force |g|; without one nu U / L^2) [-], (0, 0.1].",
+        "this times the force scale (the body force |g|; without one nu U / L^2) [-], (0, 0.1]. At 1e-4 the "
+        "Poiseuille channel (20 across, kernel correction) ended 3.3e-5 off at 1 s, against the explicit 2.5e-6; "
+        "at 1e-5 1.0e-6, for 3.0 instead of 2.2 CG iterations per step (a J = 1e3 slump: 6.3 instead of 4.9, "
+        "its deposit the same to 1e-6 m).",
     )
     implicit_max_iterations: int = Field(
         default=2000, ge=1, le=100_000, description="Implicit viscous step: conjugate-gradient iterations per solve [-]."

@@ -32,9 +32,8 @@ def test_poiseuille_start_up_at_every_frame():
     1.4x the explicit error at the first frame and theta = 0.6 1.4x too: the theta = 0.55
     default is what keeps the transient. Without the kernel correction (the scene's
     default now): with it, both lose the moment's 0.26 %, and the implicit run's error at 1 s
-    is 4.6e-5 against the explicit 2.2e-6 (tests/test_consistency.py), growing over the
-    last frames as the flow settles: likely the solve's tolerance, 1e-4 of the body force
-    (not verified)."""
+    is 1.0e-6 against the explicit 2.5e-6 at the solve's default tolerance, 1e-5 of the body
+    force (3.3e-5 at 1e-4, where it grew over the last frames as the flow settled)."""
     runs = {}
     for solver in ("explicit", "implicit"):
         s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=FORCE, t_end=1.0,
@@ -46,7 +45,7 @@ def test_poiseuille_start_up_at_every_frame():
     assert runs["implicit"].attrs["steps"] * 3 < runs["explicit"].attrs["steps"]
     assert runs["implicit"].attrs["implicit_viscous_steps"] == runs["implicit"].attrs["steps"]
     assert runs["implicit"].viscous_iterations.values[1:].min() > 0
-    assert runs["implicit"].viscous_residual.values.max() <= 1e-4  # the tolerance, over the body force
+    assert runs["implicit"].viscous_residual.values.max() <= s.numerics.implicit_tolerance  # over the body force
 
 
 def test_couette_start_up_at_every_frame():
@@ -84,8 +83,8 @@ def test_poiseuille_40_across_with_the_correction_stays_bounded():
     the start-up is monotone, so no frame may be faster than the steady centreline speed
     F W^2 / (8 nu), and by 1 s (W^2 / nu) the profile is the steady one. With the mirror only
     on rows coupled strongly to the walls a mode grew from the walls to 27x the flow's speed
-    by 1 s, reported as succeeded; measured now: largest speed 1.0000x, L2 3.9e-5 at 1 s
-    (explicit 2.8e-6; the tail follows the solve's 1e-4 tolerance: 5.8e-6 at 3 s)."""
+    by 1 s, reported as succeeded; measured: largest speed 1.0000x, L2 1.3e-6 at 1 s (explicit
+    2.8e-6; 3.9e-5 at the old solve tolerance 1e-4)."""
     s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 40, body_force=FORCE, t_end=1.0, output_interval=0.1,
                                   viscosity_solver="implicit")
     assert s.numerics.kernel_correction
