@@ -35,7 +35,7 @@ they were kept on rows coupled weakly to the walls (rate x dt <= 2, the rule bef
 a slow Couette at 10 across sat 21 % off at 1 s (its row by the moving wall at 0.56 U
 for 0.95 U) and Poiseuille at 40 across with the kernel correction grew a velocity 27x
 the flow's by 1 s, both reported as succeeded; with the mirror on every row they are
-2.8e-6 and 5.8e-6 (at 3 s). Both terms are symmetric in the mass-weighted inner
+2.8e-6 and 1.3e-6 at 1 s. Both terms are symmetric in the mass-weighted inner
 product: the Morris pair coefficient is symmetric in ``i, j``, and the symmetric-form
 divergence ``(T_i + T_j)`` is minus the adjoint of the difference gradient, so the nested
 term is ``-sum_i V_i eta_i tr(G_i(w) G_i(v))``. Conjugate gradients therefore run in the
