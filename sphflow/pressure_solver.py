@@ -296,6 +296,13 @@ def jacobi_diagonal(ps, grid, nb, phys, diag):
 
 
 @jit
+def _mirror_body_force(gravity, px, py, pz):
+    """The body force the walls' mirror holds: not along a periodic axis, where a periodic
+    pressure has no mean gradient and the walls' friction carries it (a channel)."""
+    return 0.0 if px else gravity[0], 0.0 if py else gravity[1], 0.0 if pz else gravity[2]
+
+
+@jit
 def _mirror_rate(gx, gy, gz, dt, vel, v_start, to_surface, i, j, rx, ry, rz):
     """ISPH's wall condition for fluid ``i`` and wall ``j``: ``p_i - p_w = rho0 q / dt`` with
     ``q = dt g . r_iw + min((v_i(t) - v_w) . n, 0) (n . r_iw)``: the body force (Adami et al.'s
@@ -350,11 +357,7 @@ def pressure_acceleration(ps, grid, nb, phys, p, mirror, v_start, kc, inv_dt, ap
     px = periodic[0]
     py = periodic[1]
     pz = periodic[2]
-    # the walls' mirror holds the body force, but not along a periodic axis: a periodic
-    # pressure has no mean gradient there, the walls' friction carries it (a channel)
-    mgx = 0.0 if px else gravity[0]
-    mgy = 0.0 if py else gravity[1]
-    mgz = 0.0 if pz else gravity[2]
+    mgx, mgy, mgz = _mirror_body_force(gravity, px, py, pz)
     lx = length[0]
     ly = length[1]
     lz = length[2]
@@ -731,11 +734,7 @@ def ppe_source(ps, grid, nb, phys, free, p_surf, ap, v_start, rho_sum, to_rho0, 
     px = periodic[0]
     py = periodic[1]
     pz = periodic[2]
-    # the walls' mirror holds the body force, but not along a periodic axis: a periodic
-    # pressure has no mean gradient there, the walls' friction carries it (a channel)
-    mgx = 0.0 if px else gravity[0]
-    mgy = 0.0 if py else gravity[1]
-    mgz = 0.0 if pz else gravity[2]
+    mgx, mgy, mgz = _mirror_body_force(gravity, px, py, pz)
     lx = length[0]
     ly = length[1]
     lz = length[2]
