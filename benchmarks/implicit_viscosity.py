@@ -95,10 +95,12 @@ def melting(out: Path, t_full: float, pressure: str = "wcsph") -> None:
     """The README's 3D melting run with a solid that stays solid (J_solid = 1e4): the
     explicit scheme for a step budget (its step is constant while the cold solid sets it,
     so its time to 0.02 s is the budget's wall time scaled by the steps it needs), the
-    implicit step to 0.02 s, then to ``t_full``; both with the ``pressure`` solver."""
+    implicit step to 0.02 s, then to ``t_full``; both with the ``pressure`` solver (its name
+    in the result files' names when it is not WCSPH)."""
     base = dict(dim=3, shape="cylinder", dx=0.0041667, plate_length=0.2, J_solid=1e4, pressure_solver=pressure)
     lines = [f"# 3D melting, J_solid = 1e4, pressure solver {pressure}", ""]
     tag = "" if pressure == "wcsph" else f"_{pressure}"
+    out = out.with_name(out.name + tag)
 
     def note(line):
         print(line, flush=True)
@@ -146,8 +148,7 @@ def main() -> None:
     results = RESULTS / "quick" if args.quick else RESULTS
     results.mkdir(parents=True, exist_ok=True)
     if args.melting is not None:
-        tag = "" if args.pressure == "wcsph" else f"_{args.pressure}"
-        melting(results / f"implicit_melting{tag}", args.melting, args.pressure)
+        melting(results / "implicit_melting", args.melting, args.pressure)
         return
     report(slumps(10 if args.quick else 20), results / "implicit_viscosity")
 
