@@ -281,32 +281,34 @@ def _apply(ps, grid, nb, phys, vs, x, out, dt):
                                  WALLS_MIRROR)
 
 
-@jit
-def _morris_rate(ps, grid, phys, i, j, f):
-    """The Morris term's pair rate ``m_j eta_ij |F_ij| s_ij / (rho_i rho_j)`` (``eta_ij`` the
-    pair viscosity, ``s_ij`` the kernel correction's factor, 1 without it), as in
-    :func:`_viscous_acceleration`."""
-    rate = -ps.mass[j] / (ps.rho[j] * ps.rho[i]) * pair_viscosity(phys.viscosity_mean, ps.eta[i], ps.eta[j]) * f
-    if not phys.corrected:
-        return rate
-    pos = ps.pos
-    rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
-                               grid.periodic[0], grid.periodic[1], grid.periodic[2],
-                               grid.length[0], grid.length[1], grid.length[2])
-    return rate * pair_correction(ps.kernel_correction, i, j, ps.kind[j] == FLUID, rx, ry, rz)[3]
-
-
 @pjit
 def _morris_diagonal(ps, grid, nb, phys, diag):
-    """The Morris diagonal ``d_i`` (the sum of :func:`_morris_rate` over the neighbours) of
-    fluid rows, the Jacobi preconditioner's sums (again after a Picard update has changed
-    ``eta``); returns ``max_i d_i`` (half a bound on the operator's largest eigenvalue, by
-    Gershgorin)."""
+    """The Morris diagonal ``d_i = sum_j m_j eta_ij |F_ij| s_ij / (rho_i rho_j)`` (``eta_ij``
+    the pair viscosity, ``s_ij`` the kernel correction's factor, 1 without it, as in
+    :func:`_viscous_acceleration`) of fluid rows, the Jacobi preconditioner's sums (again
+    after a Picard update has changed ``eta``); returns ``max_i d_i`` (half a bound on the
+    operator's largest eigenvalue, by Gershgorin)."""
+    # the record's arrays are taken out here, not per pair: a per-pair helper handed the
+    # whole record made this pass 50x slower (271 against 5 us, 280 particles)
+    pos = ps.pos
     rho = ps.rho
+    mass = ps.mass
+    eta = ps.eta
     kind = ps.kind
+    kcorr = ps.kernel_correction
     nbr = nb.nbr
     nbr_f = nb.nbr_f
     nbr_n = nb.nbr_n
+    mean = phys.viscosity_mean
+    corrected = phys.corrected
+    periodic = grid.periodic
+    length = grid.length
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
     largest = 0.0
     for i in prange(rho.shape[0]):
         if kind[i] != FLUID:
@@ -315,7 +317,12 @@ def _morris_diagonal(ps, grid, nb, phys, diag):
         d = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
-            d += _morris_rate(ps, grid, phys, i, j, nbr_f[i, k])
+            rate = -mass[j] / (rho[j] * rho[i]) * pair_viscosity(mean, eta[i], eta[j]) * nbr_f[i, k]
+            if corrected:
+                rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                           px, py, pz, lx, ly, lz)
+                rate *= pair_correction(kcorr, i, j, kind[j] == FLUID, rx, ry, rz)[3]
+            d += rate
         diag[i] = d
         largest = max(largest, d)
     return largest
