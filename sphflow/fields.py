@@ -67,6 +67,8 @@ PARTICLE_ARRAYS: tuple[ParticleArray, ...] = (
     ParticleArray("kernel_correction", 6, "f8", "1",
                   "B = (-sum_j V_j F_ij r_ij (x) r_ij)^-1: xx, yy, zz, xy, xz, yz (sphflow.forces); identity on walls"),
     ParticleArray("stress_t", 9, "f8", "Pa", "eta (grad v)^T, row-major (the morris_full scheme)"),
+    ParticleArray("nested_share", 0, "f8", "1",
+                  "the nested term's viscosity over eta (morris_full; sphflow.forces.nested_viscosity_share)"),
     ParticleArray("shear_rate", 0, "f8", "s-1", "|D| = sqrt(tr(D D) / 2), D = grad v + grad v^T"),
     ParticleArray("vorticity", 0, "f8", "s-1", "dv/dx - du/dy in 2D; |curl v| in 3D"),
     ParticleArray("dtemp", 0, "f8", "K s-1", "dT/dt"),

@@ -521,6 +521,44 @@ def minimum_image(rx, ry, rz, px, py, pz, lx, ly, lz):
 
 
 @pjit
+def nested_viscosity_share(ps, nb, phys):
+    """``nested_share_i = min(eta_i, min_j eta_ij) / eta_i``: the nested term's viscosity as a
+    share of ``eta_i``, capped by the Morris pair viscosities ``eta_ij`` of the particle's
+    pairs (:func:`pair_viscosity`, twice a mean) on fluid rows; 1 on walls (boundary data,
+    no lists of their own), without the cap, or for the pair shear rate's mean (explicit
+    only).
+
+    Why: in the mass inner product the viscous operator's quadratic form is
+    ``sum_pairs V_i V_j eta_ij |F_ij| |v_i - v_j|^2 + sum_i V_i eta_i (|S_i|^2 - |W_i|^2)``
+    (the Morris term, then the nested one with ``S``, ``W`` the symmetric and the skew part
+    of the particle's velocity gradient): the nested term adds energy to rotation, which
+    the Morris term must take out. In the continuum the two cancel (``div(2 eta D)``
+    dissipates); with a mean below ``eta_i`` (geometric, harmonic) a stiff particle among
+    soft ones has Morris pairs far weaker than its nested ``eta_i`` and the operator turns
+    indefinite: the implicit step's conjugate gradients broke down and a J = 1e4 slump at
+    H/dx 20 blew up. With the arithmetic mean ``eta_i + eta_j >= eta_i`` and nothing is
+    capped."""
+    eta = ps.eta
+    share = ps.nested_share
+    nbr = nb.nbr
+    nbr_n = nb.nbr_n
+    mean = phys.viscosity_mean
+    cap = phys.nested_cap and phys.scheme == MORRIS_FULL and mean != MEAN_PAIR_SHEAR_RATE
+    kind = ps.kind
+    for i in prange(eta.shape[0]):
+        e = eta[i]
+        s = 1.0
+        if cap and kind[i] == FLUID and e > 0.0:
+            low = e
+            for k in range(nbr_n[i]):
+                ej = eta[nbr[i, k]]
+                if ej > 0.0:
+                    low = min(low, pair_viscosity(mean, e, ej))
+            s = low / e
+        share[i] = s
+
+
+@pjit
 def accelerations(ps, grid, nb, phys, viscous):
     """Pass B over the stored neighbour lists: ``dv/dt`` of fluid rows (walls get 0).
 
@@ -539,6 +577,7 @@ def accelerations(ps, grid, nb, phys, viscous):
     kind = ps.kind
     stress = ps.stress
     stress_t = ps.stress_t
+    share = ps.nested_share
     eta = ps.eta
     acc = ps.acc
     kcorr = ps.kernel_correction
@@ -571,6 +610,8 @@ def accelerations(ps, grid, nb, phys, viscous):
     lx = length[0]
     ly = length[1]
     lz = length[2]
+    # the nested term's viscosity (also the implicit step's, which runs after this pass)
+    nested_viscosity_share(ps, nb, phys)
     for i in prange(n):
         if kind[i] != FLUID:
             acc[i, 0] = 0.0
@@ -649,13 +690,19 @@ def accelerations(ps, grid, nb, phys, viscous):
                 ay += fv * duy
                 az += fv * duz
                 if scheme == MORRIS_FULL:
+                    # the nested term with its capped viscosity (nested_viscosity_share)
                     fs = mj * inv_rhoj * inv_rhoi * f
-                    ax += fs * ((stress_t[i, 0] + stress_t[j, 0]) * gx + (stress_t[i, 1] + stress_t[j, 1]) * gy
-                                + (stress_t[i, 2] + stress_t[j, 2]) * gz)
-                    ay += fs * ((stress_t[i, 3] + stress_t[j, 3]) * gx + (stress_t[i, 4] + stress_t[j, 4]) * gy
-                                + (stress_t[i, 5] + stress_t[j, 5]) * gz)
-                    az += fs * ((stress_t[i, 6] + stress_t[j, 6]) * gx + (stress_t[i, 7] + stress_t[j, 7]) * gy
-                                + (stress_t[i, 8] + stress_t[j, 8]) * gz)
+                    si = share[i]
+                    sj = share[j]
+                    ax += fs * ((si * stress_t[i, 0] + sj * stress_t[j, 0]) * gx
+                                + (si * stress_t[i, 1] + sj * stress_t[j, 1]) * gy
+                                + (si * stress_t[i, 2] + sj * stress_t[j, 2]) * gz)
+                    ay += fs * ((si * stress_t[i, 3] + sj * stress_t[j, 3]) * gx
+                                + (si * stress_t[i, 4] + sj * stress_t[j, 4]) * gy
+                                + (si * stress_t[i, 5] + sj * stress_t[j, 5]) * gz)
+                    az += fs * ((si * stress_t[i, 6] + sj * stress_t[j, 6]) * gx
+                                + (si * stress_t[i, 7] + sj * stress_t[j, 7]) * gy
+                                + (si * stress_t[i, 8] + sj * stress_t[j, 8]) * gz)
             else:
                 fs = mj * inv_rhoj * inv_rhoi * f
                 txx = sxx + stress[j, 0]

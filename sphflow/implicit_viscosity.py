@@ -66,8 +66,8 @@ from numba.extending import overload
 
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity
-from sphflow.forces import (MORRIS_FULL, corrected_gradient, deformation_intensity, minimum_image, pair_correction,
-                            pair_viscosity)
+from sphflow.forces import (MORRIS_FULL, corrected_gradient, deformation_intensity, minimum_image,
+                            nested_viscosity_share, pair_correction, pair_viscosity)
 from sphflow.particles import FLUID
 from sphflow.rheology import viscosity_at
 from sphflow.state import NoViscousSolver
@@ -111,8 +111,9 @@ def _velocity_gradient(i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, 
 
 @pjit
 def _transposed_gradient(ps, grid, nb, phys, x, walls_on, tg):
-    """``T_i = eta_i (grad x)_i^T`` of fluid rows into ``tg`` (row-major 3x3); wall rows get
-    their pass-A value (``stress_t``) with ``walls_on``, else 0; wall velocities enter
+    """``T_i = eta_i s_i (grad x)_i^T`` of fluid rows into ``tg`` (row-major 3x3; ``s_i`` the
+    nested term's share, :func:`sphflow.forces.nested_viscosity_share`); wall rows get
+    their pass-A value (``s_i stress_t``) with ``walls_on``, else 0; wall velocities enter
     through ``x``'s wall rows (the caller zeroes them for the homogeneous operator)."""
     pos = ps.pos
     rho = ps.rho
@@ -120,6 +121,7 @@ def _transposed_gradient(ps, grid, nb, phys, x, walls_on, tg):
     kind = ps.kind
     eta = ps.eta
     stress_t = ps.stress_t
+    share = ps.nested_share
     kcorr = ps.kernel_correction
     nbr = nb.nbr
     nbr_f = nb.nbr_f
@@ -136,11 +138,11 @@ def _transposed_gradient(ps, grid, nb, phys, x, walls_on, tg):
     for i in prange(pos.shape[0]):
         if kind[i] != FLUID:
             for a in range(9):
-                tg[i, a] = stress_t[i, a] if walls_on else 0.0
+                tg[i, a] = share[i] * stress_t[i, a] if walls_on else 0.0
             continue
         gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = _velocity_gradient(
             i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz, corrected, kcorr)
-        e = eta[i]
+        e = eta[i] * share[i]
         tg[i, 0] = e * gxx
         tg[i, 1] = e * gyx
         tg[i, 2] = e * gzx
@@ -547,6 +549,7 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
                     for a in range(3):
                         x[i, a] = vvisc[i, a]
             change = _update_viscosity(ps, grid, nb, phys, x)
+            nested_viscosity_share(ps, nb, phys)
             _morris_diagonal(ps, grid, nb, phys, vs.morris_diag)  # the preconditioner follows eta
             if change < vs.picard_tolerance:
                 break

@@ -673,6 +673,13 @@ class Numerics(BaseModel):
         "'stress_tensor' (the seed's divergence of S = eta D; its nested first derivatives leave the 2 dx velocity "
         "mode undamped: 4.8 % L2 error on Poiseuille at 40 particles across, against 0.26 %).",
     )
+    nested_viscosity: Literal["particle", "capped"] = Field(
+        default="capped",
+        description="morris_full: the viscosity of the nested div(eta (grad v)^T) term at a particle, its own eta_i "
+        "('particle') or the smaller of eta_i and the Morris pair viscosities of its neighbours ('capped', "
+        "sphflow.forces.nested_viscosity_share). With a mean below eta_i (geometric, harmonic) a stiff particle "
+        "among soft ones made the viscous operator indefinite: an implicit J = 1e4 slump at H/dx 20 blew up.",
+    )
     viscosity_mean: Literal["arithmetic", "harmonic", "geometric", "pair_shear_rate"] = Field(
         default="geometric",
         description="Pair viscosity of the Morris term (the same for constant viscosity): 'geometric' "

@@ -170,9 +170,14 @@ def test_picard_iterations_and_auto():
         assert a == pytest.approx(b, rel=0.01)
     assert picard.attrs["implicit_viscous_iterations_per_step"] > 0
     auto = sphflow.run(_stiff_slump(1e3, viscosity_solver="auto"))
-    # implicit while the column is stiff (the viscous limit 4x below the sound limit or more)
-    assert auto.attrs["implicit_viscous_steps"] > 0.2 * auto.attrs["steps"]
-    assert auto.attrs["steps_limited_by_viscous"] > 0  # and explicit once it has yielded
+    # implicit while the column is stiff (the viscous limit 4x below the sound limit or
+    # more): every frame to t = 0.06 s took implicit steps (the column yields by 0.08-0.1 s)
+    iterations = auto.viscous_iterations.values
+    stiff = (auto.time.values > 0.0) & (auto.time.values <= 0.06)
+    assert stiff.sum() == 3 and (iterations[stiff] > 0).all()
+    # and explicit once it has yielded: frames with no implicit step, steps under the viscous limit
+    assert (iterations[auto.time.values > 0.0] == 0).any()
+    assert auto.attrs["steps_limited_by_viscous"] > 0
     water = sphflow.run(sphflow.scenes.dam_break(dx=0.057 / 10, t_end=0.05, viscosity_solver="auto"))
     assert water.attrs["implicit_viscous_steps"] == 0
 
@@ -209,6 +214,44 @@ def test_operator_is_symmetric_and_positive_in_the_mass_inner_product(scene):
     assert ybx == pytest.approx(xby, rel=1e-10)
     assert xbx > float(np.sum(m * x * x))  # the viscous part dissipates
     assert xbx > 10 * float(np.sum(m * x * x))  # and at this dt it dominates: a stiff system
+
+
+@pytest.mark.parametrize("nested", ["particle", "capped"])
+def test_stiff_particle_among_soft_ones_keeps_the_operator_positive_only_when_capped(nested):
+    """One particle 1e4 times stiffer than the column around it, the geometric pair mean
+    (``2 sqrt(eta_i eta_j)``, 200x the soft pairs' and 1/50 of the stiff particle's eta):
+    the dense operator ``B - I`` (theta = 1, dt = 1; 20 fluid particles, both components)
+    in the mass inner product. With the nested term at the particle's own eta its
+    rotation energy outweighs the Morris pairs (smallest eigenvalue -824 against a largest
+    of 921: the implicit step's conjugate gradients broke down this way and a J = 1e4 slump
+    at H/dx 20 blew up); capped by the pair viscosities (the default) it dissipates
+    (smallest 0.30)."""
+    from sphflow.forces import nested_viscosity_share
+
+    law = {"model": "mendes_dutra", "J": 100.0, "n": 0.5, "tau0": 50.0, "K": 5.0}
+    s = sphflow.scenes.slump(dx=0.02, rheology=law, viscosity_solver="implicit", nested_viscosity=nested)
+    sim = Simulation(s)
+    st = sim.state
+    fluid = np.flatnonzero(st.kind == FLUID)
+    st.eta[fluid] = 1.0
+    st.eta[fluid[np.argmin(np.hypot(st.pos[fluid, 0], st.pos[fluid, 1] - 0.05))]] = 1e4
+    nested_viscosity_share(st, sim.neighbours, sim.physics)
+    sim.viscous_solver.theta_step[0] = 1.0
+    columns = []
+    for i in fluid:
+        for a in range(2):
+            x = np.zeros((st.n, 3))
+            x[i, a] = 1.0
+            bx = np.zeros_like(x)
+            iv._apply(st, sim.grid, sim.neighbours, sim.physics, sim.viscous_solver, x, bx, 1.0)
+            columns.append(((bx - x) * st.mass[:, None])[fluid][:, :2].ravel())
+    k = np.array(columns).T
+    assert np.abs(k - k.T).max() < 1e-12 * np.abs(k).max()
+    low, high = np.linalg.eigvalsh(k)[[0, -1]]
+    if nested == "capped":
+        assert low > 0.0
+    else:
+        assert low < -0.5 * high
 
 
 def test_unstable_explicit_factor_is_refused_with_its_bound():

@@ -567,6 +567,17 @@ def reference_pair_viscosity(c: Case, eta, shear=None, stress_t=None, vvisc=None
     return ei + ej
 
 
+def reference_nested_share(c: Case, eta) -> np.ndarray:
+    """``min(eta_i, min_j eta_ij) / eta_i`` on fluid rows over the neighbours with a
+    viscosity (1 on walls, without the cap, for the pair shear rate's mean, or where
+    ``eta_i = 0``)."""
+    if c.scenario.numerics.nested_viscosity != "capped" or c.viscosity_mean == "pair_shear_rate":
+        return np.ones_like(eta)
+    pair = np.where(c.near & (eta[None, :] > 0), reference_pair_viscosity(c, eta), np.inf)
+    low = np.minimum(eta, pair.min(axis=1))
+    return np.where(c.fluid & (eta > 0), low / np.where(eta > 0, eta, 1.0), 1.0)
+
+
 def reference_pass_b(c: Case, rho, p, vvisc, eta, stress, stress_t, monaghan: bool = True, shear=None):
     """dv/dt of fluid rows: pressure, the viscous scheme, Monaghan (1992) viscosity, gravity."""
     h, F, rij = c.h, c.F, c.rij
@@ -614,7 +625,8 @@ def reference_pass_b(c: Case, rho, p, vvisc, eta, stress, stress_t, monaghan: bo
         vvij = vvisc[:, None, :] - vvisc[None, :, :]
         acc += np.einsum("ij,ij,ijk->ik", inv * reference_pair_viscosity(c, eta, shear, stress_t, vvisc), rgw, vvij)
     if scheme == "morris_full":
-        T = stress_t.reshape(-1, 3, 3)
+        # the nested term's viscosity capped by the particle's Morris pair viscosities
+        T = stress_t.reshape(-1, 3, 3) * reference_nested_share(c, eta)[:, None, None]
         acc += np.einsum("ij,ijab,ijb->ia", inv, T[:, None] + T[None, :], grad_w)
     if scheme == "stress_tensor":
         s = stress
@@ -753,6 +765,9 @@ def test_accelerations(case):
     if case.scheme == VISCOUS_SCHEMES["morris_full"] and case.viscosity_mean != "pair_shear_rate":
         # the nested divergence is visible (pair_shear_rate reads G from T as well)
         assert rel_gap(reference_pass_b(*args[:6], 0 * out["stress_t"]), acc) > 1e3 * RTOL
+        if case.viscosity_mean in ("geometric", "harmonic") and case.scenario.material.rheology.model != "newtonian":
+            # and its cap binds somewhere (a mean below eta_i)
+            assert reference_nested_share(case, out["eta"]).min() < 0.99
 
 
 def test_heat_rates(case):
