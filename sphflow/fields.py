@@ -55,6 +55,9 @@ PARTICLE_ARRAYS: tuple[ParticleArray, ...] = (
     ParticleArray("fixed_temp", 0, "i8", "1", "1 on walls held at a fixed temperature", CARRIED_WITH_HEAT),
     ParticleArray("vel_old", 3, "f8", "m s-1", "velocity at the start of the step (implicit viscous step)",
                   CARRIED_WITH_IMPLICIT),
+    ParticleArray("vel_prev", 3, "f8", "m s-1",
+                  "velocity at the start of the previous step (the implicit step's extrapolated first guess)",
+                  CARRIED_WITH_IMPLICIT),
     # rates and derived per-particle quantities, recomputed every step
     ParticleArray("acc", 3, "f8", "m s-2", "dv/dt"),
     ParticleArray("drho", 0, "f8", "kg m-3 s-1", "drho/dt"),

@@ -480,6 +480,37 @@ def _walls_rhs(ps, grid, nb, phys, vs, dt):
 
 
 @jit
+def _extrapolate(ps, grid, nb, phys, vs, dt, step):
+    """Move the first guess from ``v(t)`` to ``v(t) + dt / dt' (v(t) - v(t - dt'))`` (the
+    previous step's change, linearly extrapolated) when the previous step (number ``step - 1``)
+    also solved, and keep ``v(t)`` for the next: ``x += d``, ``r -= B d`` (the residual is
+    linear in the guess). Then keep this step's number and ``dt``."""
+    vel_old = ps.vel_old
+    vel_prev = ps.vel_prev
+    kind = ps.kind
+    x = vs.x
+    r = vs.r
+    d = vs.z  # the CG's work vectors are free before it starts
+    bd = vs.q
+    if vs.previous[0] == step - 1.0 and vs.previous[1] > 0.0:
+        ratio = dt / vs.previous[1]
+        for i in range(kind.shape[0]):
+            for a in range(3):
+                d[i, a] = ratio * (vel_old[i, a] - vel_prev[i, a]) if kind[i] == FLUID else 0.0
+        _apply(ps, grid, nb, phys, vs, d, bd, dt)
+        for i in range(kind.shape[0]):
+            if kind[i] == FLUID:
+                for a in range(3):
+                    x[i, a] += d[i, a]
+                    r[i, a] -= bd[i, a]
+    for i in range(kind.shape[0]):
+        for a in range(3):
+            vel_prev[i, a] = vel_old[i, a]
+    vs.previous[0] = step
+    vs.previous[1] = dt
+
+
+@jit
 def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     """The theta step for the viscous force, after the non-viscous kicks.
 
@@ -523,6 +554,7 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
             else:
                 x[i, a] = 0.0
                 r[i, a] = 0.0
+    _extrapolate(ps, grid, nb, phys, vs, dt, float(log.limit_counts.sum()))
     if vs.picard_iterations > 1 or vs.wall_passes > 1:
         # v*' for the restarts: v* + (1 - theta) dt a_morris(v(t))
         _viscous_acceleration(ps, grid, nb, phys, vs, vvisc, tg, a_old, False, 1.0 - theta, 0.0, WALLS_GIVEN)

@@ -221,6 +221,7 @@ class ViscousSolver(NamedTuple):
     diag: np.ndarray  # (n,) inverse Jacobi diagonal
     morris_diag: np.ndarray  # (n,) the Morris operator's diagonal sums (per unit dt)
     theta_step: np.ndarray  # (1,) the theta of this step
+    previous: np.ndarray  # (2,) the last solve's step number (the limit counts' sum) and its dt
 
 
 # pressure solvers (PressureSolver.mode)
