@@ -41,7 +41,8 @@ divergence ``(T_i + T_j)`` is minus the adjoint of the difference gradient, so t
 term is ``-sum_i V_i eta_i tr(G_i(w) G_i(v))``. Conjugate gradients therefore run in the
 ``M`` inner product on ``B v = v - dt (theta a_morris + a_nested)_lin(v)``, Jacobi-
 preconditioned with the Morris diagonal, warm-started from the velocity before the step
-(exact in a steady flow or a plug). The stopping test is on a force scale, not on ``|v|``
+(exact in a steady flow or a plug) moved on by the previous step's change when that step
+also solved (:func:`_extrapolate`: half the iterations on a stiff slump). The stopping test is on a force scale, not on ``|v|``
 (near zero in a plug): the mass-weighted rms of the residual, divided by ``dt``, below
 ``tolerance * force_scale``.
 
@@ -519,7 +520,8 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     velocities, wall ``T``) of pass A taken at ``v(t)`` (``ps.vvisc``). Solves
     ``v = v* + dt ((1 - theta) a_morris(v(t)) + theta a_morris(v) + a_nested(v))`` from
     the guess ``v(t)``, whose residual needs one application of the operator: with
-    ``a(v) = a_lin(v) + a(0)``, ``r0 = v* - v(t) + dt a(v(t))``. Adds the iterations to ``log.viscous_iterations``
+    ``a(v) = a_lin(v) + a(0)``, ``r0 = v* - v(t) + dt a(v(t))`` (then extrapolated,
+    :func:`_extrapolate`). Adds the iterations to ``log.viscous_iterations``
     and keeps the largest residual in ``log.viscous_residual``.
     """
     vel = ps.vel
