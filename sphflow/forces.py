@@ -526,7 +526,7 @@ def nested_viscosity_share(ps, nb, phys):
     share of ``eta_i``, capped by the Morris pair viscosities ``eta_ij`` of the particle's
     pairs (:func:`pair_viscosity`, twice a mean) on fluid rows; 1 on walls (boundary data,
     no lists of their own), without the cap, or for the pair shear rate's mean (explicit
-    only).
+    only). Only the morris_full scheme reads it; other schemes leave it unwritten.
 
     Why: in the mass inner product the viscous operator's quadratic form is
     ``sum_pairs V_i V_j eta_ij |F_ij| |v_i - v_j|^2 + sum_i V_i eta_i (|S_i|^2 - |W_i|^2)``
@@ -538,12 +538,14 @@ def nested_viscosity_share(ps, nb, phys):
     indefinite: the implicit step's conjugate gradients broke down and a J = 1e4 slump at
     H/dx 20 blew up. With the arithmetic mean ``eta_i + eta_j >= eta_i`` and nothing is
     capped."""
+    if phys.scheme != MORRIS_FULL:
+        return  # no nested term: nothing reads the share (pass B runs this every step)
     eta = ps.eta
     share = ps.nested_share
     nbr = nb.nbr
     nbr_n = nb.nbr_n
     mean = phys.viscosity_mean
-    cap = phys.nested_cap and phys.scheme == MORRIS_FULL and mean != MEAN_PAIR_SHEAR_RATE
+    cap = phys.nested_cap and mean != MEAN_PAIR_SHEAR_RATE
     kind = ps.kind
     for i in prange(eta.shape[0]):
         e = eta[i]
