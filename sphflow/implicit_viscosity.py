@@ -42,9 +42,9 @@ term is ``-sum_i V_i eta_i tr(G_i(w) G_i(v))``. Conjugate gradients therefore ru
 ``M`` inner product on ``B v = v - dt (theta a_morris + a_nested)_lin(v)``, Jacobi-
 preconditioned with the Morris diagonal, warm-started from the velocity before the step
 (exact in a steady flow or a plug) moved on by the previous step's change when that step
-also solved (:func:`_extrapolate`: half the iterations on a stiff slump). The stopping test is on a force scale, not on ``|v|``
-(near zero in a plug): the mass-weighted rms of the residual, divided by ``dt``, below
-``tolerance * force_scale``.
+also solved (:func:`_extrapolate`: half the iterations on a stiff slump). The stopping
+test is on a force scale, not on ``|v|`` (near zero in a plug): the mass-weighted rms of
+the residual, divided by ``dt``, below ``tolerance * force_scale``.
 
 The viscosity is lagged one step: pass A takes ``eta(|D|)``, the ghost velocities and
 the wall ``T`` at the velocity before the step (one linear solve per step; at the
@@ -292,7 +292,7 @@ def _morris_diagonal(ps, grid, nb, phys, diag):
     after a Picard update has changed ``eta``); returns ``max_i d_i`` (half a bound on the
     operator's largest eigenvalue, by Gershgorin)."""
     # the record's arrays are taken out here, not per pair: a per-pair helper handed the
-    # whole record made this pass 50x slower (271 against 5 us, 280 particles)
+    # whole record made this pass 50x slower (288 against 4.6 us, 280 particles)
     pos = ps.pos
     rho = ps.rho
     mass = ps.mass
