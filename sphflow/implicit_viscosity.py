@@ -158,7 +158,7 @@ def _transposed_gradient(ps, grid, nb, phys, x, walls_on, tg):
 # walls in the Morris term of _viscous_acceleration
 WALLS_GIVEN = 0
 WALLS_MIRROR = 1
-WALLS_AT_ZERO = 2
+WALLS_AFFINE = 2
 _MIRROR_CAP = 2.0
 # the stiffest mode's largest amplitude ratio per step allowed to the theta scheme (it
 # rings with a negative ratio): theta = 2/3 at infinite stiffness
@@ -187,9 +187,10 @@ def _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, out, add_x, sm, sn, wal
     Walls in the Morris term (``walls``): WALLS_GIVEN takes their velocity from ``x``'s
     wall rows (the ghost velocities at the start of the step); WALLS_MIRROR is the
     homogeneous part of the per-pair mirror, ``x_w = -beta x_i`` (a diagonal term);
-    WALLS_AT_ZERO the rest of it with the fluid at zero, ``x_w = g_w + beta v_i(t)``
-    (``g_w`` from ``ps.vvisc``), on every fluid-wall pair. In the nested term wall rows of ``x`` and ``tg`` are
-    taken as given (zeros for the homogeneous operator)."""
+    WALLS_AFFINE the whole mirror, ``x_w = g_w - beta (x_i - v_i(t))`` (``g_w`` from
+    ``ps.vvisc``; with the fluid at zero, the walls' constant part), on every fluid-wall
+    pair. In the nested term wall rows of ``x`` and ``tg`` are taken as given (zeros for
+    the homogeneous operator)."""
     pos = ps.pos
     rho = ps.rho
     mass = ps.mass
@@ -256,9 +257,9 @@ def _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, out, add_x, sm, sn, wal
                     ay += c * x[i, 1]
                     az += c * x[i, 2]
                 else:
-                    ax += fv * (vvisc[j, 0] + beta * vel_old[i, 0] - x[i, 0])
-                    ay += fv * (vvisc[j, 1] + beta * vel_old[i, 1] - x[i, 1])
-                    az += fv * (vvisc[j, 2] + beta * vel_old[i, 2] - x[i, 2])
+                    ax += fv * (vvisc[j, 0] + beta * (vel_old[i, 0] - x[i, 0]) - x[i, 0])
+                    ay += fv * (vvisc[j, 1] + beta * (vel_old[i, 1] - x[i, 1]) - x[i, 1])
+                    az += fv * (vvisc[j, 2] + beta * (vel_old[i, 2] - x[i, 2]) - x[i, 2])
             if nested:
                 fs = mrr * f
                 bx += fs * ((tg[i, 0] + tg[j, 0]) * gx + (tg[i, 1] + tg[j, 1]) * gy + (tg[i, 2] + tg[j, 2]) * gz)
@@ -474,38 +475,31 @@ def _walls_rhs(ps, grid, nb, phys, vs, dt):
             c[i, a] = 0.0 if kind[i] == FLUID else ps.vvisc[i, a]
     if phys.scheme == MORRIS_FULL:
         _transposed_gradient(ps, grid, nb, phys, c, True, vs.tg)
-    _viscous_acceleration(ps, grid, nb, phys, vs, c, vs.tg, b, False, vs.theta_step[0], 1.0, WALLS_AT_ZERO)
+    _viscous_acceleration(ps, grid, nb, phys, vs, c, vs.tg, b, False, vs.theta_step[0], 1.0, WALLS_AFFINE)
     for i in range(c.shape[0]):
         for a in range(3):
             b[i, a] = vs.vstar[i, a] + dt * b[i, a] if kind[i] == FLUID else 0.0
 
 
 @jit
-def _extrapolate(ps, grid, nb, phys, vs, dt, step):
-    """Move the first guess from ``v(t)`` to ``v(t) + dt / dt' (v(t) - v(t - dt'))`` (the
-    previous step's change, linearly extrapolated) when the previous step (number ``step - 1``)
-    also solved, and keep ``v(t)`` for the next: ``x += d``, ``r -= B d`` (the residual is
-    linear in the guess). Then keep this step's number and ``dt``."""
+def _extrapolate(ps, vs, dt, step):
+    """The first guess in ``vs.x``: ``v(t)`` on fluid rows, moved to ``v(t) + dt / dt' (v(t) -
+    v(t - dt'))`` (the previous step's change, linearly extrapolated) when the previous step
+    (number ``step - 1``) also solved; the ghost velocities on wall rows (for the guess's
+    residual, :func:`implicit_viscous_step`). Then keep ``v(t)``, this step's number and ``dt``
+    for the next."""
     vel_old = ps.vel_old
     vel_prev = ps.vel_prev
+    vvisc = ps.vvisc
     kind = ps.kind
     x = vs.x
-    r = vs.r
-    d = vs.z  # the CG's work vectors are free before it starts
-    bd = vs.q
-    if vs.previous[0] == step - 1.0 and vs.previous[1] > 0.0:
-        ratio = dt / vs.previous[1]
-        for i in range(kind.shape[0]):
-            for a in range(3):
-                d[i, a] = ratio * (vel_old[i, a] - vel_prev[i, a]) if kind[i] == FLUID else 0.0
-        _apply(ps, grid, nb, phys, vs, d, bd, dt)
-        for i in range(kind.shape[0]):
-            if kind[i] == FLUID:
-                for a in range(3):
-                    x[i, a] += d[i, a]
-                    r[i, a] -= bd[i, a]
+    ratio = dt / vs.previous[1] if vs.previous[0] == step - 1.0 and vs.previous[1] > 0.0 else 0.0
     for i in range(kind.shape[0]):
         for a in range(3):
+            if kind[i] == FLUID:
+                x[i, a] = vel_old[i, a] + ratio * (vel_old[i, a] - vel_prev[i, a])
+            else:
+                x[i, a] = vvisc[i, a]
             vel_prev[i, a] = vel_old[i, a]
     vs.previous[0] = step
     vs.previous[1] = dt
@@ -519,9 +513,8 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     the other forces) and ``ps.vel_old = v(t)``, with the operator (``eta``, ghost
     velocities, wall ``T``) of pass A taken at ``v(t)`` (``ps.vvisc``). Solves
     ``v = v* + dt ((1 - theta) a_morris(v(t)) + theta a_morris(v) + a_nested(v))`` from
-    the guess ``v(t)``, whose residual needs one application of the operator: with
-    ``a(v) = a_lin(v) + a(0)``, ``r0 = v* - v(t) + dt a(v(t))`` (then extrapolated,
-    :func:`_extrapolate`). Adds the iterations to ``log.viscous_iterations``
+    the guess of :func:`_extrapolate`, whose residual needs one application of the affine
+    operator (``a(v) = a_lin(v) + a(0)``): ``r0 = v* - x0 + dt a(x0)``. Adds the iterations to ``log.viscous_iterations``
     and keeps the largest residual in ``log.viscous_residual``.
     """
     vel = ps.vel
@@ -544,25 +537,28 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     if stiffness > 0.0:
         theta = max(theta, (stiffness - 1.0 - RINGING) / (stiffness * (1.0 + RINGING)))
     vs.theta_step[0] = theta
-    # a(v(t)) with the walls (vvisc: v(t) on fluid rows, ghost velocities on walls)
+    # the guess x0 and its residual in one operator application (the operator is affine:
+    # with the walls' mirror and ghosts at x0, a(x0) = a_lin(x0) + c):
+    # r0 = v* - x0 + dt ((1 - theta) a_morris(v(t)) + theta a_morris(x0) + a_nested(x0))
+    _extrapolate(ps, vs, dt, float(log.limit_counts.sum()))
     if nested:
-        _transposed_gradient(ps, grid, nb, phys, vvisc, True, tg)
-    _viscous_acceleration(ps, grid, nb, phys, vs, vvisc, tg, a_old, False, 1.0, 1.0, WALLS_GIVEN)
+        _transposed_gradient(ps, grid, nb, phys, x, True, tg)
+    _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, r, False, theta, 1.0, WALLS_AFFINE)
+    # the explicit share of the Morris term, at v(t) (vvisc: v(t) on fluid rows, ghost
+    # velocities on walls; the nested term's weight is 0 here), kept for the restarts' v*'
+    if theta < 1.0:
+        _viscous_acceleration(ps, grid, nb, phys, vs, vvisc, tg, a_old, False, 1.0 - theta, 0.0, WALLS_GIVEN)
+    else:
+        a_old[:] = 0.0
     for i in range(n):
         for a in range(3):
             if kind[i] == FLUID:
-                x[i, a] = vel_old[i, a]
-                r[i, a] = vel[i, a] - vel_old[i, a] + dt * a_old[i, a]
+                r[i, a] = vel[i, a] - x[i, a] + dt * (r[i, a] + a_old[i, a])
+                vstar[i, a] = vel[i, a] + dt * a_old[i, a]  # v*' for the restarts
             else:
                 x[i, a] = 0.0
                 r[i, a] = 0.0
-    _extrapolate(ps, grid, nb, phys, vs, dt, float(log.limit_counts.sum()))
-    if vs.picard_iterations > 1 or vs.wall_passes > 1:
-        # v*' for the restarts: v* + (1 - theta) dt a_morris(v(t))
-        _viscous_acceleration(ps, grid, nb, phys, vs, vvisc, tg, a_old, False, 1.0 - theta, 0.0, WALLS_GIVEN)
-        for i in range(n):
-            for a in range(3):
-                vstar[i, a] = vel[i, a] + dt * a_old[i, a] if kind[i] == FLUID else 0.0
+                vstar[i, a] = 0.0
     passes = 0
     restart = False
     while True:
