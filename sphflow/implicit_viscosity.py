@@ -110,55 +110,11 @@ def _velocity_gradient(i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, 
     return gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz
 
 
-@pjit
-def _transposed_gradient(ps, grid, nb, phys, x, walls_on, tg):
-    """``T_i = eta_i s_i (grad x)_i^T`` of fluid rows into ``tg`` (row-major 3x3; ``s_i`` the
-    nested term's share, :func:`sphflow.forces.nested_viscosity_share`); wall rows get
-    their pass-A value (``s_i stress_t``) with ``walls_on``, else 0; wall velocities enter
-    through ``x``'s wall rows (the caller zeroes them for the homogeneous operator)."""
-    pos = ps.pos
-    rho = ps.rho
-    mass = ps.mass
-    kind = ps.kind
-    eta = ps.eta
-    stress_t = ps.stress_t
-    share = ps.nested_share
-    kcorr = ps.kernel_correction
-    nbr = nb.nbr
-    nbr_f = nb.nbr_f
-    nbr_n = nb.nbr_n
-    length = grid.length
-    periodic = grid.periodic
-    corrected = phys.corrected
-    px = periodic[0]
-    py = periodic[1]
-    pz = periodic[2]
-    lx = length[0]
-    ly = length[1]
-    lz = length[2]
-    for i in prange(pos.shape[0]):
-        if kind[i] != FLUID:
-            for a in range(9):
-                tg[i, a] = share[i] * stress_t[i, a] if walls_on else 0.0
-            continue
-        gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = _velocity_gradient(
-            i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz, corrected, kcorr)
-        e = eta[i] * share[i]
-        tg[i, 0] = e * gxx
-        tg[i, 1] = e * gyx
-        tg[i, 2] = e * gzx
-        tg[i, 3] = e * gxy
-        tg[i, 4] = e * gyy
-        tg[i, 5] = e * gzy
-        tg[i, 6] = e * gxz
-        tg[i, 7] = e * gyz
-        tg[i, 8] = e * gzz
-
-
-# walls in the Morris term of _viscous_acceleration
-WALLS_GIVEN = 0
-WALLS_MIRROR = 1
-WALLS_AFFINE = 2
+# the walls in the operator's product (_pair_product): held at zero (the homogeneous
+# operator of the solve), at their ghost velocities, or by the per-pair mirror
+WALLS_ZERO = 0
+WALLS_GIVEN = 1
+WALLS_MIRROR = 2
 _MIRROR_CAP = 2.0
 # the stiffest mode's largest amplitude ratio per step allowed to the theta scheme (it
 # rings with a negative ratio): theta = 2/3 at infinite stiffness
@@ -180,129 +136,41 @@ def _mirror_ratio(rx, ry, rz, sx, sy, sz):
 
 
 @pjit
-def _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, out, add_x, sm, sn, walls):
-    """``out = [x] + sm a_morris(x) + sn a_nested(x)`` on fluid rows (``x`` added with
-    ``add_x``) for the velocity field ``x``. Returns ``sum_i m_i x_i . out_i``.
+def _pair_coefficients(ps, grid, nb, phys, vs):
+    """The homogeneous operator's pair coefficients, once per solve (again after a Picard
+    update has changed ``eta``), so that each conjugate-gradient product is two passes of
+    multiply-adds over the neighbour lists (2.1x faster than summing the pairs from the
+    positions, which also took a square root per pair for the geometric mean):
 
-    Walls in the Morris term (``walls``): WALLS_GIVEN takes their velocity from ``x``'s
-    wall rows (the ghost velocities at the start of the step); WALLS_MIRROR is the
-    homogeneous part of the per-pair mirror, ``x_w = -beta x_i`` (a diagonal term);
-    WALLS_AFFINE the whole mirror, ``x_w = g_w - beta (x_i - v_i(t))`` (``g_w`` from
-    ``ps.vvisc``; with the fluid at zero, the walls' constant part), on every fluid-wall
-    pair. In the nested term wall rows of ``x`` and ``tg`` are taken as given (zeros for
-    the homogeneous operator)."""
-    pos = ps.pos
-    rho = ps.rho
-    mass = ps.mass
-    kind = ps.kind
-    eta = ps.eta
-    nbr = nb.nbr
-    nbr_f = nb.nbr_f
-    nbr_n = nb.nbr_n
-    length = grid.length
-    periodic = grid.periodic
-    nested = phys.scheme == MORRIS_FULL
-    mean = phys.viscosity_mean
-    corrected = phys.corrected
-    kcorr = ps.kernel_correction
-    px = periodic[0]
-    py = periodic[1]
-    pz = periodic[2]
-    lx = length[0]
-    ly = length[1]
-    lz = length[2]
-    xo = 1.0 if add_x else 0.0
-    to_surface = ps.to_surface
-    vvisc = ps.vvisc
-    vel_old = ps.vel_old
-    dot = 0.0
-    for i in prange(pos.shape[0]):
-        if kind[i] != FLUID:
-            out[i, 0] = 0.0
-            out[i, 1] = 0.0
-            out[i, 2] = 0.0
-            continue
-        inv_rhoi = 1.0 / rho[i]
-        etai = eta[i]
-        ax = 0.0
-        ay = 0.0
-        az = 0.0
-        bx = 0.0
-        by = 0.0
-        bz = 0.0
-        for k in range(nbr_n[i]):
-            j = nbr[i, k]
-            f = nbr_f[i, k]
-            mrr = mass[j] / rho[j] * inv_rhoi
-            fv = -mrr * pair_viscosity(mean, etai, eta[j]) * f
-            if corrected or nested or (walls != WALLS_GIVEN and kind[j] != FLUID):
-                rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
-                                           px, py, pz, lx, ly, lz)
-            if corrected:
-                gx, gy, gz, sc = pair_correction(kcorr, i, j, kind[j] == FLUID, rx, ry, rz)
-                fv *= sc
-            elif nested:
-                gx = rx
-                gy = ry
-                gz = rz
-            if walls == WALLS_GIVEN or kind[j] == FLUID:
-                ax += fv * (x[j, 0] - x[i, 0])
-                ay += fv * (x[j, 1] - x[i, 1])
-                az += fv * (x[j, 2] - x[i, 2])
-            else:
-                beta = _mirror_ratio(rx, ry, rz, to_surface[j, 0], to_surface[j, 1], to_surface[j, 2])
-                if walls == WALLS_MIRROR:
-                    c = -fv * (1.0 + beta)
-                    ax += c * x[i, 0]
-                    ay += c * x[i, 1]
-                    az += c * x[i, 2]
-                else:
-                    ax += fv * (vvisc[j, 0] + beta * (vel_old[i, 0] - x[i, 0]) - x[i, 0])
-                    ay += fv * (vvisc[j, 1] + beta * (vel_old[i, 1] - x[i, 1]) - x[i, 1])
-                    az += fv * (vvisc[j, 2] + beta * (vel_old[i, 2] - x[i, 2]) - x[i, 2])
-            if nested:
-                fs = mrr * f
-                bx += fs * ((tg[i, 0] + tg[j, 0]) * gx + (tg[i, 1] + tg[j, 1]) * gy + (tg[i, 2] + tg[j, 2]) * gz)
-                by += fs * ((tg[i, 3] + tg[j, 3]) * gx + (tg[i, 4] + tg[j, 4]) * gy + (tg[i, 5] + tg[j, 5]) * gz)
-                bz += fs * ((tg[i, 6] + tg[j, 6]) * gx + (tg[i, 7] + tg[j, 7]) * gy + (tg[i, 8] + tg[j, 8]) * gz)
-        ox = xo * x[i, 0] + sm * ax + sn * bx
-        oy = xo * x[i, 1] + sm * ay + sn * by
-        oz = xo * x[i, 2] + sm * az + sn * bz
-        out[i, 0] = ox
-        out[i, 1] = oy
-        out[i, 2] = oz
-        dot += mass[i] * (x[i, 0] * ox + x[i, 1] * oy + x[i, 2] * oz)
-    return dot
+    - ``nb.pair_c``: the Morris coefficient ``c_ij = m_j eta_ij |F_ij| s_ij / (rho_i rho_j)``
+      (``eta_ij`` the pair viscosity, ``s_ij`` the kernel correction's factor, 1 without it);
+    - ``nb.pair_g``: the nested divergence's pair vector ``m_j F_ij g_ij / (rho_i rho_j)``
+      (``g_ij`` the pair direction, corrected or ``r_ij``);
+    - ``nb.pair_w``: the velocity gradient's weight ``V_j F_ij r_ij`` (``B_i`` after the sum);
+    - per fluid row: ``vs.morris_diag`` ``d_i = sum_j c_ij`` (walls included), ``vs.mirror``
+      the walls' mirror ``sum_w c_iw beta_iw`` (:func:`_mirror_ratio`) and ``vs.nested_sum``
+      ``sum_j`` of the pair vectors (the ``T_i`` half of ``(T_i + T_j)``).
 
-
-@jit
-def _apply(ps, grid, nb, phys, vs, x, out, dt):
-    """``out = B x = x - dt (theta a_morris + a_nested)(x)`` on fluid rows (homogeneous:
-    ``x`` is zero on wall rows); returns ``sum_i m_i x_i . (B x)_i``."""
-    if phys.scheme == MORRIS_FULL:
-        _transposed_gradient(ps, grid, nb, phys, x, False, vs.tg)
-    return _viscous_acceleration(ps, grid, nb, phys, vs, x, vs.tg, out, True, -vs.theta_step[0] * dt, -dt,
-                                 WALLS_MIRROR)
-
-
-@pjit
-def _morris_diagonal(ps, grid, nb, phys, diag):
-    """The Morris diagonal ``d_i = sum_j m_j eta_ij |F_ij| s_ij / (rho_i rho_j)`` (``eta_ij``
-    the pair viscosity, ``s_ij`` the kernel correction's factor, 1 without it, as in
-    :func:`_viscous_acceleration`) of fluid rows, the Jacobi preconditioner's sums (again
-    after a Picard update has changed ``eta``); returns ``max_i d_i`` (half a bound on the
-    operator's largest eigenvalue, by Gershgorin)."""
+    Returns ``max_i d_i`` (half a bound on the Morris operator's largest eigenvalue, by
+    Gershgorin)."""
     # the record's arrays are taken out here, not per pair: a per-pair helper handed the
-    # whole record made this pass 50x slower (288 against 4.6 us, 280 particles)
+    # whole record made the Morris-diagonal pass 50x slower (288 against 4.6 us, 280 particles)
     pos = ps.pos
     rho = ps.rho
     mass = ps.mass
     eta = ps.eta
     kind = ps.kind
     kcorr = ps.kernel_correction
+    to_surface = ps.to_surface
     nbr = nb.nbr
     nbr_f = nb.nbr_f
     nbr_n = nb.nbr_n
+    pair_c = nb.pair_c
+    pair_g = nb.pair_g
+    pair_w = nb.pair_w
+    diag = vs.morris_diag
+    mirror = vs.mirror
+    nested_sum = vs.nested_sum
     mean = phys.viscosity_mean
     corrected = phys.corrected
     periodic = grid.periodic
@@ -317,26 +185,209 @@ def _morris_diagonal(ps, grid, nb, phys, diag):
     for i in prange(rho.shape[0]):
         if kind[i] != FLUID:
             diag[i] = 0.0
+            mirror[i] = 0.0
+            for a in range(3):
+                nested_sum[i, a] = 0.0
             continue
+        inv_rhoi = 1.0 / rho[i]
         d = 0.0
+        m = 0.0
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
-            rate = -mass[j] / (rho[j] * rho[i]) * pair_viscosity(mean, eta[i], eta[j]) * nbr_f[i, k]
+            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                       px, py, pz, lx, ly, lz)
+            vf = mass[j] / rho[j] * nbr_f[i, k]
+            pair_w[i, k, 0] = vf * rx
+            pair_w[i, k, 1] = vf * ry
+            pair_w[i, k, 2] = vf * rz
+            fs = vf * inv_rhoi
+            c = -fs * pair_viscosity(mean, eta[i], eta[j])
             if corrected:
-                rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
-                                           px, py, pz, lx, ly, lz)
-                rate *= pair_correction(kcorr, i, j, kind[j] == FLUID, rx, ry, rz)[3]
-            d += rate
+                gx, gy, gz, sc = pair_correction(kcorr, i, j, kind[j] == FLUID, rx, ry, rz)
+                c *= sc
+            else:
+                gx = rx
+                gy = ry
+                gz = rz
+            pair_c[i, k] = c
+            gx *= fs
+            gy *= fs
+            gz *= fs
+            pair_g[i, k, 0] = gx
+            pair_g[i, k, 1] = gy
+            pair_g[i, k, 2] = gz
+            sx += gx
+            sy += gy
+            sz += gz
+            d += c
+            if kind[j] != FLUID:
+                m += c * _mirror_ratio(rx, ry, rz, to_surface[j, 0], to_surface[j, 1], to_surface[j, 2])
         diag[i] = d
+        mirror[i] = m
+        nested_sum[i, 0] = sx
+        nested_sum[i, 1] = sy
+        nested_sum[i, 2] = sz
         largest = max(largest, d)
     return largest
 
 
 @pjit
-def _invert_diagonal(kind, dt, diag, inverse):
-    """The Jacobi preconditioner ``1 / (1 + dt diag_i)`` of ``B`` on fluid rows."""
+def _transposed_gradient(ps, nb, phys, x, walls_on, tg):
+    """``T_i = eta_i s_i (grad x)_i^T`` of fluid rows into ``tg`` (row-major 3x3; ``s_i`` the
+    nested term's share, :func:`sphflow.forces.nested_viscosity_share`), from the pair
+    weights; wall velocities enter through ``x``'s wall rows. Wall rows get their pass-A
+    value (``s_i stress_t``) with ``walls_on``, else 0."""
+    kind = ps.kind
+    eta = ps.eta
+    stress_t = ps.stress_t
+    share = ps.nested_share
+    kcorr = ps.kernel_correction
+    nbr = nb.nbr
+    nbr_n = nb.nbr_n
+    pair_w = nb.pair_w
+    corrected = phys.corrected
+    for i in prange(kind.shape[0]):
+        if kind[i] != FLUID:
+            for a in range(9):
+                tg[i, a] = share[i] * stress_t[i, a] if walls_on else 0.0
+            continue
+        gxx = 0.0
+        gxy = 0.0
+        gxz = 0.0
+        gyx = 0.0
+        gyy = 0.0
+        gyz = 0.0
+        gzx = 0.0
+        gzy = 0.0
+        gzz = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            du = x[j, 0] - x[i, 0]
+            dv = x[j, 1] - x[i, 1]
+            dw = x[j, 2] - x[i, 2]
+            wx = pair_w[i, k, 0]
+            wy = pair_w[i, k, 1]
+            wz = pair_w[i, k, 2]
+            gxx += du * wx
+            gxy += du * wy
+            gxz += du * wz
+            gyx += dv * wx
+            gyy += dv * wy
+            gyz += dv * wz
+            gzx += dw * wx
+            gzy += dw * wy
+            gzz += dw * wz
+        if corrected:
+            gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = corrected_gradient(
+                gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz, kcorr, i)
+        e = eta[i] * share[i]
+        tg[i, 0] = e * gxx
+        tg[i, 1] = e * gyx
+        tg[i, 2] = e * gzx
+        tg[i, 3] = e * gxy
+        tg[i, 4] = e * gyy
+        tg[i, 5] = e * gzy
+        tg[i, 6] = e * gxz
+        tg[i, 7] = e * gyz
+        tg[i, 8] = e * gzz
+
+
+@pjit
+def _pair_product(ps, nb, vs, x, tg, out, add_x, sm, sn, nested, walls):
+    """``out = [x] + sm a_morris(x) + sn a_nested(x)`` on fluid rows (``x`` added with
+    ``add_x``), from the pair coefficients of :func:`_pair_coefficients` and ``tg`` (``T``
+    of ``x``, :func:`_transposed_gradient`). The Morris term is
+    ``sum_j c_ij x_j - d_i x_i`` plus the walls (``walls``): WALLS_ZERO holds them at zero
+    with the per-pair mirror ``x_w = -beta x_i`` (``- mirror_i x_i``: the homogeneous
+    operator of the solve); WALLS_GIVEN takes their velocity from ``x``'s wall rows (the
+    ghost velocities); WALLS_MIRROR the whole mirror ``x_w = g_w - beta (x_i - v_i(t))``
+    (``g_w`` in ``x``'s wall rows: ``mirror_i (v_i(t) - x_i)`` more). The nested term is
+    ``T_i . sum_j g_ij + sum_j T_j . g_ij``. Returns ``sum_i m_i x_i . out_i``."""
+    kind = ps.kind
+    mass = ps.mass
+    vel_old = ps.vel_old
+    nbr = nb.nbr
+    nbr_n = nb.nbr_n
+    pair_c = nb.pair_c
+    pair_g = nb.pair_g
+    diag = vs.morris_diag
+    mirror = vs.mirror
+    nested_sum = vs.nested_sum
+    xo = 1.0 if add_x else 0.0
+    dot = 0.0
+    for i in prange(kind.shape[0]):
+        if kind[i] != FLUID:
+            out[i, 0] = 0.0
+            out[i, 1] = 0.0
+            out[i, 2] = 0.0
+            continue
+        ax = 0.0
+        ay = 0.0
+        az = 0.0
+        bx = 0.0
+        by = 0.0
+        bz = 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            c = pair_c[i, k]
+            ax += c * x[j, 0]
+            ay += c * x[j, 1]
+            az += c * x[j, 2]
+            if nested:
+                gx = pair_g[i, k, 0]
+                gy = pair_g[i, k, 1]
+                gz = pair_g[i, k, 2]
+                bx += tg[j, 0] * gx + tg[j, 1] * gy + tg[j, 2] * gz
+                by += tg[j, 3] * gx + tg[j, 4] * gy + tg[j, 5] * gz
+                bz += tg[j, 6] * gx + tg[j, 7] * gy + tg[j, 8] * gz
+        d = diag[i]
+        if walls != WALLS_GIVEN:
+            d += mirror[i]
+        ax -= d * x[i, 0]
+        ay -= d * x[i, 1]
+        az -= d * x[i, 2]
+        if walls == WALLS_MIRROR:
+            ax += mirror[i] * vel_old[i, 0]
+            ay += mirror[i] * vel_old[i, 1]
+            az += mirror[i] * vel_old[i, 2]
+        if nested:
+            sx = nested_sum[i, 0]
+            sy = nested_sum[i, 1]
+            sz = nested_sum[i, 2]
+            bx += tg[i, 0] * sx + tg[i, 1] * sy + tg[i, 2] * sz
+            by += tg[i, 3] * sx + tg[i, 4] * sy + tg[i, 5] * sz
+            bz += tg[i, 6] * sx + tg[i, 7] * sy + tg[i, 8] * sz
+        ox = xo * x[i, 0] + sm * ax + sn * bx
+        oy = xo * x[i, 1] + sm * ay + sn * by
+        oz = xo * x[i, 2] + sm * az + sn * bz
+        out[i, 0] = ox
+        out[i, 1] = oy
+        out[i, 2] = oz
+        dot += mass[i] * (x[i, 0] * ox + x[i, 1] * oy + x[i, 2] * oz)
+    return dot
+
+
+@jit
+def _apply(ps, nb, phys, vs, x, out, dt):
+    """``out = B x = x - dt (theta a_morris + a_nested)(x)`` on fluid rows (homogeneous:
+    ``x`` is zero on wall rows), from the pair coefficients (:func:`_pair_coefficients`
+    first); returns ``sum_i m_i x_i . (B x)_i``."""
+    nested = phys.scheme == MORRIS_FULL
+    if nested:
+        _transposed_gradient(ps, nb, phys, x, False, vs.tg)
+    return _pair_product(ps, nb, vs, x, vs.tg, out, True, -vs.theta_step[0] * dt, -dt, nested, WALLS_ZERO)
+
+
+@pjit
+def _invert_diagonal(kind, dt, diag, mirror, inverse):
+    """The Jacobi preconditioner ``1 / (1 + dt (d_i + mirror_i))`` of ``B`` (its Morris
+    diagonal; the nested term's 3x3 block with it took 2 % fewer iterations on a J = 1e4
+    slump and cost more than it saved) on fluid rows."""
     for i in prange(diag.shape[0]):
-        inverse[i] = 1.0 / (1.0 + dt * diag[i]) if kind[i] == FLUID else 0.0
+        inverse[i] = 1.0 / (1.0 + dt * (diag[i] + mirror[i])) if kind[i] == FLUID else 0.0
 
 
 @pjit
@@ -386,14 +437,14 @@ def _cg(ps, grid, nb, phys, vs, dt):
     q = vs.q
     diag = vs.diag
     target = vs.tolerance * vs.force_scale * dt
-    _invert_diagonal(kind, vs.theta_step[0] * dt, vs.morris_diag, diag)
+    _invert_diagonal(kind, vs.theta_step[0] * dt, vs.morris_diag, vs.mirror, diag)
     rr, rz = _step(kind, mass, diag, x, p, r, q, z, 0.0)
     residual = math.sqrt(rr / vs.fluid_mass)
     it = 0
     if residual > target:
         _direction(kind, z, 0.0, p)
     while residual > target and it < vs.max_iterations:
-        pq = _apply(ps, grid, nb, phys, vs, p, q, dt)
+        pq = _apply(ps, nb, phys, vs, p, q, dt)
         if not pq > 0.0:
             break  # not positive definite along p (or a breakdown): keep the iterate
         alpha = rz / pq
@@ -416,7 +467,7 @@ def _residual(ps, grid, nb, phys, vs, dt):
         if kind[i] != FLUID:
             for a in range(3):
                 x[i, a] = 0.0
-    _apply(ps, grid, nb, phys, vs, x, vs.q, dt)
+    _apply(ps, nb, phys, vs, x, vs.q, dt)
     for i in range(x.shape[0]):
         for a in range(3):
             vs.r[i, a] = vs.b[i, a] - vs.q[i, a] if kind[i] == FLUID else 0.0
@@ -473,9 +524,10 @@ def _walls_rhs(ps, grid, nb, phys, vs, dt):
     for i in range(c.shape[0]):
         for a in range(3):
             c[i, a] = 0.0 if kind[i] == FLUID else ps.vvisc[i, a]
-    if phys.scheme == MORRIS_FULL:
-        _transposed_gradient(ps, grid, nb, phys, c, True, vs.tg)
-    _viscous_acceleration(ps, grid, nb, phys, vs, c, vs.tg, b, False, vs.theta_step[0], 1.0, WALLS_AFFINE)
+    nested = phys.scheme == MORRIS_FULL
+    if nested:
+        _transposed_gradient(ps, nb, phys, c, True, vs.tg)
+    _pair_product(ps, nb, vs, c, vs.tg, b, False, vs.theta_step[0], 1.0, nested, WALLS_MIRROR)
     for i in range(c.shape[0]):
         for a in range(3):
             b[i, a] = vs.vstar[i, a] + dt * b[i, a] if kind[i] == FLUID else 0.0
@@ -532,7 +584,7 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     # least RINGING a step, (1 - (1 - theta) x) / (1 + theta x) >= -RINGING with x = dt lam,
     # lam the lattice's largest eigenvalue over the diagonal (vs.stiffness_ratio) times
     # the largest diagonal
-    stiffness = vs.stiffness_ratio * dt * _morris_diagonal(ps, grid, nb, phys, vs.morris_diag)
+    stiffness = vs.stiffness_ratio * dt * _pair_coefficients(ps, grid, nb, phys, vs)
     theta = vs.theta
     if stiffness > 0.0:
         theta = max(theta, (stiffness - 1.0 - RINGING) / (stiffness * (1.0 + RINGING)))
@@ -542,12 +594,12 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     # r0 = v* - x0 + dt ((1 - theta) a_morris(v(t)) + theta a_morris(x0) + a_nested(x0))
     _extrapolate(ps, vs, dt, float(log.limit_counts.sum()))
     if nested:
-        _transposed_gradient(ps, grid, nb, phys, x, True, tg)
-    _viscous_acceleration(ps, grid, nb, phys, vs, x, tg, r, False, theta, 1.0, WALLS_AFFINE)
+        _transposed_gradient(ps, nb, phys, x, True, tg)
+    _pair_product(ps, nb, vs, x, tg, r, False, theta, 1.0, nested, WALLS_MIRROR)
     # the explicit share of the Morris term, at v(t) (vvisc: v(t) on fluid rows, ghost
     # velocities on walls; the nested term's weight is 0 here), kept for the restarts' v*'
     if theta < 1.0:
-        _viscous_acceleration(ps, grid, nb, phys, vs, vvisc, tg, a_old, False, 1.0 - theta, 0.0, WALLS_GIVEN)
+        _pair_product(ps, nb, vs, vvisc, tg, a_old, False, 1.0 - theta, 0.0, False, WALLS_GIVEN)
     else:
         a_old[:] = 0.0
     for i in range(n):
@@ -580,7 +632,7 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
                         x[i, a] = vvisc[i, a]
             change = _update_viscosity(ps, grid, nb, phys, x)
             nested_viscosity_share(ps, nb, phys)
-            _morris_diagonal(ps, grid, nb, phys, vs.morris_diag)  # the preconditioner follows eta
+            _pair_coefficients(ps, grid, nb, phys, vs)  # the operator follows eta
             if change < vs.picard_tolerance:
                 break
         passes += 1

@@ -196,7 +196,8 @@ class Simulation:
         self._interval_start = (0.0, 0)  # (time, steps) at the previous frame
         # neighbour lists: start at 1.5 times the lattice count within h, grow on demand
         lattice = (math.pi if s.dim == 2 else 4.0 * math.pi / 3.0) * num.h_over_dx**s.dim
-        self.neighbours = Neighbours.allocate(self.state.n, self.grid.ncells, int(1.5 * lattice) + 8)
+        self.neighbours = Neighbours.allocate(self.state.n, self.grid.ncells, int(1.5 * lattice) + 8,
+                                              pair_terms=self.viscous_solver.mode != EXPLICIT)
         st = self.state
         # the arrays the cell sort carries, grouped by shape and type (sphflow.fields)
         self._carried = tuple(
@@ -422,7 +423,8 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
         max_iterations=int(num.implicit_max_iterations), picard_iterations=int(num.picard_iterations),
         picard_tolerance=float(num.picard_tolerance), wall_passes=int(num.implicit_wall_passes),
         **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar", "a_old")},
-        tg=np.zeros((rows, 9)), diag=np.zeros(rows), morris_diag=np.zeros(rows), theta_step=np.ones(1),
+        tg=np.zeros((rows, 9)), diag=np.zeros(rows), morris_diag=np.zeros(rows), mirror=np.zeros(rows),
+        nested_sum=np.zeros((rows, 3)), theta_step=np.ones(1),
         previous=np.array([-10.0, 0.0]),
     )
 

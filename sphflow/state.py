@@ -90,14 +90,22 @@ class Neighbours(NamedTuple):
     scratch_vec: np.ndarray  # (n, 3) sort scratch
     scratch_f: np.ndarray  # (n,) sort scratch
     scratch_i: np.ndarray  # (n,) int64 sort scratch
+    # the implicit viscous operator's pair coefficients (sphflow.implicit_viscosity._pair_coefficients);
+    # no rows in explicit runs
+    pair_c: np.ndarray  # (n, capacity) Morris coefficient m_j eta_ij |F_ij| s_ij / (rho_i rho_j)
+    pair_g: np.ndarray  # (n, capacity, 3) nested divergence's pair vector m_j F_ij g_ij / (rho_i rho_j)
+    pair_w: np.ndarray  # (n, capacity, 3) velocity gradient's weight V_j F_ij r_ij
 
     @classmethod
-    def allocate(cls, n: int, ncells: int, capacity: int) -> "Neighbours":
+    def allocate(cls, n: int, ncells: int, capacity: int, pair_terms: bool = False) -> "Neighbours":
+        rows = n if pair_terms else 0
         return cls(
             cell_of=np.zeros(n, np.int64), cell_start=np.zeros(ncells + 1, np.int64),
             fluid_before=np.zeros(ncells + 1, np.int64), order=np.zeros(n, np.int64),
             nbr=np.zeros((n, capacity), np.int32), nbr_f=np.zeros((n, capacity)), nbr_n=np.zeros(n, np.int64),
             scratch_vec=np.zeros((n, 3)), scratch_f=np.zeros(n), scratch_i=np.zeros(n, np.int64),
+            pair_c=np.zeros((rows, capacity)), pair_g=np.zeros((rows, capacity, 3)),
+            pair_w=np.zeros((rows, capacity, 3)),
         )
 
     @property
@@ -106,7 +114,10 @@ class Neighbours(NamedTuple):
 
     def with_capacity(self, capacity: int) -> "Neighbours":
         n = self.nbr.shape[0]
-        return self._replace(nbr=np.zeros((n, capacity), np.int32), nbr_f=np.zeros((n, capacity)))
+        rows = self.pair_c.shape[0]
+        return self._replace(nbr=np.zeros((n, capacity), np.int32), nbr_f=np.zeros((n, capacity)),
+                             pair_c=np.zeros((rows, capacity)), pair_g=np.zeros((rows, capacity, 3)),
+                             pair_w=np.zeros((rows, capacity, 3)))
 
 
 class Physics(NamedTuple):
@@ -220,6 +231,8 @@ class ViscousSolver(NamedTuple):
     tg: np.ndarray  # (n, 9) eta (grad x)^T
     diag: np.ndarray  # (n,) inverse Jacobi diagonal
     morris_diag: np.ndarray  # (n,) the Morris operator's diagonal sums (per unit dt)
+    mirror: np.ndarray  # (n,) the walls' per-pair mirror on the Morris diagonal (per unit dt)
+    nested_sum: np.ndarray  # (n, 3) sum_j of the nested divergence's pair vectors
     theta_step: np.ndarray  # (1,) the theta of this step
     previous: np.ndarray  # (2,) the last solve's step number (the limit counts' sum) and its dt
 

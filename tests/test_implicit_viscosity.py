@@ -207,8 +207,9 @@ def test_operator_is_symmetric_and_positive_in_the_mass_inner_product(scene):
     if s.dim == 2:
         x[:, 2] = y[:, 2] = 0.0
     bx, by = np.zeros_like(x), np.zeros_like(y)
-    xbx = iv._apply(st, sim.grid, sim.neighbours, sim.physics, sim.viscous_solver, x, bx, dt)
-    iv._apply(st, sim.grid, sim.neighbours, sim.physics, sim.viscous_solver, y, by, dt)
+    iv._pair_coefficients(st, sim.grid, sim.neighbours, sim.physics, sim.viscous_solver)
+    xbx = iv._apply(st, sim.neighbours, sim.physics, sim.viscous_solver, x, bx, dt)
+    iv._apply(st, sim.neighbours, sim.physics, sim.viscous_solver, y, by, dt)
     m = st.mass[:, None]
     ybx, xby = float(np.sum(m * y * bx)), float(np.sum(m * x * by))
     assert ybx == pytest.approx(xby, rel=1e-10)
@@ -237,13 +238,14 @@ def test_stiff_particle_among_soft_ones_keeps_the_operator_positive_only_when_ca
     st.eta[fluid[np.argmin(np.hypot(st.pos[fluid, 0], st.pos[fluid, 1] - 0.05))]] = 1e4
     nested_viscosity_share(st, sim.neighbours, sim.physics)
     sim.viscous_solver.theta_step[0] = 1.0
+    iv._pair_coefficients(st, sim.grid, sim.neighbours, sim.physics, sim.viscous_solver)
     columns = []
     for i in fluid:
         for a in range(2):
             x = np.zeros((st.n, 3))
             x[i, a] = 1.0
             bx = np.zeros_like(x)
-            iv._apply(st, sim.grid, sim.neighbours, sim.physics, sim.viscous_solver, x, bx, 1.0)
+            iv._apply(st, sim.neighbours, sim.physics, sim.viscous_solver, x, bx, 1.0)
             columns.append(((bx - x) * st.mass[:, None])[fluid][:, :2].ravel())
     k = np.array(columns).T
     assert np.abs(k - k.T).max() < 1e-12 * np.abs(k).max()
