@@ -249,6 +249,7 @@ def _transposed_gradient(ps, nb, phys, x, walls_on, tg):
     nbr_n = nb.nbr_n
     pair_w = nb.pair_w
     corrected = phys.corrected
+    three_d = phys.dim == 3  # in 2D the z parts are zero: half the multiply-adds
     for i in prange(kind.shape[0]):
         if kind[i] != FLUID:
             for a in range(9):
@@ -263,23 +264,35 @@ def _transposed_gradient(ps, nb, phys, x, walls_on, tg):
         gzx = 0.0
         gzy = 0.0
         gzz = 0.0
-        for k in range(nbr_n[i]):
-            j = nbr[i, k]
-            du = x[j, 0] - x[i, 0]
-            dv = x[j, 1] - x[i, 1]
-            dw = x[j, 2] - x[i, 2]
-            wx = pair_w[i, k, 0]
-            wy = pair_w[i, k, 1]
-            wz = pair_w[i, k, 2]
-            gxx += du * wx
-            gxy += du * wy
-            gxz += du * wz
-            gyx += dv * wx
-            gyy += dv * wy
-            gyz += dv * wz
-            gzx += dw * wx
-            gzy += dw * wy
-            gzz += dw * wz
+        if three_d:
+            for k in range(nbr_n[i]):
+                j = nbr[i, k]
+                du = x[j, 0] - x[i, 0]
+                dv = x[j, 1] - x[i, 1]
+                dw = x[j, 2] - x[i, 2]
+                wx = pair_w[i, k, 0]
+                wy = pair_w[i, k, 1]
+                wz = pair_w[i, k, 2]
+                gxx += du * wx
+                gxy += du * wy
+                gxz += du * wz
+                gyx += dv * wx
+                gyy += dv * wy
+                gyz += dv * wz
+                gzx += dw * wx
+                gzy += dw * wy
+                gzz += dw * wz
+        else:
+            for k in range(nbr_n[i]):
+                j = nbr[i, k]
+                du = x[j, 0] - x[i, 0]
+                dv = x[j, 1] - x[i, 1]
+                wx = pair_w[i, k, 0]
+                wy = pair_w[i, k, 1]
+                gxx += du * wx
+                gxy += du * wy
+                gyx += dv * wx
+                gyy += dv * wy
         if corrected:
             gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = corrected_gradient(
                 gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz, kcorr, i)
@@ -296,7 +309,7 @@ def _transposed_gradient(ps, nb, phys, x, walls_on, tg):
 
 
 @pjit
-def _pair_product(ps, nb, vs, x, tg, out, add_x, sm, sn, nested, walls):
+def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, nested, walls):
     """``out = [x] + sm a_morris(x) + sn a_nested(x)`` on fluid rows (``x`` added with
     ``add_x``), from the pair coefficients of :func:`_pair_coefficients` and ``tg`` (``T``
     of ``x``, :func:`_transposed_gradient`). The Morris term is
@@ -305,7 +318,7 @@ def _pair_product(ps, nb, vs, x, tg, out, add_x, sm, sn, nested, walls):
     operator of the solve); WALLS_GIVEN takes their velocity from ``x``'s wall rows (the
     ghost velocities); WALLS_MIRROR the whole mirror ``x_w = g_w - beta (x_i - v_i(t))``
     (``g_w`` in ``x``'s wall rows: ``mirror_i (v_i(t) - x_i)`` more). The nested term is
-    ``T_i . sum_j g_ij + sum_j T_j . g_ij``. Returns ``sum_i m_i x_i . out_i``."""
+    ``T_i . sum_j g_ij + sum_j T_j . g_ij``. In 2D the z parts (zero) are left out. Returns ``sum_i m_i x_i . out_i``."""
     kind = ps.kind
     mass = ps.mass
     vel_old = ps.vel_old
@@ -317,6 +330,7 @@ def _pair_product(ps, nb, vs, x, tg, out, add_x, sm, sn, nested, walls):
     mirror = vs.mirror
     nested_sum = vs.nested_sum
     xo = 1.0 if add_x else 0.0
+    three_d = phys.dim == 3  # in 2D the z parts are zero: half the multiply-adds
     dot = 0.0
     for i in prange(kind.shape[0]):
         if kind[i] != FLUID:
@@ -330,19 +344,31 @@ def _pair_product(ps, nb, vs, x, tg, out, add_x, sm, sn, nested, walls):
         bx = 0.0
         by = 0.0
         bz = 0.0
-        for k in range(nbr_n[i]):
-            j = nbr[i, k]
-            c = pair_c[i, k]
-            ax += c * x[j, 0]
-            ay += c * x[j, 1]
-            az += c * x[j, 2]
-            if nested:
-                gx = pair_g[i, k, 0]
-                gy = pair_g[i, k, 1]
-                gz = pair_g[i, k, 2]
-                bx += tg[j, 0] * gx + tg[j, 1] * gy + tg[j, 2] * gz
-                by += tg[j, 3] * gx + tg[j, 4] * gy + tg[j, 5] * gz
-                bz += tg[j, 6] * gx + tg[j, 7] * gy + tg[j, 8] * gz
+        if three_d:
+            for k in range(nbr_n[i]):
+                j = nbr[i, k]
+                c = pair_c[i, k]
+                ax += c * x[j, 0]
+                ay += c * x[j, 1]
+                az += c * x[j, 2]
+                if nested:
+                    gx = pair_g[i, k, 0]
+                    gy = pair_g[i, k, 1]
+                    gz = pair_g[i, k, 2]
+                    bx += tg[j, 0] * gx + tg[j, 1] * gy + tg[j, 2] * gz
+                    by += tg[j, 3] * gx + tg[j, 4] * gy + tg[j, 5] * gz
+                    bz += tg[j, 6] * gx + tg[j, 7] * gy + tg[j, 8] * gz
+        else:
+            for k in range(nbr_n[i]):
+                j = nbr[i, k]
+                c = pair_c[i, k]
+                ax += c * x[j, 0]
+                ay += c * x[j, 1]
+                if nested:
+                    gx = pair_g[i, k, 0]
+                    gy = pair_g[i, k, 1]
+                    bx += tg[j, 0] * gx + tg[j, 1] * gy
+                    by += tg[j, 3] * gx + tg[j, 4] * gy
         d = diag[i]
         if walls != WALLS_GIVEN:
             d += mirror[i]
@@ -378,7 +404,7 @@ def _apply(ps, nb, phys, vs, x, out, dt):
     nested = phys.scheme == MORRIS_FULL
     if nested:
         _transposed_gradient(ps, nb, phys, x, False, vs.tg)
-    return _pair_product(ps, nb, vs, x, vs.tg, out, True, -vs.theta_step[0] * dt, -dt, nested, WALLS_ZERO)
+    return _pair_product(ps, nb, phys, vs, x, vs.tg, out, True, -vs.theta_step[0] * dt, -dt, nested, WALLS_ZERO)
 
 
 @pjit
@@ -527,7 +553,7 @@ def _walls_rhs(ps, grid, nb, phys, vs, dt):
     nested = phys.scheme == MORRIS_FULL
     if nested:
         _transposed_gradient(ps, nb, phys, c, True, vs.tg)
-    _pair_product(ps, nb, vs, c, vs.tg, b, False, vs.theta_step[0], 1.0, nested, WALLS_MIRROR)
+    _pair_product(ps, nb, phys, vs, c, vs.tg, b, False, vs.theta_step[0], 1.0, nested, WALLS_MIRROR)
     for i in range(c.shape[0]):
         for a in range(3):
             b[i, a] = vs.vstar[i, a] + dt * b[i, a] if kind[i] == FLUID else 0.0
@@ -595,11 +621,11 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     _extrapolate(ps, vs, dt, float(log.limit_counts.sum()))
     if nested:
         _transposed_gradient(ps, nb, phys, x, True, tg)
-    _pair_product(ps, nb, vs, x, tg, r, False, theta, 1.0, nested, WALLS_MIRROR)
+    _pair_product(ps, nb, phys, vs, x, tg, r, False, theta, 1.0, nested, WALLS_MIRROR)
     # the explicit share of the Morris term, at v(t) (vvisc: v(t) on fluid rows, ghost
     # velocities on walls; the nested term's weight is 0 here), kept for the restarts' v*'
     if theta < 1.0:
-        _pair_product(ps, nb, vs, vvisc, tg, a_old, False, 1.0 - theta, 0.0, False, WALLS_GIVEN)
+        _pair_product(ps, nb, phys, vs, vvisc, tg, a_old, False, 1.0 - theta, 0.0, False, WALLS_GIVEN)
     else:
         a_old[:] = 0.0
     for i in range(n):
