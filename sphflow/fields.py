@@ -58,6 +58,9 @@ PARTICLE_ARRAYS: tuple[ParticleArray, ...] = (
     ParticleArray("vel_prev", 3, "f8", "m s-1",
                   "velocity at the start of the previous step (the implicit step's extrapolated first guess)",
                   CARRIED_WITH_IMPLICIT),
+    ParticleArray("vel_prev2", 3, "f8", "m s-1",
+                  "velocity at the start of the step before the previous one (the same)",
+                  CARRIED_WITH_IMPLICIT),
     # rates and derived per-particle quantities, recomputed every step
     ParticleArray("acc", 3, "f8", "m s-2", "dv/dt"),
     ParticleArray("drho", 0, "f8", "kg m-3 s-1", "drho/dt"),

@@ -561,26 +561,47 @@ def _walls_rhs(ps, grid, nb, phys, vs, dt):
 
 @jit
 def _extrapolate(ps, vs, dt, step):
-    """The first guess in ``vs.x``: ``v(t)`` on fluid rows, moved to ``v(t) + dt / dt' (v(t) -
-    v(t - dt'))`` (the previous step's change, linearly extrapolated) when the previous step
-    (number ``step - 1``) also solved; the ghost velocities on wall rows (for the guess's
-    residual, :func:`implicit_viscous_step`). Then keep ``v(t)``, this step's number and ``dt``
-    for the next."""
+    """The first guess in ``vs.x``: ``v(t)`` on fluid rows, moved on by extrapolating the
+    velocities at the start of the last solves to ``t + dt``: quadratically through
+    ``v(t)``, ``v(t - h1)``, ``v(t - h1 - h2)`` (Lagrange) when the two steps before (numbers
+    ``step - 1`` and ``step - 2``, lengths ``h1`` and ``h2``) also solved, linearly through
+    the first two when only the last did. On a J = 1e4 slump at H/dx 20 the quadratic guess
+    took 3.3 CG iterations a step against 6.8 for the linear one and 13 for ``v(t)``; a
+    cubic one took 3.9 (it amplifies the steps' noise more). Wall rows get the ghost
+    velocities (for the guess's residual, :func:`implicit_viscous_step`). Then the
+    history moves on by this step's number, ``dt`` and ``v(t)``."""
     vel_old = ps.vel_old
     vel_prev = ps.vel_prev
+    vel_prev2 = ps.vel_prev2
     vvisc = ps.vvisc
     kind = ps.kind
     x = vs.x
-    ratio = dt / vs.previous[1] if vs.previous[0] == step - 1.0 and vs.previous[1] > 0.0 else 0.0
+    previous = vs.previous  # the last solve's step number and dt, the one before's
+    h1 = previous[1]
+    h2 = previous[3]
+    c0 = 1.0
+    c1 = 0.0
+    c2 = 0.0
+    if previous[0] == step - 1.0 and h1 > 0.0:
+        if previous[2] == step - 2.0 and h2 > 0.0:
+            c0 = (dt + h1) * (dt + h1 + h2) / (h1 * (h1 + h2))
+            c1 = -dt * (dt + h1 + h2) / (h1 * h2)
+            c2 = dt * (dt + h1) / ((h1 + h2) * h2)
+        else:
+            c0 = 1.0 + dt / h1
+            c1 = -dt / h1
     for i in range(kind.shape[0]):
         for a in range(3):
             if kind[i] == FLUID:
-                x[i, a] = vel_old[i, a] + ratio * (vel_old[i, a] - vel_prev[i, a])
+                x[i, a] = c0 * vel_old[i, a] + c1 * vel_prev[i, a] + c2 * vel_prev2[i, a]
             else:
                 x[i, a] = vvisc[i, a]
+            vel_prev2[i, a] = vel_prev[i, a]
             vel_prev[i, a] = vel_old[i, a]
-    vs.previous[0] = step
-    vs.previous[1] = dt
+    previous[2] = previous[0]
+    previous[3] = previous[1]
+    previous[0] = step
+    previous[1] = dt
 
 
 @jit

@@ -425,7 +425,7 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
         **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar", "a_old")},
         tg=np.zeros((rows, 9)), diag=np.zeros(rows), morris_diag=np.zeros(rows), mirror=np.zeros(rows),
         nested_sum=np.zeros((rows, 3)), theta_step=np.ones(1),
-        previous=np.array([-10.0, 0.0]),
+        previous=np.array([-10.0, 0.0, -10.0, 0.0]),
     )
 
 

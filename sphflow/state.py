@@ -234,7 +234,7 @@ class ViscousSolver(NamedTuple):
     mirror: np.ndarray  # (n,) the walls' per-pair mirror on the Morris diagonal (per unit dt)
     nested_sum: np.ndarray  # (n, 3) sum_j of the nested divergence's pair vectors
     theta_step: np.ndarray  # (1,) the theta of this step
-    previous: np.ndarray  # (2,) the last solve's step number (the limit counts' sum) and its dt
+    previous: np.ndarray  # (4,) the last solve's step number (the limit counts' sum) and dt, the one before's
 
 
 # pressure solvers (PressureSolver.mode)
