@@ -40,11 +40,13 @@ product: the Morris pair coefficient is symmetric in ``i, j``, and the symmetric
 divergence ``(T_i + T_j)`` is minus the adjoint of the difference gradient, so the nested
 term is ``-sum_i V_i eta_i tr(G_i(w) G_i(v))``. Conjugate gradients therefore run in the
 ``M`` inner product on ``B v = v - dt (theta a_morris + a_nested)_lin(v)``, Jacobi-
-preconditioned with the Morris diagonal, warm-started from the velocity before the step
-(exact in a steady flow or a plug) moved on by the previous step's change when that step
-also solved (:func:`_extrapolate`: half the iterations on a stiff slump). The stopping
-test is on a force scale, not on ``|v|`` (near zero in a plug): the mass-weighted rms of
-the residual, divided by ``dt``, below ``tolerance * force_scale``.
+preconditioned with the Morris diagonal (the walls' mirror in it), warm-started from the
+velocities at the start of the last three steps extrapolated to the end of this one
+(:func:`_extrapolate`: a quarter of the iterations of ``v(t)`` on a stiff slump). The
+operator's pair coefficients are computed once per solve (:func:`_pair_coefficients`),
+so a product is two passes of multiply-adds over the neighbour lists. The stopping test
+is on a force scale, not on ``|v|`` (near zero in a plug): the mass-weighted rms of the
+residual, divided by ``dt``, below ``tolerance * force_scale``.
 
 The viscosity is lagged one step: pass A takes ``eta(|D|)``, the ghost velocities and
 the wall ``T`` at the velocity before the step (one linear solve per step; at the
@@ -119,6 +121,11 @@ _MIRROR_CAP = 2.0
 # the stiffest mode's largest amplitude ratio per step allowed to the theta scheme (it
 # rings with a negative ratio): theta = 2/3 at infinite stiffness
 RINGING = 0.5
+# a solve left with its residual above this many times the tolerance has failed (the CG
+# broke down, the operator not positive definite along a direction, or ran out of
+# iterations far from the answer) and stops the run: the broken J = 1e4 slump solve of
+# d89ce52 was left at 5.9e6 times its tolerance and the run went on to blow up
+FAILED_RESIDUAL = 1e3
 
 
 @jit
@@ -613,8 +620,10 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     velocities, wall ``T``) of pass A taken at ``v(t)`` (``ps.vvisc``). Solves
     ``v = v* + dt ((1 - theta) a_morris(v(t)) + theta a_morris(v) + a_nested(v))`` from
     the guess of :func:`_extrapolate`, whose residual needs one application of the affine
-    operator (``a(v) = a_lin(v) + a(0)``): ``r0 = v* - x0 + dt a(x0)``. Adds the iterations to ``log.viscous_iterations``
-    and keeps the largest residual in ``log.viscous_residual``.
+    operator (``a(v) = a_lin(v) + a(0)``): ``r0 = v* - x0 + dt a(x0)``. Adds the
+    iterations to ``log.viscous_iterations`` and keeps the largest residual in
+    ``log.viscous_residual``. Returns True when a solve failed: its residual left above
+    ``FAILED_RESIDUAL`` times the tolerance.
     """
     vel = ps.vel
     vvisc = ps.vvisc
@@ -660,6 +669,7 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
                 vstar[i, a] = 0.0
     passes = 0
     restart = False
+    failed = False
     while True:
         picard = 0
         while True:
@@ -670,6 +680,7 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
             restart = True
             log.viscous_iterations[0] += iterations
             log.viscous_residual[0] = max(log.viscous_residual[0], residual / vs.force_scale)
+            failed = failed or residual > FAILED_RESIDUAL * vs.tolerance * vs.force_scale
             picard += 1
             if picard >= vs.picard_iterations:
                 break
@@ -697,12 +708,14 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
                     vel_old[i, a] = vel[i, a]
         wall_ghost_velocity(ps, grid, nb, phys, vel)
     log.viscous_solves[0] += 1
+    return failed
 
 
 def viscous_step(ps, grid, nb, phys, vs, dt, log):
     """The implicit viscous step of a run with a ViscousSolver, nothing for an explicit
     run (a NoViscousSolver): chosen by the record's type when the caller compiles, so an
-    explicit run never compiles the solver (it doubled the cold compile time)."""
+    explicit run never compiles the solver (it doubled the cold compile time). Returns
+    True when the solve failed (:func:`implicit_viscous_step`)."""
     raise NotImplementedError("called from compiled code only")
 
 
@@ -710,9 +723,9 @@ def viscous_step(ps, grid, nb, phys, vs, dt, log):
 def _viscous_step_for(ps, grid, nb, phys, vs, dt, log):
     if isinstance(vs, types.BaseNamedTuple) and vs.instance_class is NoViscousSolver:
         def nothing(ps, grid, nb, phys, vs, dt, log):
-            return None
+            return False
         return nothing
 
     def solve(ps, grid, nb, phys, vs, dt, log):
-        implicit_viscous_step(ps, grid, nb, phys, vs, dt, log)
+        return implicit_viscous_step(ps, grid, nb, phys, vs, dt, log)
     return solve

@@ -41,7 +41,7 @@ shortened to land exactly on the next frame time. Which limit governed is counte
 After every step the fluid is checked: a non-finite position, velocity or density, a
 density deviation beyond ``max_density_deviation``, a speed above the sound speed
 (weak compressibility has broken down) or a particle outside the domain stops the run
-with the row, the step and the limit.
+with the row, the step and the limit; so does an implicit viscous solve that failed.
 """
 
 from __future__ import annotations
@@ -66,6 +66,7 @@ SPEED_LIMIT = 4
 LEFT_DOMAIN = 5
 STEP_BUDGET = 6
 NEIGHBOUR_CAPACITY = 7  # not a failure: grow the lists and resume the step
+VISCOUS_SOLVE = 8  # the implicit viscous solve failed (sphflow.implicit_viscosity.FAILED_RESIDUAL)
 
 # Non-finite test that survives the engine's fastmath flags: with "reassoc" and "nsz"
 # together LLVM folds math.isfinite(x + y) to True (measured with Numba 0.68: a NaN
@@ -410,10 +411,13 @@ def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chu
         if largest > nb.nbr.shape[1]:
             return t, steps, NEIGHBOUR_CAPACITY, -1
         kick(vel, acc, kind, 0.5 * dt)
+        failed = False
         if implicit:
-            viscous_step(ps, grid, nb, phys, vs, dt, log)
+            failed = viscous_step(ps, grid, nb, phys, vs, dt, log)
         t = t_target if last else t + dt
         steps += 1
+        if failed:
+            return t, steps, VISCOUS_SOLVE, -1
         vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.corrected, ps.kernel_correction)
         if bad > 0 or dmax > ctl.max_dev or vmax > c0:
             row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, ctl.max_dev, c0)

@@ -119,7 +119,7 @@ from sphflow.implicit_viscosity import viscous_step
 from sphflow.kernels import kernel_shape
 from sphflow.integrator import (
     CHUNK_DONE, LEFT_DOMAIN, LIMIT_COURANT, LIMIT_FORCE, LIMIT_THERMAL, LIMIT_VISCOUS,
-    NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET, STEP_BUDGET, _finite, _permute, _permute_rows, copy_fluid, drift,
+    NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET, STEP_BUDGET, VISCOUS_SOLVE, _finite, _permute, _permute_rows, copy_fluid, drift,
     drift_fluid, find_offender, record_step, scan_fluid, sort_by_cell,
 )
 from sphflow.particles import FLUID
@@ -1092,6 +1092,7 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
         if pv.mode == ISPH:
             copy_fluid(vel, pv.v_start, kind)
         _kick_full(vel, acc, kind, dt)
+        failed = False
         if implicit:
             # the viscous step sees the velocity predicted with the previous pressure (an
             # incremental splitting): on v(t) + dt g alone it took up part of the weight
@@ -1102,7 +1103,7 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
             else:
                 pressure_acceleration(ps, grid, nb, phys, ps.p, pv.wall_mirror, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
             _finish(vel, pv.ap, kind, dt)
-            viscous_step(ps, grid, nb, phys, vs, dt, log)
+            failed = viscous_step(ps, grid, nb, phys, vs, dt, log)
             _finish(vel, pv.ap, kind, -dt)
         # pressure: rho* with v*, the Poisson solve, the projection
         if pv.mode == ISPH:
@@ -1135,6 +1136,8 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
         _permute_rows(acc, nb.order, nb.scratch_vec)
         t = t_target if last else t + dt
         steps += 1
+        if failed:
+            return t, steps, VISCOUS_SOLVE, -1
         vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.corrected, ps.kernel_correction)
         if bad > 0 or dmax > ctl.max_dev or vmax > c0:
             row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, ctl.max_dev, c0)

@@ -18,9 +18,10 @@ from sphflow.derived import Derived, derive
 from sphflow.fields import CARRIED, CARRIED_WITH_HEAT, CARRIED_WITH_IMPLICIT, FLUID, KIND_MEANINGS, OUTPUT_FIELDS, carried, frame_columns
 from sphflow.forces import MORRIS, MORRIS_FULL, VISCOSITY_MEANS, VISCOUS_SCHEMES, WALL_AV
 from sphflow.kernels import morris_stiffness_ratio
+from sphflow.implicit_viscosity import FAILED_RESIDUAL
 from sphflow.integrator import (
     CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_NAMES, NEIGHBOUR_CAPACITY, NON_FINITE,
-    REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, evaluate_rates, sort_by_cell, step_until,
+    REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, VISCOUS_SOLVE, evaluate_rates, sort_by_cell, step_until,
 )
 from sphflow.neighbours import make_grid
 from sphflow.particles import build_particles
@@ -368,6 +369,15 @@ class Simulation:
         if status == STEP_BUDGET:
             return (f"step budget of {s.numerics.max_steps} steps exhausted {at} "
                     f"(t_end = {s.t_end:g} s)"), "max_steps", pid
+        if status == VISCOUS_SOLVE:
+            num = s.numerics
+            residual = float(self.log.viscous_residual[0])
+            return (f"implicit viscous solve failed {at}: its residual was left at {residual:.3g} times the force "
+                    f"scale, {residual / num.implicit_tolerance:.3g} times numerics.implicit_tolerance "
+                    f"({num.implicit_tolerance:g}; a run stops above {FAILED_RESIDUAL:g} times), within "
+                    f"numerics.implicit_max_iterations ({num.implicit_max_iterations}); the conjugate gradients ran "
+                    "out of iterations or broke down (the viscous operator not positive definite)"), \
+                "implicit_tolerance", pid
         return f"unknown failure {status} {at}", "unknown", pid
 
     def summary_counts(self) -> dict:

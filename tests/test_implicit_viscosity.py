@@ -160,6 +160,23 @@ def test_stiff_slump_deposit_matches_the_explicit_run():
     assert imp.attrs["steps_limited_by_viscous"] == 0
 
 
+def test_failed_viscous_solve_stops_the_run_and_keeps_the_frames(tmp_path):
+    """A solve left far above its tolerance (here one CG iteration for a 1e-10 tolerance;
+    in the wild a breakdown, as the J = 1e4 slump's of d89ce52, left at 5.9e6 times its
+    tolerance before it blew up) stops the run with a SimulationError that names the
+    settings, not a run reported as succeeded; the frames before it stay in the file."""
+    out = tmp_path / "stiff.nc"
+    s = _stiff_slump(1e4, viscosity_solver="implicit", implicit_max_iterations=1, implicit_tolerance=1e-10)
+    with pytest.raises(sphflow.SimulationError, match="implicit viscous solve failed") as info:
+        sphflow.run(s, output=out)
+    err = info.value
+    assert err.limit == "implicit_tolerance" and err.step >= 1
+    assert "numerics.implicit_max_iterations (1)" in err.reason and "numerics.implicit_tolerance" in err.reason
+    ds = sphflow.open_run(out)
+    assert ds.attrs["status"] == "failed" and "implicit viscous solve failed" in ds.attrs["failure_reason"]
+    assert ds.sizes["time"] >= 1 and np.all(np.isfinite(ds.y.values))
+
+
 def test_picard_iterations_and_auto():
     """Iterating the law (Picard) changes the lagged deposit by under 1 %; auto takes the
     implicit step where the viscous limit is far below the others (the stiff column) and
