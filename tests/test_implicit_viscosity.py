@@ -57,16 +57,28 @@ def test_couette_start_up_at_every_frame():
     0.04-0.095 % against 0.013-0.037 % (up to 7x where the explicit error passes through
     its minimum), where the explicit error moves by 4e-4 with its own step factor (0.02 to
     0.05). Bounds: 1.35x the explicit error, or 0.1 % (the Couette tolerance of
-    test_flows.py). A slow wall makes the sound step 40x the viscous one: the held ghosts
+    test_flows.py); and against the explicit error at dt -> 0 (below). A slow wall makes the sound step 40x the viscous one: the held ghosts
     alone blew that run up at 20 across; at 10 across, with the mirror only on rows
     coupled strongly to the walls, its row by the moving wall sat at 0.56 U (0.95 U
     expected) and the run ended 21 % off at 1 s, reported as succeeded (now 2.8e-6)."""
     errs = {}
-    for solver in ("explicit", "implicit"):
+    for solver, factor in (("explicit", 0.04), ("implicit", 0.04), ("explicit", 0.01), ("explicit", 0.005)):
         s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 20, wall_velocity=1e-3, t_end=0.5,
-                                   viscosity_solver=solver)
-        errs[solver] = _frame_errors(sphflow.run(s), couette_error, WIDTH, 1e-3, NU)
-    assert np.all(errs["implicit"] <= np.maximum(1.35 * errs["explicit"], 1e-3)), errs
+                                   viscosity_solver=solver, viscous_dt_factor=factor)
+        errs[solver, factor] = _frame_errors(sphflow.run(s), couette_error, WIDTH, 1e-3, NU)
+    implicit, explicit = errs["implicit", 0.04], errs["explicit", 0.04]
+    assert np.all(implicit <= np.maximum(1.35 * explicit, 1e-3)), errs
+    # The explicit error in the later frames is low by a cancellation: its first-order
+    # time error offsets the spatial one, and it rises towards the implicit's as its factor
+    # falls (frame 7: 0.013 / 0.055 / 0.084 / 0.099 % at 0.04 / 0.02 / 0.01 / 0.005),
+    # while the implicit's does not move with its step (0.095 %, 0.109 % at a quarter of
+    # it). Against the explicit extrapolated to dt -> 0 (Richardson, first order, from 0.01
+    # and 0.005) the implicit step is within 10 % from t = 0.075 s (measured 0.75-1.0x),
+    # and in the first two frames (the wall's jump: 1.31x / 1.10x of it) below the
+    # explicit run at its default factor.
+    converged = 2.0 * errs["explicit", 0.005] - errs["explicit", 0.01]
+    assert np.all(implicit[2:] <= 1.1 * converged[2:]), (implicit, converged)
+    assert np.all(implicit[:2] < explicit[:2])
     s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 20, wall_velocity=1.25e-5, t_end=0.4, output_interval=0.1,
                                viscosity_solver="implicit")
     slow = sphflow.run(s)
