@@ -77,10 +77,11 @@ from sphflow.state import NoViscousSolver
 
 
 @jit
-def _velocity_gradient(i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz, corrected, kcorr):
-    """``(grad x)_i = sum_j V_j (x_j - x_i) (x) F_ij r_ij`` over a fluid row's neighbour
-    list (times ``B_i`` with the kernel correction, as in pass A), as (d/dx, d/dy, d/dz
-    of x_0, then of x_1, then of x_2)."""
+def _row_gradient(i, nbr, nbr_n, pair_w, x, three_d, corrected, kcorr):
+    """``(grad x)_i = sum_j (x_j - x_i) (x) w_ij`` over a fluid row's neighbour list, with the
+    pair weights ``w_ij = V_j F_ij r_ij`` of :func:`_pair_coefficients` (times ``B_i`` with
+    the kernel correction, as in pass A), as (d/dx, d/dy, d/dz of x_0, then of x_1, then
+    of x_2). In 2D the z parts (zero) are left out: half the multiply-adds."""
     gxx = 0.0
     gxy = 0.0
     gxz = 0.0
@@ -90,23 +91,35 @@ def _velocity_gradient(i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, 
     gzx = 0.0
     gzy = 0.0
     gzz = 0.0
-    for k in range(nbr_n[i]):
-        j = nbr[i, k]
-        rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
-                                   px, py, pz, lx, ly, lz)
-        vf = mass[j] / rho[j] * nbr_f[i, k]
-        du = vf * (x[j, 0] - x[i, 0])
-        dv = vf * (x[j, 1] - x[i, 1])
-        dw = vf * (x[j, 2] - x[i, 2])
-        gxx += du * rx
-        gxy += du * ry
-        gxz += du * rz
-        gyx += dv * rx
-        gyy += dv * ry
-        gyz += dv * rz
-        gzx += dw * rx
-        gzy += dw * ry
-        gzz += dw * rz
+    if three_d:
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            du = x[j, 0] - x[i, 0]
+            dv = x[j, 1] - x[i, 1]
+            dw = x[j, 2] - x[i, 2]
+            wx = pair_w[i, k, 0]
+            wy = pair_w[i, k, 1]
+            wz = pair_w[i, k, 2]
+            gxx += du * wx
+            gxy += du * wy
+            gxz += du * wz
+            gyx += dv * wx
+            gyy += dv * wy
+            gyz += dv * wz
+            gzx += dw * wx
+            gzy += dw * wy
+            gzz += dw * wz
+    else:
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            du = x[j, 0] - x[i, 0]
+            dv = x[j, 1] - x[i, 1]
+            wx = pair_w[i, k, 0]
+            wy = pair_w[i, k, 1]
+            gxx += du * wx
+            gxy += du * wy
+            gyx += dv * wx
+            gyy += dv * wy
     if corrected:
         return corrected_gradient(gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz, kcorr, i)
     return gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz
@@ -245,8 +258,8 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
 def _transposed_gradient(ps, nb, phys, x, walls_on, tg):
     """``T_i = eta_i s_i (grad x)_i^T`` of fluid rows into ``tg`` (row-major 3x3; ``s_i`` the
     nested term's share, :func:`sphflow.forces.nested_viscosity_share`), from the pair
-    weights; wall velocities enter through ``x``'s wall rows. Wall rows get their pass-A
-    value (``s_i stress_t``) with ``walls_on``, else 0."""
+    weights (:func:`_row_gradient`); wall velocities enter through ``x``'s wall rows. Wall
+    rows get their pass-A value (``s_i stress_t``) with ``walls_on``, else 0."""
     kind = ps.kind
     eta = ps.eta
     stress_t = ps.stress_t
@@ -256,53 +269,14 @@ def _transposed_gradient(ps, nb, phys, x, walls_on, tg):
     nbr_n = nb.nbr_n
     pair_w = nb.pair_w
     corrected = phys.corrected
-    three_d = phys.dim == 3  # in 2D the z parts are zero: half the multiply-adds
+    three_d = phys.dim == 3
     for i in prange(kind.shape[0]):
         if kind[i] != FLUID:
             for a in range(9):
                 tg[i, a] = share[i] * stress_t[i, a] if walls_on else 0.0
             continue
-        gxx = 0.0
-        gxy = 0.0
-        gxz = 0.0
-        gyx = 0.0
-        gyy = 0.0
-        gyz = 0.0
-        gzx = 0.0
-        gzy = 0.0
-        gzz = 0.0
-        if three_d:
-            for k in range(nbr_n[i]):
-                j = nbr[i, k]
-                du = x[j, 0] - x[i, 0]
-                dv = x[j, 1] - x[i, 1]
-                dw = x[j, 2] - x[i, 2]
-                wx = pair_w[i, k, 0]
-                wy = pair_w[i, k, 1]
-                wz = pair_w[i, k, 2]
-                gxx += du * wx
-                gxy += du * wy
-                gxz += du * wz
-                gyx += dv * wx
-                gyy += dv * wy
-                gyz += dv * wz
-                gzx += dw * wx
-                gzy += dw * wy
-                gzz += dw * wz
-        else:
-            for k in range(nbr_n[i]):
-                j = nbr[i, k]
-                du = x[j, 0] - x[i, 0]
-                dv = x[j, 1] - x[i, 1]
-                wx = pair_w[i, k, 0]
-                wy = pair_w[i, k, 1]
-                gxx += du * wx
-                gxy += du * wy
-                gyx += dv * wx
-                gyy += dv * wy
-        if corrected:
-            gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = corrected_gradient(
-                gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz, kcorr, i)
+        gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = _row_gradient(i, nbr, nbr_n, pair_w, x, three_d,
+                                                                    corrected, kcorr)
         e = eta[i] * share[i]
         tg[i, 0] = e * gxx
         tg[i, 1] = e * gyx
@@ -325,7 +299,8 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, nested, walls):
     operator of the solve); WALLS_GIVEN takes their velocity from ``x``'s wall rows (the
     ghost velocities); WALLS_MIRROR the whole mirror ``x_w = g_w - beta (x_i - v_i(t))``
     (``g_w`` in ``x``'s wall rows: ``mirror_i (v_i(t) - x_i)`` more). The nested term is
-    ``T_i . sum_j g_ij + sum_j T_j . g_ij``. In 2D the z parts (zero) are left out. Returns ``sum_i m_i x_i . out_i``."""
+    ``T_i . sum_j g_ij + sum_j T_j . g_ij``. In 2D the z parts (zero) are left out.
+    Returns ``sum_i m_i x_i . out_i``."""
     kind = ps.kind
     mass = ps.mass
     vel_old = ps.vel_old
@@ -507,38 +482,28 @@ def _residual(ps, grid, nb, phys, vs, dt):
 
 
 @pjit
-def _update_viscosity(ps, grid, nb, phys, x):
+def _update_viscosity(ps, nb, phys, x):
     """``|D|`` and ``eta`` of fluid rows from the velocity ``x`` (wall rows: their ghost
-    velocities); returns the largest relative change of ``eta``."""
-    pos = ps.pos
-    rho = ps.rho
-    mass = ps.mass
+    velocities), with the step's pair weights; returns the largest relative change of ``eta``."""
     kind = ps.kind
     eta = ps.eta
     shear_rate = ps.shear_rate
     temp = ps.temp
     kcorr = ps.kernel_correction
     nbr = nb.nbr
-    nbr_f = nb.nbr_f
     nbr_n = nb.nbr_n
-    length = grid.length
-    periodic = grid.periodic
+    pair_w = nb.pair_w
     corrected = phys.corrected
+    three_d = phys.dim == 3
     law = phys.law_id
     law_params = phys.law_params
     thermal = phys.thermal
-    px = periodic[0]
-    py = periodic[1]
-    pz = periodic[2]
-    lx = length[0]
-    ly = length[1]
-    lz = length[2]
     change = 0.0
-    for i in prange(pos.shape[0]):
+    for i in prange(kind.shape[0]):
         if kind[i] != FLUID:
             continue
-        gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = _velocity_gradient(
-            i, pos, rho, mass, x, nbr, nbr_f, nbr_n, px, py, pz, lx, ly, lz, corrected, kcorr)
+        gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = _row_gradient(i, nbr, nbr_n, pair_w, x, three_d,
+                                                                    corrected, kcorr)
         g = deformation_intensity(gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz)
         e = viscosity_at(law, law_params, thermal, temp[i], g)
         change = max(change, abs(e - eta[i]) / max(e, eta[i]))
@@ -688,7 +653,7 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
                 if kind[i] != FLUID:
                     for a in range(3):
                         x[i, a] = vvisc[i, a]
-            change = _update_viscosity(ps, grid, nb, phys, x)
+            change = _update_viscosity(ps, nb, phys, x)
             nested_viscosity_share(ps, nb, phys)
             _pair_coefficients(ps, grid, nb, phys, vs)  # the operator follows eta
             if change < vs.picard_tolerance:
