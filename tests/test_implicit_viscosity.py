@@ -73,9 +73,11 @@ def test_couette_start_up_at_every_frame():
     # falls (frame 7: 0.013 / 0.055 / 0.084 / 0.099 % at 0.04 / 0.02 / 0.01 / 0.005),
     # while the implicit's does not move with its step (0.095 %, 0.109 % at a quarter of
     # it). Against the explicit extrapolated to dt -> 0 (Richardson, first order, from 0.01
-    # and 0.005) the implicit step is within 10 % from t = 0.075 s (measured 0.75-1.0x),
-    # and in the first two frames (the wall's jump: 1.31x / 1.10x of it) below the
-    # explicit run at its default factor.
+    # and 0.005) the implicit step is within 10 % from t = 0.075 s (measured 0.75-1.04x).
+    # In the first two frames (the wall's jump) it is below the explicit run at its default
+    # factor; there its own time error shows at t = 0.025 s: 0.344 % at its step, 0.292 %
+    # at a quarter of it, 0.289 % at 1/16, against the explicit 0.259 / 0.271 % at factors
+    # 0.005 / 0.0025 (about 0.28 % at dt -> 0).
     converged = 2.0 * errs["explicit", 0.005] - errs["explicit", 0.01]
     assert np.all(implicit[2:] <= 1.1 * converged[2:]), (implicit, converged)
     assert np.all(implicit[:2] < explicit[:2])
