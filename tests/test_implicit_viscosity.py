@@ -81,6 +81,14 @@ def test_couette_start_up_at_every_frame():
     converged = 2.0 * errs["explicit", 0.005] - errs["explicit", 0.01]
     assert np.all(implicit[2:] <= 1.1 * converged[2:]), (implicit, converged)
     assert np.all(implicit[:2] < explicit[:2])
+    # With the ghost velocities refitted to the new velocities (two wall passes: the walls
+    # implicit too) the implicit step is the time-converged answer at every frame, the
+    # wall's jump included (measured 0.99-1.06x of the extrapolated explicit): what is
+    # left at one pass is the ghosts' lag of one step.
+    s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 20, wall_velocity=1e-3, t_end=0.5,
+                               viscosity_solver="implicit", implicit_wall_passes=2)
+    refitted = _frame_errors(sphflow.run(s), couette_error, WIDTH, 1e-3, NU)
+    assert np.all(np.abs(refitted / converged - 1.0) < 0.1), (refitted, converged)
     s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 20, wall_velocity=1.25e-5, t_end=0.4, output_interval=0.1,
                                viscosity_solver="implicit")
     slow = sphflow.run(s)
