@@ -389,6 +389,18 @@ def _apply(ps, nb, phys, vs, x, out, dt):
     return _pair_product(ps, nb, phys, vs, x, vs.tg, out, True, -vs.theta_step[0] * dt, -dt, nested, WALLS_ZERO)
 
 
+@jit
+def _affine_acceleration(ps, nb, phys, vs, x, out, theta):
+    """``out = theta a_morris(x) + a_nested(x)`` on fluid rows with the walls as the step has
+    them: ``x``'s wall rows hold the ghost velocities, the Morris pairs take the per-pair
+    mirror and the nested term the walls' pass-A ``T`` (the affine operator, ``a_lin(x) +
+    a(0)``: the first guess's residual, and at ``x = 0`` on fluid rows the walls' part)."""
+    nested = phys.scheme == MORRIS_FULL
+    if nested:
+        _transposed_gradient(ps, nb, phys, x, True, vs.tg)
+    _pair_product(ps, nb, phys, vs, x, vs.tg, out, False, theta, 1.0, nested, WALLS_MIRROR)
+
+
 @pjit
 def _invert_diagonal(kind, dt, diag, mirror, inverse):
     """The Jacobi preconditioner ``1 / (1 + dt (d_i + mirror_i))`` of ``B`` (its Morris
@@ -522,10 +534,7 @@ def _walls_rhs(ps, grid, nb, phys, vs, dt):
     for i in range(c.shape[0]):
         for a in range(3):
             c[i, a] = 0.0 if kind[i] == FLUID else ps.vvisc[i, a]
-    nested = phys.scheme == MORRIS_FULL
-    if nested:
-        _transposed_gradient(ps, nb, phys, c, True, vs.tg)
-    _pair_product(ps, nb, phys, vs, c, vs.tg, b, False, vs.theta_step[0], 1.0, nested, WALLS_MIRROR)
+    _affine_acceleration(ps, nb, phys, vs, c, b, vs.theta_step[0])
     for i in range(c.shape[0]):
         for a in range(3):
             b[i, a] = vs.vstar[i, a] + dt * b[i, a] if kind[i] == FLUID else 0.0
@@ -600,7 +609,6 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     a_old = vs.a_old
     vstar = vs.vstar
     n = vel.shape[0]
-    nested = phys.scheme == MORRIS_FULL
     # theta for this step: the smallest (from vs.theta) that damps the stiffest mode by at
     # least RINGING a step, (1 - (1 - theta) x) / (1 + theta x) >= -RINGING with x = dt lam,
     # lam the lattice's largest eigenvalue over the diagonal (vs.stiffness_ratio) times
@@ -614,9 +622,7 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     # with the walls' mirror and ghosts at x0, a(x0) = a_lin(x0) + c):
     # r0 = v* - x0 + dt ((1 - theta) a_morris(v(t)) + theta a_morris(x0) + a_nested(x0))
     _extrapolate(ps, vs, dt, float(log.limit_counts.sum()))
-    if nested:
-        _transposed_gradient(ps, nb, phys, x, True, tg)
-    _pair_product(ps, nb, phys, vs, x, tg, r, False, theta, 1.0, nested, WALLS_MIRROR)
+    _affine_acceleration(ps, nb, phys, vs, x, r, theta)
     # the explicit share of the Morris term, at v(t) (vvisc: v(t) on fluid rows, ghost
     # velocities on walls; the nested term's weight is 0 here), kept for the restarts' v*'
     if theta < 1.0:

@@ -96,16 +96,20 @@ class Neighbours(NamedTuple):
     pair_g: np.ndarray  # (n, capacity, 3) nested divergence's pair vector m_j F_ij g_ij / (rho_i rho_j)
     pair_w: np.ndarray  # (n, capacity, 3) velocity gradient's weight V_j F_ij r_ij
 
+    @staticmethod
+    def _lists(n: int, capacity: int, pair_rows: int) -> dict:
+        """The arrays sized by the capacity: the lists and the pair coefficients."""
+        return dict(nbr=np.zeros((n, capacity), np.int32), nbr_f=np.zeros((n, capacity)),
+                    pair_c=np.zeros((pair_rows, capacity)), pair_g=np.zeros((pair_rows, capacity, 3)),
+                    pair_w=np.zeros((pair_rows, capacity, 3)))
+
     @classmethod
     def allocate(cls, n: int, ncells: int, capacity: int, pair_terms: bool = False) -> "Neighbours":
-        rows = n if pair_terms else 0
         return cls(
             cell_of=np.zeros(n, np.int64), cell_start=np.zeros(ncells + 1, np.int64),
-            fluid_before=np.zeros(ncells + 1, np.int64), order=np.zeros(n, np.int64),
-            nbr=np.zeros((n, capacity), np.int32), nbr_f=np.zeros((n, capacity)), nbr_n=np.zeros(n, np.int64),
+            fluid_before=np.zeros(ncells + 1, np.int64), order=np.zeros(n, np.int64), nbr_n=np.zeros(n, np.int64),
             scratch_vec=np.zeros((n, 3)), scratch_f=np.zeros(n), scratch_i=np.zeros(n, np.int64),
-            pair_c=np.zeros((rows, capacity)), pair_g=np.zeros((rows, capacity, 3)),
-            pair_w=np.zeros((rows, capacity, 3)),
+            **cls._lists(n, capacity, n if pair_terms else 0),
         )
 
     @property
@@ -113,11 +117,7 @@ class Neighbours(NamedTuple):
         return int(self.nbr.shape[1])
 
     def with_capacity(self, capacity: int) -> "Neighbours":
-        n = self.nbr.shape[0]
-        rows = self.pair_c.shape[0]
-        return self._replace(nbr=np.zeros((n, capacity), np.int32), nbr_f=np.zeros((n, capacity)),
-                             pair_c=np.zeros((rows, capacity)), pair_g=np.zeros((rows, capacity, 3)),
-                             pair_w=np.zeros((rows, capacity, 3)))
+        return self._replace(**self._lists(self.nbr.shape[0], capacity, self.pair_c.shape[0]))
 
 
 class Physics(NamedTuple):
