@@ -1,4 +1,4 @@
-"""Implicit viscous step: the viscous force by a theta scheme, matrix-free over the
+"""Implicit viscous step: the viscous force by a theta scheme or TR-BDF2, matrix-free over the
 neighbour lists pass A builds (in the spirit of Weiler, Koschier, Brand & Bender 2018,
 "A physically consistent implicit viscosity solver for SPH fluids", Comput. Graph.
 Forum 37, and Peer, Ihmsen, Cornelis & Teschner 2015).
@@ -26,6 +26,15 @@ steps, x = 5.5), up to 2/3 where it is stiff (a fixed 0.55 left a slow Couette s
 Poiseuille start-up). With the nested term (a shear-dependent law) theta < 1 rang: a
 Mendes-Dutra channel grew a transverse velocity of 10-15 % of the flow, with theta < 1
 on both terms or on the Morris term alone; so the runner takes theta = 1 there.
+With constant viscosity the default is TR-BDF2 instead (Bank, Coughran, Fichtner,
+Grosse, Rose & Smith 1985; Hosea & Shampine 1996), :func:`implicit_viscous_step`:
+second order in every mode and L-stable, at two solves a step with one operator. The
+theta scheme's stiff steps take theta near 2/3 and theta applies to every mode, so the
+slow ones lose Crank-Nicolson's second order: a slow Couette start-up at 40x the explicit
+viscous step was 1.8-3.6x the explicit error at dt -> 0 at every frame, TR-BDF2 0.88-1.04x
+(with the ghosts refitted once, below: with them held, its first frame was 4.8x). On a
+J = 1e4 slump it took 8.6 CG iterations a step against backward Euler's 3.3, for a
+deposit 0.02 % apart, so shear-dependent laws keep the theta scheme.
 ``c`` holds the walls (their ghost velocities in both terms, their ``T`` from pass A),
 held at their fit to ``v(t)`` during the solve, and every fluid row with wall neighbours
 takes a per-pair mirror (Morris et al. 1997, ``x_w = g_w - (d_w / d_i) (x_i - v_i(t))``,
@@ -57,7 +66,8 @@ a temperature-dependent law) and the system solved again, until the largest rela
 change of ``eta`` falls below ``picard_tolerance``. With ``wall_passes > 1`` the walls'
 ghost velocities are refitted to the new fluid velocities and the system solved again
 (an outer correction: the ghost fit is linear in the fluid velocities but not symmetric,
-so it is not put into the operator).
+so it is not put into the operator); two passes are the default with TR-BDF2, where the
+ghosts' lag of one step was the largest error left (Couette start-up, first frames).
 """
 
 from __future__ import annotations
@@ -586,19 +596,15 @@ def _extrapolate(ps, vs, dt, step):
 
 
 @jit
-def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
-    """The theta step for the viscous force, after the non-viscous kicks.
-
-    Expects ``ps.vel = v*`` (``v(t) + dt/2 (a_nv(t) + a_nv(t + dt))``: the leapfrog of
-    the other forces) and ``ps.vel_old = v(t)``, with the operator (``eta``, ghost
-    velocities, wall ``T``) of pass A taken at ``v(t)`` (``ps.vvisc``). Solves
-    ``v = v* + dt ((1 - theta) a_morris(v(t)) + theta a_morris(v) + a_nested(v))`` from
-    the guess of :func:`_extrapolate`, whose residual needs one application of the affine
-    operator (``a(v) = a_lin(v) + a(0)``): ``r0 = v* - x0 + dt a(x0)``. Adds the
-    iterations to ``log.viscous_iterations`` and keeps the largest residual in
-    ``log.viscous_residual``. Returns True when a solve failed: its residual left above
-    ``FAILED_RESIDUAL`` times the tolerance.
-    """
+def _solve(ps, grid, nb, phys, vs, h, theta, log):
+    """``x = vel + h ((1 - theta) a_morris(vel_old) + theta a_morris(x) + a_nested(x))`` from
+    the first guess in ``vs.x`` (fluid rows; wall rows hold the ghost velocities), with the
+    operator (``eta``, ghost velocities, wall ``T``) of pass A at ``vel_old``; ``vel = x`` at
+    the end. The guess's residual takes one application of the affine operator
+    (``a(v) = a_lin(v) + a(0)``): ``r0 = vel - x0 + h a(x0)``. Adds the iterations to
+    ``log.viscous_iterations``, keeps the largest residual in ``log.viscous_residual``;
+    returns True when a solve failed (its residual left above ``FAILED_RESIDUAL`` times the
+    tolerance)."""
     vel = ps.vel
     vvisc = ps.vvisc
     vel_old = ps.vel_old
@@ -609,19 +615,7 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     a_old = vs.a_old
     vstar = vs.vstar
     n = vel.shape[0]
-    # theta for this step: the smallest (from vs.theta) that damps the stiffest mode by at
-    # least RINGING a step, (1 - (1 - theta) x) / (1 + theta x) >= -RINGING with x = dt lam,
-    # lam the lattice's largest eigenvalue over the diagonal (vs.stiffness_ratio) times
-    # the largest diagonal
-    stiffness = vs.stiffness_ratio * dt * _pair_coefficients(ps, grid, nb, phys, vs)
-    theta = vs.theta
-    if stiffness > 0.0:
-        theta = max(theta, (stiffness - 1.0 - RINGING) / (stiffness * (1.0 + RINGING)))
     vs.theta_step[0] = theta
-    # the guess x0 and its residual in one operator application (the operator is affine:
-    # with the walls' mirror and ghosts at x0, a(x0) = a_lin(x0) + c):
-    # r0 = v* - x0 + dt ((1 - theta) a_morris(v(t)) + theta a_morris(x0) + a_nested(x0))
-    _extrapolate(ps, vs, dt, float(log.limit_counts.sum()))
     _affine_acceleration(ps, nb, phys, vs, x, r, theta)
     # the explicit share of the Morris term, at v(t) (vvisc: v(t) on fluid rows, ghost
     # velocities on walls; the nested term's weight is 0 here), kept for the restarts' v*'
@@ -632,8 +626,8 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     for i in range(n):
         for a in range(3):
             if kind[i] == FLUID:
-                r[i, a] = vel[i, a] - x[i, a] + dt * (r[i, a] + a_old[i, a])
-                vstar[i, a] = vel[i, a] + dt * a_old[i, a]  # v*' for the restarts
+                r[i, a] = vel[i, a] - x[i, a] + h * (r[i, a] + a_old[i, a])
+                vstar[i, a] = vel[i, a] + h * a_old[i, a]  # v*' for the restarts
             else:
                 x[i, a] = 0.0
                 r[i, a] = 0.0
@@ -645,9 +639,9 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
         picard = 0
         while True:
             if restart:
-                _walls_rhs(ps, grid, nb, phys, vs, dt)
-                _residual(ps, grid, nb, phys, vs, dt)
-            iterations, residual = _cg(ps, grid, nb, phys, vs, dt)
+                _walls_rhs(ps, grid, nb, phys, vs, h)
+                _residual(ps, grid, nb, phys, vs, h)
+            iterations, residual = _cg(ps, grid, nb, phys, vs, h)
             restart = True
             log.viscous_iterations[0] += iterations
             log.viscous_residual[0] = max(log.viscous_residual[0], residual / vs.force_scale)
@@ -678,6 +672,78 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
                 for a in range(3):
                     vel_old[i, a] = vel[i, a]
         wall_ghost_velocity(ps, grid, nb, phys, vel)
+    return failed
+
+
+# TR-BDF2 (Bank et al. 1985; Hosea & Shampine 1996) with gamma = 2 - sqrt(2): both stages
+# solve with the same operator, (I - (gamma / 2) dt A), so the pair coefficients serve both
+TR_BDF2_GAMMA = 2.0 - math.sqrt(2.0)
+# the second stage: v(t + dt) = w_g v_g - (w_g - 1) v(t) + (gamma / 2) dt a(v(t + dt))
+TR_BDF2_W = 1.0 / (TR_BDF2_GAMMA * (2.0 - TR_BDF2_GAMMA))
+
+
+@jit
+def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
+    """The implicit step for the viscous force, after the non-viscous kicks.
+
+    Expects ``ps.vel = v*`` (``v(t) + dt/2 (a_nv(t) + a_nv(t + dt))``: the leapfrog of
+    the other forces) and ``ps.vel_old = v(t)``, with the operator (``eta``, ghost
+    velocities, wall ``T``) of pass A taken at ``v(t)`` (``ps.vvisc``), the non-viscous
+    kicks held as a constant acceleration ``F = (v* - v(t)) / dt`` over the step.
+
+    Theta scheme (``vs.tr_bdf2`` False): one solve of
+    ``v = v* + dt ((1 - theta) a_morris(v(t)) + theta a_morris(v) + a_nested(v))``.
+
+    TR-BDF2 (second order and L-stable: the stiff modes are damped, the slow ones keep
+    second order): the trapezoidal rule to ``t + gamma dt``, written as backward Euler to
+    its midpoint, ``x1 = v(t) + h (F + a(x1))`` with ``h = gamma dt / 2`` and
+    ``v_g = 2 x1 - v(t)``; then BDF2 through ``v(t), v_g``:
+    ``v = w v_g - (w - 1) v(t) + h (F + a(v))``. Two solves of ``x - h a(x) = rhs``.
+
+    The first guess is :func:`_extrapolate`'s ``v(t + dt)`` (interpolated to ``t + h``
+    for the first stage). Returns True when a solve failed.
+    """
+    vel = ps.vel
+    kind = ps.kind
+    x = vs.x
+    guess = vs.guess
+    n = vel.shape[0]
+    stiffness = vs.stiffness_ratio * dt * _pair_coefficients(ps, grid, nb, phys, vs)
+    _extrapolate(ps, vs, dt, float(log.limit_counts.sum()))
+    if not vs.tr_bdf2:
+        # theta for this step: the smallest (from vs.theta) that damps the stiffest mode by
+        # at least RINGING a step, (1 - (1 - theta) x) / (1 + theta x) >= -RINGING with
+        # x = dt lam, lam the lattice's largest eigenvalue over the diagonal
+        # (vs.stiffness_ratio) times the largest diagonal
+        theta = vs.theta
+        if stiffness > 0.0:
+            theta = max(theta, (stiffness - 1.0 - RINGING) / (stiffness * (1.0 + RINGING)))
+        failed = _solve(ps, grid, nb, phys, vs, dt, theta, log)
+        log.viscous_solves[0] += 1
+        return failed
+    h = 0.5 * TR_BDF2_GAMMA * dt
+    s = h / dt
+    # v(t) is vel_prev from here (_extrapolate moved it on; wall passes move vel_old)
+    vn = ps.vel_prev
+    for i in range(n):
+        for a in range(3):
+            guess[i, a] = x[i, a]
+            if kind[i] == FLUID:
+                vel[i, a] = vn[i, a] + s * (vel[i, a] - vn[i, a])  # v(t) + h F
+                x[i, a] = vn[i, a] + s * (x[i, a] - vn[i, a])
+    failed = _solve(ps, grid, nb, phys, vs, h, 1.0, log)
+    # second stage: rhs = w v_g - (w - 1) v(t) + h F = (v(t) + h F) + 2 w (x1 - v(t)),
+    # v(t) + h F kept in vs.vstar by the first stage; its guess is _extrapolate's v(t + dt)
+    # (through v_g instead: 11.3 CG iterations a step on a J = 1e4 slump against 8.6)
+    vstar = vs.vstar
+    for i in range(n):
+        for a in range(3):
+            if kind[i] == FLUID:
+                vel[i, a] = vstar[i, a] + 2.0 * TR_BDF2_W * (vel[i, a] - vn[i, a])
+                x[i, a] = guess[i, a]
+            else:
+                x[i, a] = ps.vvisc[i, a]
+    failed = _solve(ps, grid, nb, phys, vs, h, 1.0, log) or failed
     log.viscous_solves[0] += 1
     return failed
 

@@ -420,19 +420,22 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
     theta = num.implicit_theta
     if theta is None:
         theta = 0.5 if scheme == MORRIS else 1.0
+    time_scheme = num.implicit_time_scheme or ("tr_bdf2" if scheme == MORRIS else "theta")
+    wall_passes = num.implicit_wall_passes or (2 if time_scheme == "tr_bdf2" else 1)
     mode = VISCOSITY_SOLVERS[num.viscosity_solver]
     if mode == EXPLICIT:
         return NoViscousSolver(EXPLICIT, 0.0)
     rows = st.n
     fluid = st.kind == FLUID
     return ViscousSolver(
-        mode=mode, crossover=float(num.implicit_crossover), theta=float(theta),
+        mode=mode, crossover=float(num.implicit_crossover), tr_bdf2=time_scheme == "tr_bdf2",
+        theta=float(theta),
         stiffness_ratio=morris_stiffness_ratio(num.kernel, s.dim, num.h_over_dx),
         tolerance=float(num.implicit_tolerance),
         force_scale=_force_scale(s, d), fluid_mass=float(st.mass[fluid].sum()),
         max_iterations=int(num.implicit_max_iterations), picard_iterations=int(num.picard_iterations),
-        picard_tolerance=float(num.picard_tolerance), wall_passes=int(num.implicit_wall_passes),
-        **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar", "a_old")},
+        picard_tolerance=float(num.picard_tolerance), wall_passes=int(wall_passes),
+        **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar", "a_old", "guess")},
         tg=np.zeros((rows, 9)), diag=np.zeros(rows), morris_diag=np.zeros(rows), mirror=np.zeros(rows),
         nested_sum=np.zeros((rows, 3)), theta_step=np.ones(1),
         previous=np.array([-10.0, 0.0, -10.0, 0.0]),

@@ -555,6 +555,15 @@ class Numerics(BaseModel):
         "schemes morris and morris_full), or 'auto' (implicit on the steps where the viscous limit is "
         "implicit_crossover times shorter than the others).",
     )
+    implicit_time_scheme: Literal["theta", "tr_bdf2"] | None = Field(
+        default=None,
+        description="Implicit viscous step: 'theta' (one solve a step, the theta scheme of implicit_theta) or "
+        "'tr_bdf2' (TR-BDF2: two solves a step with the same operator, second order and L-stable). Default: "
+        "tr_bdf2 for constant viscosity (a slow Couette start-up, 40x the explicit viscous step, within 6 % of "
+        "the explicit error at dt -> 0 at every frame, against 1.8-2.8x by the theta scheme, whose stiff steps "
+        "take theta near 2/3), theta (backward Euler) with a shear-dependent law (on a J = 1e4 slump TR-BDF2 "
+        "took 2.6x the CG iterations for a deposit 0.02 % apart).",
+    )
     implicit_theta: float | None = Field(
         default=None, ge=0.5, le=1.0,
         description="Implicit viscous step: the smallest weight of the new velocity in the theta scheme of the Morris "
@@ -583,10 +592,11 @@ class Numerics(BaseModel):
     picard_tolerance: float = Field(
         default=1e-3, gt=0.0, le=1.0, description="Stop the Picard loop when eta changes by less than this, relatively [-]."
     )
-    implicit_wall_passes: int = Field(
-        default=1, ge=1, le=10,
+    implicit_wall_passes: int | None = Field(
+        default=None, ge=1, le=10,
         description="Implicit viscous step: solves per step with the walls' ghost velocities refitted to the new fluid "
-        "velocities in between [-], 1 to 10.",
+        "velocities in between [-], 1 to 10. Default: 2 with tr_bdf2 (one pass leaves the ghosts a step behind: "
+        "the slow Couette's first frame 4.9x the converged error), 1 with the theta scheme.",
     )
     implicit_crossover: float = Field(
         default=4.0, ge=1.0, le=1e4,

@@ -210,6 +210,7 @@ class ViscousSolver(NamedTuple):
 
     mode: int  # EXPLICIT, IMPLICIT or AUTO (implicit where the viscous limit is crossover times shorter)
     crossover: float  # auto: implicit when the other limits allow this many explicit viscous steps
+    tr_bdf2: bool  # the step by TR-BDF2 (two solves) instead of the theta scheme
     theta: float  # smallest implicit weight of the Morris term's theta scheme (1: backward Euler)
     stiffness_ratio: float  # the Morris operator's largest lattice eigenvalue over its diagonal
     tolerance: float  # residual (mass-weighted rms, as an acceleration) / force scale
@@ -228,6 +229,7 @@ class ViscousSolver(NamedTuple):
     c: np.ndarray  # (n, 3) walls' velocities for a(0)
     vstar: np.ndarray  # (n, 3) the velocity after the non-viscous kicks and the explicit part
     a_old: np.ndarray  # (n, 3) viscous acceleration at the velocity before the step (theta < 1)
+    guess: np.ndarray  # (n, 3) the extrapolated v(t + dt), kept for TR-BDF2's second stage
     tg: np.ndarray  # (n, 9) eta (grad x)^T
     diag: np.ndarray  # (n,) inverse Jacobi diagonal
     morris_diag: np.ndarray  # (n,) the Morris operator's diagonal sums (per unit dt)

@@ -48,56 +48,70 @@ def test_poiseuille_start_up_at_every_frame():
     assert runs["implicit"].viscous_residual.values.max() <= s.numerics.implicit_tolerance  # over the body force
 
 
-def test_couette_start_up_at_every_frame():
-    """Couette start-up (wall-driven: the residual is measured on nu U / W^2), against the
-    series at every frame. The wall is where the implicit step lags: its ghost velocities
-    are fitted at the start of the step (every row with wall neighbours takes a per-pair
-    mirror within it). Measured L2: the first four frames (to 0.1 s, the wall's jump)
-    0.34 / 0.15 / 0.08 / 0.07 % against the explicit 0.58 / 0.24 / 0.13 / 0.075 %, later
-    0.04-0.095 % against 0.013-0.037 % (up to 7x where the explicit error passes through
-    its minimum), where the explicit error moves by 4e-4 with its own step factor (0.02 to
-    0.05). Bounds: 1.35x the explicit error, or 0.1 % (the Couette tolerance of
-    test_flows.py); and against the explicit error at dt -> 0 (below). A slow wall makes the sound step 40x the viscous one: the held ghosts
-    alone blew that run up at 20 across; at 10 across, with the mirror only on rows
-    coupled strongly to the walls, its row by the moving wall sat at 0.56 U (0.95 U
-    expected) and the run ended 21 % off at 1 s, reported as succeeded (now 2.8e-6)."""
+def _couette_runs(wall_velocity, across, t_end, runs, **kw):
+    """Couette start-up frame errors for each (solver, explicit factor, numerics) of ``runs``."""
     errs = {}
-    for solver, factor in (("explicit", 0.04), ("implicit", 0.04), ("explicit", 0.01), ("explicit", 0.005)):
-        s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 20, wall_velocity=1e-3, t_end=0.5,
-                                   viscosity_solver=solver, viscous_dt_factor=factor)
-        errs[solver, factor] = _frame_errors(sphflow.run(s), couette_error, WIDTH, 1e-3, NU)
-    implicit, explicit = errs["implicit", 0.04], errs["explicit", 0.04]
-    assert np.all(implicit <= np.maximum(1.35 * explicit, 1e-3)), errs
-    # The explicit error in the later frames is low by a cancellation: its first-order
-    # time error offsets the spatial one, and it rises towards the implicit's as its factor
-    # falls (frame 7: 0.013 / 0.055 / 0.084 / 0.099 % at 0.04 / 0.02 / 0.01 / 0.005),
-    # while the implicit's does not move with its step (0.095 %, 0.109 % at a quarter of
-    # it). Against the explicit extrapolated to dt -> 0 (Richardson, first order, from 0.01
-    # and 0.005) the implicit step is within 10 % from t = 0.075 s (measured 0.75-1.04x).
-    # In the first two frames (the wall's jump) it is below the explicit run at its default
-    # factor; there its own time error shows at t = 0.025 s: 0.344 % at its step, 0.292 %
-    # at a quarter of it, 0.289 % at 1/16, against the explicit 0.259 / 0.271 % at factors
-    # 0.005 / 0.0025 (about 0.28 % at dt -> 0).
-    converged = 2.0 * errs["explicit", 0.005] - errs["explicit", 0.01]
-    assert np.all(implicit[2:] <= 1.1 * converged[2:]), (implicit, converged)
-    assert np.all(implicit[:2] < explicit[:2])
-    # With the ghost velocities refitted to the new velocities (two wall passes: the walls
-    # implicit too) the implicit step is the time-converged answer at every frame, the
-    # wall's jump included (measured 0.99-1.06x of the extrapolated explicit): what is
-    # left at one pass is the ghosts' lag of one step.
-    s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 20, wall_velocity=1e-3, t_end=0.5,
-                               viscosity_solver="implicit", implicit_wall_passes=2)
-    refitted = _frame_errors(sphflow.run(s), couette_error, WIDTH, 1e-3, NU)
-    assert np.all(np.abs(refitted / converged - 1.0) < 0.1), (refitted, converged)
+    for solver, factor, extra in runs:
+        s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / across, wall_velocity=wall_velocity, t_end=t_end,
+                                   viscosity_solver=solver, viscous_dt_factor=factor, **kw, **extra)
+        ds = sphflow.run(s)
+        errs[solver, factor, tuple(extra.items())] = _frame_errors(ds, couette_error, WIDTH, wall_velocity, NU)
+    return errs
+
+
+THETA_ONE_PASS = {"implicit_time_scheme": "theta", "implicit_wall_passes": 1}
+
+
+def test_couette_start_up_at_every_frame():
+    """Couette start-up (wall-driven: the residual is measured on nu U / W^2), 20 across, to
+    0.5 s, against the series at every frame, the implicit step (TR-BDF2 with the ghosts
+    refitted once, the defaults with constant viscosity) against the explicit error at
+    dt -> 0 (Richardson, first order, from the factors 0.01 and 0.005). The explicit run at
+    its default factor is no reference in the later frames: its error is low there by a
+    cancellation (its first-order time error offsets the spatial one; frame 7 0.013 % at
+    0.04 against 0.113 % at dt -> 0), while the implicit one does not move with its step.
+    Measured: the implicit 1.00-1.08x of the dt -> 0 explicit at every frame, the wall's
+    jump included. One wall pass (the ghosts a step behind) was 1.31x at the first frame,
+    by the theta scheme and by TR-BDF2 alike."""
+    errs = _couette_runs(1e-3, 20, 0.5, [("explicit", f, {}) for f in (0.04, 0.01, 0.005)]
+                         + [("implicit", 0.04, {}), ("implicit", 0.04, THETA_ONE_PASS)])
+    converged = 2.0 * errs["explicit", 0.005, ()] - errs["explicit", 0.01, ()]
+    implicit = errs["implicit", 0.04, ()]
+    assert np.all(np.abs(implicit / converged - 1.0) < 0.1), (implicit, converged)
+    # the cancellation of the explicit run at its default factor, which the test steers clear of
+    assert errs["explicit", 0.04, ()][6] < 0.3 * converged[6]
+    # one wall pass: the ghosts' lag of one step, above 10 % at the first frame
+    assert errs["implicit", 0.04, tuple(THETA_ONE_PASS.items())][0] > 1.2 * converged[0]
+
+
+def test_slow_couette_start_up_at_every_frame():
+    """The slow Couette (U = 1.25e-5, the cost-against-error case: the sound step 40x the
+    explicit viscous one), 20 across, to 1 s (W^2 / nu), frames every 0.1 s, against the
+    explicit error at dt -> 0 (from the factors 0.005 and 0.0025; at its default factor the
+    explicit error is low by a cancellation, 0.05-0.16x of that from t = 0.2 s). The theta
+    scheme has to take theta up to about 0.58 on these stiff steps so that the stiffest
+    mode does not ring, and theta applies to every mode: the slow ones lose Crank-Nicolson's
+    second order, and the run was 1.8-3.6x the converged explicit error (pure Crank-Nicolson
+    rang after the wall's jump, 3.1 % at 0.1 s). TR-BDF2 is second order and L-stable:
+    measured 0.88-1.04x at every frame. The low side is its own time error at this step
+    (frame 1: 0.67x with the ghosts converged by 8 wall passes, 0.90x / 0.97x at half /
+    a quarter of the step), so the bounds are 1.1x above and 0.6x below (a different flow).
+    The held ghosts alone blew this run up; at 10 across, with the mirror only on rows
+    coupled strongly to the walls, its row by the moving wall sat at 0.56 U (0.95 U
+    expected) and the run ended 21 % off at 1 s, reported as succeeded (now 2.1e-6)."""
+    errs = _couette_runs(1.25e-5, 20, 1.0, [("explicit", 0.005, {}), ("explicit", 0.0025, {}), ("implicit", 0.04, {}),
+                                            ("implicit", 0.04, THETA_ONE_PASS)], output_interval=0.1)
+    converged = 2.0 * errs["explicit", 0.0025, ()] - errs["explicit", 0.005, ()]
+    ratio = errs["implicit", 0.04, ()] / converged
+    assert np.all((ratio < 1.1) & (ratio > 0.6)), ratio
+    assert np.all(errs["implicit", 0.04, tuple(THETA_ONE_PASS.items())] > 1.5 * converged)
     s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 20, wall_velocity=1.25e-5, t_end=0.4, output_interval=0.1,
                                viscosity_solver="implicit")
-    slow = sphflow.run(s)
-    assert slow.attrs["steps"] < 40
-    assert np.all(_frame_errors(slow, couette_error, WIDTH, 1.25e-5, NU) < 4e-3)  # measured 0.07-0.37 %
+    assert sphflow.run(s).attrs["steps"] < 40
     s = sphflow.scenes.couette(width=WIDTH, dx=WIDTH / 10, wall_velocity=1.25e-5, t_end=1.0, output_interval=0.25,
                                viscosity_solver="implicit")
     coarse = sphflow.run(s)
-    assert couette_error(coarse, WIDTH, 1.25e-5, NU) < 1e-4  # the steady profile by 1 s (W^2 / nu): 2.8e-6
+    assert couette_error(coarse, WIDTH, 1.25e-5, NU) < 1e-4  # the steady profile by 1 s (W^2 / nu): 2.1e-6
 
 
 def test_poiseuille_40_across_with_the_correction_stays_bounded():
