@@ -698,7 +698,8 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     second order): the trapezoidal rule to ``t + gamma dt``, written as backward Euler to
     its midpoint, ``x1 = v(t) + h (F + a(x1))`` with ``h = gamma dt / 2`` and
     ``v_g = 2 x1 - v(t)``; then BDF2 through ``v(t), v_g``:
-    ``v = w v_g - (w - 1) v(t) + h (F + a(v))``. Two solves of ``x - h a(x) = rhs``.
+    ``v = w v_g - (w - 1) v(t) + h (F + a(v))``. Two solves of ``x - h a(x) = rhs``, each
+    stopped when its residual over ``h`` (an acceleration) meets the tolerance.
 
     The first guess is :func:`_extrapolate`'s ``v(t + dt)`` (interpolated to ``t + h``
     for the first stage). Returns True when a solve failed.
