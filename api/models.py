@@ -41,7 +41,7 @@ class RunProgress(BaseModel):
     sim_time_s: float = Field(description="Simulated time reached [s].")
     t_end_s: float = Field(description="Simulated end time of the run [s].")
     steps: int = Field(description="Time steps taken so far.")
-    frames: int = Field(description="Frames computed so far.")
+    frames: int = Field(description="Frames in the trajectory file so far (readable; written in batches, up to about a second behind the computation).")
     wall_time_s: float = Field(description="Wall time the run has taken so far [s].")
     seconds_left: float | None = Field(description="Estimated wall time to the end [s]; null when unknown or "
                                        "finished.")

@@ -73,7 +73,7 @@ class Progress:
     t_end: float
     steps: int
     wall_time: float
-    frames: int
+    frames: int  # in the trajectory file, readable (written in batches: up to a second behind)
     warm: tuple[float, float, int] | None = None
     window: tuple[float, float, int] | None = None
 
@@ -649,8 +649,10 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
                 if elapsed > 0:
                     chunk = int(min(max(chunk * 0.25 / elapsed, 1), 1_000_000))
                 if progress is not None:
+                    # the frames on disk, not those still pending: a reader (or a restart after
+                    # a crash) finds every frame counted here
                     progress(Progress(sim.t, scenario.t_end, sim.steps, now - wall0,
-                                      writer.frames_written + len(pending), warm, window))
+                                      writer.frames_written, warm, window))
                 if status == REACHED_TARGET:
                     break
                 if status != CHUNK_DONE:

@@ -139,3 +139,20 @@ def test_both_mendes_dutra_forms_give_the_same_run():
     for name in ("x", "y", "vx", "vy", "density", "viscosity"):
         a, b = runs[0][name].values, runs[1][name].values
         assert np.allclose(a, b, rtol=1e-12, atol=1e-14 * np.abs(a).max()), name
+
+
+def test_progress_counts_only_frames_already_in_the_file(tmp_nc):
+    """The frames a progress report counts are in the file when it is made (frames are
+    written in batches, about once a second): a reader fetching them, or a restart after
+    the worker is killed, finds every frame counted. Counting the pending ones too, a
+    service test that killed its worker after 'frames >= 2' found an empty file under load."""
+    seen = []
+
+    def check(p):
+        with netCDF4.Dataset(tmp_nc) as nc:
+            seen.append((p.frames, nc.dimensions["time"].size))
+
+    s = sphflow.scenes.poiseuille(width=1e-3, dx=1e-3 / 40, body_force=1e-4, t_end=1.0, output_interval=0.01)
+    sphflow.run(s, output=tmp_nc, progress=check)
+    assert all(reported <= stored for reported, stored in seen), seen
+    assert max(reported for reported, _ in seen) >= 2  # a batch was written while it ran
