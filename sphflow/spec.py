@@ -559,8 +559,8 @@ class Numerics(BaseModel):
         default=None,
         description="Implicit viscous step: 'theta' (one solve a step, the theta scheme of implicit_theta) or "
         "'tr_bdf2' (TR-BDF2: two solves a step with the same operator, second order and L-stable). Default: "
-        "tr_bdf2 for constant viscosity (a slow Couette start-up, 40x the explicit viscous step, within 6 % of "
-        "the explicit error at dt -> 0 at every frame, against 1.8-2.8x by the theta scheme, whose stiff steps "
+        "tr_bdf2 for constant viscosity (a slow Couette start-up, 40x the explicit viscous step, at most 1.04x "
+        "the explicit error at dt -> 0 at every frame, against 1.8-3.6x by the theta scheme, whose stiff steps "
         "take theta near 2/3), theta (backward Euler) with a shear-dependent law (on a J = 1e4 slump TR-BDF2 "
         "took 2.6x the CG iterations for a deposit 0.02 % apart).",
     )
