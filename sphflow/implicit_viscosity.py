@@ -709,13 +709,14 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     x = vs.x
     guess = vs.guess
     n = vel.shape[0]
-    stiffness = vs.stiffness_ratio * dt * _pair_coefficients(ps, grid, nb, phys, vs)
+    largest_diagonal = _pair_coefficients(ps, grid, nb, phys, vs)
     _extrapolate(ps, vs, dt, float(log.limit_counts.sum()))
     if not vs.tr_bdf2:
         # theta for this step: the smallest (from vs.theta) that damps the stiffest mode by
         # at least RINGING a step, (1 - (1 - theta) x) / (1 + theta x) >= -RINGING with
         # x = dt lam, lam the lattice's largest eigenvalue over the diagonal
         # (vs.stiffness_ratio) times the largest diagonal
+        stiffness = vs.stiffness_ratio * dt * largest_diagonal
         theta = vs.theta
         if stiffness > 0.0:
             theta = max(theta, (stiffness - 1.0 - RINGING) / (stiffness * (1.0 + RINGING)))

@@ -420,11 +420,11 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
     theta = num.implicit_theta
     if theta is None:
         theta = 0.5 if scheme == MORRIS else 1.0
-    time_scheme = num.implicit_time_scheme or ("tr_bdf2" if scheme == MORRIS else "theta")
-    wall_passes = num.implicit_wall_passes or (2 if time_scheme == "tr_bdf2" else 1)
     mode = VISCOSITY_SOLVERS[num.viscosity_solver]
     if mode == EXPLICIT:
         return NoViscousSolver(EXPLICIT, 0.0)
+    time_scheme = num.implicit_time_scheme or ("tr_bdf2" if scheme == MORRIS else "theta")
+    wall_passes = num.implicit_wall_passes or (2 if time_scheme == "tr_bdf2" else 1)
     rows = st.n
     fluid = st.kind == FLUID
     return ViscousSolver(
