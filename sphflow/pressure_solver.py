@@ -33,8 +33,10 @@ to round-off (tests/test_pressure_solver.py). ``k_i`` is an artificial compressi
 the change of pressure (the scene's sound speed ``c0``): positive definite ``K`` also for
 fluid with no free surface (channels), and robustness. ``gamma``
 (``compression_relaxation``, 0.1) takes out a share of the measured compression (the kernel
-sum above the lattice's, which is short at a free surface, hence only its excess) per step;
-at 1 and 0.3 dam breaks failed. The pressure is clamped at ``p >= 0`` (``pressure_clamp``).
+sum above the lattice's, which is short at a free surface, hence only its excess) per step,
+scaled down by ``dt c0 / h`` at steps shorter than the acoustic time (a rate, not a share per
+step: at a twelfth of a slump's force step the share per step rang); at 1 and 0.3 dam breaks
+failed. The density tolerances are per Courant step (:func:`tolerance_share`). The pressure is clamped at ``p >= 0`` (``pressure_clamp``).
 The force limit counts the pressure acceleration (a wall impact ran away without).
 Measured (benchmarks/results/pressure_solver.md, pressure_solver_notes.md): the three test
 dam breaks (a/10, a/20, a/40) run to their end at Courant 0.05-0.2; the 1 m x 2 m column of
@@ -906,12 +908,28 @@ def lagged_gradient(ps, grid, nb, phys, pv, dt):
 
 
 @jit
-def project(ps, grid, nb, phys, pv, dt, fluid_count):
+def tolerance_share(dt, courant, h, vmax, gmag):
+    """ISPH: the share ``dt / dt_C`` (at most 1) of the Courant step ``dt_C = courant h / max(|v|max,
+    sqrt(g h))`` a step of ``dt`` is; the density tolerances are per Courant step. The density
+    error the residual leaves scales as dt^2, so at steps far shorter than the Courant step (force-
+    or viscous-limited) the warm start met a per-step tolerance untouched: a viscoplastic column
+    at a twelfth of its default force step kept its first pressure for the whole run
+    (0 iterations a step, bottom pressure 0.77 rho g H against WCSPH's 0.44 after 0.01 s)."""
+    speed = max(vmax, math.sqrt(gmag * h))
+    if speed <= 0.0:
+        return 1.0
+    return min(1.0, dt * speed / (courant * h))
+
+
+@jit
+def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
     """ISPH projection (module docstring): solve ``K p = b`` by Jacobi-preconditioned conjugate
     gradients from the previous pressure, until the average density error the residual leaves
     is below ``pv.tolerance`` and the largest below ``pv.max_error`` (``fluid_count`` fluid
     rows), at most ``pv.max_iterations``; clamp at ``pv.p_min``; leave ``a^p`` (the Neumann wall
-    mirror) in ``pv.ap``. ``ps.vel`` is v*. Returns (iterations, average density error reached)."""
+    mirror) in ``pv.ap``. ``ps.vel`` is v*. ``share`` (at most 1) scales both tolerances: the
+    step's share of a Courant step (:func:`tolerance_share`). Returns (iterations, average
+    density error reached)."""
     kind = ps.kind
     mass = ps.mass
     free = pv.free
@@ -930,8 +948,12 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count):
     ppe_diagonal(ps, grid, nb, phys, free, stiff, diag)
     lagged_gradient(ps, grid, nb, phys, pv, dt)
     depth = 0.5 * pv.spacing
+    # the compression is taken out at most at the rate relax per acoustic time h / c0: as a share
+    # per step it was an integral gain of relax / dt on the pressure (through the compressibility
+    # term), and at steps far below h / c0 the pressure rang and threw particles out
+    relax = pv.compression_relaxation * min(1.0, dt * phys.c0 / phys.h)
     ppe_source(ps, grid, nb, phys, free, pv.p_new, pv.ap, pv.v_start, pv.rho_sum, phys.rho0 / pv.lattice_density,
-               pv.compression_relaxation, dt, b)
+               relax, dt, b)
     _ppe_start(p, kind, free, -math.inf)
     _add_compressibility(b, p, ps.mass, kind, free, stiff)
     ppe_product(ps, grid, nb, phys, free, stiff, p, q)
@@ -941,7 +963,9 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count):
     it = 0
     for i in range(d.shape[0]):
         d[i] = z[i]
-    while not (total * inv <= pv.tolerance and largest <= pv.max_error) and it < pv.max_iterations:
+    tolerance = share * pv.tolerance
+    max_error = share * pv.max_error
+    while not (total * inv <= tolerance and largest <= max_error) and it < pv.max_iterations:
         ppe_product(ps, grid, nb, phys, free, stiff, d, q)
         dq = _dot(d, q)
         if dq <= 0.0:
@@ -1107,7 +1131,8 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
             _finish(vel, pv.ap, kind, -dt)
         # pressure: rho* with v*, the Poisson solve, the projection
         if pv.mode == ISPH:
-            iterations, err = project(ps, grid, nb, phys, pv, dt, fluid_count)
+            share = tolerance_share(dt, pv.courant, h, vmax, gmag)
+            iterations, err = project(ps, grid, nb, phys, pv, dt, fluid_count, share)
         else:
             predicted_density(ps, grid, nb, phys, dt, pv.rho_sum, pv.rho_star)
             iterations, err = solve_pressure(ps, grid, nb, phys, pv, ps.p, pv.wall_mirror, pv.p_min, dt, fluid_count)

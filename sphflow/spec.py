@@ -621,8 +621,9 @@ class Numerics(BaseModel):
     pressure_tolerance: float = Field(
         default=1e-3, gt=0.0, le=0.1,
         description="Incompressible solver: stop when the average density error mean(max(rho - rho0, 0)) / rho0 "
-        "(ISPH: the density error the residual leaves, |r_i| dt^2 / m_i) is below this [-], (0, 0.1] (0.1 %, DFSPH's "
-        "default).",
+        "(ISPH: the density error the residual leaves, |r_i| dt^2 / m_i, per Courant step: at a step dt shorter than "
+        "courant h / max(|v|max, sqrt(g h)) the tolerance is that share of this) is below this [-], (0, 0.1] (0.1 %, "
+        "DFSPH's default).",
     )
     pressure_max_error: float = Field(
         default=0.01, gt=0.0, le=1.0,
@@ -659,8 +660,9 @@ class Numerics(BaseModel):
     compression_relaxation: float = Field(
         default=0.1, gt=0.0, le=1.0,
         description="ISPH: the share of a particle's compression (its kernel sum above the full lattice's) "
-        "the projection takes out per step, besides making the velocity divergence-free [-], (0, 1]; all of it "
-        "(1) kicked the particles of a dam break's corners and front apart.",
+        "the projection takes out per step, besides making the velocity divergence-free, times dt c0 / h where "
+        "the step is shorter than the acoustic time [-], (0, 1]; all of it (1) kicked the particles of a dam "
+        "break's corners and front apart.",
     )
     pressure_warm_start: float = Field(
         default=1.0, ge=0.0, le=1.0,

@@ -15,6 +15,8 @@ tolerance and why; in short:
   shows.
 """
 
+import math
+
 import numpy as np
 import pytest
 
@@ -148,3 +150,26 @@ def test_cold_solid_isph_only_creeps_at_its_plateau_viscosity():
     k = len(loss[1e4]) // 8  # from 1/8 of the run: the first frames settle the surface (0.15-0.2 %)
     creep = {j: v[-1] - v[k] for j, v in loss.items()}
     assert creep[1e5] > 0.0 and 5.0 < creep[1e4] / creep[1e5] < 20.0, creep
+
+
+def test_isph_pressure_follows_a_viscous_column_at_short_steps():
+    """A stiff viscoplastic column (issue 14's J = 1e3 Mendes-Dutra slump, H/dx = 10) released
+    at a twelfth of its default force step (force_dt_factor 0.01): its sides are free, so the
+    viscous normal stress takes up part of the weight and the pressure at the floor falls well
+    below hydrostatic within 0.01 s (for a slender column exactly to half; measured: ISPH
+    0.38 rho g H, WCSPH 0.44, ISPH solved to 1e-9 0.37). With a per-step tolerance the warm
+    start met it untouched at these steps and the pressure stayed at its first value
+    (0.77 rho g H: 0 iterations a step). The bound, 0.6, lies between the two; 0.25 below."""
+    h = 0.1
+    gamma = math.sqrt(9.81 / h)
+    tau0 = 0.1 * 1000.0 * 9.81 * h
+    law = {"model": "mendes_dutra", "J": 1e3, "n": 0.5, "shear_rate_scale": gamma, "viscosity_scale": tau0 / gamma}
+    s = sphflow.scenes.slump(column_width=h, column_height=h, dx=h / 10, rheology=law, t_end=0.01,
+                             output_interval=0.0025, viscosity_solver="implicit", pressure_solver="isph",
+                             force_dt_factor=0.01)
+    ds = sphflow.run(s)
+    f = fluid_rows(ds)
+    floor = ds.y.values[-1, f] < 0.1 * h
+    ratio = ds.pressure.values[-1, f][floor].mean() / (1000.0 * 9.81 * h)
+    assert 0.25 < ratio < 0.6, ratio
+    assert ds.pressure_iterations.values[1:].sum() > 0
