@@ -10,7 +10,6 @@ import math
 import time
 
 import numba
-import numpy as np
 
 import sphflow
 from sphflow.fields import fluid_mask

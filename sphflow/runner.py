@@ -446,7 +446,7 @@ def _lattice_density(s: Scenario, d: Derived) -> float:
     """The summation density ``m sum_j W(|x_j|)`` of a particle in the full square lattice of
     spacing dx (itself included): the incompressible solver's target, so that the lattice
     the scene starts from is at rest (Wendland C2 at h = 3 dx: within 0.1 % of rho0)."""
-    from sphflow.kernels import KERNELS, kernel_value
+    from sphflow.kernels import kernel_value
 
     reach = int(math.ceil(s.numerics.h_over_dx)) + 1
     axes = np.arange(-reach, reach + 1, dtype=float) * s.dx
