@@ -36,7 +36,8 @@ fluid with no free surface (channels), and robustness. ``gamma``
 sum above the lattice's, which is short at a free surface, hence only its excess) per step,
 scaled down by ``dt c0 / h`` at steps shorter than the acoustic time (a rate, not a share per
 step: at a twelfth of a slump's force step the share per step rang); at 1 and 0.3 dam breaks
-failed. The density tolerances are per Courant step (:func:`tolerance_share`). The pressure is clamped at ``p >= 0`` (``pressure_clamp``).
+failed. The density tolerances are per Courant step (:func:`tolerance_share`). The pressure
+is clamped at ``p >= 0`` (``pressure_clamp``).
 The force limit counts the pressure acceleration (a wall impact ran away without).
 Measured (benchmarks/results/pressure_solver.md, pressure_solver_notes.md): the three test
 dam breaks (a/10, a/20, a/40) run to their end at Courant 0.05-0.2; the 1 m x 2 m column of
