@@ -133,8 +133,9 @@ def _top(ds):
 def test_cold_solid_isph_only_creeps_at_its_plateau_viscosity():
     """Issue 12's solid that stays solid: the melting scene's object without heat at
     J_solid = 1e4 (plateau viscosity 1e4 Pa s, below its yield stress everywhere) with both
-    implicit solvers loses under 1 % of its height in 0.5 s (measured 0.76 %; WCSPH with the
-    implicit viscous step 1.59 %, Mach 0.05 1.27 %: its acoustic compression). What it loses
+    implicit solvers loses under 1 % of its height in 0.5 s (measured 0.97 %, 0.76 % before the
+    pressure was solved at short steps; WCSPH with the implicit viscous step 1.59 %, Mach 0.05
+    1.27 %: its acoustic compression). What it loses
     after the first frames is Stokes creep, so its rate falls as 1 / eta0: ten times the
     plateau viscosity creeps about ten times slower (measured 10.2x; the bound 5x-20x leaves
     room for the top particle's 0.006 dx resolution of the slower run)."""
