@@ -41,9 +41,13 @@ is clamped at ``p >= 0`` (``pressure_clamp``).
 The force limit counts the pressure acceleration (a wall impact ran away without).
 Measured (benchmarks/results/pressure_solver.md, pressure_solver_notes.md): the three test
 dam breaks (a/10, a/20, a/40) run to their end at Courant 0.05-0.2; the 1 m x 2 m column of
-the peers' benchmark in 0.45 of SPlisHSPlasH DFSPH's wall time. Known shortfall: a
-viscoplastic slump's deposit depends on the step (Pashias t = 0.1, H/dx = 20: s' 0.55 at the
-default force factor 0.125, 0.50 at 0.03, against 0.478).
+the peers' benchmark in 0.48 of SPlisHSPlasH DFSPH's wall time. Known shortfall: a
+viscoplastic slump's deposit depends on the step and does not converge in it to WCSPH's (a
+J = 1e3 column at H/dx = 10: 5.89 / 6.15 cm high at force factors 0.125 / 0.01, WCSPH 6.74);
+the free surface takes ``p = 0`` (half a spacing out), where a traction-free one has
+``p = S_nn`` (the viscous normal stress), and the corrected pressure gradient does not
+balance the normal traction the viscous sums put on the surface rows (docs/benchmarks.md,
+"ISPH at steps shorter than the Courant step").
 
 IISPH and DFSPH:
 
