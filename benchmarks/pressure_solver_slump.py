@@ -4,9 +4,15 @@ side in one process, one thread (issue 14, must-show 3). Deposit: height and hal
 the last frame; wall time of run() after a warm-up run of each configuration.
 
     .venv/bin/python benchmarks/pressure_solver_slump.py
+    .venv/bin/python benchmarks/pressure_solver_slump.py --steps   # the deposit at 0.3 s against the step
+
+``--steps``: the same column read at t = 0.3 s as height / half-width, WCSPH at three Mach
+numbers (its incompressible limit) beside ISPH at shorter and shorter force steps (docs/benchmarks.md,
+"ISPH at steps shorter than the Courant step").
 """
 
 import math
+import sys
 import time
 
 import numba
@@ -65,5 +71,25 @@ def main():
                   f"half-width {b[4] / a[4] - 1:+.2%} against the WCSPH run")
 
 
+def step_study():
+    numba.set_num_threads(1)
+    print("| run | steps | wall_s | height [cm] | half-width [cm] | pressure it/step |")
+    print("|---|---|---|---|---|---|")
+    runs = [("WCSPH, Mach 0.1 (default)", {}), ("WCSPH, Mach 0.05", {"mach": 0.05}),
+            ("WCSPH, Mach 0.025", {"mach": 0.025})]
+    runs += [(f"ISPH, force_dt_factor {f}", {"pressure_solver": "isph", "force_dt_factor": f})
+             for f in (0.125, 0.03, 0.01)]
+    for label, kw in runs:
+        s = stiff_slump(**kw).model_copy(update={"t_end": 0.3})
+        sphflow.run(s.model_copy(update={"t_end": 0.02, "output_interval": None}))  # compiled before timing
+        t0 = time.perf_counter()
+        ds = sphflow.run(s)
+        wall = time.perf_counter() - t0
+        hgt, half = deposit(ds)
+        it = f"{ds.attrs['pressure_iterations_per_step']:.2f}" if "pressure_solver" in kw else ""
+        print(f"| {label} | {ds.attrs['steps']} | {wall:.1f} | {100 * hgt:.2f} | {100 * half:.2f} | {it} |",
+              flush=True)
+
+
 if __name__ == "__main__":
-    main()
+    step_study() if "--steps" in sys.argv[1:] else main()
