@@ -5,6 +5,7 @@ copied there as ``<test id>-<k>.nc`` (see ``benchmarks/compare_trajectories.py``
 record of one code version to compare another against, run by run.
 """
 
+import math
 import os
 import re
 import shutil
@@ -12,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+import sphflow
 from sphflow.fields import fluid_mask
 from sphflow.validation import relative_l2  # noqa: F401 - re-exported for the tests
 
@@ -19,6 +21,17 @@ from sphflow.validation import relative_l2  # noqa: F401 - re-exported for the t
 def fluid_rows(ds):
     """Boolean mask of fluid particles in a trajectory."""
     return fluid_mask(ds)
+
+
+def stiff_slump(j: float, t_end: float = 0.6, output_interval: float = 0.02, **numerics):
+    """The stability sweep's Mendes-Dutra column (n = 0.5, tau0 = 0.1 rho g H, jump number ``j``),
+    H = W = 0.1 m at H/dx = 10: the stiff slump of the implicit viscous and pressure tests."""
+    h = 0.1
+    gamma = math.sqrt(9.81 / h)
+    tau0 = 0.1 * 1000.0 * 9.81 * h
+    law = {"model": "mendes_dutra", "J": j, "n": 0.5, "shear_rate_scale": gamma, "viscosity_scale": tau0 / gamma}
+    return sphflow.scenes.slump(column_width=h, column_height=h, dx=h / 10, rheology=law, t_end=t_end,
+                                output_interval=output_interval, **numerics)
 
 
 @pytest.fixture
@@ -32,7 +45,7 @@ def _record_trajectories(monkeypatch, request):
     if not record:
         yield
         return
-    import sphflow.runner as runner
+    from sphflow import runner
 
     original = runner._frame_loop
     name = re.sub(r"[^A-Za-z0-9_.-]+", "_", request.node.nodeid)

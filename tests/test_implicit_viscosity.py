@@ -5,8 +5,6 @@ operator, a wrong sign of the walls' part or a lost half-kick shows up as a diff
 flow; tolerances are relative to the explicit run's own error against the reference.
 """
 
-import math
-
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -16,6 +14,8 @@ from sphflow import implicit_viscosity as iv
 from sphflow.fields import FLUID, fluid_mask
 from sphflow.runner import Simulation
 from sphflow.validation import couette_error, poiseuille_error
+
+from conftest import stiff_slump
 
 WIDTH, NU, FORCE = 1e-3, 1e-6, 1e-4
 
@@ -174,21 +174,12 @@ def _deposit(ds):
     return y.max(), 0.5 * (x.max() - x.min())
 
 
-def _stiff_slump(j: float, **numerics):
-    h = 0.1
-    gamma = math.sqrt(9.81 / h)
-    tau0 = 0.1 * 1000.0 * 9.81 * h
-    law = {"model": "mendes_dutra", "J": j, "n": 0.5, "shear_rate_scale": gamma, "viscosity_scale": tau0 / gamma}
-    return sphflow.scenes.slump(column_width=h, column_height=h, dx=h / 10, rheology=law, t_end=0.6,
-                                output_interval=0.02, **numerics)
-
-
 def test_stiff_slump_deposit_matches_the_explicit_run():
     """J = 1e3 column (the stability sweep's slump at H/dx = 10): the implicit deposit's
     height and half-width within 1 % of the explicit run's, in 1/5 of its steps (at the
     default explicit factor 0.04)."""
-    exp = sphflow.run(_stiff_slump(1e3))
-    imp = sphflow.run(_stiff_slump(1e3, viscosity_solver="implicit"))
+    exp = sphflow.run(stiff_slump(1e3))
+    imp = sphflow.run(stiff_slump(1e3, viscosity_solver="implicit"))
     for a, b in zip(_deposit(imp), _deposit(exp)):
         assert a == pytest.approx(b, rel=0.01)
     assert imp.attrs["steps"] * 5 < exp.attrs["steps"]
@@ -202,7 +193,7 @@ def test_failed_viscous_solve_stops_the_run_and_keeps_the_frames(tmp_path):
     tolerance before it blew up) stops the run with a SimulationError that names the
     settings, not a run reported as succeeded; the frames before it stay in the file."""
     out = tmp_path / "stiff.nc"
-    s = _stiff_slump(1e4, viscosity_solver="implicit", implicit_max_iterations=1, implicit_tolerance=1e-10)
+    s = stiff_slump(1e4, viscosity_solver="implicit", implicit_max_iterations=1, implicit_tolerance=1e-10)
     with pytest.raises(sphflow.SimulationError, match="implicit viscous solve failed") as info:
         sphflow.run(s, output=out)
     err = info.value
@@ -217,12 +208,12 @@ def test_picard_iterations_and_auto():
     """Iterating the law (Picard) changes the lagged deposit by under 1 %; auto takes the
     implicit step where the viscous limit is far below the others (the stiff column) and
     the explicit one where it is not (water, the yielded column)."""
-    lagged = _deposit(sphflow.run(_stiff_slump(1e3, viscosity_solver="implicit")))
-    picard = sphflow.run(_stiff_slump(1e3, viscosity_solver="implicit", picard_iterations=4))
+    lagged = _deposit(sphflow.run(stiff_slump(1e3, viscosity_solver="implicit")))
+    picard = sphflow.run(stiff_slump(1e3, viscosity_solver="implicit", picard_iterations=4))
     for a, b in zip(_deposit(picard), lagged):
         assert a == pytest.approx(b, rel=0.01)
     assert picard.attrs["implicit_viscous_iterations_per_step"] > 0
-    auto = sphflow.run(_stiff_slump(1e3, viscosity_solver="auto"))
+    auto = sphflow.run(stiff_slump(1e3, viscosity_solver="auto"))
     # implicit while the column is stiff (the viscous limit 4x below the sound limit or
     # more): every frame to t = 0.06 s took implicit steps (the column yields by 0.08-0.1 s)
     iterations = auto.viscous_iterations.values

@@ -15,8 +15,6 @@ tolerance and why; in short:
   shows.
 """
 
-import math
-
 import numpy as np
 import pytest
 
@@ -24,7 +22,7 @@ import sphflow
 from sphflow.analytic import martin_moyce_front
 from sphflow.validation import couette_error, dam_break_front_errors, hydrostatic_error, poiseuille_error
 
-from conftest import fluid_rows
+from conftest import fluid_rows, stiff_slump
 
 
 def test_default_pressure_solver_is_wcsph():
@@ -162,12 +160,8 @@ def test_isph_pressure_follows_a_viscous_column_at_short_steps():
     start met it untouched at these steps and the pressure stayed at its first value
     (0.77 rho g H: 0 iterations a step). The bound, 0.6, lies between the two; 0.25 below."""
     h = 0.1
-    gamma = math.sqrt(9.81 / h)
-    tau0 = 0.1 * 1000.0 * 9.81 * h
-    law = {"model": "mendes_dutra", "J": 1e3, "n": 0.5, "shear_rate_scale": gamma, "viscosity_scale": tau0 / gamma}
-    s = sphflow.scenes.slump(column_width=h, column_height=h, dx=h / 10, rheology=law, t_end=0.01,
-                             output_interval=0.0025, viscosity_solver="implicit", pressure_solver="isph",
-                             force_dt_factor=0.01)
+    s = stiff_slump(1e3, t_end=0.01, output_interval=0.0025, viscosity_solver="implicit", pressure_solver="isph",
+                    force_dt_factor=0.01)
     ds = sphflow.run(s)
     f = fluid_rows(ds)
     floor = ds.y.values[-1, f] < 0.1 * h
