@@ -39,7 +39,9 @@ def deposit(ds):
 def main():
     numba.set_num_threads(1)
     rows = []
-    configurations = (("implicit viscosity + WCSPH", {}), ("implicit viscosity + ISPH", {"pressure_solver": "isph"}),
+    configurations = (("implicit viscosity + WCSPH", {}),
+                      ("implicit viscosity + implicit WCSPH", {"pressure_solver": "implicit_wcsph"}),
+                      ("implicit viscosity + ISPH", {"pressure_solver": "isph"}),
                       ("implicit viscosity + IISPH", {"pressure_solver": "iisph"}),
                       ("implicit viscosity + IISPH, tolerance 1e-5",
                        {"pressure_solver": "iisph", "pressure_tolerance": 1e-5, "pressure_max_iterations": 1000}))
@@ -78,6 +80,8 @@ def step_study():
     runs = [("WCSPH, Mach 0.1 (default)", {}), ("WCSPH, Mach 0.05", {"mach": 0.05}),
             ("WCSPH, Mach 0.025", {"mach": 0.025})]
     runs += [(f"ISPH, force_dt_factor {f}", {"pressure_solver": "isph", "force_dt_factor": f})
+             for f in (0.125, 0.03, 0.01)]
+    runs += [(f"implicit WCSPH, force_dt_factor {f}", {"pressure_solver": "implicit_wcsph", "force_dt_factor": f})
              for f in (0.125, 0.03, 0.01)]
     for label, kw in runs:
         s = stiff_slump(**kw).model_copy(update={"t_end": 0.3})

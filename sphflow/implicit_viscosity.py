@@ -68,6 +68,18 @@ ghost velocities are refitted to the new fluid velocities and the system solved 
 (an outer correction: the ghost fit is linear in the fluid velocities but not symmetric,
 so it is not put into the operator); two passes are the default with TR-BDF2, where the
 ghosts' lag of one step was the largest error left (Couette start-up, first frames).
+
+With ``pressure_solver = "implicit_wcsph"`` (:mod:`sphflow.pressure_solver`) the operator
+gains the acoustic term, the pressure change ``c0^2 dt D(v)`` of backward Euler on WCSPH's
+equation of state and continuity density, with ``w = c0^2 dt / rho0^2``::
+
+    a_acoustic(v) = -w G D(v),   <y, -dt a_acoustic(x)>_M = dt w sum_i m_i D_i(y) D_i(x)
+    D_i(v) = sum_j fluid m_j (v_i - v_j) . grad_i W_ij + 2 sum_w m_w (v_i - u_w) . grad_i W_iw
+    (G q)_i = sum_j fluid m_j (q_i + q_j) grad_i W_ij + 2 q_i sum_w m_w grad_i W_iw
+
+(a grad-div term: symmetric, positive semi-definite); its affine part carries ``p(t)`` and
+the walls' hydrostatic mirror, its Jacobi diagonal joins the preconditioner's. The theta
+scheme only (backward Euler for the acoustic term over the whole step).
 """
 
 from __future__ import annotations
@@ -211,6 +223,17 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
     lx = length[0]
     ly = length[1]
     lz = length[2]
+    acoustic = vs.acoustic[0] > 0.0
+    acoustic_sum = vs.acoustic_sum
+    acoustic_diag = vs.acoustic_diag
+    acoustic_wall = vs.acoustic_wall
+    inv_dim = 1.0 / phys.dim
+    # the walls' hydrostatic mirror: g without its components along periodic axes (a body
+    # force along a periodic channel sets no pressure gradient)
+    mirror_gx = 0.0 if px else phys.gravity[0]
+    mirror_gy = 0.0 if py else phys.gravity[1]
+    mirror_gz = 0.0 if pz else phys.gravity[2]
+    inv_rho0 = 1.0 / phys.rho0
     largest = 0.0
     for i in prange(rho.shape[0]):
         if kind[i] != FLUID:
@@ -218,6 +241,9 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
             mirror[i] = 0.0
             for a in range(3):
                 nested_sum[i, a] = 0.0
+                acoustic_sum[i, a] = 0.0
+                acoustic_wall[i, a] = 0.0
+            acoustic_diag[i] = 0.0
             continue
         inv_rhoi = 1.0 / rho[i]
         d = 0.0
@@ -225,6 +251,13 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
         sx = 0.0
         sy = 0.0
         sz = 0.0
+        ax = 0.0
+        ay = 0.0
+        az = 0.0
+        aq = 0.0
+        hx = 0.0
+        hy = 0.0
+        hz = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
             rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
@@ -255,11 +288,35 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
             d += c
             if kind[j] != FLUID:
                 m += c * _mirror_ratio(rx, ry, rz, to_surface[j, 0], to_surface[j, 1], to_surface[j, 2])
+            if acoustic:
+                # m_j grad_i W_ij; a wall pair twice (its mirror: v_w = -v_i, p_w = p_i)
+                wm = mass[j] * nbr_f[i, k]
+                if kind[j] == FLUID:
+                    ax += wm * rx
+                    ay += wm * ry
+                    az += wm * rz
+                    aq += mass[i] / mass[j] * wm * wm * (rx * rx + ry * ry + rz * rz)
+                else:
+                    ax += 2.0 * wm * rx
+                    ay += 2.0 * wm * ry
+                    az += 2.0 * wm * rz
+                    # p_w - p_i = rho0 g . (x_w - x_i): -(m_w / rho0) g . (x_w - x_i) grad_i W_iw
+                    hw = wm * inv_rho0 * (mirror_gx * rx + mirror_gy * ry + mirror_gz * rz)
+                    hx += hw * rx
+                    hy += hw * ry
+                    hz += hw * rz
         diag[i] = d
         mirror[i] = m
         nested_sum[i, 0] = sx
         nested_sum[i, 1] = sy
         nested_sum[i, 2] = sz
+        acoustic_sum[i, 0] = ax
+        acoustic_sum[i, 1] = ay
+        acoustic_sum[i, 2] = az
+        acoustic_diag[i] = inv_dim * (ax * ax + ay * ay + az * az + aq)
+        acoustic_wall[i, 0] = hx
+        acoustic_wall[i, 1] = hy
+        acoustic_wall[i, 2] = hz
         largest = max(largest, d)
     return largest
 
@@ -388,36 +445,133 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, nested, walls):
     return dot
 
 
+@pjit
+def acoustic_divergence(ps, nb, vs, x, walls, div):
+    """Implicit WCSPH: the continuity density rate of the velocity ``x`` on fluid rows (0 on
+    walls), with each wall pair mirrored (``v_w = 2 u_w - v_i``, ``u_w`` the wall's own velocity,
+    taken only with ``walls``: the affine part)::
+
+        D_i(x) = sum_j fluid m_j (x_i - x_j) . grad_i W_ij + 2 sum_w m_w (x_i - u_w) . grad_i W_iw
+
+    Returns ``sum_i m_i D_i^2``."""
+    kind = ps.kind
+    mass = ps.mass
+    rho = ps.rho
+    vel = ps.vel
+    nbr = nb.nbr
+    nbr_n = nb.nbr_n
+    pair_w = nb.pair_w
+    asum = vs.acoustic_sum
+    total = 0.0
+    for i in prange(kind.shape[0]):
+        if kind[i] != FLUID:
+            div[i] = 0.0
+            continue
+        d = x[i, 0] * asum[i, 0] + x[i, 1] * asum[i, 1] + x[i, 2] * asum[i, 2]
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            r = rho[j]  # m_j grad_i W_ij = rho_j V_j F_ij r_ij
+            if kind[j] == FLUID:
+                d -= r * (x[j, 0] * pair_w[i, k, 0] + x[j, 1] * pair_w[i, k, 1] + x[j, 2] * pair_w[i, k, 2])
+            elif walls:
+                d -= 2.0 * r * (vel[j, 0] * pair_w[i, k, 0] + vel[j, 1] * pair_w[i, k, 1]
+                                + vel[j, 2] * pair_w[i, k, 2])
+        div[i] = d
+        total += mass[i] * d * d
+    return total
+
+
+@pjit
+def _add_pressure(kind, p, scale, wall_term, div, out):
+    """Implicit WCSPH's affine part: ``div_i += scale p_i`` (``p(t)`` in the units of ``D``,
+    ``scale = 1 / (c0^2 dt)``) and the walls' hydrostatic term into ``out`` on fluid rows."""
+    for i in prange(kind.shape[0]):
+        if kind[i] == FLUID:
+            div[i] += scale * p[i]
+            for a in range(3):
+                out[i, a] += wall_term[i, a]
+
+
+@pjit
+def _acoustic_force(ps, nb, vs, div, scale, out):
+    """``out_i += scale (G D)_i`` on fluid rows, the symmetric-form gradient of the pressure
+    ``D`` (``div``, 0 on walls; a wall pair takes ``p_w = p_i``), minus the adjoint of
+    :func:`acoustic_divergence` in the mass inner product::
+
+        (G D)_i = sum_j fluid m_j (D_i + D_j) grad_i W_ij + 2 D_i sum_w m_w grad_i W_iw"""
+    kind = ps.kind
+    rho = ps.rho
+    nbr = nb.nbr
+    nbr_n = nb.nbr_n
+    pair_w = nb.pair_w
+    asum = vs.acoustic_sum
+    for i in prange(kind.shape[0]):
+        if kind[i] != FLUID:
+            continue
+        di = div[i]
+        gx = di * asum[i, 0]
+        gy = di * asum[i, 1]
+        gz = di * asum[i, 2]
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            w = rho[j] * div[j]
+            gx += w * pair_w[i, k, 0]
+            gy += w * pair_w[i, k, 1]
+            gz += w * pair_w[i, k, 2]
+        out[i, 0] += scale * gx
+        out[i, 1] += scale * gy
+        out[i, 2] += scale * gz
+
+
 @jit
 def _apply(ps, nb, phys, vs, x, out, dt):
-    """``out = B x = x - dt (theta a_morris + a_nested)(x)`` on fluid rows (homogeneous:
-    ``x`` is zero on wall rows), from the pair coefficients (:func:`_pair_coefficients`
-    first); returns ``sum_i m_i x_i . (B x)_i``."""
+    """``out = B x = x - dt (theta a_morris + a_nested + a_acoustic)(x)`` on fluid rows
+    (homogeneous: ``x`` is zero on wall rows), from the pair coefficients
+    (:func:`_pair_coefficients` first); returns ``sum_i m_i x_i . (B x)_i``. The acoustic
+    term (implicit WCSPH, ``vs.acoustic[0] = c0^2 dt / rho0^2 > 0``) is
+    ``a_acoustic = -(c0^2 dt / rho0^2) G D``: the pressure ``c0^2 dt D_i(x)`` the step's
+    density change adds, so ``<x, B x>_M`` gains ``dt (c0^2 dt / rho0^2) sum_i m_i D_i^2``."""
     nested = phys.scheme == MORRIS_FULL
     if nested:
         _transposed_gradient(ps, nb, phys, x, False, vs.tg)
-    return _pair_product(ps, nb, phys, vs, x, vs.tg, out, True, -vs.theta_step[0] * dt, -dt, nested, WALLS_ZERO)
+    dot = _pair_product(ps, nb, phys, vs, x, vs.tg, out, True, -vs.theta_step[0] * dt, -dt, nested, WALLS_ZERO)
+    weight = vs.acoustic[0]
+    if weight > 0.0:
+        dd = acoustic_divergence(ps, nb, vs, x, False, vs.divergence)
+        _acoustic_force(ps, nb, vs, vs.divergence, dt * weight, out)
+        dot += dt * weight * dd
+    return dot
 
 
 @jit
 def _affine_acceleration(ps, nb, phys, vs, x, out, theta):
-    """``out = theta a_morris(x) + a_nested(x)`` on fluid rows with the walls as the step has
-    them: ``x``'s wall rows hold the ghost velocities, the Morris pairs take the per-pair
-    mirror and the nested term the walls' pass-A ``T`` (the affine operator, ``a_lin(x) +
-    a(0)``: the first guess's residual, and at ``x = 0`` on fluid rows the walls' part)."""
+    """``out = theta a_morris(x) + a_nested(x) (+ a_acoustic(x))`` on fluid rows with the walls
+    as the step has them: ``x``'s wall rows hold the ghost velocities, the Morris pairs take the
+    per-pair mirror and the nested term the walls' pass-A ``T``, the acoustic term the walls'
+    own velocities (the affine operator, ``a_lin(x) + a(0)``: the first guess's residual, and
+    at ``x = 0`` on fluid rows the walls' part)."""
     nested = phys.scheme == MORRIS_FULL
     if nested:
         _transposed_gradient(ps, nb, phys, x, True, vs.tg)
     _pair_product(ps, nb, phys, vs, x, vs.tg, out, False, theta, 1.0, nested, WALLS_MIRROR)
+    weight = vs.acoustic[0]
+    if weight > 0.0:
+        # the whole pressure p(t) + c0^2 dt D(x) in the pressure units of the divergence
+        div = vs.divergence
+        acoustic_divergence(ps, nb, vs, x, True, div)
+        _add_pressure(ps.kind, ps.p, vs.acoustic[1], vs.acoustic_wall, div, out)
+        _acoustic_force(ps, nb, vs, div, -weight, out)
 
 
 @pjit
-def _invert_diagonal(kind, dt, diag, mirror, inverse):
-    """The Jacobi preconditioner ``1 / (1 + dt (d_i + mirror_i))`` of ``B`` (its Morris
-    diagonal; the nested term's 3x3 block with it took 2 % fewer iterations on a J = 1e4
-    slump and cost more than it saved) on fluid rows."""
+def _invert_diagonal(kind, dt, diag, mirror, acoustic_weight, acoustic_diag, inverse):
+    """The Jacobi preconditioner ``1 / (1 + dt (d_i + mirror_i) + acoustic_weight a_i)`` of
+    ``B`` (its Morris diagonal; the nested term's 3x3 block with it took 2 % fewer iterations
+    on a J = 1e4 slump and cost more than it saved; the acoustic term's diagonal averaged over
+    the components) on fluid rows."""
     for i in prange(diag.shape[0]):
-        inverse[i] = 1.0 / (1.0 + dt * (diag[i] + mirror[i])) if kind[i] == FLUID else 0.0
+        inverse[i] = (1.0 / (1.0 + dt * (diag[i] + mirror[i]) + acoustic_weight * acoustic_diag[i])
+                      if kind[i] == FLUID else 0.0)
 
 
 @pjit
@@ -467,7 +621,8 @@ def _cg(ps, grid, nb, phys, vs, dt):
     q = vs.q
     diag = vs.diag
     target = vs.tolerance * vs.force_scale * dt
-    _invert_diagonal(kind, vs.theta_step[0] * dt, vs.morris_diag, vs.mirror, diag)
+    _invert_diagonal(kind, vs.theta_step[0] * dt, vs.morris_diag, vs.mirror, dt * vs.acoustic[0],
+                     vs.acoustic_diag, diag)
     rr, rz = _step(kind, mass, diag, x, p, r, q, z, 0.0)
     residual = math.sqrt(rr / vs.fluid_mass)
     it = 0
@@ -767,4 +922,37 @@ def _viscous_step_for(ps, grid, nb, phys, vs, dt, log):
 
     def solve(ps, grid, nb, phys, vs, dt, log):
         return implicit_viscous_step(ps, grid, nb, phys, vs, dt, log)
+    return solve
+
+
+def acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, weight):
+    """Implicit WCSPH (``pressure_solver = "implicit_wcsph"``): the implicit viscous step with
+    the acoustic term on (``weight = c0^2 dt / rho0^2``), then the continuity density with the
+    new velocity, ``rho_i += dt D_i(v(t + dt))`` (:func:`acoustic_divergence`, the operator's
+    own divergence: the pressure the next step reads is the one the solve assumed). Nothing for
+    an explicit run's record (the spec asks for the implicit viscous step). Returns True when
+    the solve failed."""
+    raise NotImplementedError("called from compiled code only")
+
+
+@overload(acoustic_viscous_step)
+def _acoustic_viscous_step_for(ps, grid, nb, phys, vs, dt, log, weight):
+    if isinstance(vs, types.BaseNamedTuple) and vs.instance_class is NoViscousSolver:
+        def nothing(ps, grid, nb, phys, vs, dt, log, weight):
+            return False
+        return nothing
+
+    def solve(ps, grid, nb, phys, vs, dt, log, weight):
+        vs.acoustic[0] = weight
+        vs.acoustic[1] = 1.0 / (weight * phys.rho0 * phys.rho0)
+        failed = implicit_viscous_step(ps, grid, nb, phys, vs, dt, log)
+        acoustic_divergence(ps, nb, vs, ps.vel, True, vs.divergence)
+        vs.acoustic[0] = 0.0
+        rho = ps.rho
+        kind = ps.kind
+        div = vs.divergence
+        for i in range(rho.shape[0]):
+            if kind[i] == FLUID:
+                rho[i] += dt * div[i]
+        return failed
     return solve

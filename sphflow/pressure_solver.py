@@ -49,6 +49,28 @@ the free surface takes ``p = 0`` (half a spacing out), where a traction-free one
 balance the normal traction the viscous sums put on the surface rows (docs/benchmarks.md,
 "ISPH at steps shorter than the Courant step").
 
+``pressure_solver = "implicit_wcsph"``: WCSPH's Morris equation of state and continuity
+density, with the pressure's change over the step implicit (backward Euler on the acoustic
+pair), solved in the implicit viscous step's conjugate gradients
+(:func:`sphflow.implicit_viscosity.acoustic_viscous_step`); symplectic Euler, one step::
+
+    pass A at x(t), v(t) (lists, |D|, eta);  p(t) = c0^2 (rho(t) - rho0)
+    pass B with p = 0                                   -> a_np = g + AV
+    v* = v(t) + dt a_np
+    v(t + dt) = v* + dt [a_visc(v(t + dt)) - G p(t + dt) / rho0^2],
+        p(t + dt) = p(t) + c0^2 dt D(v(t + dt))
+    rho(t + dt) = rho(t) + dt D(v(t + dt));  x(t + dt) = x(t) + dt v(t + dt)
+
+``G`` the symmetric-form gradient and ``D`` the continuity rate, adjoint in the mass inner
+product; a wall pair is the fluid's mirror (``p_w = p_i + rho0 g . (x_w - x_i)``,
+``v_w = 2 u_w - v_i``: twice its term in ``D``), which keeps the operator symmetric. The free
+surface is WCSPH's: traction-free through the density, so the viscous normal stress is
+balanced as in WCSPH (where ISPH's split step leaves it, above). With the wall pressure
+Adami's and only the fluid's implicit, or WCSPH's single wall term in ``D``, a tank at rest
+stirred to 0.2-0.4 rho g H rms (the wall pressure lags a step); measured in docs/benchmarks.md.
+The step: Courant, force (non-pressure acceleration, at least g) and thermal limits, no sound
+or viscous limit; the density check of WCSPH applies.
+
 IISPH and DFSPH:
 
 One step from ``t`` to ``t + dt`` (symplectic Euler; operator splitting, in this order: the
@@ -121,8 +143,9 @@ import math
 
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity
-from sphflow.forces import accelerations, correction_tensor, density_rate_and_gradient, heat_rates, minimum_image
-from sphflow.implicit_viscosity import viscous_step
+from sphflow.forces import (accelerations, correction_tensor, density_rate_and_gradient, heat_rates, minimum_image,
+                            pressure_morris1997)
+from sphflow.implicit_viscosity import acoustic_viscous_step, viscous_step
 from sphflow.kernels import kernel_shape
 from sphflow.integrator import (
     CHUNK_DONE, LEFT_DOMAIN, LIMIT_COURANT, LIMIT_FORCE, LIMIT_THERMAL, LIMIT_VISCOUS,
@@ -130,7 +153,7 @@ from sphflow.integrator import (
     drift_fluid, find_offender, record_step, scan_fluid, sort_by_cell,
 )
 from sphflow.particles import FLUID
-from sphflow.state import AUTO, EXPLICIT, IMPLICIT, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC, MIRROR_NEUMANN
+from sphflow.state import AUTO, EXPLICIT, IMPLICIT, IMPLICIT_WCSPH, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC, MIRROR_NEUMANN
 
 
 @jit
@@ -1021,6 +1044,16 @@ def _scale(p, kind, warm):
 
 
 @pjit
+def _compression(rho, kind, rho0, fluid_count):
+    """Implicit WCSPH's density error: the average ``max(rho_i - rho0, 0) / rho0`` of fluid rows."""
+    total = 0.0
+    for i in prange(rho.shape[0]):
+        if kind[i] == FLUID:
+            total += max(rho[i] - rho0, 0.0)
+    return total / (rho0 * max(fluid_count, 1))
+
+
+@pjit
 def _kick_full(vel, acc, kind, dt):
     for i in prange(vel.shape[0]):
         if kind[i] == FLUID:
@@ -1057,6 +1090,7 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
     heat_integers = sort_args[4]
     implicit_vectors = sort_args[5]
     implicit_on = vs.mode != EXPLICIT
+    acoustic = pv.mode == IMPLICIT_WCSPH
     fluid_count = 0
     for i in range(kind.shape[0]):
         if kind[i] == FLUID:
@@ -1092,6 +1126,40 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
         log.largest_neighbours[0] = largest
         if largest > nb.nbr.shape[1]:
             return t, steps, NEIGHBOUR_CAPACITY, -1
+        if acoustic:
+            # implicit WCSPH: pass B with the pressure of rho(t), then the viscous and acoustic
+            # solve (the pressure's change over the step by backward Euler)
+            if phys.heat_on:
+                heat_rates(ps, grid, nb, phys, dt)
+                drift_fluid(ps.temp, ps.dtemp, kind, dt)
+            pressure_morris1997(rho, kind, rho0, c0, ps.p)
+            _zero_pressure(ps.p, pv.p_new, kind)
+            accelerations(ps, grid, nb, phys, False)
+            _restore_pressure(ps.p, pv.p_new, kind, 1.0)
+            copy_fluid(vel, ps.vel_old, kind)
+            _kick_full(vel, acc, kind, dt)
+            failed = acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, c0 * c0 * dt / (rho0 * rho0))
+            pressure_morris1997(rho, kind, rho0, c0, ps.p)  # the frames' pressure, of rho(t + dt)
+            log.pressure_solves[0] += 1
+            log.pressure_error[0] = max(log.pressure_error[0], _compression(rho, kind, rho0, fluid_count))
+            drift(pos, vel, dt, grid.lo, grid.length, grid.periodic)
+            row = sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers,
+                               implicit_vectors, phys.heat_on, implicit_on)
+            if row >= 0:
+                if not (_finite(pos[row, 0]) and _finite(pos[row, 1]) and _finite(pos[row, 2])):
+                    return t, steps, NON_FINITE, row
+                return t, steps, LEFT_DOMAIN, row
+            _permute_rows(acc, nb.order, nb.scratch_vec)
+            t = t_target if last else t + dt
+            steps += 1
+            if failed:
+                return t, steps, VISCOUS_SOLVE, -1
+            vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta,
+                                                     phys.corrected, ps.kernel_correction)
+            if bad > 0 or dmax > ctl.max_dev or vmax > c0:
+                row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, ctl.max_dev, c0)
+                return t, steps, status, row
+            continue
         summation_density(ps, grid, nb, phys, pv.kernel_sigma, pv.rho_sum)
         if pv.mode == ISPH:
             # the free surface by the kernel sum; the sum also measures compression

@@ -212,9 +212,10 @@ class Simulation:
         self.t = 0.0
         self.steps = 0
         self.evaluate(with_gradient=True)
-        if self.pressure_solver is not None:
+        if self.pressure_solver is not None and num.pressure_solver != "implicit_wcsph":
             # incompressible: the density starts at rho0 and the pressure the block asked
-            # for (hydrostatic or 0) is the solver's warm start
+            # for (hydrostatic or 0) is the solver's warm start (implicit WCSPH keeps WCSPH's
+            # density and equation of state)
             st = self.state
             fluid = st.kind == FLUID
             st.p[:] = np.where(fluid, self.derived.sound_speed**2 * (st.rho - s.material.rho0), 0.0)
@@ -423,7 +424,9 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
     mode = VISCOSITY_SOLVERS[num.viscosity_solver]
     if mode == EXPLICIT:
         return NoViscousSolver(EXPLICIT, 0.0)
-    time_scheme = num.implicit_time_scheme or ("tr_bdf2" if scheme == MORRIS else "theta")
+    # implicit WCSPH's acoustic term is backward Euler over the whole step: the theta scheme
+    time_scheme = num.implicit_time_scheme or ("tr_bdf2" if scheme == MORRIS and num.pressure_solver != "implicit_wcsph"
+                                               else "theta")
     wall_passes = num.implicit_wall_passes or (2 if time_scheme == "tr_bdf2" else 1)
     rows = st.n
     fluid = st.kind == FLUID
@@ -439,6 +442,9 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
         tg=np.zeros((rows, 9)), diag=np.zeros(rows), morris_diag=np.zeros(rows), mirror=np.zeros(rows),
         nested_sum=np.zeros((rows, 3)), theta_step=np.ones(1),
         previous=np.array([-10.0, 0.0, -10.0, 0.0]),
+        acoustic=np.zeros(2), acoustic_sum=np.zeros((rows, 3)), acoustic_wall=np.zeros((rows, 3)),
+        acoustic_diag=np.zeros(rows),
+        divergence=np.zeros(rows),
     )
 
 

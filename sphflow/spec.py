@@ -603,7 +603,7 @@ class Numerics(BaseModel):
         description="Auto: take the implicit viscous step when the other limits allow this many explicit viscous "
         "steps [-], [1, 1e4].",
     )
-    pressure_solver: Literal["wcsph", "iisph", "dfsph", "isph"] = Field(
+    pressure_solver: Literal["wcsph", "iisph", "dfsph", "isph", "implicit_wcsph"] = Field(
         default="wcsph",
         description="Pressure: 'wcsph' (weakly compressible, Morris EOS p = c^2 (rho - rho0), step under the sound "
         "limit) or 'iisph' (implicit incompressible SPH, Ihmsen et al. 2014: pressure from a discrete Poisson "
@@ -611,7 +611,9 @@ class Numerics(BaseModel):
         "density solve after a divergence-free solve on the velocity, after Bender & Koschier 2017; measured less "
         "robust than 'iisph') or 'isph' (a projection: the compact pressure Laplacian of Cummins & Rudman 1999 "
         "solved by conjugate gradients, p = 0 on the free surface, the walls' Neumann mirror, the continuity "
-        "density held at rho0).",
+        "density held at rho0) or 'implicit_wcsph' (WCSPH's equation of state and continuity density, the pressure's "
+        "change over the step solved by backward Euler together with the implicit viscous step: dt <= courant h / "
+        "|v|max, the free surface traction-free as in WCSPH; needs viscosity_solver = 'implicit').",
     )
     courant: float = Field(
         default=0.1, gt=0.0, le=0.5,
@@ -864,6 +866,15 @@ class Scenario(BaseModel):
         if num.viscosity_solver != "explicit" and num.viscous_scheme == "stress_tensor":
             raise SpecError(("numerics", "viscosity_solver"), "numerics.viscosity_solver: the implicit viscous step takes the morris and morris_full "
                              "schemes, not stress_tensor")
+        if num.pressure_solver == "implicit_wcsph":
+            if num.viscosity_solver != "implicit":
+                raise SpecError(("numerics", "viscosity_solver"), "numerics.pressure_solver = 'implicit_wcsph' solves "
+                                "the pressure inside the implicit viscous step: it needs viscosity_solver = 'implicit' "
+                                f"(got {num.viscosity_solver!r})")
+            if num.implicit_time_scheme == "tr_bdf2":
+                raise SpecError(("numerics", "implicit_time_scheme"), "numerics.implicit_time_scheme = 'tr_bdf2' does "
+                                "not apply with pressure_solver = 'implicit_wcsph' (its acoustic term is backward Euler "
+                                "over the whole step): take 'theta' or leave it unset")
         if self.output_interval is not None and self.output_interval > self.t_end * (1 + 1e-12):
             raise SpecError(("output_interval",), f"output_interval ({self.output_interval} s) exceeds t_end ({self.t_end} s)")
         return self

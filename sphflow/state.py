@@ -237,6 +237,11 @@ class ViscousSolver(NamedTuple):
     nested_sum: np.ndarray  # (n, 3) sum_j of the nested divergence's pair vectors
     theta_step: np.ndarray  # (1,) the theta of this step
     previous: np.ndarray  # (4,) the last solve's step number (the limit counts' sum) and dt, the one before's
+    acoustic: np.ndarray  # (2,) implicit WCSPH: c0^2 dt / rho0^2, the pressure's weight in the solve (0: off), 1 / (c0^2 dt)
+    acoustic_wall: np.ndarray  # (n, 3) implicit WCSPH: the walls' hydrostatic mirror term (an acceleration)
+    acoustic_sum: np.ndarray  # (n, 3) implicit WCSPH: sum_j fluid m_j grad W_ij + 2 sum_w m_w grad W_iw
+    acoustic_diag: np.ndarray  # (n,) implicit WCSPH: the acoustic term's Jacobi diagonal (per c0^2 dt^2 / rho0^2)
+    divergence: np.ndarray  # (n,) implicit WCSPH: the density rate of the iterate
 
 
 # pressure solvers (PressureSolver.mode)
@@ -244,7 +249,8 @@ WCSPH = 0
 IISPH = 1
 DFSPH = 2
 ISPH = 3
-PRESSURE_SOLVERS = {"wcsph": WCSPH, "iisph": IISPH, "dfsph": DFSPH, "isph": ISPH}
+IMPLICIT_WCSPH = 4
+PRESSURE_SOLVERS = {"wcsph": WCSPH, "iisph": IISPH, "dfsph": DFSPH, "isph": ISPH, "implicit_wcsph": IMPLICIT_WCSPH}
 # a wall particle's pressure in a fluid-wall pair of the incompressible solvers (PressureSolver.wall_mirror)
 MIRROR_FLUID = 0
 MIRROR_HYDROSTATIC = 1
