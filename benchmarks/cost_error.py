@@ -13,7 +13,8 @@ the yield-stress channels, whose defaults are the correction with the pair shear
 defaults before and each part alone) run beside the default at every resolution (default
 kernel); ``--consistency`` runs only those rows. ``--pressure`` runs only the pressure
 solvers side by side (issue 14): WCSPH and ISPH, each with the implicit viscous step too
-where the case has viscosity that sets a step, default kernel, into
+where the case has viscosity that sets a step, and implicit WCSPH (always with the implicit
+viscous step, which solves its pressure), default kernel, into
 ``benchmarks/results/pressure/``; a run that fails is a row with its reason. Writes
 ``benchmarks/results/cost_error.csv``, ``cost_error.md`` (tables, observed convergence
 orders) and ``cost_error.png`` (error against wall time with each case's Pareto front;
@@ -144,6 +145,7 @@ CHANNEL_CONSISTENCY = ({"kernel_correction": False, "viscosity_mean": "geometric
 
 IMPLICIT = {"viscosity_solver": "implicit"}
 ISPH = {"pressure_solver": "isph"}
+IMPLICIT_WCSPH = {"pressure_solver": "implicit_wcsph", **IMPLICIT}  # solved inside the implicit viscous step
 #: cases where the viscous limit can set the step (the implicit viscous step is a row there)
 VISCOUS = {"poiseuille", "couette", "slump", "spread"} | CHANNELS
 
@@ -270,7 +272,8 @@ def main() -> None:
     ap.add_argument("--consistency", action="store_true",
                     help="only the default kernel, with and without the consistency options (issue 13)")
     ap.add_argument("--pressure", action="store_true",
-                    help="only the default kernel, WCSPH against ISPH (and each with the implicit viscous step)")
+                    help="only the default kernel, WCSPH against ISPH (and each with the implicit viscous step) "
+                    "and implicit WCSPH")
     ap.add_argument("--merge", action="store_true",
                     help="keep the other cases' rows of the existing CSV (rerun some cases only)")
     args = ap.parse_args()
@@ -287,7 +290,7 @@ def main() -> None:
         builder, res_quick, res_full, variations, _ = CASES[case]
         resolutions = res_quick if args.quick else res_full
         if args.pressure:
-            solvers = [{}, ISPH] + ([IMPLICIT, {**ISPH, **IMPLICIT}] if case in VISCOUS else [])
+            solvers = [{}, ISPH] + ([IMPLICIT, {**ISPH, **IMPLICIT}] if case in VISCOUS else []) + [IMPLICIT_WCSPH]
             for n in resolutions:
                 for options in solvers:
                     rows.append(measure(case, builder, n, args.quick, KERNELS[0], options, failures=True))
