@@ -153,7 +153,8 @@ from sphflow.integrator import (
     drift_fluid, find_offender, record_step, scan_fluid, sort_by_cell,
 )
 from sphflow.particles import FLUID
-from sphflow.state import AUTO, EXPLICIT, IMPLICIT, IMPLICIT_WCSPH, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC, MIRROR_NEUMANN
+from sphflow.state import (AUTO, EXPLICIT, IMPLICIT, IMPLICIT_WCSPH, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC,
+                           MIRROR_NEUMANN)
 
 
 @jit
@@ -1142,84 +1143,68 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
             pressure_morris1997(rho, kind, rho0, c0, ps.p)  # the frames' pressure, of rho(t + dt)
             log.pressure_solves[0] += 1
             log.pressure_error[0] = max(log.pressure_error[0], _compression(rho, kind, rho0, fluid_count))
-            drift(pos, vel, dt, grid.lo, grid.length, grid.periodic)
-            row = sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers,
-                               implicit_vectors, phys.heat_on, implicit_on)
-            if row >= 0:
-                if not (_finite(pos[row, 0]) and _finite(pos[row, 1]) and _finite(pos[row, 2])):
-                    return t, steps, NON_FINITE, row
-                return t, steps, LEFT_DOMAIN, row
-            _permute_rows(acc, nb.order, nb.scratch_vec)
-            t = t_target if last else t + dt
-            steps += 1
-            if failed:
-                return t, steps, VISCOUS_SOLVE, -1
-            vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta,
-                                                     phys.corrected, ps.kernel_correction)
-            if bad > 0 or dmax > ctl.max_dev or vmax > c0:
-                row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, ctl.max_dev, c0)
-                return t, steps, status, row
-            continue
-        summation_density(ps, grid, nb, phys, pv.kernel_sigma, pv.rho_sum)
-        if pv.mode == ISPH:
-            # the free surface by the kernel sum; the sum also measures compression
-            free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, rho0, rho, ps.p, pv.p_div, pv.free)
-        elif not pv.summation:
-            free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, rho0, rho, ps.p, pv.p_div, pv.free)
-            copy_density(rho, kind, pv.rho_sum)
-        if phys.heat_on:
-            heat_rates(ps, grid, nb, phys, dt)
-            drift_fluid(ps.temp, ps.dtemp, kind, dt)
-        if pv.mode != ISPH:
-            jacobi_diagonal(ps, grid, nb, phys, pv.diag)
-        if pv.divergence:
-            # divergence-free solve (Bender & Koschier 2017) on v(t): target D v = 0, i.e.
-            # rho0 + dt D(v) + dt^2 A(p_div) = rho0; no hydrostatic term (a velocity correction)
-            _scale(pv.p_div, kind, pv.warm_start)
-            predicted_density(ps, grid, nb, phys, dt, pv.rho_base, pv.rho_star)
-            it_v, err_v = solve_pressure(ps, grid, nb, phys, pv, pv.p_div, MIRROR_FLUID, pv.p_min, dt, fluid_count)
-            _finish(vel, pv.ap, kind, dt)
-            log.divergence_iterations[0] += it_v
-        # non-pressure forces (pressure zeroed for pass B, the warm start kept aside)
-        _zero_pressure(ps.p, pv.p_new, kind)
-        accelerations(ps, grid, nb, phys, not implicit)
-        _restore_pressure(ps.p, pv.p_new, kind, pv.warm_start)
-        if implicit:
-            copy_fluid(vel, ps.vel_old, kind)
-        if pv.mode == ISPH:
-            copy_fluid(vel, pv.v_start, kind)
-        _kick_full(vel, acc, kind, dt)
-        failed = False
-        if implicit:
-            # the viscous step sees the velocity predicted with the previous pressure (an
-            # incremental splitting): on v(t) + dt g alone it took up part of the weight
-            # through the no-slip walls in every step (a tank at rest held 41 % of its
-            # weight by viscosity at eta = 100 Pa s, nu dt / L^2 = 0.05)
-            if pv.mode == ISPH:
-                lagged_gradient(ps, grid, nb, phys, pv, dt)
-            else:
-                pressure_acceleration(ps, grid, nb, phys, ps.p, pv.wall_mirror, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
-            _finish(vel, pv.ap, kind, dt)
-            failed = viscous_step(ps, grid, nb, phys, vs, dt, log)
-            _finish(vel, pv.ap, kind, -dt)
-        # pressure: rho* with v*, the Poisson solve, the projection
-        if pv.mode == ISPH:
-            share = tolerance_share(dt, pv.courant, h, vmax, gmag)
-            iterations, err = project(ps, grid, nb, phys, pv, dt, fluid_count, share)
         else:
-            predicted_density(ps, grid, nb, phys, dt, pv.rho_sum, pv.rho_star)
-            iterations, err = solve_pressure(ps, grid, nb, phys, pv, ps.p, pv.wall_mirror, pv.p_min, dt, fluid_count)
-        log.pressure_solves[0] += 1
-        log.pressure_iterations[0] += iterations
-        log.pressure_error[0] = max(log.pressure_error[0], err)
-        _finish(vel, pv.ap, kind, dt)
-        if pv.mode == ISPH:
-            # the force limit on the total acceleration: an impact's pressure too (without, a
-            # dam-break surge hitting the far wall ran away: the pressure that stops the
-            # approach in one step grows as the step shrinks with the speed it causes)
-            _finish(acc, pv.ap, kind, 1.0)
-        if pv.mode != ISPH and not pv.summation:
-            copy_density(pv.rho_pred, kind, rho)  # the continuity density with v(t + dt)
+            summation_density(ps, grid, nb, phys, pv.kernel_sigma, pv.rho_sum)
+            if pv.mode == ISPH:
+                # the free surface by the kernel sum; the sum also measures compression
+                free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, rho0, rho, ps.p, pv.p_div, pv.free)
+            elif not pv.summation:
+                free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, rho0, rho, ps.p, pv.p_div, pv.free)
+                copy_density(rho, kind, pv.rho_sum)
+            if phys.heat_on:
+                heat_rates(ps, grid, nb, phys, dt)
+                drift_fluid(ps.temp, ps.dtemp, kind, dt)
+            if pv.mode != ISPH:
+                jacobi_diagonal(ps, grid, nb, phys, pv.diag)
+            if pv.divergence:
+                # divergence-free solve (Bender & Koschier 2017) on v(t): target D v = 0, i.e.
+                # rho0 + dt D(v) + dt^2 A(p_div) = rho0; no hydrostatic term (a velocity correction)
+                _scale(pv.p_div, kind, pv.warm_start)
+                predicted_density(ps, grid, nb, phys, dt, pv.rho_base, pv.rho_star)
+                it_v, err_v = solve_pressure(ps, grid, nb, phys, pv, pv.p_div, MIRROR_FLUID, pv.p_min, dt, fluid_count)
+                _finish(vel, pv.ap, kind, dt)
+                log.divergence_iterations[0] += it_v
+            # non-pressure forces (pressure zeroed for pass B, the warm start kept aside)
+            _zero_pressure(ps.p, pv.p_new, kind)
+            accelerations(ps, grid, nb, phys, not implicit)
+            _restore_pressure(ps.p, pv.p_new, kind, pv.warm_start)
+            if implicit:
+                copy_fluid(vel, ps.vel_old, kind)
+            if pv.mode == ISPH:
+                copy_fluid(vel, pv.v_start, kind)
+            _kick_full(vel, acc, kind, dt)
+            failed = False
+            if implicit:
+                # the viscous step sees the velocity predicted with the previous pressure (an
+                # incremental splitting): on v(t) + dt g alone it took up part of the weight
+                # through the no-slip walls in every step (a tank at rest held 41 % of its
+                # weight by viscosity at eta = 100 Pa s, nu dt / L^2 = 0.05)
+                if pv.mode == ISPH:
+                    lagged_gradient(ps, grid, nb, phys, pv, dt)
+                else:
+                    pressure_acceleration(ps, grid, nb, phys, ps.p, pv.wall_mirror, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
+                _finish(vel, pv.ap, kind, dt)
+                failed = viscous_step(ps, grid, nb, phys, vs, dt, log)
+                _finish(vel, pv.ap, kind, -dt)
+            # pressure: rho* with v*, the Poisson solve, the projection
+            if pv.mode == ISPH:
+                share = tolerance_share(dt, pv.courant, h, vmax, gmag)
+                iterations, err = project(ps, grid, nb, phys, pv, dt, fluid_count, share)
+            else:
+                predicted_density(ps, grid, nb, phys, dt, pv.rho_sum, pv.rho_star)
+                iterations, err = solve_pressure(ps, grid, nb, phys, pv, ps.p, pv.wall_mirror, pv.p_min, dt,
+                                                 fluid_count)
+            log.pressure_solves[0] += 1
+            log.pressure_iterations[0] += iterations
+            log.pressure_error[0] = max(log.pressure_error[0], err)
+            _finish(vel, pv.ap, kind, dt)
+            if pv.mode == ISPH:
+                # the force limit on the total acceleration: an impact's pressure too (without, a
+                # dam-break surge hitting the far wall ran away: the pressure that stops the
+                # approach in one step grows as the step shrinks with the speed it causes)
+                _finish(acc, pv.ap, kind, 1.0)
+            if pv.mode != ISPH and not pv.summation:
+                copy_density(pv.rho_pred, kind, rho)  # the continuity density with v(t + dt)
         drift(pos, vel, dt, grid.lo, grid.length, grid.periodic)
         row = sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers,
                            implicit_vectors, phys.heat_on, implicit_on)
