@@ -95,7 +95,7 @@ from sphflow.forces import (MORRIS_FULL, corrected_gradient, deformation_intensi
                             nested_viscosity_share, pair_correction, pair_viscosity)
 from sphflow.particles import FLUID
 from sphflow.rheology import viscosity_at
-from sphflow.state import NoViscousSolver
+from sphflow.state import AcousticViscousSolver, NoViscousSolver
 
 
 @jit
@@ -178,7 +178,7 @@ def _mirror_ratio(rx, ry, rz, sx, sy, sz):
 
 
 @pjit
-def _pair_coefficients(ps, grid, nb, phys, vs):
+def _viscous_coefficients(ps, grid, nb, phys, vs):
     """The homogeneous operator's pair coefficients, once per solve (again after a Picard
     update has changed ``eta``), so that each conjugate-gradient product is two passes of
     multiply-adds over the neighbour lists (2.1x faster than summing the pairs from the
@@ -223,17 +223,6 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
     lx = length[0]
     ly = length[1]
     lz = length[2]
-    acoustic = vs.acoustic[0] > 0.0
-    acoustic_sum = vs.acoustic_sum
-    acoustic_diag = vs.acoustic_diag
-    acoustic_wall = vs.acoustic_wall
-    inv_dim = 1.0 / phys.dim
-    # the walls' hydrostatic mirror: g without its components along periodic axes (a body
-    # force along a periodic channel sets no pressure gradient)
-    mirror_gx = 0.0 if px else phys.gravity[0]
-    mirror_gy = 0.0 if py else phys.gravity[1]
-    mirror_gz = 0.0 if pz else phys.gravity[2]
-    inv_rho0 = 1.0 / phys.rho0
     largest = 0.0
     for i in prange(rho.shape[0]):
         if kind[i] != FLUID:
@@ -241,9 +230,6 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
             mirror[i] = 0.0
             for a in range(3):
                 nested_sum[i, a] = 0.0
-                acoustic_sum[i, a] = 0.0
-                acoustic_wall[i, a] = 0.0
-            acoustic_diag[i] = 0.0
             continue
         inv_rhoi = 1.0 / rho[i]
         d = 0.0
@@ -251,13 +237,6 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
         sx = 0.0
         sy = 0.0
         sz = 0.0
-        ax = 0.0
-        ay = 0.0
-        az = 0.0
-        aq = 0.0
-        hx = 0.0
-        hy = 0.0
-        hz = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
             rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
@@ -288,9 +267,68 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
             d += c
             if kind[j] != FLUID:
                 m += c * _mirror_ratio(rx, ry, rz, to_surface[j, 0], to_surface[j, 1], to_surface[j, 2])
-            if acoustic:
-                # m_j grad_i W_ij; a wall pair twice (its mirror: v_w = -v_i, p_w = p_i)
-                wm = mass[j] * nbr_f[i, k]
+        diag[i] = d
+        mirror[i] = m
+        nested_sum[i, 0] = sx
+        nested_sum[i, 1] = sy
+        nested_sum[i, 2] = sz
+        largest = max(largest, d)
+    return largest
+
+
+@jit
+def _pair_coefficients(ps, grid, nb, phys, vs):
+    """The operator's pair coefficients (:func:`_viscous_coefficients`), with implicit WCSPH's
+    acoustic sums (:func:`_acoustic_coefficients`); returns ``max_i d_i``."""
+    largest = _viscous_coefficients(ps, grid, nb, phys, vs)
+    acoustic_coefficients(ps, grid, nb, phys, vs)
+    return largest
+
+
+@pjit
+def _acoustic_coefficients(ps, grid, nb, phys, vs):
+    """Implicit WCSPH, per fluid row, once per solve: ``vs.acoustic_sum``
+    ``sum_j fluid m_j grad_i W_ij + 2 sum_w m_w grad_i W_iw`` (a wall pair twice: its mirror,
+    ``v_w = -v_i``, ``p_w = p_i``), ``vs.acoustic_diag`` the acoustic term's Jacobi diagonal
+    (averaged over the components) and ``vs.acoustic_wall`` the walls' hydrostatic mirror
+    ``-(1 / rho0) sum_w m_w g . (x_w - x_i) grad_i W_iw`` (``g`` without its components along
+    periodic axes: a body force along a periodic channel sets no pressure gradient)."""
+    pos = ps.pos
+    mass = ps.mass
+    kind = ps.kind
+    nbr = nb.nbr
+    nbr_f = nb.nbr_f
+    nbr_n = nb.nbr_n
+    acoustic_sum = vs.acoustic_sum
+    acoustic_diag = vs.acoustic_diag
+    acoustic_wall = vs.acoustic_wall
+    periodic = grid.periodic
+    length = grid.length
+    px = periodic[0]
+    py = periodic[1]
+    pz = periodic[2]
+    lx = length[0]
+    ly = length[1]
+    lz = length[2]
+    gx = 0.0 if px else phys.gravity[0]
+    gy = 0.0 if py else phys.gravity[1]
+    gz = 0.0 if pz else phys.gravity[2]
+    inv_rho0 = 1.0 / phys.rho0
+    inv_dim = 1.0 / phys.dim
+    for i in prange(kind.shape[0]):
+        ax = 0.0
+        ay = 0.0
+        az = 0.0
+        aq = 0.0
+        hx = 0.0
+        hy = 0.0
+        hz = 0.0
+        if kind[i] == FLUID:
+            for k in range(nbr_n[i]):
+                j = nbr[i, k]
+                rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                                           px, py, pz, lx, ly, lz)
+                wm = mass[j] * nbr_f[i, k]  # m_j grad_i W_ij = wm r_ij
                 if kind[j] == FLUID:
                     ax += wm * rx
                     ay += wm * ry
@@ -300,16 +338,10 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
                     ax += 2.0 * wm * rx
                     ay += 2.0 * wm * ry
                     az += 2.0 * wm * rz
-                    # p_w - p_i = rho0 g . (x_w - x_i): -(m_w / rho0) g . (x_w - x_i) grad_i W_iw
-                    hw = wm * inv_rho0 * (mirror_gx * rx + mirror_gy * ry + mirror_gz * rz)
+                    hw = wm * inv_rho0 * (gx * rx + gy * ry + gz * rz)  # p_w - p_i = -rho0 g . r_iw
                     hx += hw * rx
                     hy += hw * ry
                     hz += hw * rz
-        diag[i] = d
-        mirror[i] = m
-        nested_sum[i, 0] = sx
-        nested_sum[i, 1] = sy
-        nested_sum[i, 2] = sz
         acoustic_sum[i, 0] = ax
         acoustic_sum[i, 1] = ay
         acoustic_sum[i, 2] = az
@@ -317,8 +349,6 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
         acoustic_wall[i, 0] = hx
         acoustic_wall[i, 1] = hy
         acoustic_wall[i, 2] = hz
-        largest = max(largest, d)
-    return largest
 
 
 @pjit
@@ -535,12 +565,7 @@ def _apply(ps, nb, phys, vs, x, out, dt):
     if nested:
         _transposed_gradient(ps, nb, phys, x, False, vs.tg)
     dot = _pair_product(ps, nb, phys, vs, x, vs.tg, out, True, -vs.theta_step[0] * dt, -dt, nested, WALLS_ZERO)
-    weight = vs.acoustic[0]
-    if weight > 0.0:
-        dd = acoustic_divergence(ps, nb, vs, x, False, vs.divergence)
-        _acoustic_force(ps, nb, vs, vs.divergence, dt * weight, out)
-        dot += dt * weight * dd
-    return dot
+    return dot + acoustic_product(ps, nb, vs, x, out, dt)
 
 
 @jit
@@ -554,24 +579,24 @@ def _affine_acceleration(ps, nb, phys, vs, x, out, theta):
     if nested:
         _transposed_gradient(ps, nb, phys, x, True, vs.tg)
     _pair_product(ps, nb, phys, vs, x, vs.tg, out, False, theta, 1.0, nested, WALLS_MIRROR)
-    weight = vs.acoustic[0]
-    if weight > 0.0:
-        # the whole pressure p(t) + c0^2 dt D(x) in the pressure units of the divergence
-        div = vs.divergence
-        acoustic_divergence(ps, nb, vs, x, True, div)
-        _add_pressure(ps.kind, ps.p, vs.acoustic[1], vs.acoustic_wall, div, out)
-        _acoustic_force(ps, nb, vs, div, -weight, out)
+    acoustic_affine(ps, nb, vs, x, out)
 
 
 @pjit
-def _invert_diagonal(kind, dt, diag, mirror, acoustic_weight, acoustic_diag, inverse):
-    """The Jacobi preconditioner ``1 / (1 + dt (d_i + mirror_i) + acoustic_weight a_i)`` of
-    ``B`` (its Morris diagonal; the nested term's 3x3 block with it took 2 % fewer iterations
-    on a J = 1e4 slump and cost more than it saved; the acoustic term's diagonal averaged over
-    the components) on fluid rows."""
+def _invert_diagonal(kind, dt, diag, mirror, inverse):
+    """The Jacobi preconditioner ``1 / (1 + dt (d_i + mirror_i))`` of ``B`` (its Morris
+    diagonal; the nested term's 3x3 block with it took 2 % fewer iterations on a J = 1e4
+    slump and cost more than it saved) on fluid rows."""
     for i in prange(diag.shape[0]):
-        inverse[i] = (1.0 / (1.0 + dt * (diag[i] + mirror[i]) + acoustic_weight * acoustic_diag[i])
-                      if kind[i] == FLUID else 0.0)
+        inverse[i] = 1.0 / (1.0 + dt * (diag[i] + mirror[i])) if kind[i] == FLUID else 0.0
+
+
+@pjit
+def _add_acoustic_diagonal(kind, weight, acoustic_diag, inverse):
+    """Implicit WCSPH: the acoustic term's diagonal ``weight a_i`` into the Jacobi preconditioner."""
+    for i in prange(inverse.shape[0]):
+        if kind[i] == FLUID:
+            inverse[i] = 1.0 / (1.0 / inverse[i] + weight * acoustic_diag[i])
 
 
 @pjit
@@ -621,8 +646,8 @@ def _cg(ps, grid, nb, phys, vs, dt):
     q = vs.q
     diag = vs.diag
     target = vs.tolerance * vs.force_scale * dt
-    _invert_diagonal(kind, vs.theta_step[0] * dt, vs.morris_diag, vs.mirror, dt * vs.acoustic[0],
-                     vs.acoustic_diag, diag)
+    _invert_diagonal(kind, vs.theta_step[0] * dt, vs.morris_diag, vs.mirror, diag)
+    acoustic_preconditioner(kind, dt, vs, diag)
     rr, rz = _step(kind, mass, diag, x, p, r, q, z, 0.0)
     residual = math.sqrt(rr / vs.fluid_mass)
     it = 0
@@ -925,21 +950,103 @@ def _viscous_step_for(ps, grid, nb, phys, vs, dt, log):
     return solve
 
 
+def _is_acoustic(vs):
+    """Whether a viscous-solver record's type is implicit WCSPH's (the acoustic term compiled in)."""
+    return isinstance(vs, types.BaseNamedTuple) and vs.instance_class is AcousticViscousSolver
+
+
+def acoustic_coefficients(ps, grid, nb, phys, vs):
+    """:func:`_acoustic_coefficients` for implicit WCSPH's record, nothing for the others (chosen
+    by the record's type when the caller compiles, as the three below)."""
+    raise NotImplementedError("called from compiled code only")
+
+
+@overload(acoustic_coefficients)
+def _acoustic_coefficients_for(ps, grid, nb, phys, vs):
+    if not _is_acoustic(vs):
+        def nothing(ps, grid, nb, phys, vs):
+            return None
+        return nothing
+
+    def compute(ps, grid, nb, phys, vs):
+        _acoustic_coefficients(ps, grid, nb, phys, vs)
+    return compute
+
+
+def acoustic_product(ps, nb, vs, x, out, dt):
+    """``out += -dt a_acoustic(x) = dt w (G D x)`` (homogeneous); returns its share of
+    ``<x, B x>_M``, ``dt w sum_i m_i D_i(x)^2`` (0 without the acoustic term)."""
+    raise NotImplementedError("called from compiled code only")
+
+
+@overload(acoustic_product)
+def _acoustic_product_for(ps, nb, vs, x, out, dt):
+    if not _is_acoustic(vs):
+        def nothing(ps, nb, vs, x, out, dt):
+            return 0.0
+        return nothing
+
+    def product(ps, nb, vs, x, out, dt):
+        weight = vs.acoustic[0]
+        dd = acoustic_divergence(ps, nb, vs, x, False, vs.divergence)
+        _acoustic_force(ps, nb, vs, vs.divergence, dt * weight, out)
+        return dt * weight * dd
+    return product
+
+
+def acoustic_affine(ps, nb, vs, x, out):
+    """``out += a_acoustic(x)`` with the walls' velocities, the pressure ``p(t)`` and the walls'
+    hydrostatic mirror: the whole pressure ``p(t) + c0^2 dt D(x)``."""
+    raise NotImplementedError("called from compiled code only")
+
+
+@overload(acoustic_affine)
+def _acoustic_affine_for(ps, nb, vs, x, out):
+    if not _is_acoustic(vs):
+        def nothing(ps, nb, vs, x, out):
+            return None
+        return nothing
+
+    def affine(ps, nb, vs, x, out):
+        div = vs.divergence
+        acoustic_divergence(ps, nb, vs, x, True, div)
+        _add_pressure(ps.kind, ps.p, vs.acoustic[1], vs.acoustic_wall, div, out)
+        _acoustic_force(ps, nb, vs, div, -vs.acoustic[0], out)
+    return affine
+
+
+def acoustic_preconditioner(kind, dt, vs, inverse):
+    """The acoustic term's diagonal into the Jacobi preconditioner ``inverse``."""
+    raise NotImplementedError("called from compiled code only")
+
+
+@overload(acoustic_preconditioner)
+def _acoustic_preconditioner_for(kind, dt, vs, inverse):
+    if not _is_acoustic(vs):
+        def nothing(kind, dt, vs, inverse):
+            return None
+        return nothing
+
+    def add(kind, dt, vs, inverse):
+        _add_acoustic_diagonal(kind, dt * vs.acoustic[0], vs.acoustic_diag, inverse)
+    return add
+
+
 def acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, weight):
     """Implicit WCSPH (``pressure_solver = "implicit_wcsph"``): the implicit viscous step with
     the acoustic term on (``weight = c0^2 dt / rho0^2``), then the continuity density with the
     new velocity, ``rho_i += dt D_i(v(t + dt))`` (:func:`acoustic_divergence`, the operator's
     own divergence: the pressure the next step reads is the one the solve assumed). Nothing for
-    an explicit run's record (the spec asks for the implicit viscous step). Returns True when
-    the solve failed."""
+    the other records (the spec asks for the implicit viscous step). Returns (True when the solve
+    failed, the average compression ``max(rho_i - rho0, 0) / rho0`` of fluid rows)."""
     raise NotImplementedError("called from compiled code only")
 
 
 @overload(acoustic_viscous_step)
 def _acoustic_viscous_step_for(ps, grid, nb, phys, vs, dt, log, weight):
-    if isinstance(vs, types.BaseNamedTuple) and vs.instance_class is NoViscousSolver:
+    if not _is_acoustic(vs):
         def nothing(ps, grid, nb, phys, vs, dt, log, weight):
-            return False
+            return False, 0.0
         return nothing
 
     def solve(ps, grid, nb, phys, vs, dt, log, weight):
@@ -947,12 +1054,16 @@ def _acoustic_viscous_step_for(ps, grid, nb, phys, vs, dt, log, weight):
         vs.acoustic[1] = 1.0 / (weight * phys.rho0 * phys.rho0)
         failed = implicit_viscous_step(ps, grid, nb, phys, vs, dt, log)
         acoustic_divergence(ps, nb, vs, ps.vel, True, vs.divergence)
-        vs.acoustic[0] = 0.0
         rho = ps.rho
         kind = ps.kind
         div = vs.divergence
+        rho0 = phys.rho0
+        compression = 0.0
+        fluid = 0
         for i in range(rho.shape[0]):
             if kind[i] == FLUID:
                 rho[i] += dt * div[i]
-        return failed
+                compression += max(rho[i] - rho0, 0.0)
+                fluid += 1
+        return failed, compression / (rho0 * max(fluid, 1))
     return solve

@@ -1045,16 +1045,6 @@ def _scale(p, kind, warm):
 
 
 @pjit
-def _compression(rho, kind, rho0, fluid_count):
-    """Implicit WCSPH's density error: the average ``max(rho_i - rho0, 0) / rho0`` of fluid rows."""
-    total = 0.0
-    for i in prange(rho.shape[0]):
-        if kind[i] == FLUID:
-            total += max(rho[i] - rho0, 0.0)
-    return total / (rho0 * max(fluid_count, 1))
-
-
-@pjit
 def _kick_full(vel, acc, kind, dt):
     for i in prange(vel.shape[0]):
         if kind[i] == FLUID:
@@ -1139,10 +1129,10 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
             _restore_pressure(ps.p, pv.p_new, kind, 1.0)
             copy_fluid(vel, ps.vel_old, kind)
             _kick_full(vel, acc, kind, dt)
-            failed = acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, c0 * c0 * dt / (rho0 * rho0))
+            failed, compression = acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, c0 * c0 * dt / (rho0 * rho0))
             pressure_morris1997(rho, kind, rho0, c0, ps.p)  # the frames' pressure, of rho(t + dt)
             log.pressure_solves[0] += 1
-            log.pressure_error[0] = max(log.pressure_error[0], _compression(rho, kind, rho0, fluid_count))
+            log.pressure_error[0] = max(log.pressure_error[0], compression)
         else:
             summation_density(ps, grid, nb, phys, pv.kernel_sigma, pv.rho_sum)
             if pv.mode == ISPH:

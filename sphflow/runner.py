@@ -29,7 +29,7 @@ from sphflow.rheology import thermal_parameters
 from sphflow.spec import Scenario
 from sphflow.state import (
     EXPLICIT, IMPLICIT, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC, MIRROR_NEUMANN, PRESSURE_SOLVERS, VISCOSITY_SOLVERS, WCSPH, Controls, Grid, Neighbours, NoViscousSolver,
-    Particles, Physics, PressureSolver, StepLog, ViscousSolver,
+    Particles, Physics, PressureSolver, StepLog, ViscousSolver, AcousticViscousSolver,
 )
 from sphflow.trajectory import TrajectoryWriter, open_run
 
@@ -430,7 +430,13 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
     wall_passes = num.implicit_wall_passes or (2 if time_scheme == "tr_bdf2" else 1)
     rows = st.n
     fluid = st.kind == FLUID
-    return ViscousSolver(
+    record = ViscousSolver
+    acoustic = {}
+    if num.pressure_solver == "implicit_wcsph":
+        record = AcousticViscousSolver
+        acoustic = {"acoustic": np.zeros(2), "acoustic_sum": np.zeros((rows, 3)), "acoustic_wall": np.zeros((rows, 3)),
+                    "acoustic_diag": np.zeros(rows), "divergence": np.zeros(rows)}
+    return record(
         mode=mode, crossover=float(num.implicit_crossover), tr_bdf2=time_scheme == "tr_bdf2",
         theta=float(theta),
         stiffness_ratio=morris_stiffness_ratio(num.kernel, s.dim, num.h_over_dx),
@@ -441,10 +447,7 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
         **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar", "a_old", "guess")},
         tg=np.zeros((rows, 9)), diag=np.zeros(rows), morris_diag=np.zeros(rows), mirror=np.zeros(rows),
         nested_sum=np.zeros((rows, 3)), theta_step=np.ones(1),
-        previous=np.array([-10.0, 0.0, -10.0, 0.0]),
-        acoustic=np.zeros(2), acoustic_sum=np.zeros((rows, 3)), acoustic_wall=np.zeros((rows, 3)),
-        acoustic_diag=np.zeros(rows),
-        divergence=np.zeros(rows),
+        previous=np.array([-10.0, 0.0, -10.0, 0.0]), **acoustic,
     )
 
 

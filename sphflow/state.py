@@ -237,11 +237,19 @@ class ViscousSolver(NamedTuple):
     nested_sum: np.ndarray  # (n, 3) sum_j of the nested divergence's pair vectors
     theta_step: np.ndarray  # (1,) the theta of this step
     previous: np.ndarray  # (4,) the last solve's step number (the limit counts' sum) and dt, the one before's
-    acoustic: np.ndarray  # (2,) implicit WCSPH: c0^2 dt / rho0^2, the pressure's weight in the solve (0: off), 1 / (c0^2 dt)
-    acoustic_wall: np.ndarray  # (n, 3) implicit WCSPH: the walls' hydrostatic mirror term (an acceleration)
-    acoustic_sum: np.ndarray  # (n, 3) implicit WCSPH: sum_j fluid m_j grad W_ij + 2 sum_w m_w grad W_iw
-    acoustic_diag: np.ndarray  # (n,) implicit WCSPH: the acoustic term's Jacobi diagonal (per c0^2 dt^2 / rho0^2)
-    divergence: np.ndarray  # (n,) implicit WCSPH: the density rate of the iterate
+
+
+# implicit WCSPH's viscous-solver record: ViscousSolver's fields and the acoustic term's. A type
+# of its own, so that the acoustic code is compiled only into the runs that use it (it added 17 %
+# to the cold compile of every implicit run as a branch on a runtime flag)
+AcousticViscousSolver = NamedTuple("AcousticViscousSolver", [
+    *ViscousSolver.__annotations__.items(),
+    ("acoustic", np.ndarray),  # (2,) c0^2 dt / rho0^2 (the pressure's weight in the solve), 1 / (c0^2 dt)
+    ("acoustic_wall", np.ndarray),  # (n, 3) the walls' hydrostatic mirror term (an acceleration)
+    ("acoustic_sum", np.ndarray),  # (n, 3) sum_j fluid m_j grad W_ij + 2 sum_w m_w grad W_iw
+    ("acoustic_diag", np.ndarray),  # (n,) the acoustic term's Jacobi diagonal (per c0^2 dt^2 / rho0^2)
+    ("divergence", np.ndarray),  # (n,) the density rate of the iterate
+])
 
 
 # pressure solvers (PressureSolver.mode)
