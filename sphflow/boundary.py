@@ -48,6 +48,13 @@ _SINGULAR = 1e-8
 
 
 @jit
+def mirror_body_force(gravity, px, py, pz):
+    """The body force a wall's hydrostatic mirror holds: not along a periodic axis, where a
+    periodic pressure has no mean gradient and the walls' friction carries it (a channel)."""
+    return 0.0 if px else gravity[0], 0.0 if py else gravity[1], 0.0 if pz else gravity[2]
+
+
+@jit
 def fluid_in_reach(c, fluid_before, run_first, run_last, run_count):
     """Whether any fluid particle lies in the cells around cell ``c``.
 

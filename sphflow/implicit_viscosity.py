@@ -90,7 +90,7 @@ from numba import types
 from numba.extending import overload
 
 from sphflow._jit import jit, pjit, prange
-from sphflow.boundary import wall_ghost_velocity
+from sphflow.boundary import mirror_body_force, wall_ghost_velocity
 from sphflow.forces import (MORRIS_FULL, corrected_gradient, deformation_intensity, minimum_image,
                             nested_viscosity_share, pair_correction, pair_viscosity)
 from sphflow.particles import FLUID
@@ -291,8 +291,8 @@ def _acoustic_coefficients(ps, grid, nb, phys, vs):
     ``sum_j fluid m_j grad_i W_ij + 2 sum_w m_w grad_i W_iw`` (a wall pair twice: its mirror,
     ``v_w = -v_i``, ``p_w = p_i``), ``vs.acoustic_diag`` the acoustic term's Jacobi diagonal
     (averaged over the components) and ``vs.acoustic_wall`` the walls' hydrostatic mirror
-    ``-(1 / rho0) sum_w m_w g . (x_w - x_i) grad_i W_iw`` (``g`` without its components along
-    periodic axes: a body force along a periodic channel sets no pressure gradient)."""
+    ``-(1 / rho0) sum_w m_w g . (x_w - x_i) grad_i W_iw`` (``g`` of
+    :func:`sphflow.boundary.mirror_body_force`)."""
     pos = ps.pos
     mass = ps.mass
     kind = ps.kind
@@ -310,9 +310,7 @@ def _acoustic_coefficients(ps, grid, nb, phys, vs):
     lx = length[0]
     ly = length[1]
     lz = length[2]
-    gx = 0.0 if px else phys.gravity[0]
-    gy = 0.0 if py else phys.gravity[1]
-    gz = 0.0 if pz else phys.gravity[2]
+    gx, gy, gz = mirror_body_force(phys.gravity, px, py, pz)
     inv_rho0 = 1.0 / phys.rho0
     inv_dim = 1.0 / phys.dim
     for i in prange(kind.shape[0]):

@@ -142,7 +142,7 @@ from __future__ import annotations
 import math
 
 from sphflow._jit import jit, pjit, prange
-from sphflow.boundary import wall_ghost_velocity
+from sphflow.boundary import mirror_body_force, wall_ghost_velocity
 from sphflow.forces import (accelerations, correction_tensor, density_rate_and_gradient, heat_rates, minimum_image,
                             pressure_morris1997)
 from sphflow.implicit_viscosity import acoustic_viscous_step, viscous_step
@@ -327,13 +327,6 @@ def jacobi_diagonal(ps, grid, nb, phys, diag):
 
 
 @jit
-def _mirror_body_force(gravity, px, py, pz):
-    """The body force the walls' mirror holds: not along a periodic axis, where a periodic
-    pressure has no mean gradient and the walls' friction carries it (a channel)."""
-    return 0.0 if px else gravity[0], 0.0 if py else gravity[1], 0.0 if pz else gravity[2]
-
-
-@jit
 def _mirror_rate(gx, gy, gz, dt, vel, v_start, to_surface, i, j, rx, ry, rz):
     """ISPH's wall condition for fluid ``i`` and wall ``j``: ``p_i - p_w = rho0 q / dt`` with
     ``q = dt g . r_iw + min((v_i(t) - v_w) . n, 0) (n . r_iw)``: the body force (Adami et al.'s
@@ -388,7 +381,7 @@ def pressure_acceleration(ps, grid, nb, phys, p, mirror, v_start, kc, inv_dt, ap
     px = periodic[0]
     py = periodic[1]
     pz = periodic[2]
-    mgx, mgy, mgz = _mirror_body_force(gravity, px, py, pz)
+    mgx, mgy, mgz = mirror_body_force(gravity, px, py, pz)
     lx = length[0]
     ly = length[1]
     lz = length[2]
@@ -765,7 +758,7 @@ def ppe_source(ps, grid, nb, phys, free, p_surf, ap, v_start, rho_sum, to_rho0, 
     px = periodic[0]
     py = periodic[1]
     pz = periodic[2]
-    mgx, mgy, mgz = _mirror_body_force(gravity, px, py, pz)
+    mgx, mgy, mgz = mirror_body_force(gravity, px, py, pz)
     lx = length[0]
     ly = length[1]
     lz = length[2]

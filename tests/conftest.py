@@ -34,6 +34,28 @@ def stiff_slump(j: float, t_end: float = 0.6, output_interval: float = 0.02, **n
                                 output_interval=output_interval, **numerics)
 
 
+def dense_operator(sim, dt):
+    """The implicit viscous step's operator ``B - I`` (sphflow.implicit_viscosity._apply at step
+    ``dt``, its pair coefficients as they stand) as a dense matrix over the fluid rows' x and y
+    components, mass-scaled: symmetric exactly when ``B`` is in the mass inner product."""
+    import numpy as np
+
+    from sphflow import implicit_viscosity as iv
+    from sphflow.fields import FLUID
+
+    st = sim.state
+    columns = []
+    fluid = np.flatnonzero(st.kind == FLUID)
+    for i in fluid:
+        for a in range(2):
+            x = np.zeros((st.n, 3))
+            x[i, a] = 1.0
+            bx = np.zeros_like(x)
+            iv._apply(st, sim.neighbours, sim.physics, sim.viscous_solver, x, bx, dt)
+            columns.append(((bx - x) * st.mass[:, None])[fluid][:, :2].ravel())
+    return np.array(columns).T
+
+
 @pytest.fixture
 def tmp_nc(tmp_path):
     return tmp_path / "run.nc"

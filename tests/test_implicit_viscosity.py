@@ -15,7 +15,7 @@ from sphflow.fields import FLUID, fluid_mask
 from sphflow.runner import Simulation
 from sphflow.validation import couette_error, poiseuille_error
 
-from conftest import stiff_slump
+from conftest import dense_operator, stiff_slump
 
 WIDTH, NU, FORCE = 1e-3, 1e-6, 1e-4
 
@@ -283,15 +283,7 @@ def test_stiff_particle_among_soft_ones_keeps_the_operator_positive_only_when_ca
     nested_viscosity_share(st, sim.neighbours, sim.physics)
     sim.viscous_solver.theta_step[0] = 1.0
     iv._pair_coefficients(st, sim.grid, sim.neighbours, sim.physics, sim.viscous_solver)
-    columns = []
-    for i in fluid:
-        for a in range(2):
-            x = np.zeros((st.n, 3))
-            x[i, a] = 1.0
-            bx = np.zeros_like(x)
-            iv._apply(st, sim.neighbours, sim.physics, sim.viscous_solver, x, bx, 1.0)
-            columns.append(((bx - x) * st.mass[:, None])[fluid][:, :2].ravel())
-    k = np.array(columns).T
+    k = dense_operator(sim, 1.0)
     assert np.abs(k - k.T).max() < 1e-12 * np.abs(k).max()
     low, high = np.linalg.eigvalsh(k)[[0, -1]]
     if nested == "capped":

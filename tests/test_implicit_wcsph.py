@@ -26,6 +26,8 @@ from sphflow.fields import FLUID, fluid_mask
 from sphflow.runner import Simulation
 from sphflow.validation import hydrostatic_error
 
+from conftest import dense_operator
+
 IMPLICIT = {"pressure_solver": "implicit_wcsph", "viscosity_solver": "implicit"}
 
 
@@ -46,15 +48,7 @@ def test_acoustic_operator_is_the_mass_weighted_grad_div():
     def dense(w):
         vs.acoustic[0] = w
         iv._pair_coefficients(st, sim.grid, nb, phys, vs)
-        columns = []
-        for i in fluid:
-            for a in range(2):
-                x = np.zeros((st.n, 3))
-                x[i, a] = 1.0
-                bx = np.zeros_like(x)
-                iv._apply(st, nb, phys, vs, x, bx, dt)
-                columns.append(((bx - x) * st.mass[:, None])[fluid][:, :2].ravel())
-        return np.array(columns).T
+        return dense_operator(sim, dt)
 
     viscous = dense(0.0)
     both = dense(weight)
