@@ -1111,19 +1111,19 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
         if largest > nb.nbr.shape[1]:
             return t, steps, NEIGHBOUR_CAPACITY, -1
         if acoustic:
-            # implicit WCSPH: pass B with the pressure of rho(t), then the viscous and acoustic
-            # solve (the pressure's change over the step by backward Euler)
+            # implicit WCSPH: pass B without pressure, then the viscous and acoustic solve with
+            # the whole pressure p(t) + c0^2 dt D(v(t + dt)) (backward Euler). ps.p holds p(t) on
+            # fluid rows: the end of the step before (or the start's evaluate) set it from rho
             if phys.heat_on:
                 heat_rates(ps, grid, nb, phys, dt)
                 drift_fluid(ps.temp, ps.dtemp, kind, dt)
-            pressure_morris1997(rho, kind, rho0, c0, ps.p)
             _zero_pressure(ps.p, pv.p_new, kind)
             accelerations(ps, grid, nb, phys, False)
             _restore_pressure(ps.p, pv.p_new, kind, 1.0)
             copy_fluid(vel, ps.vel_old, kind)
             _kick_full(vel, acc, kind, dt)
             failed, compression = acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, c0 * c0 * dt / (rho0 * rho0))
-            pressure_morris1997(rho, kind, rho0, c0, ps.p)  # the frames' pressure, of rho(t + dt)
+            pressure_morris1997(rho, kind, rho0, c0, ps.p)  # p(t + dt): the frames' and the next step's
             log.pressure_solves[0] += 1
             log.pressure_error[0] = max(log.pressure_error[0], compression)
         else:
