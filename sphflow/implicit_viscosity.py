@@ -577,7 +577,7 @@ def _affine_acceleration(ps, nb, phys, vs, x, out, theta):
     if nested:
         _transposed_gradient(ps, nb, phys, x, True, vs.tg)
     _pair_product(ps, nb, phys, vs, x, vs.tg, out, False, theta, 1.0, nested, WALLS_MIRROR)
-    acoustic_affine(ps, nb, vs, x, out)
+    acoustic_affine(ps, nb, phys, vs, x, out)
 
 
 @pjit
@@ -992,24 +992,26 @@ def _acoustic_product_for(ps, nb, vs, x, out, dt):
     return product
 
 
-def acoustic_affine(ps, nb, vs, x, out):
+def acoustic_affine(ps, nb, phys, vs, x, out):
     """``out += a_acoustic(x)`` with the walls' velocities, the pressure ``p(t)`` and the walls'
     hydrostatic mirror: the whole pressure ``p(t) + c0^2 dt D(x)``."""
     raise NotImplementedError("called from compiled code only")
 
 
 @overload(acoustic_affine)
-def _acoustic_affine_for(ps, nb, vs, x, out):
+def _acoustic_affine_for(ps, nb, phys, vs, x, out):
     if not _is_acoustic(vs):
-        def nothing(ps, nb, vs, x, out):
+        def nothing(ps, nb, phys, vs, x, out):
             return None
         return nothing
 
-    def affine(ps, nb, vs, x, out):
+    def affine(ps, nb, phys, vs, x, out):
         div = vs.divergence
+        weight = vs.acoustic[0]
         acoustic_divergence(ps, nb, vs, x, True, div)
-        _add_pressure(ps.kind, ps.p, vs.acoustic[1], vs.acoustic_wall, div, out)
-        _acoustic_force(ps, nb, vs, div, -vs.acoustic[0], out)
+        # p(t) in the units of D: p / (c0^2 dt) = p / (weight rho0^2)
+        _add_pressure(ps.kind, ps.p, 1.0 / (weight * phys.rho0 * phys.rho0), vs.acoustic_wall, div, out)
+        _acoustic_force(ps, nb, vs, div, -weight, out)
     return affine
 
 
@@ -1049,7 +1051,6 @@ def _acoustic_viscous_step_for(ps, grid, nb, phys, vs, dt, log, weight):
 
     def solve(ps, grid, nb, phys, vs, dt, log, weight):
         vs.acoustic[0] = weight
-        vs.acoustic[1] = 1.0 / (weight * phys.rho0 * phys.rho0)
         failed = implicit_viscous_step(ps, grid, nb, phys, vs, dt, log)
         acoustic_divergence(ps, nb, vs, ps.vel, True, vs.divergence)
         rho = ps.rho

@@ -244,7 +244,7 @@ class ViscousSolver(NamedTuple):
 # to the cold compile of every implicit run as a branch on a runtime flag)
 AcousticViscousSolver = NamedTuple("AcousticViscousSolver", [
     *ViscousSolver.__annotations__.items(),
-    ("acoustic", np.ndarray),  # (2,) c0^2 dt / rho0^2 (the pressure's weight in the solve), 1 / (c0^2 dt)
+    ("acoustic", np.ndarray),  # (1,) c0^2 dt / rho0^2, the pressure's weight in this step's solve
     ("acoustic_wall", np.ndarray),  # (n, 3) the walls' hydrostatic mirror term (an acceleration)
     ("acoustic_sum", np.ndarray),  # (n, 3) sum_j fluid m_j grad W_ij + 2 sum_w m_w grad W_iw
     ("acoustic_diag", np.ndarray),  # (n,) the acoustic term's Jacobi diagonal (per c0^2 dt^2 / rho0^2)
