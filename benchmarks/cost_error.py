@@ -146,6 +146,9 @@ CHANNEL_CONSISTENCY = ({"kernel_correction": False, "viscosity_mean": "geometric
 IMPLICIT = {"viscosity_solver": "implicit"}
 ISPH = {"pressure_solver": "isph"}
 IMPLICIT_WCSPH = {"pressure_solver": "implicit_wcsph", **IMPLICIT}  # solved inside the implicit viscous step
+#: the pressure solvers' rows of --pressure (the two with the implicit viscous step only where it sets a step)
+PRESSURE_ROWS = {"wcsph": {}, "isph": ISPH, "implicit": IMPLICIT, "isph_implicit": {**ISPH, **IMPLICIT},
+                 "implicit_wcsph": IMPLICIT_WCSPH}
 #: cases where the viscous limit can set the step (the implicit viscous step is a row there)
 VISCOUS = {"poiseuille", "couette", "slump", "spread"} | CHANNELS
 
@@ -274,6 +277,8 @@ def main() -> None:
     ap.add_argument("--pressure", action="store_true",
                     help="only the default kernel, WCSPH against ISPH (and each with the implicit viscous step) "
                     "and implicit WCSPH")
+    ap.add_argument("--solvers", nargs="*", choices=list(PRESSURE_ROWS), default=list(PRESSURE_ROWS),
+                    help="with --pressure: only these solvers' rows (with --merge the others' are kept)")
     ap.add_argument("--merge", action="store_true",
                     help="keep the other cases' rows of the existing CSV (rerun some cases only)")
     args = ap.parse_args()
@@ -290,7 +295,8 @@ def main() -> None:
         builder, res_quick, res_full, variations, _ = CASES[case]
         resolutions = res_quick if args.quick else res_full
         if args.pressure:
-            solvers = [{}, ISPH] + ([IMPLICIT, {**ISPH, **IMPLICIT}] if case in VISCOUS else []) + [IMPLICIT_WCSPH]
+            solvers = [PRESSURE_ROWS[name] for name in args.solvers
+                       if case in VISCOUS or name not in ("implicit", "isph_implicit")]
             for n in resolutions:
                 for options in solvers:
                     rows.append(measure(case, builder, n, args.quick, KERNELS[0], options, failures=True))
@@ -317,7 +323,9 @@ def main() -> None:
             print(rows[-1], flush=True)
     if args.merge and (RESULTS / "cost_error.csv").exists():
         with (RESULTS / "cost_error.csv").open() as fh:
-            kept = [r for r in csv.DictReader(fh) if r["case"] not in args.cases]
+            rerun = {_label(PRESSURE_ROWS[name]) for name in args.solvers} if args.pressure else None
+            kept = [r for r in csv.DictReader(fh)
+                    if r["case"] not in args.cases or (rerun is not None and r["options"] not in rerun)]
         for r in kept:
             for k in ("resolution", "particles", "steps", "particle_steps_per_s"):
                 r[k] = int(float(r[k]))

@@ -73,12 +73,15 @@ With ``pressure_solver = "implicit_wcsph"`` (:mod:`sphflow.pressure_solver`) the
 gains the acoustic term, the pressure change ``c0^2 dt D(v)`` of backward Euler on WCSPH's
 equation of state and continuity density, with ``w = c0^2 dt / rho0^2``::
 
-    a_acoustic(v) = -w G D(v),   <y, -dt a_acoustic(x)>_M = dt w sum_i m_i D_i(y) D_i(x)
-    D_i(v) = sum_j fluid m_j (v_i - v_j) . grad_i W_ij + 2 sum_w m_w (v_i - u_w) . grad_i W_iw
-    (G q)_i = sum_j fluid m_j (q_i + q_j) grad_i W_ij + 2 q_i sum_w m_w grad_i W_iw
+    a_acoustic(v) = -w G D(v),   <y, -dt a_acoustic(x)>_M = dt w sum_k m_k D_k(y) D_k(x)
+    D_i(v) = sum_j m_j (v_i - v_j) . grad_i W_ij          fluid row i (fluid and wall j, v_w = u_w)
+    D_w(v) = sum_i m_i (v_i - u_w) . grad_i W_iw          wall row w (its fluid neighbours i)
+    (G q)_i = sum_j m_j (q_i + q_j) grad_i W_ij
 
-(a grad-div term: symmetric, positive semi-definite); its affine part carries ``p(t)`` and
-the walls' hydrostatic mirror, its Jacobi diagonal joins the preconditioner's. The theta
+(a grad-div term: symmetric, positive semi-definite; ``k`` runs over fluid and wall rows, so a
+wall's pressure is Adami's ``p_w(t)`` plus its own change ``c0^2 dt D_w``, and ``D_i`` is WCSPH's
+continuity rate); its affine part carries ``p(t)`` of both, its Jacobi diagonal joins the
+preconditioner's. The theta
 scheme only (backward Euler for the acoustic term over the whole step).
 """
 
@@ -90,7 +93,7 @@ from numba import types
 from numba.extending import overload
 
 from sphflow._jit import jit, pjit, prange
-from sphflow.boundary import mirror_body_force, wall_ghost_velocity
+from sphflow.boundary import wall_ghost_velocity
 from sphflow.forces import (MORRIS_FULL, corrected_gradient, deformation_intensity, minimum_image,
                             nested_viscosity_share, pair_correction, pair_viscosity)
 from sphflow.particles import FLUID
@@ -287,12 +290,11 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
 
 @pjit
 def _acoustic_coefficients(ps, grid, nb, phys, vs):
-    """Implicit WCSPH, per fluid row, once per solve: ``vs.acoustic_sum``
-    ``sum_j fluid m_j grad_i W_ij + 2 sum_w m_w grad_i W_iw`` (a wall pair twice: its mirror,
-    ``v_w = -v_i``, ``p_w = p_i``), ``vs.acoustic_diag`` the acoustic term's Jacobi diagonal
-    (averaged over the components) and ``vs.acoustic_wall`` the walls' hydrostatic mirror
-    ``-(1 / rho0) sum_w m_w g . (x_w - x_i) grad_i W_iw`` (``g`` of
-    :func:`sphflow.boundary.mirror_body_force`)."""
+    """Implicit WCSPH, per fluid row, once per solve: ``vs.acoustic_sum`` ``sum_j m_j grad_i W_ij``
+    (fluid and wall neighbours), ``vs.acoustic_diag`` the acoustic term's Jacobi diagonal
+    (averaged over the components; the wall rows' ``D_w`` depend on the fluid row too) and
+    ``vs.wall_pairs`` the row's wall neighbours (the rows :func:`acoustic_divergence` scatters
+    the walls' ``D_w`` from)."""
     pos = ps.pos
     mass = ps.mass
     kind = ps.kind
@@ -301,7 +303,7 @@ def _acoustic_coefficients(ps, grid, nb, phys, vs):
     nbr_n = nb.nbr_n
     acoustic_sum = vs.acoustic_sum
     acoustic_diag = vs.acoustic_diag
-    acoustic_wall = vs.acoustic_wall
+    wall_pairs = vs.wall_pairs
     periodic = grid.periodic
     length = grid.length
     px = periodic[0]
@@ -310,43 +312,30 @@ def _acoustic_coefficients(ps, grid, nb, phys, vs):
     lx = length[0]
     ly = length[1]
     lz = length[2]
-    gx, gy, gz = mirror_body_force(phys.gravity, px, py, pz)
-    inv_rho0 = 1.0 / phys.rho0
     inv_dim = 1.0 / phys.dim
     for i in prange(kind.shape[0]):
         ax = 0.0
         ay = 0.0
         az = 0.0
         aq = 0.0
-        hx = 0.0
-        hy = 0.0
-        hz = 0.0
+        walls = 0
         if kind[i] == FLUID:
             for k in range(nbr_n[i]):
                 j = nbr[i, k]
                 rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
                                            px, py, pz, lx, ly, lz)
                 wm = mass[j] * nbr_f[i, k]  # m_j grad_i W_ij = wm r_ij
-                if kind[j] == FLUID:
-                    ax += wm * rx
-                    ay += wm * ry
-                    az += wm * rz
-                    aq += mass[i] / mass[j] * wm * wm * (rx * rx + ry * ry + rz * rz)
-                else:
-                    ax += 2.0 * wm * rx
-                    ay += 2.0 * wm * ry
-                    az += 2.0 * wm * rz
-                    hw = wm * inv_rho0 * (gx * rx + gy * ry + gz * rz)  # p_w - p_i = -rho0 g . r_iw
-                    hx += hw * rx
-                    hy += hw * ry
-                    hz += hw * rz
+                ax += wm * rx
+                ay += wm * ry
+                az += wm * rz
+                # D_j's dependence on x_i (m_i grad_j W_ji), weighted by m_j, per m_i
+                aq += mass[i] / mass[j] * wm * wm * (rx * rx + ry * ry + rz * rz)
+                walls += kind[j] != FLUID
         acoustic_sum[i, 0] = ax
         acoustic_sum[i, 1] = ay
         acoustic_sum[i, 2] = az
         acoustic_diag[i] = inv_dim * (ax * ax + ay * ay + az * az + aq)
-        acoustic_wall[i, 0] = hx
-        acoustic_wall[i, 1] = hy
-        acoustic_wall[i, 2] = hz
+        wall_pairs[i] = walls
 
 
 @pjit
@@ -475,13 +464,15 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, nested, walls):
 
 @pjit
 def acoustic_divergence(ps, nb, vs, x, walls, div):
-    """Implicit WCSPH: the continuity density rate of the velocity ``x`` on fluid rows (0 on
-    walls), with each wall pair mirrored (``v_w = 2 u_w - v_i``, ``u_w`` the wall's own velocity,
-    taken only with ``walls``: the affine part)::
+    """Implicit WCSPH: the continuity density rate of the velocity ``x`` on fluid and wall rows,
+    WCSPH's own (a wall neighbour at its own velocity ``u_w``, taken only with ``walls``: the
+    affine part; 0 in the homogeneous one)::
 
-        D_i(x) = sum_j fluid m_j (x_i - x_j) . grad_i W_ij + 2 sum_w m_w (x_i - u_w) . grad_i W_iw
+        D_i(x) = sum_j m_j (x_i - x_j) . grad_i W_ij       (fluid row i: fluid and wall j)
+        D_w(x) = sum_i m_i (x_i - x_w) . grad_i W_iw       (wall row w: its fluid neighbours i)
 
-    Returns ``sum_i m_i D_i^2``."""
+    A wall row's rate is scattered from the fluid rows' lists (walls keep none), serially over
+    the rows with wall neighbours. Returns ``sum_k m_k D_k^2`` over both."""
     kind = ps.kind
     mass = ps.mass
     rho = ps.rho
@@ -490,8 +481,10 @@ def acoustic_divergence(ps, nb, vs, x, walls, div):
     nbr_n = nb.nbr_n
     pair_w = nb.pair_w
     asum = vs.acoustic_sum
+    wall_pairs = vs.wall_pairs
+    n = kind.shape[0]
     total = 0.0
-    for i in prange(kind.shape[0]):
+    for i in prange(n):
         if kind[i] != FLUID:
             div[i] = 0.0
             continue
@@ -502,31 +495,46 @@ def acoustic_divergence(ps, nb, vs, x, walls, div):
             if kind[j] == FLUID:
                 d -= r * (x[j, 0] * pair_w[i, k, 0] + x[j, 1] * pair_w[i, k, 1] + x[j, 2] * pair_w[i, k, 2])
             elif walls:
-                d -= 2.0 * r * (vel[j, 0] * pair_w[i, k, 0] + vel[j, 1] * pair_w[i, k, 1]
-                                + vel[j, 2] * pair_w[i, k, 2])
+                d -= r * (vel[j, 0] * pair_w[i, k, 0] + vel[j, 1] * pair_w[i, k, 1] + vel[j, 2] * pair_w[i, k, 2])
         div[i] = d
         total += mass[i] * d * d
+    for i in range(n):
+        if wall_pairs[i] == 0:
+            continue
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            if kind[j] == FLUID:
+                continue
+            s = mass[i] * rho[j] / mass[j]  # m_i grad_i W_ij = (m_i / V_j) V_j F_ij r_ij
+            ux = x[i, 0]
+            uy = x[i, 1]
+            uz = x[i, 2]
+            if walls:
+                ux -= vel[j, 0]
+                uy -= vel[j, 1]
+                uz -= vel[j, 2]
+            div[j] += s * (ux * pair_w[i, k, 0] + uy * pair_w[i, k, 1] + uz * pair_w[i, k, 2])
+    for w in prange(n):
+        if kind[w] != FLUID:
+            total += mass[w] * div[w] * div[w]
     return total
 
 
 @pjit
-def _add_pressure(kind, p, scale, wall_term, div, out):
-    """Implicit WCSPH's affine part: ``div_i += scale p_i`` (``p(t)`` in the units of ``D``,
-    ``scale = 1 / (c0^2 dt)``) and the walls' hydrostatic term into ``out`` on fluid rows."""
-    for i in prange(kind.shape[0]):
-        if kind[i] == FLUID:
-            div[i] += scale * p[i]
-            for a in range(3):
-                out[i, a] += wall_term[i, a]
+def _add_pressure(p, scale, div):
+    """Implicit WCSPH's affine part: ``div_k += scale p_k`` on every row, ``p(t)`` in the units
+    of ``D`` (``scale = 1 / (c0^2 dt)``; a wall's is Adami's, :func:`sphflow.boundary.wall_pressure_adami2012`)."""
+    for k in prange(p.shape[0]):
+        div[k] += scale * p[k]
 
 
 @pjit
 def _acoustic_force(ps, nb, vs, div, scale, out):
     """``out_i += scale (G D)_i`` on fluid rows, the symmetric-form gradient of the pressure
-    ``D`` (``div``, 0 on walls; a wall pair takes ``p_w = p_i``), minus the adjoint of
-    :func:`acoustic_divergence` in the mass inner product::
+    ``D`` (``div``, on fluid and wall rows), minus the adjoint of :func:`acoustic_divergence` in
+    the mass inner product (a wall's ``D_w`` is its pressure's change)::
 
-        (G D)_i = sum_j fluid m_j (D_i + D_j) grad_i W_ij + 2 D_i sum_w m_w grad_i W_iw"""
+        (G D)_i = sum_j m_j (D_i + D_j) grad_i W_ij       (fluid and wall j)"""
     kind = ps.kind
     rho = ps.rho
     nbr = nb.nbr
@@ -993,8 +1001,8 @@ def _acoustic_product_for(ps, nb, vs, x, out, dt):
 
 
 def acoustic_affine(ps, nb, phys, vs, x, out):
-    """``out += a_acoustic(x)`` with the walls' velocities, the pressure ``p(t)`` and the walls'
-    hydrostatic mirror: the whole pressure ``p(t) + c0^2 dt D(x)``."""
+    """``out += a_acoustic(x)`` with the walls' velocities and the pressure ``p(t)`` (fluid rows
+    from the density, walls Adami's): the whole pressure ``p(t) + c0^2 dt D(x)``."""
     raise NotImplementedError("called from compiled code only")
 
 
@@ -1010,7 +1018,7 @@ def _acoustic_affine_for(ps, nb, phys, vs, x, out):
         weight = vs.acoustic[0]
         acoustic_divergence(ps, nb, vs, x, True, div)
         # p(t) in the units of D: p / (c0^2 dt) = p / (weight rho0^2)
-        _add_pressure(ps.kind, ps.p, 1.0 / (weight * phys.rho0 * phys.rho0), vs.acoustic_wall, div, out)
+        _add_pressure(ps.p, 1.0 / (weight * phys.rho0 * phys.rho0), div)
         _acoustic_force(ps, nb, vs, div, -weight, out)
     return affine
 

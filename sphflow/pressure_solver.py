@@ -62,12 +62,17 @@ pair), solved in the implicit viscous step's conjugate gradients
     rho(t + dt) = rho(t) + dt D(v(t + dt));  x(t + dt) = x(t) + dt v(t + dt)
 
 ``G`` the symmetric-form gradient and ``D`` the continuity rate, adjoint in the mass inner
-product; a wall pair is the fluid's mirror (``p_w = p_i + rho0 g . (x_w - x_i)``,
-``v_w = 2 u_w - v_i``: twice its term in ``D``), which keeps the operator symmetric. The free
-surface is WCSPH's: traction-free through the density, so the viscous normal stress is
-balanced as in WCSPH (where ISPH's split step leaves it, above). With the wall pressure
-Adami's and only the fluid's implicit, or WCSPH's single wall term in ``D``, a tank at rest
-stirred to 0.2-0.4 rho g H rms (the wall pressure lags a step); measured in docs/benchmarks.md.
+product. The wall rows take part as WCSPH's: their pressure is Adami's ``p_w(t)`` (from the
+fluid's ``p(t)``) plus its change ``c0^2 dt D_w(v(t + dt))``, ``D_w`` the wall particle's own
+continuity rate from its fluid neighbours, and a fluid row's ``D_i`` has WCSPH's single wall
+term; the operator stays symmetric because the wall's change is an unknown of the same
+grad-div term. At dt -> 0 this is WCSPH. The free surface is WCSPH's: traction-free through
+the density, so the viscous normal stress is balanced as in WCSPH (where ISPH's split step
+leaves it, above). Measured on the way (docs/benchmarks.md): with the wall's pressure held at
+``p_w(t)`` a tank at rest stirred to 0.4 rho g H rms (the wall lags a step); with the walls as
+the fluid's mirror (``p_w = p_i + rho0 g . (x_w - x_i)``, ``v_w = 2 u_w - v_i``: twice WCSPH's
+wall term in ``D``, the version before) a J = 1e3 slump's deposit at dt -> 0 sat 3 % wider
+than WCSPH's at H/dx 10.
 The step: Courant, force (non-pressure acceleration, at least g) and thermal limits, no sound
 or viscous limit; the density check of WCSPH applies.
 
@@ -142,7 +147,7 @@ from __future__ import annotations
 import math
 
 from sphflow._jit import jit, pjit, prange
-from sphflow.boundary import mirror_body_force, wall_ghost_velocity
+from sphflow.boundary import mirror_body_force, wall_ghost_velocity, wall_pressure_adami2012
 from sphflow.forces import (accelerations, correction_tensor, density_rate_and_gradient, heat_rates, minimum_image,
                             pressure_morris1997)
 from sphflow.implicit_viscosity import acoustic_viscous_step, viscous_step
@@ -1120,6 +1125,7 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
             _zero_pressure(ps.p, pv.p_new, kind)
             accelerations(ps, grid, nb, phys, False)
             _restore_pressure(ps.p, pv.p_new, kind, 1.0)
+            wall_pressure_adami2012(ps, grid, nb, phys)  # the walls' p(t), from the fluid's
             copy_fluid(vel, ps.vel_old, kind)
             _kick_full(vel, acc, kind, dt)
             failed, compression = acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, c0 * c0 * dt / (rho0 * rho0))

@@ -432,9 +432,10 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
     fluid = st.kind == FLUID
     record = ViscousSolver
     acoustic = {}
+    picard = num.picard_iterations or (2 if num.pressure_solver == "implicit_wcsph" else 1)
     if num.pressure_solver == "implicit_wcsph":
         record = AcousticViscousSolver
-        acoustic = {"acoustic": np.zeros(1), "acoustic_sum": np.zeros((rows, 3)), "acoustic_wall": np.zeros((rows, 3)),
+        acoustic = {"acoustic": np.zeros(1), "acoustic_sum": np.zeros((rows, 3)), "wall_pairs": np.zeros(rows, np.int64),
                     "acoustic_diag": np.zeros(rows), "divergence": np.zeros(rows)}
     return record(
         mode=mode, crossover=float(num.implicit_crossover), tr_bdf2=time_scheme == "tr_bdf2",
@@ -442,7 +443,7 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
         stiffness_ratio=morris_stiffness_ratio(num.kernel, s.dim, num.h_over_dx),
         tolerance=float(num.implicit_tolerance),
         force_scale=_force_scale(s, d), fluid_mass=float(st.mass[fluid].sum()),
-        max_iterations=int(num.implicit_max_iterations), picard_iterations=int(num.picard_iterations),
+        max_iterations=int(num.implicit_max_iterations), picard_iterations=picard,
         picard_tolerance=float(num.picard_tolerance), wall_passes=int(wall_passes),
         **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar", "a_old", "guess")},
         tg=np.zeros((rows, 9)), diag=np.zeros(rows), morris_diag=np.zeros(rows), mirror=np.zeros(rows),

@@ -245,8 +245,8 @@ class ViscousSolver(NamedTuple):
 AcousticViscousSolver = NamedTuple("AcousticViscousSolver", [
     *ViscousSolver.__annotations__.items(),
     ("acoustic", np.ndarray),  # (1,) c0^2 dt / rho0^2, the pressure's weight in this step's solve
-    ("acoustic_wall", np.ndarray),  # (n, 3) the walls' hydrostatic mirror term (an acceleration)
-    ("acoustic_sum", np.ndarray),  # (n, 3) sum_j fluid m_j grad W_ij + 2 sum_w m_w grad W_iw
+    ("wall_pairs", np.ndarray),  # (n,) int64 wall neighbours of each fluid row
+    ("acoustic_sum", np.ndarray),  # (n, 3) sum_j m_j grad W_ij (fluid and wall neighbours)
     ("acoustic_diag", np.ndarray),  # (n,) the acoustic term's Jacobi diagonal (per c0^2 dt^2 / rho0^2)
     ("divergence", np.ndarray),  # (n,) the density rate of the iterate
 ])

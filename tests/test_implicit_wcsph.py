@@ -6,11 +6,11 @@ the implicit viscous step (sphflow.implicit_viscosity, the acoustic term). Toler
   ``dt (c0^2 dt / rho0^2) D^T M D`` built here from the pairs, to round-off (1e-12).
 * The tank at rest: pressure within WCSPH's own rms error (same tank, same frames) and the
   speed below 1 % of sqrt(g H) at every frame; at its force step (15x WCSPH's sound step).
-* The J = 1e3 slump at H/dx 20: height within 1 % and half-width within 2.5 % of the WCSPH run
-  with the same implicit viscous step (measured -0.1 % / +1.4 %). The half-width's bound is not
-  the issue's 1 %: the walls enter the continuity density mirrored (twice WCSPH's wall term,
-  what keeps the operator symmetric) and the step is backward Euler; at dt -> 0 the deposit is
-  +2.0 % / 0.0 % off WCSPH's, at the default step -0.1 % / +1.4 % (docs/benchmarks.md).
+* The J = 1e3 slump at H/dx 20: height, the spread ``std(x)`` and the mean height ``mean(y)``
+  within 1 % of the WCSPH run with the same implicit viscous step (measured +0.1 / -0.8 / +0.2 %),
+  the half-width within 1.5 % (measured -1.2 %): the half-width is the outermost particle's, and
+  1 % of it is 0.18 dx. At dt -> 0 the two runs are 0.2-0.6 % apart (the same equations); at
+  the default step the error left is backward Euler's (docs/benchmarks.md).
 """
 
 import math
@@ -32,10 +32,11 @@ IMPLICIT = {"pressure_solver": "implicit_wcsph", "viscosity_solver": "implicit"}
 
 
 def test_acoustic_operator_is_the_mass_weighted_grad_div():
-    """``<x, B x>_M`` gains ``dt w sum_i m_i D_i(x)^2`` (``w = c0^2 dt / rho0^2``): the product's
-    acoustic part equals ``dt w D^T M D`` with ``D`` built here from the neighbour lists (walls
-    mirrored, twice their pair), so it is symmetric and positive semi-definite, and its Jacobi
-    diagonal (averaged over the components) is the one the preconditioner uses."""
+    """``<x, B x>_M`` gains ``dt w sum_k m_k D_k(x)^2`` (``w = c0^2 dt / rho0^2``, ``k`` over fluid
+    and wall rows): the product's acoustic part equals ``dt w D^T M D`` with ``D`` built here from
+    the neighbour lists (WCSPH's continuity rate of the fluid rows, and of the wall rows from their
+    fluid neighbours), so it is symmetric and positive semi-definite, and its Jacobi diagonal
+    (averaged over the components) is the one the preconditioner uses."""
     h = 0.05
     s = sphflow.scenes.hydrostatic(depth=h, width=h, dx=h / 6, t_end=0.1, **IMPLICIT)
     sim = Simulation(s)
@@ -53,17 +54,21 @@ def test_acoustic_operator_is_the_mass_weighted_grad_div():
     viscous = dense(0.0)
     both = dense(weight)
     row = {f: k for k, f in enumerate(fluid)}
-    d = np.zeros((len(fluid), 2 * len(fluid)))
+    walls = np.flatnonzero(st.kind != FLUID)
+    wall_row = {w: len(fluid) + k for k, w in enumerate(walls)}
+    d = np.zeros((st.n, 2 * len(fluid)))
     for i in fluid:
         for k in range(nb.nbr_n[i]):
             j = nb.nbr[i, k]
-            g = st.mass[j] * nb.nbr_f[i, k] * (st.pos[i, :2] - st.pos[j, :2])
+            g = st.mass[j] * nb.nbr_f[i, k] * (st.pos[i, :2] - st.pos[j, :2])  # m_j grad_i W_ij
+            d[row[i], 2 * row[i]:2 * row[i] + 2] += g
             if st.kind[j] == FLUID:
-                d[row[i], 2 * row[i]:2 * row[i] + 2] += g
                 d[row[i], 2 * row[j]:2 * row[j] + 2] -= g
-            else:
-                d[row[i], 2 * row[i]:2 * row[i] + 2] += 2.0 * g
-    expected = dt * weight * d.T @ np.diag(st.mass[fluid]) @ d
+            else:  # the wall's own rate, D_w = sum_i m_i (x_i - x_w) . grad_i W_iw
+                d[wall_row[j], 2 * row[i]:2 * row[i] + 2] += st.mass[i] / st.mass[j] * g
+    assert np.abs(d[len(fluid):]).max() > 0.0  # the walls take part
+    masses = np.concatenate([st.mass[fluid], st.mass[walls]])
+    expected = dt * weight * d.T @ np.diag(masses) @ d
     assert np.abs((both - viscous) - expected).max() < 1e-12 * np.abs(expected).max()
     assert np.abs(both - both.T).max() < 1e-12 * np.abs(both).max()
     assert np.linalg.eigvalsh(both)[0] > 0.0
@@ -105,12 +110,13 @@ def test_stiff_slump_deposit_near_the_wcsph_run():
         ds = sphflow.run(s)
         f = fluid_mask(ds)
         x, y = ds.x.values[-1, f], ds.y.values[-1, f]
-        return float(y.max()), 0.5 * float(x.max() - x.min()), ds.attrs["steps"]
+        return np.array([y.max(), 0.5 * (x.max() - x.min()), x.std(), y.mean()]), ds.attrs["steps"]
 
-    height, half, steps = deposit(pressure_solver="implicit_wcsph")
-    height_w, half_w, steps_w = deposit()
-    assert abs(height / height_w - 1) < 0.01, (height, height_w)
-    assert abs(half / half_w - 1) < 0.025, (half, half_w)
+    implicit, steps = deposit(pressure_solver="implicit_wcsph")
+    wcsph, steps_w = deposit()
+    off = implicit / wcsph - 1
+    assert np.all(np.abs(off[[0, 2, 3]]) < 0.01), off
+    assert abs(off[1]) < 0.015, off
     assert steps * 10 < steps_w
 
 
