@@ -7,6 +7,8 @@ One invocation, one thread each, one code at a time, each in its own subprocess:
 * sphflow, ``numerics.pressure_solver = "isph"`` (the projection; its defaults otherwise:
   Wendland C2, h = 3 dx, alpha = 0.02, Courant 0.1) and ``"iisph"`` with each of its two wall
   mirrors;
+* sphflow ``"implicit_wcsph"`` (WCSPH's pressure solved by backward Euler in the implicit viscous
+  step; its defaults otherwise);
 * sphflow WCSPH (the seed's method and the reference; Mach 0.1);
 * SPlisHSPlasH 2.19 (pysplishsplash, ``benchmarks/peers/.venv``: ``bash
   benchmarks/peers/setup.sh`` or ``pip install pysplishsplash`` there), ``simulationMethod`` 4
@@ -143,6 +145,8 @@ def main() -> None:
     t0 = time.perf_counter()
     load = os.getloadavg()[0]
     rows = [run_sphflow(args.dx, args.tf, "isph"),
+            run_sphflow(args.dx, args.tf, "implicit_wcsph", " (with the implicit viscous step)",
+                        viscosity_solver="implicit"),
             run_sphflow(args.dx, args.tf, "iisph", " (walls p_w = p_i, the default)"),
             run_sphflow(args.dx, args.tf, "iisph", " (walls p_w = p_i - rho0 g.r)", wall_pressure_mirror="hydrostatic"),
             run_splash(args.dx, args.tf, Path("/tmp/psolve_splash_run"))]

@@ -4,6 +4,7 @@ side in one process, one thread (issue 14, must-show 3). Deposit: height and hal
 the last frame; wall time of run() after a warm-up run of each configuration.
 
     .venv/bin/python benchmarks/pressure_solver_slump.py
+    .venv/bin/python benchmarks/pressure_solver_slump.py --hdx 20   # the same at H/dx = 20
     .venv/bin/python benchmarks/pressure_solver_slump.py --steps   # the deposit at 0.3 s against the step
 
 ``--steps``: the same column read at t = 0.3 s as height / half-width, WCSPH at three Mach
@@ -21,32 +22,37 @@ import sphflow
 from sphflow.fields import fluid_mask
 
 
-def stiff_slump(j: float = 1e3, **numerics):
+def stiff_slump(j: float = 1e3, hdx: int = 10, **numerics):
     h = 0.1
     gamma = math.sqrt(9.81 / h)
     tau0 = 0.1 * 1000.0 * 9.81 * h
     law = {"model": "mendes_dutra", "J": j, "n": 0.5, "shear_rate_scale": gamma, "viscosity_scale": tau0 / gamma}
-    return sphflow.scenes.slump(column_width=h, column_height=h, dx=h / 10, rheology=law, t_end=0.6,
+    return sphflow.scenes.slump(column_width=h, column_height=h, dx=h / hdx, rheology=law, t_end=0.6,
                                 output_interval=0.02, threads=1, viscosity_solver="implicit", **numerics)
 
 
 def deposit(ds):
+    """Height and half-width (the outermost particles) and two integral measures, the spread
+    ``std(x)`` and the mean height ``mean(y)`` of the fluid [m]."""
     f = fluid_mask(ds)
     x, y = ds.x.values[-1, f], ds.y.values[-1, f]
-    return float(y.max()), float(0.5 * (x.max() - x.min()))
+    return float(y.max()), float(0.5 * (x.max() - x.min())), float(x.std()), float(y.mean())
 
 
 def main():
     numba.set_num_threads(1)
+    hdx = int(sys.argv[sys.argv.index("--hdx") + 1]) if "--hdx" in sys.argv else 10
     rows = []
     configurations = (("implicit viscosity + WCSPH", {}),
-                      ("implicit viscosity + implicit WCSPH", {"pressure_solver": "implicit_wcsph"}),
+                      ("implicit viscosity + implicit WCSPH (Picard 2, its default)", {"pressure_solver": "implicit_wcsph"}),
+                      ("implicit viscosity + implicit WCSPH, Picard 1 (lagged viscosity)",
+                       {"pressure_solver": "implicit_wcsph", "picard_iterations": 1}),
                       ("implicit viscosity + ISPH", {"pressure_solver": "isph"}),
                       ("implicit viscosity + IISPH", {"pressure_solver": "iisph"}),
                       ("implicit viscosity + IISPH, tolerance 1e-5",
                        {"pressure_solver": "iisph", "pressure_tolerance": 1e-5, "pressure_max_iterations": 1000}))
     for label, kw in configurations:
-        s = stiff_slump(**kw)
+        s = stiff_slump(hdx=hdx, **kw)
         sphflow.run(s.model_copy(update={"t_end": 0.02, "output_interval": None}))
         t0 = time.perf_counter()
         try:
@@ -55,22 +61,25 @@ def main():
             rows.append((label, f"failed: {exc}"))
             continue
         wall = time.perf_counter() - t0
-        hgt, half = deposit(ds)
-        rows.append((label, ds.attrs["steps"], wall, hgt, half, ds.attrs["pressure_iterations_per_step"],
+        rows.append((label, ds.attrs["steps"], wall, *deposit(ds), ds.attrs["pressure_iterations_per_step"],
                      ds.attrs["implicit_viscous_iterations_per_step"]))
     ok = [r for r in rows if len(r) > 2]
-    print("| run | steps | wall_s | deposit height [m] | half-width [m] | pressure it/step | viscous CG it/step |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"H/dx = {hdx}\n")
+    print("| run | steps | wall_s | height [cm] | half-width [cm] | std(x) [cm] | mean(y) [cm] | pressure it/step "
+          "| viscous CG it/step |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if len(r) == 2:
-            print(f"| {r[0]} | {r[1]} | | | | | |")
+            print(f"| {r[0]} | {r[1]} | | | | | | | |")
         else:
-            print(f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.4f} | {r[4]:.4f} | {r[5]:.2f} | {r[6]:.1f} |")
+            print(f"| {r[0]} | {r[1]} | {r[2]:.2f} | {100 * r[3]:.3f} | {100 * r[4]:.3f} | {100 * r[5]:.3f} "
+                  f"| {100 * r[6]:.3f} | {r[7]:.2f} | {r[8]:.1f} |")
     if ok and ok[0][0].endswith("WCSPH"):
         a = ok[0]
         for b in ok[1:]:
-            print(f"\n{b[0]}: wall ratio to WCSPH {b[2] / a[2]:.2f}; deposit height {b[3] / a[3] - 1:+.2%}, "
-                  f"half-width {b[4] / a[4] - 1:+.2%} against the WCSPH run")
+            print(f"\n{b[0]}: wall ratio to WCSPH {b[2] / a[2]:.2f}; against the WCSPH run: height "
+                  f"{b[3] / a[3] - 1:+.2%}, half-width {b[4] / a[4] - 1:+.2%}, std(x) {b[5] / a[5] - 1:+.2%}, "
+                  f"mean(y) {b[6] / a[6] - 1:+.2%}")
 
 
 def step_study():
@@ -89,7 +98,7 @@ def step_study():
         t0 = time.perf_counter()
         ds = sphflow.run(s)
         wall = time.perf_counter() - t0
-        hgt, half = deposit(ds)
+        hgt, half = deposit(ds)[:2]
         it = f"{ds.attrs['pressure_iterations_per_step']:.2f}" if "pressure_solver" in kw else ""
         print(f"| {label} | {ds.attrs['steps']} | {wall:.1f} | {100 * hgt:.2f} | {100 * half:.2f} | {it} |",
               flush=True)

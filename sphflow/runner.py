@@ -432,7 +432,10 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
     fluid = st.kind == FLUID
     record = ViscousSolver
     acoustic = {}
-    picard = num.picard_iterations or (2 if num.pressure_solver == "implicit_wcsph" else 1)
+    # implicit WCSPH iterates a shear-dependent law once (its long steps make the lag the largest
+    # error); a Newtonian viscosity does not depend on the velocity, so a second solve would be idle
+    iterate = num.pressure_solver == "implicit_wcsph" and s.material.rheology.model != "newtonian"
+    picard = num.picard_iterations or (2 if iterate else 1)
     if num.pressure_solver == "implicit_wcsph":
         record = AcousticViscousSolver
         acoustic = {"acoustic": np.zeros(1), "acoustic_sum": np.zeros((rows, 3)), "wall_pairs": np.zeros(rows, np.int64),
