@@ -374,9 +374,15 @@ def _transposed_gradient(ps, nb, phys, x, walls_on, tg):
 
 
 @pjit
-def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, nested, walls):
-    """``out = [x] + sm a_morris(x) + sn a_nested(x)`` on fluid rows (``x`` added with
-    ``add_x``), from the pair coefficients of :func:`_pair_coefficients` and ``tg`` (``T``
+def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, sa, nested, walls):
+    """``out = [x] + sm a_morris(x) + sn a_nested(x) + sa (G q)`` on fluid rows (``x`` added with
+    ``add_x``), with implicit WCSPH's symmetric-form gradient of ``q = vs.divergence`` (set before;
+    minus the adjoint of :func:`acoustic_divergence` in the mass inner product; nothing for the
+    other records, :func:`acoustic_pair`), in the same pass over the pairs::
+
+        (G q)_i = sum_j m_j (q_i + q_j) grad_i W_ij       (fluid and wall j)
+
+    From the pair coefficients of :func:`_pair_coefficients` and ``tg`` (``T``
     of ``x``, :func:`_transposed_gradient`). The Morris term is
     ``sum_j c_ij x_j - d_i x_i`` plus the walls (``walls``): WALLS_ZERO holds them at zero
     with the per-pair mirror ``x_w = -beta x_i`` (``- mirror_i x_i``: the homogeneous
@@ -395,6 +401,8 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, nested, walls):
     diag = vs.morris_diag
     mirror = vs.mirror
     nested_sum = vs.nested_sum
+    rho = ps.rho
+    pair_w = nb.pair_w
     xo = 1.0 if add_x else 0.0
     three_d = phys.dim == 3  # in 2D the z parts are zero: half the multiply-adds
     dot = 0.0
@@ -410,6 +418,7 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, nested, walls):
         bx = 0.0
         by = 0.0
         bz = 0.0
+        px, py, pz = acoustic_row(vs, i)
         if three_d:
             for k in range(nbr_n[i]):
                 j = nbr[i, k]
@@ -417,6 +426,10 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, nested, walls):
                 ax += c * x[j, 0]
                 ay += c * x[j, 1]
                 az += c * x[j, 2]
+                q = acoustic_pair(vs, rho, j)
+                px += q * pair_w[i, k, 0]
+                py += q * pair_w[i, k, 1]
+                pz += q * pair_w[i, k, 2]
                 if nested:
                     gx = pair_g[i, k, 0]
                     gy = pair_g[i, k, 1]
@@ -430,6 +443,9 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, nested, walls):
                 c = pair_c[i, k]
                 ax += c * x[j, 0]
                 ay += c * x[j, 1]
+                q = acoustic_pair(vs, rho, j)
+                px += q * pair_w[i, k, 0]
+                py += q * pair_w[i, k, 1]
                 if nested:
                     gx = pair_g[i, k, 0]
                     gy = pair_g[i, k, 1]
@@ -452,9 +468,9 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, nested, walls):
             bx += tg[i, 0] * sx + tg[i, 1] * sy + tg[i, 2] * sz
             by += tg[i, 3] * sx + tg[i, 4] * sy + tg[i, 5] * sz
             bz += tg[i, 6] * sx + tg[i, 7] * sy + tg[i, 8] * sz
-        ox = xo * x[i, 0] + sm * ax + sn * bx
-        oy = xo * x[i, 1] + sm * ay + sn * by
-        oz = xo * x[i, 2] + sm * az + sn * bz
+        ox = xo * x[i, 0] + sm * ax + sn * bx + sa * px
+        oy = xo * x[i, 1] + sm * ay + sn * by + sa * py
+        oz = xo * x[i, 2] + sm * az + sn * bz + sa * pz
         out[i, 0] = ox
         out[i, 1] = oy
         out[i, 2] = oz
@@ -466,13 +482,13 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, nested, walls):
 def acoustic_divergence(ps, nb, vs, x, walls, div):
     """Implicit WCSPH: the continuity density rate of the velocity ``x`` on fluid and wall rows,
     WCSPH's own (a wall neighbour at its own velocity ``u_w``, taken only with ``walls``: the
-    affine part; 0 in the homogeneous one)::
+    affine part; 0 in the homogeneous one, where ``x`` is 0 on wall rows)::
 
         D_i(x) = sum_j m_j (x_i - x_j) . grad_i W_ij       (fluid row i: fluid and wall j)
         D_w(x) = sum_i m_i (x_i - x_w) . grad_i W_iw       (wall row w: its fluid neighbours i)
 
     A wall row's rate is scattered from the fluid rows' lists (walls keep none), serially over
-    the rows with wall neighbours. Returns ``sum_k m_k D_k^2`` over both."""
+    the rows with wall neighbours."""
     kind = ps.kind
     mass = ps.mass
     rho = ps.rho
@@ -483,21 +499,22 @@ def acoustic_divergence(ps, nb, vs, x, walls, div):
     asum = vs.acoustic_sum
     wall_pairs = vs.wall_pairs
     n = kind.shape[0]
-    total = 0.0
     for i in prange(n):
         if kind[i] != FLUID:
             div[i] = 0.0
             continue
         d = x[i, 0] * asum[i, 0] + x[i, 1] * asum[i, 1] + x[i, 2] * asum[i, 2]
-        for k in range(nbr_n[i]):
-            j = nbr[i, k]
-            r = rho[j]  # m_j grad_i W_ij = rho_j V_j F_ij r_ij
-            if kind[j] == FLUID:
-                d -= r * (x[j, 0] * pair_w[i, k, 0] + x[j, 1] * pair_w[i, k, 1] + x[j, 2] * pair_w[i, k, 2])
-            elif walls:
-                d -= r * (vel[j, 0] * pair_w[i, k, 0] + vel[j, 1] * pair_w[i, k, 1] + vel[j, 2] * pair_w[i, k, 2])
+        if walls:
+            for k in range(nbr_n[i]):
+                j = nbr[i, k]
+                u = x[j] if kind[j] == FLUID else vel[j]
+                d -= rho[j] * (u[0] * pair_w[i, k, 0] + u[1] * pair_w[i, k, 1] + u[2] * pair_w[i, k, 2])
+        else:
+            # m_j grad_i W_ij = rho_j V_j F_ij r_ij; the wall rows of x are 0
+            for k in range(nbr_n[i]):
+                j = nbr[i, k]
+                d -= rho[j] * (x[j, 0] * pair_w[i, k, 0] + x[j, 1] * pair_w[i, k, 1] + x[j, 2] * pair_w[i, k, 2])
         div[i] = d
-        total += mass[i] * d * d
     for i in range(n):
         if wall_pairs[i] == 0:
             continue
@@ -514,10 +531,6 @@ def acoustic_divergence(ps, nb, vs, x, walls, div):
                 uy -= vel[j, 1]
                 uz -= vel[j, 2]
             div[j] += s * (ux * pair_w[i, k, 0] + uy * pair_w[i, k, 1] + uz * pair_w[i, k, 2])
-    for w in prange(n):
-        if kind[w] != FLUID:
-            total += mass[w] * div[w] * div[w]
-    return total
 
 
 @pjit
@@ -526,37 +539,6 @@ def _add_pressure(p, scale, div):
     of ``D`` (``scale = 1 / (c0^2 dt)``; a wall's is Adami's, :func:`sphflow.boundary.wall_pressure_adami2012`)."""
     for k in prange(p.shape[0]):
         div[k] += scale * p[k]
-
-
-@pjit
-def _acoustic_force(ps, nb, vs, div, scale, out):
-    """``out_i += scale (G D)_i`` on fluid rows, the symmetric-form gradient of the pressure
-    ``D`` (``div``, on fluid and wall rows), minus the adjoint of :func:`acoustic_divergence` in
-    the mass inner product (a wall's ``D_w`` is its pressure's change)::
-
-        (G D)_i = sum_j m_j (D_i + D_j) grad_i W_ij       (fluid and wall j)"""
-    kind = ps.kind
-    rho = ps.rho
-    nbr = nb.nbr
-    nbr_n = nb.nbr_n
-    pair_w = nb.pair_w
-    asum = vs.acoustic_sum
-    for i in prange(kind.shape[0]):
-        if kind[i] != FLUID:
-            continue
-        di = div[i]
-        gx = di * asum[i, 0]
-        gy = di * asum[i, 1]
-        gz = di * asum[i, 2]
-        for k in range(nbr_n[i]):
-            j = nbr[i, k]
-            w = rho[j] * div[j]
-            gx += w * pair_w[i, k, 0]
-            gy += w * pair_w[i, k, 1]
-            gz += w * pair_w[i, k, 2]
-        out[i, 0] += scale * gx
-        out[i, 1] += scale * gy
-        out[i, 2] += scale * gz
 
 
 @jit
@@ -570,8 +552,9 @@ def _apply(ps, nb, phys, vs, x, out, dt):
     nested = phys.scheme == MORRIS_FULL
     if nested:
         _transposed_gradient(ps, nb, phys, x, False, vs.tg)
-    dot = _pair_product(ps, nb, phys, vs, x, vs.tg, out, True, -vs.theta_step[0] * dt, -dt, nested, WALLS_ZERO)
-    return dot + acoustic_product(ps, nb, vs, x, out, dt)
+    sa = acoustic_divergence_of(ps, nb, vs, x, False)  # the pressure's weight c0^2 dt / rho0^2 (0: none)
+    return _pair_product(ps, nb, phys, vs, x, vs.tg, out, True, -vs.theta_step[0] * dt, -dt, dt * sa, nested,
+                         WALLS_ZERO)
 
 
 @jit
@@ -584,8 +567,8 @@ def _affine_acceleration(ps, nb, phys, vs, x, out, theta):
     nested = phys.scheme == MORRIS_FULL
     if nested:
         _transposed_gradient(ps, nb, phys, x, True, vs.tg)
-    _pair_product(ps, nb, phys, vs, x, vs.tg, out, False, theta, 1.0, nested, WALLS_MIRROR)
-    acoustic_affine(ps, nb, phys, vs, x, out)
+    sa = acoustic_affine_pressure(ps, nb, phys, vs, x)
+    _pair_product(ps, nb, phys, vs, x, vs.tg, out, False, theta, 1.0, -sa, nested, WALLS_MIRROR)
 
 
 @pjit
@@ -806,7 +789,7 @@ def _solve(ps, grid, nb, phys, vs, h, theta, log):
     # the explicit share of the Morris term, at v(t) (vvisc: v(t) on fluid rows, ghost
     # velocities on walls; the nested term's weight is 0 here), kept for the restarts' v*'
     if theta < 1.0:
-        _pair_product(ps, nb, phys, vs, vvisc, tg, a_old, False, 1.0 - theta, 0.0, False, WALLS_GIVEN)
+        _pair_product(ps, nb, phys, vs, vvisc, tg, a_old, False, 1.0 - theta, 0.0, 0.0, False, WALLS_GIVEN)
     else:
         a_old[:] = 0.0
     for i in range(n):
@@ -979,48 +962,85 @@ def _acoustic_coefficients_for(ps, grid, nb, phys, vs):
     return compute
 
 
-def acoustic_product(ps, nb, vs, x, out, dt):
-    """``out += -dt a_acoustic(x) = dt w (G D x)`` (homogeneous); returns its share of
-    ``<x, B x>_M``, ``dt w sum_i m_i D_i(x)^2`` (0 without the acoustic term)."""
+def acoustic_divergence_of(ps, nb, vs, x, walls):
+    """Implicit WCSPH: ``vs.divergence = D(x)`` (:func:`acoustic_divergence`, the walls' own
+    velocities with ``walls``) for :func:`_pair_product`'s pressure gradient; returns the weight
+    ``c0^2 dt / rho0^2``. 0 and nothing else for the other records."""
     raise NotImplementedError("called from compiled code only")
 
 
-@overload(acoustic_product)
-def _acoustic_product_for(ps, nb, vs, x, out, dt):
+@overload(acoustic_divergence_of)
+def _acoustic_divergence_of_for(ps, nb, vs, x, walls):
     if not _is_acoustic(vs):
-        def nothing(ps, nb, vs, x, out, dt):
+        def nothing(ps, nb, vs, x, walls):
             return 0.0
         return nothing
 
-    def product(ps, nb, vs, x, out, dt):
-        weight = vs.acoustic[0]
-        dd = acoustic_divergence(ps, nb, vs, x, False, vs.divergence)
-        _acoustic_force(ps, nb, vs, vs.divergence, dt * weight, out)
-        return dt * weight * dd
-    return product
+    def compute(ps, nb, vs, x, walls):
+        acoustic_divergence(ps, nb, vs, x, walls, vs.divergence)
+        return vs.acoustic[0]
+    return compute
 
 
-def acoustic_affine(ps, nb, phys, vs, x, out):
-    """``out += a_acoustic(x)`` with the walls' velocities and the pressure ``p(t)`` (fluid rows
-    from the density, walls Adami's): the whole pressure ``p(t) + c0^2 dt D(x)``."""
+def acoustic_affine_pressure(ps, nb, phys, vs, x):
+    """Implicit WCSPH's affine part: ``vs.divergence`` the whole pressure ``p(t) + c0^2 dt D(x)``
+    in the units of ``D`` (the walls' own velocities, fluid ``p(t)`` from the density, walls'
+    Adami's); returns the weight ``c0^2 dt / rho0^2`` (:func:`_pair_product` adds ``-weight G q``).
+    0 for the other records."""
     raise NotImplementedError("called from compiled code only")
 
 
-@overload(acoustic_affine)
-def _acoustic_affine_for(ps, nb, phys, vs, x, out):
+@overload(acoustic_affine_pressure)
+def _acoustic_affine_pressure_for(ps, nb, phys, vs, x):
     if not _is_acoustic(vs):
-        def nothing(ps, nb, phys, vs, x, out):
-            return None
+        def nothing(ps, nb, phys, vs, x):
+            return 0.0
         return nothing
 
-    def affine(ps, nb, phys, vs, x, out):
-        div = vs.divergence
+    def affine(ps, nb, phys, vs, x):
         weight = vs.acoustic[0]
-        acoustic_divergence(ps, nb, vs, x, True, div)
+        acoustic_divergence(ps, nb, vs, x, True, vs.divergence)
         # p(t) in the units of D: p / (c0^2 dt) = p / (weight rho0^2)
-        _add_pressure(ps.p, 1.0 / (weight * phys.rho0 * phys.rho0), div)
-        _acoustic_force(ps, nb, vs, div, -weight, out)
+        _add_pressure(ps.p, 1.0 / (weight * phys.rho0 * phys.rho0), vs.divergence)
+        return weight
     return affine
+
+
+def acoustic_row(vs, i):
+    """Implicit WCSPH: row ``i``'s own share of ``(G q)_i``, ``q_i sum_j m_j grad_i W_ij``
+    (``vs.acoustic_sum``); zeros for the other records."""
+    raise NotImplementedError("called from compiled code only")
+
+
+@overload(acoustic_row)
+def _acoustic_row_for(vs, i):
+    if not _is_acoustic(vs):
+        def nothing(vs, i):
+            return 0.0, 0.0, 0.0
+        return nothing
+
+    def row(vs, i):
+        q = vs.divergence[i]
+        return q * vs.acoustic_sum[i, 0], q * vs.acoustic_sum[i, 1], q * vs.acoustic_sum[i, 2]
+    return row
+
+
+def acoustic_pair(vs, rho, j):
+    """Implicit WCSPH: the neighbour's weight ``rho_j q_j`` in ``(G q)_i`` (times ``V_j F_ij r_ij``,
+    ``nb.pair_w``: ``m_j q_j grad_i W_ij``); 0 for the other records."""
+    raise NotImplementedError("called from compiled code only")
+
+
+@overload(acoustic_pair)
+def _acoustic_pair_for(vs, rho, j):
+    if not _is_acoustic(vs):
+        def nothing(vs, rho, j):
+            return 0.0
+        return nothing
+
+    def pair(vs, rho, j):
+        return rho[j] * vs.divergence[j]
+    return pair
 
 
 def acoustic_preconditioner(kind, dt, vs, inverse):
