@@ -588,8 +588,8 @@ class Numerics(BaseModel):
         default=None, ge=1, le=100,
         description="Implicit viscous step: solves per step with eta(|D|) updated from the new velocity in between "
         "[-], 1 to 100; 1 lags the viscosity (from the velocity at the step's start). Default: 2 with "
-        "pressure_solver = 'implicit_wcsph' and a shear-dependent law (its long steps make the lag the largest error: a J = 1e3 slump's "
-        "deposit 1.2-1.5 % off WCSPH's with 1, 0.1-1.2 % with 2), 1 otherwise.",
+        "pressure_solver = 'implicit_wcsph' and a shear-dependent law (its long steps make the lag the largest "
+        "error: a J = 1e3 slump's deposit 1.2-1.5 % off WCSPH's with 1, 0.1-1.2 % with 2), 1 otherwise.",
     )
     picard_tolerance: float = Field(
         default=1e-3, gt=0.0, le=1.0, description="Stop the Picard loop when eta changes by less than this, relatively [-]."
