@@ -552,7 +552,7 @@ def _apply(ps, nb, phys, vs, x, out, dt):
     nested = phys.scheme == MORRIS_FULL
     if nested:
         _transposed_gradient(ps, nb, phys, x, False, vs.tg)
-    sa = acoustic_divergence_of(ps, nb, vs, x, False)  # the pressure's weight c0^2 dt / rho0^2 (0: none)
+    sa = acoustic_pressure(ps, nb, phys, vs, x, False)  # the pressure's weight c0^2 dt / rho0^2 (0: none)
     return _pair_product(ps, nb, phys, vs, x, vs.tg, out, True, -vs.theta_step[0] * dt, -dt, dt * sa, nested,
                          WALLS_ZERO)
 
@@ -567,7 +567,7 @@ def _affine_acceleration(ps, nb, phys, vs, x, out, theta):
     nested = phys.scheme == MORRIS_FULL
     if nested:
         _transposed_gradient(ps, nb, phys, x, True, vs.tg)
-    sa = acoustic_affine_pressure(ps, nb, phys, vs, x)
+    sa = acoustic_pressure(ps, nb, phys, vs, x, True)
     _pair_product(ps, nb, phys, vs, x, vs.tg, out, False, theta, 1.0, -sa, nested, WALLS_MIRROR)
 
 
@@ -962,48 +962,30 @@ def _acoustic_coefficients_for(ps, grid, nb, phys, vs):
     return compute
 
 
-def acoustic_divergence_of(ps, nb, vs, x, walls):
-    """Implicit WCSPH: ``vs.divergence = D(x)`` (:func:`acoustic_divergence`, the walls' own
-    velocities with ``walls``) for :func:`_pair_product`'s pressure gradient; returns the weight
-    ``c0^2 dt / rho0^2``. 0 and nothing else for the other records."""
+def acoustic_pressure(ps, nb, phys, vs, x, affine):
+    """Implicit WCSPH: ``vs.divergence = D(x)`` (:func:`acoustic_divergence`) for
+    :func:`_pair_product`'s pressure gradient; with ``affine`` the whole pressure
+    ``p(t) + c0^2 dt D(x)`` in the units of ``D`` (the walls' own velocities, fluid ``p(t)`` from
+    the density, walls' Adami's). Returns the weight ``c0^2 dt / rho0^2``; 0 and nothing else for
+    the other records."""
     raise NotImplementedError("called from compiled code only")
 
 
-@overload(acoustic_divergence_of)
-def _acoustic_divergence_of_for(ps, nb, vs, x, walls):
+@overload(acoustic_pressure)
+def _acoustic_pressure_for(ps, nb, phys, vs, x, affine):
     if not _is_acoustic(vs):
-        def nothing(ps, nb, vs, x, walls):
+        def nothing(ps, nb, phys, vs, x, affine):
             return 0.0
         return nothing
 
-    def compute(ps, nb, vs, x, walls):
-        acoustic_divergence(ps, nb, vs, x, walls, vs.divergence)
-        return vs.acoustic[0]
-    return compute
-
-
-def acoustic_affine_pressure(ps, nb, phys, vs, x):
-    """Implicit WCSPH's affine part: ``vs.divergence`` the whole pressure ``p(t) + c0^2 dt D(x)``
-    in the units of ``D`` (the walls' own velocities, fluid ``p(t)`` from the density, walls'
-    Adami's); returns the weight ``c0^2 dt / rho0^2`` (:func:`_pair_product` adds ``-weight G q``).
-    0 for the other records."""
-    raise NotImplementedError("called from compiled code only")
-
-
-@overload(acoustic_affine_pressure)
-def _acoustic_affine_pressure_for(ps, nb, phys, vs, x):
-    if not _is_acoustic(vs):
-        def nothing(ps, nb, phys, vs, x):
-            return 0.0
-        return nothing
-
-    def affine(ps, nb, phys, vs, x):
+    def compute(ps, nb, phys, vs, x, affine):
         weight = vs.acoustic[0]
-        acoustic_divergence(ps, nb, vs, x, True, vs.divergence)
-        # p(t) in the units of D: p / (c0^2 dt) = p / (weight rho0^2)
-        _add_pressure(ps.p, 1.0 / (weight * phys.rho0 * phys.rho0), vs.divergence)
+        acoustic_divergence(ps, nb, vs, x, affine, vs.divergence)
+        if affine:
+            # p(t) in the units of D: p / (c0^2 dt) = p / (weight rho0^2)
+            _add_pressure(ps.p, 1.0 / (weight * phys.rho0 * phys.rho0), vs.divergence)
         return weight
-    return affine
+    return compute
 
 
 def acoustic_row(vs, i):
