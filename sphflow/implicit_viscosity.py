@@ -291,8 +291,9 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
 @pjit
 def _acoustic_coefficients(ps, grid, nb, phys, vs):
     """Implicit WCSPH, per fluid row, once per solve: ``vs.acoustic_sum`` ``sum_j m_j grad_i W_ij``
-    (fluid and wall neighbours), ``vs.acoustic_diag`` the acoustic term's Jacobi diagonal
-    (averaged over the components; the wall rows' ``D_w`` depend on the fluid row too) and
+    (fluid and wall neighbours), ``vs.acoustic_diag`` the acoustic term's diagonal (averaged
+    over the components; the wall rows' ``D_w`` depend on the fluid row too), its mean over the
+    fluid rows in ``vs.acoustic[1]`` (the preconditioner's, :func:`acoustic_preconditioner`) and
     ``vs.wall_pairs`` the row's wall neighbours (the rows :func:`acoustic_divergence` scatters
     the walls' ``D_w`` from)."""
     pos = ps.pos
@@ -313,6 +314,8 @@ def _acoustic_coefficients(ps, grid, nb, phys, vs):
     ly = length[1]
     lz = length[2]
     inv_dim = 1.0 / phys.dim
+    total = 0.0
+    rows = 0
     for i in prange(kind.shape[0]):
         ax = 0.0
         ay = 0.0
@@ -334,8 +337,13 @@ def _acoustic_coefficients(ps, grid, nb, phys, vs):
         acoustic_sum[i, 0] = ax
         acoustic_sum[i, 1] = ay
         acoustic_sum[i, 2] = az
-        acoustic_diag[i] = inv_dim * (ax * ax + ay * ay + az * az + aq)
+        a = inv_dim * (ax * ax + ay * ay + az * az + aq)
+        acoustic_diag[i] = a
         wall_pairs[i] = walls
+        if kind[i] == FLUID:
+            total += a
+            rows += 1
+    vs.acoustic[1] = total / max(rows, 1)
 
 
 @pjit
@@ -581,11 +589,11 @@ def _invert_diagonal(kind, dt, diag, mirror, inverse):
 
 
 @pjit
-def _add_acoustic_diagonal(kind, weight, acoustic_diag, inverse):
-    """Implicit WCSPH: the acoustic term's diagonal ``weight a_i`` into the Jacobi preconditioner."""
+def _add_acoustic_diagonal(kind, shift, inverse):
+    """Implicit WCSPH: ``shift`` (the acoustic term's mean diagonal) into the Jacobi preconditioner."""
     for i in prange(inverse.shape[0]):
         if kind[i] == FLUID:
-            inverse[i] = 1.0 / (1.0 / inverse[i] + weight * acoustic_diag[i])
+            inverse[i] = 1.0 / (1.0 / inverse[i] + shift)
 
 
 @pjit
@@ -1026,7 +1034,17 @@ def _acoustic_pair_for(vs, rho, j):
 
 
 def acoustic_preconditioner(kind, dt, vs, inverse):
-    """The acoustic term's diagonal into the Jacobi preconditioner ``inverse``."""
+    """The acoustic term into the Jacobi preconditioner ``inverse``: its diagonal's mean over the
+    fluid rows, the same on every row. The grad-div term is singular (the divergence-free fields
+    are its null space, eigenvalue 1 in ``B``) and its diagonal runs from the bulk's to 40x that
+    at the free surface, where the kernel sum ``sum_j m_j grad W_ij`` is large: scaled row by row
+    the null space's cluster at 1 spreads. Dense operators (tests/conftest.py's) from mid-run
+    states, PCG iterations to 1e-6 from a random right-hand side: a dam break (450 rows) at
+    c0 dt / h = 1 / 2 / 4 took 77 / 144 / 261 with the row diagonal, 54 / 92 / 165 with the mean
+    (as many as the viscous Jacobi alone or none); a J = 1e3 slump (256 rows, dt of the run
+    x 0.5 / 1 / 2) 62 / 97 / 149 against 59 / 94 / 144 (the viscous Jacobi alone: 76 / 126 / 188;
+    none: 57 / 84 / 134, kept because a solid's viscosity runs 1e4 above the melt's). A 2x2
+    block Jacobi of the whole row: 52 / 97 / 180 and 62 / 99 / 151."""
     raise NotImplementedError("called from compiled code only")
 
 
@@ -1038,7 +1056,7 @@ def _acoustic_preconditioner_for(kind, dt, vs, inverse):
         return nothing
 
     def add(kind, dt, vs, inverse):
-        _add_acoustic_diagonal(kind, dt * vs.acoustic[0], vs.acoustic_diag, inverse)
+        _add_acoustic_diagonal(kind, dt * vs.acoustic[0] * vs.acoustic[1], inverse)
     return add
 
 

@@ -438,7 +438,7 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
     picard = num.picard_iterations or (2 if iterate else 1)
     if num.pressure_solver == "implicit_wcsph":
         record = AcousticViscousSolver
-        acoustic = {"acoustic": np.zeros(1), "acoustic_sum": np.zeros((rows, 3)), "wall_pairs": np.zeros(rows, np.int64),
+        acoustic = {"acoustic": np.zeros(2), "acoustic_sum": np.zeros((rows, 3)), "wall_pairs": np.zeros(rows, np.int64),
                     "acoustic_diag": np.zeros(rows), "divergence": np.zeros(rows)}
     return record(
         mode=mode, crossover=float(num.implicit_crossover), tr_bdf2=time_scheme == "tr_bdf2",

@@ -244,10 +244,10 @@ class ViscousSolver(NamedTuple):
 # to the cold compile of every implicit run as a branch on a runtime flag)
 AcousticViscousSolver = NamedTuple("AcousticViscousSolver", [
     *ViscousSolver.__annotations__.items(),
-    ("acoustic", np.ndarray),  # (1,) c0^2 dt / rho0^2, the pressure's weight in this step's solve
+    ("acoustic", np.ndarray),  # (2,) c0^2 dt / rho0^2 (the pressure's weight in this step's solve), mean acoustic_diag
     ("wall_pairs", np.ndarray),  # (n,) int64 wall neighbours of each fluid row
     ("acoustic_sum", np.ndarray),  # (n, 3) sum_j m_j grad W_ij (fluid and wall neighbours)
-    ("acoustic_diag", np.ndarray),  # (n,) the acoustic term's Jacobi diagonal (per c0^2 dt^2 / rho0^2)
+    ("acoustic_diag", np.ndarray),  # (n,) the acoustic term's diagonal (per c0^2 dt^2 / rho0^2)
     ("divergence", np.ndarray),  # (n,) the density rate of the iterate
 ])
 

@@ -36,7 +36,8 @@ def test_acoustic_operator_is_the_mass_weighted_grad_div():
     and wall rows): the product's acoustic part equals ``dt w D^T M D`` with ``D`` built here from
     the neighbour lists (WCSPH's continuity rate of the fluid rows, and of the wall rows from their
     fluid neighbours), so it is symmetric and positive semi-definite, and its Jacobi diagonal
-    (averaged over the components) is the one the preconditioner uses."""
+    (averaged over the components) is the one whose mean over the fluid rows the preconditioner
+    uses."""
     h = 0.05
     s = sphflow.scenes.hydrostatic(depth=h, width=h, dx=h / 6, t_end=0.1, **IMPLICIT)
     sim = Simulation(s)
@@ -74,6 +75,7 @@ def test_acoustic_operator_is_the_mass_weighted_grad_div():
     assert np.linalg.eigvalsh(both)[0] > 0.0
     diagonal = np.diag(expected).reshape(-1, 2) / st.mass[fluid][:, None] / (dt * weight)
     assert np.allclose(vs.acoustic_diag[fluid], diagonal.mean(axis=1), rtol=1e-12)
+    assert np.isclose(vs.acoustic[1], diagonal.mean(), rtol=1e-12)  # the preconditioner's shift
 
 
 def test_tank_at_rest_as_accurate_as_wcsph_at_a_force_step():
