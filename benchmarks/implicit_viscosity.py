@@ -4,6 +4,7 @@
     python benchmarks/implicit_viscosity.py --quick    # H/dx = 10
     python benchmarks/implicit_viscosity.py --melting [T_END]  # the 3D melting run at J_solid = 1e4 (long)
     python benchmarks/implicit_viscosity.py --melting --pressure isph  # the same with the ISPH pressure (10 min)
+    python benchmarks/implicit_viscosity.py --melting --pressure implicit_wcsph  # implicit WCSPH (no explicit run)
 
 The stability sweep's slump (a square Mendes-Dutra column, tau0 = 0.1 rho g H, n = 0.5,
 run until it stops or 0.6 s), side by side in one process after a warm-up that compiles
@@ -96,7 +97,8 @@ def melting(out: Path, t_full: float, pressure: str = "wcsph") -> None:
     explicit scheme for a step budget (its step is constant while the cold solid sets it,
     so its time to 0.02 s is the budget's wall time scaled by the steps it needs), the
     implicit step to 0.02 s, then to ``t_full``; both with the ``pressure`` solver (its name
-    in the result files' names when it is not WCSPH)."""
+    in the result files' names when it is not WCSPH). Implicit WCSPH has no explicit scheme
+    (its pressure is solved in the implicit viscous step): no budget run, no speed-up."""
     base = dict(dim=3, shape="cylinder", dx=0.0041667, plate_length=0.2, J_solid=1e4, pressure_solver=pressure)
     lines = [f"# 3D melting, J_solid = 1e4, pressure solver {pressure}", ""]
     tag = "" if pressure == "wcsph" else f"_{pressure}"
@@ -107,20 +109,22 @@ def melting(out: Path, t_full: float, pressure: str = "wcsph") -> None:
         lines.append(line)
         out.with_suffix(".md").write_text("\n".join(lines) + "\n")
 
-    budget = 200
-    s = sphflow.scenes.melting(**base, t_end=0.02, max_steps=budget)
-    t0 = time.perf_counter()
-    try:
-        sphflow.run(s, output=out.parent / f"melt3d_explicit{tag}.nc")
-    except sphflow.SimulationError:
-        pass
-    wall = time.perf_counter() - t0
-    ds = sphflow.open_run(out.parent / f"melt3d_explicit{tag}.nc")
-    reached = float(ds.time.values[-1])
-    per_step = wall / budget
-    needed = budget * 0.02 / reached
-    note(f"- explicit: {budget} steps to t = {reached:.3g} s in {wall:.0f} s (compilation included): "
-         f"{needed:,.0f} steps and about {needed * per_step:,.0f} s to 0.02 s")
+    explicit = pressure != "implicit_wcsph"
+    if explicit:
+        budget = 200
+        s = sphflow.scenes.melting(**base, t_end=0.02, max_steps=budget)
+        t0 = time.perf_counter()
+        try:
+            sphflow.run(s, output=out.parent / f"melt3d_explicit{tag}.nc")
+        except sphflow.SimulationError:
+            pass
+        wall = time.perf_counter() - t0
+        ds = sphflow.open_run(out.parent / f"melt3d_explicit{tag}.nc")
+        reached = float(ds.time.values[-1])
+        per_step = wall / budget
+        needed = budget * 0.02 / reached
+        note(f"- explicit: {budget} steps to t = {reached:.3g} s in {wall:.0f} s (compilation included): "
+             f"{needed:,.0f} steps and about {needed * per_step:,.0f} s to 0.02 s")
     for t_end in (0.02, t_full):
         s = sphflow.scenes.melting(**base, t_end=t_end, viscosity_solver="implicit")
         t0 = time.perf_counter()
@@ -133,7 +137,7 @@ def melting(out: Path, t_full: float, pressure: str = "wcsph") -> None:
              f"limits {a['steps_limited_by_sound']} sound / {a['steps_limited_by_thermal']} thermal / "
              f"{a['steps_limited_by_force']} force / {a['steps_limited_by_courant']} Courant"
              + (f"; {a['pressure_iterations_per_step']:.2f} pressure iterations per step" if pressure != "wcsph" else ""))
-        if t_end == 0.02:
+        if t_end == 0.02 and explicit:
             note(f"  speed-up to 0.02 s over the explicit estimate: {needed * per_step / wall:.0f}x")
 
 
@@ -142,7 +146,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="H/dx = 10")
     ap.add_argument("--melting", type=float, nargs="?", const=0.5, default=None, metavar="T_END",
                     help="the 3D melting run instead, to T_END (default 0.5 s)")
-    ap.add_argument("--pressure", choices=("wcsph", "isph"), default="wcsph",
+    ap.add_argument("--pressure", choices=("wcsph", "isph", "implicit_wcsph"), default="wcsph",
                     help="the melting run's pressure solver (default wcsph)")
     args = ap.parse_args()
     results = RESULTS / "quick" if args.quick else RESULTS

@@ -8,7 +8,8 @@ One invocation, one thread each, one code at a time, each in its own subprocess:
   Wendland C2, h = 3 dx, alpha = 0.02, Courant 0.1) and ``"iisph"`` with each of its two wall
   mirrors;
 * sphflow ``"implicit_wcsph"`` (WCSPH's pressure solved by backward Euler in the implicit viscous
-  step; its defaults otherwise);
+  step; its defaults otherwise, Mach 0.1, and at Mach 0.05: twice the sound speed, a stiffer
+  solve, the front nearer Martin & Moyce's);
 * sphflow WCSPH (the seed's method and the reference; Mach 0.1);
 * SPlisHSPlasH 2.19 (pysplishsplash, ``benchmarks/peers/.venv``: ``bash
   benchmarks/peers/setup.sh`` or ``pip install pysplishsplash`` there), ``simulationMethod`` 4
@@ -70,7 +71,8 @@ f = fluid_mask(ds)
 out = dict(steps=int(ds.attrs["steps"]), wall_s=wall, fluid=int(f.sum()), t=ds.time.values.tolist(),
            front=ds.x.values[:, f].max(axis=1).tolist(),
            iterations_per_step=float(ds.attrs["pressure_iterations_per_step"]),
-           density_error_max=float(ds.attrs["pressure_density_error_max"]))
+           density_error_max=float(ds.attrs["pressure_density_error_max"]),
+           viscous_iterations_per_step=float(ds.attrs.get("implicit_viscous_iterations_per_step", 0.0)))
 print("RESULT " + json.dumps(out))
 """
 
@@ -85,7 +87,8 @@ def run_sphflow(dx: float, tf: float, solver: str, label: str = "", **numerics) 
             mean, worst = martin_moyce_errors(np.array(r["t"]), np.array(r["front"]))
             return dict(code=f"sphflow {solver.upper()}{label}", status="ok", steps=r["steps"], wall_s=r["wall_s"],
                         fluid=r["fluid"], front_mean=mean, front_max=worst,
-                        iterations=r["iterations_per_step"] if solver != "wcsph" else None,
+                        iterations=(r["viscous_iterations_per_step"] if solver == "implicit_wcsph"
+                                    else r["iterations_per_step"] if solver != "wcsph" else None),
                         density_error=r["density_error_max"] if solver != "wcsph" else None)
     return dict(code=f"sphflow {solver.upper()}{label}",
                 status="failed: " + (res.stderr.strip().splitlines() or ["?"])[-1][:160])
@@ -147,6 +150,7 @@ def main() -> None:
     rows = [run_sphflow(args.dx, args.tf, "isph"),
             run_sphflow(args.dx, args.tf, "implicit_wcsph", " (with the implicit viscous step)",
                         viscosity_solver="implicit"),
+            run_sphflow(args.dx, args.tf, "implicit_wcsph", " (Mach 0.05)", viscosity_solver="implicit", mach=0.05),
             run_sphflow(args.dx, args.tf, "iisph", " (walls p_w = p_i, the default)"),
             run_sphflow(args.dx, args.tf, "iisph", " (walls p_w = p_i - rho0 g.r)", wall_pressure_mirror="hydrostatic"),
             run_splash(args.dx, args.tf, Path("/tmp/psolve_splash_run"))]
@@ -170,7 +174,8 @@ def main() -> None:
              "", f"`benchmarks/pressure_solver.py`, one invocation ({time.perf_counter() - t0:.0f} s, load average "
              f"{load:.2f} at the start, on a 2-core machine shared with other jobs). wall_s: sphflow's run() after "
              "an in-process warm-up (no compilation), SPlisHSPlasH's SimStep total. front: |Z/Z_MM - 1| against "
-             "Martin & Moyce (1952), n^2 = 2, at their times up to t. iterations: CG (ISPH) or Jacobi (IISPH) iterations per step; "
+             "Martin & Moyce (1952), n^2 = 2, at their times up to t. iterations: CG (ISPH, implicit WCSPH's viscous "
+             "and acoustic solve) or Jacobi (IISPH) iterations per step; "
              "density_error: the largest average density error a step's solve ended with. What the figures "
              "mean for the issue, robustness, the tank at rest and the slump: pressure_solver_notes.md.", "",
              "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
