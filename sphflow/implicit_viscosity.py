@@ -1038,13 +1038,13 @@ def acoustic_preconditioner(kind, dt, vs, inverse):
     fluid rows, the same on every row. The grad-div term is singular (the divergence-free fields
     are its null space, eigenvalue 1 in ``B``) and its diagonal runs from the bulk's to 40x that
     at the free surface, where the kernel sum ``sum_j m_j grad W_ij`` is large: scaled row by row
-    the null space's cluster at 1 spreads. Dense operators (tests/conftest.py's) from mid-run
-    states, PCG iterations to 1e-6 from a random right-hand side: a dam break (450 rows) at
-    c0 dt / h = 1 / 2 / 4 took 77 / 144 / 261 with the row diagonal, 54 / 92 / 165 with the mean
-    (as many as the viscous Jacobi alone or none); a J = 1e3 slump (256 rows, dt of the run
-    x 0.5 / 1 / 2) 62 / 97 / 149 against 59 / 94 / 144 (the viscous Jacobi alone: 76 / 126 / 188;
-    none: 57 / 84 / 134, kept because a solid's viscosity runs 1e4 above the melt's). A 2x2
-    block Jacobi of the whole row: 52 / 97 / 180 and 62 / 99 / 151."""
+    the null space's cluster at 1 spreads. Dense operators from mid-run states, PCG iterations to
+    1e-6 from a random right-hand side (benchmarks/implicit_preconditioner.py): a dam break (450
+    rows) at c0 dt / h = 1 / 2 / 4 took 77 / 144 / 261 with the row diagonal, 54 / 93 / 164 with
+    the mean (as many as the viscous Jacobi alone or none); a J = 1e3 slump (256 rows, the run's
+    dt x 0.5 / 1 / 2) 62 / 97 / 149 against 59 / 94 / 144 (the viscous Jacobi alone: 76 / 126 /
+    189; none: 57 / 85 / 134, not taken because a solid's viscosity runs 1e4 above its melt's: 3D
+    melting 23 / 33 with the mean, 27 / 39 with none)."""
     raise NotImplementedError("called from compiled code only")
 
 

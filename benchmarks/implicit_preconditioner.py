@@ -1,0 +1,129 @@
+"""Preconditioners for implicit WCSPH's solve, on dense copies of the engine's operator.
+
+    .venv/bin/python benchmarks/implicit_preconditioner.py   # about 5 min, two threads
+
+The operator ``B`` of :mod:`sphflow.implicit_viscosity` (the viscous terms and, with
+``pressure_solver = "implicit_wcsph"``, the grad-div term ``dt w D^T M D``) is built column by
+column from the engine's matrix-free product (``_apply``) on a small state taken mid-run, at
+the run's step and at multiples of it. Preconditioned CG in the mass inner product from a
+random right-hand side to 1e-6 of its norm, with the diagonal preconditioners
+``1 / (1 + dt d_i + s_i)``:
+
+* ``row``: ``s_i`` the row's own acoustic diagonal (the engine's until 2026-12-23);
+* ``mean``: ``s_i`` the acoustic diagonal's mean over the fluid rows (the engine's now);
+* ``viscous``: ``s_i = 0`` (the viscous Jacobi alone);
+* ``none``: no preconditioner;
+* ``block``: the inverse of each row's ``dim x dim`` diagonal block of ``B``.
+
+Cases: the peers' dam break made small (0.3 m x 0.6 m column, dx = 0.02, at 0.1 s, steps at
+``c0 dt / h`` = 1, 2, 4), the J = 1e3 slump of tests/test_implicit_wcsph.py at H/dx 16 (at
+0.1 s, the benchmark run's mean step x 0.5, 1, 2) and the 3D melting run at dx = 0.0125
+(J_solid = 1e4, at 3 ms, its step x 1, 3). Results to results/implicit_preconditioner.md.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+import sphflow
+from sphflow import implicit_viscosity as iv
+from sphflow.fields import FLUID
+from sphflow.runner import Simulation
+
+OUT = Path(__file__).resolve().parent / "results" / "implicit_preconditioner.md"
+IMPLICIT = {"pressure_solver": "implicit_wcsph", "viscosity_solver": "implicit", "threads": 2}
+
+
+def cases():
+    yield "dam break (0.3 x 0.6 m, dx 0.02)", sphflow.scenes.dam_break(
+        column_width=0.3, column_height=0.6, tank_length=1.2, dx=0.02, t_end=0.1, **IMPLICIT), 0.1, "c0", (1.0, 2.0, 4.0)
+    h = 0.1
+    gamma = math.sqrt(9.81 / h)
+    tau0 = 0.1 * 1000.0 * 9.81 * h
+    law = {"model": "mendes_dutra", "J": 1e3, "n": 0.5, "shear_rate_scale": gamma, "viscosity_scale": tau0 / gamma}
+    yield "J = 1e3 slump (H/dx 16)", sphflow.scenes.slump(
+        column_width=h, column_height=h, dx=h / 16, rheology=law, t_end=0.6, **IMPLICIT), 0.1, 0.6 / 64, (0.5, 1.0, 2.0)
+    yield "3D melting (J_solid 1e4, dx 0.0125)", sphflow.scenes.melting(
+        dim=3, shape="cylinder", dx=0.0125, plate_length=0.2, J_solid=1e4, t_end=0.5, **IMPLICIT), 0.003, "run", (1.0, 3.0)
+
+
+def dense(sim, dt, dim):
+    """``B`` over the fluid rows' ``dim`` components, mass-scaled (symmetric)."""
+    st = sim.state
+    fluid = np.flatnonzero(st.kind == FLUID)
+    columns = []
+    for i in fluid:
+        for a in range(dim):
+            x = np.zeros((st.n, 3))
+            x[i, a] = 1.0
+            bx = np.zeros_like(x)
+            iv._apply(st, sim.neighbours, sim.physics, sim.viscous_solver, x, bx, dt)
+            columns.append((bx * st.mass[:, None])[fluid][:, :dim].ravel())
+    return np.array(columns).T
+
+
+def pcg(b_mat, rhs, preconditioner, tol=1e-6, limit=5000):
+    """PCG iterations to ``tol``; ``preconditioner`` a diagonal (a vector) or per-row blocks."""
+    if preconditioner.ndim == 1:
+        def apply_p(r):
+            return preconditioner * r
+    else:
+        def apply_p(r):
+            return np.einsum("kab,kb->ka", preconditioner, r.reshape(len(preconditioner), -1)).ravel()
+    x = np.zeros_like(rhs)
+    r = rhs.copy()
+    z = apply_p(r)
+    p = z.copy()
+    rz = r @ z
+    stop = tol * np.linalg.norm(r)
+    for it in range(1, limit):
+        q = b_mat @ p
+        alpha = rz / (p @ q)
+        x += alpha * p
+        r -= alpha * q
+        if np.linalg.norm(r) < stop:
+            return it
+        z = apply_p(r)
+        rz_new = r @ z
+        p = z + rz_new / rz * p
+        rz = rz_new
+    return limit
+
+
+def main() -> None:
+    lines = ["# Implicit WCSPH's preconditioner: PCG iterations on dense operators", "",
+             "`benchmarks/implicit_preconditioner.py`: to 1e-6 of a random right-hand side's norm.", "",
+             "| case | rows | c0 dt / h | row | mean (kept) | viscous | none | block |", "|---|---|---|---|---|---|---|---|"]
+    for name, scene, t_mid, step, factors in cases():
+        sim = Simulation(scene)
+        sim.advance(t_mid, 100000)
+        st, vs, phys = sim.state, sim.viscous_solver, sim.physics
+        dim = phys.dim
+        fluid = np.flatnonzero(st.kind == FLUID)
+        mass = np.repeat(st.mass[fluid], dim)
+        for f in factors:
+            dt = f * (phys.h / phys.c0 if step == "c0" else float(sim.log.dt[0]) if step == "run" else step)
+            vs.theta_step[0] = 1.0
+            vs.acoustic[0] = phys.c0**2 * dt / phys.rho0**2
+            iv._pair_coefficients(st, sim.grid, sim.neighbours, phys, vs)
+            b_mat = dense(sim, dt, dim)
+            viscous = dt * (vs.morris_diag[fluid] + vs.mirror[fluid])
+            acoustic = dt * vs.acoustic[0] * vs.acoustic_diag[fluid]
+            rhs = b_mat @ np.random.default_rng(0).standard_normal(b_mat.shape[0])
+            diagonal = {"row": 1 / (1 + viscous + acoustic), "mean": 1 / (1 + viscous + acoustic.mean()),
+                        "viscous": 1 / (1 + viscous), "none": np.ones_like(viscous)}
+            counts = {k: pcg(b_mat, rhs, np.repeat(v, dim) / mass) for k, v in diagonal.items()}
+            counts["block"] = pcg(b_mat, rhs, np.linalg.inv(np.array(
+                [b_mat[dim * k:dim * k + dim, dim * k:dim * k + dim] for k in range(len(fluid))])))
+            row = (f"| {name} | {len(fluid)} | {phys.c0 * dt / phys.h:.2f} | "
+                   + " | ".join(str(counts[k]) for k in ("row", "mean", "viscous", "none", "block")) + " |")
+            print(row, flush=True)
+            lines.append(row)
+    OUT.write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
