@@ -113,7 +113,8 @@ def main() -> None:
             viscous = dt * (vs.morris_diag[fluid] + vs.mirror[fluid])
             acoustic = dt * vs.acoustic[0] * vs.acoustic_diag[fluid]
             rhs = b_mat @ np.random.default_rng(0).standard_normal(b_mat.shape[0])
-            diagonal = {"row": 1 / (1 + viscous + acoustic), "mean": 1 / (1 + viscous + acoustic.mean()),
+            shift = dt * vs.acoustic[0] * vs.acoustic[1]  # the engine's own (_acoustic_coefficients)
+            diagonal = {"row": 1 / (1 + viscous + acoustic), "mean": 1 / (1 + viscous + shift),
                         "viscous": 1 / (1 + viscous), "none": np.ones_like(viscous)}
             counts = {k: pcg(b_mat, rhs, np.repeat(v, dim) / mass) for k, v in diagonal.items()}
             counts["block"] = pcg(b_mat, rhs, np.linalg.inv(np.array(
