@@ -63,7 +63,8 @@ half-step velocity, which in this splitting lacks the viscous half-kicks, a J = 
 slump deposit came out 3 % off the explicit run). With ``picard_iterations > 1`` the law is iterated: ``|D|`` and ``eta``
 of fluid rows are recomputed from the new velocity (at each particle's temperature with
 a temperature-dependent law) and the system solved again, until the largest relative
-change of ``eta`` falls below ``picard_tolerance``. With ``wall_passes > 1`` the walls'
+change of ``eta`` falls below ``picard_tolerance`` (implicit WCSPH's default: two solves at the
+steps the flow sets, one at a much shorter thermal step, :data:`PICARD_SHORT_STEP`). With ``wall_passes > 1`` the walls'
 ghost velocities are refitted to the new fluid velocities and the system solved again
 (an outer correction: the ghost fit is linear in the fluid velocities but not symmetric,
 so it is not put into the operator); two passes are the default with TR-BDF2, where the
@@ -164,6 +165,13 @@ RINGING = 0.5
 # iterations far from the answer) and stops the run: the broken J = 1e4 slump solve of
 # d89ce52 was left at 5.9e6 times its tolerance and the run went on to blow up
 FAILED_RESIDUAL = 1e3
+# implicit WCSPH's default Picard iteration: the second solve only where the step is at least
+# this share of the flow's own (the Courant and force limits). The viscosity's lag is over one
+# step, so a step set shorter by the heat model's thermal limit makes one solve enough: the 3D
+# melting (thermal steps, 1/14 of the force step at |a| = g) to 0.02 s changed its top by 0.03 % with
+# a second solve at 2-5x the CG iterations, while every step of a J = 1e3 slump is force-limited
+# (its deposit 1.2-1.5 % off WCSPH's with one solve, 0.1-1.2 % with two)
+PICARD_SHORT_STEP = 0.25
 
 
 @jit
@@ -824,7 +832,7 @@ def _solve(ps, grid, nb, phys, vs, h, theta, log):
             log.viscous_residual[0] = max(log.viscous_residual[0], residual / vs.force_scale)
             failed = failed or residual > FAILED_RESIDUAL * vs.tolerance * vs.force_scale
             picard += 1
-            if picard >= vs.picard_iterations:
+            if picard >= picard_solves(vs):
                 break
             for i in range(n):
                 if kind[i] != FLUID:
@@ -1060,9 +1068,29 @@ def _acoustic_preconditioner_for(kind, dt, vs, inverse):
     return add
 
 
-def acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, weight):
+def picard_solves(vs):
+    """The solves of this step's Picard loop: ``vs.picard_iterations``; implicit WCSPH's record
+    sets it per step (``vs.picard_step``, :func:`acoustic_viscous_step`)."""
+    raise NotImplementedError("called from compiled code only")
+
+
+@overload(picard_solves)
+def _picard_solves_for(vs):
+    if not _is_acoustic(vs):
+        def fixed(vs):
+            return vs.picard_iterations
+        return fixed
+
+    def per_step(vs):
+        return vs.picard_step[0]
+    return per_step
+
+
+def acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, weight, flow_dt):
     """Implicit WCSPH (``pressure_solver = "implicit_wcsph"``): the implicit viscous step with
-    the acoustic term on (``weight = c0^2 dt / rho0^2``), then the continuity density with the
+    the acoustic term on (``weight = c0^2 dt / rho0^2``), ``vs.picard_iterations`` Picard solves
+    (one where ``dt`` is below ``vs.picard_short`` times ``flow_dt``, the step the Courant and
+    force limits allow: :data:`PICARD_SHORT_STEP`), then the continuity density with the
     new velocity, ``rho_i += dt D_i(v(t + dt))`` (:func:`acoustic_divergence`, the operator's
     own divergence: the pressure the next step reads is the one the solve assumed). Nothing for
     the other records (the spec asks for the implicit viscous step). Returns (True when the solve
@@ -1071,14 +1099,15 @@ def acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, weight):
 
 
 @overload(acoustic_viscous_step)
-def _acoustic_viscous_step_for(ps, grid, nb, phys, vs, dt, log, weight):
+def _acoustic_viscous_step_for(ps, grid, nb, phys, vs, dt, log, weight, flow_dt):
     if not _is_acoustic(vs):
-        def nothing(ps, grid, nb, phys, vs, dt, log, weight):
+        def nothing(ps, grid, nb, phys, vs, dt, log, weight, flow_dt):
             return False, 0.0
         return nothing
 
-    def solve(ps, grid, nb, phys, vs, dt, log, weight):
+    def solve(ps, grid, nb, phys, vs, dt, log, weight, flow_dt):
         vs.acoustic[0] = weight
+        vs.picard_step[0] = 1 if dt < vs.picard_short * flow_dt else vs.picard_iterations
         failed = implicit_viscous_step(ps, grid, nb, phys, vs, dt, log)
         acoustic_divergence(ps, nb, vs, ps.vel, True, vs.divergence)
         rho = ps.rho

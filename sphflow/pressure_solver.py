@@ -1128,7 +1128,12 @@ def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t
             wall_pressure_adami2012(ps, grid, nb, phys)  # the walls' p(t), from the fluid's
             copy_fluid(vel, ps.vel_old, kind)
             _kick_full(vel, acc, kind, dt)
-            failed, compression = acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, c0 * c0 * dt / (rho0 * rho0))
+            # the step the flow allows (Courant and force limits): the default Picard loop's second
+            # solve only where dt is not far below it
+            flow_dt, _ = courant_time_step(vmax, amax, gmag, 0.0, h, rho0, pv.courant, ctl.visc_factor,
+                                           ctl.force_factor, math.inf, False)
+            failed, compression = acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, c0 * c0 * dt / (rho0 * rho0),
+                                                        flow_dt)
             pressure_morris1997(rho, kind, rho0, c0, ps.p)  # p(t + dt): the frames' and the next step's
             log.pressure_solves[0] += 1
             log.pressure_error[0] = max(log.pressure_error[0], compression)

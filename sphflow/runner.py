@@ -18,7 +18,7 @@ from sphflow.derived import Derived, derive
 from sphflow.fields import CARRIED, CARRIED_WITH_HEAT, CARRIED_WITH_IMPLICIT, FLUID, KIND_MEANINGS, OUTPUT_FIELDS, carried, frame_columns
 from sphflow.forces import MORRIS, MORRIS_FULL, VISCOSITY_MEANS, VISCOUS_SCHEMES, WALL_AV
 from sphflow.kernels import morris_stiffness_ratio
-from sphflow.implicit_viscosity import FAILED_RESIDUAL
+from sphflow.implicit_viscosity import FAILED_RESIDUAL, PICARD_SHORT_STEP
 from sphflow.integrator import (
     CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_NAMES, NEIGHBOUR_CAPACITY, NON_FINITE,
     REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, VISCOUS_SOLVE, evaluate_rates, sort_by_cell, step_until,
@@ -439,7 +439,10 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
     if num.pressure_solver == "implicit_wcsph":
         record = AcousticViscousSolver
         acoustic = {"acoustic": np.zeros(2), "acoustic_sum": np.zeros((rows, 3)), "wall_pairs": np.zeros(rows, np.int64),
-                    "acoustic_diag": np.zeros(rows), "divergence": np.zeros(rows)}
+                    "acoustic_diag": np.zeros(rows), "divergence": np.zeros(rows),
+                    # the default's second solve only at steps the flow sets (not at a short thermal step)
+                    "picard_short": PICARD_SHORT_STEP if num.picard_iterations is None else 0.0,
+                    "picard_step": np.array([picard], np.int64)}
     return record(
         mode=mode, crossover=float(num.implicit_crossover), tr_bdf2=time_scheme == "tr_bdf2",
         theta=float(theta),

@@ -589,7 +589,9 @@ class Numerics(BaseModel):
         description="Implicit viscous step: solves per step with eta(|D|) updated from the new velocity in between "
         "[-], 1 to 100; 1 lags the viscosity (from the velocity at the step's start). Default: 2 with "
         "pressure_solver = 'implicit_wcsph' and a shear-dependent law (its long steps make the lag the largest "
-        "error: a J = 1e3 slump's deposit 1.2-1.5 % off WCSPH's with 1, 0.1-1.2 % with 2), 1 otherwise.",
+        "error: a J = 1e3 slump's deposit 1.2-1.5 % off WCSPH's with 1, 0.1-1.2 % with 2) at the steps the flow "
+        "sets (at least a quarter of the Courant and force limits' step; 1 at a step the thermal limit sets "
+        "shorter: the 3D melting's top 0.03 % apart at 2-5x the CG cost), 1 otherwise.",
     )
     picard_tolerance: float = Field(
         default=1e-3, gt=0.0, le=1.0, description="Stop the Picard loop when eta changes by less than this, relatively [-]."

@@ -249,6 +249,10 @@ AcousticViscousSolver = NamedTuple("AcousticViscousSolver", [
     ("acoustic_sum", np.ndarray),  # (n, 3) sum_j m_j grad W_ij (fluid and wall neighbours)
     ("acoustic_diag", np.ndarray),  # (n,) the acoustic term's diagonal (per c0^2 dt^2 / rho0^2)
     ("divergence", np.ndarray),  # (n,) the density rate of the iterate
+    # a step shorter than this share of the flow's (Courant and force limits) solves once
+    # (0: always picard_iterations)
+    ("picard_short", float),
+    ("picard_step", np.ndarray),  # (1,) int64 this step's Picard solves
 ])
 
 

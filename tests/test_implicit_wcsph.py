@@ -129,3 +129,41 @@ def test_spec_refuses_implicit_wcsph_without_the_implicit_viscous_step():
     with pytest.raises(ValidationError, match=r"implicit_time_scheme = 'tr_bdf2' does not apply"):
         sphflow.scenes.hydrostatic(implicit_time_scheme="tr_bdf2", **IMPLICIT)
     assert Simulation(sphflow.scenes.hydrostatic(**IMPLICIT)).viscous_solver.tr_bdf2 is False
+
+
+def _trajectory(s):
+    """The state a run ends with, its steps and the steps each limit governed."""
+    ds = sphflow.run(s)
+    a = ds.attrs
+    limits = {name: a[f"steps_limited_by_{name}"] for name in ("thermal", "force", "courant")}
+    return np.concatenate([ds.x.values[-1], ds.y.values[-1], ds.vx.values[-1], ds.vy.values[-1]]), limits
+
+
+@pytest.mark.parametrize("case", ["thermal", "flow"])
+def test_default_picard_iterates_only_at_the_steps_the_flow_sets(case):
+    """The default Picard loop of implicit WCSPH with a shear-dependent law: one solve a step
+    where the heat model's thermal limit sets a step far below the flow's (the 2D melting),
+    the same run to the bit as ``picard_iterations = 1``; two where the force limit sets it
+    (a J = 1e3 slump), the same as ``picard_iterations = 2``. Each also differs from the other
+    count, so the rule decides something."""
+    if case == "thermal":
+        def scene(**kw):
+            return sphflow.scenes.melting(dx=0.01, t_end=0.01, output_interval=None, **IMPLICIT, **kw)
+        governing, expected, other = "thermal", 1, 2
+    else:
+        h = 0.1
+        gamma = math.sqrt(9.81 / h)
+        tau0 = 0.1 * 1000.0 * 9.81 * h
+        law = {"model": "mendes_dutra", "J": 1e3, "n": 0.5, "shear_rate_scale": gamma,
+               "viscosity_scale": tau0 / gamma}
+
+        def scene(**kw):
+            return sphflow.scenes.slump(column_width=h, column_height=h, dx=h / 10, rheology=law, t_end=0.05,
+                                        output_interval=None, **IMPLICIT, **kw)
+        governing, expected, other = "force", 2, 1
+    default, limits = _trajectory(scene())
+    assert limits[governing] == sum(limits.values()), limits
+    same, _ = _trajectory(scene(picard_iterations=expected))
+    different, _ = _trajectory(scene(picard_iterations=other))
+    assert np.array_equal(default, same)
+    assert not np.array_equal(default, different)
