@@ -30,6 +30,7 @@ import numpy as np
 
 import sphflow
 from sphflow import implicit_viscosity as iv
+from sphflow.dense import implicit_operator
 from sphflow.fields import FLUID
 from sphflow.runner import Simulation
 
@@ -48,21 +49,6 @@ def cases():
         column_width=h, column_height=h, dx=h / 16, rheology=law, t_end=0.6, **IMPLICIT), 0.1, 0.6 / 64, (0.5, 1.0, 2.0)
     yield "3D melting (J_solid 1e4, dx 0.0125)", sphflow.scenes.melting(
         dim=3, shape="cylinder", dx=0.0125, plate_length=0.2, J_solid=1e4, t_end=0.5, **IMPLICIT), 0.003, "run", (1.0, 3.0)
-
-
-def dense(sim, dt, dim):
-    """``B`` over the fluid rows' ``dim`` components, mass-scaled (symmetric)."""
-    st = sim.state
-    fluid = np.flatnonzero(st.kind == FLUID)
-    columns = []
-    for i in fluid:
-        for a in range(dim):
-            x = np.zeros((st.n, 3))
-            x[i, a] = 1.0
-            bx = np.zeros_like(x)
-            iv._apply(st, sim.neighbours, sim.physics, sim.viscous_solver, x, bx, dt)
-            columns.append((bx * st.mass[:, None])[fluid][:, :dim].ravel())
-    return np.array(columns).T
 
 
 def pcg(b_mat, rhs, preconditioner, tol=1e-6, limit=5000):
@@ -109,7 +95,7 @@ def main() -> None:
             vs.theta_step[0] = 1.0
             vs.acoustic[0] = phys.c0**2 * dt / phys.rho0**2
             iv._pair_coefficients(st, sim.grid, sim.neighbours, phys, vs)
-            b_mat = dense(sim, dt, dim)
+            b_mat = implicit_operator(sim, dt, dim)
             viscous = dt * (vs.morris_diag[fluid] + vs.mirror[fluid])
             acoustic = dt * vs.acoustic[0] * vs.acoustic_diag[fluid]
             rhs = b_mat @ np.random.default_rng(0).standard_normal(b_mat.shape[0])

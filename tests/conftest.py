@@ -35,25 +35,15 @@ def stiff_slump(j: float, t_end: float = 0.6, output_interval: float = 0.02, **n
 
 
 def dense_operator(sim, dt):
-    """The implicit viscous step's operator ``B - I`` (sphflow.implicit_viscosity._apply at step
-    ``dt``, its pair coefficients as they stand) as a dense matrix over the fluid rows' x and y
-    components, mass-scaled: symmetric exactly when ``B`` is in the mass inner product."""
+    """The implicit viscous step's operator ``B - I`` as a dense matrix over the fluid rows' x and
+    y components, mass-scaled (:func:`sphflow.dense.implicit_operator` less ``M``)."""
     import numpy as np
 
-    from sphflow import implicit_viscosity as iv
+    from sphflow.dense import implicit_operator
     from sphflow.fields import FLUID
 
-    st = sim.state
-    columns = []
-    fluid = np.flatnonzero(st.kind == FLUID)
-    for i in fluid:
-        for a in range(2):
-            x = np.zeros((st.n, 3))
-            x[i, a] = 1.0
-            bx = np.zeros_like(x)
-            iv._apply(st, sim.neighbours, sim.physics, sim.viscous_solver, x, bx, dt)
-            columns.append(((bx - x) * st.mass[:, None])[fluid][:, :2].ravel())
-    return np.array(columns).T
+    mass = sim.state.mass[sim.state.kind == FLUID]
+    return implicit_operator(sim, dt, 2) - np.diag(np.repeat(mass, 2))
 
 
 @pytest.fixture
