@@ -23,7 +23,9 @@ Wendland C2 at h = 3 dx in 2D) times the largest diagonal: Crank-Nicolson where 
 is mild (the Poiseuille start-up within the explicit error at every frame, 5x longer
 steps, x = 5.5), up to 2/3 where it is stiff (a fixed 0.55 left a slow Couette start-up at
 40x the viscous step 1.7 % off; backward Euler is 4x the explicit error early in the
-Poiseuille start-up). With the nested term (a shear-dependent law) theta < 1 rang: a
+Poiseuille start-up); where the step is far from stiff (``x`` below ``EXPLICIT_STIFFNESS``,
+0.01: water at a flow-set step) theta is 0, the Morris term explicit and out of the CG products.
+With the nested term (a shear-dependent law) theta < 1 rang: a
 Mendes-Dutra channel grew a transverse velocity of 10-15 % of the flow, with theta < 1
 on both terms or on the Morris term alone; so the runner takes theta = 1 there.
 With constant viscosity the default is TR-BDF2 instead (Bank, Coughran, Fichtner,
@@ -160,6 +162,11 @@ _MIRROR_CAP = 2.0
 # the stiffest mode's largest amplitude ratio per step allowed to the theta scheme (it
 # rings with a negative ratio): theta = 2/3 at infinite stiffness
 RINGING = 0.5
+# below this stiffness (x = dt lam of the stiffest Morris mode) the Morris term is taken
+# explicitly (theta = 0): forward Euler's amplitude ratio 1 - x is within x^2 / 2 of the exact
+# exp(-x), 5e-5 at 0.01, and the CG products skip its pairs (water in a dam break: x ~ 1e-5,
+# the product 0.39 -> 0.21 ms on 6,818 rows, one thread)
+EXPLICIT_STIFFNESS = 0.01
 # a solve left with its residual above this many times the tolerance has failed (the CG
 # broke down, the operator not positive definite along a direction, or ran out of
 # iterations far from the answer) and stops the run: the broken J = 1e4 slump solve of
@@ -421,6 +428,7 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, sa, nested, walls
     pair_w = nb.pair_w
     xo = 1.0 if add_x else 0.0
     three_d = phys.dim == 3  # in 2D the z parts are zero: half the multiply-adds
+    morris = sm != 0.0  # an explicit Morris term (theta = 0, EXPLICIT_STIFFNESS) is out of the product
     dot = 0.0
     for i in prange(kind.shape[0]):
         if kind[i] != FLUID:
@@ -438,10 +446,11 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, sa, nested, walls
         if three_d:
             for k in range(nbr_n[i]):
                 j = nbr[i, k]
-                c = pair_c[i, k]
-                ax += c * x[j, 0]
-                ay += c * x[j, 1]
-                az += c * x[j, 2]
+                if morris:
+                    c = pair_c[i, k]
+                    ax += c * x[j, 0]
+                    ay += c * x[j, 1]
+                    az += c * x[j, 2]
                 q = acoustic_pair(vs, rho, j)
                 px += q * pair_w[i, k, 0]
                 py += q * pair_w[i, k, 1]
@@ -456,9 +465,10 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, sa, nested, walls
         else:
             for k in range(nbr_n[i]):
                 j = nbr[i, k]
-                c = pair_c[i, k]
-                ax += c * x[j, 0]
-                ay += c * x[j, 1]
+                if morris:
+                    c = pair_c[i, k]
+                    ax += c * x[j, 0]
+                    ay += c * x[j, 1]
                 q = acoustic_pair(vs, rho, j)
                 px += q * pair_w[i, k, 0]
                 py += q * pair_w[i, k, 1]
@@ -903,7 +913,9 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
         # (vs.stiffness_ratio) times the largest diagonal
         stiffness = vs.stiffness_ratio * dt * largest_diagonal
         theta = vs.theta
-        if stiffness > 0.0:
+        if stiffness < EXPLICIT_STIFFNESS:
+            theta = 0.0
+        else:
             theta = max(theta, (stiffness - 1.0 - RINGING) / (stiffness * (1.0 + RINGING)))
         failed = _solve(ps, grid, nb, phys, vs, dt, theta, log)
         log.viscous_solves[0] += 1

@@ -167,3 +167,27 @@ def test_default_picard_iterates_only_at_the_steps_the_flow_sets(case):
     different, _ = _trajectory(scene(picard_iterations=other))
     assert np.array_equal(default, same)
     assert not np.array_equal(default, different)
+
+
+@pytest.mark.parametrize("viscosity", [1e-3, 100.0])
+def test_morris_term_explicit_only_where_the_step_is_far_from_stiff(viscosity):
+    """Water at a flow-set step (``x = dt lam`` about 1e-5) takes the Morris term explicitly
+    (theta = 0): the solve's operator is then the acoustic term alone, ``B - I`` with the acoustic
+    weight at 0 is zero. At eta = 100 Pa s (``x`` well above ``EXPLICIT_STIFFNESS``) theta stays
+    the scheme's and the Morris term is in the operator."""
+    h = 0.05
+    s = sphflow.scenes.hydrostatic(depth=h, width=h, dx=h / 6, t_end=0.1,
+                                   rheology={"model": "newtonian", "viscosity": viscosity}, **IMPLICIT)
+    sim = Simulation(s)
+    sim.advance(1.0, 1)
+    vs = sim.viscous_solver
+    theta = vs.theta_step[0]
+    vs.acoustic[0] = 0.0
+    iv._pair_coefficients(sim.state, sim.grid, sim.neighbours, sim.physics, vs)
+    viscous = dense_operator(sim, float(sim.log.dt[0]))
+    if viscosity < 1.0:
+        assert theta == 0.0
+        assert np.abs(viscous).max() == 0.0
+    else:
+        assert theta >= 0.5
+        assert np.abs(viscous).max() > 0.0
