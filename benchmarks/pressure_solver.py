@@ -1,6 +1,6 @@
 """sphflow's incompressible pressure solver against SPlisHSPlasH's DFSPH (issue 14's must-show).
 
-    .venv/bin/python benchmarks/pressure_solver.py [--dx 0.02] [--tf 0.7] [--skip-wcsph]
+    .venv/bin/python benchmarks/pressure_solver.py [--dx 0.02] [--tf 0.7] [--skip-wcsph] [--repeats 3]
 
 One invocation, one thread each, one code at a time, each in its own subprocess:
 
@@ -9,7 +9,11 @@ One invocation, one thread each, one code at a time, each in its own subprocess:
   mirrors;
 * sphflow ``"implicit_wcsph"`` (WCSPH's pressure solved by backward Euler in the implicit viscous
   step; its defaults otherwise, Mach 0.1, and at Mach 0.05: twice the sound speed, a stiffer
-  solve, the front nearer Martin & Moyce's);
+  solve, the front nearer Martin & Moyce's), and at Mach 0.05 with SPlisHSPlasH's kernel support
+  (h = 2 dx, its four particle radii; sphflow's default is 3 dx), Courant 0.15 (the default's
+  0.3 dx a step at that h) and a CG tolerance of 1e-3 (at 1e-5: 1.4x the wall, the front's mean
+  the same, its worst point a point further: docs/benchmarks.md), then that row and DFSPH again,
+  back to back, ``--repeats`` times (the machine's speed drifts over minutes);
 * sphflow WCSPH (the seed's method and the reference; Mach 0.1);
 * SPlisHSPlasH 2.19 (pysplishsplash, ``benchmarks/peers/.venv``: ``bash
   benchmarks/peers/setup.sh`` or ``pip install pysplishsplash`` there), ``simulationMethod`` 4
@@ -143,14 +147,19 @@ def main() -> None:
     ap.add_argument("--dx", type=float, default=0.02)
     ap.add_argument("--tf", type=float, default=0.7)
     ap.add_argument("--skip-wcsph", action="store_true")
+    ap.add_argument("--repeats", type=int, default=3, help="DFSPH / tuned implicit WCSPH pairs run again back to back")
     ap.add_argument("--out", type=Path, default=HERE / "results" / "pressure_solver")
     args = ap.parse_args()
     t0 = time.perf_counter()
     load = os.getloadavg()[0]
+    # implicit WCSPH at the settings that reach DFSPH's front (the module docstring)
+    fast = {"viscosity_solver": "implicit", "mach": 0.05, "h_over_dx": 2.0, "courant": 0.15, "implicit_tolerance": 1e-3}
+    fast_label = " (Mach 0.05, h = 2 dx, Courant 0.15, tolerance 1e-3)"
     rows = [run_sphflow(args.dx, args.tf, "isph"),
             run_sphflow(args.dx, args.tf, "implicit_wcsph", " (with the implicit viscous step)",
                         viscosity_solver="implicit"),
             run_sphflow(args.dx, args.tf, "implicit_wcsph", " (Mach 0.05)", viscosity_solver="implicit", mach=0.05),
+            run_sphflow(args.dx, args.tf, "implicit_wcsph", fast_label, **fast),
             run_sphflow(args.dx, args.tf, "iisph", " (walls p_w = p_i, the default)"),
             run_sphflow(args.dx, args.tf, "iisph", " (walls p_w = p_i - rho0 g.r)", wall_pressure_mirror="hydrostatic"),
             run_splash(args.dx, args.tf, Path("/tmp/psolve_splash_run"))]
@@ -162,6 +171,13 @@ def main() -> None:
             r["wall_vs_splash"] = r["wall_s"] / ref["wall_s"]
     keys = ["code", "status", "fluid", "steps", "wall_s", "wall_vs_splash", "front_mean", "front_max", "iterations",
             "density_error"]
+    # the machine's speed drifts by 10-20 % over minutes: the closest pair again, back to back
+    pairs = []
+    for _ in range(args.repeats):
+        splash = run_splash(args.dx, args.tf, Path("/tmp/psolve_splash_run"))
+        ours = run_sphflow(args.dx, args.tf, "implicit_wcsph", fast_label, **fast)
+        if splash["status"] == "ok" and ours["status"] == "ok":
+            pairs.append((splash["wall_s"], ours["wall_s"]))
 
     def fmt(v):
         if v is None:
@@ -180,6 +196,10 @@ def main() -> None:
              "mean for the issue, robustness, the tank at rest and the slump: pressure_solver_notes.md.", "",
              "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     lines += ["| " + " | ".join(fmt(r.get(k)) for k in keys) + " |" for r in rows]
+    if pairs:
+        lines += ["", (f"SPlisHSPlasH DFSPH and sphflow IMPLICIT_WCSPH{fast_label}, again back to back in the same "
+                       "invocation (DFSPH first):"), "", "| DFSPH wall_s | implicit WCSPH wall_s | ratio |", "|---|---|---|"]
+        lines += [f"| {a:.3g} | {b:.3g} | {b / a:.3g} |" for a, b in pairs]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     with open(args.out.with_suffix(".csv"), "w", newline="") as fh:
