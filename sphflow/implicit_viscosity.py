@@ -164,8 +164,9 @@ _MIRROR_CAP = 2.0
 RINGING = 0.5
 # below this stiffness (x = dt lam of the stiffest Morris mode) the Morris term is taken
 # explicitly (theta = 0): forward Euler's amplitude ratio 1 - x is within x^2 / 2 of the exact
-# exp(-x), 5e-5 at 0.01, and the CG products skip its pairs (water in a dam break: x ~ 1e-5,
-# the product 0.39 -> 0.21 ms on 6,818 rows, one thread)
+# exp(-x), 5e-5 at 0.01, and the CG products skip its pairs (water in a dam break: x ~ 1e-5;
+# standalone copies of the 2D product on a 6,818-row dam-break state, one thread: 0.38 ->
+# 0.21-0.27 ms; the peers' dam break at h = 2 dx end to end: -15 to -17 %)
 EXPLICIT_STIFFNESS = 0.01
 # a solve left with its residual above this many times the tolerance has failed (the CG
 # broke down, the operator not positive definite along a direction, or ran out of

@@ -568,7 +568,9 @@ class Numerics(BaseModel):
         default=None, ge=0.5, le=1.0,
         description="Implicit viscous step: the smallest weight of the new velocity in the theta scheme of the Morris "
         "term [-], [0.5, 1]; each step takes the smallest theta above it for which the stiffest mode does not ring "
-        "(towards backward Euler, 1, where the step is stiff). The nested term is always backward Euler. Default: "
+        "(towards backward Euler, 1, where the step is stiff), and 0 (the Morris term explicit, out of the solve) "
+        "where the step is far from stiff (dt lam_max below 0.01: water at a flow-set step). The nested term is "
+        "always backward Euler. Default: "
         "0.5 for constant viscosity (Crank-Nicolson where the step is mild: the Poiseuille start-up within the "
         "explicit error at every frame), 1 with a shear-dependent law (below 1 a yield-stress channel grew a "
         "transverse velocity of 10 % of the flow).",
