@@ -26,7 +26,7 @@ from sphflow.fields import FLUID, fluid_mask
 from sphflow.runner import Simulation
 from sphflow.validation import hydrostatic_error
 
-from conftest import dense_operator
+from conftest import dense_operator, stiff_slump
 
 IMPLICIT = {"pressure_solver": "implicit_wcsph", "viscosity_solver": "implicit"}
 
@@ -132,7 +132,7 @@ def test_spec_refuses_implicit_wcsph_without_the_implicit_viscous_step():
 
 
 def _trajectory(s):
-    """The state a run ends with, its steps and the steps each limit governed."""
+    """The positions and velocities a run ends with, and the steps each limit governed."""
     ds = sphflow.run(s)
     a = ds.attrs
     limits = {name: a[f"steps_limited_by_{name}"] for name in ("thermal", "force", "courant")}
@@ -151,15 +151,8 @@ def test_default_picard_iterates_only_at_the_steps_the_flow_sets(case):
             return sphflow.scenes.melting(dx=0.01, t_end=0.01, output_interval=None, **IMPLICIT, **kw)
         governing, expected, other = "thermal", 1, 2
     else:
-        h = 0.1
-        gamma = math.sqrt(9.81 / h)
-        tau0 = 0.1 * 1000.0 * 9.81 * h
-        law = {"model": "mendes_dutra", "J": 1e3, "n": 0.5, "shear_rate_scale": gamma,
-               "viscosity_scale": tau0 / gamma}
-
         def scene(**kw):
-            return sphflow.scenes.slump(column_width=h, column_height=h, dx=h / 10, rheology=law, t_end=0.05,
-                                        output_interval=None, **IMPLICIT, **kw)
+            return stiff_slump(1e3, t_end=0.05, output_interval=None, **IMPLICIT, **kw)
         governing, expected, other = "force", 2, 1
     default, limits = _trajectory(scene())
     assert limits[governing] == sum(limits.values()), limits
