@@ -588,7 +588,7 @@ def accelerations(ps, grid, nb, phys, viscous):
     nbr_n = nb.nbr_n
     length = grid.length
     periodic = grid.periodic
-    corrected = phys.corrected
+    pair_corrected = phys.pair_corrected
     mean = phys.viscosity_mean
     shear_rate = ps.shear_rate
     temp = ps.temp
@@ -670,7 +670,7 @@ def accelerations(ps, grid, nb, phys, viscous):
             az += fr * rz
             if not viscous:
                 continue
-            if corrected:
+            if pair_corrected:
                 gx, gy, gz, sc = pair_correction(kcorr, i, j, kind[j] == FLUID, rx, ry, rz)
             else:
                 gx = rx

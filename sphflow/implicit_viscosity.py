@@ -233,7 +233,7 @@ def _viscous_coefficients(ps, grid, nb, phys, vs):
     mirror = vs.mirror
     nested_sum = vs.nested_sum
     mean = phys.viscosity_mean
-    corrected = phys.corrected
+    pair_corrected = phys.pair_corrected
     periodic = grid.periodic
     length = grid.length
     px = periodic[0]
@@ -266,7 +266,7 @@ def _viscous_coefficients(ps, grid, nb, phys, vs):
             pair_w[i, k, 2] = vf * rz
             fs = vf * inv_rhoi
             c = -fs * pair_viscosity(mean, eta[i], eta[j])
-            if corrected:
+            if pair_corrected:
                 gx, gy, gz, sc = pair_correction(kcorr, i, j, kind[j] == FLUID, rx, ry, rz)
                 c *= sc
             else:

@@ -222,13 +222,13 @@ def evaluate_rates(ps, grid, nb, phys, with_gradient, dt, viscous, fit_velocity)
 
 
 @pjit
-def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta, corrected, kcorr):
+def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta, pair_corrected, kcorr):
     """Reductions over fluid rows: max speed, max |a|, max eta, max |rho/rho0 - 1|, non-finite count.
 
     With ``walls_eta`` the largest viscosity includes the walls' (0 where no fluid is in
     reach): with a temperature-dependent law a cold wall is stiffer than the fluid on it,
     and its viscosity enters the pair terms (Morris: ``eta_i + eta_j``). With the kernel
-    correction the viscosity is returned times the largest amplification of the viscous
+    correction in the pair terms (``kernel_correction = "full"``) the viscosity is returned times the largest amplification of the viscous
     pair terms, a Gershgorin bound on the largest eigenvalue of the ``B_i``: 1.003 inside
     the fluid, about 2.5 at most at a free surface (the relaxation caps B at 1 / 0.4; the top
     row has 2 normal to the surface), where the
@@ -256,7 +256,7 @@ def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta, corrected, kcorr)
             amax = max(amax, a)
             emax = max(emax, eta[i])
             dmax = max(dmax, d)
-            if corrected:
+            if pair_corrected:
                 bmax = max(bmax, _largest_row_sum(kcorr, i))
     return vmax, amax, emax * bmax, dmax, bad
 
@@ -368,7 +368,7 @@ def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chu
     implicit_vectors = sort_args[5]
     implicit_on = vs.mode != EXPLICIT
     steps = 0
-    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.corrected, ps.kernel_correction)
+    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.pair_corrected, ps.kernel_correction)
     while t < t_target:
         if resume:
             resume = False
@@ -418,7 +418,7 @@ def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chu
         steps += 1
         if failed:
             return t, steps, VISCOUS_SOLVE, -1
-        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.corrected, ps.kernel_correction)
+        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.pair_corrected, ps.kernel_correction)
         if bad > 0 or dmax > ctl.max_dev or vmax > c0:
             row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, ctl.max_dev, c0)
             return t, steps, status, row

@@ -148,9 +148,9 @@ def _channel_correction(numerics: dict, rheology) -> None:
     secant rate whatever the walls' gradient.)
     """
     if rheology.model == "newtonian":
-        numerics.setdefault("kernel_correction", True)
+        numerics.setdefault("kernel_correction", "full")
     elif numerics.get("viscosity_solver", "explicit") == "explicit":
-        numerics.setdefault("kernel_correction", True)
+        numerics.setdefault("kernel_correction", "full")
         numerics.setdefault("viscosity_mean", "pair_shear_rate")
 
 

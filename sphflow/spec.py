@@ -724,14 +724,22 @@ class Numerics(BaseModel):
         "shear-dependent viscosities and the stress_tensor / morris_full schemes read it. Not a default anywhere: "
         "no validation case measured better with it (the channels with pair_shear_rate do not depend on it).",
     )
-    kernel_correction: bool = Field(
-        default=False,
+    kernel_correction: Literal["off", "gradient", "full"] = Field(
+        default="off",
         description="Kernel-gradient correction (Bonet & Lok 1999): each fluid particle's gradient kernel times "
-        "B_i = (-sum_j V_j F_ij r_ij (x) r_ij)^-1 in the velocity gradient (so |D| and the viscosity) and, with "
-        "the pair mean (B_i + B_j)/2, in the viscous pair terms (explicit and implicit); relaxed to the plain "
-        "kernel as the moment's smallest eigenvalue falls from 0.4 to 0.2 (splashes, corners). The pressure term "
-        "stays uncorrected.",
+        "B_i = (-sum_j V_j F_ij r_ij (x) r_ij)^-1. 'gradient': in the velocity gradient only (so |D| and the "
+        "viscosity; the slumps' default: the top row of a free surface gets the whole gradient, not half). "
+        "'full': also in the viscous pair terms with the pair mean (B_i + B_j)/2 (explicit and implicit; the "
+        "channels' default). Relaxed to the plain kernel as the moment's smallest eigenvalue falls from 0.4 to "
+        "0.2 (splashes, corners). The pressure term stays uncorrected. true / false stand for 'full' / 'off'.",
     )
+
+    @field_validator("kernel_correction", mode="before")
+    @classmethod
+    def _correction_from_bool(cls, v):
+        # the field was a bool before 'gradient' existed: stored scenarios keep loading
+        return {True: "full", False: "off"}.get(v, v) if isinstance(v, bool) else v
+
     artificial_viscosity: float = Field(
         default=0.0, ge=0.0, le=1.0, description="Monaghan (1992) artificial viscosity alpha [-], [0, 1]; 0 switches it off."
     )

@@ -139,7 +139,8 @@ class Physics(NamedTuple):
     wall_av: int  # artificial viscosity on fluid-wall pairs (sphflow.forces.WALL_AV_*)
     viscosity_mean: int  # the Morris pair viscosity's mean (sphflow.forces.MEAN_*)
     nested_cap: bool  # the nested term's viscosity capped by the Morris pair viscosities (sphflow.forces)
-    corrected: bool  # kernel-gradient correction B_i in the gradient and the pair terms (sphflow.forces)
+    corrected: bool  # kernel-gradient correction B_i in the velocity gradient (sphflow.forces)
+    pair_corrected: bool  # ... and in the viscous pair terms (kernel_correction 'full')
     wall_fit_gradient: bool  # wall rows' velocity gradient from their ghost fit (sphflow.boundary)
     heat_on: bool  # the heat model; False skips every heat computation
     conductivity: float  # k [W/(m K)]

@@ -44,14 +44,14 @@ def test_poiseuille_error_is_the_lattice_moment_and_the_correction_removes_it():
     """Without the correction the error is the moment's defect (0.26 %); with it (the
     Poiseuille scene's default for a Newtonian fluid), below the issue's 0.02 % (measured
     2.2e-6: the time discretisation and the wall fit)."""
-    assert sphflow.scenes.poiseuille().numerics.kernel_correction
+    assert sphflow.scenes.poiseuille().numerics.kernel_correction == "full"
     bingham = {"model": "bingham", "tau0": 1e-3, "plastic_viscosity": 0.01, "m": 50.0}
     # a shear-dependent law: with the pair shear rate, or (implicit step, where the pair
     # rule is not available) without the correction
     num = sphflow.scenes.poiseuille(rheology=bingham).numerics
-    assert num.kernel_correction and num.viscosity_mean == "pair_shear_rate"
+    assert num.kernel_correction == "full" and num.viscosity_mean == "pair_shear_rate"
     num = sphflow.scenes.poiseuille(rheology=bingham, viscosity_solver="implicit").numerics
-    assert not num.kernel_correction and num.viscosity_mean == "geometric"
+    assert num.kernel_correction == "off" and num.viscosity_mean == "geometric"
     defect = 1.0 - _lattice_moment()
     assert defect == pytest.approx(0.0026, abs=2e-4)
     plain, _ = _poiseuille(20, kernel_correction=False)
@@ -81,12 +81,13 @@ def test_correction_composes_with_the_implicit_viscous_step():
 def test_free_surface_gradient_of_a_linear_field():
     """A resting column given the velocity v = A x: its top row has a cut kernel support
     (moment about 0.5 normal to the surface), so the plain |D| there is about half the exact
-    value; with the correction every row away from the floor and the corners is exact."""
+    value; with the correction every row away from the floor and the corners is exact,
+    the same with it in the gradient alone ("gradient")."""
     a = np.array([[0.3, 1.1, 0.0], [-0.4, -0.3, 0.0], [0.0, 0.0, 0.0]])
     d = a + a.T
     exact = np.sqrt(0.5 * np.sum(d * d))
     out = {}
-    for corrected in (False, True):
+    for corrected in ("off", "gradient", "full"):
         s = sphflow.scenes.slump(column_width=0.1, column_height=0.1, dx=0.01, kernel_correction=corrected,
                                  rheology={"model": "newtonian", "viscosity": 1.0})
         sim = Simulation(s)
@@ -101,8 +102,9 @@ def test_free_surface_gradient_of_a_linear_field():
         top = away & (y > y[fluid].max() - 0.5 * s.dx)
         assert top.sum() >= 3 and away.sum() > 20
         out[corrected] = (st.shear_rate[top] / exact - 1, st.shear_rate[away] / exact - 1)
-    top_plain, _ = out[False]
-    top_corr, away_corr = out[True]
+    top_plain, _ = out["off"]
+    top_corr, away_corr = out["full"]
+    assert np.array_equal(out["gradient"][0], top_corr) and np.array_equal(out["gradient"][1], away_corr)
     assert np.all(top_plain < -0.2), top_plain  # the cut support: far too low
     assert np.abs(away_corr).max() < 1e-9, np.abs(away_corr).max()
     assert np.abs(top_corr).max() < 1e-9

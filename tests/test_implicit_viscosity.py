@@ -123,7 +123,7 @@ def test_poiseuille_40_across_with_the_correction_stays_bounded():
     2.8e-6; 3.9e-5 at the old solve tolerance 1e-4)."""
     s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 40, body_force=FORCE, t_end=1.0, output_interval=0.1,
                                   viscosity_solver="implicit")
-    assert s.numerics.kernel_correction
+    assert s.numerics.kernel_correction == "full"
     ds = sphflow.run(s)
     u_steady = FORCE * WIDTH**2 / (8 * NU)
     assert ds.max_speed.values.max() < 1.01 * u_steady

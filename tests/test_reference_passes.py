@@ -226,6 +226,11 @@ CASES = {
                                          "wall_artificial_viscosity": "normal"}),
     "2d_channel_yield_corrected_stress": (_channel2d, YIELD, "stress_tensor", "sextic", False,
                                           {"kernel_correction": True, "wall_artificial_viscosity": "off"}),
+    # the correction in the velocity gradient only (the slumps' default)
+    "2d_box_yield_gradient_corrected": (_box2d, YIELD, "morris_full", "wendland_c2", False,
+                                        {"kernel_correction": "gradient"}),
+    "3d_box_yield_gradient_corrected_stress": (_box3d, YIELD, "stress_tensor", "wendland_c2", False,
+                                               {"kernel_correction": "gradient"}),
     # the walls' gradient from their ghost fit and the pair viscosity at the pair's shear
     # rate (the yield-stress channels' defaults), 2D and 3D
     "2d_channel_yield_fit_pair_rate": (_channel2d, YIELD, "morris_full", "wendland_c2", False,
@@ -246,7 +251,8 @@ class Case:
         builder, rheology, scheme, kernel, heat, *numerics = CASES[name]
         self.name, self.kernel, self.heat_on = name, kernel, heat
         self.scenario = builder(rheology, scheme, kernel, heat, **(numerics[0] if numerics else {}))
-        self.corrected = self.scenario.numerics.kernel_correction
+        self.corrected = self.scenario.numerics.kernel_correction != "off"
+        self.pair_corrected = self.scenario.numerics.kernel_correction == "full"
         self.viscosity_mean = self.scenario.numerics.viscosity_mean
         self.wall_fit_gradient = self.scenario.numerics.wall_gradient == "fit"
         sim = self.sim = Simulation(self.scenario)
@@ -614,8 +620,8 @@ def reference_pass_b(c: Case, rho, p, vvisc, eta, stress, stress_t, monaghan: bo
     names = {v: k for k, v in VISCOUS_SCHEMES.items()}
     scheme = names[c.scheme]
     # viscous pair terms with the corrected kernel gradient F_ij (B_i + B_j)/2 r_ij (B_i alone
-    # for a wall neighbour)
-    b = reference_correction(c)
+    # for a wall neighbour) with kernel_correction "full"; "gradient" corrects pass A only
+    b = reference_correction(c) if c.pair_corrected else np.tile(np.eye(3), (len(c.pos), 1, 1))
     b_pair = np.where(c.fluid[None, :, None, None], 0.5 * (b[:, None] + b[None, :]), b[:, None])
     grad_w = F[..., None] * np.einsum("ijab,ijb->ija", b_pair, rij)
     if scheme in ("morris", "morris_full"):

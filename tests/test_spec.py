@@ -40,6 +40,7 @@ def test_json_round_trip_is_identical():
         (("material", "rheology", "model"), "bingo", "material.rheology", "does not match any of the expected tags"),
         (("numerics", "colour"), "red", "numerics.colour", "Extra inputs are not permitted"),
         (("output_fields",), ["density", "enstrophy"], "output_fields", "unknown output field"),
+        (("numerics", "kernel_correction"), "pairs", "numerics.kernel_correction", "'off', 'gradient' or 'full'"),
     ],
 )
 def test_bad_field_is_named(path, value, field, reason):
@@ -50,6 +51,14 @@ def test_bad_field_is_named(path, value, field, reason):
     node[path[-1]] = value
     locs = _error_locs(spec)
     assert any(loc.startswith(field) and reason in msg for loc, msg in locs), locs
+
+
+def test_kernel_correction_takes_the_old_booleans():
+    """kernel_correction was a bool before 'gradient': stored scenarios still load."""
+    for value, mode in ((True, "full"), (False, "off"), ("gradient", "gradient")):
+        spec = _base()
+        spec["numerics"]["kernel_correction"] = value
+        assert Scenario.model_validate(spec).numerics.kernel_correction == mode
 
 
 def test_vector_length_must_match_dimension():
