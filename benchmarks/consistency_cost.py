@@ -3,7 +3,7 @@
     python benchmarks/consistency_cost.py [--rounds 3] [--quick] [--channel]
 
 For each scene it builds one simulation per option set (plain; the kernel correction; the
-geometric pair viscosity; both), warms each up (compilation excluded), then times a fixed
+correction in the velocity gradient only; the geometric pair viscosity; both), warms each up (compilation excluded), then times a fixed
 number of steps of each in turn, round after round, so machine noise falls on all alike.
 Reported: particle-steps per second, median over the rounds, and the ratio to plain.
 Writes ``benchmarks/results/consistency_cost.md``.
@@ -34,6 +34,7 @@ T_BIG = 1e9
 OPTIONS = {
     "plain": {},
     "kernel_correction": {"kernel_correction": True},
+    "gradient_only": {"kernel_correction": "gradient"},
     "geometric": {"viscosity_mean": "geometric"},
     "both": {"kernel_correction": True, "viscosity_mean": "geometric"},
 }

@@ -135,6 +135,9 @@ YIELDING = {"mendes_dutra_channel", "bingham_channel", "mendes_dutra_j10_channel
 #: the consistency options of issue 13, beside the default at every resolution (default kernel)
 CONSISTENCY = ({"kernel_correction": True}, {"viscosity_mean": "geometric"},
                {"kernel_correction": True, "viscosity_mean": "geometric"})
+#: the free-surface flows also take the correction in the velocity gradient alone (the pair terms plain)
+SURFACE_CONSISTENCY = ({"kernel_correction": "gradient"},)
+SURFACES = {"slump", "spread"}
 #: the yield-stress channels' defaults are the correction with the pair shear rate (sphflow.scenes.poiseuille):
 #: beside them, the defaults before (plain kernel, geometric mean), the correction with the geometric mean,
 #: and the pair shear rate on the plain kernel
@@ -310,6 +313,8 @@ def main() -> None:
             # the consistency options, and the implicit viscous step, beside the default
             extra = list(CHANNEL_CONSISTENCY) if case in CHANNELS else \
                 [o for o in CONSISTENCY if case in YIELDING or "viscosity_mean" not in o]
+            if case in SURFACES:
+                extra += SURFACE_CONSISTENCY
             if not args.consistency:
                 extra.append(IMPLICIT)
             for options in extra:

@@ -728,10 +728,13 @@ class Numerics(BaseModel):
         default="off",
         description="Kernel-gradient correction (Bonet & Lok 1999): each fluid particle's gradient kernel times "
         "B_i = (-sum_j V_j F_ij r_ij (x) r_ij)^-1. 'gradient': in the velocity gradient only (so |D| and the "
-        "viscosity; the slumps' default: the top row of a free surface gets the whole gradient, not half). "
-        "'full': also in the viscous pair terms with the pair mean (B_i + B_j)/2 (explicit and implicit; the "
-        "channels' default). Relaxed to the plain kernel as the moment's smallest eigenvalue falls from 0.4 to "
-        "0.2 (splashes, corners). The pressure term stays uncorrected. true / false stand for 'full' / 'off'.",
+        "viscosity: the top row of a free surface gets the whole gradient, not half; the pair terms stay plain). "
+        "Measured on the slumps at H/dx 20: |s' - s'_Pashias| 0.0014 / 0.0088 / 0.0155 at tau0' 0.1 / 0.15 / "
+        "0.2 against 0.013 / 0.0004 / 0.030 off, but the Roussel & Coussot spread 5.3 % long against 0.35 %: "
+        "not a default. 'full': also in the viscous pair terms with the pair mean (B_i + B_j)/2 (explicit and "
+        "implicit; the channels' default). Relaxed to the plain kernel as the moment's smallest eigenvalue "
+        "falls from 0.4 to 0.2 (splashes, corners). The pressure term stays uncorrected. true / false stand for "
+        "'full' / 'off'.",
     )
 
     @field_validator("kernel_correction", mode="before")
