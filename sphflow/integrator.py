@@ -228,11 +228,11 @@ def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta, pair_corrected, k
     With ``walls_eta`` the largest viscosity includes the walls' (0 where no fluid is in
     reach): with a temperature-dependent law a cold wall is stiffer than the fluid on it,
     and its viscosity enters the pair terms (Morris: ``eta_i + eta_j``). With the kernel
-    correction in the pair terms (``kernel_correction = "full"``) the viscosity is returned times the largest amplification of the viscous
-    pair terms, a Gershgorin bound on the largest eigenvalue of the ``B_i``: 1.003 inside
-    the fluid, about 2.5 at most at a free surface (the relaxation caps B at 1 / 0.4; the top
-    row has 2 normal to the surface), where the
-    uncorrected limit let the explicit step ring.
+    correction in the pair terms (``kernel_correction = "full"``) the viscosity is returned
+    times the largest amplification of the viscous pair terms, a Gershgorin bound on the
+    largest eigenvalue of the ``B_i``: 1.003 inside the fluid, about 2.5 at most at a free
+    surface (the relaxation caps B at 1 / 0.4; the top row has 2 normal to the surface),
+    where the uncorrected limit let the explicit step ring.
     """
     vmax = 0.0
     amax = 0.0
