@@ -367,7 +367,11 @@ def _transposed_gradient(ps, nb, phys, x, walls_on, tg):
     """``T_i = eta_i s_i (grad x)_i^T`` of fluid rows into ``tg`` (row-major 3x3; ``s_i`` the
     nested term's share, :func:`sphflow.forces.nested_viscosity_share`), from the pair
     weights (:func:`_row_gradient`); wall velocities enter through ``x``'s wall rows. Wall
-    rows get their pass-A value (``s_i stress_t``) with ``walls_on``, else 0."""
+    rows get their pass-A value (``s_i stress_t``) with ``walls_on``, else 0. The gradient
+    is corrected only where the pair terms are (``kernel_correction = "full"``): with
+    ``"gradient"`` the divergence is plain, and a corrected gradient beside it made the
+    operator unsymmetric (2.9e-3 relative on a slump; the Picard update still takes the
+    corrected ``|D|``)."""
     kind = ps.kind
     eta = ps.eta
     stress_t = ps.stress_t
@@ -376,7 +380,7 @@ def _transposed_gradient(ps, nb, phys, x, walls_on, tg):
     nbr = nb.nbr
     nbr_n = nb.nbr_n
     pair_w = nb.pair_w
-    corrected = phys.corrected
+    corrected = phys.pair_corrected
     three_d = phys.dim == 3
     for i in prange(kind.shape[0]):
         if kind[i] != FLUID:

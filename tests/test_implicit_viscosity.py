@@ -226,14 +226,22 @@ def test_picard_iterations_and_auto():
     assert water.attrs["implicit_viscous_steps"] == 0
 
 
-@pytest.mark.parametrize("scene", ["slump", "periodic_channel_3d"])
-def test_operator_is_symmetric_and_positive_in_the_mass_inner_product(scene):
+FULL_CORRECTION_UNSYMMETRIC = pytest.mark.xfail(
+    strict=True, reason="the full correction's nested operator takes B_i in the gradient and (B_i + B_j)/2 in "
+    "the divergence, which are not adjoint: 1.6e-2 relative asymmetry measured on this slump")
+
+
+@pytest.mark.parametrize("scene,correction", [("slump", "off"), ("periodic_channel_3d", "off"),
+                                              ("slump", "gradient"),
+                                              pytest.param("slump", "full", marks=FULL_CORRECTION_UNSYMMETRIC)])
+def test_operator_is_symmetric_and_positive_in_the_mass_inner_product(scene, correction):
     """``<y, B x>_M = <x, B y>_M`` and ``<x, B x>_M > <x, x>_M`` for random fields (fluid
     rows; walls held at zero), with a yield-stress law, the nested term, walls and, in
-    3D, periodic axes: what conjugate gradients needs."""
+    3D, periodic axes: what conjugate gradients needs. With the correction in the
+    gradient alone the operator is the plain one at the corrected viscosity."""
     law = {"model": "mendes_dutra", "J": 100.0, "n": 0.5, "tau0": 50.0, "K": 5.0}
     if scene == "slump":
-        s = sphflow.scenes.slump(dx=0.01, rheology=law, viscosity_solver="implicit")
+        s = sphflow.scenes.slump(dx=0.01, rheology=law, viscosity_solver="implicit", kernel_correction=correction)
     else:
         s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 8, body_force=FORCE, rheology=law, dim=3, t_end=1.0,
                                       viscosity_solver="implicit")

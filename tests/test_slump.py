@@ -17,7 +17,7 @@ Measured with the default scheme (morris_full), Bingham with Papanastasiou time
 
     2D, H/dx = 10: t = 0.1: s' = 0.450 (relation 0.478), t = 0.2: 0.126 (0.233)
     2D, H/dx = 20: t = 0.1: 0.468, t = 0.15: 0.317 (0.339), t = 0.2: 0.184
-    3D cylinder, H/dx = 10: t = 0.2: 0.300 (von Mises relation 0.286, 0.13 dx / H off;
+    3D cylinder, H/dx = 10: t = 0.2: 0.300 (0.324 on 2026-12-24; von Mises relation 0.286, 0.13 dx / H off;
     Tresca's 0.233 is 0.66 dx / H off); stopped at t = 0.20 s, 16.6 k steps, 101 s on 2 cores
 
 The deposit top is known to within half a spacing from the particle positions and the
