@@ -15,10 +15,11 @@ Tresca's 0.233).
 Measured with the default scheme (morris_full), Bingham with Papanastasiou time
 100 sqrt(H/g), column as wide as high:
 
-    2D, H/dx = 10: t = 0.1: s' = 0.450 (relation 0.478), t = 0.2: 0.126 (0.233)
-    2D, H/dx = 20: t = 0.1: 0.468, t = 0.15: 0.317 (0.339), t = 0.2: 0.184
-    3D cylinder, H/dx = 10: t = 0.2: 0.300 (0.324 on 2026-12-24; von Mises relation 0.286, 0.13 dx / H off;
-    Tresca's 0.233 is 0.66 dx / H off); stopped at t = 0.20 s, 16.6 k steps, 101 s on 2 cores
+    2D, H/dx = 10: t = 0.1: s' = 0.454 (relation 0.478), t = 0.15: 0.318 (0.339), t = 0.2: 0.145 (0.233)
+    2D, H/dx = 20: t = 0.1: 0.465, t = 0.15: 0.339, t = 0.2: 0.203
+    3D cylinder, H/dx = 10: t = 0.2: 0.324 (von Mises relation 0.286, 0.37 dx / H off;
+    Tresca's 0.233 is 0.90 dx / H off); stopped at t = 0.20 s, 151 s on one thread
+    (all 2026-12-24, explicit step; docs/benchmarks.md has H/dx 30 and the other options)
 
 The deposit top is known to within half a spacing from the particle positions and the
 yield surface that sets the slump is resolved to about one spacing; the SPH slump
