@@ -3,8 +3,9 @@
     python benchmarks/consistency_cost.py [--rounds 3] [--quick] [--channel]
 
 For each scene it builds one simulation per option set (plain; the kernel correction; the
-correction in the velocity gradient only; the geometric pair viscosity; both), warms each up (compilation excluded), then times a fixed
-number of steps of each in turn, round after round, so machine noise falls on all alike.
+correction in the velocity gradient only; the geometric pair viscosity; both), warms each
+up (compilation excluded), then times a fixed number of steps of each in turn, round after
+round, so machine noise falls on all alike.
 Reported: particle-steps per second, median over the rounds, and the ratio to plain.
 Writes ``benchmarks/results/consistency_cost.md``.
 

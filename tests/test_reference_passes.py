@@ -226,7 +226,7 @@ CASES = {
                                          "wall_artificial_viscosity": "normal"}),
     "2d_channel_yield_corrected_stress": (_channel2d, YIELD, "stress_tensor", "sextic", False,
                                           {"kernel_correction": True, "wall_artificial_viscosity": "off"}),
-    # the correction in the velocity gradient only (the slumps' default)
+    # the correction in the velocity gradient only (kernel_correction = "gradient"; the pair terms plain)
     "2d_box_yield_gradient_corrected": (_box2d, YIELD, "morris_full", "wendland_c2", False,
                                         {"kernel_correction": "gradient"}),
     "3d_box_yield_gradient_corrected_stress": (_box3d, YIELD, "stress_tensor", "wendland_c2", False,
