@@ -110,6 +110,37 @@ def test_free_surface_gradient_of_a_linear_field():
     assert np.abs(top_corr).max() < 1e-9
 
 
+def test_corrected_gradient_overshoots_where_the_surface_shear_vanishes():
+    """Why the correction in the gradient alone is not the slumps' default: under a
+    traction-free surface the shear falls to zero (u = a (y_s - y)^2, y_s half a spacing
+    above the top row), and the corrected one-sided gradient, the slope of a linear fit
+    over the cut support, reads the profile's curvature as shear. Measured at H/dx 20 on
+    the top / second row: plain +15 / -5.5 %, corrected +131 / +12 % (exact below); the
+    Roussel & Coussot spread, a layer with such a surface, runs 5.3 % long with it at
+    H/dx 20 against 0.35 % (docs/benchmarks.md)."""
+    errors = {}
+    for mode in ("off", "gradient"):
+        s = sphflow.scenes.slump(column_width=0.1, column_height=0.1, dx=0.005, kernel_correction=mode,
+                                 rheology={"model": "newtonian", "viscosity": 1.0})
+        sim = Simulation(s)
+        st = sim.state
+        fluid = st.kind == FLUID
+        top = st.pos[fluid, 1].max() + 0.5 * s.dx
+        st.vel[fluid, 0] = (top - st.pos[fluid, 1]) ** 2
+        sim.evaluate(with_gradient=True)
+        x, y = st.pos[:, 0], st.pos[:, 1]
+        centre = 0.5 * (x[fluid].min() + x[fluid].max())
+        middle = fluid & (np.abs(x - centre) < 0.05 - sim.derived.h)
+        rows = []
+        for k in range(3):
+            row = middle & (np.abs(y - (top - (k + 0.5) * s.dx)) < 0.25 * s.dx)
+            rows.append(st.shear_rate[row].mean() / (2 * (k + 0.5) * s.dx) - 1)
+        errors[mode] = rows
+    assert abs(errors["off"][0]) < 0.2 and abs(errors["off"][1]) < 0.1, errors
+    assert errors["gradient"][0] > 1.0 and errors["gradient"][1] > 0.1, errors
+    assert abs(errors["gradient"][2]) < 1e-3, errors  # deeper than h: a full support, exact
+
+
 def test_geometric_pair_viscosity_on_a_bingham_channel():
     """Wall stress 2.5 tau0, 20 across (tests/test_viscoplastic.py's Bingham case): the plug
     edge is a jump of the viscosity; the arithmetic pair sum lets the stiff side dominate
