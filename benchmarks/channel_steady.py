@@ -22,6 +22,7 @@ import numpy as np
 from sphflow.analytic import channel_profile
 from sphflow.fields import FLUID
 from sphflow.runner import Simulation
+from sphflow.validation import relative_l2
 
 
 def aitken(e: list[float]) -> float:
@@ -62,7 +63,7 @@ def main() -> None:
         fluid = st.kind == FLUID
         y, u = st.pos[fluid, 1], st.vel[fluid, 0]
         ref = exact(y)
-        l2s.append(float(np.sqrt(np.sum((u - ref) ** 2) / np.sum(ref**2))))
+        l2s.append(relative_l2(u, ref))
         mid = np.abs(y - 0.5 * width) < width / args.across  # the two central rows
         plugs.append(float(u[mid].mean() / ref[mid].mean() - 1))
         print(f"across {args.across}  t {sim.t:.4f} s  steps {sim.steps}  L2 {100 * l2s[-1]:.5f} %  "
