@@ -78,6 +78,23 @@ def test_correction_composes_with_the_implicit_viscous_step():
     assert corrected < 2e-4 < plain
 
 
+def _resting_column_shear_rate(correction, dx, velocity):
+    """A 0.1 m Newtonian column at rest given the fluid velocities ``velocity(positions)``
+    and evaluated once: ``|D|``, ``y``, the fluid rows, those further than h from its sides,
+    and h."""
+    s = sphflow.scenes.slump(column_width=0.1, column_height=0.1, dx=dx, kernel_correction=correction,
+                             rheology={"model": "newtonian", "viscosity": 1.0})
+    sim = Simulation(s)
+    st = sim.state
+    fluid = st.kind == FLUID
+    st.vel[fluid] = velocity(st.pos[fluid])
+    sim.evaluate(with_gradient=True)
+    h = sim.derived.h
+    x = st.pos[:, 0]
+    centre = 0.5 * (x[fluid].min() + x[fluid].max())
+    return st.shear_rate, st.pos[:, 1], fluid, fluid & (np.abs(x - centre) < 0.05 - h), h
+
+
 def test_free_surface_gradient_of_a_linear_field():
     """A resting column given the velocity v = A x: its top row has a cut kernel support
     (moment about 0.5 normal to the surface), so the plain |D| there is about half the exact
@@ -87,21 +104,13 @@ def test_free_surface_gradient_of_a_linear_field():
     d = a + a.T
     exact = np.sqrt(0.5 * np.sum(d * d))
     out = {}
+    dx = 0.01
     for corrected in ("off", "gradient", "full"):
-        s = sphflow.scenes.slump(column_width=0.1, column_height=0.1, dx=0.01, kernel_correction=corrected,
-                                 rheology={"model": "newtonian", "viscosity": 1.0})
-        sim = Simulation(s)
-        st = sim.state
-        fluid = st.kind == FLUID
-        st.vel[fluid] = st.pos[fluid] @ a.T
-        sim.evaluate(with_gradient=True)
-        h = sim.derived.h
-        x, y = st.pos[:, 0], st.pos[:, 1]
-        centre = 0.5 * (x[fluid].min() + x[fluid].max())
-        away = fluid & (y > y[fluid].min() + h) & (np.abs(x - centre) < 0.05 - h)
-        top = away & (y > y[fluid].max() - 0.5 * s.dx)
+        shear_rate, y, fluid, middle, h = _resting_column_shear_rate(corrected, dx, lambda pos: pos @ a.T)
+        away = middle & (y > y[fluid].min() + h)
+        top = away & (y > y[fluid].max() - 0.5 * dx)
         assert top.sum() >= 3 and away.sum() > 20
-        out[corrected] = (st.shear_rate[top] / exact - 1, st.shear_rate[away] / exact - 1)
+        out[corrected] = (shear_rate[top] / exact - 1, shear_rate[away] / exact - 1)
     top_plain, _ = out["off"]
     top_corr, away_corr = out["full"]
     assert np.array_equal(out["gradient"][0], top_corr) and np.array_equal(out["gradient"][1], away_corr)
@@ -118,27 +127,25 @@ def test_corrected_gradient_overshoots_where_the_surface_shear_vanishes():
     the top / second row: plain +15 / -5.5 %, corrected +131 / +12 % (exact below); the
     Roussel & Coussot spread, a layer with such a surface, runs 5.3 % long with it at
     H/dx 20 against 0.35 % (docs/benchmarks.md)."""
+    dx = 0.005
+
+    def lubrication(pos):
+        u = np.zeros_like(pos)
+        u[:, 0] = (pos[:, 1].max() + 0.5 * dx - pos[:, 1]) ** 2
+        return u
+
     errors = {}
     for mode in ("off", "gradient"):
-        s = sphflow.scenes.slump(column_width=0.1, column_height=0.1, dx=0.005, kernel_correction=mode,
-                                 rheology={"model": "newtonian", "viscosity": 1.0})
-        sim = Simulation(s)
-        st = sim.state
-        fluid = st.kind == FLUID
-        top = st.pos[fluid, 1].max() + 0.5 * s.dx
-        st.vel[fluid, 0] = (top - st.pos[fluid, 1]) ** 2
-        sim.evaluate(with_gradient=True)
-        x, y = st.pos[:, 0], st.pos[:, 1]
-        centre = 0.5 * (x[fluid].min() + x[fluid].max())
-        middle = fluid & (np.abs(x - centre) < 0.05 - sim.derived.h)
+        shear_rate, y, fluid, middle, _ = _resting_column_shear_rate(mode, dx, lubrication)
+        top = y[fluid].max() + 0.5 * dx
         rows = []
         for k in range(3):
-            row = middle & (np.abs(y - (top - (k + 0.5) * s.dx)) < 0.25 * s.dx)
-            rows.append(st.shear_rate[row].mean() / (2 * (k + 0.5) * s.dx) - 1)
+            row = middle & (np.abs(y - (top - (k + 0.5) * dx)) < 0.25 * dx)
+            rows.append(shear_rate[row].mean() / (2 * (k + 0.5) * dx) - 1)
         errors[mode] = rows
     assert abs(errors["off"][0]) < 0.2 and abs(errors["off"][1]) < 0.1, errors
     assert errors["gradient"][0] > 1.0 and errors["gradient"][1] > 0.1, errors
-    assert abs(errors["gradient"][2]) < 1e-3, errors  # deeper than h: a full support, exact
+    assert abs(errors["gradient"][2]) < 1e-3, errors  # its support whole (the first missing row at h): exact
 
 
 def test_geometric_pair_viscosity_on_a_bingham_channel():
