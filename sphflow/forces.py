@@ -129,6 +129,7 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
     c0 = phys.c0
     diffusion = phys.diffusion
     corrected = phys.corrected
+    quadratic = phys.quadratic and gradient  # 2D only (sphflow.spec)
     wall_fit_gradient = phys.wall_fit_gradient
     ghost_gradient = ps.ghost_gradient
     ghost_fitted = ps.ghost_fitted
@@ -186,6 +187,22 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
         mxy = 0.0
         mxz = 0.0
         myz = 0.0
+        # third and fourth moments and the velocity's second moments of the quadratic fit
+        qxxx = 0.0
+        qxxy = 0.0
+        qxyy = 0.0
+        qyyy = 0.0
+        rxxxx = 0.0
+        rxxxy = 0.0
+        rxxyy = 0.0
+        rxyyy = 0.0
+        ryyyy = 0.0
+        suxx = 0.0
+        suxy = 0.0
+        suyy = 0.0
+        svxx = 0.0
+        svxy = 0.0
+        svyy = 0.0
         count = 0
         near_fluid = fluid_i  # a wall row: whether any fluid particle lies within h
         c = cell_of[i]
@@ -222,6 +239,27 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
                         mzz += vf * rz * rz
                         mxz += vf * rx * rz
                         myz += vf * ry * rz
+                    if quadratic:
+                        wxx = vf * rx * rx
+                        wxy = vf * rx * ry
+                        wyy = vf * ry * ry
+                        qxxx += wxx * rx
+                        qxxy += wxy * rx
+                        qxyy += wxy * ry
+                        qyyy += wyy * ry
+                        rxxxx += wxx * rx * rx
+                        rxxxy += wxx * rx * ry
+                        rxxyy += wxx * ry * ry
+                        rxyyy += wxy * ry * ry
+                        ryyyy += wyy * ry * ry
+                        du = vvisc[j, 0] - uvi
+                        dv = vvisc[j, 1] - vvi
+                        suxx += wxx * du
+                        suxy += wxy * du
+                        suyy += wyy * du
+                        svxx += wxx * dv
+                        svxy += wxy * dv
+                        svyy += wyy * dv
                 if gradient:
                     du = vj * f * (vvisc[j, 0] - uvi)
                     dv = vj * f * (vvisc[j, 1] - vvi)
@@ -253,6 +291,10 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
             if gradient:
                 gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = corrected_gradient(
                     gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz, kcorr, i)
+                if quadratic:
+                    gxx, gxy, gyx, gyy = quadratic_gradient(
+                        gxx, gxy, gyx, gyy, kcorr, i, mxx, myy, mxy, (qxxx, qxxy, qxyy, qyyy),
+                        (rxxxx, rxxxy, rxxyy, rxyyy, ryyyy), (suxx, suxy, suyy), (svxx, svxy, svyy), h2)
         if gradient and wall_fit_gradient and not fluid_i and ghost_fitted[i] != 0:
             # the gradient of the ghost velocity's fit at the wall particle (sphflow.boundary):
             # the wall's own kernel sum is cut off at the wall's outer edge
@@ -344,21 +386,22 @@ def correction_tensor(mxx, myy, mzz, mxy, mxz, myz, dim):
         ixz = 0.0
         iyz = 0.0
     else:
-        cxx = myy * mzz - myz * myz
-        cyy = mxx * mzz - mxz * mxz
-        czz = mxx * myy - mxy * mxy
-        cxy = mxz * myz - mxy * mzz
-        cxz = mxy * myz - mxz * myy
-        cyz = mxy * mxz - mxx * myz
-        inv_det = 1.0 / (mxx * cxx + mxy * cxy + mxz * cxz)
-        ixx = cxx * inv_det
-        iyy = cyy * inv_det
-        izz = czz * inv_det
-        ixy = cxy * inv_det
-        ixz = cxz * inv_det
-        iyz = cyz * inv_det
+        ixx, iyy, izz, ixy, ixz, iyz = _symmetric_inverse(mxx, myy, mzz, mxy, mxz, myz)
     v = 1.0 - w
     return w * ixx + v, w * iyy + v, w * izz + v, w * ixy, w * ixz, w * iyz
+
+
+@jit
+def _symmetric_inverse(axx, ayy, azz, axy, axz, ayz):
+    """The inverse of a symmetric 3x3 matrix by cofactors, as (xx, yy, zz, xy, xz, yz)."""
+    cxx = ayy * azz - ayz * ayz
+    cyy = axx * azz - axz * axz
+    czz = axx * ayy - axy * axy
+    cxy = axz * ayz - axy * azz
+    cxz = axy * ayz - axz * ayy
+    cyz = axy * axz - axx * ayz
+    inv_det = 1.0 / (axx * cxx + axy * cxy + axz * cxz)
+    return cxx * inv_det, cyy * inv_det, czz * inv_det, cxy * inv_det, cxz * inv_det, cyz * inv_det
 
 
 @jit
@@ -392,6 +435,82 @@ def corrected_gradient(gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz, kcorr, i):
     return (gxx * bxx + gxy * bxy + gxz * bxz, gxx * bxy + gxy * byy + gxz * byz, gxx * bxz + gxy * byz + gxz * bzz,
             gyx * bxx + gyy * bxy + gyz * bxz, gyx * bxy + gyy * byy + gyz * byz, gyx * bxz + gyy * byz + gyz * bzz,
             gzx * bxx + gzy * bxy + gzz * bxz, gzx * bxy + gzy * byy + gzz * byz, gzx * bxz + gzy * byz + gzz * bzz)
+
+
+# The quadratic fit's curvature is relaxed to zero (the linear fit, B_i alone) as the smallest
+# eigenvalue of its Schur complement over h^2 falls from 1e-3 to 5e-4. Measured on the
+# sextic lattice at h = 3 dx: 0.036 inside, 0.025 in the second row of a free surface,
+# 0.0029 in the top row, 1e-18 for a particle with 5 neighbours (the curvature undetermined).
+_QUADRATIC = 1e-3
+_LINEAR = 5e-4
+
+
+@jit
+def quadratic_gradient(gxx, gxy, gyx, gyy, kcorr, i, mxx, myy, mxy, q, r, su, sv, h2):
+    """The 2D velocity gradient of a quadratic weighted least-squares fit (exact for
+    quadratic fields), from the linear fit's ``G B_i`` (:func:`corrected_gradient`).
+
+    Each component ``u`` is fitted over the neighbours as ``u_j - u_i = -g . r_ij +
+    r_ij^T H r_ij / 2`` with the weights ``w_j = -V_j F_ij`` of the moment ``M``. The normal
+    equations, in blocks ``[[M, A], [A^T, R]] [g; H] = [G; S]`` (``A`` from the third
+    moments ``q_abc = sum_j w_j r_a r_b r_c``, ``R`` from the fourth ``r``, ``S`` from
+    ``su = sum_j w_j (u_j - u_i) (r_x^2, r_x r_y, r_y^2)``), are solved through the Schur
+    complement ``C = R - A^T M^-1 A``: ``H = C^-1 (S - A^T g1)``, ``g = g1 - M^-1 A H``,
+    ``g1 = M^-1 G``. Where the support is whole and symmetric ``A = 0`` and ``g = g1``;
+    under a free surface the linear fit reads the profile's curvature as slope (the
+    shear of a traction-free layer, which vanishes at its top), and this fit does not.
+    Used only where ``B_i = M^-1`` in full (the moment's smallest eigenvalue at least
+    0.4); ``H`` relaxed to zero as ``C`` turns singular (``_QUADRATIC``, ``_LINEAR``).
+    The vector arguments are tuples: ``q`` (xxx, xxy, xyy, yyy), ``r`` (xxxx, xxxy,
+    xxyy, xyyy, yyyy), ``su`` and ``sv`` (xx, xy, yy). Returns (gxx, gxy, gyx, gyy)."""
+    lam = 0.5 * (mxx + myy) - math.sqrt(0.25 * (mxx - myy) ** 2 + mxy * mxy)
+    if lam < _CORRECTED:
+        return gxx, gxy, gyx, gyy
+    # A: the g-H block of the normal equations (H as Hxx, Hxy, Hyy); K = M^-1 A
+    ax0 = -0.5 * q[0]
+    ax1 = -q[1]
+    ax2 = -0.5 * q[2]
+    ay0 = -0.5 * q[1]
+    ay1 = -q[2]
+    ay2 = -0.5 * q[3]
+    bxx = kcorr[i, 0]
+    byy = kcorr[i, 1]
+    bxy = kcorr[i, 3]
+    kx0 = bxx * ax0 + bxy * ay0
+    kx1 = bxx * ax1 + bxy * ay1
+    kx2 = bxx * ax2 + bxy * ay2
+    ky0 = bxy * ax0 + byy * ay0
+    ky1 = bxy * ax1 + byy * ay1
+    ky2 = bxy * ax2 + byy * ay2
+    c00 = 0.25 * r[0] - (ax0 * kx0 + ay0 * ky0)
+    c11 = r[2] - (ax1 * kx1 + ay1 * ky1)
+    c22 = 0.25 * r[4] - (ax2 * kx2 + ay2 * ky2)
+    c01 = 0.5 * r[1] - (ax0 * kx1 + ay0 * ky1)
+    c02 = 0.25 * r[2] - (ax0 * kx2 + ay0 * ky2)
+    c12 = 0.5 * r[3] - (ax1 * kx2 + ay1 * ky2)
+    w = min(max((_smallest_eigenvalue(c00, c11, c22, c01, c02, c12) / h2 - _LINEAR) / (_QUADRATIC - _LINEAR),
+                0.0), 1.0)
+    if w == 0.0:
+        return gxx, gxy, gyx, gyy
+    i00, i11, i22, i01, i02, i12 = _symmetric_inverse(c00, c11, c22, c01, c02, c12)
+    # u: H = C^-1 (S - A^T g1), then g = g1 - K H
+    s0 = 0.5 * su[0] - (ax0 * gxx + ay0 * gxy)
+    s1 = su[1] - (ax1 * gxx + ay1 * gxy)
+    s2 = 0.5 * su[2] - (ax2 * gxx + ay2 * gxy)
+    h0 = w * (i00 * s0 + i01 * s1 + i02 * s2)
+    h1 = w * (i01 * s0 + i11 * s1 + i12 * s2)
+    h2u = w * (i02 * s0 + i12 * s1 + i22 * s2)
+    ux = gxx - (kx0 * h0 + kx1 * h1 + kx2 * h2u)
+    uy = gxy - (ky0 * h0 + ky1 * h1 + ky2 * h2u)
+    s0 = 0.5 * sv[0] - (ax0 * gyx + ay0 * gyy)
+    s1 = sv[1] - (ax1 * gyx + ay1 * gyy)
+    s2 = 0.5 * sv[2] - (ax2 * gyx + ay2 * gyy)
+    h0 = w * (i00 * s0 + i01 * s1 + i02 * s2)
+    h1 = w * (i01 * s0 + i11 * s1 + i12 * s2)
+    h2v = w * (i02 * s0 + i12 * s1 + i22 * s2)
+    vx = gyx - (kx0 * h0 + kx1 * h1 + kx2 * h2v)
+    vy = gyy - (ky0 * h0 + ky1 * h1 + ky2 * h2v)
+    return ux, uy, vx, vy
 
 
 @jit

@@ -395,6 +395,7 @@ def _physics(s: Scenario, d: Derived, scheme: int, gravity: np.ndarray) -> Physi
         gravity=np.ascontiguousarray(gravity, dtype=np.float64), scheme=int(scheme),
         alpha=float(num.artificial_viscosity), diffusion=float(num.density_diffusion),
         corrected=num.kernel_correction != "off", pair_corrected=num.kernel_correction == "full",
+        quadratic=num.kernel_correction == "quadratic",
         nested_cap=num.nested_viscosity == "capped",
         viscosity_mean=VISCOSITY_MEANS[num.viscosity_mean],
         wall_fit_gradient=num.wall_gradient == "fit",

@@ -724,7 +724,7 @@ class Numerics(BaseModel):
         "shear-dependent viscosities and the stress_tensor / morris_full schemes read it. Not a default anywhere: "
         "no validation case measured better with it (the channels with pair_shear_rate do not depend on it).",
     )
-    kernel_correction: Literal["off", "gradient", "full"] = Field(
+    kernel_correction: Literal["off", "gradient", "quadratic", "full"] = Field(
         default="off",
         description="Kernel-gradient correction (Bonet & Lok 1999): each fluid particle's gradient kernel times "
         "B_i = (-sum_j V_j F_ij r_ij (x) r_ij)^-1. 'gradient': in the velocity gradient only (so |D| and the "
@@ -733,8 +733,10 @@ class Numerics(BaseModel):
         "0.2 against 0.013 / 0.0004 / 0.030 off, but the Roussel & Coussot spread 5.3 % long against 0.35 %: "
         "not a default. 'full': also in the viscous pair terms with the pair mean (B_i + B_j)/2 (explicit and "
         "implicit; the channels' default). Relaxed to the plain kernel as the moment's smallest eigenvalue "
-        "falls from 0.4 to 0.2 (splashes, corners). The pressure term stays uncorrected. true / false stand for "
-        "'full' / 'off'.",
+        "falls from 0.4 to 0.2 (splashes, corners). 'quadratic' (2D, explicit viscous step): the velocity gradient of "
+        "a quadratic weighted least-squares fit over the same neighbours (exact for quadratic fields; where the "
+        "support is whole, the same as 'gradient'); under a free surface the linear fit reads the profile's curvature "
+        "as shear, this one does not. The pressure term stays uncorrected. true / false stand for 'full' / 'off'.",
     )
 
     @field_validator("kernel_correction", mode="before")
@@ -880,6 +882,11 @@ class Scenario(BaseModel):
             raise SpecError(("numerics", "viscosity_mean"), "numerics.viscosity_mean = 'pair_shear_rate' depends on the "
                             "velocity differences; the implicit viscous step needs a linear operator: take "
                             "viscosity_solver = 'explicit' or another mean")
+        if num.kernel_correction == "quadratic" and (d != 2 or num.viscosity_solver != "explicit"):
+            raise SpecError(("numerics", "kernel_correction"), "numerics.kernel_correction = 'quadratic' (the "
+                            "velocity gradient of a quadratic fit) is written for 2D scenes with the explicit "
+                            f"viscous step (got {d}D, viscosity_solver = {num.viscosity_solver!r}): take 'gradient' "
+                            "or 'full' there")
         if num.viscosity_solver != "explicit" and num.viscous_scheme == "stress_tensor":
             raise SpecError(("numerics", "viscosity_solver"), "numerics.viscosity_solver: the implicit viscous step takes the morris and morris_full "
                              "schemes, not stress_tensor")

@@ -141,6 +141,7 @@ class Physics(NamedTuple):
     nested_cap: bool  # the nested term's viscosity capped by the Morris pair viscosities (sphflow.forces)
     corrected: bool  # kernel-gradient correction B_i in the velocity gradient (sphflow.forces)
     pair_corrected: bool  # ... and in the viscous pair terms (kernel_correction 'full')
+    quadratic: bool  # the velocity gradient of a quadratic fit (kernel_correction 'quadratic', 2D)
     wall_fit_gradient: bool  # wall rows' velocity gradient from their ghost fit (sphflow.boundary)
     heat_on: bool  # the heat model; False skips every heat computation
     conductivity: float  # k [W/(m K)]

@@ -126,7 +126,8 @@ def test_corrected_gradient_overshoots_where_the_surface_shear_vanishes():
     over the cut support, reads the profile's curvature as shear. Measured at H/dx 20 on
     the top / second row: plain +15 / -5.5 %, corrected +131 / +12 % (exact below); the
     Roussel & Coussot spread, a layer with such a surface, runs 5.3 % long with it at
-    H/dx 20 against 0.35 % (docs/benchmarks.md)."""
+    H/dx 20 against 0.35 % (docs/benchmarks.md). The quadratic fit ("quadratic") is exact
+    for this profile on every row."""
     dx = 0.005
 
     def lubrication(pos):
@@ -135,7 +136,7 @@ def test_corrected_gradient_overshoots_where_the_surface_shear_vanishes():
         return u
 
     errors = {}
-    for mode in ("off", "gradient"):
+    for mode in ("off", "gradient", "quadratic"):
         shear_rate, y, fluid, middle, _ = _resting_column_shear_rate(mode, dx, lubrication)
         top = y[fluid].max() + 0.5 * dx
         rows = []
@@ -146,6 +147,7 @@ def test_corrected_gradient_overshoots_where_the_surface_shear_vanishes():
     assert abs(errors["off"][0]) < 0.2 and abs(errors["off"][1]) < 0.1, errors
     assert errors["gradient"][0] > 1.0 and errors["gradient"][1] > 0.1, errors
     assert abs(errors["gradient"][2]) < 1e-3, errors  # its support whole (the first missing row at h): exact
+    assert np.abs(errors["quadratic"]).max() < 1e-9, errors
 
 
 def test_geometric_pair_viscosity_on_a_bingham_channel():

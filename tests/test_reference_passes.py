@@ -231,6 +231,9 @@ CASES = {
                                         {"kernel_correction": "gradient"}),
     "3d_box_yield_gradient_corrected_stress": (_box3d, YIELD, "stress_tensor", "wendland_c2", False,
                                                {"kernel_correction": "gradient"}),
+    # the velocity gradient of a quadratic fit (kernel_correction = "quadratic", 2D)
+    "2d_box_yield_quadratic": (_box2d, YIELD, "morris_full", "wendland_c2", False,
+                               {"kernel_correction": "quadratic"}),
     # the walls' gradient from their ghost fit and the pair viscosity at the pair's shear
     # rate (the yield-stress channels' defaults), 2D and 3D
     "2d_channel_yield_fit_pair_rate": (_channel2d, YIELD, "morris_full", "wendland_c2", False,
@@ -496,10 +499,12 @@ def assert_fit(engine, reference, fallback, cond, what):
     return int(well.sum()), int((~well & ~singular).sum()), int(singular.sum())
 
 
-def reference_pass_a(c: Case, vvisc: np.ndarray, diffusion: bool = True, ghost_grad=None, fitted=None):
+def reference_pass_a(c: Case, vvisc: np.ndarray, diffusion: bool = True, ghost_grad=None, fitted=None,
+                     quadratic: bool = True):
     """drho/dt (continuity + Molteni & Colagrossi), grad v from ``vvisc``, D, |D|, eta, S, T.
     With ``wall_gradient = fit``, wall rows with a fit (``fitted``) take ``ghost_grad``
-    (n, 3, 3) as their velocity gradient."""
+    (n, 3, 3) as their velocity gradient; ``quadratic = False`` leaves out the quadratic
+    fit of ``kernel_correction = "quadratic"``."""
     h = c.h
     vol = c.mass / c.rho_in  # pass A reads the walls' stored densities
     F, rij = c.F, c.rij
@@ -518,6 +523,8 @@ def reference_pass_a(c: Case, vvisc: np.ndarray, diffusion: bool = True, ghost_g
     dv = vvisc[None, :, :] - vvisc[:, None, :]
     G = np.einsum("j,ija,ijb->iab", vol, dv, grad_w)
     G = np.einsum("iac,icb->iab", G, reference_correction(c))
+    if quadratic and c.scenario.numerics.kernel_correction == "quadratic":
+        G = reference_quadratic_gradient(c, vvisc, G)
     if c.wall_fit_gradient and ghost_grad is not None:
         G = np.where((c.wall & fitted)[:, None, None], ghost_grad, G)
     D = G + np.transpose(G, (0, 2, 1))
@@ -546,6 +553,31 @@ def reference_correction(c: Case) -> np.ndarray:
         w = np.clip((np.linalg.eigvalsh(m[i]).min() - 0.2) / 0.2, 0.0, 1.0)
         if w > 0:
             out[i, :d, :d] = w * np.linalg.inv(m[i]) + (1 - w) * np.eye(d)
+    return out
+
+
+def reference_quadratic_gradient(c: Case, vvisc, linear):
+    """The 2D velocity gradient of the quadratic weighted least-squares fit
+    ``v_j - v_i = g (x_j - x_i) + (x_j - x_i)^T H (x_j - x_i) / 2`` (weights ``-V_j F_ij``),
+    solved here as the whole 5x5 normal equations, on fluid rows whose moment's smallest
+    eigenvalue is at least 0.4 (``linear``, the B-corrected gradient, elsewhere); blended
+    ``g1 + w (g - g1)`` with ``w = (lam_min(C) / h^2 - 5e-4) / 5e-4`` in [0, 1], ``C`` the
+    Schur complement of the curvature block."""
+    out = linear.copy()
+    vol = c.mass / c.rho_in
+    for i in np.flatnonzero(c.fluid):
+        nb = c.near[i]
+        r = c.rij[i, nb, :2]
+        w = -vol[nb] * c.F[i, nb]
+        if np.linalg.eigvalsh(np.einsum("j,ja,jb->ab", w, r, r)).min() < 0.4:
+            continue
+        p = np.c_[-r, 0.5 * r[:, 0] ** 2, r[:, 0] * r[:, 1], 0.5 * r[:, 1] ** 2]
+        a = np.einsum("j,ja,jb->ab", w, p, p)
+        schur = a[2:, 2:] - a[2:, :2] @ np.linalg.solve(a[:2, :2], a[:2, 2:])
+        blend = np.clip((np.linalg.eigvalsh(schur).min() / c.h**2 - 5e-4) / 5e-4, 0.0, 1.0)
+        dv = vvisc[nb, :2] - vvisc[i, :2]
+        fit = np.linalg.solve(a, np.einsum("j,ja,jc->ac", w, p, dv))  # (5, 2): g rows, then H
+        out[i, :2, :2] = linear[i, :2, :2] + blend * (fit[:2].T - linear[i, :2, :2])
     return out
 
 
@@ -717,6 +749,8 @@ def test_density_rate_and_gradient(case):
     drho, shear, eta, stress, stress_t = reference_pass_a(case, out["vvisc"], **ghost)
     assert_close(out["drho"], drho, "drho/dt")
     assert rel_gap(reference_pass_a(case, out["vvisc"], diffusion=False, **ghost)[0], drho) > 1e3 * RTOL
+    if case.scenario.numerics.kernel_correction == "quadratic":  # the curvature terms are visible
+        assert rel_gap(reference_pass_a(case, out["vvisc"], quadratic=False, **ghost)[1], shear) > 1e3 * RTOL
     if case.wall_fit_gradient:  # the walls' fitted gradients are visible in their |D|
         assert rel_gap(reference_pass_a(case, out["vvisc"])[1], shear, case.wall_near_fluid) > 1e3 * RTOL
     # the ghost velocities matter: the gradient from the walls' own velocities is far off
