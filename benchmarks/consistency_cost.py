@@ -3,7 +3,8 @@
     python benchmarks/consistency_cost.py [--rounds 3] [--quick] [--channel]
 
 For each scene it builds one simulation per option set (plain; the kernel correction; the
-correction in the velocity gradient only; the geometric pair viscosity; both), warms each
+correction in the velocity gradient only; the gradient of a quadratic fit; the geometric
+pair viscosity; both), warms each
 up (compilation excluded), then times a fixed number of steps of each in turn, round after
 round, so machine noise falls on all alike.
 Reported: particle-steps per second, median over the rounds, and the ratio to plain.
@@ -11,7 +12,8 @@ Writes ``benchmarks/results/consistency_cost.md``.
 
 Scenes: the 2D dam break at dx = a/40 (Newtonian, explicit), the 2D slump at H/dx = 20
 (Bingham, explicit viscous limit), and a Poiseuille channel at 40 across with the implicit
-viscous step (the corrected pair factor in its matrix-free product).
+viscous step (the corrected pair factor in its matrix-free product; the quadratic fit is
+refused there, "-" in the table).
 
 ``--channel``: instead, the Mendes-Dutra J = 10 channel at 40 across (explicit) with its
 defaults (the kernel correction and the pair shear rate, a law evaluation per pair), the
@@ -26,6 +28,8 @@ import statistics
 import time
 from pathlib import Path
 
+from pydantic import ValidationError
+
 import sphflow
 from sphflow.runner import Simulation
 
@@ -36,6 +40,7 @@ OPTIONS = {
     "plain": {},
     "kernel_correction": {"kernel_correction": True},
     "gradient_only": {"kernel_correction": "gradient"},
+    "quadratic": {"kernel_correction": "quadratic"},
     "geometric": {"viscosity_mean": "geometric"},
     "both": {"kernel_correction": True, "viscosity_mean": "geometric"},
 }
@@ -84,16 +89,19 @@ def main() -> None:
         steps = steps // 10 if args.quick else steps
         sims = {}
         for name, opts in options.items():
-            sims[name] = Simulation(build(opts, args.quick))
+            try:
+                sims[name] = Simulation(build(opts, args.quick))
+            except ValidationError:  # an option this scene refuses
+                continue
             _steps(sims[name], 10)  # compiles on the first
-        rates = {name: [] for name in options}
+        rates = {name: [] for name in sims}
         for _ in range(args.rounds):
             for name, sim in sims.items():
                 t0 = time.perf_counter()
                 _steps(sim, steps)
                 rates[name].append(sim.state.n * steps / (time.perf_counter() - t0))
         med = {name: statistics.median(r) for name, r in rates.items()}
-        cells = [f"{med[n]:,.0f} ({med[n] / med[base]:.2f})" for n in options]
+        cells = [f"{med[n]:,.0f} ({med[n] / med[base]:.2f})" if n in med else "-" for n in options]
         lines.append(f"| {scene} | {sims[base].state.n:,} | " + " | ".join(cells) + " |")
         print(lines[-1], flush=True)
     RESULTS.mkdir(exist_ok=True)

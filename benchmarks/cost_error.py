@@ -135,8 +135,9 @@ YIELDING = {"mendes_dutra_channel", "bingham_channel", "mendes_dutra_j10_channel
 #: the consistency options of issue 13, beside the default at every resolution (default kernel)
 CONSISTENCY = ({"kernel_correction": True}, {"viscosity_mean": "geometric"},
                {"kernel_correction": True, "viscosity_mean": "geometric"})
-#: the free-surface flows also take the correction in the velocity gradient alone (the pair terms plain)
-SURFACE_CONSISTENCY = ({"kernel_correction": "gradient"},)
+#: the free-surface flows also take the correction in the velocity gradient alone (the pair terms plain),
+#: and the gradient of a quadratic fit (2D)
+SURFACE_CONSISTENCY = ({"kernel_correction": "gradient"}, {"kernel_correction": "quadratic"})
 SURFACES = {"slump", "spread"}
 #: the yield-stress channels' defaults are the correction with the pair shear rate (sphflow.scenes.poiseuille):
 #: beside them, the defaults before (plain kernel, geometric mean), the correction with the geometric mean,
@@ -282,6 +283,9 @@ def main() -> None:
                     "and implicit WCSPH")
     ap.add_argument("--solvers", nargs="*", choices=list(PRESSURE_ROWS), default=list(PRESSURE_ROWS),
                     help="with --pressure: only these solvers' rows (with --merge the others' are kept)")
+    ap.add_argument("--only", nargs="*", default=None, metavar="LABEL",
+                    help="only the option rows with these labels (as in the tables: default, "
+                    "kernel_correction=quadratic, ...); with --merge the cases' other rows are kept")
     ap.add_argument("--merge", action="store_true",
                     help="keep the other cases' rows of the existing CSV (rerun some cases only)")
     args = ap.parse_args()
@@ -308,6 +312,8 @@ def main() -> None:
         kernels = KERNELS[:2] if args.quick else KERNELS
         for n in resolutions:
             for kernel in kernels[:1] if args.consistency else kernels:
+                if args.only is not None and "default" not in args.only:
+                    break
                 rows.append(measure(case, builder, n, args.quick, kernel, {}))
                 print(rows[-1], flush=True)
             # the consistency options, and the implicit viscous step, beside the default
@@ -317,6 +323,8 @@ def main() -> None:
                 extra += SURFACE_CONSISTENCY
             if not args.consistency:
                 extra.append(IMPLICIT)
+            if args.only is not None:
+                extra = [o for o in extra if _label(o) in args.only]
             for options in extra:
                 rows.append(measure(case, builder, n, args.quick, KERNELS[0], options))
                 print(rows[-1], flush=True)
@@ -328,7 +336,8 @@ def main() -> None:
             print(rows[-1], flush=True)
     if args.merge and (RESULTS / "cost_error.csv").exists():
         with (RESULTS / "cost_error.csv").open() as fh:
-            rerun = {_label(PRESSURE_ROWS[name]) for name in args.solvers} if args.pressure else None
+            rerun = {_label(PRESSURE_ROWS[name]) for name in args.solvers} if args.pressure else \
+                (set(args.only) if args.only is not None else None)
             kept = [r for r in csv.DictReader(fh)
                     if r["case"] not in args.cases or (rerun is not None and r["options"] not in rerun)]
         for r in kept:

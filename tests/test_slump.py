@@ -83,6 +83,19 @@ def test_slump_2d_three_yield_stresses(t_star):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("t_star", [0.1, 0.15, 0.2])
+def test_slump_2d_quadratic_gradient(t_star):
+    """With the velocity gradient of a quadratic fit (``kernel_correction = "quadratic"``)
+    the columns at H/dx 20 come within issue 13's 0.015 of Pashias at all three yield
+    stresses: measured s' - s'_P = +0.0034 / +0.0132 / -0.0118 (off, the default:
+    -0.013 / +0.0004 / -0.030). Not the default: the Roussel & Coussot spread runs 3.55 %
+    long with it at H/dx 20 (docs/benchmarks.md)."""
+    s_sph, _, ds = slump(t_star, 20, kernel_correction="quadratic")
+    assert abs(s_sph - reference_slump(t_star, 2)) <= 0.015, s_sph
+    assert ds.attrs["stopped_at_rest_s"] > 0
+
+
+@pytest.mark.slow
 def test_slump_3d_cylinder():
     """Against the von Mises relation 1 - sqrt(3) t (1 - ln(sqrt(3) t)) = 0.286 at t = 0.2."""
     _check(0.2, 10, dim=3, floor_length=0.3)
