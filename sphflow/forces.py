@@ -22,8 +22,8 @@ cost 1.5 % of the effective viscosity at h = 3 dx).
 Optional numerical terms: Monaghan (1992) artificial viscosity (on fluid-wall pairs with the
 wall's velocity, its ghost velocity, the fluid's mirrored or none: ``WALL_AV_*``) and Molteni & Colagrossi (2009) density diffusion. Optional
 consistency terms: the kernel-gradient correction (Bonet & Lok 1999, ``B_i grad W`` in the
-velocity gradient, the pair mean ``(B_i + B_j)/2`` in the viscous pair terms; see
-:func:`correction_tensor`). The Morris term's pair viscosity is a mean of the two
+velocity gradient, the pair mean ``(B_i + B_j)/2`` in the Morris and stress pair terms,
+``T_i B_i + T_j B_j`` in the nested one; see :func:`correction_tensor`). The Morris term's pair viscosity is a mean of the two
 (:func:`pair_viscosity`, geometric by default) or the law at the pair's own shear rate
 (:func:`pair_shear_rate_viscosity`, the yield-stress channels' default). With a heat model, :func:`heat_rates` walks the same lists for
 ``dT/dt`` (a separate pass, so isothermal runs carry no heat code in pass B).
@@ -187,22 +187,6 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
         mxy = 0.0
         mxz = 0.0
         myz = 0.0
-        # third and fourth moments and the velocity's second moments of the quadratic fit
-        qxxx = 0.0
-        qxxy = 0.0
-        qxyy = 0.0
-        qyyy = 0.0
-        rxxxx = 0.0
-        rxxxy = 0.0
-        rxxyy = 0.0
-        rxyyy = 0.0
-        ryyyy = 0.0
-        suxx = 0.0
-        suxy = 0.0
-        suyy = 0.0
-        svxx = 0.0
-        svxy = 0.0
-        svyy = 0.0
         count = 0
         near_fluid = fluid_i  # a wall row: whether any fluid particle lies within h
         c = cell_of[i]
@@ -239,27 +223,6 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
                         mzz += vf * rz * rz
                         mxz += vf * rx * rz
                         myz += vf * ry * rz
-                    if quadratic:
-                        wxx = vf * rx * rx
-                        wxy = vf * rx * ry
-                        wyy = vf * ry * ry
-                        qxxx += wxx * rx
-                        qxxy += wxy * rx
-                        qxyy += wxy * ry
-                        qyyy += wyy * ry
-                        rxxxx += wxx * rx * rx
-                        rxxxy += wxx * rx * ry
-                        rxxyy += wxx * ry * ry
-                        rxyyy += wxy * ry * ry
-                        ryyyy += wyy * ry * ry
-                        du = vvisc[j, 0] - uvi
-                        dv = vvisc[j, 1] - vvi
-                        suxx += wxx * du
-                        suxy += wxy * du
-                        suyy += wyy * du
-                        svxx += wxx * dv
-                        svxy += wxy * dv
-                        svyy += wyy * dv
                 if gradient:
                     du = vj * f * (vvisc[j, 0] - uvi)
                     dv = vj * f * (vvisc[j, 1] - vvi)
@@ -291,10 +254,9 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
             if gradient:
                 gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = corrected_gradient(
                     gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz, kcorr, i)
-                if quadratic:
-                    gxx, gxy, gyx, gyy = quadratic_gradient(
-                        gxx, gxy, gyx, gyy, kcorr, i, mxx, myy, mxy, (qxxx, qxxy, qxyy, qyyy),
-                        (rxxxx, rxxxy, rxxyy, rxyyy, ryyyy), (suxx, suxy, suyy), (svxx, svxy, svyy), h2)
+                if quadratic and count <= capacity:  # (else the caller grows the lists and repeats)
+                    gxx, gxy, gyx, gyy = quadratic_row_gradient(i, gxx, gxy, gyx, gyy, pos, vvisc, mass, rho, nbr,
+                                                                nbr_f, nbr_n, grid.periodic, grid.length, kcorr, h2)
         if gradient and wall_fit_gradient and not fluid_i and ghost_fitted[i] != 0:
             # the gradient of the ghost velocity's fit at the wall particle (sphflow.boundary):
             # the wall's own kernel sum is cut off at the wall's outer edge
@@ -446,6 +408,62 @@ _LINEAR = 5e-4
 
 
 @jit
+def quadratic_row_gradient(i, gxx, gxy, gyx, gyy, pos, vel, mass, rho, nbr, nbr_f, nbr_n, periodic, length, kcorr,
+                           h2):
+    """:func:`quadratic_gradient` of the velocity ``vel`` at fluid row ``i``, its moments summed
+    over the row's stored neighbours (pass A's lists; pass A and the implicit step's Picard
+    update both call it), from the linear fit's ``(gxx, gxy, gyx, gyy)``."""
+    mxx = 0.0
+    myy = 0.0
+    mxy = 0.0
+    qxxx = 0.0
+    qxxy = 0.0
+    qxyy = 0.0
+    qyyy = 0.0
+    rxxxx = 0.0
+    rxxxy = 0.0
+    rxxyy = 0.0
+    rxyyy = 0.0
+    ryyyy = 0.0
+    suxx = 0.0
+    suxy = 0.0
+    suyy = 0.0
+    svxx = 0.0
+    svxy = 0.0
+    svyy = 0.0
+    for k in range(nbr_n[i]):
+        j = nbr[i, k]
+        rx, ry, _ = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2], periodic[0],
+                                  periodic[1], periodic[2], length[0], length[1], length[2])
+        w = -mass[j] / rho[j] * nbr_f[i, k]  # the moment's weight -V_j F_ij (positive)
+        wxx = w * rx * rx
+        wxy = w * rx * ry
+        wyy = w * ry * ry
+        mxx += wxx
+        myy += wyy
+        mxy += wxy
+        qxxx += wxx * rx
+        qxxy += wxy * rx
+        qxyy += wxy * ry
+        qyyy += wyy * ry
+        rxxxx += wxx * rx * rx
+        rxxxy += wxx * rx * ry
+        rxxyy += wxx * ry * ry
+        rxyyy += wxy * ry * ry
+        ryyyy += wyy * ry * ry
+        du = vel[j, 0] - vel[i, 0]
+        dv = vel[j, 1] - vel[i, 1]
+        suxx += wxx * du
+        suxy += wxy * du
+        suyy += wyy * du
+        svxx += wxx * dv
+        svxy += wxy * dv
+        svyy += wyy * dv
+    return quadratic_gradient(gxx, gxy, gyx, gyy, kcorr, i, mxx, myy, mxy, (qxxx, qxxy, qxyy, qyyy),
+                              (rxxxx, rxxxy, rxxyy, rxyyy, ryyyy), (suxx, suxy, suyy), (svxx, svxy, svyy), h2)
+
+
+@jit
 def quadratic_gradient(gxx, gxy, gyx, gyy, kcorr, i, mxx, myy, mxy, q, r, su, sv, h2):
     """The 2D velocity gradient of a quadratic weighted least-squares fit (exact for
     quadratic fields), from the linear fit's ``G B_i`` (:func:`corrected_gradient`).
@@ -514,11 +532,20 @@ def quadratic_gradient(gxx, gxy, gyx, gyy, kcorr, i, mxx, myy, mxy, q, r, su, sv
 
 
 @jit
+def correction_times(kcorr, i, rx, ry, rz):
+    """``B_i r`` (the identity's rows give ``r``: walls, and fluid rows without the correction)."""
+    return (kcorr[i, 0] * rx + kcorr[i, 3] * ry + kcorr[i, 4] * rz,
+            kcorr[i, 3] * rx + kcorr[i, 1] * ry + kcorr[i, 5] * rz,
+            kcorr[i, 4] * rx + kcorr[i, 5] * ry + kcorr[i, 2] * rz)
+
+
+@jit
 def pair_correction(kcorr, i, j, fluid_j, rx, ry, rz):
     """The corrected pair direction ``g = (B_i + B_j)/2 r_ij`` (so ``F_ij g`` replaces
     ``grad_i W_ij`` with a factor symmetric in ``i, j``: momentum stays conserved and the
-    viscous operator symmetric) and the Morris factor ``s = r . g / r^2`` (the
-    Laplacian's second moment along the pair). For a wall neighbour (not ``fluid_j``)
+    viscous operator symmetric; the stress_tensor scheme's divergence) and the Morris
+    factor ``s = r . g / r^2`` (the Laplacian's second moment along the pair). The nested
+    term takes ``T_i B_i + T_j B_j`` instead (:func:`correction_times`). For a wall neighbour (not ``fluid_j``)
     ``B_i`` alone: a wall particle's own kernel sum is cut off at the wall's outer edge,
     and walls stand in for the fluid's continuation."""
     w = 0.5 if fluid_j else 0.0  # the share of B_j
@@ -811,19 +838,25 @@ def accelerations(ps, grid, nb, phys, viscous):
                 ay += fv * duy
                 az += fv * duz
                 if scheme == MORRIS_FULL:
-                    # the nested term with its capped viscosity (nested_viscosity_share)
+                    # the nested term with its capped viscosity (nested_viscosity_share), as
+                    # s_i T_i B_i r_ij + s_j T_j B_j r_ij: minus the adjoint of the corrected
+                    # gradient (the implicit operator symmetric; B = I without the correction)
                     fs = mj * inv_rhoj * inv_rhoi * f
                     si = share[i]
                     sj = share[j]
-                    ax += fs * ((si * stress_t[i, 0] + sj * stress_t[j, 0]) * gx
-                                + (si * stress_t[i, 1] + sj * stress_t[j, 1]) * gy
-                                + (si * stress_t[i, 2] + sj * stress_t[j, 2]) * gz)
-                    ay += fs * ((si * stress_t[i, 3] + sj * stress_t[j, 3]) * gx
-                                + (si * stress_t[i, 4] + sj * stress_t[j, 4]) * gy
-                                + (si * stress_t[i, 5] + sj * stress_t[j, 5]) * gz)
-                    az += fs * ((si * stress_t[i, 6] + sj * stress_t[j, 6]) * gx
-                                + (si * stress_t[i, 7] + sj * stress_t[j, 7]) * gy
-                                + (si * stress_t[i, 8] + sj * stress_t[j, 8]) * gz)
+                    if pair_corrected:
+                        gix, giy, giz = correction_times(kcorr, i, rx, ry, rz)
+                        gjx, gjy, gjz = correction_times(kcorr, j, rx, ry, rz)
+                    else:
+                        gix = gjx = rx
+                        giy = gjy = ry
+                        giz = gjz = rz
+                    ax += fs * (si * (stress_t[i, 0] * gix + stress_t[i, 1] * giy + stress_t[i, 2] * giz)
+                                + sj * (stress_t[j, 0] * gjx + stress_t[j, 1] * gjy + stress_t[j, 2] * gjz))
+                    ay += fs * (si * (stress_t[i, 3] * gix + stress_t[i, 4] * giy + stress_t[i, 5] * giz)
+                                + sj * (stress_t[j, 3] * gjx + stress_t[j, 4] * gjy + stress_t[j, 5] * gjz))
+                    az += fs * (si * (stress_t[i, 6] * gix + stress_t[i, 7] * giy + stress_t[i, 8] * giz)
+                                + sj * (stress_t[j, 6] * gjx + stress_t[j, 7] * gjy + stress_t[j, 8] * gjz))
             else:
                 fs = mj * inv_rhoj * inv_rhoi * f
                 txx = sxx + stress[j, 0]

@@ -98,7 +98,7 @@ from numba.extending import overload
 from sphflow._jit import jit, pjit, prange
 from sphflow.boundary import wall_ghost_velocity
 from sphflow.forces import (MORRIS_FULL, corrected_gradient, deformation_intensity, minimum_image,
-                            nested_viscosity_share, pair_correction, pair_viscosity)
+                            nested_viscosity_share, pair_correction, pair_viscosity, quadratic_row_gradient)
 from sphflow.particles import FLUID
 from sphflow.rheology import viscosity_at
 from sphflow.state import AcousticViscousSolver, NoViscousSolver
@@ -205,8 +205,8 @@ def _viscous_coefficients(ps, grid, nb, phys, vs):
 
     - ``nb.pair_c``: the Morris coefficient ``c_ij = m_j eta_ij |F_ij| s_ij / (rho_i rho_j)``
       (``eta_ij`` the pair viscosity, ``s_ij`` the kernel correction's factor, 1 without it);
-    - ``nb.pair_g``: the nested divergence's pair vector ``m_j F_ij g_ij / (rho_i rho_j)``
-      (``g_ij`` the pair direction, corrected or ``r_ij``);
+    - ``nb.pair_g``: the nested divergence's pair vector ``m_j F_ij r_ij / (rho_i rho_j)``
+      (with the correction, ``T_j B_j`` multiplies it: :func:`_transposed_gradient`);
     - ``nb.pair_w``: the velocity gradient's weight ``V_j F_ij r_ij`` (``B_i`` after the sum);
     - per fluid row: ``vs.morris_diag`` ``d_i = sum_j c_ij`` (walls included), ``vs.mirror``
       the walls' mirror ``sum_w c_iw beta_iw`` (:func:`_mirror_ratio`) and ``vs.nested_sum``
@@ -267,16 +267,12 @@ def _viscous_coefficients(ps, grid, nb, phys, vs):
             fs = vf * inv_rhoi
             c = -fs * pair_viscosity(mean, eta[i], eta[j])
             if pair_corrected:
-                gx, gy, gz, sc = pair_correction(kcorr, i, j, kind[j] == FLUID, rx, ry, rz)
-                c *= sc
-            else:
-                gx = rx
-                gy = ry
-                gz = rz
+                c *= pair_correction(kcorr, i, j, kind[j] == FLUID, rx, ry, rz)[3]
             pair_c[i, k] = c
-            gx *= fs
-            gy *= fs
-            gz *= fs
+            # plain: the correction of the nested divergence is in T_j B_j (_transposed_gradient)
+            gx = fs * rx
+            gy = fs * ry
+            gz = fs * rz
             pair_g[i, k, 0] = gx
             pair_g[i, k, 1] = gy
             pair_g[i, k, 2] = gz
@@ -368,10 +364,13 @@ def _transposed_gradient(ps, nb, phys, x, walls_on, tg):
     nested term's share, :func:`sphflow.forces.nested_viscosity_share`), from the pair
     weights (:func:`_row_gradient`); wall velocities enter through ``x``'s wall rows. Wall
     rows get their pass-A value (``s_i stress_t``) with ``walls_on``, else 0. The gradient
-    is corrected only where the pair terms are (``kernel_correction = "full"``): with
-    ``"gradient"`` the divergence is plain, and a corrected gradient beside it made the
-    operator unsymmetric (2.9e-3 relative on a slump; the Picard update still takes the
-    corrected ``|D|``)."""
+    is corrected only where the pair terms are (``kernel_correction = "full"``), and there
+    ``tg`` holds ``T_i B_i``: the divergence ``sum_j (T_i B_i + T_j B_j) . pair_g`` is then
+    minus the adjoint of the corrected gradient, and the operator symmetric (with
+    ``(B_i + B_j)/2`` in the divergence it was 1.6e-2 off, relative, on a slump). With
+    ``"gradient"`` the divergence is plain, and so is the gradient beside it (a corrected
+    one made the operator 2.9e-3 unsymmetric; the Picard update still takes the corrected
+    ``|D|``)."""
     kind = ps.kind
     eta = ps.eta
     stress_t = ps.stress_t
@@ -390,15 +389,11 @@ def _transposed_gradient(ps, nb, phys, x, walls_on, tg):
         gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = _row_gradient(i, nbr, nbr_n, pair_w, x, three_d,
                                                                     corrected, kcorr)
         e = eta[i] * share[i]
-        tg[i, 0] = e * gxx
-        tg[i, 1] = e * gyx
-        tg[i, 2] = e * gzx
-        tg[i, 3] = e * gxy
-        tg[i, 4] = e * gyy
-        tg[i, 5] = e * gzy
-        tg[i, 6] = e * gxz
-        tg[i, 7] = e * gyz
-        tg[i, 8] = e * gzz
+        t = (e * gxx, e * gyx, e * gzx, e * gxy, e * gyy, e * gzy, e * gxz, e * gyz, e * gzz)
+        if corrected:  # T B_i: the same right product as the gradient's
+            t = corrected_gradient(t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7], t[8], kcorr, i)
+        for a in range(9):
+            tg[i, a] = t[a]
 
 
 @pjit
@@ -704,9 +699,10 @@ def _residual(ps, grid, nb, phys, vs, dt):
 
 
 @pjit
-def _update_viscosity(ps, nb, phys, x):
+def _update_viscosity(ps, grid, nb, phys, x):
     """``|D|`` and ``eta`` of fluid rows from the velocity ``x`` (wall rows: their ghost
-    velocities), with the step's pair weights; returns the largest relative change of ``eta``."""
+    velocities), with the step's pair weights (and pass A's quadratic fit with
+    ``kernel_correction = "quadratic"``); returns the largest relative change of ``eta``."""
     kind = ps.kind
     eta = ps.eta
     shear_rate = ps.shear_rate
@@ -716,6 +712,12 @@ def _update_viscosity(ps, nb, phys, x):
     nbr_n = nb.nbr_n
     pair_w = nb.pair_w
     corrected = phys.corrected
+    quadratic = phys.quadratic
+    pos = ps.pos
+    mass = ps.mass
+    rho = ps.rho
+    nbr_f = nb.nbr_f
+    h2 = phys.h * phys.h
     three_d = phys.dim == 3
     law = phys.law_id
     law_params = phys.law_params
@@ -726,6 +728,9 @@ def _update_viscosity(ps, nb, phys, x):
             continue
         gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz = _row_gradient(i, nbr, nbr_n, pair_w, x, three_d,
                                                                     corrected, kcorr)
+        if quadratic:
+            gxx, gxy, gyx, gyy = quadratic_row_gradient(i, gxx, gxy, gyx, gyy, pos, x, mass, rho, nbr, nbr_f, nbr_n,
+                                                        grid.periodic, grid.length, kcorr, h2)
         g = deformation_intensity(gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz)
         e = viscosity_at(law, law_params, thermal, temp[i], g)
         change = max(change, abs(e - eta[i]) / max(e, eta[i]))
@@ -853,7 +858,7 @@ def _solve(ps, grid, nb, phys, vs, h, theta, log):
                 if kind[i] != FLUID:
                     for a in range(3):
                         x[i, a] = vvisc[i, a]
-            change = _update_viscosity(ps, nb, phys, x)
+            change = _update_viscosity(ps, grid, nb, phys, x)
             nested_viscosity_share(ps, nb, phys)
             _pair_coefficients(ps, grid, nb, phys, vs)  # the operator follows eta
             if change < vs.picard_tolerance:

@@ -731,9 +731,10 @@ class Numerics(BaseModel):
         "viscosity: the top row of a free surface gets the whole gradient, not half; the pair terms stay plain). "
         "Measured on the slumps at H/dx 20: |s' - s'_Pashias| 0.0014 / 0.0088 / 0.0155 at tau0' 0.1 / 0.15 / "
         "0.2 against 0.013 / 0.0004 / 0.030 off, but the Roussel & Coussot spread 5.3 % long against 0.35 %: "
-        "not a default. 'full': also in the viscous pair terms with the pair mean (B_i + B_j)/2 (explicit and "
-        "implicit; the channels' default). Relaxed to the plain kernel as the moment's smallest eigenvalue "
-        "falls from 0.4 to 0.2 (splashes, corners). 'quadratic' (2D, explicit viscous step): the velocity gradient of "
+        "not a default. 'full': also in the viscous pair terms, with the pair mean (B_i + B_j)/2 (the Morris and stress terms) "
+        "and T_i B_i + T_j B_j (the nested term, so the implicit operator stays symmetric); explicit and implicit; "
+        "the channels' default. Relaxed to the plain kernel as the moment's smallest eigenvalue "
+        "falls from 0.4 to 0.2 (splashes, corners). 'quadratic' (2D): the velocity gradient of "
         "a quadratic weighted least-squares fit over the same neighbours (exact for quadratic fields; where the "
         "support is whole, the same as 'gradient'); under a free surface the linear fit reads the profile's curvature "
         "as shear, this one does not. The pressure term stays uncorrected. true / false stand for 'full' / 'off'.",
@@ -882,11 +883,10 @@ class Scenario(BaseModel):
             raise SpecError(("numerics", "viscosity_mean"), "numerics.viscosity_mean = 'pair_shear_rate' depends on the "
                             "velocity differences; the implicit viscous step needs a linear operator: take "
                             "viscosity_solver = 'explicit' or another mean")
-        if num.kernel_correction == "quadratic" and (d != 2 or num.viscosity_solver != "explicit"):
+        if num.kernel_correction == "quadratic" and d != 2:
             raise SpecError(("numerics", "kernel_correction"), "numerics.kernel_correction = 'quadratic' (the "
-                            "velocity gradient of a quadratic fit) is written for 2D scenes with the explicit "
-                            f"viscous step (got {d}D, viscosity_solver = {num.viscosity_solver!r}): take 'gradient' "
-                            "or 'full' there")
+                            f"velocity gradient of a quadratic fit) is written for 2D scenes (got {d}D): take "
+                            "'gradient' or 'full' there")
         if num.viscosity_solver != "explicit" and num.viscous_scheme == "stress_tensor":
             raise SpecError(("numerics", "viscosity_solver"), "numerics.viscosity_solver: the implicit viscous step takes the morris and morris_full "
                              "schemes, not stress_tensor")

@@ -226,19 +226,15 @@ def test_picard_iterations_and_auto():
     assert water.attrs["implicit_viscous_steps"] == 0
 
 
-FULL_CORRECTION_UNSYMMETRIC = pytest.mark.xfail(
-    strict=True, reason="the full correction's nested operator takes B_i in the gradient and (B_i + B_j)/2 in "
-    "the divergence, which are not adjoint: 1.6e-2 relative asymmetry measured on this slump")
-
-
 @pytest.mark.parametrize("scene,correction", [("slump", "off"), ("periodic_channel_3d", "off"),
-                                              ("slump", "gradient"),
-                                              pytest.param("slump", "full", marks=FULL_CORRECTION_UNSYMMETRIC)])
+                                              ("slump", "gradient"), ("slump", "full")])
 def test_operator_is_symmetric_and_positive_in_the_mass_inner_product(scene, correction):
     """``<y, B x>_M = <x, B y>_M`` and ``<x, B x>_M > <x, x>_M`` for random fields (fluid
     rows; walls held at zero), with a yield-stress law, the nested term, walls and, in
     3D, periodic axes: what conjugate gradients needs. With the correction in the
-    gradient alone the operator is the plain one at the corrected viscosity."""
+    gradient alone the operator is the plain one at the corrected viscosity; with the
+    full correction the nested divergence takes ``T_i B_i + T_j B_j``, minus the adjoint
+    of the corrected gradient (with ``(B_i + B_j)/2`` there it was 1.6e-2 off, relative)."""
     law = {"model": "mendes_dutra", "J": 100.0, "n": 0.5, "tau0": 50.0, "K": 5.0}
     if scene == "slump":
         s = sphflow.scenes.slump(dx=0.01, rheology=law, viscosity_solver="implicit", kernel_correction=correction)
@@ -267,6 +263,30 @@ def test_operator_is_symmetric_and_positive_in_the_mass_inner_product(scene, cor
     assert ybx == pytest.approx(xby, rel=1e-10)
     assert xbx > float(np.sum(m * x * x))  # the viscous part dissipates
     assert xbx > 10 * float(np.sum(m * x * x))  # and at this dt it dominates: a stiff system
+
+
+def test_picard_update_takes_the_quadratic_fit():
+    """With ``kernel_correction = "quadratic"`` the implicit step's Picard update computes
+    ``|D|`` and ``eta`` from its velocity as pass A does (the same quadratic fit over the
+    stored lists): given pass A's velocities it returns pass A's values, and without the
+    fit (``"gradient"``'s linear one) it would not."""
+    law = {"model": "mendes_dutra", "J": 100.0, "n": 0.5, "tau0": 50.0, "K": 5.0}
+    s = sphflow.scenes.slump(dx=0.01, rheology=law, viscosity_solver="implicit", kernel_correction="quadratic")
+    sim = Simulation(s)
+    st = sim.state
+    fluid = st.kind == FLUID
+    rng = np.random.default_rng(5)
+    st.vel[fluid, :2] += rng.normal(scale=0.01, size=(fluid.sum(), 2))
+    sim.evaluate(with_gradient=True)
+    shear, eta = st.shear_rate.copy(), st.eta.copy()
+    iv._pair_coefficients(st, sim.grid, sim.neighbours, sim.physics, sim.viscous_solver)
+    x = st.vvisc.copy()  # the fluid's velocities and the walls' ghost velocities, as pass A read them
+    iv._update_viscosity(st, sim.grid, sim.neighbours, sim.physics, x)
+    assert np.allclose(st.shear_rate[fluid], shear[fluid], rtol=1e-12, atol=0.0)
+    assert np.allclose(st.eta[fluid], eta[fluid], rtol=1e-12, atol=0.0)
+    linear = sim.physics._replace(quadratic=False)
+    iv._update_viscosity(st, sim.grid, sim.neighbours, linear, x)
+    assert np.abs(st.shear_rate[fluid] / shear[fluid] - 1).max() > 1e-3
 
 
 @pytest.mark.parametrize("nested", ["particle", "capped"])

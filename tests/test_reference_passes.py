@@ -664,8 +664,10 @@ def reference_pass_b(c: Case, rho, p, vvisc, eta, stress, stress_t, monaghan: bo
         acc += np.einsum("ij,ij,ijk->ik", inv * reference_pair_viscosity(c, eta, shear, stress_t, vvisc), rgw, vvij)
     if scheme == "morris_full":
         # the nested term's viscosity capped by the particle's Morris pair viscosities
+        # with the correction in the pair terms as T_i B_i + T_j B_j (the identity on walls)
         T = stress_t.reshape(-1, 3, 3) * reference_nested_share(c, eta)[:, None, None]
-        acc += np.einsum("ij,ijab,ijb->ia", inv, T[:, None] + T[None, :], grad_w)
+        tb = np.einsum("iab,ibc->iac", T, b)
+        acc += np.einsum("ij,ijab,ijb->ia", inv, tb[:, None] + tb[None, :], F[..., None] * rij)
     if scheme == "stress_tensor":
         s = stress
         S = np.stack([s[:, [0, 3, 4]], s[:, [3, 1, 5]], s[:, [4, 5, 2]]], axis=1)

@@ -61,21 +61,14 @@ def test_kernel_correction_takes_the_old_booleans():
         assert Scenario.model_validate(spec).numerics.kernel_correction == mode
 
 
-@pytest.mark.parametrize("scene,numerics,named", [
-    ("dam_break", {"dim": 3}, "3D"),
-    ("poiseuille", {"viscosity_solver": "implicit"}, "viscosity_solver = 'implicit'"),
-])
-def test_quadratic_gradient_is_2d_and_explicit(scene, numerics, named):
-    """The quadratic fit is written for 2D and pass A's gradient: a 3D scene or the implicit
-    viscous step (whose Picard update has its own gradient) is refused, the field named."""
-    dim = numerics.pop("dim", 2)
-    kw = {"dx": 0.2, "t_end": 0.01} if scene == "dam_break" else {"t_end": 0.01}
-    spec = json.loads(getattr(sphflow.scenes, scene)(dim=dim, **kw).model_dump_json())
-    spec["numerics"].update(numerics, kernel_correction="quadratic")
+def test_quadratic_gradient_is_2d():
+    """The quadratic fit is written for 2D: a 3D scene is refused, the field named."""
+    spec = json.loads(sphflow.scenes.dam_break(dim=3, dx=0.2, t_end=0.01).model_dump_json())
+    spec["numerics"]["kernel_correction"] = "quadratic"
     with pytest.raises(ValidationError) as info:
         Scenario.model_validate(spec)
     msg = str(info.value)
-    assert "numerics.kernel_correction = 'quadratic'" in msg and named in msg, msg
+    assert "numerics.kernel_correction = 'quadratic'" in msg and "3D" in msg, msg
     spec["numerics"]["kernel_correction"] = "gradient"
     Scenario.model_validate(spec)
 
