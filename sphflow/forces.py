@@ -510,25 +510,26 @@ def quadratic_gradient(gxx, gxy, gyx, gyy, kcorr, i, mxx, myy, mxy, q, r, su, sv
                 0.0), 1.0)
     if w == 0.0:
         return gxx, gxy, gyx, gyy
-    i00, i11, i22, i01, i02, i12 = _symmetric_inverse(c00, c11, c22, c01, c02, c12)
-    # u: H = C^-1 (S - A^T g1), then g = g1 - K H
-    s0 = 0.5 * su[0] - (ax0 * gxx + ay0 * gxy)
-    s1 = su[1] - (ax1 * gxx + ay1 * gxy)
-    s2 = 0.5 * su[2] - (ax2 * gxx + ay2 * gxy)
-    h0 = w * (i00 * s0 + i01 * s1 + i02 * s2)
-    h1 = w * (i01 * s0 + i11 * s1 + i12 * s2)
-    h2u = w * (i02 * s0 + i12 * s1 + i22 * s2)
-    ux = gxx - (kx0 * h0 + kx1 * h1 + kx2 * h2u)
-    uy = gxy - (ky0 * h0 + ky1 * h1 + ky2 * h2u)
-    s0 = 0.5 * sv[0] - (ax0 * gyx + ay0 * gyy)
-    s1 = sv[1] - (ax1 * gyx + ay1 * gyy)
-    s2 = 0.5 * sv[2] - (ax2 * gyx + ay2 * gyy)
-    h0 = w * (i00 * s0 + i01 * s1 + i02 * s2)
-    h1 = w * (i01 * s0 + i11 * s1 + i12 * s2)
-    h2v = w * (i02 * s0 + i12 * s1 + i22 * s2)
-    vx = gyx - (kx0 * h0 + kx1 * h1 + kx2 * h2v)
-    vy = gyy - (ky0 * h0 + ky1 * h1 + ky2 * h2v)
+    ci = _symmetric_inverse(c00, c11, c22, c01, c02, c12)
+    a = (ax0, ax1, ax2, ay0, ay1, ay2)
+    k = (kx0, kx1, kx2, ky0, ky1, ky2)
+    ux, uy = _curvature_corrected(gxx, gxy, su, a, k, ci, w)
+    vx, vy = _curvature_corrected(gyx, gyy, sv, a, k, ci, w)
     return ux, uy, vx, vy
+
+
+@jit
+def _curvature_corrected(gx, gy, s, a, k, ci, w):
+    """One velocity component of :func:`quadratic_gradient`: ``H = w C^-1 (S - A^T g1)``,
+    then ``g = g1 - K H``; ``a`` and ``k`` the rows of ``A`` and ``K`` (x then y), ``ci`` the
+    inverse of ``C`` as (00, 11, 22, 01, 02, 12)."""
+    s0 = 0.5 * s[0] - (a[0] * gx + a[3] * gy)
+    s1 = s[1] - (a[1] * gx + a[4] * gy)
+    s2 = 0.5 * s[2] - (a[2] * gx + a[5] * gy)
+    h0 = w * (ci[0] * s0 + ci[3] * s1 + ci[4] * s2)
+    h1 = w * (ci[3] * s0 + ci[1] * s1 + ci[5] * s2)
+    h2 = w * (ci[4] * s0 + ci[5] * s1 + ci[2] * s2)
+    return gx - (k[0] * h0 + k[1] * h1 + k[2] * h2), gy - (k[3] * h0 + k[4] * h1 + k[5] * h2)
 
 
 @jit
