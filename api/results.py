@@ -23,7 +23,7 @@ from fastapi import HTTPException
 from api.errors import LimitError, ServiceError
 from api.store import RunStore
 from sphflow import run_status
-from sphflow.integrator import LIMIT_NAMES
+from sphflow.engine.status import LIMIT_NAMES
 from sphflow.netcdf_stream import Layout, layout
 from sphflow.render import FIELDS
 from sphflow.trajectory import LockTimeout, read_run

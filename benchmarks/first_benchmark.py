@@ -24,7 +24,7 @@ import numpy as np
 import sphflow
 from sphflow.analytic import poiseuille_startup
 from sphflow.fields import fluid_mask
-from sphflow.kernels import KERNELS
+from sphflow.engine.kernels import KERNELS
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/implicit_preconditioner.py   # about 5 min, two threads
 
-The operator ``B`` of :mod:`sphflow.implicit_viscosity` (the viscous terms and, with
+The operator ``B`` of :mod:`sphflow.engine.implicit_viscosity` (the viscous terms and, with
 ``pressure_solver = "implicit_wcsph"``, the grad-div term ``dt w D^T M D``) is built column by
 column from the engine's matrix-free product (``_apply``) on a small state taken mid-run, at
 the run's step and at multiples of it. Preconditioned CG in the mass inner product from a
@@ -24,13 +24,16 @@ Cases: the peers' dam break made small (0.3 m x 0.6 m column, dx = 0.02, at 0.1 
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
 
 import sphflow
-from sphflow import implicit_viscosity as iv
-from sphflow.dense import implicit_operator
+from sphflow.engine import implicit_viscosity as iv
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from dense import implicit_operator  # noqa: E402 - the tests' dense copy of the operator
 from sphflow.fields import FLUID
 from sphflow.runner import Simulation
 

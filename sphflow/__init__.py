@@ -9,7 +9,7 @@ Library entry points::
     ds.sph.frame(-1), ds.sph.energy(), ds.sph.plot("speed")   # the ds.sph accessor (sphflow.accessor)
 """
 
-__version__ = "0.1.0"
+from sphflow.version import __version__  # noqa: E402,F401
 
 import os  # noqa: E402
 

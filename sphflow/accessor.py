@@ -27,7 +27,7 @@ import xarray as xr
 
 from sphflow.derived import derive
 from sphflow.fields import KIND_MEANINGS, kind_mask
-from sphflow.interpolation import shepard
+from sphflow.engine.interpolation import shepard
 from sphflow.spec import Scenario
 
 AXES = ("x", "y", "z")
@@ -210,7 +210,7 @@ class SPHAccessor:
     def interpolate(self, field: str, points, frame: int | None = -1, *, time: float | None = None,
                     kind: str = "fluid") -> np.ndarray:
         """The field at ``points`` (p, d) by Shepard-normalised SPH interpolation over the
-        particles of ``kind`` (:func:`sphflow.interpolation.shepard`, the run's kernel and
+        particles of ``kind`` (:func:`sphflow.engine.interpolation.shepard`, the run's kernel and
         support radius; volumes ``m / rho`` with the written density, else ``rho0``; the
         periodic images across a periodic axis included). NaN where no particle is within reach."""
         ds = self._ds

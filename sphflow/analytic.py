@@ -18,8 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sphflow._jit import jit_exact
-from sphflow.rheology import LAWS, apparent_viscosity
+from sphflow.engine.rheology import LAWS, invert_stress
 
 DATA = Path(__file__).resolve().parent / "data"
 
@@ -53,30 +52,10 @@ def couette_startup(y, t, width: float, wall_velocity: float, nu: float, terms: 
     return u
 
 
-@jit_exact
-def _invert_stress(tau, law, params):
-    """Shear rates ``g >= 0`` with ``eta(g) g = tau`` by bisection on ``log g`` (stress monotone in g)."""
-    out = np.zeros(tau.size)
-    for i in range(tau.size):
-        if tau[i] <= 0.0:
-            continue
-        lo = -60.0
-        hi = 60.0
-        for _ in range(200):
-            mid = 0.5 * (lo + hi)
-            g = math.exp(mid)
-            if apparent_viscosity(law, params, g) * g > tau[i]:
-                hi = mid
-            else:
-                lo = mid
-        out[i] = math.exp(0.5 * (lo + hi))
-    return out
-
-
 def shear_rate_for_stress(tau, model: str, params) -> np.ndarray:
     """Invert the flow curve ``tau(g) = eta(g) g`` of a registered law."""
     tau = np.ascontiguousarray(tau, dtype=np.float64)
-    return _invert_stress(tau.ravel(), LAWS[model].law_id, np.ascontiguousarray(params, np.float64)).reshape(tau.shape)
+    return invert_stress(tau.ravel(), LAWS[model].law_id, np.ascontiguousarray(params, np.float64)).reshape(tau.shape)
 
 
 def channel_profile(y, width: float, body_force: float, rho0: float, model: str, params, samples: int = 4001):

@@ -29,7 +29,7 @@ from pydantic import ValidationError
 from sphflow import scenes as scene_module
 from sphflow.fields import OUTPUT_FIELDS
 from sphflow.overrides import OverrideError, from_scene, with_paths
-from sphflow.integrator import LIMIT_NAMES
+from sphflow.engine.status import LIMIT_NAMES
 from sphflow.render import FIELDS as RENDER_FIELDS
 from sphflow.runner import SimulationError, run
 from sphflow.spec import Scenario

@@ -18,8 +18,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from sphflow.kernels import KERNELS
-from sphflow.rheology import LAWS, apparent_viscosity
+from sphflow.engine.kernels import KERNELS
+from sphflow.engine.rheology import LAWS, apparent_viscosity
 from sphflow.spec import Scenario
 
 

@@ -1,4 +1,4 @@
-"""The particles of a scenario, built from its blocks (the arrays: :class:`sphflow.state.Particles`)."""
+"""The particles of a scenario, built from its blocks (the arrays: :class:`sphflow.engine.state.Particles`)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import numpy as np
 from sphflow.derived import Derived
 from sphflow.fields import FLUID, KIND_MEANINGS, WALL
 from sphflow.spec import Box, Scenario
-from sphflow.state import Particles
+from sphflow.engine.state import Particles
 
 __all__ = ["FLUID", "WALL", "KIND_MEANINGS", "Particles", "build_particles", "lattice"]
 

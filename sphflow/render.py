@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-import sphflow.accessor  # noqa: F401 - registers ds.sph
 from sphflow.fields import OUTPUT_FIELDS, fluid_mask
 from sphflow.trajectory import open_run
 
@@ -118,7 +117,7 @@ def diagnostics_figure(ds, dpi: int = 100):
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
 
-    from sphflow.integrator import LIMIT_NAMES
+    from sphflow.engine.status import LIMIT_NAMES
 
     fig = Figure(figsize=(6.4, 6.0), dpi=dpi, layout="constrained")  # no clipped axis labels
     axes = fig.subplots(3, 1, sharex=True)

@@ -13,21 +13,22 @@ import numba
 import numpy as np
 import xarray as xr
 
-from sphflow import __version__, run_status
+from sphflow import run_status
+from sphflow.version import __version__
 from sphflow.derived import Derived, derive
 from sphflow.fields import CARRIED, CARRIED_WITH_HEAT, CARRIED_WITH_IMPLICIT, FLUID, KIND_MEANINGS, OUTPUT_FIELDS, carried, frame_columns
-from sphflow.forces import MORRIS, MORRIS_FULL, VISCOSITY_MEANS, VISCOUS_SCHEMES, WALL_AV
-from sphflow.kernels import morris_stiffness_ratio
-from sphflow.implicit_viscosity import FAILED_RESIDUAL, PICARD_SHORT_STEP
-from sphflow.integrator import (
+from sphflow.engine.forces import MORRIS, MORRIS_FULL, VISCOSITY_MEANS, VISCOUS_SCHEMES, WALL_AV
+from sphflow.engine.kernels import morris_stiffness_ratio
+from sphflow.engine.implicit_viscosity import FAILED_RESIDUAL, PICARD_SHORT_STEP
+from sphflow.engine.integrator import (
     CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_NAMES, NEIGHBOUR_CAPACITY, NON_FINITE,
     REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, VISCOUS_SOLVE, evaluate_rates, sort_by_cell, step_until,
 )
-from sphflow.neighbours import make_grid
+from sphflow.engine.neighbours import make_grid
 from sphflow.particles import build_particles
-from sphflow.rheology import thermal_parameters
+from sphflow.engine.rheology import thermal_parameters
 from sphflow.spec import Scenario
-from sphflow.state import (
+from sphflow.engine.state import (
     EXPLICIT, IMPLICIT, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC, MIRROR_NEUMANN, PRESSURE_SOLVERS, VISCOSITY_SOLVERS, WCSPH, Controls, Grid, Neighbours, NoViscousSolver,
     Particles, Physics, PressureSolver, StepLog, ViscousSolver, AcousticViscousSolver,
 )
@@ -165,7 +166,7 @@ class RunSummary:
 class Simulation:
     """A scenario's particles, grid and compiled stepping, advanced frame by frame.
 
-    The state lives in the flat records of :mod:`sphflow.state`: ``state`` (the
+    The state lives in the flat records of :mod:`sphflow.engine.state`: ``state`` (the
     particles), ``grid``, ``neighbours``, ``physics``, ``controls`` and ``log``.
     """
 
@@ -263,7 +264,7 @@ class Simulation:
                     resume,
                 )
             else:
-                from sphflow.pressure_solver import step_until_incompressible
+                from sphflow.engine.pressure_solver import step_until_incompressible
 
                 t, steps, status, row = step_until_incompressible(
                     self.state, self.grid, self.neighbours, self.physics, self.controls, self.viscous_solver,
@@ -464,7 +465,7 @@ def _lattice_density(s: Scenario, d: Derived) -> float:
     """The summation density ``m sum_j W(|x_j|)`` of a particle in the full square lattice of
     spacing dx (itself included): the incompressible solver's target, so that the lattice
     the scene starts from is at rest (Wendland C2 at h = 3 dx: within 0.1 % of rho0)."""
-    from sphflow.kernels import kernel_value
+    from sphflow.engine.kernels import kernel_value
 
     reach = int(math.ceil(s.numerics.h_over_dx)) + 1
     axes = np.arange(-reach, reach + 1, dtype=float) * s.dx

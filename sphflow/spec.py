@@ -14,7 +14,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from sphflow.fields import OUTPUT_FIELDS
-from sphflow.kernels import KERNELS, explicit_viscous_bound
+from sphflow.engine.kernels import KERNELS, explicit_viscous_bound
 
 Vector = list[float]
 
@@ -613,7 +613,7 @@ class Numerics(BaseModel):
         default="wcsph",
         description="Pressure: 'wcsph' (weakly compressible, Morris EOS p = c^2 (rho - rho0), step under the sound "
         "limit) or 'iisph' (implicit incompressible SPH, Ihmsen et al. 2014: pressure from a discrete Poisson "
-        "equation by relaxed Jacobi each step, dt <= courant h / |v|max; sphflow.pressure_solver) or 'dfsph' (the same "
+        "equation by relaxed Jacobi each step, dt <= courant h / |v|max; sphflow.engine.pressure_solver) or 'dfsph' (the same "
         "density solve after a divergence-free solve on the velocity, after Bender & Koschier 2017; measured less "
         "robust than 'iisph') or 'isph' (a projection: the compact pressure Laplacian of Cummins & Rudman 1999 "
         "solved by conjugate gradients, p = 0 on the free surface, the walls' Neumann mirror, the continuity "
@@ -697,7 +697,7 @@ class Numerics(BaseModel):
         default="capped",
         description="morris_full: the viscosity of the nested div(eta (grad v)^T) term at a particle, its own eta_i "
         "('particle') or the smaller of eta_i and the Morris pair viscosities of its neighbours ('capped', "
-        "sphflow.forces.nested_viscosity_share). With a mean below eta_i (geometric, harmonic) a stiff particle "
+        "sphflow.engine.forces.nested_viscosity_share). With a mean below eta_i (geometric, harmonic) a stiff particle "
         "among soft ones made the viscous operator indefinite: an implicit J = 1e4 slump at H/dx 20 blew up.",
     )
     viscosity_mean: Literal["arithmetic", "harmonic", "geometric", "pair_shear_rate"] = Field(
@@ -754,7 +754,7 @@ class Numerics(BaseModel):
         description="What the artificial viscosity of a fluid-wall pair sees as the wall's velocity: 'wall' (its own; "
         "a friction on fluid sliding past), 'ghost' (its no-slip ghost velocity: twice that friction), 'normal' "
         "(the fluid's velocity mirrored in the wall: only the normal approach is damped) or 'off'. Measured on the "
-        "2D dam break (sphflow.forces.WALL_AV_*): 'wall' keeps the back-wall column within 7 % of Martin & Moyce "
+        "2D dam break (sphflow.engine.forces.WALL_AV_*): 'wall' keeps the back-wall column within 7 % of Martin & Moyce "
         "on average, 'ghost' 14 %; with 'normal' or 'off' the run-up jet leaves the tank over its far wall.",
     )
     density_diffusion: float = Field(

@@ -54,7 +54,7 @@ import xarray as xr
 
 from sphflow import run_status
 from sphflow.fields import KIND_MEANINGS, frame_variables
-from sphflow.integrator import LIMIT_NAMES
+from sphflow.engine.status import LIMIT_NAMES
 
 CONVENTIONS = "CF-1.10"
 # per-frame scalars every frame dict carries besides the particle variables

@@ -36,10 +36,10 @@ def stiff_slump(j: float, t_end: float = 0.6, output_interval: float = 0.02, **n
 
 def dense_operator(sim, dt):
     """The implicit viscous step's operator ``B - I`` as a dense matrix over the fluid rows' x and
-    y components, mass-scaled (:func:`sphflow.dense.implicit_operator` less ``M``)."""
+    y components, mass-scaled (:func:`dense.implicit_operator` less ``M``)."""
     import numpy as np
 
-    from sphflow.dense import implicit_operator
+    from dense import implicit_operator
     from sphflow.fields import FLUID
 
     mass = sim.state.mass[sim.state.kind == FLUID]

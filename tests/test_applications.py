@@ -14,7 +14,7 @@ from sphflow import scenes
 from sphflow.analysis import debris_front, melt_progress
 from sphflow.derived import derive
 from sphflow.particles import build_particles
-from sphflow.rheology import LAWS, thermal_parameters, viscosity_at
+from sphflow.engine.rheology import LAWS, thermal_parameters, viscosity_at
 from sphflow.fields import FLUID, fluid_mask
 
 

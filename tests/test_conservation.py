@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import sphflow
-from sphflow.integrator import REACHED_TARGET
+from sphflow.engine.integrator import REACHED_TARGET
 from sphflow.runner import Simulation
 from sphflow.fields import FLUID
 

@@ -5,7 +5,7 @@ second moment is one. On the Wendland C2 lattice at h = 3 dx the moment is 0.997
 the Morris Laplacian is 0.26 % weak and Poiseuille's error stops at 0.26 % whatever the
 resolution; at a free surface the support is cut, and the top row's velocity gradient
 normal to the surface is half its value. The correction ``B_i = M_i^-1`` of
-:func:`sphflow.forces.correction_tensor` restores both (the gradient of a linear field
+:func:`sphflow.engine.forces.correction_tensor` restores both (the gradient of a linear field
 becomes exact, the Laplacian's moment one).
 
 Measured (default kernel, this file's scenes): Poiseuille at 20 across 0.26 % -> 2.2e-6
@@ -20,7 +20,7 @@ import pytest
 import sphflow
 from sphflow import validation
 from sphflow.fields import FLUID
-from sphflow.kernels import _lattice_pairs
+from sphflow.engine.kernels import _lattice_pairs
 from sphflow.runner import Simulation
 
 from conftest import fluid_rows, relative_l2
@@ -196,10 +196,10 @@ def test_yield_stress_channel_defaults_on_mendes_dutra_j10():
 
 
 def test_correction_tensor_against_numpy():
-    """The closed forms of :func:`sphflow.forces.correction_tensor` (2D and 3D smallest
+    """The closed forms of :func:`sphflow.engine.forces.correction_tensor` (2D and 3D smallest
     eigenvalue, inverse, relaxation) against numpy on random symmetric positive moments,
     from nearly singular to full (so the relaxation's three regimes are all met)."""
-    from sphflow.forces import correction_tensor
+    from sphflow.engine.forces import correction_tensor
 
     rng = np.random.default_rng(13)
     seen = set()

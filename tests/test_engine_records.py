@@ -17,7 +17,7 @@ def test_one_compiled_signature_per_entry_point_in_2d_3d_heat_and_periodic():
     A fresh process, so only what this test runs is counted."""
     code = """
 import sphflow
-from sphflow import integrator
+from sphflow.engine import integrator
 from sphflow.runner import Simulation
 scenes = [
     sphflow.scenes.dam_break(dx=0.057 / 10),

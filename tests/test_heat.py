@@ -29,7 +29,7 @@ from scipy.optimize import brentq
 from scipy.special import erf, j0, j1
 
 import sphflow
-from sphflow.rheology import plateau_viscosity, thermal_parameters, viscosity_at, LAWS
+from sphflow.engine.rheology import plateau_viscosity, thermal_parameters, viscosity_at, LAWS
 from sphflow.runner import Simulation
 from sphflow.spec import Material, Scenario
 from sphflow.fields import fluid_mask

@@ -10,7 +10,7 @@ import pytest
 from pydantic import ValidationError
 
 import sphflow
-from sphflow import implicit_viscosity as iv
+from sphflow.engine import implicit_viscosity as iv
 from sphflow.fields import FLUID, fluid_mask
 from sphflow.runner import Simulation
 from sphflow.validation import couette_error, poiseuille_error
@@ -299,7 +299,7 @@ def test_stiff_particle_among_soft_ones_keeps_the_operator_positive_only_when_ca
     of 921: the implicit step's conjugate gradients broke down this way and a J = 1e4 slump
     at H/dx 20 blew up); capped by the pair viscosities (the default) it dissipates
     (smallest 0.30)."""
-    from sphflow.forces import nested_viscosity_share
+    from sphflow.engine.forces import nested_viscosity_share
 
     law = {"model": "mendes_dutra", "J": 100.0, "n": 0.5, "tau0": 50.0, "K": 5.0}
     s = sphflow.scenes.slump(dx=0.02, rheology=law, viscosity_solver="implicit", nested_viscosity=nested)
@@ -342,7 +342,7 @@ def test_explicit_bound_is_sharp():
     not the round-off's (unseeded, the L2 error at 1.05 times the bound was 4.4 or 0.65 as
     a reordering of a product changed the round-off)."""
     from sphflow.analytic import poiseuille_startup
-    from sphflow.kernels import explicit_viscous_bound
+    from sphflow.engine.kernels import explicit_viscous_bound
 
     bound = explicit_viscous_bound("wendland_c2", 2, 3.0, "morris")
     errs = []

@@ -1,6 +1,6 @@
 """Implicit WCSPH (``numerics.pressure_solver = "implicit_wcsph"``): WCSPH's equation of state
 and continuity density with the pressure's change over the step solved by backward Euler inside
-the implicit viscous step (sphflow.implicit_viscosity, the acoustic term). Tolerances:
+the implicit viscous step (sphflow.engine.implicit_viscosity, the acoustic term). Tolerances:
 
 * The acoustic operator: the engine's matrix-free product against an independent dense
   ``dt (c0^2 dt / rho0^2) D^T M D`` built here from the pairs, to round-off (1e-12).
@@ -20,7 +20,7 @@ import pytest
 from pydantic import ValidationError
 
 import sphflow
-from sphflow import implicit_viscosity as iv
+from sphflow.engine import implicit_viscosity as iv
 from sphflow.derived import derive
 from sphflow.fields import FLUID, fluid_mask
 from sphflow.runner import Simulation

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from sphflow.kernels import KERNELS, kernel_gradient, kernel_value
+from sphflow.engine.kernels import KERNELS, kernel_gradient, kernel_value
 
 NAMES = list(KERNELS)
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sphflow.neighbours import brute_force_pairs, find_pairs, make_grid
+from sphflow.engine.neighbours import brute_force_pairs, find_pairs, make_grid
 
 
 @pytest.mark.parametrize("dim", [2, 3])

@@ -1,5 +1,5 @@
 """The incompressible pressure solvers (``numerics.pressure_solver = "isph"`` and the
-experimental ``"iisph"``, sphflow.pressure_solver). Each test's docstring states its
+experimental ``"iisph"``, sphflow.engine.pressure_solver). Each test's docstring states its
 tolerance and why; in short:
 
 * ISPH dam break against Martin & Moyce (1952), a/10: the same 20 % bound as the WCSPH test

@@ -1,11 +1,11 @@
 """The compiled passes against plain NumPy references written from their documented equations.
 
-Each reference below is written from the docstrings of :mod:`sphflow.forces` and
-:mod:`sphflow.boundary` (and the kernel formulas of :mod:`sphflow.kernels`), not from the
+Each reference below is written from the docstrings of :mod:`sphflow.engine.forces` and
+:mod:`sphflow.engine.boundary` (and the kernel formulas of :mod:`sphflow.engine.kernels`), not from the
 compiled loops: brute-force O(N^2) pairs with the minimum image on periodic axes, the
 kernels re-derived here (shape, ``f'(q)/q`` and normalisation, the latter two checked
 numerically), the least-squares ghost fits solved with ``numpy.linalg``. Only the
-viscosity laws are called from :mod:`sphflow.rheology` (unit-tested on their own).
+viscosity laws are called from :mod:`sphflow.engine.rheology` (unit-tested on their own).
 
 The state is a random cloud: a lattice with fluid particles displaced by up to 0.2 dx,
 random velocities, densities and temperatures, walls on their lattice; set through
@@ -17,7 +17,7 @@ stage that broke.
 
 Tolerance: ``max |engine - reference| <= RTOL * max |reference|`` per array. The engine
 sums in another order (cell order, and ``fastmath`` reassociation/contraction, see
-:mod:`sphflow._jit`), and sums of ~30-100 pair terms of mixed sign lose a digit or two to
+:mod:`sphflow.engine._jit`), and sums of ~30-100 pair terms of mixed sign lose a digit or two to
 cancellation; the ghost fits are solved from moment matrices (offsets in units of h)
 compared strictly only below a condition number of 1e6, which turns 1e-16 round-off into
 at most ~1e-10. Observed: 1e-16 to 2e-15 of the scale for the pair sums, up to 6e-12 for
@@ -25,7 +25,7 @@ the ghost velocities. 1e-9 leaves a margin of 100 over the worst and still catch
 wrong term, factor or neighbour (the breakages tried gave 6e-4 and up).
 
 Walls "with no fluid in reach" are skipped by the engine (p = 0, their own velocity as
-ghost, zero gradient); reach is the neighbourhood of cells of :mod:`sphflow.neighbours`
+ghost, zero gradient); reach is the neighbourhood of cells of :mod:`sphflow.engine.neighbours`
 (cells of at least h/2 tiling the domain, neighbours within two cells), reproduced here.
 """
 
@@ -36,8 +36,8 @@ import math
 import numpy as np
 import pytest
 
-from sphflow.forces import VISCOUS_SCHEMES
-from sphflow.rheology import viscosity as law_viscosity
+from sphflow.engine.forces import VISCOUS_SCHEMES
+from sphflow.engine.rheology import viscosity as law_viscosity
 from sphflow.runner import Simulation
 from sphflow.spec import Scenario
 
@@ -335,7 +335,7 @@ class Case:
         return d
 
     def _fluid_in_reach(self):
-        """Rows with a fluid particle in their neighbourhood of cells (sphflow.neighbours: cells
+        """Rows with a fluid particle in their neighbourhood of cells (sphflow.engine.neighbours: cells
         of at least h/2 tiling the domain, neighbours within two cells): walls outside it are
         skipped by the engine (p = 0, ghost = own velocity, zero gradient)."""
         ncell = np.ones(3, np.int64)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from sphflow.rheology import viscosity
+from sphflow.engine.rheology import viscosity
 
 TAU0, K, N, ETA0 = 2.0, 0.5, 0.5, 100.0
 PARAMS = [TAU0, K, N, ETA0]
@@ -72,7 +72,7 @@ CASES = {
 
 
 def test_every_registered_law_has_a_case():
-    from sphflow.rheology import LAWS
+    from sphflow.engine.rheology import LAWS
 
     assert set(CASES) == set(LAWS)
 

@@ -7,8 +7,8 @@ import pytest
 from pydantic import ValidationError
 
 import sphflow
-from sphflow.kernels import KERNELS
-from sphflow.rheology import LAWS
+from sphflow.engine.kernels import KERNELS
+from sphflow.engine.rheology import LAWS
 from sphflow.spec import MendesDutra, Numerics, Rheology, Scenario
 
 

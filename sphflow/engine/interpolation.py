@@ -8,7 +8,7 @@ Randles & Libersky 1996, Monaghan 2005 sec. 3.4)::
 
 The division restores a constant field exactly where the kernel is cut off (the free
 surface, a wall), and it cancels the kernel's normalisation, so only its shape
-``f(q)`` of :mod:`sphflow.kernels` is needed. A point with no particle within ``h``
+``f(q)`` of :mod:`sphflow.engine.kernels` is needed. A point with no particle within ``h``
 gets NaN. The search bins the particles into cells of size ``h`` over their bounding
 box, so each point visits its 3^d neighbour cells.
 """
@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sphflow._jit import jit
-from sphflow.kernels import KERNELS, kernel_shape
+from sphflow.engine._jit import jit
+from sphflow.engine.kernels import KERNELS, kernel_shape
 
 
 def shepard(points: np.ndarray, positions: np.ndarray, values: np.ndarray, volumes: np.ndarray, h: float,

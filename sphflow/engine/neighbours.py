@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sphflow._jit import jit
-from sphflow.state import Grid
+from sphflow.engine._jit import jit
+from sphflow.engine.state import Grid
 
 CELLS_PER_H = 2
 

@@ -1,7 +1,7 @@
 """The pair loop of a step: density rate, deformation tensor and accelerations.
 
 Notation: ``r_ij = x_i - x_j``, ``V_j = m_j / rho_j``, ``grad_i W_ij = F_ij r_ij`` with
-``F_ij = sigma_d h^-(d+2) g(q)`` (see :mod:`sphflow.kernels`). Both passes are parallel
+``F_ij = sigma_d h^-(d+2) g(q)`` (see :mod:`sphflow.engine.kernels`). Both passes are parallel
 gathers: particle ``i`` sums over its own neighbours and writes only its own rows.
 Pass A (:func:`density_rate_and_gradient`) searches the cells and keeps each fluid
 particle's neighbours and ``F_ij``; pass B (:func:`accelerations`) walks those lists, which
@@ -28,7 +28,7 @@ velocity gradient, the pair mean ``(B_i + B_j)/2`` in the Morris and stress pair
 (:func:`pair_shear_rate_viscosity`, the yield-stress channels' default). With a heat model, :func:`heat_rates` walks the same lists for
 ``dT/dt`` (a separate pass, so isothermal runs carry no heat code in pass B).
 Wall particles enter with their Adami et al. (2012) pressure and density and their ghost
-velocity (:mod:`sphflow.boundary`); continuity sees their prescribed velocity (no
+velocity (:mod:`sphflow.engine.boundary`); continuity sees their prescribed velocity (no
 penetration), the viscous terms their ghost velocity (no slip).
 """
 
@@ -37,11 +37,11 @@ from __future__ import annotations
 import math
 
 
-from sphflow._jit import jit, pjit, prange
-from sphflow.boundary import fluid_in_reach
-from sphflow.kernels import kernel_gradient_shape
-from sphflow.particles import FLUID
-from sphflow.rheology import ISOTHERMAL, viscosity_at
+from sphflow.engine._jit import jit, pjit, prange
+from sphflow.engine.boundary import fluid_in_reach
+from sphflow.engine.kernels import kernel_gradient_shape
+from sphflow.engine.arrays import FLUID
+from sphflow.engine.rheology import ISOTHERMAL, viscosity_at
 
 # viscous schemes
 STRESS_TENSOR = 0  # the seed's divergence of S = eta D
@@ -81,10 +81,10 @@ _H_STD = 0.5
 @pjit
 def density_rate_and_gradient(ps, grid, nb, phys, gradient):
     """Pass A: the neighbour search, ``drho/dt`` of fluid rows and the deformation tensor
-    (records of :mod:`sphflow.state`: particles, grid, neighbours, physics).
+    (records of :mod:`sphflow.engine.state`: particles, grid, neighbours, physics).
 
     The viscosity is the law at each particle's temperature ``temp`` when ``thermal``
-    makes it temperature dependent (:func:`sphflow.rheology.viscosity_at`).
+    makes it temperature dependent (:func:`sphflow.engine.rheology.viscosity_at`).
 
     Fluid rows store their neighbours ``j`` and ``F_ij`` in ``nbr``/``nbr_f`` (``nbr_n``
     counts them, also beyond the capacity) for pass B. With ``gradient``, every row gets
@@ -258,7 +258,7 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
                     gxx, gxy, gyx, gyy = quadratic_row_gradient(i, gxx, gxy, gyx, gyy, pos, vvisc, mass, rho, nbr,
                                                                 nbr_f, nbr_n, grid.periodic, grid.length, kcorr, h2)
         if gradient and wall_fit_gradient and not fluid_i and ghost_fitted[i] != 0:
-            # the gradient of the ghost velocity's fit at the wall particle (sphflow.boundary):
+            # the gradient of the ghost velocity's fit at the wall particle (sphflow.engine.boundary):
             # the wall's own kernel sum is cut off at the wall's outer edge
             gxx = ghost_gradient[i, 0]
             gxy = ghost_gradient[i, 1]

@@ -3,7 +3,7 @@ neighbour lists pass A builds (in the spirit of Weiler, Koschier, Brand & Bender
 "A physically consistent implicit viscosity solver for SPH fluids", Comput. Graph.
 Forum 37, and Peer, Ihmsen, Cornelis & Teschner 2015).
 
-With the viscous acceleration of the default scheme (:mod:`sphflow.forces`)::
+With the viscous acceleration of the default scheme (:mod:`sphflow.engine.forces`)::
 
     a_i(v) = sum_j m_j (eta_i + eta_j) / (rho_i rho_j) |F_ij| (v_j - v_i)         Morris laminar term
            + sum_j m_j / (rho_i rho_j) F_ij (T_i + T_j) r_ij,   T = eta (grad v)^T  nested divergence
@@ -72,7 +72,7 @@ ghost velocities are refitted to the new fluid velocities and the system solved 
 so it is not put into the operator); two passes are the default with TR-BDF2, where the
 ghosts' lag of one step was the largest error left (Couette start-up, first frames).
 
-With ``pressure_solver = "implicit_wcsph"`` (:mod:`sphflow.pressure_solver`) the operator
+With ``pressure_solver = "implicit_wcsph"`` (:mod:`sphflow.engine.pressure_solver`) the operator
 gains the acoustic term, the pressure change ``c0^2 dt D(v)`` of backward Euler on WCSPH's
 equation of state and continuity density, with ``w = c0^2 dt / rho0^2``::
 
@@ -95,13 +95,13 @@ import math
 from numba import types
 from numba.extending import overload
 
-from sphflow._jit import jit, pjit, prange
-from sphflow.boundary import wall_ghost_velocity
-from sphflow.forces import (MORRIS_FULL, corrected_gradient, deformation_intensity, minimum_image,
+from sphflow.engine._jit import jit, pjit, prange
+from sphflow.engine.boundary import wall_ghost_velocity
+from sphflow.engine.forces import (MORRIS_FULL, corrected_gradient, deformation_intensity, minimum_image,
                             nested_viscosity_share, pair_correction, pair_viscosity, quadratic_row_gradient)
-from sphflow.particles import FLUID
-from sphflow.rheology import viscosity_at
-from sphflow.state import AcousticViscousSolver, NoViscousSolver
+from sphflow.engine.arrays import FLUID
+from sphflow.engine.rheology import viscosity_at
+from sphflow.engine.state import AcousticViscousSolver, NoViscousSolver
 
 
 @jit
@@ -361,7 +361,7 @@ def _acoustic_coefficients(ps, grid, nb, phys, vs):
 @pjit
 def _transposed_gradient(ps, nb, phys, x, walls_on, tg):
     """``T_i = eta_i s_i (grad x)_i^T`` of fluid rows into ``tg`` (row-major 3x3; ``s_i`` the
-    nested term's share, :func:`sphflow.forces.nested_viscosity_share`), from the pair
+    nested term's share, :func:`sphflow.engine.forces.nested_viscosity_share`), from the pair
     weights (:func:`_row_gradient`); wall velocities enter through ``x``'s wall rows. Wall
     rows get their pass-A value (``s_i stress_t``) with ``walls_on``, else 0. The gradient
     is corrected only where the pair terms are (``kernel_correction = "full"``), and there
@@ -562,7 +562,7 @@ def acoustic_divergence(ps, nb, vs, x, walls, div):
 @pjit
 def _add_pressure(p, scale, div):
     """Implicit WCSPH's affine part: ``div_k += scale p_k`` on every row, ``p(t)`` in the units
-    of ``D`` (``scale = 1 / (c0^2 dt)``; a wall's is Adami's, :func:`sphflow.boundary.wall_pressure_adami2012`)."""
+    of ``D`` (``scale = 1 / (c0^2 dt)``; a wall's is Adami's, :func:`sphflow.engine.boundary.wall_pressure_adami2012`)."""
     for k in prange(p.shape[0]):
         div[k] += scale * p[k]
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from sphflow import implicit_viscosity as iv
+from sphflow.engine import implicit_viscosity as iv
 from sphflow.fields import FLUID
 
 
 def implicit_operator(sim, dt: float, dim: int = 2) -> np.ndarray:
-    """``M B`` of :func:`sphflow.implicit_viscosity._apply` at step ``dt`` (its pair coefficients
+    """``M B`` of :func:`sphflow.engine.implicit_viscosity._apply` at step ``dt`` (its pair coefficients
     as they stand) over the fluid rows' first ``dim`` velocity components, row by row in the
     order (row, component): symmetric exactly when ``B`` is in the mass inner product."""
     st = sim.state

@@ -52,7 +52,7 @@ balance the normal traction the viscous sums put on the surface rows (docs/bench
 ``pressure_solver = "implicit_wcsph"``: WCSPH's Morris equation of state and continuity
 density, with the pressure's change over the step implicit (backward Euler on the acoustic
 pair), solved in the implicit viscous step's conjugate gradients
-(:func:`sphflow.implicit_viscosity.acoustic_viscous_step`); symplectic Euler, one step::
+(:func:`sphflow.engine.implicit_viscosity.acoustic_viscous_step`); symplectic Euler, one step::
 
     pass A at x(t), v(t) (lists, |D|, eta);  p(t) = c0^2 (rho(t) - rho0)
     pass B with p = 0                                   -> a_np = g + AV
@@ -88,7 +88,7 @@ pressure)::
     (heat: dT/dt over the lists, T += dt dT/dt)
     pass B with p = 0                                                 -> a_np = g + viscous + AV
     v* = v(t) + dt a_np    (implicit viscosity: v* = v(t) + dt (g + AV + a^p(p(t - dt))), the
-                            theta step of sphflow.implicit_viscosity on it, its viscosity lagged
+                            theta step of sphflow.engine.implicit_viscosity on it, its viscosity lagged
                             at v(t), then v* -= dt a^p(p(t - dt)))
     rho*_i = rho_i + dt rho0 sum_j V_j (v*_i - v*_j) . grad_i W_ij          (V_j = m_j / rho0)
     solve for p >= 0:  rho*_i + dt^2 A_i(p) = rho_rest
@@ -118,7 +118,7 @@ The time step: ``dt <= courant h / |v|max`` (h the kernel support radius), the f
 ``dt <= force_dt_factor sqrt(h / |a_np|)`` with the non-pressure acceleration and at least the
 body force (a fluid at rest does not take an unbounded step; with the total acceleration,
 the solver's pressure noise shortened the step, which raised the noise: a runaway), and the
-viscous and thermal limits of :mod:`sphflow.integrator` (no viscous limit with the implicit
+viscous and thermal limits of :mod:`sphflow.engine.integrator` (no viscous limit with the implicit
 viscous step). The density check of the explicit stepper does not apply (``rho`` stays rho0);
 the speed check against ``c0`` stays as a sanity bound.
 
@@ -146,19 +146,19 @@ from __future__ import annotations
 
 import math
 
-from sphflow._jit import jit, pjit, prange
-from sphflow.boundary import mirror_body_force, wall_ghost_velocity, wall_pressure_adami2012
-from sphflow.forces import (accelerations, correction_tensor, density_rate_and_gradient, heat_rates, minimum_image,
+from sphflow.engine._jit import jit, pjit, prange
+from sphflow.engine.boundary import mirror_body_force, wall_ghost_velocity, wall_pressure_adami2012
+from sphflow.engine.forces import (accelerations, correction_tensor, density_rate_and_gradient, heat_rates, minimum_image,
                             pressure_morris1997)
-from sphflow.implicit_viscosity import acoustic_viscous_step, viscous_step
-from sphflow.kernels import kernel_shape
-from sphflow.integrator import (
+from sphflow.engine.implicit_viscosity import acoustic_viscous_step, viscous_step
+from sphflow.engine.kernels import kernel_shape
+from sphflow.engine.integrator import (
     CHUNK_DONE, LEFT_DOMAIN, LIMIT_COURANT, LIMIT_FORCE, LIMIT_THERMAL, LIMIT_VISCOUS,
     NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET, STEP_BUDGET, VISCOUS_SOLVE, _finite, _permute, _permute_rows, copy_fluid, drift,
     drift_fluid, find_offender, record_step, scan_fluid, sort_by_cell,
 )
-from sphflow.particles import FLUID
-from sphflow.state import (AUTO, EXPLICIT, IMPLICIT, IMPLICIT_WCSPH, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC,
+from sphflow.engine.arrays import FLUID
+from sphflow.engine.state import (AUTO, EXPLICIT, IMPLICIT, IMPLICIT_WCSPH, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC,
                            MIRROR_NEUMANN)
 
 
@@ -537,7 +537,7 @@ def solve_pressure(ps, grid, nb, phys, pv, p, mirror, p_min, dt, fluid_count):
 
 @pjit
 def gradient_correction(ps, grid, nb, phys, kc):
-    """ISPH: Bonet & Lok's ``B_i`` (:func:`sphflow.forces.correction_tensor`) of fluid rows over
+    """ISPH: Bonet & Lok's ``B_i`` (:func:`sphflow.engine.forces.correction_tensor`) of fluid rows over
     all their neighbours, walls included (the Neumann mirror gives them a pressure), with
     ``V_j = m_j / rho0``; the identity on wall rows."""
     pos = ps.pos
@@ -1055,8 +1055,8 @@ def _kick_full(vel, acc, kind, dt):
 def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t, t_target, max_chunk, steps_left,
                               resume):
     """Step with the IISPH pressure from ``t`` until ``t_target``, ``max_chunk`` steps, or a
-    failure; the same contract as :func:`sphflow.integrator.step_until` (returns
-    ``(t, steps, status, row)``), with ``pv`` the :class:`~sphflow.state.PressureSolver`.
+    failure; the same contract as :func:`sphflow.engine.integrator.step_until` (returns
+    ``(t, steps, status, row)``), with ``pv`` the :class:`~sphflow.engine.state.PressureSolver`.
     The state is expected sorted by cell; each step starts with pass A, so a
     ``NEIGHBOUR_CAPACITY`` stop leaves the state untouched and ``resume`` restarts the step.
     Iterations and the density error reached go to ``log.pressure_*``.

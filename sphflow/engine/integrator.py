@@ -49,24 +49,17 @@ from __future__ import annotations
 import math
 
 
-from sphflow._jit import jit, pjit, prange
-from sphflow.boundary import wall_ghost_velocity, wall_pressure_adami2012
-from sphflow.forces import accelerations, density_rate_and_gradient, heat_rates, pressure_morris1997
-from sphflow.implicit_viscosity import viscous_step
-from sphflow.neighbours import bin_particles, counting_sort, wrap
-from sphflow.particles import FLUID
-from sphflow.state import AUTO, EXPLICIT, IMPLICIT
-
-# advance() outcomes
-REACHED_TARGET = 0
-CHUNK_DONE = 1
-NON_FINITE = 2
-DENSITY_LIMIT = 3
-SPEED_LIMIT = 4
-LEFT_DOMAIN = 5
-STEP_BUDGET = 6
-NEIGHBOUR_CAPACITY = 7  # not a failure: grow the lists and resume the step
-VISCOUS_SOLVE = 8  # the implicit viscous solve failed (sphflow.implicit_viscosity.FAILED_RESIDUAL)
+from sphflow.engine._jit import jit, pjit, prange
+from sphflow.engine.boundary import wall_ghost_velocity, wall_pressure_adami2012
+from sphflow.engine.forces import accelerations, density_rate_and_gradient, heat_rates, pressure_morris1997
+from sphflow.engine.implicit_viscosity import viscous_step
+from sphflow.engine.neighbours import bin_particles, counting_sort, wrap
+from sphflow.engine.arrays import FLUID
+from sphflow.engine.state import AUTO, EXPLICIT, IMPLICIT
+from sphflow.engine.status import (  # noqa: F401 - re-exported for the runner
+    CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_COURANT, LIMIT_FORCE, LIMIT_NAMES, LIMIT_SOUND, LIMIT_THERMAL,
+    LIMIT_VISCOUS, NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, VISCOUS_SOLVE,
+)
 
 # Non-finite test that survives the engine's fastmath flags: with "reassoc" and "nsz"
 # together LLVM folds math.isfinite(x + y) to True (measured with Numba 0.68: a NaN
@@ -80,13 +73,6 @@ def _finite(x):
     return abs(x) <= _LARGEST
 
 
-# time-step limits, indices into the counters
-LIMIT_SOUND = 0
-LIMIT_VISCOUS = 1
-LIMIT_FORCE = 2
-LIMIT_THERMAL = 3
-LIMIT_COURANT = 4  # the incompressible pressure solver's dt <= courant h / |v|max (sphflow.pressure_solver)
-LIMIT_NAMES = ("sound", "viscous", "force", "thermal", "courant")
 
 
 @pjit
@@ -340,15 +326,15 @@ def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chu
     Expects the acceleration of the current state in ``ps.acc``; ``sort_args`` are the
     six carried-array tuples of :func:`sort_by_cell`. Returns
     ``(t, steps, status, row)``; ``row`` is the offending row on failure, else -1.
-    ``log`` (:class:`~sphflow.state.StepLog`) records the step, the smallest step and its
+    ``log`` (:class:`~sphflow.engine.state.StepLog`) records the step, the smallest step and its
     limit, the limit counts and the largest neighbour count. On ``NEIGHBOUR_CAPACITY``
     the step stops after its drift; calling again with ``resume`` finishes it.
 
-    ``vs`` (:class:`~sphflow.state.ViscousSolver`, or ``NoViscousSolver`` for explicit
+    ``vs`` (:class:`~sphflow.engine.state.ViscousSolver`, or ``NoViscousSolver`` for explicit
     runs) chooses the viscous step: explicit (in pass B, under the viscous limit),
     implicit (after the second kick, with no viscous limit; operator splitting: pressure,
     gravity and artificial viscosity by the kick-drift-kick, then the viscous force by
-    the theta scheme of :mod:`sphflow.implicit_viscosity`, its operator taken at the
+    the theta scheme of :mod:`sphflow.engine.implicit_viscosity`, its operator taken at the
     velocity before the step), or per step the cheaper of the two (auto).
     """
     pos = ps.pos

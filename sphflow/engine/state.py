@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sphflow.fields import PARTICLE_ARRAYS, allocate_arrays
+from sphflow.engine.arrays import PARTICLE_ARRAYS, allocate_arrays
 
 _ParticlesBase = NamedTuple("_ParticlesBase", [(a.name, np.ndarray) for a in PARTICLE_ARRAYS])
 
@@ -60,7 +60,7 @@ Particles.__doc__ = Particles.__doc__.rstrip(" ") + "\n".join(
 
 
 class Grid(NamedTuple):
-    """Cell geometry and the per-cell table of neighbour runs (:mod:`sphflow.neighbours`)."""
+    """Cell geometry and the per-cell table of neighbour runs (:mod:`sphflow.engine.neighbours`)."""
 
     lo: np.ndarray  # (3,) lower corner [m]
     length: np.ndarray  # (3,) domain length [m]
@@ -90,7 +90,7 @@ class Neighbours(NamedTuple):
     scratch_vec: np.ndarray  # (n, 3) sort scratch
     scratch_f: np.ndarray  # (n,) sort scratch
     scratch_i: np.ndarray  # (n,) int64 sort scratch
-    # the implicit viscous operator's pair coefficients (sphflow.implicit_viscosity._pair_coefficients);
+    # the implicit viscous operator's pair coefficients (sphflow.engine.implicit_viscosity._pair_coefficients);
     # no rows in explicit runs
     pair_c: np.ndarray  # (n, capacity) Morris coefficient m_j eta_ij |F_ij| s_ij / (rho_i rho_j)
     pair_g: np.ndarray  # (n, capacity, 3) nested divergence's pair vector m_j F_ij g_ij / (rho_i rho_j)
@@ -128,21 +128,21 @@ class Physics(NamedTuple):
     kernel_id: int
     dim: int
     law_id: int
-    law_params: np.ndarray  # the law's parameters (sphflow.rheology)
-    thermal: np.ndarray  # (6,) temperature dependence (sphflow.rheology.thermal_parameters)
+    law_params: np.ndarray  # the law's parameters (sphflow.engine.rheology)
+    thermal: np.ndarray  # (6,) temperature dependence (sphflow.engine.rheology.thermal_parameters)
     rho0: float  # reference density [kg/m3]
     c0: float  # sound speed [m/s]
     gravity: np.ndarray  # (3,) body force per unit mass [m/s2]
-    scheme: int  # viscous scheme (sphflow.forces)
+    scheme: int  # viscous scheme (sphflow.engine.forces)
     alpha: float  # Monaghan artificial viscosity coefficient
     diffusion: float  # Molteni & Colagrossi density diffusion coefficient
-    wall_av: int  # artificial viscosity on fluid-wall pairs (sphflow.forces.WALL_AV_*)
-    viscosity_mean: int  # the Morris pair viscosity's mean (sphflow.forces.MEAN_*)
-    nested_cap: bool  # the nested term's viscosity capped by the Morris pair viscosities (sphflow.forces)
-    corrected: bool  # kernel-gradient correction B_i in the velocity gradient (sphflow.forces)
+    wall_av: int  # artificial viscosity on fluid-wall pairs (sphflow.engine.forces.WALL_AV_*)
+    viscosity_mean: int  # the Morris pair viscosity's mean (sphflow.engine.forces.MEAN_*)
+    nested_cap: bool  # the nested term's viscosity capped by the Morris pair viscosities (sphflow.engine.forces)
+    corrected: bool  # kernel-gradient correction B_i in the velocity gradient (sphflow.engine.forces)
     pair_corrected: bool  # ... and in the viscous pair terms (kernel_correction 'full')
     quadratic: bool  # the velocity gradient of a quadratic fit (kernel_correction 'quadratic', 2D)
-    wall_fit_gradient: bool  # wall rows' velocity gradient from their ghost fit (sphflow.boundary)
+    wall_fit_gradient: bool  # wall rows' velocity gradient from their ghost fit (sphflow.engine.boundary)
     heat_on: bool  # the heat model; False skips every heat computation
     conductivity: float  # k [W/(m K)]
     heat_capacity: float  # c_p [J/(kg K)]
@@ -151,7 +151,7 @@ class Physics(NamedTuple):
 
 
 class Controls(NamedTuple):
-    """Time-step limits and checks of the stepper (:mod:`sphflow.integrator`)."""
+    """Time-step limits and checks of the stepper (:mod:`sphflow.engine.integrator`)."""
 
     cfl: float  # sound limit: dt <= cfl h / (c0 + |v|max)
     visc_factor: float  # viscous limit: dt <= visc_factor h^2 rho0 / eta_max
@@ -200,14 +200,14 @@ VISCOSITY_SOLVERS = {"explicit": EXPLICIT, "implicit": IMPLICIT, "auto": AUTO}
 
 class NoViscousSolver(NamedTuple):
     """The viscous-solver record of an explicit run: no work arrays, and its type keeps
-    the implicit step out of the compiled stepper (:func:`sphflow.implicit_viscosity.viscous_step`)."""
+    the implicit step out of the compiled stepper (:func:`sphflow.engine.implicit_viscosity.viscous_step`)."""
 
     mode: int  # EXPLICIT
     crossover: float  # unused
 
 
 class ViscousSolver(NamedTuple):
-    """Settings and work arrays of the implicit viscous step (:mod:`sphflow.implicit_viscosity`);
+    """Settings and work arrays of the implicit viscous step (:mod:`sphflow.engine.implicit_viscosity`);
     the arrays have no rows in explicit runs."""
 
     mode: int  # EXPLICIT, IMPLICIT or AUTO (implicit where the viscous limit is crossover times shorter)
@@ -272,7 +272,7 @@ MIRROR_NEUMANN = 2
 
 
 class PressureSolver(NamedTuple):
-    """Settings and work arrays of the incompressible pressure solve (:mod:`sphflow.pressure_solver`);
+    """Settings and work arrays of the incompressible pressure solve (:mod:`sphflow.engine.pressure_solver`);
     only runs with ``pressure_solver = "iisph"`` build one (WCSPH runs use the explicit stepper)."""
 
     mode: int  # IISPH

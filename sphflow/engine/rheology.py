@@ -3,7 +3,7 @@
 Each law is a compiled scalar function of the shear rate ``g`` (the deformation intensity
 ``|D|`` of the seed, s^-1) and a parameter vector, registered under the name used as
 ``rheology.model`` in the scenario. The force discretisations live in
-:mod:`sphflow.forces`; they only call :func:`apparent_viscosity`. Every law is finite for
+:mod:`sphflow.engine.forces`; they only call :func:`apparent_viscosity`. Every law is finite for
 every ``g >= 0`` (no NaN, no infinity at rest), and its stress ``eta(g) g`` increases with
 ``g`` within the parameter bounds the spec enforces.
 
@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sphflow._jit import jit_exact
+from sphflow.engine._jit import jit_exact
 
 NEWTONIAN = 0
 MENDES_DUTRA = 1
@@ -174,6 +174,26 @@ def viscosity_at(law, params, thermal, temperature, shear_rate):
     if law == MENDES_DUTRA:
         return _mendes_dutra(params[0], params[1], params[2], eta0, abs(shear_rate))
     return eta0
+
+
+@jit_exact
+def invert_stress(tau, law, params):
+    """Shear rates ``g >= 0`` with ``eta(g) g = tau`` by bisection on ``log g`` (stress monotone in g)."""
+    out = np.zeros(tau.size)
+    for i in range(tau.size):
+        if tau[i] <= 0.0:
+            continue
+        lo = -60.0
+        hi = 60.0
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            g = math.exp(mid)
+            if apparent_viscosity(law, params, g) * g > tau[i]:
+                hi = mid
+            else:
+                lo = mid
+        out[i] = math.exp(0.5 * (lo + hi))
+    return out
 
 
 def thermal_parameters(material) -> np.ndarray:

@@ -38,10 +38,10 @@ import math
 
 import numpy as np
 
-from sphflow._jit import jit, pjit, prange
-from sphflow.kernels import kernel_shape
-from sphflow.neighbours import cell_of_point, wrap
-from sphflow.particles import FLUID, WALL
+from sphflow.engine._jit import jit, pjit, prange
+from sphflow.engine.kernels import kernel_shape
+from sphflow.engine.neighbours import cell_of_point, wrap
+from sphflow.engine.arrays import FLUID, WALL
 
 # Relative pivot size below which the least-squares moment matrix counts as singular.
 _SINGULAR = 1e-8

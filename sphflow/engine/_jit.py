@@ -1,0 +1,76 @@
+"""The one place where Numba compilation options are set.
+
+Every compiled function of the engine is decorated with :func:`jit` (serial) or
+:func:`pjit` (``prange`` loops). Both cache to disk so a second process starts without
+recompiling, and no function is compiled twice with different options (Numba issue 6845
+silently drops the parallel build when that happens under ``cache=True``).
+
+``fastmath`` is limited to contraction and reassociation: the ``nnan``/``ninf`` flags
+would let LLVM delete the non-finite checks the blow-up detector relies on.
+
+Numba checks a cached function against its own source file only: a cached caller keeps
+an inlined copy of a callee from another module after that module changes (seen here:
+new viscosity laws ran as Newtonian until the cache was cleared). So the cache lives in
+a folder named by a hash of every source file of this package, ``sphflow/engine``, which
+imports nothing from above it (tests/test_engine_boundary.py): an edit to any engine
+file starts a fresh cache, while edits to the spec, the scenes, the command line, the
+service or their docs keep it. It sits under ``NUMBA_CACHE_DIR`` when that is set, else
+in ``sphflow/engine/__pycache__``; of the other cache folders there, the two used last
+are kept (a developer switching between branches) and older ones are removed. (Numba's
+setting is process-wide: other code that caches after ``import sphflow`` caches there too.)
+"""
+
+import hashlib
+import os
+import shutil
+from pathlib import Path
+
+import numba
+
+_PACKAGE = Path(__file__).resolve().parent
+_KEEP_OTHERS = 2  # stale cache folders kept besides the current one
+
+
+def compiled_sources() -> list[Path]:
+    """The files the compiled code is built from: every module of the engine package."""
+    return sorted(_PACKAGE.glob("*.py"))
+
+
+def source_hash() -> str:
+    digest = hashlib.sha256()
+    for path in compiled_sources():
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _prune_stale(base: Path, current: Path) -> None:
+    """Remove cache folders of older engine sources, keeping the ``_KEEP_OTHERS`` used last."""
+    try:
+        others = sorted((p for p in base.glob("numba-*") if p.is_dir() and p != current),
+                        key=lambda p: p.stat().st_mtime, reverse=True)
+    except OSError:
+        return
+    for stale in others[_KEEP_OTHERS:]:
+        shutil.rmtree(stale, ignore_errors=True)  # another process may be removing it too
+
+
+_base = Path(os.environ.get("NUMBA_CACHE_DIR") or _PACKAGE / "__pycache__")
+CACHE_DIR = _base / f"numba-{source_hash()}"
+numba.config.CACHE_DIR = str(CACHE_DIR)
+try:  # mark it used now, for the pruning of the others
+    CACHE_DIR.mkdir(parents=True, exist_ok=True)
+    os.utime(CACHE_DIR)
+except OSError:
+    pass
+_prune_stale(_base, CACHE_DIR)
+
+_FASTMATH = {"contract", "reassoc", "arcp", "nsz"}
+
+jit = numba.njit(cache=True, nogil=True, fastmath=_FASTMATH)
+pjit = numba.njit(cache=True, nogil=True, parallel=True, fastmath=_FASTMATH)
+# jit_exact: no fastmath at all, for code whose round-off is part of its contract
+# (the viscosity laws: the two Mendes-Dutra forms must agree to round-off).
+jit_exact = numba.njit(cache=True, nogil=True)
+
+prange = numba.prange
