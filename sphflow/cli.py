@@ -32,6 +32,7 @@ from sphflow.overrides import OverrideError, from_scene, with_paths
 from sphflow.engine.status import LIMIT_NAMES
 from sphflow.render import FIELDS as RENDER_FIELDS
 from sphflow.runner import SimulationError, run
+from sphflow.numerics import resolve
 from sphflow.spec import Scenario
 
 RUNS = Path("runs")
@@ -94,6 +95,7 @@ def cmd_run(args) -> int:
         print(f"sphflow: run failed: {err.reason}\nframes written so far are kept in {output}", file=sys.stderr)
         return 1
     a = ds.attrs
+    print(f"sphflow: numerics {a['numerics_choice']}; resolved: {a['numerics']}", file=sys.stderr)
     print(
         f"sphflow: {a['status']}: {ds.sizes['particle']} particles, {a['steps']} steps, {a['frames']} frames, "
         f"{a['wall_time_s']:.1f} s wall ({ds.sizes['particle'] * a['steps'] / max(a['wall_time_s'], 1e-9):,.0f} "
@@ -129,7 +131,8 @@ def cmd_scenes(args) -> int:
         if args.name not in scene_module.SCENES:
             print(f"error: unknown scene {args.name!r}; built-in: {', '.join(scene_module.SCENES)}", file=sys.stderr)
             return 2
-        print(scene_module.SCENES[args.name]().model_dump_json(indent=2))
+        # the spec as the scene gives it, with its numerics resolved: what a run of it uses
+        print(resolve(scene_module.SCENES[args.name]())[0].model_dump_json(indent=2))
         return 0
     for name, fn in scene_module.SCENES.items():
         doc = (inspect.getdoc(fn) or "").splitlines()[0]

@@ -27,6 +27,7 @@ from sphflow.engine.integrator import (
 from sphflow.engine.neighbours import make_grid
 from sphflow.particles import build_particles
 from sphflow.engine.rheology import thermal_parameters
+from sphflow.numerics import resolve
 from sphflow.spec import Scenario
 from sphflow.engine.state import (
     EXPLICIT, IMPLICIT, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC, MIRROR_NEUMANN, PRESSURE_SOLVERS, VISCOSITY_SOLVERS, WCSPH, Controls, Grid, Neighbours, NoViscousSolver,
@@ -175,10 +176,11 @@ class Simulation:
         # inside serial compiled callers, which do not launch it, and a parallel region
         # entered with no pool segfaults (seen with Simulation used directly).
         numba.get_num_threads()
-        self.scenario = scenario
-        self.derived: Derived = derive(scenario)
-        s, d = scenario, self.derived
-        self.state: Particles = build_particles(s, d)
+        self.state: Particles = build_particles(scenario, derive(scenario))
+        # every default and automatic choice, made once (sphflow.numerics): the run steps the resolved spec
+        self.scenario, self.choice = resolve(scenario, particles=self.state.n)
+        self.derived: Derived = derive(self.scenario)
+        s, d = self.scenario, self.derived
         self.grid: Grid = make_grid(s.domain.lo, s.domain.hi, s.periodic_axes(), d.h, s.dim)
         self.gravity = s.body_force()
         num = s.numerics
@@ -397,10 +399,10 @@ def _physics(s: Scenario, d: Derived, scheme: int, gravity: np.ndarray) -> Physi
         alpha=float(num.artificial_viscosity), diffusion=float(num.density_diffusion),
         corrected=num.kernel_correction != "off", pair_corrected=num.kernel_correction == "full",
         quadratic=num.kernel_correction == "quadratic",
-        nested_cap=num.nested_viscosity == "capped",
+        nested_cap=True,
         viscosity_mean=VISCOSITY_MEANS[num.viscosity_mean],
-        wall_fit_gradient=num.wall_gradient == "fit",
-        wall_av=WALL_AV[num.wall_artificial_viscosity],
+        wall_fit_gradient=False,
+        wall_av=WALL_AV["wall"],
         heat_on=hm is not None,
         conductivity=float(hm.conductivity) if hm else 0.0,
         heat_capacity=float(hm.heat_capacity) if hm else 0.0,
@@ -421,39 +423,29 @@ def _force_scale(s: Scenario, d: Derived) -> float:
 def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> ViscousSolver | NoViscousSolver:
     """The implicit viscous step's settings and work arrays (none in explicit runs)."""
     num = s.numerics
-    theta = num.implicit_theta
-    if theta is None:
-        theta = 0.5 if scheme == MORRIS else 1.0
     mode = VISCOSITY_SOLVERS[num.viscosity_solver]
     if mode == EXPLICIT:
         return NoViscousSolver(EXPLICIT, 0.0)
-    # implicit WCSPH's acoustic term is backward Euler over the whole step: the theta scheme
-    time_scheme = num.implicit_time_scheme or ("tr_bdf2" if scheme == MORRIS and num.pressure_solver != "implicit_wcsph"
-                                               else "theta")
-    wall_passes = num.implicit_wall_passes or (2 if time_scheme == "tr_bdf2" else 1)
+    picard = num.picard_iterations
     rows = st.n
     fluid = st.kind == FLUID
     record = ViscousSolver
     acoustic = {}
-    # implicit WCSPH iterates a shear-dependent law once (its long steps make the lag the largest
-    # error); a Newtonian viscosity does not depend on the velocity, so a second solve would be idle
-    iterate = num.pressure_solver == "implicit_wcsph" and s.material.rheology.model != "newtonian"
-    picard = num.picard_iterations or (2 if iterate else 1)
     if num.pressure_solver == "implicit_wcsph":
         record = AcousticViscousSolver
         acoustic = {"acoustic": np.zeros(2), "acoustic_sum": np.zeros((rows, 3)), "wall_pairs": np.zeros(rows, np.int64),
                     "acoustic_diag": np.zeros(rows), "divergence": np.zeros(rows),
-                    # the default's second solve only at steps the flow sets (not at a short thermal step)
-                    "picard_short": PICARD_SHORT_STEP if num.picard_iterations is None else 0.0,
+                    # a second solve only at steps the flow sets (not at a much shorter thermal step)
+                    "picard_short": PICARD_SHORT_STEP,
                     "picard_step": np.array([picard], np.int64)}
     return record(
-        mode=mode, crossover=float(num.implicit_crossover), tr_bdf2=time_scheme == "tr_bdf2",
-        theta=float(theta),
+        mode=mode, crossover=0.0, tr_bdf2=num.implicit_time_scheme == "tr_bdf2",
+        theta=float(num.implicit_theta),
         stiffness_ratio=morris_stiffness_ratio(num.kernel, s.dim, num.h_over_dx),
         tolerance=float(num.implicit_tolerance),
         force_scale=_force_scale(s, d), fluid_mass=float(st.mass[fluid].sum()),
         max_iterations=int(num.implicit_max_iterations), picard_iterations=picard,
-        picard_tolerance=float(num.picard_tolerance), wall_passes=int(wall_passes),
+        picard_tolerance=float(num.picard_tolerance), wall_passes=int(num.implicit_wall_passes),
         **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar", "a_old", "guess")},
         tg=np.zeros((rows, 9)), diag=np.zeros(rows), morris_diag=np.zeros(rows), mirror=np.zeros(rows),
         nested_sum=np.zeros((rows, 3)), theta_step=np.ones(1),
@@ -483,12 +475,9 @@ def _pressure_solver(s: Scenario, d: Derived, st: Particles) -> PressureSolver |
         return None
     n = st.n
     # ISPH holds the continuity density at rho0 (the summation one falls short at a free surface)
-    summation = num.pressure_density == "summation" and mode != ISPH
-    rho_rest = _lattice_density(s, d) if summation else float(s.material.rho0)
+    rho_rest = float(s.material.rho0)
     return PressureSolver(
-        wall_mirror=(MIRROR_NEUMANN if mode == ISPH else
-                     MIRROR_HYDROSTATIC if num.wall_pressure_mirror == "hydrostatic" else MIRROR_FLUID),
-        summation=summation, divergence=num.pressure_solver == "dfsph",
+        wall_mirror=MIRROR_NEUMANN, summation=False, divergence=False,
         rho_rest=rho_rest, kernel_sigma=float(d.kernel_sigma), rho_sum=np.zeros(n),
         free_surface=float(num.free_surface_density), lattice_density=_lattice_density(s, d), free=np.zeros(n),
         rho_base=np.full(n, rho_rest), v_start=np.zeros((n, 3)), kc=np.zeros((n, 6)),
@@ -496,8 +485,8 @@ def _pressure_solver(s: Scenario, d: Derived, st: Particles) -> PressureSolver |
         spacing=float((d.particle_mass_fluid / s.material.rho0) ** (1.0 / s.dim)), cg=np.zeros((4, n)),
         p_div=np.zeros(n),
         mode=mode, courant=float(num.courant), tolerance=float(num.pressure_tolerance),
-        max_error=float(num.pressure_max_error), max_iterations=int(num.pressure_max_iterations), min_iterations=2, omega=float(num.pressure_relaxation),
-        p_min=0.0 if num.pressure_clamp else -math.inf, warm_start=float(num.pressure_warm_start),
+        max_error=float(num.pressure_max_error), max_iterations=int(num.pressure_max_iterations), min_iterations=2, omega=0.0,
+        p_min=0.0 if num.pressure_clamp else -math.inf, warm_start=1.0,
         rho_star=np.zeros(n), rho_pred=np.zeros(n), diag=np.zeros(n), p_new=np.zeros(n), ap=np.zeros((n, 3)),
     )
 
@@ -602,19 +591,6 @@ def run_to_file(scenario: Scenario | dict | str, output: str | Path,
     return _run_to_file(scenario, Path(output), progress)
 
 
-# Below this many particles one thread is faster than two (measured on the 2-core kind,
-# particle-steps/s with 1 and 2 threads: 260 particles 0.72 M and 0.51 M, 460: 0.91 M and
-# 0.81 M, 860: 1.00 M and 1.15 M, 1,598: 1.21 M and 1.47 M): waking the pool costs more
-# than the work it shares.
-SERIAL_BELOW = 600
-
-
-def _threads_for(scenario: Scenario, particles: int) -> int:
-    if scenario.numerics.threads is not None:
-        return min(scenario.numerics.threads, numba.config.NUMBA_NUM_THREADS)
-    return 1 if particles < SERIAL_BELOW else numba.config.NUMBA_NUM_THREADS
-
-
 def _run_to_file(scenario: Scenario, path: Path, progress) -> RunSummary:
     previous_threads = numba.get_num_threads()
     close_bar = None
@@ -632,11 +608,14 @@ def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
     wall0 = time.perf_counter()
     sim = Simulation(scenario)
     st = sim.state
-    numba.set_num_threads(_threads_for(scenario, st.n))
+    numba.set_num_threads(sim.scenario.numerics.threads)
     attributes = {
         "title": f"sphflow run: {scenario.name}",
         "sphflow_version": __version__,
         "scenario": scenario.model_dump_json(),
+        # every numerics value the run used, after every default and automatic choice (sphflow.numerics)
+        "numerics": sim.scenario.numerics.model_dump_json(),
+        "numerics_choice": sim.choice.line(),
         "particles_fluid": int(np.sum(st.kind == FLUID)),
         "particles_wall": int(np.sum(st.kind != FLUID)),
         "threads": numba.get_num_threads(),

@@ -149,7 +149,7 @@ def _channel_correction(numerics: dict, rheology) -> None:
     """
     if rheology.model == "newtonian":
         numerics.setdefault("kernel_correction", "full")
-    elif numerics.get("viscosity_solver", "explicit") == "explicit":
+    elif numerics.get("viscosity_solver", "auto") in ("auto", "explicit"):
         numerics.setdefault("kernel_correction", "full")
         numerics.setdefault("viscosity_mean", "pair_shear_rate")
 

@@ -516,228 +516,147 @@ class Heat(BaseModel):
 # ---------------------------------------------------------------------------- numerics
 
 
+#: fields and values taken out (measured never the best choice: docs/numerics.md, "Removed options"):
+#: name -> (the value every run now takes, or None where the field is gone with its solver; what replaced it)
+REMOVED_FIELDS = {
+    "implicit_crossover": (None, "viscosity_solver = 'auto' now chooses per run (docs/numerics.md)"),
+    "pressure_density": (None, "it applied to the removed 'iisph' / 'dfsph' solvers; 'isph' holds the continuity density"),
+    "wall_pressure_mirror": (None, "it applied to the removed 'iisph' / 'dfsph' solvers; 'isph' takes the Neumann mirror"),
+    "pressure_warm_start": (1.0, "the solvers start from the previous step's whole pressure"),
+    "pressure_relaxation": (None, "it was the removed Jacobi solver's relaxation; 'isph' solves by conjugate gradients"),
+    "wall_gradient": ("sum", "wall rows take the kernel sum ('fit' measured no case better)"),
+    "nested_viscosity": ("capped", "the nested term's viscosity is capped by the Morris pairs ('particle' blew up an implicit slump)"),
+    "wall_artificial_viscosity": ("wall", "fluid-wall pairs see the wall's own velocity (the others measured worse, or the jet left the tank)"),
+}
+REMOVED_VALUES = {
+    ("pressure_solver", "iisph"): "'iisph' was removed (a tank at rest did not stay at rest); take 'isph' or 'auto'",
+    ("pressure_solver", "dfsph"): "'dfsph' was removed (it blew up at a/10, a/20 and a/40); take 'isph' or 'auto'",
+}
+
+#: the seed paper's own configuration (numerics.preset = "seed"): sextic kernel, the divergence of the
+#: stress tensor, explicit viscous step, WCSPH with the Morris equation of state
+SEED_NUMERICS = {"kernel": "sextic", "viscous_scheme": "stress_tensor", "viscosity_solver": "explicit",
+                 "pressure_solver": "wcsph"}
+
+
 class Numerics(BaseModel):
-    """Discretisation and time-stepping choices."""
+    """Discretisation and time-stepping choices. Unset values and ``"auto"`` are resolved per run
+    in one place (:func:`sphflow.numerics.resolve`) and recorded in the trajectory."""
 
     model_config = _STRICT
 
-    kernel: str = Field(default="wendland_c2", description="Smoothing kernel: sextic (the seed's), wendland_c2, cubic_spline.")
+    @model_validator(mode="before")
+    @classmethod
+    def _removed_options(cls, data):
+        if not isinstance(data, dict):
+            return data
+        data = dict(data)
+        for name, (kept, replaced_by) in REMOVED_FIELDS.items():
+            if name not in data:
+                continue
+            if kept is not None and data[name] == kept:
+                data.pop(name)  # an old spec naming what every run now does: nothing changes
+                continue
+            raise SpecError((name,), f"numerics.{name} was removed: {replaced_by}")
+        for (name, value), msg in REMOVED_VALUES.items():
+            if data.get(name) == value:
+                raise SpecError((name,), f"numerics.{name}: {msg}")
+        if data.get("preset") == "seed":
+            for name, value in SEED_NUMERICS.items():
+                data.setdefault(name, value)
+        return data
+
+    preset: Literal["default", "seed"] = Field(
+        default="default",
+        description="[-] 'seed': the seed paper's configuration (sextic, stress_tensor, explicit, wcsph) for every field left unset.",
+    )
+    kernel: str = Field(default="wendland_c2", description="Smoothing kernel: wendland_c2 (default), sextic (the seed's), cubic_spline.")
     h_over_dx: float = Field(
-        default=3.0, ge=1.5, le=6.0,
-        description="Kernel support radius h over particle spacing [-], [1.5, 6]. In sphflow h is the radius where every kernel vanishes.",
+        default=3.0, ge=1.5, le=6.0, description="Kernel support radius h over particle spacing [-], [1.5, 6]; h is where the kernel vanishes.",
     )
     sound_speed: float | None = Field(
         default=None, gt=0.0, le=1e5,
-        description="Artificial sound speed c [m/s], (0, 1e5]. Default: from the Mach target and Morris et al. (1997) criteria.",
+        description="Artificial sound speed c [m/s], (0, 1e5]; default from the Mach target and Morris et al. (1997) criteria.",
     )
     mach: float = Field(
-        default=0.1, gt=0.0, le=0.5,
-        description="Target Mach number [-], (0, 0.5]: c^2 = max(U^2, nu U/L, |F| L) / mach^2 when sound_speed is not given.",
+        default=0.1, gt=0.0, le=0.5, description="Target Mach number [-], (0, 0.5]: c^2 = max(U^2, nu U/L, |F| L) / mach^2 unless sound_speed is set.",
     )
     reference_speed: float | None = Field(
-        default=None, gt=0.0, le=1e4, description="Velocity scale U [m/s] for the sound speed (default sqrt(2 |g| L) or the largest prescribed speed)."
+        default=None, gt=0.0, le=1e4, description="Velocity scale U [m/s] of the sound speed; default sqrt(2 |g| L) or the largest prescribed speed."
     )
     reference_length: float | None = Field(
-        default=None, gt=0.0, le=1e4, description="Length scale L [m] for the sound speed (default the largest fluid block extent)."
+        default=None, gt=0.0, le=1e4, description="Length scale L [m] of the sound speed; default the largest fluid block extent."
     )
-    cfl: float = Field(default=0.1, gt=0.0, le=0.5, description="Sound (CFL) limit factor: dt <= cfl h / (c + |v|max) [-], (0, 0.5].")
+    cfl: float = Field(default=0.1, gt=0.0, le=0.5, description="Sound limit factor [-], (0, 0.5]: dt <= cfl h / (c + |v|max).")
     viscous_dt_factor: float = Field(
         default=0.04, gt=0.0, le=0.25,
-        description="Viscous limit factor of the explicit viscous step: dt <= factor h^2 rho0 / eta_max [-], (0, 0.25], "
-        "and at most the lattice stability bound of the kernel, h/dx and dimension (Wendland C2 at h = 3 dx: 0.077 "
-        "in 2D, 0.073 in 3D; sextic 0.120 / 0.108; cubic spline 0.088 / 0.082). The default 0.04 is at most 0.6 of "
-        "every bound (0.05 tripled the Couette start-up error at t = 0.1 s, to 0.12 %).",
+        description="Explicit viscous limit factor [-], (0, 0.25]: dt <= factor h^2 rho0 / eta_max, at most the kernel's lattice bound.",
     )
-    viscosity_solver: Literal["explicit", "implicit", "auto"] = Field(
-        default="explicit",
-        description="Viscous step: 'explicit' (in the force pass, under the viscous limit dt <= factor h^2 rho0 / "
-        "eta_max), 'implicit' (backward Euler by conjugate gradients after the other forces: no viscous limit; "
-        "schemes morris and morris_full), or 'auto' (implicit on the steps where the viscous limit is "
-        "implicit_crossover times shorter than the others).",
+    viscosity_solver: Literal["auto", "explicit", "implicit"] = Field(
+        default="auto",
+        description="Viscous step: explicit (viscous time limit), implicit (backward Euler by CG), or auto (by the run's stiffness).",
     )
     implicit_time_scheme: Literal["theta", "tr_bdf2"] | None = Field(
-        default=None,
-        description="Implicit viscous step: 'theta' (one solve a step, the theta scheme of implicit_theta) or "
-        "'tr_bdf2' (TR-BDF2: two solves a step with the same operator, second order and L-stable). Default: "
-        "tr_bdf2 for constant viscosity (a slow Couette start-up, 40x the explicit viscous step, at most 1.04x "
-        "the explicit error at dt -> 0 at every frame, against 1.8-3.6x by the theta scheme, whose stiff steps "
-        "take theta near 2/3), theta (backward Euler) with a shear-dependent law (on a J = 1e4 slump TR-BDF2 "
-        "took 2.6x the CG iterations for a deposit 0.02 % apart).",
+        default=None, description="Implicit viscous step: theta (one solve) or tr_bdf2 (two, second order); default tr_bdf2 for constant viscosity.",
     )
     implicit_theta: float | None = Field(
         default=None, ge=0.5, le=1.0,
-        description="Implicit viscous step: the smallest weight of the new velocity in the theta scheme of the Morris "
-        "term [-], [0.5, 1]; each step takes the smallest theta above it for which the stiffest mode does not ring "
-        "(towards backward Euler, 1, where the step is stiff), and 0 (the Morris term explicit, out of the solve) "
-        "where the step is far from stiff (dt lam_max below 0.01: water at a flow-set step). The nested term is "
-        "always backward Euler. Default: "
-        "0.5 for constant viscosity (Crank-Nicolson where the step is mild: the Poiseuille start-up within the "
-        "explicit error at every frame), 1 with a shear-dependent law (below 1 a yield-stress channel grew a "
-        "transverse velocity of 10 % of the flow).",
+        description="Implicit viscous step: smallest weight of the new velocity [-], [0.5, 1]; default 0.5 constant viscosity, 1 shear-dependent.",
     )
     implicit_tolerance: float = Field(
-        default=1e-5, gt=0.0, le=1e-1,
-        description="Implicit viscous step: stop when the residual (mass-weighted rms, as an acceleration) is below "
-        "this times the force scale (the body force |g|; without one nu U / L^2) [-], (0, 0.1]. At 1e-4 the "
-        "Poiseuille channel (20 across, kernel correction) ended 3.3e-5 off at 1 s, against the explicit 2.5e-6; "
-        "at 1e-5 1.0e-6, for 3.0 instead of 2.2 CG iterations per step (a J = 1e3 slump: 6.3 instead of 4.9, "
-        "its deposit the same to 1e-6 m).",
+        default=1e-5, gt=0.0, le=1e-1, description="Implicit viscous step: CG residual (rms acceleration) over the force scale [-], (0, 0.1].",
     )
     implicit_max_iterations: int = Field(
-        default=2000, ge=1, le=100_000, description="Implicit viscous step: conjugate-gradient iterations per solve [-]."
+        default=2000, ge=1, le=100_000, description="Implicit viscous step: conjugate-gradient iterations per solve [-], 1 to 1e5."
     )
     picard_iterations: int | None = Field(
         default=None, ge=1, le=100,
-        description="Implicit viscous step: solves per step with eta(|D|) updated from the new velocity in between "
-        "[-], 1 to 100; 1 lags the viscosity (from the velocity at the step's start). Default: 2 with "
-        "pressure_solver = 'implicit_wcsph' and a shear-dependent law (its long steps make the lag the largest "
-        "error: a J = 1e3 slump's deposit 1.2-1.5 % off WCSPH's with 1, 0.1-1.2 % with 2) at the steps the flow "
-        "sets (at least a quarter of the Courant and force limits' step; 1 at a step the thermal limit sets "
-        "shorter: the 3D melting's top 0.03 % apart at 2-5x the CG cost), 1 otherwise.",
+        description="Implicit viscous step: solves per step with eta updated between them [-], 1 to 100; default 2 with implicit_wcsph and a shear law, else 1.",
     )
     picard_tolerance: float = Field(
-        default=1e-3, gt=0.0, le=1.0, description="Stop the Picard loop when eta changes by less than this, relatively [-]."
+        default=1e-3, gt=0.0, le=1.0, description="Stop the Picard loop when eta changes by less than this, relatively [-], (0, 1]."
     )
     implicit_wall_passes: int | None = Field(
         default=None, ge=1, le=10,
-        description="Implicit viscous step: solves per step with the walls' ghost velocities refitted to the new fluid "
-        "velocities in between [-], 1 to 10. Default: 2 with tr_bdf2 (one pass leaves the ghosts a step behind: "
-        "the slow Couette's first frame 4.9x the converged error), 1 with the theta scheme.",
+        description="Implicit viscous step: solves per step with the walls' ghost velocities refitted between them [-], 1 to 10; default 2 with tr_bdf2, else 1.",
     )
-    implicit_crossover: float = Field(
-        default=4.0, ge=1.0, le=1e4,
-        description="Auto: take the implicit viscous step when the other limits allow this many explicit viscous "
-        "steps [-], [1, 1e4].",
-    )
-    pressure_solver: Literal["wcsph", "iisph", "dfsph", "isph", "implicit_wcsph"] = Field(
-        default="wcsph",
-        description="Pressure: 'wcsph' (weakly compressible, Morris EOS p = c^2 (rho - rho0), step under the sound "
-        "limit) or 'iisph' (implicit incompressible SPH, Ihmsen et al. 2014: pressure from a discrete Poisson "
-        "equation by relaxed Jacobi each step, dt <= courant h / |v|max; sphflow.engine.pressure_solver) or 'dfsph' (the same "
-        "density solve after a divergence-free solve on the velocity, after Bender & Koschier 2017; measured less "
-        "robust than 'iisph') or 'isph' (a projection: the compact pressure Laplacian of Cummins & Rudman 1999 "
-        "solved by conjugate gradients, p = 0 on the free surface, the walls' Neumann mirror, the continuity "
-        "density held at rho0) or 'implicit_wcsph' (WCSPH's equation of state and continuity density, the pressure's "
-        "change over the step solved by backward Euler together with the implicit viscous step: dt <= courant h / "
-        "|v|max, the free surface traction-free as in WCSPH; needs viscosity_solver = 'implicit').",
+    pressure_solver: Literal["auto", "wcsph", "isph", "implicit_wcsph"] = Field(
+        default="auto",
+        description="Pressure: wcsph (Morris EOS), isph (projection), implicit_wcsph (needs the implicit viscous step), or auto (by the flow).",
     )
     courant: float = Field(
-        default=0.1, gt=0.0, le=0.5,
-        description="Incompressible solver: Courant factor, dt <= courant h / |v|max with h the kernel support "
-        "radius [-], (0, 0.5] (0.1 at h = 3 dx moves a particle at most 0.3 dx a step).",
+        default=0.1, gt=0.0, le=0.5, description="isph and implicit_wcsph: Courant factor [-], (0, 0.5]: dt <= courant h / |v|max.",
     )
     pressure_tolerance: float = Field(
-        default=1e-3, gt=0.0, le=0.1,
-        description="Incompressible solver: stop when the average density error mean(max(rho - rho0, 0)) / rho0 "
-        "(ISPH: the density error the residual leaves, |r_i| dt^2 / m_i, per Courant step: at a step dt shorter than "
-        "courant h / max(|v|max, sqrt(g h)) the tolerance is that share of this) is below this [-], (0, 0.1] (0.1 %, "
-        "DFSPH's default).",
+        default=1e-3, gt=0.0, le=0.1, description="isph: mean density error the solve leaves, per Courant step [-], (0, 0.1].",
     )
     pressure_max_error: float = Field(
-        default=0.01, gt=0.0, le=1.0,
-        description="Incompressible solver: and when the largest density error is below this [-], (0, 1] (the average "
-        "alone let a particle splashing onto the floor pass through the wall).",
+        default=0.01, gt=0.0, le=1.0, description="isph: largest density error the solve leaves, per Courant step [-], (0, 1].",
     )
     pressure_max_iterations: int = Field(
-        default=100, ge=2, le=100_000, description="Incompressible solver: Jacobi iterations per step [-]."
-    )
-    pressure_density: Literal["continuity", "summation"] = Field(
-        default="summation",
-        description="Incompressible solver: the density the solve holds at rho0: 'continuity' (drifted with the "
-        "velocity, as WCSPH's, with p = 0 where the kernel sum is short: measured unstable) or 'summation' "
-        "(m sum_j W_ij, target the full lattice's sum; short by up to 25 % in the top rows at h = 3 dx, which then "
-        "fall: a tank at rest does not stay at rest).",
+        default=100, ge=2, le=100_000, description="isph: conjugate-gradient iterations per step [-], 2 to 1e5."
     )
     free_surface_density: float = Field(
-        default=0.9, gt=0.0, lt=1.0,
-        description="ISPH, and IISPH with the continuity density: a particle whose kernel sum m sum_j W_ij is "
-        "below this fraction of the full lattice's is on the free surface (ISPH: its pressure puts p = 0 half a "
-        "spacing beyond it; IISPH: p = 0) [-], (0, 1).",
+        default=0.9, gt=0.0, lt=1.0, description="isph: a particle whose kernel sum is below this share of the full lattice's is on the free surface [-], (0, 1).",
     )
-    wall_pressure_mirror: Literal["fluid", "hydrostatic"] = Field(
-        default="fluid",
-        description="Incompressible solver: a wall particle's pressure in a fluid-wall pair, the fluid's p_i "
-        "(Akinci et al. 2012) or max(p_i - rho0 g . r_iw, 0) (Adami's hydrostatic term, per pair); which of the two "
-        "runs a given dam break to its end varied with resolution (benchmarks/results/pressure_solver.md).",
-    )
-    pressure_clamp: bool = Field(
-        default=True,
-        description="Incompressible solver: clamp the pressure at 0 (no tension, Ihmsen et al. 2014): the summation "
-        "density falls short at a free surface, where the pressure is then 0.",
-    )
+    pressure_clamp: bool = Field(default=True, description="isph: clamp the pressure at 0 (no tension) [-].")
     compression_relaxation: float = Field(
-        default=0.1, gt=0.0, le=1.0,
-        description="ISPH: the share of a particle's compression (its kernel sum above the full lattice's) "
-        "the projection takes out per step, besides making the velocity divergence-free, times dt c0 / h where "
-        "the step is shorter than the acoustic time [-], (0, 1]; all of it (1) kicked the particles of a dam "
-        "break's corners and front apart.",
-    )
-    pressure_warm_start: float = Field(
-        default=1.0, ge=0.0, le=1.0,
-        description="Incompressible solver: the first Jacobi iterate is this times the previous step's pressure [-], "
-        "[0, 1] (Ihmsen et al. 2014 take 0.5; at the 0.1 % tolerance that lost the hydrostatic pressure between "
-        "steps: a column's pressure fell to 60 % of rho0 g H in one step).",
-    )
-    pressure_relaxation: float = Field(
-        default=0.5, gt=0.0, le=1.0, description="Incompressible solver: Jacobi relaxation omega [-], (0, 1]."
+        default=0.1, gt=0.0, le=1.0, description="isph: share of the measured compression taken out per step [-], (0, 1].",
     )
     force_dt_factor: float = Field(
-        default=0.125, gt=0.0, le=0.5, description="Force limit factor: dt <= factor sqrt(h / |a|max) [-], (0, 0.5]."
+        default=0.125, gt=0.0, le=0.5, description="Force limit factor [-], (0, 0.5]: dt <= factor sqrt(h / |a|max)."
     )
     viscous_scheme: Literal["morris_full", "morris", "stress_tensor"] = Field(
         default="morris_full",
-        description="Viscous force: 'morris_full' (the Morris et al. 1997 laminar term with eta(|D|) for "
-        "div(eta grad v) plus the seed's nested divergence of eta (grad v)^T: the full div(eta D), with a Laplacian "
-        "that damps every mode; for constant viscosity it is 'morris'); 'morris' (the laminar term alone: exact for "
-        "channel flows, but a 2D slump with tau0 = 0.2 rho g H sinks to s' = 0.42 against Pashias's 0.23); "
-        "'stress_tensor' (the seed's divergence of S = eta D; its nested first derivatives leave the 2 dx velocity "
-        "mode undamped: 4.8 % L2 error on Poiseuille at 40 particles across, against 0.26 %).",
-    )
-    nested_viscosity: Literal["particle", "capped"] = Field(
-        default="capped",
-        description="morris_full: the viscosity of the nested div(eta (grad v)^T) term at a particle, its own eta_i "
-        "('particle') or the smaller of eta_i and the Morris pair viscosities of its neighbours ('capped', "
-        "sphflow.engine.forces.nested_viscosity_share). With a mean below eta_i (geometric, harmonic) a stiff particle "
-        "among soft ones made the viscous operator indefinite: an implicit J = 1e4 slump at H/dx 20 blew up.",
+        description="Viscous force: morris_full (div(eta D), default), morris (the Laplacian term alone), stress_tensor (the seed's div S).",
     )
     viscosity_mean: Literal["arithmetic", "harmonic", "geometric", "pair_shear_rate"] = Field(
         default="geometric",
-        description="Pair viscosity of the Morris term (the same for constant viscosity): 'geometric' "
-        "(2 sqrt(eta_i eta_j)), 'arithmetic' (eta_i + eta_j, Morris et al. 1997) or 'harmonic' "
-        "(4 eta_i eta_j / (eta_i + eta_j), two resistances in series). Where the viscosity varies steeply (a plug "
-        "edge) the arithmetic sum lets the stiff side dominate (Mendes-Dutra J = 10 channel 7.8 % slow at 20 "
-        "across) and the harmonic one the soft side (5.5 % fast); the geometric 2.3 %, and the Roussel & Coussot "
-        "spread converges with it (docs/benchmarks.md). 'pair_shear_rate': twice the law at the pair's own shear "
-        "rate, the two particles' mean |D| times |v_j - v_i| / |G (x_j - x_i)| (G the mean of their velocity "
-        "gradients; the ratio bounded to [0.5, 2], and 1 where the predicted difference is under 0.1 |G| r): in a "
-        "channel it is the secant shear rate (u_j - u_i) / (y_j - y_i), free of the kernel's smoothing of a convex "
-        "|D| profile (Mendes-Dutra J = 10 channel with the kernel correction 2.80 / 0.55 / 0.20 % at 10 / 20 / 40 "
-        "across, against 10.3 / 2.26 / 0.58 % with 'geometric' and the plain kernel); the explicit viscous step only (the implicit step's operator must stay linear). The yield-"
-        "stress channels take it by default (sphflow.scenes.poiseuille).",
-    )
-    wall_gradient: Literal["sum", "fit"] = Field(
-        default="sum",
-        description="Velocity gradient of wall particles (their |D|, viscosity and stresses): 'sum' (the kernel sum "
-        "over their neighbours with the ghost velocities, cut off at the wall's outer edge: on a Mendes-Dutra "
-        "J = 10 channel at 20 across |D| 17-71 % low on the three wall layers) or 'fit' (the gradient of the ghost "
-        "velocity's least-squares fit at the particle, 4-27 % low there; where the fit is singular, the sum). Only "
-        "shear-dependent viscosities and the stress_tensor / morris_full schemes read it. Not a default anywhere: "
-        "no validation case measured better with it (the channels with pair_shear_rate do not depend on it).",
+        description="Pair viscosity of the Morris term: geometric (default), arithmetic, harmonic, pair_shear_rate (explicit only; yield-stress channels).",
     )
     kernel_correction: Literal["off", "gradient", "quadratic", "full"] = Field(
         default="off",
-        description="Kernel-gradient correction (Bonet & Lok 1999): each fluid particle's gradient kernel times "
-        "B_i = (-sum_j V_j F_ij r_ij (x) r_ij)^-1. 'gradient': in the velocity gradient only (so |D| and the "
-        "viscosity: the top row of a free surface gets the whole gradient, not half; the pair terms stay plain). "
-        "Measured on the slumps at H/dx 20: |s' - s'_Pashias| 0.0014 / 0.0088 / 0.0155 at tau0' 0.1 / 0.15 / "
-        "0.2 against 0.013 / 0.0004 / 0.030 off, but the Roussel & Coussot spread 5.3 % long against 0.35 %: "
-        "not a default. 'full': also in the viscous pair terms, with the pair mean (B_i + B_j)/2 (the Morris and stress terms) "
-        "and T_i B_i + T_j B_j (the nested term, so the implicit operator stays symmetric); explicit and implicit; "
-        "the channels' default. Relaxed to the plain kernel as the moment's smallest eigenvalue "
-        "falls from 0.4 to 0.2 (splashes, corners). 'quadratic' (2D): the velocity gradient of "
-        "a quadratic weighted least-squares fit over the same neighbours (exact for quadratic fields; where the "
-        "support is whole, the same as 'gradient'); under a free surface the linear fit reads the profile's curvature "
-        "as shear, this one does not. The pressure term stays uncorrected. true / false stand for 'full' / 'off'.",
+        description="Bonet & Lok kernel correction: off, gradient (velocity gradient only), quadratic (2D fit), full (also the viscous pairs).",
     )
 
     @field_validator("kernel_correction", mode="before")
@@ -749,29 +668,18 @@ class Numerics(BaseModel):
     artificial_viscosity: float = Field(
         default=0.0, ge=0.0, le=1.0, description="Monaghan (1992) artificial viscosity alpha [-], [0, 1]; 0 switches it off."
     )
-    wall_artificial_viscosity: Literal["wall", "ghost", "normal", "off"] = Field(
-        default="wall",
-        description="What the artificial viscosity of a fluid-wall pair sees as the wall's velocity: 'wall' (its own; "
-        "a friction on fluid sliding past), 'ghost' (its no-slip ghost velocity: twice that friction), 'normal' "
-        "(the fluid's velocity mirrored in the wall: only the normal approach is damped) or 'off'. Measured on the "
-        "2D dam break (sphflow.engine.forces.WALL_AV_*): 'wall' keeps the back-wall column within 7 % of Martin & Moyce "
-        "on average, 'ghost' 14 %; with 'normal' or 'off' the run-up jet leaves the tank over its far wall.",
-    )
     density_diffusion: float = Field(
-        default=0.0, ge=0.0, le=1.0,
-        description="Molteni & Colagrossi (2009) delta-SPH density diffusion coefficient [-], [0, 1]; 0 switches it off.",
+        default=0.0, ge=0.0, le=1.0, description="Molteni & Colagrossi (2009) delta-SPH density diffusion [-], [0, 1]; 0 switches it off.",
     )
     thermal_dt_factor: float = Field(
-        default=0.02, gt=0.0, le=0.25,
-        description="Heat conduction limit factor: dt <= factor h^2 rho0 c_p / k [-], (0, 0.25].",
+        default=0.02, gt=0.0, le=0.25, description="Heat conduction limit factor [-], (0, 0.25]: dt <= factor h^2 rho0 c_p / k.",
     )
     max_density_deviation: float = Field(
         default=0.3, gt=0.0, le=1.0, description="Stop the run when |rho/rho0 - 1| exceeds this [-], (0, 1]."
     )
-    max_steps: int = Field(default=50_000_000, ge=1, le=10**10, description="Step budget [-]; the run fails clearly when exhausted.")
+    max_steps: int = Field(default=50_000_000, ge=1, le=10**10, description="Step budget [-], 1 to 1e10; the run fails clearly when exhausted.")
     threads: int | None = Field(
-        default=None, ge=1, le=1024,
-        description="Numba threads [-], 1 to 1024 (default: all cores, or 1 below 600 particles where one is faster).",
+        default=None, ge=1, le=1024, description="Numba threads [-], 1 to 1024; default all cores, or 1 below 600 particles.",
     )
 
     @field_validator("kernel")
@@ -879,22 +787,26 @@ class Scenario(BaseModel):
                     f"({scheme} scheme; from the largest eigenvalue of the viscous operator on the lattice): the run "
                     "would end in noise. Lower it, or take viscosity_solver = 'implicit' (no viscous limit)"
                 )
-        if num.viscosity_solver != "explicit" and num.viscosity_mean == "pair_shear_rate":
+        if num.viscosity_solver == "implicit" and num.viscosity_mean == "pair_shear_rate":
             raise SpecError(("numerics", "viscosity_mean"), "numerics.viscosity_mean = 'pair_shear_rate' depends on the "
                             "velocity differences; the implicit viscous step needs a linear operator: take "
-                            "viscosity_solver = 'explicit' or another mean")
+                            "viscosity_solver = 'explicit' (or 'auto') or another mean")
         if num.kernel_correction == "quadratic" and d != 2:
             raise SpecError(("numerics", "kernel_correction"), "numerics.kernel_correction = 'quadratic' (the "
                             f"velocity gradient of a quadratic fit) is written for 2D scenes (got {d}D): take "
                             "'gradient' or 'full' there")
-        if num.viscosity_solver != "explicit" and num.viscous_scheme == "stress_tensor":
+        if num.viscosity_solver == "implicit" and num.viscous_scheme == "stress_tensor":
             raise SpecError(("numerics", "viscosity_solver"), "numerics.viscosity_solver: the implicit viscous step takes the morris and morris_full "
                              "schemes, not stress_tensor")
         if num.pressure_solver == "implicit_wcsph":
-            if num.viscosity_solver != "implicit":
+            if num.viscosity_solver == "explicit":
                 raise SpecError(("numerics", "viscosity_solver"), "numerics.pressure_solver = 'implicit_wcsph' solves "
                                 "the pressure inside the implicit viscous step: it needs viscosity_solver = 'implicit' "
-                                f"(got {num.viscosity_solver!r})")
+                                "or 'auto' (got 'explicit')")
+            if num.viscous_scheme == "stress_tensor" or num.viscosity_mean == "pair_shear_rate":
+                raise SpecError(("numerics", "pressure_solver"), "numerics.pressure_solver = 'implicit_wcsph' needs the "
+                                "implicit viscous step, which takes neither viscous_scheme = 'stress_tensor' nor "
+                                "viscosity_mean = 'pair_shear_rate'")
             if num.implicit_time_scheme == "tr_bdf2":
                 raise SpecError(("numerics", "implicit_time_scheme"), "numerics.implicit_time_scheme = 'tr_bdf2' does "
                                 "not apply with pressure_solver = 'implicit_wcsph' (its acoustic term is backward Euler "

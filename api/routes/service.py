@@ -26,15 +26,17 @@ def health(settings: SettingsDep, store: StoreDep):
 
 @router.get("/scenes", dependencies=Reads)
 def scenes() -> dict[str, dict]:
-    """Built-in scenes: description, keyword parameters and default spec."""
+    """Built-in scenes: description, keyword parameters, default spec (numerics resolved: what a run uses)."""
     import inspect
+
+    from sphflow.numerics import resolve
 
     out = {}
     for name, fn in scene_module.SCENES.items():
         doc = inspect.getdoc(fn) or ""
         out[name] = {"description": doc.split("\n\n")[0].replace("\n", " "),
                      "parameters": [p for p in inspect.signature(fn).parameters if p != "kw"],
-                     "spec": json.loads(fn().model_dump_json())}
+                     "spec": json.loads(resolve(fn())[0].model_dump_json())}
     return out
 
 

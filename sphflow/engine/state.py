@@ -195,7 +195,7 @@ class StepLog(NamedTuple):
 EXPLICIT = 0
 IMPLICIT = 1
 AUTO = 2
-VISCOSITY_SOLVERS = {"explicit": EXPLICIT, "implicit": IMPLICIT, "auto": AUTO}
+VISCOSITY_SOLVERS = {"explicit": EXPLICIT, "implicit": IMPLICIT}
 
 
 class NoViscousSolver(NamedTuple):
@@ -264,7 +264,7 @@ IISPH = 1
 DFSPH = 2
 ISPH = 3
 IMPLICIT_WCSPH = 4
-PRESSURE_SOLVERS = {"wcsph": WCSPH, "iisph": IISPH, "dfsph": DFSPH, "isph": ISPH, "implicit_wcsph": IMPLICIT_WCSPH}
+PRESSURE_SOLVERS = {"wcsph": WCSPH, "isph": ISPH, "implicit_wcsph": IMPLICIT_WCSPH}
 # a wall particle's pressure in a fluid-wall pair of the incompressible solvers (PressureSolver.wall_mirror)
 MIRROR_FLUID = 0
 MIRROR_HYDROSTATIC = 1

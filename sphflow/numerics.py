@@ -1,0 +1,180 @@
+"""The numerics a run uses: every default and automatic choice, made in one place.
+
+:func:`resolve` turns a scenario's numerics into concrete values (no ``"auto"``; ``None`` only
+for a setting the chosen method does not use). The runner steps the resolved scenario and
+writes its numerics into the trajectory (the ``numerics`` attribute, beside the ``scenario``
+as given), so what a run did can be read from its file, and running the scenario with the
+recorded numerics reproduces it bit for bit.
+
+The automatic rule (the table that justifies it: ``docs/numerics.md``):
+
+* pressure: ``wcsph`` for every kind of flow today. ISPH would be the choice for a 2D
+  free-surface flow of constant viscosity (the dam breaks 4.5-6.3x faster at the same front
+  error, a tank at rest exact) but its surge gains mechanical energy (+4.7 % in the a/10 dam
+  break); in confined flows it saves no step, and a yield-stress deposit depends on its step.
+* viscous step: ``implicit`` for a shear- or temperature-dependent law whose explicit viscous
+  limit would be at least :data:`IMPLICIT_CROSSOVER` times shorter than every other limit of
+  the run (its largest viscosity over its temperatures, at rest and at the flow's shear rate:
+  the plug's regularised plateau, stiffness the flow does not need resolved in time), where the
+  scheme allows it (not ``stress_tensor`` nor ``pair_shear_rate``); ``explicit`` otherwise. A
+  constant viscosity stays explicit: its viscous limit is the flow's own diffusion time (the
+  Couette start-up was 16x less accurate with the implicit step).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sphflow.derived import Derived, derive
+from sphflow.engine.rheology import viscosity_at
+from sphflow.engine.rheology import thermal_parameters
+from sphflow.spec import Scenario
+
+#: the explicit viscous limit must be this many times shorter than the run's other limits before the
+#: implicit step is taken: the J = 1e4 slump (110) 22x faster, its deposit 0.6 % apart; below 20 every
+#: validated slump and spread keeps its explicit figures (Pashias at H/dx 20: 16, spread: 2-9; docs/numerics.md)
+IMPLICIT_CROSSOVER = 20.0
+#: a run has a free surface when its fluid fills less than this share of the domain less its walls
+FILLED = 0.95
+#: below this many particles one thread is faster than two (measured on the 2-core kind, particle-steps/s
+#: with 1 and 2 threads: 260 particles 0.72 M and 0.51 M, 460: 0.91 M and 0.81 M, 860: 1.00 M and
+#: 1.15 M, 1,598: 1.21 M and 1.47 M): waking the pool costs more than the work it shares
+SERIAL_BELOW = 600
+
+
+@dataclass(frozen=True)
+class Choice:
+    """What :func:`resolve` chose for the two methods, and why (one line each)."""
+
+    viscosity_solver: str
+    viscosity_reason: str
+    pressure_solver: str
+    pressure_reason: str
+
+    def line(self) -> str:
+        return (f"viscosity_solver = {self.viscosity_solver} ({self.viscosity_reason}); "
+                f"pressure_solver = {self.pressure_solver} ({self.pressure_reason})")
+
+
+def _box_volume(block, dim: int) -> float:
+    return float(np.prod([hi - lo for lo, hi in zip(block.lo[:dim], block.hi[:dim])]))
+
+
+def has_free_surface(s: Scenario) -> bool:
+    """Whether the fluid leaves part of the domain empty (a channel between walls fills it)."""
+    room = _box_volume(s.domain, s.dim) - sum(_box_volume(w, s.dim) for w in s.walls)
+    return sum(_box_volume(b, s.dim) for b in s.fluid) < FILLED * room
+
+
+def largest_viscosity(s: Scenario, d: Derived) -> float:
+    """The law's largest viscosity over the run's temperatures, at rest and at the flow's shear rate [Pa s]."""
+    thermal = thermal_parameters(s.material)
+    temps = [0.0]
+    if s.heat is not None:
+        temps = [s.heat.initial_temperature] + [b.temperature for b in [*s.fluid, *s.walls] if b.temperature]
+        if s.heat.ambient_temperature is not None and s.heat.ambient_exchange > 0.0:
+            temps.append(s.heat.ambient_temperature)
+    params = np.array(d.law_parameters, dtype=np.float64)
+    rates = (0.0, d.reference_speed / d.reference_length)
+    return max(float(viscosity_at(d.law_id, params, thermal, float(t), g)) for t in temps for g in rates)
+
+
+def stiffness(s: Scenario, d: Derived, pressure_solver: str) -> float:
+    """The run's other limits over its explicit viscous limit (how many explicit viscous steps one
+    step of the other limits would take; the rule's measure)."""
+    num = s.numerics
+    speed = d.reference_speed
+    if pressure_solver == "wcsph":
+        others = [num.cfl * d.h / (d.sound_speed + speed)]
+    else:
+        others = [num.courant * d.h / speed]
+    g = float(np.linalg.norm(s.body_force()))
+    if g > 0.0:
+        others.append(num.force_dt_factor * math.sqrt(d.h / g))
+    if s.heat is not None:
+        others.append(num.thermal_dt_factor * d.h**2 / s.heat.diffusivity(s.material.rho0))
+    eta = largest_viscosity(s, d)
+    if eta <= 0.0:
+        return 0.0
+    viscous = num.viscous_dt_factor * d.h**2 * s.material.rho0 / eta
+    return min(others) / viscous
+
+
+def choose(s: Scenario, d: Derived) -> Choice:
+    """The two methods for ``s``: the user's where named, else the automatic rule."""
+    num = s.numerics
+    law = s.material.rheology.model
+    pressure, why_p = num.pressure_solver, "set"
+    if pressure == "auto":
+        if law != "newtonian" or s.material.thermal is not None:
+            pressure, why_p = "wcsph", "auto: a shear- or temperature-dependent law"
+        elif s.heat is not None:
+            pressure, why_p = "wcsph", "auto: heat"
+        elif s.dim != 2:
+            pressure, why_p = "wcsph", "auto: 3D"
+        elif not has_free_surface(s):
+            pressure, why_p = "wcsph", "auto: no free surface"
+        else:
+            # ISPH is 4.5-6.3x faster on these dam breaks at the same front error, but its surge gains
+            # mechanical energy (+4.7 % at a/10, WCSPH at most +0.14 %; docs/numerics.md)
+            pressure, why_p = "wcsph", "auto: ISPH gains energy in a free-surface surge"
+    viscous, why_v = num.viscosity_solver, "set"
+    if pressure == "implicit_wcsph" and viscous == "auto":
+        viscous, why_v = "implicit", "auto: implicit_wcsph solves inside the implicit viscous step"
+    elif viscous == "auto":
+        ratio = stiffness(s, d, pressure)
+        if num.viscous_scheme == "stress_tensor" or num.viscosity_mean == "pair_shear_rate":
+            viscous, why_v = "explicit", f"auto: {num.viscous_scheme} / {num.viscosity_mean} need the explicit step"
+        elif law == "newtonian" and s.material.thermal is None:
+            viscous, why_v = "explicit", "auto: constant viscosity, whose limit is the flow's own diffusion time"
+        elif ratio >= IMPLICIT_CROSSOVER:
+            viscous, why_v = "implicit", f"auto: the explicit viscous limit {ratio:.3g}x shorter than the others"
+        else:
+            viscous, why_v = "explicit", f"auto: the explicit viscous limit {ratio:.3g}x shorter than the others"
+    return Choice(viscous, why_v, pressure, why_p)
+
+
+def _threads(s: Scenario, particles: int) -> int:
+    import numba
+
+    if s.numerics.threads is not None:
+        return min(s.numerics.threads, numba.config.NUMBA_NUM_THREADS)
+    return 1 if particles < SERIAL_BELOW else numba.config.NUMBA_NUM_THREADS
+
+
+def resolve(s: Scenario, particles: int | None = None) -> tuple[Scenario, Choice]:
+    """``s`` with every numerics value concrete, and the method choice; ``particles`` (the run's
+    count) sets the default thread count (counted from the blocks when not given)."""
+    d = derive(s)
+    num = s.numerics
+    choice = choose(s, d)
+    constant = s.material.rheology.model == "newtonian"
+    # the Morris term alone carries a constant viscosity (morris_full reduces to it)
+    morris = num.viscous_scheme == "morris" or (num.viscous_scheme == "morris_full" and constant)
+    values = {
+        "sound_speed": d.sound_speed, "reference_speed": d.reference_speed, "reference_length": d.reference_length,
+        "viscosity_solver": choice.viscosity_solver, "pressure_solver": choice.pressure_solver,
+    }
+    if choice.viscosity_solver == "implicit":
+        acoustic = choice.pressure_solver == "implicit_wcsph"
+        scheme = num.implicit_time_scheme or ("tr_bdf2" if morris and not acoustic else "theta")
+        values.update(
+            implicit_time_scheme=scheme,
+            implicit_theta=num.implicit_theta if num.implicit_theta is not None else (0.5 if morris else 1.0),
+            # implicit WCSPH iterates a shear-dependent law once more (its long steps make the lag the
+            # largest error); a constant viscosity does not depend on the velocity
+            picard_iterations=num.picard_iterations or (2 if acoustic and not constant else 1),
+            implicit_wall_passes=num.implicit_wall_passes or (2 if scheme == "tr_bdf2" else 1),
+        )
+    else:
+        values.update(implicit_time_scheme=None, implicit_theta=None, picard_iterations=None,
+                      implicit_wall_passes=None)
+    if particles is None:
+        from sphflow.particles import build_particles
+
+        particles = build_particles(s, d).n
+    values["threads"] = _threads(s, particles)
+    return s.model_copy(update={"numerics": num.model_copy(update=values)}), choice
