@@ -8,10 +8,12 @@ recorded numerics reproduces it bit for bit.
 
 The automatic rule (the table that justifies it: ``docs/numerics.md``):
 
-* pressure: ``wcsph`` for every kind of flow today. ISPH would be the choice for a 2D
-  free-surface flow of constant viscosity (the dam breaks 4.5-6.3x faster at the same front
-  error, a tank at rest exact) but its surge gains mechanical energy (+4.7 % in the a/10 dam
-  break); in confined flows it saves no step, and a yield-stress deposit depends on its step.
+* pressure: ``wcsph`` for every kind of flow today. On a 2D free surface of constant viscosity
+  ISPH and implicit WCSPH are 1.6-6x faster with their fronts as near Martin & Moyce, but ISPH's
+  surge gains mechanical energy (+4.7 % in the a/10 dam break) and implicit WCSPH holds the
+  column's top on the back wall (0.108 m at t = 0.243 s where WCSPH's has fallen to 0.056 m); in
+  confined flows they save no step, and a yield-stress deposit moves with their long steps
+  (implicit WCSPH's J = 1e4 slump 1.0 % lower).
 * viscous step: ``implicit`` for a shear- or temperature-dependent law whose explicit viscous
   limit would be at least :data:`IMPLICIT_CROSSOVER` times shorter than every other limit of
   the run (its largest viscosity over its temperatures, at rest and at the flow's shear rate:
@@ -118,9 +120,9 @@ def choose(s: Scenario, d: Derived) -> Choice:
         elif not has_free_surface(s):
             pressure, why_p = "wcsph", "auto: no free surface"
         else:
-            # ISPH is 4.5-6.3x faster on these dam breaks at the same front error, but its surge gains
-            # mechanical energy (+4.7 % at a/10, WCSPH at most +0.14 %; docs/numerics.md)
-            pressure, why_p = "wcsph", "auto: ISPH gains energy in a free-surface surge"
+            # faster here, but ISPH's surge gains mechanical energy (+4.7 % at a/10) and implicit WCSPH
+            # holds the column's top on the back wall (0.108 m at t = 0.243 s, WCSPH 0.056 m): docs/numerics.md
+            pressure, why_p = "wcsph", "auto: ISPH gains energy and implicit WCSPH sticks to walls in a surge"
     viscous, why_v = num.viscosity_solver, "set"
     if pressure == "implicit_wcsph" and viscous == "auto":
         viscous, why_v = "implicit", "auto: implicit_wcsph solves inside the implicit viscous step"

@@ -178,7 +178,7 @@ def test_stiff_slump_deposit_matches_the_explicit_run():
     """J = 1e3 column (the stability sweep's slump at H/dx = 10): the implicit deposit's
     height and half-width within 1 % of the explicit run's, in 1/5 of its steps (at the
     default explicit factor 0.04)."""
-    exp = sphflow.run(stiff_slump(1e3))
+    exp = sphflow.run(stiff_slump(1e3, viscosity_solver="explicit"))
     imp = sphflow.run(stiff_slump(1e3, viscosity_solver="implicit"))
     for a, b in zip(_deposit(imp), _deposit(exp)):
         assert a == pytest.approx(b, rel=0.01)
@@ -207,22 +207,20 @@ def test_failed_viscous_solve_stops_the_run_and_keeps_the_frames(tmp_path):
 def test_picard_iterations_and_auto():
     """Iterating the law (Picard) changes the lagged deposit by under 1 %; auto takes the
     implicit step where the viscous limit is far below the others (the stiff column) and
-    the explicit one where it is not (water, the yielded column)."""
+    the explicit one where it is not (water)."""
     lagged = _deposit(sphflow.run(stiff_slump(1e3, viscosity_solver="implicit")))
     picard = sphflow.run(stiff_slump(1e3, viscosity_solver="implicit", picard_iterations=4))
     for a, b in zip(_deposit(picard), lagged):
         assert a == pytest.approx(b, rel=0.01)
     assert picard.attrs["implicit_viscous_iterations_per_step"] > 0
-    auto = sphflow.run(stiff_slump(1e3, viscosity_solver="auto"))
-    # implicit while the column is stiff (the viscous limit 4x below the sound limit or
-    # more): every frame to t = 0.06 s took implicit steps (the column yields by 0.08-0.1 s)
-    iterations = auto.viscous_iterations.values
-    stiff = (auto.time.values > 0.0) & (auto.time.values <= 0.06)
-    assert stiff.sum() == 3 and (iterations[stiff] > 0).all()
-    # and explicit once it has yielded: frames with no implicit step, steps under the viscous limit
-    assert (iterations[auto.time.values > 0.0] == 0).any()
-    assert auto.attrs["steps_limited_by_viscous"] > 0
-    water = sphflow.run(sphflow.scenes.dam_break(dx=0.057 / 10, t_end=0.05, viscosity_solver="auto"))
+    # the automatic choice takes the implicit step for the whole run of the stiff column (its
+    # explicit viscous limit 55x shorter than the sound limit) and the explicit one for water
+    auto = sphflow.run(stiff_slump(1e3))
+    assert auto.attrs["numerics_choice"].startswith("viscosity_solver = implicit (auto")
+    stepped = auto.time.values > 0.0
+    assert (auto.viscous_iterations.values[stepped] > 0).all()
+    assert auto.attrs["steps_limited_by_viscous"] == 0
+    water = sphflow.run(sphflow.scenes.dam_break(dx=0.057 / 10, t_end=0.05))
     assert water.attrs["implicit_viscous_steps"] == 0
 
 
@@ -289,20 +287,19 @@ def test_picard_update_takes_the_quadratic_fit():
     assert np.abs(st.shear_rate[fluid] / shear[fluid] - 1).max() > 1e-3
 
 
-@pytest.mark.parametrize("nested", ["particle", "capped"])
-def test_stiff_particle_among_soft_ones_keeps_the_operator_positive_only_when_capped(nested):
+def test_stiff_particle_among_soft_ones_keeps_the_operator_positive():
     """One particle 1e4 times stiffer than the column around it, the geometric pair mean
     (``2 sqrt(eta_i eta_j)``, 200x the soft pairs' and 1/50 of the stiff particle's eta):
     the dense operator ``B - I`` (theta = 1, dt = 1; 20 fluid particles, both components)
     in the mass inner product. With the nested term at the particle's own eta its
     rotation energy outweighs the Morris pairs (smallest eigenvalue -824 against a largest
     of 921: the implicit step's conjugate gradients broke down this way and a J = 1e4 slump
-    at H/dx 20 blew up); capped by the pair viscosities (the default) it dissipates
-    (smallest 0.30)."""
+    at H/dx 20 blew up, and that choice was removed); capped by the pair viscosities it
+    dissipates (smallest 0.30)."""
     from sphflow.engine.forces import nested_viscosity_share
 
     law = {"model": "mendes_dutra", "J": 100.0, "n": 0.5, "tau0": 50.0, "K": 5.0}
-    s = sphflow.scenes.slump(dx=0.02, rheology=law, viscosity_solver="implicit", nested_viscosity=nested)
+    s = sphflow.scenes.slump(dx=0.02, rheology=law, viscosity_solver="implicit")
     sim = Simulation(s)
     st = sim.state
     fluid = np.flatnonzero(st.kind == FLUID)
@@ -313,11 +310,7 @@ def test_stiff_particle_among_soft_ones_keeps_the_operator_positive_only_when_ca
     iv._pair_coefficients(st, sim.grid, sim.neighbours, sim.physics, sim.viscous_solver)
     k = dense_operator(sim, 1.0)
     assert np.abs(k - k.T).max() < 1e-12 * np.abs(k).max()
-    low, high = np.linalg.eigvalsh(k)[[0, -1]]
-    if nested == "capped":
-        assert low > 0.0
-    else:
-        assert low < -0.5 * high
+    assert np.linalg.eigvalsh(k)[0] > 0.0
 
 
 def test_unstable_explicit_factor_is_refused_with_its_bound():

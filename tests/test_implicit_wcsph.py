@@ -20,6 +20,7 @@ import pytest
 from pydantic import ValidationError
 
 import sphflow
+from sphflow.numerics import resolve
 from sphflow.engine import implicit_viscosity as iv
 from sphflow.derived import derive
 from sphflow.fields import FLUID, fluid_mask
@@ -124,8 +125,8 @@ def test_stiff_slump_deposit_near_the_wcsph_run():
 
 def test_spec_refuses_implicit_wcsph_without_the_implicit_viscous_step():
     with pytest.raises(ValidationError, match=r"numerics.pressure_solver = 'implicit_wcsph' .* viscosity_solver = "
-                                              r"'implicit' \(got 'explicit'\)"):
-        sphflow.scenes.hydrostatic(pressure_solver="implicit_wcsph")
+                                              r"'implicit' or 'auto' \(got 'explicit'\)"):
+        sphflow.scenes.hydrostatic(pressure_solver="implicit_wcsph", viscosity_solver="explicit")
     with pytest.raises(ValidationError, match=r"implicit_time_scheme = 'tr_bdf2' does not apply"):
         sphflow.scenes.hydrostatic(implicit_time_scheme="tr_bdf2", **IMPLICIT)
     assert Simulation(sphflow.scenes.hydrostatic(**IMPLICIT)).viscous_solver.tr_bdf2 is False
@@ -141,25 +142,27 @@ def _trajectory(s):
 
 @pytest.mark.parametrize("case", ["thermal", "flow"])
 def test_default_picard_iterates_only_at_the_steps_the_flow_sets(case):
-    """The default Picard loop of implicit WCSPH with a shear-dependent law: one solve a step
-    where the heat model's thermal limit sets a step far below the flow's (the 2D melting),
-    the same run to the bit as ``picard_iterations = 1``; two where the force limit sets it
-    (a J = 1e3 slump), the same as ``picard_iterations = 2``. Each also differs from the other
-    count, so the rule decides something."""
+    """The Picard loop of implicit WCSPH with a shear-dependent law (2 solves a step by default):
+    one solve a step where the heat model's thermal limit sets a step far below the flow's (the
+    2D melting), the same run to the bit as ``picard_iterations = 1``; two where the force limit
+    sets it (a J = 1e3 slump), the same as ``picard_iterations = 2`` and unlike 1, so the rule
+    decides something."""
     if case == "thermal":
         def scene(**kw):
             return sphflow.scenes.melting(dx=0.01, t_end=0.01, output_interval=None, **IMPLICIT, **kw)
-        governing, expected, other = "thermal", 1, 2
+        governing, expected, other = "thermal", 1, None
     else:
         def scene(**kw):
             return stiff_slump(1e3, t_end=0.05, output_interval=None, **IMPLICIT, **kw)
         governing, expected, other = "force", 2, 1
+    assert resolve(scene())[0].numerics.picard_iterations == 2
     default, limits = _trajectory(scene())
     assert limits[governing] == sum(limits.values()), limits
     same, _ = _trajectory(scene(picard_iterations=expected))
-    different, _ = _trajectory(scene(picard_iterations=other))
     assert np.array_equal(default, same)
-    assert not np.array_equal(default, different)
+    if other is not None:
+        different, _ = _trajectory(scene(picard_iterations=other))
+        assert not np.array_equal(default, different)
 
 
 @pytest.mark.parametrize("viscosity", [1e-3, 100.0])

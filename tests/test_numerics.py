@@ -34,7 +34,7 @@ def test_auto_takes_the_implicit_step_only_for_a_stiff_shear_dependent_law():
     num = resolved.numerics
     assert (num.implicit_time_scheme, num.implicit_theta, num.picard_iterations, num.implicit_wall_passes) == \
         ("theta", 1.0, 1, 1)
-    # a mild column (the scene's Bingham tau0' = 0.1 at H/dx 10) and water stay explicit
+    # a mild column (the scene's Bingham tau0' = 0.1 at H/dx 10), water and a channel stay explicit
     for scene in (sphflow.scenes.slump(dx=H / 10), sphflow.scenes.dam_break(), sphflow.scenes.couette()):
         num = resolve(scene)[0].numerics
         assert (num.viscosity_solver, num.pressure_solver) == ("explicit", "wcsph"), scene.name

@@ -1,5 +1,5 @@
-"""The incompressible pressure solvers (``numerics.pressure_solver = "isph"`` and the
-experimental ``"iisph"``, sphflow.engine.pressure_solver). Each test's docstring states its
+"""The incompressible pressure solver (``numerics.pressure_solver = "isph"``,
+sphflow.engine.pressure_solver). Each test's docstring states its
 tolerance and why; in short:
 
 * ISPH dam break against Martin & Moyce (1952), a/10: the same 20 % bound as the WCSPH test
@@ -10,9 +10,6 @@ tolerance and why; in short:
 * ISPH channels: the start-up series at every frame within 10 % of WCSPH's error + 2e-5.
 * ISPH with the implicit viscous step on a cold J_solid = 1e4 object: under 1 % height loss
   in 0.5 s (issue 12's solid that stays solid), creeping at 1 / eta0.
-* IISPH's damped tank: the pressure carries the weight within 3 % at a tight tolerance; its
-  accuracy against WCSPH's bound is a strict xfail (2-3 % rms at 1e-5, WCSPH 0.65 %), so a fix
-  shows.
 """
 
 import numpy as np
@@ -25,8 +22,15 @@ from sphflow.validation import couette_error, dam_break_front_errors, hydrostati
 from conftest import fluid_rows, stiff_slump
 
 
-def test_default_pressure_solver_is_wcsph():
-    assert sphflow.scenes.dam_break().numerics.pressure_solver == "wcsph"
+def test_automatic_pressure_solver():
+    """WCSPH for every kind of flow today: ISPH's dam-break surge gains energy, implicit WCSPH's
+    column sticks to the back wall (docs/numerics.md)."""
+    from sphflow.numerics import resolve
+
+    assert sphflow.scenes.dam_break().numerics.pressure_solver == "auto"
+    for scene in (sphflow.scenes.dam_break(), sphflow.scenes.hydrostatic(), sphflow.scenes.poiseuille(),
+                  sphflow.scenes.slump(), sphflow.scenes.dam_break(dim=3)):
+        assert resolve(scene)[0].numerics.pressure_solver == "wcsph", scene.name
 
 
 def test_dam_break_front_isph():
@@ -77,29 +81,6 @@ def test_hydrostatic_tank_isph_3d_stays_at_rest():
     ds = sphflow.run(s)
     assert hydrostatic_error(ds, depth) < 1e-8
     assert ds.max_speed.values.max() < 1e-6
-
-
-def _damped_tank(depth, **numerics):
-    return sphflow.scenes.hydrostatic(depth=depth, width=0.1, dx=0.005, t_end=0.5, output_interval=0.05,
-                                      rheology={"model": "newtonian", "viscosity": 100.0}, pressure_solver="iisph",
-                                      viscosity_solver="implicit", **numerics)
-
-
-def test_hydrostatic_tank_iisph_carries_the_weight():
-    depth = 0.1
-    ds = sphflow.run(_damped_tank(depth, pressure_tolerance=1e-5, pressure_max_iterations=1000))
-    f = fluid_rows(ds)
-    late = ds.time.values >= 0.25
-    mean_p = ds.pressure.values[late][:, f].mean(axis=1)
-    assert np.all(np.abs(mean_p / (0.5 * 1000.0 * 9.81 * depth) - 1.0) < 0.03), mean_p
-    assert ds.max_speed.values[late].max() < 0.01 * np.sqrt(2 * 9.81 * depth)
-
-
-@pytest.mark.xfail(strict=True, reason="IISPH pressure noise at the solver tolerance: 2-3 % rms at 1e-5, WCSPH 0.65 %")
-def test_hydrostatic_tank_iisph_as_accurate_as_wcsph():
-    depth = 0.1
-    ds = sphflow.run(_damped_tank(depth, pressure_tolerance=1e-5, pressure_max_iterations=1000))
-    assert hydrostatic_error(ds, depth) < 0.02
 
 
 @pytest.mark.parametrize("flow", ["poiseuille", "couette"])

@@ -219,13 +219,11 @@ CASES = {
     # the kernel correction (its relaxation near the free surface and the walls exercised
     # by the displaced cloud) and the other pair viscosities
     "2d_box_yield_corrected_geometric": (_box2d, YIELD, "morris_full", "wendland_c2", False,
-                                         {"kernel_correction": True, "viscosity_mean": "geometric",
-                                          "wall_artificial_viscosity": "ghost"}),
+                                         {"kernel_correction": True, "viscosity_mean": "geometric"}),
     "3d_box_yield_corrected_harmonic": (_box3d, YIELD, "morris_full", "wendland_c2", False,
-                                        {"kernel_correction": True, "viscosity_mean": "harmonic",
-                                         "wall_artificial_viscosity": "normal"}),
+                                        {"kernel_correction": True, "viscosity_mean": "harmonic"}),
     "2d_channel_yield_corrected_stress": (_channel2d, YIELD, "stress_tensor", "sextic", False,
-                                          {"kernel_correction": True, "wall_artificial_viscosity": "off"}),
+                                          {"kernel_correction": True}),
     # the correction in the velocity gradient only (kernel_correction = "gradient"; the pair terms plain)
     "2d_box_yield_gradient_corrected": (_box2d, YIELD, "morris_full", "wendland_c2", False,
                                         {"kernel_correction": "gradient"}),
@@ -234,13 +232,11 @@ CASES = {
     # the velocity gradient of a quadratic fit (kernel_correction = "quadratic", 2D)
     "2d_box_yield_quadratic": (_box2d, YIELD, "morris_full", "wendland_c2", False,
                                {"kernel_correction": "quadratic"}),
-    # the walls' gradient from their ghost fit and the pair viscosity at the pair's shear
-    # rate (the yield-stress channels' defaults), 2D and 3D
-    "2d_channel_yield_fit_pair_rate": (_channel2d, YIELD, "morris_full", "wendland_c2", False,
-                                       {"kernel_correction": True, "wall_gradient": "fit",
-                                        "viscosity_mean": "pair_shear_rate"}),
-    "3d_box_yield_fit_pair_rate_morris": (_box3d, YIELD, "morris", "wendland_c2", False,
-                                          {"wall_gradient": "fit", "viscosity_mean": "pair_shear_rate"}),
+    # the pair viscosity at the pair's shear rate (the yield-stress channels' defaults), 2D and 3D
+    "2d_channel_yield_pair_rate": (_channel2d, YIELD, "morris_full", "wendland_c2", False,
+                                   {"kernel_correction": True, "viscosity_mean": "pair_shear_rate"}),
+    "3d_box_yield_pair_rate_morris": (_box3d, YIELD, "morris", "wendland_c2", False,
+                                      {"viscosity_mean": "pair_shear_rate"}),
 }
 
 
@@ -257,7 +253,6 @@ class Case:
         self.corrected = self.scenario.numerics.kernel_correction != "off"
         self.pair_corrected = self.scenario.numerics.kernel_correction == "full"
         self.viscosity_mean = self.scenario.numerics.viscosity_mean
-        self.wall_fit_gradient = self.scenario.numerics.wall_gradient == "fit"
         sim = self.sim = Simulation(self.scenario)
         st, sc, d = sim.state, self.scenario, sim.derived
         self.dim, self.h, self.c0, self.rho0 = sc.dim, d.h, d.sound_speed, sc.material.rho0
@@ -525,8 +520,6 @@ def reference_pass_a(c: Case, vvisc: np.ndarray, diffusion: bool = True, ghost_g
     G = np.einsum("iac,icb->iab", G, reference_correction(c))
     if quadratic and c.scenario.numerics.kernel_correction == "quadratic":
         G = reference_quadratic_gradient(c, vvisc, G)
-    if c.wall_fit_gradient and ghost_grad is not None:
-        G = np.where((c.wall & fitted)[:, None, None], ghost_grad, G)
     D = G + np.transpose(G, (0, 2, 1))
     shear = np.sqrt(0.5 * np.einsum("iab,iba->i", D, D))
     eta = law_viscosity(c.rheology, c.law_params, shear)
@@ -609,7 +602,7 @@ def reference_nested_share(c: Case, eta) -> np.ndarray:
     """``min(eta_i, min_j eta_ij) / eta_i`` on fluid rows over the neighbours with a
     viscosity (1 on walls, without the cap, for the pair shear rate's mean, or where
     ``eta_i = 0``)."""
-    if c.scenario.numerics.nested_viscosity != "capped" or c.viscosity_mean == "pair_shear_rate":
+    if c.viscosity_mean == "pair_shear_rate":
         return np.ones_like(eta)
     pair = np.where(c.near & (eta[None, :] > 0), reference_pair_viscosity(c, eta), np.inf)
     low = np.minimum(eta, pair.min(axis=1))
@@ -627,23 +620,9 @@ def reference_pass_b(c: Case, rho, p, vvisc, eta, stress, stress_t, monaghan: bo
     # mu_ij = h_std v_ij . r_ij / (r^2 + 0.01 h_std^2) (the docstring's "h_std mu_ij" with mu_ij
     # written without its h_std) and h_std = h / 2
     alpha, hs = c.scenario.numerics.artificial_viscosity, 0.5 * h
-    # a wall neighbour with its own velocity, its ghost velocity, the fluid's mirrored in the
-    # wall along the wall particle's offset to its surface, or none
-    mode = c.scenario.numerics.wall_artificial_viscosity
+    # a wall neighbour with its own velocity
     vij = c.vel[:, None, :] - c.vel[None, :, :]
-    wall_j = np.broadcast_to(~c.fluid[None, :], vij.shape[:2])
-    if mode == "ghost":
-        vij = np.where(wall_j[..., None], c.vel[:, None, :] - vvisc[None, :, :], vij)
-    elif mode == "normal":
-        s = c.to_surface
-        s2 = np.einsum("jk,jk->j", s, s)
-        n = np.where(s2[:, None] > 0, s / np.sqrt(np.where(s2 > 0, s2, 1.0))[:, None], 0.0)
-        un = np.einsum("ijk,jk->ij", vij, n)
-        mirrored = 2 * un[..., None] * n[None, :, :]
-        vij = np.where((wall_j & (s2[None, :] > 0))[..., None], mirrored, vij)
     vr = np.einsum("ijk,ijk->ij", vij, rij)
-    if mode == "off":
-        vr = np.where(wall_j, 0.0, vr)
     mu = hs * vr / (np.einsum("ijk,ijk->ij", rij, rij) + 0.01 * hs**2)
     rho_bar = 0.5 * (rho[:, None] + rho[None, :])
     pi = np.where(vr < 0, -alpha * c.c0 * mu / rho_bar, 0.0)
@@ -728,10 +707,7 @@ def test_ghost_velocity_and_temperature(case, request):
     assert not out["ghost_fitted"][wall & (ref["cond_v"] > SINGULAR)].any()
     well = both & (ref["cond_v"] < WELL)
     assert well.sum() > 0
-    if case.wall_fit_gradient:
-        assert_close(out["ghost_gradient"], ref["ghost_grad"].reshape(-1, 9), "ghost fit gradient", well)
-    else:  # computed only where pass A reads it (wall_gradient = "fit")
-        assert not np.any(out["ghost_gradient"][wall])
+    assert not np.any(out["ghost_gradient"][wall])  # the fit's gradient is not read: not computed
     assert np.array_equal(out["vvisc"][case.fluid], case.vel[case.fluid])
     # the fit is exercised, not only its fallback
     assert np.sum(wall & (ref["cond_v"] > 0) & (ref["cond_v"] < WELL)) > 0.5 * case.wall_near_fluid.sum()
@@ -753,8 +729,6 @@ def test_density_rate_and_gradient(case):
     assert rel_gap(reference_pass_a(case, out["vvisc"], diffusion=False, **ghost)[0], drho) > 1e3 * RTOL
     if case.scenario.numerics.kernel_correction == "quadratic":  # the curvature terms are visible
         assert rel_gap(reference_pass_a(case, out["vvisc"], quadratic=False, **ghost)[1], shear) > 1e3 * RTOL
-    if case.wall_fit_gradient:  # the walls' fitted gradients are visible in their |D|
-        assert rel_gap(reference_pass_a(case, out["vvisc"])[1], shear, case.wall_near_fluid) > 1e3 * RTOL
     # the ghost velocities matter: the gradient from the walls' own velocities is far off
     assert rel_gap(reference_pass_a(case, out["vel"], **ghost)[3], stress) > 1e3 * RTOL
     # walls with fluid in reach but none within h are in no pair; their |D| is an

@@ -7,7 +7,9 @@ weakly compressible target is 1 %, the sweep measured at most 1.3 %), the fluid 
 ``sum(m / rho)`` within 1 % of its initial value in every frame (the mean compression
 of a column under its own weight is ``g H / (2 c^2)``, half the 1 % target at Mach 0.1;
 measured at most 0.20 %), and a point that cannot finish within its step budget says so
-with the step count and the time reached.
+with the step count and the time reached. The sweep's points take the explicit viscous step
+(named: the automatic choice takes the implicit one for the stiff points, tested in
+test_implicit_viscosity.py).
 """
 
 import math
@@ -27,7 +29,7 @@ def _slump(j, n, budget):
     tau0 = 0.1 * 1000.0 * G * H
     rheology = {"model": "mendes_dutra", "J": j, "n": n, "shear_rate_scale": gamma_s, "viscosity_scale": tau0 / gamma_s}
     return sphflow.scenes.slump(column_width=H, column_height=H, dx=H / 8, rheology=rheology, t_end=0.4,
-                                output_interval=0.02, max_steps=budget)
+                                output_interval=0.02, max_steps=budget, viscosity_solver="explicit")
 
 
 def _sound(ds):
