@@ -26,8 +26,8 @@ from sphflow.engine.arrays import (  # noqa: F401 - re-exported: the kinds and a
 
 
 def _fluid_pressure(st, sim) -> np.ndarray:
-    # the incompressible solver's pressure as solved (walls 0: they mirror it per pair)
-    if getattr(sim, "pressure_solver", None) is not None:
+    # the pressure solvers' pressure as solved (ISPH's walls 0: they mirror it per pair)
+    if sim.scenario.numerics.pressure_solver != "wcsph":
         return st.p.copy()
     # the EOS at the full-step density (walls keep their extrapolated value)
     c2 = sim.derived.sound_speed**2

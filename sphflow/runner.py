@@ -20,18 +20,20 @@ from sphflow.fields import CARRIED, CARRIED_WITH_HEAT, CARRIED_WITH_IMPLICIT, FL
 from sphflow.engine.forces import MORRIS, MORRIS_FULL, VISCOSITY_MEANS, VISCOUS_SCHEMES, WALL_AV
 from sphflow.engine.kernels import morris_stiffness_ratio
 from sphflow.engine.implicit_viscosity import FAILED_RESIDUAL, PICARD_SHORT_STEP
-from sphflow.engine.integrator import (
+from sphflow.engine.integrator import evaluate_rates, sort_by_cell
+from sphflow.engine.status import (
     CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_NAMES, NEIGHBOUR_CAPACITY, NON_FINITE,
-    REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, VISCOUS_SOLVE, evaluate_rates, sort_by_cell, step_until,
+    REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, VISCOUS_SOLVE,
 )
+from sphflow.engine.stepper import step_until
 from sphflow.engine.neighbours import make_grid
 from sphflow.particles import build_particles
 from sphflow.engine.rheology import thermal_parameters
 from sphflow.numerics import resolve
 from sphflow.spec import Scenario
 from sphflow.engine.state import (
-    EXPLICIT, IMPLICIT, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC, MIRROR_NEUMANN, PRESSURE_SOLVERS, VISCOSITY_SOLVERS, WCSPH, Controls, Grid, Neighbours, NoViscousSolver,
-    Particles, Physics, PressureSolver, StepLog, ViscousSolver, AcousticViscousSolver,
+    EXPLICIT, IMPLICIT, VISCOSITY_SOLVERS, AcousticPressureSolver, AcousticViscousSolver, Controls, Grid, Neighbours,
+    NoPressureSolver, NoViscousSolver, Particles, Physics, PressureSolver, StepLog, ViscousSolver,
 )
 from sphflow.trajectory import TrajectoryWriter, open_run
 
@@ -215,7 +217,7 @@ class Simulation:
         self.t = 0.0
         self.steps = 0
         self.evaluate(with_gradient=True)
-        if self.pressure_solver is not None and num.pressure_solver != "implicit_wcsph":
+        if num.pressure_solver == "isph":
             # incompressible: the density starts at rho0 and the pressure the block asked
             # for (hydrostatic or 0) is the solver's warm start (implicit WCSPH keeps WCSPH's
             # density and equation of state)
@@ -258,22 +260,12 @@ class Simulation:
         """Step towards ``t_target`` (at most ``max_chunk`` steps); returns (status, row)."""
         resume = False
         while True:
-            if self.pressure_solver is None:
-                t, steps, status, row = step_until(
-                    self.state, self.grid, self.neighbours, self.physics, self.controls, self.viscous_solver,
-                    self.log, self._carried,
-                    self.t, float(t_target), int(max_chunk), int(self.scenario.numerics.max_steps - self.steps),
-                    resume,
-                )
-            else:
-                from sphflow.engine.pressure_solver import step_until_incompressible
-
-                t, steps, status, row = step_until_incompressible(
-                    self.state, self.grid, self.neighbours, self.physics, self.controls, self.viscous_solver,
-                    self.pressure_solver, self.log, self._carried,
-                    self.t, float(t_target), int(max_chunk), int(self.scenario.numerics.max_steps - self.steps),
-                    resume,
-                )
+            t, steps, status, row = step_until(
+                self.state, self.grid, self.neighbours, self.physics, self.controls, self.viscous_solver,
+                self.pressure_solver, self.log, self._carried,
+                self.t, float(t_target), int(max_chunk), int(self.scenario.numerics.max_steps - self.steps),
+                resume,
+            )
             self.t = t
             self.steps += steps
             max_chunk -= steps
@@ -425,7 +417,7 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
     num = s.numerics
     mode = VISCOSITY_SOLVERS[num.viscosity_solver]
     if mode == EXPLICIT:
-        return NoViscousSolver(EXPLICIT, 0.0)
+        return NoViscousSolver(EXPLICIT)
     picard = num.picard_iterations
     rows = st.n
     fluid = st.kind == FLUID
@@ -439,7 +431,7 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> Visc
                     "picard_short": PICARD_SHORT_STEP,
                     "picard_step": np.array([picard], np.int64)}
     return record(
-        mode=mode, crossover=0.0, tr_bdf2=num.implicit_time_scheme == "tr_bdf2",
+        mode=mode, tr_bdf2=num.implicit_time_scheme == "tr_bdf2",
         theta=float(num.implicit_theta),
         stiffness_ratio=morris_stiffness_ratio(num.kernel, s.dim, num.h_over_dx),
         tolerance=float(num.implicit_tolerance),
@@ -467,27 +459,23 @@ def _lattice_density(s: Scenario, d: Derived) -> float:
     return float(d.particle_mass_fluid * kernel_value(s.numerics.kernel, s.dim, r, d.h).sum())
 
 
-def _pressure_solver(s: Scenario, d: Derived, st: Particles) -> PressureSolver | None:
-    """The incompressible pressure solver's settings and work arrays (None for WCSPH)."""
+def _pressure_solver(s: Scenario, d: Derived, st: Particles):
+    """The pressure record: its type chooses the step (sphflow.engine.stepper)."""
     num = s.numerics
-    mode = PRESSURE_SOLVERS[num.pressure_solver]
-    if mode == WCSPH:
-        return None
     n = st.n
-    # ISPH holds the continuity density at rho0 (the summation one falls short at a free surface)
-    rho_rest = float(s.material.rho0)
+    if num.pressure_solver == "wcsph":
+        return NoPressureSolver()
+    if num.pressure_solver == "implicit_wcsph":
+        return AcousticPressureSolver(courant=float(num.courant), p_new=np.zeros(n))
     return PressureSolver(
-        wall_mirror=MIRROR_NEUMANN, summation=False, divergence=False,
-        rho_rest=rho_rest, kernel_sigma=float(d.kernel_sigma), rho_sum=np.zeros(n),
-        free_surface=float(num.free_surface_density), lattice_density=_lattice_density(s, d), free=np.zeros(n),
-        rho_base=np.full(n, rho_rest), v_start=np.zeros((n, 3)), kc=np.zeros((n, 6)),
+        courant=float(num.courant), tolerance=float(num.pressure_tolerance), max_error=float(num.pressure_max_error),
+        max_iterations=int(num.pressure_max_iterations), p_min=0.0 if num.pressure_clamp else -math.inf,
+        kernel_sigma=float(d.kernel_sigma), free_surface=float(num.free_surface_density),
+        lattice_density=_lattice_density(s, d), rho_sum=np.zeros(n), free=np.zeros(n), rho_star=np.zeros(n),
+        diag=np.zeros(n), p_new=np.zeros(n), ap=np.zeros((n, 3)), v_start=np.zeros((n, 3)),
         compression_relaxation=float(num.compression_relaxation),
-        spacing=float((d.particle_mass_fluid / s.material.rho0) ** (1.0 / s.dim)), cg=np.zeros((4, n)),
-        p_div=np.zeros(n),
-        mode=mode, courant=float(num.courant), tolerance=float(num.pressure_tolerance),
-        max_error=float(num.pressure_max_error), max_iterations=int(num.pressure_max_iterations), min_iterations=2, omega=0.0,
-        p_min=0.0 if num.pressure_clamp else -math.inf, warm_start=1.0,
-        rho_star=np.zeros(n), rho_pred=np.zeros(n), diag=np.zeros(n), p_new=np.zeros(n), ap=np.zeros((n, 3)),
+        spacing=float((d.particle_mass_fluid / s.material.rho0) ** (1.0 / s.dim)), kc=np.zeros((n, 6)),
+        cg=np.zeros((4, n)),
     )
 
 

@@ -17,7 +17,7 @@ def test_one_compiled_signature_per_entry_point_in_2d_3d_heat_and_periodic():
     A fresh process, so only what this test runs is counted."""
     code = """
 import sphflow
-from sphflow.engine import integrator
+from sphflow.engine import integrator, stepper
 from sphflow.runner import Simulation
 scenes = [
     sphflow.scenes.dam_break(dx=0.057 / 10),
@@ -28,7 +28,7 @@ scenes = [
 for s in scenes:
     sim = Simulation(s)
     sim.advance(1.0, 3)
-print([len(f.signatures) for f in (integrator.step_until, integrator.evaluate_rates, integrator.sort_by_cell)])
+print([len(f.signatures) for f in (stepper.step_until, integrator.evaluate_rates, integrator.sort_by_cell)])
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]

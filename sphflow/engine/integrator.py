@@ -1,4 +1,6 @@
-"""Time integration: kick-drift-kick (velocity Verlet) with an adaptive step.
+"""WCSPH's time integration, kick-drift-kick (velocity Verlet), and the helpers every step uses
+(the cell sort, the rates of a state, the fluid scan, the time-step limits); the loop is
+:func:`sphflow.engine.stepper.step_until`.
 
 Density is a configuration variable, drifted with the positions. One step from ``t`` to
 ``t + dt`` (two pair passes)::
@@ -55,7 +57,6 @@ from sphflow.engine.forces import accelerations, density_rate_and_gradient, heat
 from sphflow.engine.implicit_viscosity import viscous_step
 from sphflow.engine.neighbours import bin_particles, counting_sort, wrap
 from sphflow.engine.arrays import FLUID
-from sphflow.engine.state import AUTO, EXPLICIT, IMPLICIT
 from sphflow.engine.status import (  # noqa: F401 - re-exported for the runner
     CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_COURANT, LIMIT_FORCE, LIMIT_NAMES, LIMIT_SOUND, LIMIT_THERMAL,
     LIMIT_VISCOUS, NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, VISCOUS_SOLVE,
@@ -276,18 +277,25 @@ def find_offender(pos, vel, acc, rho, eta, kind, rho0, max_dev, c0):
 
 
 @jit
-def time_step(vmax, amax, emax, h, c0, rho0, cfl, visc_factor, force_factor, thermal_dt, viscous):
-    """The governing limit and its step (``thermal_dt``: the constant conduction limit, or
-    inf; without ``viscous`` no viscous limit: the implicit step)."""
-    dt = cfl * h / (c0 + vmax)
-    limit = LIMIT_SOUND
+def time_step(vmax, amax, emax, h, c0, rho0, factor, sound, gmin, visc_factor, force_factor, thermal_dt, viscous):
+    """The governing limit and its step: ``sound`` (WCSPH) ``factor h / (c0 + |v|max)``, else the
+    incompressible solvers' Courant limit ``factor h / |v|max``; the force limit on ``max(|a|max,
+    gmin)`` (``gmin`` the body force for those: a fluid at rest does not take an unbounded step);
+    with ``viscous`` the explicit viscous limit; ``thermal_dt`` the constant conduction limit, or inf."""
+    if sound:
+        dt = factor * h / (c0 + vmax)
+        limit = LIMIT_SOUND
+    else:
+        dt = factor * h / vmax if vmax > 0.0 else math.inf
+        limit = LIMIT_COURANT
     if viscous and emax > 0.0:
         dv = visc_factor * h * h * rho0 / emax
         if dv < dt:
             dt = dv
             limit = LIMIT_VISCOUS
-    if amax > 0.0:
-        df = force_factor * math.sqrt(h / amax)
+    a = max(amax, gmin)
+    if a > 0.0:
+        df = force_factor * math.sqrt(h / a)
         if df < dt:
             dt = df
             limit = LIMIT_FORCE
@@ -320,92 +328,38 @@ def record_step(log, implicit, dt, limit, t, t_target):
 
 
 @jit
-def step_until(ps, grid, nb, phys, ctl, vs, log, sort_args, t, t_target, max_chunk, steps_left, resume):
-    """Step from ``t`` until ``t_target``, ``max_chunk`` steps, or a failure.
-
-    Expects the acceleration of the current state in ``ps.acc``; ``sort_args`` are the
-    six carried-array tuples of :func:`sort_by_cell`. Returns
-    ``(t, steps, status, row)``; ``row`` is the offending row on failure, else -1.
-    ``log`` (:class:`~sphflow.engine.state.StepLog`) records the step, the smallest step and its
-    limit, the limit counts and the largest neighbour count. On ``NEIGHBOUR_CAPACITY``
-    the step stops after its drift; calling again with ``resume`` finishes it.
-
-    ``vs`` (:class:`~sphflow.engine.state.ViscousSolver`, or ``NoViscousSolver`` for explicit
-    runs) chooses the viscous step: explicit (in pass B, under the viscous limit),
-    implicit (after the second kick, with no viscous limit; operator splitting: pressure,
-    gravity and artificial viscosity by the kick-drift-kick, then the viscous force by
-    the theta scheme of :mod:`sphflow.engine.implicit_viscosity`, its operator taken at the
-    velocity before the step), or per step the cheaper of the two (auto).
-    """
-    pos = ps.pos
+def wcsph_start(ps, grid, nb, phys, sort_args, dt, implicit, implicit_on):
+    """The first half of a kick-drift-kick step: ``v += dt/2 a``, ``x += dt v``, the cell sort
+    (the velocity at the step's start kept for the implicit viscous step); returns the row of a
+    particle the sort found outside the domain, or -1."""
     vel = ps.vel
-    acc = ps.acc
-    rho = ps.rho
-    eta = ps.eta
     kind = ps.kind
-    h = phys.h
-    c0 = phys.c0
-    rho0 = phys.rho0
-    vectors = sort_args[0]
-    scalars = sort_args[1]
-    integers = sort_args[2]
-    heat_scalars = sort_args[3]
-    heat_integers = sort_args[4]
-    implicit_vectors = sort_args[5]
-    implicit_on = vs.mode != EXPLICIT
-    steps = 0
-    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.pair_corrected, ps.kernel_correction)
-    while t < t_target:
-        if resume:
-            resume = False
-            dt = log.dt[0]
-            last = log.lands[0]
-            implicit = log.implicit[0]
-        else:
-            if steps >= max_chunk:
-                return t, steps, CHUNK_DONE, -1
-            if steps >= steps_left:
-                return t, steps, STEP_BUDGET, -1
-            implicit = vs.mode == IMPLICIT
-            dt, limit = time_step(vmax, amax, emax, h, c0, rho0, ctl.cfl, ctl.visc_factor, ctl.force_factor,
-                                  ctl.thermal_dt, not implicit)
-            if vs.mode == AUTO and limit == LIMIT_VISCOUS:
-                dt_i, limit_i = time_step(vmax, amax, emax, h, c0, rho0, ctl.cfl, ctl.visc_factor,
-                                          ctl.force_factor, ctl.thermal_dt, False)
-                if dt_i > vs.crossover * dt:
-                    implicit = True
-                    dt = dt_i
-                    limit = limit_i
-            dt, last = record_step(log, implicit, dt, limit, t, t_target)
-            if implicit:
-                copy_fluid(vel, ps.vel_old, kind)
-            kick(vel, acc, kind, 0.5 * dt)
-            drift(pos, vel, dt, grid.lo, grid.length, grid.periodic)
-            row = sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers,
-                               implicit_vectors, phys.heat_on, implicit_on)
-            if row >= 0:
-                # a NaN velocity reaches the position in this drift, before any scan
-                if not (_finite(pos[row, 0]) and _finite(pos[row, 1]) and _finite(pos[row, 2])):
-                    return t, steps, NON_FINITE, row
-                return t, steps, LEFT_DOMAIN, row
-        with_gradient = ctl.gradient_always or last
-        if implicit:
-            largest = evaluate_rates(ps, grid, nb, phys, with_gradient, dt, False, ps.vel_old)
-        else:
-            largest = evaluate_rates(ps, grid, nb, phys, with_gradient, dt, True, vel)
-        log.largest_neighbours[0] = largest
-        if largest > nb.nbr.shape[1]:
-            return t, steps, NEIGHBOUR_CAPACITY, -1
-        kick(vel, acc, kind, 0.5 * dt)
-        failed = False
-        if implicit:
-            failed = viscous_step(ps, grid, nb, phys, vs, dt, log)
-        t = t_target if last else t + dt
-        steps += 1
-        if failed:
-            return t, steps, VISCOUS_SOLVE, -1
-        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.pair_corrected, ps.kernel_correction)
-        if bad > 0 or dmax > ctl.max_dev or vmax > c0:
-            row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, ctl.max_dev, c0)
-            return t, steps, status, row
-    return t, steps, REACHED_TARGET, -1
+    if implicit:
+        copy_fluid(vel, ps.vel_old, kind)
+    kick(vel, ps.acc, kind, 0.5 * dt)
+    drift(ps.pos, vel, dt, grid.lo, grid.length, grid.periodic)
+    return sort_by_cell(grid, nb, ps.pos, kind, sort_args[0], sort_args[1], sort_args[2], sort_args[3],
+                        sort_args[4], sort_args[5], phys.heat_on, implicit_on)
+
+
+@jit
+def wcsph_body(ps, grid, nb, phys, ctl, vs, log, dt, last, implicit):
+    """The rest of a WCSPH step (module docstring): the rates at ``x(t + dt)`` (pass A, density,
+    pressure, pass B; the explicit viscous force unless ``implicit``), the second half kick, and
+    with ``implicit`` the viscous step by the theta scheme of :mod:`sphflow.engine.implicit_viscosity`
+    (operator splitting, its operator at the velocity before the step). Returns (the largest
+    neighbour count, whether the viscous solve failed); above the lists' capacity it stops
+    before the kick, and the stepper resumes the step here."""
+    with_gradient = ctl.gradient_always or last
+    if implicit:
+        largest = evaluate_rates(ps, grid, nb, phys, with_gradient, dt, False, ps.vel_old)
+    else:
+        largest = evaluate_rates(ps, grid, nb, phys, with_gradient, dt, True, ps.vel)
+    log.largest_neighbours[0] = largest
+    if largest > nb.nbr.shape[1]:
+        return largest, False
+    kick(ps.vel, ps.acc, ps.kind, 0.5 * dt)
+    failed = False
+    if implicit:
+        failed = viscous_step(ps, grid, nb, phys, vs, dt, log)
+    return largest, failed

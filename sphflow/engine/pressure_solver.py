@@ -1,11 +1,10 @@
 """Incompressible pressure, matrix-free over the neighbour lists pass A builds; the time step is
 set by the flow (a Courant number on the velocity), not by an artificial sound speed.
 
-``pressure_solver = "isph"`` (the measured choice): a projection with the compact pressure
-Laplacian (Cummins & Rudman 1999, J. Comput. Phys. 152; Shao & Lo 2003) solved by
-Jacobi-preconditioned conjugate gradients. ``"iisph"``: implicit incompressible SPH (Ihmsen,
-Cornelis, Solenthaler, Horvath & Teschner 2014, IEEE TVCG 20) by relaxed Jacobi; ``"dfsph"``:
-the same density solve after a divergence-free solve on ``v(t)`` (Bender & Koschier 2017).
+``pressure_solver = "isph"``: a projection with the compact pressure Laplacian (Cummins &
+Rudman 1999, J. Comput. Phys. 152; Shao & Lo 2003) solved by Jacobi-preconditioned conjugate
+gradients. (IISPH and DFSPH, by relaxed Jacobi, were removed: docs/numerics.md.) The step
+bodies here are chosen by the pressure record's type in :mod:`sphflow.engine.stepper`.
 
 ISPH, one step (the splitting as below: explicit forces, the implicit viscous step on the
 velocity predicted with the previous pressure, then the projection)::
@@ -75,71 +74,6 @@ wall term in ``D``, the version before) a J = 1e3 slump's deposit at dt -> 0 sat
 than WCSPH's at H/dx 10.
 The step: Courant, force (non-pressure acceleration, at least g) and thermal limits, no sound
 or viscous limit; the density check of WCSPH applies.
-
-IISPH and DFSPH:
-
-One step from ``t`` to ``t + dt`` (symplectic Euler; operator splitting, in this order: the
-explicit non-pressure forces, then the implicit viscous step when it is on (on the velocity
-predicted with the previous step's pressure, which is taken out again after it), then
-pressure)::
-
-    sort by cell at x(t); wall ghost velocities; pass A at v(t)      -> lists, |D|, eta
-    rho_i = m_i W(0) + sum_j m_j W_ij                                 (summation, walls included)
-    (heat: dT/dt over the lists, T += dt dT/dt)
-    pass B with p = 0                                                 -> a_np = g + viscous + AV
-    v* = v(t) + dt a_np    (implicit viscosity: v* = v(t) + dt (g + AV + a^p(p(t - dt))), the
-                            theta step of sphflow.engine.implicit_viscosity on it, its viscosity lagged
-                            at v(t), then v* -= dt a^p(p(t - dt)))
-    rho*_i = rho_i + dt rho0 sum_j V_j (v*_i - v*_j) . grad_i W_ij          (V_j = m_j / rho0)
-    solve for p >= 0:  rho*_i + dt^2 A_i(p) = rho_rest
-    v(t + dt) = v* + dt a^p(p);   x(t + dt) = x(t) + dt v(t + dt)
-
-with the pressure acceleration and its density rate (``grad_i W_ij = F_ij r_ij``; the
-operators take ``rho = rho0``: the fluid is incompressible)::
-
-    a^p_i = - sum_j m_j (p_i + p_j) / rho0^2 grad_i W_ij,    p_j = p_i on walls (Akinci et al. 2012)
-    A_i(p) = rho0 sum_j V_j (a^p_i - a^p_j) . grad_i W_ij                   (a^p = 0 on walls)
-
-Relaxed Jacobi (Ihmsen et al. eq. 13), ``omega = 0.5``::
-
-    p_i <- max(0, p_i + omega (s_i - A_i(p)) / a_ii),   s_i = (rho_rest - rho*_i) / dt^2,
-    a_ii = dA_i/dp_i = rho0 [ sum_j V_j d_i . grad_i W_ij - sum_f V_f m_i / rho0^2 |grad_i W_if|^2 ]
-    d_i  = - sum_f m_f / rho0^2 grad_i W_if - sum_w 2 m_w / rho0^2 grad_i W_iw
-
-``rho_rest`` is the summation density of the full lattice (Wendland C2 at h = 3 dx: 1005.1 for
-rho0 = 1000), so the lattice the scene starts from is at rest. Clamping ``p >= 0`` makes the
-free surface, where the kernel sum falls short, pressure-free. The iteration stops when the
-average predicted density error ``mean_i max(rho_pred_i - rho_rest, 0) / rho_rest`` (fluid rows)
-is below the tolerance (0.1 %) and the largest below ``pressure_max_error`` (1 %), after at least
-two iterations, or at the iteration limit. The first iterate is the previous step's pressure
-(``pressure_warm_start`` times it; the pressures travel with the cell sort).
-
-The time step: ``dt <= courant h / |v|max`` (h the kernel support radius), the force limit
-``dt <= force_dt_factor sqrt(h / |a_np|)`` with the non-pressure acceleration and at least the
-body force (a fluid at rest does not take an unbounded step; with the total acceleration,
-the solver's pressure noise shortened the step, which raised the noise: a runaway), and the
-viscous and thermal limits of :mod:`sphflow.engine.integrator` (no viscous limit with the implicit
-viscous step). The density check of the explicit stepper does not apply (``rho`` stays rho0);
-the speed check against ``c0`` stays as a sanity bound.
-
-What was measured on the way (benchmarks/results/pressure_solver.md has the figures). The
-runs are fragile: whether a dam break reaches its end or a particle by the floor is kicked
-above the sound speed changes with round-off (a runtime flag in place of a literal False
-flipped a/10 from failing to passing). With ``p_w = p_i`` (the default) a/10 and a/40 ran
-and a/20 failed; with the hydrostatic mirror ``wall_pressure_mirror = "hydrostatic"``
-(``p_w = max(p_i - rho0 g . r_iw, 0)``, Adami's term per pair, exact at rest) a/20 and the
-1 m x 2 m column at dx = 0.02 ran and a/10, a/40 failed. Halving the relaxation for the
-rest of a solve when its largest error grows (a diverging patch) made more of them run.
-The DFSPH variant (divergence solve first, clamped, warm-started) blew up at a/10, a/20 and
-a/40; so IISPH is the choice. The continuity density (``pressure_density = "continuity"``,
-``p = 0`` on rows whose kernel sum is short, ``free_surface_density``) let the bulk density
-drift low under the clamp; unclamped, tension at the surge front blew it up. A warm start
-of half the previous pressure (Ihmsen et al.) lost the hydrostatic pressure between steps
-at the loose tolerance; the full previous pressure is the default. Known shortfall: a tank
-at rest does not stay at rest (the summation density is short in the top three rows at
-h = 3 dx; clamped at p = 0 they fall and stir the tank: 0.4-0.8 m/s in a 0.1 m tank), and
-for the same reason a 10-row J = 1e3 slump deposits 23 % lower than with WCSPH; see
-tests/test_pressure_solver.py.
 """
 
 from __future__ import annotations
@@ -152,39 +86,9 @@ from sphflow.engine.forces import (accelerations, correction_tensor, density_rat
                             pressure_morris1997)
 from sphflow.engine.implicit_viscosity import acoustic_viscous_step, viscous_step
 from sphflow.engine.kernels import kernel_shape
-from sphflow.engine.integrator import (
-    CHUNK_DONE, LEFT_DOMAIN, LIMIT_COURANT, LIMIT_FORCE, LIMIT_THERMAL, LIMIT_VISCOUS,
-    NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET, STEP_BUDGET, VISCOUS_SOLVE, _finite, _permute, _permute_rows, copy_fluid, drift,
-    drift_fluid, find_offender, record_step, scan_fluid, sort_by_cell,
-)
+from sphflow.engine.integrator import (_permute, _permute_rows, copy_fluid, drift, drift_fluid, kick, sort_by_cell,
+                                      time_step)
 from sphflow.engine.arrays import FLUID
-from sphflow.engine.state import (AUTO, EXPLICIT, IMPLICIT, IMPLICIT_WCSPH, ISPH, MIRROR_FLUID, MIRROR_HYDROSTATIC,
-                           MIRROR_NEUMANN)
-
-
-@jit
-def courant_time_step(vmax, amax, gmag, emax, h, rho0, courant, visc_factor, force_factor, thermal_dt, viscous):
-    """The governing limit and its step: Courant on the speed, force (at least the body
-    force ``gmag``), viscous (with ``viscous``) and thermal."""
-    dt = math.inf
-    limit = LIMIT_COURANT
-    if vmax > 0.0:
-        dt = courant * h / vmax
-    a = max(amax, gmag)
-    if a > 0.0:
-        df = force_factor * math.sqrt(h / a)
-        if df < dt:
-            dt = df
-            limit = LIMIT_FORCE
-    if viscous and emax > 0.0:
-        dv = visc_factor * h * h * rho0 / emax
-        if dv < dt:
-            dt = dv
-            limit = LIMIT_VISCOUS
-    if thermal_dt < dt:
-        dt = thermal_dt
-        limit = LIMIT_THERMAL
-    return dt, limit
 
 
 @pjit
@@ -223,7 +127,7 @@ def summation_density(ps, grid, nb, phys, sigma, rho_sum):
 
 
 @pjit
-def free_surface(rho_sum, kind, threshold, rho0, rho, p, p_div, free):
+def free_surface(rho_sum, kind, threshold, rho0, rho, p, free):
     """Flag the free surface, ``rho_sum < threshold`` (the kernel sum short of the lattice's):
     those rows take ``p = 0`` and ``rho = rho0`` (ISPH's Dirichlet condition, Shao & Lo 2003);
     without it the continuity density keeps the top row full and the symmetric pressure
@@ -232,103 +136,9 @@ def free_surface(rho_sum, kind, threshold, rho0, rho, p, p_div, free):
         if kind[i] == FLUID and rho_sum[i] < threshold:
             free[i] = 1.0
             p[i] = 0.0
-            p_div[i] = 0.0
             rho[i] = rho0
         else:
             free[i] = 0.0
-
-
-@pjit
-def copy_density(src, kind, dst):
-    for i in prange(src.shape[0]):
-        if kind[i] == FLUID:
-            dst[i] = src[i]
-
-
-@pjit
-def predicted_density(ps, grid, nb, phys, dt, rho_sum, rho_star):
-    """``rho*_i = rho_sum_i + dt rho0 sum_j V_j (v_i - v_j) . grad_i W_ij`` on fluid rows
-    with the current ``ps.vel`` (walls: their own velocity; ``ps.rho`` is rho0 on every
-    row in an incompressible run); 0 on wall rows."""
-    pos = ps.pos
-    vel = ps.vel
-    rho = ps.rho
-    mass = ps.mass
-    kind = ps.kind
-    nbr = nb.nbr
-    nbr_f = nb.nbr_f
-    nbr_n = nb.nbr_n
-    length = grid.length
-    periodic = grid.periodic
-    px = periodic[0]
-    py = periodic[1]
-    pz = periodic[2]
-    lx = length[0]
-    ly = length[1]
-    lz = length[2]
-    for i in prange(pos.shape[0]):
-        if kind[i] != FLUID:
-            rho_star[i] = 0.0
-            continue
-        div = 0.0
-        for k in range(nbr_n[i]):
-            j = nbr[i, k]
-            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
-                                       px, py, pz, lx, ly, lz)
-            div += mass[j] / rho[j] * nbr_f[i, k] * ((vel[i, 0] - vel[j, 0]) * rx + (vel[i, 1] - vel[j, 1]) * ry
-                                                      + (vel[i, 2] - vel[j, 2]) * rz)
-        rho_star[i] = rho_sum[i] + dt * rho[i] * div
-
-
-@pjit
-def jacobi_diagonal(ps, grid, nb, phys, diag):
-    """``a_ii = dA_i / dp_i`` of fluid rows (module docstring; negative), 0 on walls."""
-    pos = ps.pos
-    rho = ps.rho
-    mass = ps.mass
-    kind = ps.kind
-    nbr = nb.nbr
-    nbr_f = nb.nbr_f
-    nbr_n = nb.nbr_n
-    length = grid.length
-    periodic = grid.periodic
-    rho0 = phys.rho0
-    px = periodic[0]
-    py = periodic[1]
-    pz = periodic[2]
-    lx = length[0]
-    ly = length[1]
-    lz = length[2]
-    inv_rho0_2 = 1.0 / (rho0 * rho0)
-    for i in prange(pos.shape[0]):
-        if kind[i] != FLUID:
-            diag[i] = 0.0
-            continue
-        inv_ri2 = 1.0 / (rho[i] * rho[i])
-        dx = 0.0
-        dy = 0.0
-        dz = 0.0
-        own = 0.0
-        for k in range(nbr_n[i]):
-            j = nbr[i, k]
-            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
-                                       px, py, pz, lx, ly, lz)
-            f = nbr_f[i, k]
-            if kind[j] == FLUID:
-                c = -mass[j] * inv_ri2 * f
-                own += mass[j] / rho[j] * mass[i] * inv_ri2 * f * f * (rx * rx + ry * ry + rz * rz)
-            else:
-                c = -mass[j] * (inv_ri2 + inv_rho0_2) * f
-            dx += c * rx
-            dy += c * ry
-            dz += c * rz
-        s = 0.0
-        for k in range(nbr_n[i]):
-            j = nbr[i, k]
-            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
-                                       px, py, pz, lx, ly, lz)
-            s += mass[j] / rho[j] * nbr_f[i, k] * (dx * rx + dy * ry + dz * rz)
-        diag[i] = rho[i] * (s - own)
 
 
 @jit
@@ -360,13 +170,15 @@ def _mirror_rate(gx, gy, gz, dt, vel, v_start, to_surface, i, j, rx, ry, rz):
 
 
 @pjit
-def pressure_acceleration(ps, grid, nb, phys, p, mirror, v_start, kc, inv_dt, ap):
-    """``a^p`` of fluid rows from the pressures ``p``; 0 on walls. The wall's pressure in a
-    fluid-wall pair (never below 0): ``mirror`` MIRROR_FLUID ``p_w = p_i``, MIRROR_HYDROSTATIC
-    ``p_i - rho0 g . r_iw``, MIRROR_NEUMANN the ISPH projection's (:func:`_mirror_rate`,
-    ``v_start`` the velocity at the start of the step)."""
+def pressure_acceleration(ps, grid, nb, phys, p, v_start, kc, inv_dt, ap):
+    """``a^p`` of fluid rows from the pressures ``p``; 0 on walls: the difference form
+    ``-B_i sum_j V_j (p_j - p_i) grad W_ij / rho0`` (exact for a linear pressure on a full
+    lattice, up to its moment; the sum form pushes a row whose kernel is cut by the free surface
+    outward), the walls by the projection's Neumann mirror unclamped (:func:`_mirror_rate`,
+    ``v_start`` the velocity at the start of the step; its hydrostatic continuation above the
+    surface has the right slope), with Bonet & Lok's correction ``B_i`` (``kc``): the gradient of a
+    linear pressure exact also where the kernel is cut (the free surface's top rows, corners)."""
     pos = ps.pos
-    rho = ps.rho
     mass = ps.mass
     kind = ps.kind
     nbr = nb.nbr
@@ -378,11 +190,6 @@ def pressure_acceleration(ps, grid, nb, phys, p, mirror, v_start, kc, inv_dt, ap
     gravity = phys.gravity
     vel = ps.vel
     to_surface = ps.to_surface
-    hydrostatic = mirror == MIRROR_HYDROSTATIC
-    neumann = mirror == MIRROR_NEUMANN
-    gx = gravity[0] if hydrostatic else 0.0
-    gy = gravity[1] if hydrostatic else 0.0
-    gz = gravity[2] if hydrostatic else 0.0
     px = periodic[0]
     py = periodic[1]
     pz = periodic[2]
@@ -397,9 +204,7 @@ def pressure_acceleration(ps, grid, nb, phys, p, mirror, v_start, kc, inv_dt, ap
             ap[i, 1] = 0.0
             ap[i, 2] = 0.0
             continue
-        rhoi = rho[i]
         pi = p[i]
-        pi_r2 = pi / (rhoi * rhoi)
         ax = 0.0
         ay = 0.0
         az = 0.0
@@ -407,132 +212,18 @@ def pressure_acceleration(ps, grid, nb, phys, p, mirror, v_start, kc, inv_dt, ap
             j = nbr[i, k]
             rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
                                        px, py, pz, lx, ly, lz)
-            if neumann:
-                # ISPH: the difference form -sum_j V_j (p_j - p_i) grad W_ij / rho0 (exact for a
-                # linear pressure on a full lattice, up to its moment; the sum form pushes a row
-                # whose kernel is cut by the free surface outward) and the Neumann mirror
-                # unclamped (its hydrostatic continuation above the surface has the right slope)
-                if kind[j] == FLUID:
-                    dp = p[j] - pi
-                else:
-                    dp = -rho0 * inv_dt * _mirror_rate(mgx, mgy, mgz, 1.0 / inv_dt, vel, v_start, to_surface,
-                                                      i, j, rx, ry, rz)
-                c = -mass[j] * dp * inv_rho0_2 * nbr_f[i, k]
-                ax += c * rx
-                ay += c * ry
-                az += c * rz
-                continue
             if kind[j] == FLUID:
-                pj_r2 = p[j] / (rho[j] * rho[j])
+                dp = p[j] - pi
             else:
-                # the wall's mirror is never below 0: a wall particle above the free surface
-                # would otherwise pull the fluid up the wall
-                pj_r2 = max(pi - rhoi * (gx * rx + gy * ry + gz * rz), 0.0) * inv_rho0_2
-            c = -mass[j] * (pi_r2 + pj_r2) * nbr_f[i, k]
+                dp = -rho0 * inv_dt * _mirror_rate(mgx, mgy, mgz, 1.0 / inv_dt, vel, v_start, to_surface,
+                                                  i, j, rx, ry, rz)
+            c = -mass[j] * dp * inv_rho0_2 * nbr_f[i, k]
             ax += c * rx
             ay += c * ry
             az += c * rz
-        if neumann:
-            # Bonet & Lok's correction: the gradient of a linear pressure exact also where the
-            # kernel is cut (the free surface's top rows, corners)
-            ap[i, 0] = kc[i, 0] * ax + kc[i, 3] * ay + kc[i, 4] * az
-            ap[i, 1] = kc[i, 3] * ax + kc[i, 1] * ay + kc[i, 5] * az
-            ap[i, 2] = kc[i, 4] * ax + kc[i, 5] * ay + kc[i, 2] * az
-        else:
-            ap[i, 0] = ax
-            ap[i, 1] = ay
-            ap[i, 2] = az
-
-
-@pjit
-def jacobi_sweep(ps, grid, nb, phys, p, ap, rho_star, diag, dt, omega, p_min, rho_rest, free, p_new, rho_pred):
-    """One relaxed Jacobi update from ``a^p`` of ``ps.p``: ``rho_pred = rho* + dt^2 A(p)``,
-    ``p_new = max(0, p + omega (s - A) / a_ii)``; returns the summed positive density
-    error ``sum_i max(rho_pred_i - rho0, 0)`` over fluid rows and the largest one."""
-    pos = ps.pos
-    rho = ps.rho
-    mass = ps.mass
-    kind = ps.kind
-    nbr = nb.nbr
-    nbr_f = nb.nbr_f
-    nbr_n = nb.nbr_n
-    length = grid.length
-    periodic = grid.periodic
-    rho0 = rho_rest
-    px = periodic[0]
-    py = periodic[1]
-    pz = periodic[2]
-    lx = length[0]
-    ly = length[1]
-    lz = length[2]
-    dt2 = dt * dt
-    err = 0.0
-    largest = 0.0
-    for i in prange(pos.shape[0]):
-        if kind[i] != FLUID:
-            p_new[i] = p[i]
-            rho_pred[i] = rho[i]
-            continue
-        if free[i] != 0.0:
-            # a free-surface particle: p = 0 (Dirichlet), its density rho0 by definition
-            p_new[i] = 0.0
-            rho_pred[i] = rho0
-            continue
-        axi = ap[i, 0]
-        ayi = ap[i, 1]
-        azi = ap[i, 2]
-        s = 0.0
-        for k in range(nbr_n[i]):
-            j = nbr[i, k]
-            rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
-                                       px, py, pz, lx, ly, lz)
-            s += mass[j] / rho[j] * nbr_f[i, k] * ((axi - ap[j, 0]) * rx + (ayi - ap[j, 1]) * ry
-                                                    + (azi - ap[j, 2]) * rz)
-        a_i = rho[i] * s
-        pred = rho_star[i] + dt2 * a_i
-        rho_pred[i] = pred
-        e = max(pred - rho0, 0.0) if p_min == 0.0 else abs(pred - rho0)
-        err += e
-        largest = max(largest, e)
-        d = diag[i]
-        if d < 0.0:
-            p_new[i] = max(p[i] + omega * ((rho0 - rho_star[i]) / dt2 - a_i) / d, p_min)
-        else:
-            p_new[i] = 0.0  # an isolated particle: no neighbour to push
-    return err, largest
-
-
-@jit
-def solve_pressure(ps, grid, nb, phys, pv, p, mirror, p_min, dt, fluid_count):
-    """Relaxed Jacobi on ``rho* + dt^2 A(p) = rho_rest`` (``rho*`` in ``pv.rho_star``) from
-    the warm start in ``p``; leaves ``a^p`` of the accepted pressures in ``pv.ap`` and
-    their density in ``pv.rho_pred`` (the Jacobi diagonal in ``pv.diag`` is the caller's).
-    Returns (iterations, average density error reached)."""
-    kind = ps.kind
-    p_new = pv.p_new
-    it = 0
-    err = 0.0
-    inv = 1.0 / (pv.rho_rest * max(fluid_count, 1))
-    omega = pv.omega
-    previous = math.inf
-    while True:
-        pressure_acceleration(ps, grid, nb, phys, p, mirror, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
-        total, largest = jacobi_sweep(ps, grid, nb, phys, p, pv.ap, pv.rho_star, pv.diag, dt, omega, p_min,
-                                      pv.rho_rest, pv.free, p_new, pv.rho_pred)
-        err = total * inv
-        if largest > previous:
-            # the largest error grew: the Jacobi iteration is diverging somewhere (a disordered
-            # patch by a wall); halve the relaxation for the rest of this solve
-            omega = max(0.5 * omega, 0.05)
-        previous = largest
-        it += 1
-        converged = err <= pv.tolerance and largest <= pv.max_error * pv.rho_rest
-        if (converged and it >= pv.min_iterations) or it >= pv.max_iterations:
-            break
-        for i in range(p.shape[0]):
-            if kind[i] == FLUID:
-                p[i] = p_new[i]
-    return it, err
+        ap[i, 0] = kc[i, 0] * ax + kc[i, 3] * ay + kc[i, 4] * az
+        ap[i, 1] = kc[i, 3] * ax + kc[i, 1] * ay + kc[i, 5] * az
+        ap[i, 2] = kc[i, 4] * ax + kc[i, 5] * ay + kc[i, 2] * az
 
 
 @pjit
@@ -863,13 +554,6 @@ def _dot(a, b):
 
 
 @pjit
-def _axpy(alpha, x, y):
-    """``y += alpha x``."""
-    for i in prange(x.shape[0]):
-        y[i] += alpha * x[i]
-
-
-@pjit
 def _cg_update(alpha, d, q, p, r, z, diag):
     """``p += alpha d``, ``r -= alpha q``, ``z = r / diag``; returns ``r . z``."""
     rz = 0.0
@@ -931,7 +615,7 @@ def lagged_gradient(ps, grid, nb, phys, pv, dt):
     gradient_correction(ps, grid, nb, phys, pv.kc)
     surface_pressure(ps, grid, nb, phys, pv.free, ps.p, 0.5 * pv.spacing, pv.p_new)
     _set_surface(ps.p, pv.p_new, pv.free)
-    pressure_acceleration(ps, grid, nb, phys, ps.p, pv.wall_mirror, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
+    pressure_acceleration(ps, grid, nb, phys, ps.p, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
 
 
 @jit
@@ -1007,18 +691,8 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
     _clamp(p, kind, pv.p_min)
     surface_pressure(ps, grid, nb, phys, free, p, depth, pv.p_new)
     _set_surface(p, pv.p_new, free)
-    pressure_acceleration(ps, grid, nb, phys, p, pv.wall_mirror, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
+    pressure_acceleration(ps, grid, nb, phys, p, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
     return it, total * inv
-
-
-@pjit
-def _finish(vel, ap, kind, dt):
-    """``v += dt a^p`` on fluid rows (``acc`` keeps the non-pressure acceleration: the
-    force limit reads it)."""
-    for i in prange(vel.shape[0]):
-        if kind[i] == FLUID:
-            for a in range(3):
-                vel[i, a] += dt * ap[i, a]
 
 
 @pjit
@@ -1030,193 +704,111 @@ def _zero_pressure(p, keep, kind):
 
 
 @pjit
-def _restore_pressure(p, keep, kind, warm):
-    """The warm start ``p = warm p(t - dt)``."""
+def _restore_pressure(p, keep, kind):
+    """The previous pressure back on fluid rows (the warm start and the lagged gradient)."""
     for i in prange(p.shape[0]):
-        p[i] = warm * keep[i] if kind[i] == FLUID else 0.0
-
-
-@pjit
-def _scale(p, kind, warm):
-    for i in prange(p.shape[0]):
-        p[i] = warm * p[i] if kind[i] == FLUID else 0.0
-
-
-@pjit
-def _kick_full(vel, acc, kind, dt):
-    for i in prange(vel.shape[0]):
-        if kind[i] == FLUID:
-            vel[i, 0] += dt * acc[i, 0]
-            vel[i, 1] += dt * acc[i, 1]
-            vel[i, 2] += dt * acc[i, 2]
+        p[i] = keep[i] if kind[i] == FLUID else 0.0
 
 
 @jit
-def step_until_incompressible(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t, t_target, max_chunk, steps_left,
-                              resume):
-    """Step with the IISPH pressure from ``t`` until ``t_target``, ``max_chunk`` steps, or a
-    failure; the same contract as :func:`sphflow.engine.integrator.step_until` (returns
-    ``(t, steps, status, row)``), with ``pv`` the :class:`~sphflow.engine.state.PressureSolver`.
-    The state is expected sorted by cell; each step starts with pass A, so a
-    ``NEIGHBOUR_CAPACITY`` stop leaves the state untouched and ``resume`` restarts the step.
-    Iterations and the density error reached go to ``log.pressure_*``.
-    """
-    pos = ps.pos
+def isph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
+    """One ISPH step from ``x(t), v(t)`` to ``v(t + dt)`` (the drift is the stepper's): pass A,
+    the free surface, heat, the non-pressure forces, the implicit viscous step on the velocity
+    predicted with the previous pressure (an incremental splitting: on ``v(t) + dt g`` alone it
+    took up part of the weight through the no-slip walls in every step, a tank at rest holding
+    41 % of its weight by viscosity at eta = 100 Pa s), then the projection. Returns (the largest
+    neighbour count, whether the viscous solve failed); a count above the lists' capacity stops it
+    before anything is changed but the rates."""
     vel = ps.vel
     acc = ps.acc
-    rho = ps.rho
-    eta = ps.eta
     kind = ps.kind
-    h = phys.h
-    c0 = phys.c0
     rho0 = phys.rho0
-    gvec = phys.gravity
-    gmag = math.sqrt(gvec[0] ** 2 + gvec[1] ** 2 + gvec[2] ** 2)
-    vectors = sort_args[0]
-    scalars = sort_args[1]
-    integers = sort_args[2]
-    heat_scalars = sort_args[3]
-    heat_integers = sort_args[4]
-    implicit_vectors = sort_args[5]
-    implicit_on = vs.mode != EXPLICIT
-    acoustic = pv.mode == IMPLICIT_WCSPH
-    fluid_count = 0
-    for i in range(kind.shape[0]):
-        if kind[i] == FLUID:
-            fluid_count += 1
-    steps = 0
-    vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.pair_corrected, ps.kernel_correction)
-    while t < t_target:
-        if resume:
-            resume = False
-            dt = log.dt[0]
-            last = log.lands[0]
-            implicit = log.implicit[0]
-        else:
-            if steps >= max_chunk:
-                return t, steps, CHUNK_DONE, -1
-            if steps >= steps_left:
-                return t, steps, STEP_BUDGET, -1
-            implicit = vs.mode == IMPLICIT
-            dt, limit = courant_time_step(vmax, amax, gmag, emax, h, rho0, pv.courant, ctl.visc_factor,
-                                          ctl.force_factor, ctl.thermal_dt, not implicit)
-            if vs.mode == AUTO and limit == LIMIT_VISCOUS:
-                dt_i, limit_i = courant_time_step(vmax, amax, gmag, emax, h, rho0, pv.courant, ctl.visc_factor,
-                                                  ctl.force_factor, ctl.thermal_dt, False)
-                if dt_i > vs.crossover * dt:
-                    implicit = True
-                    dt = dt_i
-                    limit = limit_i
-            dt, last = record_step(log, implicit, dt, limit, t, t_target)
-        # pass A at x(t), v(t): lists, |D| and eta (the viscosity of this step)
-        with_gradient = ctl.gradient_always or last
-        wall_ghost_velocity(ps, grid, nb, phys, vel)
-        largest = density_rate_and_gradient(ps, grid, nb, phys, with_gradient)
-        log.largest_neighbours[0] = largest
-        if largest > nb.nbr.shape[1]:
-            return t, steps, NEIGHBOUR_CAPACITY, -1
-        if acoustic:
-            # implicit WCSPH: pass B without pressure, then the viscous and acoustic solve with
-            # the whole pressure p(t) + c0^2 dt D(v(t + dt)) (backward Euler). ps.p holds p(t) on
-            # fluid rows: the end of the step before (or the start's evaluate) set it from rho
-            if phys.heat_on:
-                heat_rates(ps, grid, nb, phys, dt)
-                drift_fluid(ps.temp, ps.dtemp, kind, dt)
-            _zero_pressure(ps.p, pv.p_new, kind)
-            accelerations(ps, grid, nb, phys, False)
-            _restore_pressure(ps.p, pv.p_new, kind, 1.0)
-            wall_pressure_adami2012(ps, grid, nb, phys)  # the walls' p(t), from the fluid's
-            copy_fluid(vel, ps.vel_old, kind)
-            _kick_full(vel, acc, kind, dt)
-            # the step the flow allows (Courant and force limits): the default Picard loop's second
-            # solve only where dt is not far below it
-            flow_dt, _ = courant_time_step(vmax, amax, gmag, 0.0, h, rho0, pv.courant, ctl.visc_factor,
-                                           ctl.force_factor, math.inf, False)
-            failed, compression = acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, c0 * c0 * dt / (rho0 * rho0),
-                                                        flow_dt)
-            pressure_morris1997(rho, kind, rho0, c0, ps.p)  # p(t + dt): the frames' and the next step's
-            log.pressure_solves[0] += 1
-            log.pressure_error[0] = max(log.pressure_error[0], compression)
-        else:
-            summation_density(ps, grid, nb, phys, pv.kernel_sigma, pv.rho_sum)
-            if pv.mode == ISPH:
-                # the free surface by the kernel sum; the sum also measures compression
-                free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, rho0, rho, ps.p, pv.p_div, pv.free)
-            elif not pv.summation:
-                free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, rho0, rho, ps.p, pv.p_div, pv.free)
-                copy_density(rho, kind, pv.rho_sum)
-            if phys.heat_on:
-                heat_rates(ps, grid, nb, phys, dt)
-                drift_fluid(ps.temp, ps.dtemp, kind, dt)
-            if pv.mode != ISPH:
-                jacobi_diagonal(ps, grid, nb, phys, pv.diag)
-            if pv.divergence:
-                # divergence-free solve (Bender & Koschier 2017) on v(t): target D v = 0, i.e.
-                # rho0 + dt D(v) + dt^2 A(p_div) = rho0; no hydrostatic term (a velocity correction)
-                _scale(pv.p_div, kind, pv.warm_start)
-                predicted_density(ps, grid, nb, phys, dt, pv.rho_base, pv.rho_star)
-                it_v, err_v = solve_pressure(ps, grid, nb, phys, pv, pv.p_div, MIRROR_FLUID, pv.p_min, dt, fluid_count)
-                _finish(vel, pv.ap, kind, dt)
-                log.divergence_iterations[0] += it_v
-            # non-pressure forces (pressure zeroed for pass B, the warm start kept aside)
-            _zero_pressure(ps.p, pv.p_new, kind)
-            accelerations(ps, grid, nb, phys, not implicit)
-            _restore_pressure(ps.p, pv.p_new, kind, pv.warm_start)
-            if implicit:
-                copy_fluid(vel, ps.vel_old, kind)
-            if pv.mode == ISPH:
-                copy_fluid(vel, pv.v_start, kind)
-            _kick_full(vel, acc, kind, dt)
-            failed = False
-            if implicit:
-                # the viscous step sees the velocity predicted with the previous pressure (an
-                # incremental splitting): on v(t) + dt g alone it took up part of the weight
-                # through the no-slip walls in every step (a tank at rest held 41 % of its
-                # weight by viscosity at eta = 100 Pa s, nu dt / L^2 = 0.05)
-                if pv.mode == ISPH:
-                    lagged_gradient(ps, grid, nb, phys, pv, dt)
-                else:
-                    pressure_acceleration(ps, grid, nb, phys, ps.p, pv.wall_mirror, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
-                _finish(vel, pv.ap, kind, dt)
-                failed = viscous_step(ps, grid, nb, phys, vs, dt, log)
-                _finish(vel, pv.ap, kind, -dt)
-            # pressure: rho* with v*, the Poisson solve, the projection
-            if pv.mode == ISPH:
-                share = tolerance_share(dt, pv.courant, h, vmax, gmag)
-                iterations, err = project(ps, grid, nb, phys, pv, dt, fluid_count, share)
-            else:
-                predicted_density(ps, grid, nb, phys, dt, pv.rho_sum, pv.rho_star)
-                iterations, err = solve_pressure(ps, grid, nb, phys, pv, ps.p, pv.wall_mirror, pv.p_min, dt,
-                                                 fluid_count)
-            log.pressure_solves[0] += 1
-            log.pressure_iterations[0] += iterations
-            log.pressure_error[0] = max(log.pressure_error[0], err)
-            _finish(vel, pv.ap, kind, dt)
-            if pv.mode == ISPH:
-                # the force limit on the total acceleration: an impact's pressure too (without, a
-                # dam-break surge hitting the far wall ran away: the pressure that stops the
-                # approach in one step grows as the step shrinks with the speed it causes)
-                _finish(acc, pv.ap, kind, 1.0)
-            if pv.mode != ISPH and not pv.summation:
-                copy_density(pv.rho_pred, kind, rho)  # the continuity density with v(t + dt)
-        drift(pos, vel, dt, grid.lo, grid.length, grid.periodic)
-        row = sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers,
-                           implicit_vectors, phys.heat_on, implicit_on)
-        if row >= 0:
-            if not (_finite(pos[row, 0]) and _finite(pos[row, 1]) and _finite(pos[row, 2])):
-                return t, steps, NON_FINITE, row
-            return t, steps, LEFT_DOMAIN, row
-        # the warm start and the non-pressure acceleration travel with the sort
-        _permute(ps.p, nb.order, nb.scratch_f)
-        if pv.divergence:
-            _permute(pv.p_div, nb.order, nb.scratch_f)
-        _permute_rows(acc, nb.order, nb.scratch_vec)
-        t = t_target if last else t + dt
-        steps += 1
-        if failed:
-            return t, steps, VISCOUS_SOLVE, -1
-        vmax, amax, emax, dmax, bad = scan_fluid(pos, vel, acc, rho, eta, kind, rho0, ctl.walls_eta, phys.pair_corrected, ps.kernel_correction)
-        if bad > 0 or dmax > ctl.max_dev or vmax > c0:
-            row, status = find_offender(pos, vel, acc, rho, eta, kind, rho0, ctl.max_dev, c0)
-            return t, steps, status, row
-    return t, steps, REACHED_TARGET, -1
+    wall_ghost_velocity(ps, grid, nb, phys, vel)
+    largest = density_rate_and_gradient(ps, grid, nb, phys, ctl.gradient_always or last)
+    log.largest_neighbours[0] = largest
+    if largest > nb.nbr.shape[1]:
+        return largest, False
+    # the free surface by the kernel sum; the sum also measures compression
+    summation_density(ps, grid, nb, phys, pv.kernel_sigma, pv.rho_sum)
+    free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, rho0, ps.rho, ps.p, pv.free)
+    if phys.heat_on:
+        heat_rates(ps, grid, nb, phys, dt)
+        drift_fluid(ps.temp, ps.dtemp, kind, dt)
+    # non-pressure forces (the pressure zeroed for pass B, the previous one kept aside)
+    _zero_pressure(ps.p, pv.p_new, kind)
+    accelerations(ps, grid, nb, phys, not implicit)
+    _restore_pressure(ps.p, pv.p_new, kind)
+    if implicit:
+        copy_fluid(vel, ps.vel_old, kind)
+    copy_fluid(vel, pv.v_start, kind)
+    kick(vel, acc, kind, dt)
+    failed = False
+    if implicit:
+        lagged_gradient(ps, grid, nb, phys, pv, dt)
+        kick(vel, pv.ap, kind, dt)
+        failed = viscous_step(ps, grid, nb, phys, vs, dt, log)
+        kick(vel, pv.ap, kind, -dt)
+    share = tolerance_share(dt, pv.courant, phys.h, vmax, gmag)
+    iterations, err = project(ps, grid, nb, phys, pv, dt, fluid_count, share)
+    log.pressure_solves[0] += 1
+    log.pressure_iterations[0] += iterations
+    log.pressure_error[0] = max(log.pressure_error[0], err)
+    kick(vel, pv.ap, kind, dt)
+    # the force limit on the total acceleration: an impact's pressure too (without, a dam-break
+    # surge hitting the far wall ran away: the pressure that stops the approach in one step
+    # grows as the step shrinks with the speed it causes)
+    kick(acc, pv.ap, kind, 1.0)
+    return largest, failed
+
+
+@jit
+def implicit_wcsph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
+    """One implicit WCSPH step (module docstring): pass A at ``x(t), v(t)``, pass B without
+    pressure, then the viscous and acoustic solve with the whole pressure
+    ``p(t) + c0^2 dt D(v(t + dt))`` (backward Euler). ``ps.p`` holds ``p(t)`` on fluid rows (the
+    step before, or the start's evaluate, set it from rho). Returns as :func:`isph_body`."""
+    vel = ps.vel
+    acc = ps.acc
+    kind = ps.kind
+    rho0 = phys.rho0
+    c0 = phys.c0
+    h = phys.h
+    wall_ghost_velocity(ps, grid, nb, phys, vel)
+    largest = density_rate_and_gradient(ps, grid, nb, phys, ctl.gradient_always or last)
+    log.largest_neighbours[0] = largest
+    if largest > nb.nbr.shape[1]:
+        return largest, False
+    if phys.heat_on:
+        heat_rates(ps, grid, nb, phys, dt)
+        drift_fluid(ps.temp, ps.dtemp, kind, dt)
+    _zero_pressure(ps.p, pv.p_new, kind)
+    accelerations(ps, grid, nb, phys, False)
+    _restore_pressure(ps.p, pv.p_new, kind)
+    wall_pressure_adami2012(ps, grid, nb, phys)  # the walls' p(t), from the fluid's
+    copy_fluid(vel, ps.vel_old, kind)
+    kick(vel, acc, kind, dt)
+    # the step the flow allows (Courant and force limits): the Picard loop's second solve only
+    # where dt is not far below it
+    flow_dt, _ = time_step(vmax, amax, 0.0, h, c0, rho0, pv.courant, False, gmag, ctl.visc_factor,
+                           ctl.force_factor, math.inf, False)
+    failed, compression = acoustic_viscous_step(ps, grid, nb, phys, vs, dt, log, c0 * c0 * dt / (rho0 * rho0),
+                                                flow_dt)
+    pressure_morris1997(ps.rho, kind, rho0, c0, ps.p)  # p(t + dt): the frames' and the next step's
+    log.pressure_solves[0] += 1
+    log.pressure_error[0] = max(log.pressure_error[0], compression)
+    return largest, failed
+
+
+@jit
+def incompressible_end(ps, grid, nb, phys, sort_args, dt, implicit_on):
+    """The drift ``x(t + dt) = x(t) + dt v(t + dt)`` and the cell sort, the previous pressure
+    (the warm start) and the non-pressure acceleration carried with it; returns the row of a
+    particle the sort found outside the domain, or -1."""
+    drift(ps.pos, ps.vel, dt, grid.lo, grid.length, grid.periodic)
+    row = sort_by_cell(grid, nb, ps.pos, ps.kind, sort_args[0], sort_args[1], sort_args[2], sort_args[3],
+                       sort_args[4], sort_args[5], phys.heat_on, implicit_on)
+    if row >= 0:
+        return row
+    _permute(ps.p, nb.order, nb.scratch_f)
+    _permute_rows(ps.acc, nb.order, nb.scratch_vec)
+    return -1

@@ -178,9 +178,8 @@ class StepLog(NamedTuple):
     viscous_iterations: np.ndarray  # (1,) int64 their conjugate-gradient iterations, all together
     viscous_residual: np.ndarray  # (1,) largest residual reached / force scale (reset per frame)
     pressure_solves: np.ndarray  # (1,) int64 pressure solves so far (incompressible solver)
-    pressure_iterations: np.ndarray  # (1,) int64 their Jacobi iterations, all together
+    pressure_iterations: np.ndarray  # (1,) int64 their conjugate-gradient iterations, all together
     pressure_error: np.ndarray  # (1,) largest average density error reached (reset per frame)
-    divergence_iterations: np.ndarray  # (1,) int64 Jacobi iterations of the divergence-free solves
 
     @classmethod
     def start(cls, limits: int) -> "StepLog":
@@ -188,13 +187,12 @@ class StepLog(NamedTuple):
                    np.array([-1], np.int64), np.zeros(1, np.bool_),
                    np.zeros(1, np.bool_), np.zeros(1, np.int64), np.zeros(limits, np.int64),
                    np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1),
-                   np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1), np.zeros(1, np.int64))
+                   np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1))
 
 
 # viscosity solvers (ViscousSolver.mode)
 EXPLICIT = 0
 IMPLICIT = 1
-AUTO = 2
 VISCOSITY_SOLVERS = {"explicit": EXPLICIT, "implicit": IMPLICIT}
 
 
@@ -203,15 +201,13 @@ class NoViscousSolver(NamedTuple):
     the implicit step out of the compiled stepper (:func:`sphflow.engine.implicit_viscosity.viscous_step`)."""
 
     mode: int  # EXPLICIT
-    crossover: float  # unused
 
 
 class ViscousSolver(NamedTuple):
     """Settings and work arrays of the implicit viscous step (:mod:`sphflow.engine.implicit_viscosity`);
     the arrays have no rows in explicit runs."""
 
-    mode: int  # EXPLICIT, IMPLICIT or AUTO (implicit where the viscous limit is crossover times shorter)
-    crossover: float  # auto: implicit when the other limits allow this many explicit viscous steps
+    mode: int  # IMPLICIT
     tr_bdf2: bool  # the step by TR-BDF2 (two solves) instead of the theta scheme
     theta: float  # smallest implicit weight of the Morris term's theta scheme (1: backward Euler)
     stiffness_ratio: float  # the Morris operator's largest lattice eigenvalue over its diagonal
@@ -259,49 +255,43 @@ AcousticViscousSolver = NamedTuple("AcousticViscousSolver", [
 
 
 # pressure solvers (PressureSolver.mode)
-WCSPH = 0
-IISPH = 1
-DFSPH = 2
-ISPH = 3
-IMPLICIT_WCSPH = 4
-PRESSURE_SOLVERS = {"wcsph": WCSPH, "isph": ISPH, "implicit_wcsph": IMPLICIT_WCSPH}
-# a wall particle's pressure in a fluid-wall pair of the incompressible solvers (PressureSolver.wall_mirror)
-MIRROR_FLUID = 0
-MIRROR_HYDROSTATIC = 1
-MIRROR_NEUMANN = 2
+# pressure solvers: the record's type chooses the step (sphflow.engine.stepper)
+PRESSURE_SOLVERS = ("wcsph", "isph", "implicit_wcsph")
+
+
+class NoPressureSolver(NamedTuple):
+    """The pressure record of a WCSPH run (the Morris equation of state in the force pass):
+    no settings, no work arrays; its type selects the kick-drift-kick step."""
+
+
+class AcousticPressureSolver(NamedTuple):
+    """Implicit WCSPH's pressure record: the pressure's change is solved in the implicit viscous
+    step (its AcousticViscousSolver), the step is set by the flow."""
+
+    courant: float  # dt <= courant h / |v|max
+    p_new: np.ndarray  # (n,) the pressure p(t) kept aside during the non-pressure pass B
 
 
 class PressureSolver(NamedTuple):
-    """Settings and work arrays of the incompressible pressure solve (:mod:`sphflow.engine.pressure_solver`);
-    only runs with ``pressure_solver = "iisph"`` build one (WCSPH runs use the explicit stepper)."""
+    """ISPH's settings and work arrays (:mod:`sphflow.engine.pressure_solver`): the projection by
+    conjugate gradients, the free surface by the kernel sum, the Neumann wall mirror."""
 
-    mode: int  # IISPH
     courant: float  # dt <= courant h / |v|max
-    tolerance: float  # average density error (relative) to stop at
+    tolerance: float  # average density error (relative) the residual may leave, per Courant step
     max_error: float  # and the largest one
     max_iterations: int
-    min_iterations: int
-    omega: float  # Jacobi relaxation
     p_min: float  # lowest pressure [Pa]: 0 (clamped, no tension) or -inf
-    warm_start: float  # the first iterate is this times the previous step's pressure
-    wall_mirror: int  # MIRROR_FLUID p_w = p_i, MIRROR_HYDROSTATIC max(p_i - rho0 g . r_iw, 0) (ISPH: MIRROR_NEUMANN)
-    divergence: bool  # a divergence-free solve on v(t) first (DFSPH's), then the density solve
-    summation: bool  # density by summation (else the continuity density, drifted with the velocity)
-    rho_rest: float  # the solve's target: rho0, or with summation the full lattice's sum [kg/m3]
     kernel_sigma: float  # kernel normalisation sigma_d / h^d
-    free_surface: float  # continuity: rows with rho_sum below this times lattice_density are free surface (p = 0)
+    free_surface: float  # rows with rho_sum below this times lattice_density are free surface
     lattice_density: float  # the full lattice's summation density [kg/m3]
     rho_sum: np.ndarray  # (n,) summation density at x(t)
-    free: np.ndarray  # (n,) 1 on free-surface rows (continuity density)
-    rho_base: np.ndarray  # (n,) rho_rest everywhere (the divergence solve's base)
-    p_div: np.ndarray  # (n,) the divergence solve's pressure (warm start)
-    rho_star: np.ndarray  # (n,) density predicted with the non-pressure velocity
-    rho_pred: np.ndarray  # (n,) density predicted with the pressure of the last sweep
-    diag: np.ndarray  # (n,) Jacobi diagonal a_ii
-    p_new: np.ndarray  # (n,) the next iterate (also keeps the warm start during pass B)
+    free: np.ndarray  # (n,) 1 on free-surface rows
+    rho_star: np.ndarray  # (n,) the projection's right-hand side
+    diag: np.ndarray  # (n,) the Poisson operator's diagonal (the preconditioner)
+    p_new: np.ndarray  # (n,) the surface pressures; also keeps the previous pressure during pass B
     ap: np.ndarray  # (n, 3) pressure acceleration
-    v_start: np.ndarray  # (n, 3) ISPH: the velocity at the start of the step (the walls' mirror)
-    compression_relaxation: float  # ISPH: the share of the kernel sum's compression taken out per step
-    spacing: float  # ISPH: the particle spacing (m / rho0)^(1/dim) [m] (the free surface lies half of it out)
-    kc: np.ndarray  # (n, 6) ISPH: the pressure gradient's kernel correction B_i (xx, yy, zz, xy, xz, yz)
-    cg: np.ndarray  # (4, n) ISPH: conjugate-gradient work vectors (residual, preconditioned, direction, product)
+    v_start: np.ndarray  # (n, 3) the velocity at the start of the step (the walls' mirror)
+    compression_relaxation: float  # the share of the kernel sum's compression taken out per step
+    spacing: float  # the particle spacing (m / rho0)^(1/dim) [m] (the free surface lies half of it out)
+    kc: np.ndarray  # (n, 6) the pressure gradient's kernel correction B_i (xx, yy, zz, xy, xz, yz)
+    cg: np.ndarray  # (4, n) conjugate-gradient work vectors (residual, preconditioned, direction, product)
