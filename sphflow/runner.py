@@ -17,7 +17,7 @@ from sphflow import run_status
 from sphflow.version import __version__
 from sphflow.derived import Derived, derive
 from sphflow.fields import CARRIED, CARRIED_WITH_HEAT, CARRIED_WITH_IMPLICIT, FLUID, KIND_MEANINGS, OUTPUT_FIELDS, carried, frame_columns
-from sphflow.engine.forces import MORRIS, MORRIS_FULL, VISCOSITY_MEANS, VISCOUS_SCHEMES, WALL_AV
+from sphflow.engine.forces import MORRIS, MORRIS_FULL, VISCOSITY_MEANS, VISCOUS_SCHEMES
 from sphflow.engine.kernels import morris_stiffness_ratio
 from sphflow.engine.implicit_viscosity import FAILED_RESIDUAL, PICARD_SHORT_STEP
 from sphflow.engine.integrator import evaluate_rates, sort_by_cell
@@ -391,10 +391,7 @@ def _physics(s: Scenario, d: Derived, scheme: int, gravity: np.ndarray) -> Physi
         alpha=float(num.artificial_viscosity), diffusion=float(num.density_diffusion),
         corrected=num.kernel_correction != "off", pair_corrected=num.kernel_correction == "full",
         quadratic=num.kernel_correction == "quadratic",
-        nested_cap=True,
         viscosity_mean=VISCOSITY_MEANS[num.viscosity_mean],
-        wall_fit_gradient=False,
-        wall_av=WALL_AV["wall"],
         heat_on=hm is not None,
         conductivity=float(hm.conductivity) if hm else 0.0,
         heat_capacity=float(hm.heat_capacity) if hm else 0.0,

@@ -70,7 +70,9 @@ def test_poiseuille_startup_coarse():
     s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 20, body_force=1e-4, t_end=0.4, output_interval=0.1)
     ds = sphflow.run(s)
     errs = _poiseuille_errors(ds, WIDTH, 1e-4, NU)
-    assert np.all(errs < 0.005), errs
+    # measured 0.113 / 0.056 / 0.027 / 0.013 % at t = 0.1 ... 0.4 s (the scene's kernel correction);
+    # 1.5 times the largest
+    assert np.all(errs < 0.0017), errs
     f = fluid_rows(ds)
     # a parallel flow: no transverse motion
     assert np.abs(ds.vy.values[:, f]).max() < 1e-3 * np.abs(ds.vx.values[:, f]).max()
@@ -82,7 +84,8 @@ def test_poiseuille_steady_40_particles_across():
     s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 40, body_force=1e-4, t_end=1.5, output_interval=0.5)
     ds = sphflow.run(s)
     errs = _poiseuille_errors(ds, WIDTH, 1e-4, NU)
-    assert errs[-1] < 0.005, errs
+    # measured 6.0e-6 at 1.5 s (1.0e-5 at 0.5 s): the lattice moment gone with the kernel correction
+    assert errs[-1] < 1e-5, errs
 
 
 def _couette_errors(n_across, t_end):
@@ -98,13 +101,15 @@ def _couette_errors(n_across, t_end):
 
 def test_couette_startup_coarse():
     errs = _couette_errors(20, t_end=0.4)
-    assert np.all(errs < 0.001), errs
+    # measured 0.082 / 0.014 / 0.0026 / 0.0017 % at t = 0.1 ... 0.4 s; 1.5 times the largest
+    assert np.all(errs < 0.0013), errs
 
 
 @pytest.mark.slow
 def test_couette_startup_40_particles_across():
     errs = _couette_errors(40, t_end=1.0)
-    assert np.all(errs < 0.001), errs
+    # measured at most 0.053 % (the first frame, t = 0.1 s); 1.5 times it
+    assert np.all(errs < 0.0008), errs
 
 
 def _check_hydrostatic(ds, depth, dx, g=9.81, rho0=1000.0):
@@ -219,7 +224,7 @@ def _md_channel(n_across, J, n, t_end):
 
 def test_mendes_dutra_channel_coarse():
     err, ds = _md_channel(20, J=1.0, n=0.5, t_end=0.25)
-    assert err < 0.015
+    assert err < 0.0034  # measured 0.225 % (the scene's pair shear rate and correction); 1.5 times it
     # the apparent viscosity written to the trajectory follows the law along the exact
     # stress profile: near the plateau at the centre, yielded at the wall
     f = fluid_rows(ds)
@@ -235,7 +240,8 @@ def test_mendes_dutra_channel_coarse():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("J,n,bound", [(1.0, 0.5, 0.01), (10.0, 0.5, 0.03), (10.0, 1.0, 0.01)])
+# measured at t = 0.6 s: 0.076 / 0.197 / 0.069 %; bounds 1.5 times them
+@pytest.mark.parametrize("J,n,bound", [(1.0, 0.5, 0.0012), (10.0, 0.5, 0.003), (10.0, 1.0, 0.0011)])
 def test_mendes_dutra_channel_fine(J, n, bound):
     err, _ = _md_channel(40, J=J, n=n, t_end=0.6)
     assert err < bound

@@ -301,7 +301,7 @@ class Case:
         sim.evaluate(with_gradient=True)
         self.out = {k: st.by_id(k) for k in ("pos", "vel", "kind", "to_surface", "drho", "acc", "p", "rho", "vvisc",
                                               "eta", "shear_rate", "stress", "stress_t", "temp", "tghost", "dtemp",
-                                              "kernel_correction", "ghost_gradient", "ghost_fitted")}
+                                              "kernel_correction", "ghost_fitted")}
         assert np.array_equal(self.out["pos"], self.pos) and np.array_equal(self.out["kind"], self.kind)
         self._pairs()
 
@@ -387,15 +387,6 @@ def _basis(off: np.ndarray, dim: int) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
-def _basis_gradient(off: np.ndarray, dim: int) -> np.ndarray:
-    """d(monomial)/d(x_b) of :func:`_basis` at one offset (3,): shape (monomials, dim)."""
-    x, y, z = off
-    if dim == 2:
-        return np.array([[1, 0], [0, 1], [2 * x, 0], [y, x], [0, 2 * y]], float)
-    return np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [2 * x, 0, 0], [0, 2 * y, 0], [0, 0, 2 * z],
-                     [y, x, 0], [z, 0, x], [0, z, y]], float)
-
-
 # Fits whose moment matrix (offsets in units of h) has a condition number below WELL are
 # compared at RTOL; above SINGULAR (fewer fluid particles than unknowns, cond ~1e17) the
 # engine must keep the wall velocity. In between the engine's pivot test (relative pivot
@@ -430,7 +421,6 @@ def reference_walls(c: Case, hydrostatic: bool = True) -> dict:
     temp = c.temp_in.copy()
     cond_v = np.zeros(n)
     cond_t = np.zeros(n)
-    ghost_grad = np.zeros((n, 3, 3))  # d v_a / d x_b of the fit at the wall particle
     fitted = np.zeros(n, bool)
     fl = np.flatnonzero(c.fluid)
     volume = c.mass / c.rho_in
@@ -472,10 +462,8 @@ def reference_walls(c: Case, hydrostatic: bool = True) -> dict:
         if coef is not None:
             vv[w] = c.vel[w] + at_wall @ coef
             fitted[w] = True
-            # P(x) = sum_k coef_k basis_k((x - x_s) / h): d P_a / d x_b = sum_k coef_ka dbasis_k/dX_b / h
-            ghost_grad[w, :, :dim] = coef.T @ _basis_gradient(-s / h, dim) / h
     return {"p": p, "rho": rho, "vvisc": vv, "tghost": tg, "temp": temp, "cond_v": cond_v, "cond_t": cond_t,
-            "ghost_grad": ghost_grad, "fitted": fitted}
+            "fitted": fitted}
 
 
 def assert_fit(engine, reference, fallback, cond, what):
@@ -494,12 +482,9 @@ def assert_fit(engine, reference, fallback, cond, what):
     return int(well.sum()), int((~well & ~singular).sum()), int(singular.sum())
 
 
-def reference_pass_a(c: Case, vvisc: np.ndarray, diffusion: bool = True, ghost_grad=None, fitted=None,
-                     quadratic: bool = True):
-    """drho/dt (continuity + Molteni & Colagrossi), grad v from ``vvisc``, D, |D|, eta, S, T.
-    With ``wall_gradient = fit``, wall rows with a fit (``fitted``) take ``ghost_grad``
-    (n, 3, 3) as their velocity gradient; ``quadratic = False`` leaves out the quadratic
-    fit of ``kernel_correction = "quadratic"``."""
+def reference_pass_a(c: Case, vvisc: np.ndarray, diffusion: bool = True, quadratic: bool = True):
+    """drho/dt (continuity + Molteni & Colagrossi), grad v from ``vvisc``, D, |D|, eta, S, T;
+    ``quadratic = False`` leaves out the quadratic fit of ``kernel_correction = "quadratic"``."""
     h = c.h
     vol = c.mass / c.rho_in  # pass A reads the walls' stored densities
     F, rij = c.F, c.rij
@@ -707,7 +692,6 @@ def test_ghost_velocity_and_temperature(case, request):
     assert not out["ghost_fitted"][wall & (ref["cond_v"] > SINGULAR)].any()
     well = both & (ref["cond_v"] < WELL)
     assert well.sum() > 0
-    assert not np.any(out["ghost_gradient"][wall])  # the fit's gradient is not read: not computed
     assert np.array_equal(out["vvisc"][case.fluid], case.vel[case.fluid])
     # the fit is exercised, not only its fallback
     assert np.sum(wall & (ref["cond_v"] > 0) & (ref["cond_v"] < WELL)) > 0.5 * case.wall_near_fluid.sum()
@@ -723,14 +707,13 @@ def test_ghost_velocity_and_temperature(case, request):
 def test_density_rate_and_gradient(case):
     """Pass A from the engine's (checked) ghost velocities: drho/dt, |D|, eta, S, T."""
     out = case.out
-    ghost = dict(ghost_grad=out["ghost_gradient"].reshape(-1, 3, 3), fitted=out["ghost_fitted"] == 1)
-    drho, shear, eta, stress, stress_t = reference_pass_a(case, out["vvisc"], **ghost)
+    drho, shear, eta, stress, stress_t = reference_pass_a(case, out["vvisc"])
     assert_close(out["drho"], drho, "drho/dt")
-    assert rel_gap(reference_pass_a(case, out["vvisc"], diffusion=False, **ghost)[0], drho) > 1e3 * RTOL
+    assert rel_gap(reference_pass_a(case, out["vvisc"], diffusion=False)[0], drho) > 1e3 * RTOL
     if case.scenario.numerics.kernel_correction == "quadratic":  # the curvature terms are visible
-        assert rel_gap(reference_pass_a(case, out["vvisc"], quadratic=False, **ghost)[1], shear) > 1e3 * RTOL
+        assert rel_gap(reference_pass_a(case, out["vvisc"], quadratic=False)[1], shear) > 1e3 * RTOL
     # the ghost velocities matter: the gradient from the walls' own velocities is far off
-    assert rel_gap(reference_pass_a(case, out["vel"], **ghost)[3], stress) > 1e3 * RTOL
+    assert rel_gap(reference_pass_a(case, out["vel"])[3], stress) > 1e3 * RTOL
     # walls with fluid in reach but none within h are in no pair; their |D| is an
     # by-product of the cell search (it sums wall neighbours only): compare where read
     read = case.fluid | case.wall_near_fluid | ~case.reach

@@ -5,16 +5,19 @@ stress is exactly ``rho F |y - W/2|`` in the steady state whatever the law, so t
 plug (stress below tau0) has half-width ``tau0 / (rho F) = 0.2 W`` and the velocity
 follows by integrating the inverted flow curve (``sphflow.analytic.channel_profile``).
 
-Measured, 20 particles across (default run): Bingham (Papanastasiou m = 50 s)
-centreline -1.0 %, flow rate -1.1 %, L2 1.1 %; Herschel-Bulkley (n = 0.5, m = 20 s)
--1.1 %, -1.8 %, 1.7 %. The yield transition is smeared over the kernel radius
-(h = 3 dx), which slows the flow near the plug edge; bound 2.5 %. The plug edge
-is where the stress intensity written to the trajectory crosses tau0: the particle
-rows lie at (k + 1/2) dx from the centre, so "within one dx" is the resolution limit.
-
-Mendes-Dutra with n = 0.2 (slow run): the stress grows like g^0.2 once yielded, so a
-stress error becomes a shear-rate (velocity) error about 1/n = 5 times larger. Measured
-29 % at 20 across, 13 % at 40, steady from t = 0.3 s; bound 15 % at 40 across.
+The poiseuille scene's yield-stress defaults (the kernel correction with the pair viscosity at
+the pair's shear rate). Measured (2026-12-24), centreline / flow rate / L2, 20 particles across
+(default run): Bingham (Papanastasiou m = 50 s) -0.30 / -0.19 / 0.23 %, Herschel-Bulkley
+(n = 0.5, m = 20 s) -0.16 / +0.02 / 0.27 %: bound 0.45 %. 40 across (slow run): Bingham
+-0.077 / -0.050 / 0.060 %, Herschel-Bulkley -0.115 / -0.094 / 0.112 %, Mendes-Dutra J = 1,
+n = 0.5 -0.077 / -0.060 / 0.077 %, J = 10, n = 0.5 -0.22 / -0.17 / 0.20 %, J = 10, n = 1
+-0.092 / -0.053 / 0.069 %, J = 3, n = 0.2 -0.34 / -0.21 / 0.43 % (the stress grows like
+g^0.2 once yielded, so a stress error becomes a velocity error about 1/n = 5 times larger).
+Every bound is 1.5 times the largest of the three measured figures, rounded up: a change of
+lattice phase or round-off moves them by well under that (the J = 10 channel's samples move
+by +-0.3 % of the error), a broken operator by far more (before the pair shear rate these were
+1-29 %). The plug edge is where the stress intensity written to the trajectory crosses tau0:
+the particle rows lie at (k + 1/2) dx from the centre, so "within one dx" is the resolution limit.
 """
 
 import numpy as np
@@ -67,19 +70,19 @@ def _check(e, bound):
 
 @pytest.mark.parametrize("rheology,t_end", [(BINGHAM, 0.12), (HERSCHEL_BULKLEY, 0.15)], ids=["bingham", "herschel_bulkley"])
 def test_yield_stress_channel_coarse(rheology, t_end):
-    _check(channel_errors(rheology, 20, t_end), 0.025)
+    _check(channel_errors(rheology, 20, t_end), 0.0045)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "rheology,t_end,bound",
     [
-        (BINGHAM, 0.15, 0.01),
-        (HERSCHEL_BULKLEY, 0.2, 0.01),
-        (mendes_dutra(1.0, 0.5), 0.4, 0.01),
-        (mendes_dutra(10.0, 0.5), 0.4, 0.03),
-        (mendes_dutra(10.0, 1.0), 0.4, 0.01),
-        (mendes_dutra(3.0, 0.2), 0.4, 0.15),
+        (BINGHAM, 0.15, 0.0012),
+        (HERSCHEL_BULKLEY, 0.2, 0.0018),
+        (mendes_dutra(1.0, 0.5), 0.4, 0.0012),
+        (mendes_dutra(10.0, 0.5), 0.4, 0.0033),
+        (mendes_dutra(10.0, 1.0), 0.4, 0.0014),
+        (mendes_dutra(3.0, 0.2), 0.4, 0.0065),
     ],
     ids=["bingham", "herschel_bulkley", "md-J1-n0.5", "md-J10-n0.5", "md-J10-n1", "md-J3-n0.2"],
 )

@@ -59,8 +59,6 @@ PARTICLE_ARRAYS: tuple[ParticleArray, ...] = (
     ParticleArray("drho", 0, "f8", "kg m-3 s-1", "drho/dt"),
     ParticleArray("p", 0, "f8", "Pa", "pressure"),
     ParticleArray("vvisc", 3, "f8", "m s-1", "velocity the viscous terms see (walls: ghost velocity)"),
-    ParticleArray("ghost_gradient", 9, "f8", "s-1",
-                  "walls: gradient d v_a / d x_b (row-major) of the ghost velocity's fit at the particle"),
     ParticleArray("ghost_fitted", 0, "i8", "1", "walls: 1 where the ghost velocity comes from the fit"),
     ParticleArray("stress", 6, "f8", "Pa", "viscous stress S = eta D: xx, yy, zz, xy, xz, yz"),
     ParticleArray("kernel_correction", 6, "f8", "1",

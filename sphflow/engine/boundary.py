@@ -21,12 +21,8 @@ mirror point 1.7 %, this 0.26 % (what is left is the kernel's lattice moment err
 Where the fit is singular (too few fluid particles around the mirror point) the ghost
 keeps the wall velocity.
 
-The same fit gives the wall particle's velocity gradient, ``grad P`` at ``x_w``
-(``ghost_gradient``), which pass A takes in place of the kernel sum with
-``numerics.wall_gradient = "fit"``: a wall particle's own sum is cut off at the wall's
-outer edge, and on a Mendes-Dutra (J = 10) channel at 20 across it gave ``|D|`` 17 %, 41 %
-and 71 % low on the three wall layers against the continued profile (the fit's gradient:
-4 %, 15 %, 27 %), so the walls' viscosity was too high and the first fluid row 9 % slow.
+(The fit's own gradient at ``x_w``, in place of the wall particle's kernel sum in pass A, was
+removed: no validation case measured better with it; docs/numerics.md.)
 
 Walls move rigidly with a constant prescribed velocity, so ``a_w = 0``. A wall particle
 with no fluid in reach gets ``p = 0``, ``rho = rho0`` and its own velocity as ghost.
@@ -205,9 +201,7 @@ def wall_ghost_velocity(ps, grid, nb, phys, v):
     temp = ps.temp
     fixed_temp = ps.fixed_temp
     tghost = ps.tghost
-    ghost_gradient = ps.ghost_gradient
     ghost_fitted = ps.ghost_fitted
-    fit_gradient = phys.wall_fit_gradient
     cell_of = nb.cell_of
     cell_start = nb.cell_start
     fluid_before = nb.fluid_before
@@ -338,45 +332,7 @@ def wall_ghost_velocity(ps, grid, nb, phys, v):
         vvisc[i, 0] = vel[i, 0] + um
         vvisc[i, 1] = vel[i, 1] + vm
         vvisc[i, 2] = vel[i, 2] + wm
-        # the fit's gradient at x_w: d P_a / d x_b = (1/h) sum_k c_ka d basis_k / d X_b
-        # (only with wall_gradient = "fit": pass A reads it then)
         ghost_fitted[i] = 1
-        if not fit_gradient:
-            continue
-        for a in range(3):
-            for b in range(3):
-                ghost_gradient[i, 3 * a + b] = 0.0
-        for b in range(dim):
-            _poly_basis_derivative(-sx / h, -sy / h, -sz / h, dim, b, basis)
-            for a in range(3):
-                g = 0.0
-                for k in range(nbasis):
-                    g += basis[k] * rhs[k, a]
-                ghost_gradient[i, 3 * a + b] = g / h
-
-
-@jit
-def _poly_basis_derivative(x, y, z, dim, axis, out):
-    """The derivatives along ``axis`` (0, 1, 2: x, y, z) of :func:`_poly_basis`'s monomials."""
-    dx = 1.0 if axis == 0 else 0.0
-    dy = 1.0 if axis == 1 else 0.0
-    dz = 1.0 if axis == 2 else 0.0
-    if dim == 2:
-        out[0] = dx
-        out[1] = dy
-        out[2] = 2.0 * x * dx
-        out[3] = y * dx + x * dy
-        out[4] = 2.0 * y * dy
-    else:
-        out[0] = dx
-        out[1] = dy
-        out[2] = dz
-        out[3] = 2.0 * x * dx
-        out[4] = y * dx + x * dy
-        out[5] = 2.0 * y * dy
-        out[6] = z * dx + x * dz
-        out[7] = z * dy + y * dz
-        out[8] = 2.0 * z * dz
 
 
 @jit

@@ -20,7 +20,9 @@ or, with ``viscous_scheme = morris``, the Morris, Fox & Zhu (1997) eq. (8) lamin
 regulariser guards a division that this form of the gradient does not have (it alone
 cost 1.5 % of the effective viscosity at h = 3 dx).
 Optional numerical terms: Monaghan (1992) artificial viscosity (on fluid-wall pairs with the
-wall's velocity, its ghost velocity, the fluid's mirrored or none: ``WALL_AV_*``) and Molteni & Colagrossi (2009) density diffusion. Optional
+wall's own velocity: a friction on fluid sliding past; with its ghost velocity the dam break's
+back-wall column was 14 % off Martin & Moyce against 7 %, and without it the run-up jet left the
+tank) and Molteni & Colagrossi (2009) density diffusion. Optional
 consistency terms: the kernel-gradient correction (Bonet & Lok 1999, ``B_i grad W`` in the
 velocity gradient, the pair mean ``(B_i + B_j)/2`` in the Morris and stress pair terms,
 ``T_i B_i + T_j B_j`` in the nested one; see :func:`correction_tensor`). The Morris term's pair viscosity is a mean of the two
@@ -48,30 +50,6 @@ STRESS_TENSOR = 0  # the seed's divergence of S = eta D
 MORRIS = 1  # Morris et al. (1997) laminar term: div(eta grad v)
 MORRIS_FULL = 2  # Morris term plus the nested divergence of eta (grad v)^T: the full div(eta D)
 VISCOUS_SCHEMES = {"stress_tensor": STRESS_TENSOR, "morris": MORRIS, "morris_full": MORRIS_FULL}
-
-# The artificial viscosity of a fluid-wall pair sees the wall particle's velocity as
-# (measured on the 2D dam break at a/20, front / back-wall height against Martin & Moyce,
-# mean |error|; the hydrostatic tank, at rest, is the same with all four):
-WALL_AV_WALL = 0  # its own: a friction on fluid sliding past (8.8 % / 7.3 %)
-WALL_AV_GHOST = 1  # its no-slip ghost velocity: twice the tangential friction (8.3 % / 13.8 %)
-WALL_AV_NORMAL = 2  # the fluid's own, mirrored in the wall: only the normal approach
-WALL_AV_OFF = 3  # none
-# (normal and off: the run-up jet on the far wall goes over the tank's 4a high wall at
-# t = 0.28-0.32 s, without the friction that held it in)
-WALL_AV = {"wall": WALL_AV_WALL, "ghost": WALL_AV_GHOST, "normal": WALL_AV_NORMAL, "off": WALL_AV_OFF}
-
-
-@jit
-def _normal_approach(ux, uy, uz, sx, sy, sz, rx, ry, rz):
-    """``v_ij . r_ij`` with the wall particle at the fluid's velocity mirrored in the wall
-    (``u`` the fluid's velocity relative to the wall, ``s`` the wall particle's offset to its
-    surface, along the normal): ``v_ij = 2 (u . n) n``, tangential motion left alone. A
-    wall with no surface in reach (``s = 0``) takes its own velocity."""
-    s2 = sx * sx + sy * sy + sz * sz
-    if s2 == 0.0:
-        return ux * rx + uy * ry + uz * rz
-    return 2.0 * (ux * sx + uy * sy + uz * sz) * (sx * rx + sy * ry + sz * rz) / s2
-
 
 # Smoothing lengths in the usual convention are half the support radius; the
 # artificial viscosity and density diffusion formulas are written on it.
@@ -130,9 +108,6 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
     diffusion = phys.diffusion
     corrected = phys.corrected
     quadratic = phys.quadratic and gradient  # 2D only (sphflow.spec)
-    wall_fit_gradient = phys.wall_fit_gradient
-    ghost_gradient = ps.ghost_gradient
-    ghost_fitted = ps.ghost_fitted
     n = pos.shape[0]
     h2 = h * h
     inv_h = 1.0 / h
@@ -257,18 +232,6 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
                 if quadratic and count <= capacity:  # (else the caller grows the lists and repeats)
                     gxx, gxy, gyx, gyy = quadratic_row_gradient(i, gxx, gxy, gyx, gyy, pos, vvisc, mass, rho, nbr,
                                                                 nbr_f, nbr_n, grid.periodic, grid.length, kcorr, h2)
-        if gradient and wall_fit_gradient and not fluid_i and ghost_fitted[i] != 0:
-            # the gradient of the ghost velocity's fit at the wall particle (sphflow.engine.boundary):
-            # the wall's own kernel sum is cut off at the wall's outer edge
-            gxx = ghost_gradient[i, 0]
-            gxy = ghost_gradient[i, 1]
-            gxz = ghost_gradient[i, 2]
-            gyx = ghost_gradient[i, 3]
-            gyy = ghost_gradient[i, 4]
-            gyz = ghost_gradient[i, 5]
-            gzx = ghost_gradient[i, 6]
-            gzy = ghost_gradient[i, 7]
-            gzz = ghost_gradient[i, 8]
         if gradient:
             dxx = 2.0 * gxx
             dyy = 2.0 * gyy
@@ -692,7 +655,7 @@ def nested_viscosity_share(ps, nb, phys):
     nbr = nb.nbr
     nbr_n = nb.nbr_n
     mean = phys.viscosity_mean
-    cap = phys.nested_cap and mean != MEAN_PAIR_SHEAR_RATE
+    cap = mean != MEAN_PAIR_SHEAR_RATE
     kind = ps.kind
     for i in prange(eta.shape[0]):
         e = eta[i]
@@ -742,7 +705,6 @@ def accelerations(ps, grid, nb, phys, viscous):
     law = phys.law_id
     law_params = phys.law_params
     thermal = phys.thermal
-    wall_av = phys.wall_av
     to_surface = ps.to_surface
     gravity = phys.gravity
     scheme = phys.scheme
@@ -800,17 +762,9 @@ def accelerations(ps, grid, nb, phys, viscous):
             # correction in this sum form blew the hydrostatic tank up at its free surface)
             fr = -mj * (pi_r2 + p[j] * inv_rhoj * inv_rhoj) * f
             if alpha > 0.0:
-                # approaching pairs only; min() rather than a branch the CPU cannot predict.
-                # A wall neighbour: see WALL_AV_*
-                if kind[j] == FLUID or wall_av == WALL_AV_WALL:
-                    vr = min((ui - vel[j, 0]) * rx + (vi - vel[j, 1]) * ry + (wi - vel[j, 2]) * rz, 0.0)
-                elif wall_av == WALL_AV_GHOST:
-                    vr = min((ui - vvisc[j, 0]) * rx + (vi - vvisc[j, 1]) * ry + (wi - vvisc[j, 2]) * rz, 0.0)
-                elif wall_av == WALL_AV_NORMAL:
-                    vr = min(_normal_approach(ui - vel[j, 0], vi - vel[j, 1], wi - vel[j, 2], to_surface[j, 0],
-                                              to_surface[j, 1], to_surface[j, 2], rx, ry, rz), 0.0)
-                else:
-                    vr = 0.0
+                # approaching pairs only; min() rather than a branch the CPU cannot predict
+                # (a wall neighbour with its own velocity: module docstring)
+                vr = min((ui - vel[j, 0]) * rx + (vi - vel[j, 1]) * ry + (wi - vel[j, 2]) * rz, 0.0)
                 fr += av_coef * mj * vr * f / ((rx * rx + ry * ry + rz * rz + eps2) * (rhoi + rhoj))
             ax += fr * rx
             ay += fr * ry

@@ -136,13 +136,10 @@ class Physics(NamedTuple):
     scheme: int  # viscous scheme (sphflow.engine.forces)
     alpha: float  # Monaghan artificial viscosity coefficient
     diffusion: float  # Molteni & Colagrossi density diffusion coefficient
-    wall_av: int  # artificial viscosity on fluid-wall pairs (sphflow.engine.forces.WALL_AV_*)
     viscosity_mean: int  # the Morris pair viscosity's mean (sphflow.engine.forces.MEAN_*)
-    nested_cap: bool  # the nested term's viscosity capped by the Morris pair viscosities (sphflow.engine.forces)
     corrected: bool  # kernel-gradient correction B_i in the velocity gradient (sphflow.engine.forces)
     pair_corrected: bool  # ... and in the viscous pair terms (kernel_correction 'full')
     quadratic: bool  # the velocity gradient of a quadratic fit (kernel_correction 'quadratic', 2D)
-    wall_fit_gradient: bool  # wall rows' velocity gradient from their ghost fit (sphflow.engine.boundary)
     heat_on: bool  # the heat model; False skips every heat computation
     conductivity: float  # k [W/(m K)]
     heat_capacity: float  # c_p [J/(kg K)]
