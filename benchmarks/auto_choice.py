@@ -83,7 +83,7 @@ def measure(case: str, row: str) -> dict:
     numerics = json.loads(ds.attrs.get("numerics", "{}"))
     return {"case": case, "row": row, "wall_s": wall, "steps": int(ds.attrs["steps"]),
             "viscosity_solver": numerics.get("viscosity_solver", s.numerics.viscosity_solver),
-            "pressure_solver": numerics.get("pressure_solver", s.numerics.pressure_solver), **metric(ds)}
+            "pressure_solver": numerics.get("pressure", {}).get("solver", s.numerics.pressure_solver), **metric(ds)}
 
 
 def report(results: list[dict]) -> str:

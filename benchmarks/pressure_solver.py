@@ -5,8 +5,7 @@
 One invocation, one thread each, one code at a time, each in its own subprocess:
 
 * sphflow, ``numerics.pressure_solver = "isph"`` (the projection; its defaults otherwise:
-  Wendland C2, h = 3 dx, alpha = 0.02, Courant 0.1) and ``"iisph"`` with each of its two wall
-  mirrors;
+  Wendland C2, h = 3 dx, alpha = 0.02, Courant 0.1) (IISPH was removed: docs/numerics.md);
 * sphflow ``"implicit_wcsph"`` (WCSPH's pressure solved by backward Euler in the implicit viscous
   step; its defaults otherwise, Mach 0.1, and at Mach 0.05: twice the sound speed, a stiffer
   solve, the front nearer Martin & Moyce's), and at Mach 0.05 with SPlisHSPlasH's kernel support
@@ -160,8 +159,6 @@ def main() -> None:
                         viscosity_solver="implicit"),
             run_sphflow(args.dx, args.tf, "implicit_wcsph", " (Mach 0.05)", viscosity_solver="implicit", mach=0.05),
             run_sphflow(args.dx, args.tf, "implicit_wcsph", fast_label, **fast),
-            run_sphflow(args.dx, args.tf, "iisph", " (walls p_w = p_i, the default)"),
-            run_sphflow(args.dx, args.tf, "iisph", " (walls p_w = p_i - rho0 g.r)", wall_pressure_mirror="hydrostatic"),
             run_splash(args.dx, args.tf, Path("/tmp/psolve_splash_run"))]
     if not args.skip_wcsph:
         rows.append(run_sphflow(args.dx, args.tf, "wcsph"))
@@ -191,7 +188,7 @@ def main() -> None:
              f"{load:.2f} at the start, on a 2-core machine shared with other jobs). wall_s: sphflow's run() after "
              "an in-process warm-up (no compilation), SPlisHSPlasH's SimStep total. front: |Z/Z_MM - 1| against "
              "Martin & Moyce (1952), n^2 = 2, at their times up to t. iterations: CG (ISPH, implicit WCSPH's viscous "
-             "and acoustic solve) or Jacobi (IISPH) iterations per step; "
+             "and acoustic solve) iterations per step; "
              "density_error: the largest average density error a step's solve ended with. What the figures "
              "mean for the issue, robustness, the tank at rest and the slump: pressure_solver_notes.md.", "",
              "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]

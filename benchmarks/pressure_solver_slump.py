@@ -47,10 +47,7 @@ def main():
                       ("implicit viscosity + implicit WCSPH (Picard 2, its default)", {"pressure_solver": "implicit_wcsph"}),
                       ("implicit viscosity + implicit WCSPH, Picard 1 (lagged viscosity)",
                        {"pressure_solver": "implicit_wcsph", "picard_iterations": 1}),
-                      ("implicit viscosity + ISPH", {"pressure_solver": "isph"}),
-                      ("implicit viscosity + IISPH", {"pressure_solver": "iisph"}),
-                      ("implicit viscosity + IISPH, tolerance 1e-5",
-                       {"pressure_solver": "iisph", "pressure_tolerance": 1e-5, "pressure_max_iterations": 1000}))
+                      ("implicit viscosity + ISPH", {"pressure_solver": "isph"}))  # (IISPH removed: docs/numerics.md)
     for label, kw in configurations:
         s = stiff_slump(hdx=hdx, **kw)
         sphflow.run(s.model_copy(update={"t_end": 0.02, "output_interval": None}))

@@ -33,7 +33,7 @@ import numpy as np
 from sphflow.derived import Derived, derive
 from sphflow.engine.rheology import viscosity_at
 from sphflow.engine.rheology import thermal_parameters
-from sphflow.spec import Scenario
+from sphflow.spec import PRESSURE_METHODS, Scenario
 
 #: the explicit viscous limit must be this many times shorter than the run's other limits before the
 #: implicit step is taken: the J = 1e4 slump (110) 22x faster, its deposit 0.6 % apart; below 20 every
@@ -91,8 +91,9 @@ def stiffness(s: Scenario, d: Derived, pressure_solver: str) -> float:
     speed = d.reference_speed
     if pressure_solver == "wcsph":
         others = [num.cfl * d.h / (d.sound_speed + speed)]
-    else:
-        others = [num.courant * d.h / speed]
+    else:  # the incompressible solvers' Courant limit (the given one, or the solver's default)
+        method = num.pressure if num.pressure.solver == pressure_solver else PRESSURE_METHODS[pressure_solver]()
+        others = [method.courant * d.h / speed]
     g = float(np.linalg.norm(s.body_force()))
     if g > 0.0:
         others.append(num.force_dt_factor * math.sqrt(d.h / g))
@@ -158,7 +159,9 @@ def resolve(s: Scenario, particles: int | None = None) -> tuple[Scenario, Choice
     morris = num.viscous_scheme == "morris" or (num.viscous_scheme == "morris_full" and constant)
     values = {
         "sound_speed": d.sound_speed, "reference_speed": d.reference_speed, "reference_length": d.reference_length,
-        "viscosity_solver": choice.viscosity_solver, "pressure_solver": choice.pressure_solver,
+        "viscosity_solver": choice.viscosity_solver,
+        "pressure": num.pressure if num.pressure.solver == choice.pressure_solver
+        else PRESSURE_METHODS[choice.pressure_solver](),
     }
     if choice.viscosity_solver == "implicit":
         acoustic = choice.pressure_solver == "implicit_wcsph"

@@ -11,12 +11,12 @@ from __future__ import annotations
 import functools
 import inspect
 import json
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import TypeAdapter, ValidationError
 
 from sphflow import scenes as scene_module
-from sphflow.spec import Numerics, Scenario
+from sphflow.spec import FLAT_PRESSURE_KEYS, PRESSURE_METHODS, ISPHPressure, Numerics, Scenario
 
 
 class OverrideError(ValueError):
@@ -63,6 +63,12 @@ def _child(node, part: str, dotted: str):
 
 @functools.cache
 def _field_adapter(key: str) -> TypeAdapter | None:
+    if key in FLAT_PRESSURE_KEYS:  # the shorthand for the pressure union's solver and settings
+        name = FLAT_PRESSURE_KEYS[key]
+        if name == "solver":
+            return TypeAdapter(Literal[tuple(PRESSURE_METHODS)])
+        info = ISPHPressure.model_fields[name]
+        return TypeAdapter(Annotated[info.annotation, *info.metadata] if info.metadata else info.annotation)
     for model in (Scenario, Numerics):
         if key in model.model_fields:
             info = model.model_fields[key]

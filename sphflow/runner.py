@@ -458,19 +458,19 @@ def _lattice_density(s: Scenario, d: Derived) -> float:
 
 def _pressure_solver(s: Scenario, d: Derived, st: Particles):
     """The pressure record: its type chooses the step (sphflow.engine.stepper)."""
-    num = s.numerics
+    pm = s.numerics.pressure
     n = st.n
-    if num.pressure_solver == "wcsph":
+    if pm.solver == "wcsph":
         return NoPressureSolver()
-    if num.pressure_solver == "implicit_wcsph":
-        return AcousticPressureSolver(courant=float(num.courant), p_new=np.zeros(n))
+    if pm.solver == "implicit_wcsph":
+        return AcousticPressureSolver(courant=float(pm.courant), p_new=np.zeros(n))
     return PressureSolver(
-        courant=float(num.courant), tolerance=float(num.pressure_tolerance), max_error=float(num.pressure_max_error),
-        max_iterations=int(num.pressure_max_iterations), p_min=0.0 if num.pressure_clamp else -math.inf,
-        kernel_sigma=float(d.kernel_sigma), free_surface=float(num.free_surface_density),
+        courant=float(pm.courant), tolerance=float(pm.tolerance), max_error=float(pm.max_error),
+        max_iterations=int(pm.max_iterations), p_min=0.0 if pm.clamp else -math.inf,
+        kernel_sigma=float(d.kernel_sigma), free_surface=float(pm.free_surface_density),
         lattice_density=_lattice_density(s, d), rho_sum=np.zeros(n), free=np.zeros(n), rho_star=np.zeros(n),
         diag=np.zeros(n), p_new=np.zeros(n), ap=np.zeros((n, 3)), v_start=np.zeros((n, 3)),
-        compression_relaxation=float(num.compression_relaxation),
+        compression_relaxation=float(pm.compression_relaxation),
         spacing=float((d.particle_mass_fluid / s.material.rho0) ** (1.0 / s.dim)), kc=np.zeros((n, 6)),
         cg=np.zeros((4, n)),
     )

@@ -18,9 +18,9 @@ from typing import Any, Callable, Literal
 from pydantic import ConfigDict, NonNegativeFloat, PositiveFloat, PositiveInt, validate_call
 
 from sphflow.analytic import channel_profile
-from sphflow.spec import FluidBlock, Newtonian, Numerics, Rheology, Scenario, WallBlock, plain_python
+from sphflow.spec import FLAT_PRESSURE_KEYS, FluidBlock, Newtonian, Numerics, Rheology, Scenario, WallBlock, plain_python
 
-_NUMERICS_FIELDS = set(Numerics.model_fields)
+_NUMERICS_FIELDS = set(Numerics.model_fields) | set(FLAT_PRESSURE_KEYS)  # the flat pressure keys: a shorthand
 _COMMON = {"t_end", "output_interval", "output_fields", "name"}
 
 SCENES: dict[str, Callable[..., Scenario]] = {}

@@ -539,6 +539,93 @@ SEED_NUMERICS = {"kernel": "sextic", "viscous_scheme": "stress_tensor", "viscosi
                  "pressure_solver": "wcsph"}
 
 
+class _PressureMethod(BaseModel):
+    """A pressure solver and the settings that apply to it (the ``pressure`` union of Numerics)."""
+
+    model_config = _STRICT
+
+
+class AutoPressure(_PressureMethod):
+    """The solver chosen per run from what the scenario is (:func:`sphflow.numerics.choose`)."""
+
+    solver: Literal["auto"] = "auto"
+
+
+class WCSPHPressure(_PressureMethod):
+    """Weakly compressible: the Morris equation of state p = c^2 (rho - rho0), the step under the sound limit."""
+
+    solver: Literal["wcsph"] = "wcsph"
+
+
+class ISPHPressure(_PressureMethod):
+    """A projection: the compact pressure Laplacian (Cummins & Rudman 1999) by conjugate gradients,
+    p = 0 on the free surface, the walls' Neumann mirror (sphflow.engine.pressure_solver)."""
+
+    solver: Literal["isph"] = "isph"
+    courant: float = Field(default=0.1, gt=0.0, le=0.5, description="Courant factor [-], (0, 0.5]: dt <= courant h / |v|max.")
+    tolerance: float = Field(
+        default=1e-3, gt=0.0, le=0.1, description="Mean density error the solve leaves, per Courant step [-], (0, 0.1].",
+    )
+    max_error: float = Field(
+        default=0.01, gt=0.0, le=1.0, description="Largest density error the solve leaves, per Courant step [-], (0, 1].",
+    )
+    max_iterations: int = Field(default=100, ge=2, le=100_000, description="Conjugate-gradient iterations per step [-], 2 to 1e5.")
+    free_surface_density: float = Field(
+        default=0.9, gt=0.0, lt=1.0,
+        description="A particle whose kernel sum is below this share of the full lattice's is on the free surface [-], (0, 1).",
+    )
+    clamp: bool = Field(default=True, description="Clamp the pressure at 0 (no tension) [-].")
+    compression_relaxation: float = Field(
+        default=0.1, gt=0.0, le=1.0, description="Share of the measured compression taken out per step [-], (0, 1].",
+    )
+
+
+class ImplicitWCSPHPressure(_PressureMethod):
+    """WCSPH's equation of state with the pressure's change over the step by backward Euler,
+    solved inside the implicit viscous step; the step is set by the flow."""
+
+    solver: Literal["implicit_wcsph"] = "implicit_wcsph"
+    courant: float = Field(default=0.1, gt=0.0, le=0.5, description="Courant factor [-], (0, 0.5]: dt <= courant h / |v|max.")
+
+
+PressureMethod = Annotated[
+    Union[AutoPressure, WCSPHPressure, ISPHPressure, ImplicitWCSPHPressure],
+    Field(discriminator="solver"),
+]
+PRESSURE_METHODS = {m.model_fields["solver"].default: m
+                    for m in (AutoPressure, WCSPHPressure, ISPHPressure, ImplicitWCSPHPressure)}
+#: the flat keys of earlier specs (and a shorthand for scenes and --set) -> the pressure union's
+FLAT_PRESSURE_KEYS = {"pressure_solver": "solver", "courant": "courant", "pressure_tolerance": "tolerance",
+                      "pressure_max_error": "max_error", "pressure_max_iterations": "max_iterations",
+                      "free_surface_density": "free_surface_density", "pressure_clamp": "clamp",
+                      "compression_relaxation": "compression_relaxation"}
+
+
+def _fold_pressure(data: dict) -> dict:
+    """The flat pressure keys folded into ``pressure`` (over what it holds); a setting the solver
+    does not take is refused, naming it and the solvers that do."""
+    flat = {FLAT_PRESSURE_KEYS[k]: data.pop(k) for k in list(data) if k in FLAT_PRESSURE_KEYS}
+    given = data.get("pressure")
+    if not flat and not isinstance(given, dict):
+        return data
+    pressure = dict(given) if isinstance(given, dict) else {}
+    pressure.update(flat)
+    solver = pressure.setdefault("solver", "auto")
+    method = PRESSURE_METHODS.get(solver) if isinstance(solver, str) else None
+    if method is not None:  # (an unknown solver is the union's own error, naming the tags)
+        for key in pressure:
+            if key in method.model_fields:
+                continue
+            takes = [name for name, m in PRESSURE_METHODS.items() if key in m.model_fields]
+            if not takes:
+                raise SpecError(("pressure", key), f"numerics.pressure.{key} is not a setting of any pressure solver")
+            raise SpecError(("pressure", key), f"numerics.pressure.{key} applies to pressure solver "
+                            f"{' / '.join(repr(n) for n in takes)}, not to {solver!r}: name the solver "
+                            f"(pressure_solver = {takes[0]!r}) or leave the setting out")
+    data["pressure"] = pressure
+    return data
+
+
 class Numerics(BaseModel):
     """Discretisation and time-stepping choices. Unset values and ``"auto"`` are resolved per run
     in one place (:func:`sphflow.numerics.resolve`) and recorded in the trajectory."""
@@ -558,13 +645,24 @@ class Numerics(BaseModel):
                 data.pop(name)  # an old spec naming what every run now does: nothing changes
                 continue
             raise SpecError((name,), f"numerics.{name} was removed: {replaced_by}")
+        nested = data.get("pressure")
+        solver = data.get("pressure_solver", nested.get("solver") if isinstance(nested, dict) else None)
         for (name, value), msg in REMOVED_VALUES.items():
-            if data.get(name) == value:
-                raise SpecError((name,), f"numerics.{name}: {msg}")
+            if solver == value:
+                raise SpecError((name,) if name in data else ("pressure", "solver"), f"numerics.{name}: {msg}")
         if data.get("preset") == "seed":
             for name, value in SEED_NUMERICS.items():
-                data.setdefault(name, value)
-        return data
+                if name == "pressure_solver":
+                    if "pressure" not in data:
+                        data.setdefault(name, value)
+                else:
+                    data.setdefault(name, value)
+        return _fold_pressure(data)
+
+    @property
+    def pressure_solver(self) -> str:
+        """The pressure solver's name (``pressure.solver``)."""
+        return self.pressure.solver
 
     preset: Literal["default", "seed"] = Field(
         default="default",
@@ -620,28 +718,9 @@ class Numerics(BaseModel):
         default=None, ge=1, le=10,
         description="Implicit viscous step: solves per step with the walls' ghost velocities refitted between them [-], 1 to 10; default 2 with tr_bdf2, else 1.",
     )
-    pressure_solver: Literal["auto", "wcsph", "isph", "implicit_wcsph"] = Field(
-        default="auto",
-        description="Pressure: wcsph (Morris EOS), isph (projection), implicit_wcsph (needs the implicit viscous step), or auto (by the flow).",
-    )
-    courant: float = Field(
-        default=0.1, gt=0.0, le=0.5, description="isph and implicit_wcsph: Courant factor [-], (0, 0.5]: dt <= courant h / |v|max.",
-    )
-    pressure_tolerance: float = Field(
-        default=1e-3, gt=0.0, le=0.1, description="isph: mean density error the solve leaves, per Courant step [-], (0, 0.1].",
-    )
-    pressure_max_error: float = Field(
-        default=0.01, gt=0.0, le=1.0, description="isph: largest density error the solve leaves, per Courant step [-], (0, 1].",
-    )
-    pressure_max_iterations: int = Field(
-        default=100, ge=2, le=100_000, description="isph: conjugate-gradient iterations per step [-], 2 to 1e5."
-    )
-    free_surface_density: float = Field(
-        default=0.9, gt=0.0, lt=1.0, description="isph: a particle whose kernel sum is below this share of the full lattice's is on the free surface [-], (0, 1).",
-    )
-    pressure_clamp: bool = Field(default=True, description="isph: clamp the pressure at 0 (no tension) [-].")
-    compression_relaxation: float = Field(
-        default=0.1, gt=0.0, le=1.0, description="isph: share of the measured compression taken out per step [-], (0, 1].",
+    pressure: PressureMethod = Field(
+        default_factory=AutoPressure,
+        description="Pressure solver and its settings, tagged by 'solver': auto (by the flow), wcsph, isph, implicit_wcsph.",
     )
     force_dt_factor: float = Field(
         default=0.125, gt=0.0, le=0.5, description="Force limit factor [-], (0, 0.5]: dt <= factor sqrt(h / |a|max)."
@@ -804,7 +883,7 @@ class Scenario(BaseModel):
                                 "the pressure inside the implicit viscous step: it needs viscosity_solver = 'implicit' "
                                 "or 'auto' (got 'explicit')")
             if num.viscous_scheme == "stress_tensor" or num.viscosity_mean == "pair_shear_rate":
-                raise SpecError(("numerics", "pressure_solver"), "numerics.pressure_solver = 'implicit_wcsph' needs the "
+                raise SpecError(("numerics", "pressure", "solver"), "numerics.pressure_solver = 'implicit_wcsph' needs the "
                                 "implicit viscous step, which takes neither viscous_scheme = 'stress_tensor' nor "
                                 "viscosity_mean = 'pair_shear_rate'")
             if num.implicit_time_scheme == "tr_bdf2":

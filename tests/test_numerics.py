@@ -52,7 +52,7 @@ def test_the_run_records_its_resolved_numerics_and_rerunning_them_is_bit_for_bit
     s = _md_slump(1e4, t_end=0.06, output_interval=0.02)
     first = sphflow.run(s, output=tmp_path / "a.nc")
     recorded = json.loads(first.attrs["numerics"])
-    assert recorded["viscosity_solver"] == "implicit" and recorded["pressure_solver"] == "wcsph"
+    assert recorded["viscosity_solver"] == "implicit" and recorded["pressure"] == {"solver": "wcsph"}
     assert first.attrs["numerics_choice"].startswith("viscosity_solver = implicit (auto:")
     given = sphflow.Scenario.model_validate_json(first.attrs["scenario"])
     assert given.numerics.viscosity_solver == "auto"
@@ -109,3 +109,27 @@ def test_every_numerics_description_is_one_short_line():
     for name, field in sphflow.spec.Numerics.model_fields.items():
         text = field.description or ""
         assert 0 < len(text) <= 200 and "\n" not in text, name
+
+
+def test_pressure_settings_are_a_union_per_solver():
+    """A setting the chosen solver does not take cannot be set (named, with the solvers that take
+    it); the flat keys of earlier specs fold into the union; the record holds the chosen solver's."""
+    base = json.loads(sphflow.scenes.dam_break().model_dump_json())
+    assert base["numerics"]["pressure"] == {"solver": "auto"}
+    for numerics, loc, text in (
+        ({"pressure": {"solver": "wcsph", "courant": 0.2}}, ("pressure", "courant"), "applies to pressure solver "
+         "'isph' / 'implicit_wcsph', not to 'wcsph'"),
+        ({"courant": 0.2}, ("pressure", "courant"), "not to 'auto'"),
+        ({"pressure": {"solver": "implicit_wcsph", "tolerance": 1e-4}}, ("pressure", "tolerance"), "'isph', not to"),
+        ({"pressure": {"solver": "isph", "relaxation": 0.5}}, ("pressure", "relaxation"), "not a setting of any"),
+    ):
+        with pytest.raises(pydantic.ValidationError) as err:
+            sphflow.Scenario.model_validate({**base, "numerics": numerics})
+        (e,) = err.value.errors()
+        assert e["ctx"]["error"].loc == loc and text in e["msg"], e["msg"]
+    flat = sphflow.scenes.dam_break(pressure_solver="isph", courant=0.15, pressure_tolerance=1e-4)
+    nested = sphflow.Scenario.model_validate(
+        {**base, "numerics": {"pressure": {"solver": "isph", "courant": 0.15, "tolerance": 1e-4}}})
+    assert flat.numerics.pressure == nested.numerics.pressure and flat.numerics.pressure_solver == "isph"
+    assert resolve(flat)[0].numerics.pressure == flat.numerics.pressure
+    assert resolve(sphflow.scenes.dam_break())[0].numerics.pressure.model_dump() == {"solver": "wcsph"}

@@ -41,7 +41,7 @@ def test_dam_break_front_isph():
     assert len(rel) == len(martin_moyce_front())
     assert np.all(np.abs(rel) < 0.20), dict(zip(t_star, rel))
     # every step's solve reached the tolerance (the warm start may already meet it)
-    assert ds.density_error.values.max() <= s.numerics.pressure_tolerance
+    assert ds.density_error.values.max() <= s.numerics.pressure.tolerance
     assert ds.attrs["pressure_solves"] == ds.attrs["steps"]
     # the step is the flow's (the Courant limit, or the force limit on the total acceleration
     # where the pressure stops a wall impact: measured 195 and 31 of 226 steps), never the sound
