@@ -77,7 +77,7 @@ def _scenario_without(text: str, fields: set[str]) -> str:
     return json.dumps(spec, sort_keys=True)
 
 
-def compare_file(old: Path, new: Path, new_fields: set[str] = frozenset()) -> dict:
+def compare_file(old: Path, new: Path, new_fields: set[str] = frozenset(), ignored: set[str] = frozenset()) -> dict:
     """Frames, per-variable differences and attribute differences of one pair of files.
 
     ``new_fields``: output fields the new code adds; their variables may be in the new
@@ -100,7 +100,7 @@ def compare_file(old: Path, new: Path, new_fields: set[str] = frozenset()) -> di
                 continue
             diffs[name] = _rel_diff(va.values, vb.values)
         attr_diffs = {}
-        for key in sorted((set(a.attrs) | set(b.attrs)) - set(IGNORED_ATTRIBUTES)):
+        for key in sorted((set(a.attrs) | set(b.attrs)) - set(IGNORED_ATTRIBUTES) - set(ignored)):
             if key not in a.attrs or key not in b.attrs:
                 notes.append(f"attribute {key} only in {'old' if key in a.attrs else 'new'}")
             elif key == "scenario" and new_fields:
@@ -151,6 +151,8 @@ def main(argv=None) -> int:
     ap.add_argument("--allow-missing", action="store_true", help="files in one folder only do not fail the run")
     ap.add_argument("--new-fields", default="", help="comma-separated output fields the new code adds (their "
                     "variables may be missing in the old files; the scenarios are compared without them)")
+    ap.add_argument("--ignore-attributes", default="", help="comma-separated attributes not to compare besides the "
+                    "standing ones (a change of the spec's format: scenario; the new code's numerics, numerics_choice)")
     args = ap.parse_args(argv)
     for d in (args.old_dir, args.new_dir):
         if not d.is_dir():
@@ -162,7 +164,8 @@ def main(argv=None) -> int:
     new_fields = {f for f in args.new_fields.split(",") if f}
     results = {}
     for name in sorted(old & new):
-        r = results[name] = compare_file(args.old_dir / name, args.new_dir / name, new_fields)
+        ignored = {a for a in args.ignore_attributes.split(",") if a}
+        r = results[name] = compare_file(args.old_dir / name, args.new_dir / name, new_fields, ignored)
         st = status(r, args.rtol)
         print(f"{name}: frames {r['frames'][0]}/{r['frames'][1]}, identical {'yes' if st == 'identical' else 'no'}, "
               f"{st}, max rel. diff {_fmt(r['worst'])}")

@@ -317,15 +317,23 @@ def correction_tensor(mxx, myy, mzz, mxy, mxz, myz, dim):
 
 
 @jit
-def _symmetric_inverse(axx, ayy, azz, axy, axz, ayz):
-    """The inverse of a symmetric 3x3 matrix by cofactors, as (xx, yy, zz, xy, xz, yz)."""
+def symmetric_cofactors(axx, ayy, azz, axy, axz, ayz):
+    """The cofactors of a symmetric 3x3 matrix, (xx, yy, zz, xy, xz, yz), and its determinant:
+    ``A^-1 = C / det`` (the engine's one 3x3 inverse)."""
     cxx = ayy * azz - ayz * ayz
     cyy = axx * azz - axz * axz
     czz = axx * ayy - axy * axy
     cxy = axz * ayz - axy * azz
     cxz = axy * ayz - axz * ayy
     cyz = axy * axz - axx * ayz
-    inv_det = 1.0 / (axx * cxx + axy * cxy + axz * cxz)
+    return cxx, cyy, czz, cxy, cxz, cyz, axx * cxx + axy * cxy + axz * cxz
+
+
+@jit
+def _symmetric_inverse(axx, ayy, azz, axy, axz, ayz):
+    """The inverse of a symmetric 3x3 matrix, as (xx, yy, zz, xy, xz, yz)."""
+    cxx, cyy, czz, cxy, cxz, cyz, det = symmetric_cofactors(axx, ayy, azz, axy, axz, ayz)
+    inv_det = 1.0 / det
     return cxx * inv_det, cyy * inv_det, czz * inv_det, cxy * inv_det, cxz * inv_det, cyz * inv_det
 
 

@@ -83,7 +83,7 @@ import math
 from sphflow.engine._jit import jit, pjit, prange
 from sphflow.engine.boundary import mirror_body_force, wall_ghost_velocity, wall_pressure_adami2012
 from sphflow.engine.forces import (accelerations, correction_tensor, density_rate_and_gradient, heat_rates, minimum_image,
-                            pressure_morris1997)
+                                   pressure_morris1997, symmetric_cofactors)
 from sphflow.engine.implicit_viscosity import acoustic_viscous_step, viscous_step
 from sphflow.engine.kernels import kernel_shape
 from sphflow.engine.integrator import (_permute, _permute_rows, copy_fluid, drift, drift_fluid, kick, sort_by_cell,
@@ -286,18 +286,12 @@ def gradient_correction(ps, grid, nb, phys, kc):
 
 @jit
 def _solve_sym3(axx, ayy, azz, axy, axz, ayz, bx, by, bz):
-    """``A^-1 b`` for a symmetric 3x3 ``A`` by cofactors; (0, 0, 0, False) when ``A`` is
-    (nearly) singular."""
-    cxx = ayy * azz - ayz * ayz
-    cxy = axz * ayz - axy * azz
-    cxz = axy * ayz - axz * ayy
-    det = axx * cxx + axy * cxy + axz * cxz
+    """``A^-1 b`` for a symmetric 3x3 ``A`` (:func:`sphflow.engine.forces.symmetric_cofactors`);
+    (0, 0, 0, False) when ``A`` is (nearly) singular."""
+    cxx, cyy, czz, cxy, cxz, cyz, det = symmetric_cofactors(axx, ayy, azz, axy, axz, ayz)
     scale = axx * ayy * azz
     if not (abs(det) > 1e-6 * abs(scale)) or scale == 0.0:
         return 0.0, 0.0, 0.0, False
-    cyy = axx * azz - axz * axz
-    cyz = axy * axz - axx * ayz
-    czz = axx * ayy - axy * axy
     inv = 1.0 / det
     return ((cxx * bx + cxy * by + cxz * bz) * inv, (cxy * bx + cyy * by + cyz * bz) * inv,
             (cxz * bx + cyz * by + czz * bz) * inv, True)
