@@ -649,7 +649,7 @@ def _direction(kind, z, beta, p):
 
 
 @jit
-def _cg(ps, grid, nb, phys, vs, dt):
+def _cg(ps, nb, phys, vs, dt):
     """Jacobi-preconditioned CG in the mass inner product on ``B x = b``, from ``vs.x``
     with its residual in ``vs.r``; returns (iterations, mass-weighted rms residual / dt)."""
     kind = ps.kind
@@ -684,7 +684,7 @@ def _cg(ps, grid, nb, phys, vs, dt):
 
 
 @jit
-def _residual(ps, grid, nb, phys, vs, dt):
+def _residual(ps, nb, phys, vs, dt):
     """``r = b - B x`` on fluid rows (walls 0), for a restart from ``vs.x``."""
     kind = ps.kind
     x = vs.x
@@ -740,7 +740,7 @@ def _update_viscosity(ps, grid, nb, phys, x):
 
 
 @jit
-def _walls_rhs(ps, grid, nb, phys, vs, dt):
+def _walls_rhs(ps, nb, phys, vs, dt):
     """``b = v*' + dt (theta a_morris + a_nested)(0)``: the walls' part, fluid at zero,
     walls at their ghost velocities and pass-A ``T`` (for a restart of the solve)."""
     kind = ps.kind
@@ -844,9 +844,9 @@ def _solve(ps, grid, nb, phys, vs, h, theta, log):
         picard = 0
         while True:
             if restart:
-                _walls_rhs(ps, grid, nb, phys, vs, h)
-                _residual(ps, grid, nb, phys, vs, h)
-            iterations, residual = _cg(ps, grid, nb, phys, vs, h)
+                _walls_rhs(ps, nb, phys, vs, h)
+                _residual(ps, nb, phys, vs, h)
+            iterations, residual = _cg(ps, nb, phys, vs, h)
             restart = True
             log.viscous_iterations[0] += iterations
             log.viscous_residual[0] = max(log.viscous_residual[0], residual / vs.force_scale)

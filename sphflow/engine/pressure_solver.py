@@ -395,7 +395,7 @@ def surface_pressure(ps, grid, nb, phys, free, p, depth, p_surf):
 
 
 @pjit
-def ppe_diagonal(ps, grid, nb, phys, free, stiff, diag):
+def ppe_diagonal(ps, nb, phys, free, stiff, diag):
     """ISPH: the diagonal ``K_ii = sum_{j fluid} w_ij`` of the compact pressure Laplacian on
     unknown rows (fluid, not free surface), ``w_ij = -2 m_i m_j F_ij / rho0^2 >= 0``; 0 elsewhere.
     A fluid row with no fluid neighbour joins the free surface (``p = 0``): the fluid does
@@ -484,7 +484,7 @@ def ppe_source(ps, grid, nb, phys, free, p_surf, ap, v_start, rho_sum, to_rho0, 
 
 
 @pjit
-def ppe_product(ps, grid, nb, phys, free, stiff, x, out):
+def ppe_product(ps, nb, phys, free, stiff, x, out):
     """ISPH: ``out = K x``, ``(K x)_i = sum_{j fluid} w_ij (x_i - x_j)`` on unknown rows, 0 elsewhere
     (``x`` is 0 on free-surface and wall rows: a free-surface neighbour is the Dirichlet
     condition ``p = 0``; walls are in ``b``). ``K`` is symmetric (``w_ij = w_ji``) and positive
@@ -650,7 +650,7 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
     # has no free surface, and a solve to a tight tolerance no longer threw a corner of a
     # dam break apart; at rest it changes nothing
     stiff = 1.0 / (phys.rho0 * phys.c0 * phys.c0 * dt * dt)
-    ppe_diagonal(ps, grid, nb, phys, free, stiff, diag)
+    ppe_diagonal(ps, nb, phys, free, stiff, diag)
     lagged_gradient(ps, grid, nb, phys, pv, dt)
     depth = 0.5 * pv.spacing
     # the compression is taken out at most at the rate relax per acoustic time h / c0: as a share
@@ -661,7 +661,7 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
                relax, dt, b)
     _ppe_start(p, kind, free, -math.inf)
     _add_compressibility(b, p, ps.mass, kind, free, stiff)
-    ppe_product(ps, grid, nb, phys, free, stiff, p, q)
+    ppe_product(ps, nb, phys, free, stiff, p, q)
     rz = _residual(b, q, diag, free, kind, r, z)
     inv = 1.0 / max(fluid_count, 1)
     total, largest = _density_error(r, mass, kind, free, dt * dt)
@@ -671,7 +671,7 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
     tolerance = share * pv.tolerance
     max_error = share * pv.max_error
     while not (total * inv <= tolerance and largest <= max_error) and it < pv.max_iterations:
-        ppe_product(ps, grid, nb, phys, free, stiff, d, q)
+        ppe_product(ps, nb, phys, free, stiff, d, q)
         dq = _dot(d, q)
         if dq <= 0.0:
             break
@@ -690,7 +690,7 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
 
 
 @pjit
-def _zero_pressure(p, keep, kind):
+def _zero_pressure(p, keep):
     """``keep = p`` and ``p = 0`` (the non-pressure pass B)."""
     for i in prange(p.shape[0]):
         keep[i] = p[i]
@@ -705,7 +705,7 @@ def _restore_pressure(p, keep, kind):
 
 
 @jit
-def isph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
+def isph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, gmag, fluid_count):
     """One ISPH step from ``x(t), v(t)`` to ``v(t + dt)`` (the drift is the stepper's): pass A,
     the free surface, heat, the non-pressure forces, the implicit viscous step on the velocity
     predicted with the previous pressure (an incremental splitting: on ``v(t) + dt g`` alone it
@@ -729,7 +729,7 @@ def isph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, am
         heat_rates(ps, grid, nb, phys, dt)
         drift_fluid(ps.temp, ps.dtemp, kind, dt)
     # non-pressure forces (the pressure zeroed for pass B, the previous one kept aside)
-    _zero_pressure(ps.p, pv.p_new, kind)
+    _zero_pressure(ps.p, pv.p_new)
     accelerations(ps, grid, nb, phys, not implicit)
     _restore_pressure(ps.p, pv.p_new, kind)
     if implicit:
@@ -756,7 +756,7 @@ def isph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, am
 
 
 @jit
-def implicit_wcsph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
+def implicit_wcsph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, vmax, amax, gmag):
     """One implicit WCSPH step (module docstring): pass A at ``x(t), v(t)``, pass B without
     pressure, then the viscous and acoustic solve with the whole pressure
     ``p(t) + c0^2 dt D(v(t + dt))`` (backward Euler). ``ps.p`` holds ``p(t)`` on fluid rows (the
@@ -775,7 +775,7 @@ def implicit_wcsph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit
     if phys.heat_on:
         heat_rates(ps, grid, nb, phys, dt)
         drift_fluid(ps.temp, ps.dtemp, kind, dt)
-    _zero_pressure(ps.p, pv.p_new, kind)
+    _zero_pressure(ps.p, pv.p_new)
     accelerations(ps, grid, nb, phys, False)
     _restore_pressure(ps.p, pv.p_new, kind)
     wall_pressure_adami2012(ps, grid, nb, phys)  # the walls' p(t), from the fluid's

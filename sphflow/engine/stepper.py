@@ -94,12 +94,11 @@ def _step_body_for(pv, ps, grid, nb, phys, ctl, vs, log, dt, last, implicit, vma
         return wcsph
     if _is(pv, PressureSolver):
         def isph(pv, ps, grid, nb, phys, ctl, vs, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
-            return isph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, amax, gmag, fluid_count)
+            return isph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, gmag, fluid_count)
         return isph
 
     def acoustic(pv, ps, grid, nb, phys, ctl, vs, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
-        return implicit_wcsph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, amax, gmag,
-                                   fluid_count)
+        return implicit_wcsph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, vmax, amax, gmag)
     return acoustic
 
 
