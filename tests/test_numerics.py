@@ -106,9 +106,12 @@ def test_a_removed_solver_is_refused_with_its_replacement(field, value):
 
 
 def test_every_numerics_description_is_one_short_line():
-    for name, field in sphflow.spec.Numerics.model_fields.items():
-        text = field.description or ""
-        assert 0 < len(text) <= 200 and "\n" not in text, name
+    for model in (sphflow.spec.Numerics, *sphflow.spec.PRESSURE_METHODS.values()):
+        for name, field in model.model_fields.items():
+            if name == "solver":
+                continue  # the union's tag
+            text = field.description or ""
+            assert 0 < len(text) <= 200 and "\n" not in text, (model.__name__, name)
 
 
 def test_pressure_settings_are_a_union_per_solver():
