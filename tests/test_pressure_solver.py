@@ -149,3 +149,22 @@ def test_isph_pressure_follows_a_viscous_column_at_short_steps():
     ratio = ds.pressure.values[-1, f][floor].mean() / (1000.0 * 9.81 * h)
     assert 0.25 < ratio < 0.6, ratio
     assert ds.pressure_iterations.values[1:].sum() > 0
+
+
+def test_isph_pressure_clamp_keeps_tension_out():
+    """``clamp`` (the default) keeps every fluid pressure at or above 0; without it the a/10 dam
+    break's projection takes tension (measured: 32 frames with a negative pressure, the lowest
+    -3,720 Pa, about -3.3 rho0 g H) and its front stays within the same 20 % of Martin & Moyce
+    (8.2 % against 8.3 % clamped)."""
+    a = 0.05715
+    runs = {}
+    for clamp in (True, False):
+        s = sphflow.scenes.dam_break(column_width=a, dx=a / 10, output_interval=0.005, pressure_solver="isph",
+                                     pressure_clamp=clamp)
+        ds = sphflow.run(s)
+        f = fluid_rows(ds)
+        runs[clamp] = ds.pressure.values[:, f].min()
+        rel, _ = dam_break_front_errors(ds, a)
+        assert np.all(np.abs(rel) < 0.20)
+    assert runs[True] >= 0.0
+    assert runs[False] < -1000.0 * 9.81 * 2 * a
