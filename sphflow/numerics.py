@@ -31,8 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sphflow.derived import Derived, derive
-from sphflow.engine.rheology import viscosity_at
-from sphflow.engine.rheology import thermal_parameters
+from sphflow.engine.rheology import thermal_parameters, viscosity_at
 from sphflow.spec import PRESSURE_METHODS, Scenario
 
 #: the explicit viscous limit must be this many times shorter than the run's other limits before the
