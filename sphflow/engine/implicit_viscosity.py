@@ -91,12 +91,14 @@ scheme only (backward Euler for the acoustic term over the whole step).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 from numba import types
 from numba.extending import overload
 
 from sphflow.engine._jit import jit, pjit, prange
 from sphflow.engine.boundary import wall_ghost_velocity
+from sphflow.engine.cg import cg_apply, cg_direction, cg_start, cg_update, conjugate_gradients
 from sphflow.engine.forces import (MORRIS_FULL, corrected_gradient, deformation_intensity, minimum_image,
                             nested_viscosity_share, pair_correction, pair_viscosity, quadratic_row_gradient)
 from sphflow.engine.arrays import FLUID
@@ -648,38 +650,81 @@ def _direction(kind, z, beta, p):
                 p[i, a] = 0.0
 
 
+class ViscousOperator(NamedTuple):
+    """The implicit viscous step's system ``B x = b`` for :func:`sphflow.engine.cg.conjugate_gradients`:
+    Jacobi-preconditioned in the mass inner product, stopped at a mass-weighted rms residual of ``target``."""
+
+    ps: object
+    nb: object
+    phys: object
+    vs: object
+    dt: float
+    target: float
+
+
+def _is_viscous_operator(op) -> bool:
+    return isinstance(op, types.BaseNamedTuple) and op.instance_class is ViscousOperator
+
+
+@overload(cg_start)
+def _viscous_start(op):
+    if not _is_viscous_operator(op):
+        return None
+
+    def start(op):
+        vs = op.vs
+        kind = op.ps.kind
+        rr, rz = _step(kind, op.ps.mass, vs.diag, vs.x, vs.p, vs.r, vs.q, vs.z, 0.0)
+        residual = math.sqrt(rr / vs.fluid_mass)
+        done = not residual > op.target
+        if not done:
+            _direction(kind, vs.z, 0.0, vs.p)
+        return rz, done, residual
+    return start
+
+
+@overload(cg_apply)
+def _viscous_apply(op):
+    if not _is_viscous_operator(op):
+        return None
+
+    def apply(op):
+        return _apply(op.ps, op.nb, op.phys, op.vs, op.vs.p, op.vs.q, op.dt)
+    return apply
+
+
+@overload(cg_update)
+def _viscous_update(op, alpha):
+    if not _is_viscous_operator(op):
+        return None
+
+    def update(op, alpha):
+        vs = op.vs
+        rr, rz = _step(op.ps.kind, op.ps.mass, vs.diag, vs.x, vs.p, vs.r, vs.q, vs.z, alpha)
+        residual = math.sqrt(rr / vs.fluid_mass)
+        return rz, residual <= op.target, residual
+    return update
+
+
+@overload(cg_direction)
+def _viscous_direction(op, beta):
+    if not _is_viscous_operator(op):
+        return None
+
+    def direction(op, beta):
+        _direction(op.ps.kind, op.vs.z, beta, op.vs.p)
+    return direction
+
+
 @jit
 def _cg(ps, nb, phys, vs, dt):
     """Jacobi-preconditioned CG in the mass inner product on ``B x = b``, from ``vs.x``
     with its residual in ``vs.r``; returns (iterations, mass-weighted rms residual / dt)."""
     kind = ps.kind
-    mass = ps.mass
-    x = vs.x
-    r = vs.r
-    z = vs.z
-    p = vs.p
-    q = vs.q
-    diag = vs.diag
     target = vs.tolerance * vs.force_scale * dt
-    _invert_diagonal(kind, vs.theta_step[0] * dt, vs.morris_diag, vs.mirror, diag)
-    acoustic_preconditioner(kind, dt, vs, diag)
-    rr, rz = _step(kind, mass, diag, x, p, r, q, z, 0.0)
-    residual = math.sqrt(rr / vs.fluid_mass)
-    it = 0
-    if residual > target:
-        _direction(kind, z, 0.0, p)
-    while residual > target and it < vs.max_iterations:
-        pq = _apply(ps, nb, phys, vs, p, q, dt)
-        if not pq > 0.0:
-            break  # not positive definite along p (or a breakdown): keep the iterate
-        alpha = rz / pq
-        rr, rz_new = _step(kind, mass, diag, x, p, r, q, z, alpha)
-        it += 1
-        residual = math.sqrt(rr / vs.fluid_mass)
-        if residual <= target:
-            break
-        _direction(kind, z, rz_new / rz, p)
-        rz = rz_new
+    _invert_diagonal(kind, vs.theta_step[0] * dt, vs.morris_diag, vs.mirror, vs.diag)
+    acoustic_preconditioner(kind, dt, vs, vs.diag)
+    it, residual = conjugate_gradients(ViscousOperator(ps, nb, phys, vs, dt, target), vs.max_iterations)
     return it, residual / dt
 
 

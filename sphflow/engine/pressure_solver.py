@@ -79,8 +79,13 @@ or viscous limit; the density check of WCSPH applies.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
+
+from numba import types
+from numba.extending import overload
 
 from sphflow.engine._jit import jit, pjit, prange
+from sphflow.engine.cg import cg_apply, cg_direction, cg_start, cg_update, conjugate_gradients
 from sphflow.engine.boundary import mirror_body_force, wall_ghost_velocity, wall_pressure_adami2012
 from sphflow.engine.forces import (accelerations, correction_tensor, density_rate_and_gradient, heat_rates, minimum_image,
                                    pressure_morris1997, symmetric_cofactors)
@@ -626,6 +631,88 @@ def tolerance_share(dt, courant, h, vmax, gmag):
     return min(1.0, dt * speed / (courant * h))
 
 
+class PoissonOperator(NamedTuple):
+    """ISPH's pressure system ``K p = b`` for :func:`sphflow.engine.cg.conjugate_gradients`: Jacobi-
+    preconditioned, stopped when the mean density error the residual leaves (``|r_i| dt^2 / m_i``
+    over the unknown rows) is below ``tolerance`` and the largest below ``max_error``."""
+
+    ps: object
+    nb: object
+    phys: object
+    free: object  # (n,) 1 on free-surface rows (known pressures)
+    stiff: float  # the artificial compressibility's m_i factor
+    diag: object  # (n,) the operator's diagonal
+    b: object  # (n,) right-hand side
+    x: object  # (n,) the pressure, solved in place
+    r: object
+    z: object
+    d: object
+    q: object
+    scale: float  # dt^2 (residual -> density error)
+    inv_count: float  # 1 / fluid rows
+    tolerance: float
+    max_error: float
+
+
+def _is_poisson_operator(op) -> bool:
+    return isinstance(op, types.BaseNamedTuple) and op.instance_class is PoissonOperator
+
+
+@jit
+def _poisson_converged(op):
+    total, largest = _density_error(op.r, op.ps.mass, op.ps.kind, op.free, op.scale)
+    error = total * op.inv_count
+    return error <= op.tolerance and largest <= op.max_error, error
+
+
+@overload(cg_start)
+def _poisson_start(op):
+    if not _is_poisson_operator(op):
+        return None
+
+    def start(op):
+        # r = b - K x (q holds K x), z = M^-1 r
+        rz = _residual(op.b, op.q, op.diag, op.free, op.ps.kind, op.r, op.z)
+        done, error = _poisson_converged(op)
+        for i in range(op.d.shape[0]):
+            op.d[i] = op.z[i]
+        return rz, done, error
+    return start
+
+
+@overload(cg_apply)
+def _poisson_apply(op):
+    if not _is_poisson_operator(op):
+        return None
+
+    def apply(op):
+        ppe_product(op.ps, op.nb, op.phys, op.free, op.stiff, op.d, op.q)
+        return _dot(op.d, op.q)
+    return apply
+
+
+@overload(cg_update)
+def _poisson_update(op, alpha):
+    if not _is_poisson_operator(op):
+        return None
+
+    def update(op, alpha):
+        rz = _cg_update(alpha, op.d, op.q, op.x, op.r, op.z, op.diag)
+        done, error = _poisson_converged(op)
+        return rz, done, error
+    return update
+
+
+@overload(cg_direction)
+def _poisson_direction(op, beta):
+    if not _is_poisson_operator(op):
+        return None
+
+    def direction(op, beta):
+        _cg_direction(beta, op.z, op.d)
+    return direction
+
+
 @jit
 def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
     """ISPH projection (module docstring): solve ``K p = b`` by Jacobi-preconditioned conjugate
@@ -636,7 +723,6 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
     step's share of a Courant step (:func:`tolerance_share`). Returns (iterations, average
     density error reached)."""
     kind = ps.kind
-    mass = ps.mass
     free = pv.free
     diag = pv.diag
     b = pv.rho_star
@@ -662,31 +748,14 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
     _ppe_start(p, kind, free, -math.inf)
     _add_compressibility(b, p, ps.mass, kind, free, stiff)
     ppe_product(ps, nb, phys, free, stiff, p, q)
-    rz = _residual(b, q, diag, free, kind, r, z)
-    inv = 1.0 / max(fluid_count, 1)
-    total, largest = _density_error(r, mass, kind, free, dt * dt)
-    it = 0
-    for i in range(d.shape[0]):
-        d[i] = z[i]
-    tolerance = share * pv.tolerance
-    max_error = share * pv.max_error
-    while not (total * inv <= tolerance and largest <= max_error) and it < pv.max_iterations:
-        ppe_product(ps, nb, phys, free, stiff, d, q)
-        dq = _dot(d, q)
-        if dq <= 0.0:
-            break
-        alpha = rz / dq
-        rz_new = _cg_update(alpha, d, q, p, r, z, diag)
-        total, largest = _density_error(r, mass, kind, free, dt * dt)
-        beta = rz_new / rz if rz > 0.0 else 0.0
-        rz = rz_new
-        _cg_direction(beta, z, d)
-        it += 1
+    op = PoissonOperator(ps, nb, phys, free, stiff, diag, b, p, r, z, d, q, dt * dt, 1.0 / max(fluid_count, 1),
+                         share * pv.tolerance, share * pv.max_error)
+    it, error = conjugate_gradients(op, pv.max_iterations)
     _clamp(p, kind, pv.p_min)
     surface_pressure(ps, grid, nb, phys, free, p, depth, pv.p_new)
     _set_surface(p, pv.p_new, free)
     pressure_acceleration(ps, grid, nb, phys, p, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
-    return it, total * inv
+    return it, error
 
 
 @pjit
