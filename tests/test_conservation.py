@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import sphflow
-from sphflow.engine.integrator import REACHED_TARGET
+from sphflow.engine.status import REACHED_TARGET
 from sphflow.runner import Simulation
 from sphflow.fields import FLUID
 

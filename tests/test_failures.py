@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 import sphflow
-from sphflow.engine.integrator import NON_FINITE, REACHED_TARGET, SPEED_LIMIT
+from sphflow.engine.status import NON_FINITE, REACHED_TARGET, SPEED_LIMIT
 from sphflow.runner import Simulation
 from sphflow.fields import FLUID, fluid_mask
 

@@ -57,10 +57,8 @@ from sphflow.engine.forces import accelerations, density_rate_and_gradient, heat
 from sphflow.engine.implicit_viscosity import viscous_step
 from sphflow.engine.neighbours import bin_particles, counting_sort, wrap
 from sphflow.engine.arrays import FLUID
-from sphflow.engine.status import (  # noqa: F401 - re-exported for the runner
-    CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_COURANT, LIMIT_FORCE, LIMIT_NAMES, LIMIT_SOUND, LIMIT_THERMAL,
-    LIMIT_VISCOUS, NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, VISCOUS_SOLVE,
-)
+from sphflow.engine.status import (DENSITY_LIMIT, LIMIT_COURANT, LIMIT_FORCE, LIMIT_SOUND, LIMIT_THERMAL,
+                                   LIMIT_VISCOUS, NON_FINITE, SPEED_LIMIT)
 
 # Non-finite test that survives the engine's fastmath flags: with "reassoc" and "nsz"
 # together LLVM folds math.isfinite(x + y) to True (measured with Numba 0.68: a NaN
@@ -74,16 +72,14 @@ def _finite(x):
     return abs(x) <= _LARGEST
 
 
-
-
 @pjit
-def kick(vel, acc, kind, half_dt):
-    """``v += dt/2 a`` on fluid rows."""
+def kick(vel, acc, kind, dt):
+    """``v += dt a`` on fluid rows (the half kicks of kick-drift-kick take dt/2)."""
     for i in prange(vel.shape[0]):
         if kind[i] == FLUID:
-            vel[i, 0] += half_dt * acc[i, 0]
-            vel[i, 1] += half_dt * acc[i, 1]
-            vel[i, 2] += half_dt * acc[i, 2]
+            vel[i, 0] += dt * acc[i, 0]
+            vel[i, 1] += dt * acc[i, 1]
+            vel[i, 2] += dt * acc[i, 2]
 
 
 @pjit

@@ -774,6 +774,24 @@ def _restore_pressure(p, keep, kind):
 
 
 @jit
+def _pass_a(ps, grid, nb, phys, ctl, log, last):
+    """The incompressible steps' pass A at ``x(t), v(t)``: the walls' ghost velocities, the
+    neighbour lists, ``|D|`` and ``eta``; returns the largest neighbour count (logged)."""
+    wall_ghost_velocity(ps, grid, nb, phys, ps.vel)
+    largest = density_rate_and_gradient(ps, grid, nb, phys, ctl.gradient_always or last)
+    log.largest_neighbours[0] = largest
+    return largest
+
+
+@jit
+def _heat_step(ps, grid, nb, phys, dt):
+    """With the heat model, ``T += dt dT/dt`` over the lists pass A built."""
+    if phys.heat_on:
+        heat_rates(ps, grid, nb, phys, dt)
+        drift_fluid(ps.temp, ps.dtemp, ps.kind, dt)
+
+
+@jit
 def isph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, gmag, fluid_count):
     """One ISPH step from ``x(t), v(t)`` to ``v(t + dt)`` (the drift is the stepper's): pass A,
     the free surface, heat, the non-pressure forces, the implicit viscous step on the velocity
@@ -785,18 +803,13 @@ def isph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, gm
     vel = ps.vel
     acc = ps.acc
     kind = ps.kind
-    rho0 = phys.rho0
-    wall_ghost_velocity(ps, grid, nb, phys, vel)
-    largest = density_rate_and_gradient(ps, grid, nb, phys, ctl.gradient_always or last)
-    log.largest_neighbours[0] = largest
+    largest = _pass_a(ps, grid, nb, phys, ctl, log, last)
     if largest > nb.nbr.shape[1]:
         return largest, False
     # the free surface by the kernel sum; the sum also measures compression
     summation_density(ps, grid, nb, phys, pv.kernel_sigma, pv.rho_sum)
-    free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, rho0, ps.rho, ps.p, pv.free)
-    if phys.heat_on:
-        heat_rates(ps, grid, nb, phys, dt)
-        drift_fluid(ps.temp, ps.dtemp, kind, dt)
+    free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, phys.rho0, ps.rho, ps.p, pv.free)
+    _heat_step(ps, grid, nb, phys, dt)
     # non-pressure forces (the pressure zeroed for pass B, the previous one kept aside)
     _zero_pressure(ps.p, pv.p_new)
     accelerations(ps, grid, nb, phys, not implicit)
@@ -836,14 +849,10 @@ def implicit_wcsph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, vmax, am
     rho0 = phys.rho0
     c0 = phys.c0
     h = phys.h
-    wall_ghost_velocity(ps, grid, nb, phys, vel)
-    largest = density_rate_and_gradient(ps, grid, nb, phys, ctl.gradient_always or last)
-    log.largest_neighbours[0] = largest
+    largest = _pass_a(ps, grid, nb, phys, ctl, log, last)
     if largest > nb.nbr.shape[1]:
         return largest, False
-    if phys.heat_on:
-        heat_rates(ps, grid, nb, phys, dt)
-        drift_fluid(ps.temp, ps.dtemp, kind, dt)
+    _heat_step(ps, grid, nb, phys, dt)
     _zero_pressure(ps.p, pv.p_new)
     accelerations(ps, grid, nb, phys, False)
     _restore_pressure(ps.p, pv.p_new, kind)
