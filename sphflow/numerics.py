@@ -38,8 +38,6 @@ from sphflow.spec import PRESSURE_METHODS, Scenario
 #: implicit step is taken: the J = 1e4 slump (110) 22x faster, its deposit 0.6 % apart; below 20 every
 #: validated slump and spread keeps its explicit figures (Pashias at H/dx 20: 16, spread: 2-9; docs/numerics.md)
 IMPLICIT_CROSSOVER = 20.0
-#: a run has a free surface when its fluid fills less than this share of the domain less its walls
-FILLED = 0.95
 #: below this many particles one thread is faster than two (measured on the 2-core kind, particle-steps/s
 #: with 1 and 2 threads: 260 particles 0.72 M and 0.51 M, 460: 0.91 M and 0.81 M, 860: 1.00 M and
 #: 1.15 M, 1,598: 1.21 M and 1.47 M): waking the pool costs more than the work it shares
@@ -58,16 +56,6 @@ class Choice:
     def line(self) -> str:
         return (f"viscosity_solver = {self.viscosity_solver} ({self.viscosity_reason}); "
                 f"pressure_solver = {self.pressure_solver} ({self.pressure_reason})")
-
-
-def _box_volume(block, dim: int) -> float:
-    return float(np.prod([hi - lo for lo, hi in zip(block.lo[:dim], block.hi[:dim])]))
-
-
-def has_free_surface(s: Scenario) -> bool:
-    """Whether the fluid leaves part of the domain empty (a channel between walls fills it)."""
-    room = _box_volume(s.domain, s.dim) - sum(_box_volume(w, s.dim) for w in s.walls)
-    return sum(_box_volume(b, s.dim) for b in s.fluid) < FILLED * room
 
 
 def largest_viscosity(s: Scenario, d: Derived) -> float:
@@ -111,18 +99,8 @@ def choose(s: Scenario, d: Derived) -> Choice:
     law = s.material.rheology.model
     pressure, why_p = num.pressure_solver, "set"
     if pressure == "auto":
-        if law != "newtonian" or s.material.thermal is not None:
-            pressure, why_p = "wcsph", "auto: a shear- or temperature-dependent law"
-        elif s.heat is not None:
-            pressure, why_p = "wcsph", "auto: heat"
-        elif s.dim != 2:
-            pressure, why_p = "wcsph", "auto: 3D"
-        elif not has_free_surface(s):
-            pressure, why_p = "wcsph", "auto: no free surface"
-        else:
-            # faster here, but ISPH's surge gains mechanical energy (+4.7 % at a/10) and implicit WCSPH
-            # holds the column's top on the back wall (0.108 m at t = 0.243 s, WCSPH 0.056 m): docs/numerics.md
-            pressure, why_p = "wcsph", "auto: ISPH gains energy and implicit WCSPH sticks to walls in a surge"
+        # the one pressure solver every validation case holds today (module docstring)
+        pressure, why_p = "wcsph", "auto: the validated solver for every kind of flow"
     viscous, why_v = num.viscosity_solver, "set"
     if pressure == "implicit_wcsph" and viscous == "auto":
         viscous, why_v = "implicit", "auto: implicit_wcsph solves inside the implicit viscous step"
@@ -154,24 +132,26 @@ def resolve(s: Scenario, particles: int | None = None) -> tuple[Scenario, Choice
     num = s.numerics
     choice = choose(s, d)
     constant = s.material.rheology.model == "newtonian"
-    # the Morris term alone carries a constant viscosity (morris_full reduces to it)
-    morris = num.viscous_scheme == "morris" or (num.viscous_scheme == "morris_full" and constant)
+    # with a constant viscosity div(eta (grad v)^T) = eta grad(div v): zero for the incompressible flow
+    # weak compressibility stands for, so morris_full is the Morris term alone
+    scheme = "morris" if num.viscous_scheme == "morris_full" and constant else num.viscous_scheme
+    morris = scheme == "morris"
     values = {
         "sound_speed": d.sound_speed, "reference_speed": d.reference_speed, "reference_length": d.reference_length,
-        "viscosity_solver": choice.viscosity_solver,
+        "viscous_scheme": scheme, "viscosity_solver": choice.viscosity_solver,
         "pressure": num.pressure if num.pressure.solver == choice.pressure_solver
         else PRESSURE_METHODS[choice.pressure_solver](),
     }
     if choice.viscosity_solver == "implicit":
         acoustic = choice.pressure_solver == "implicit_wcsph"
-        scheme = num.implicit_time_scheme or ("tr_bdf2" if morris and not acoustic else "theta")
+        time_scheme = num.implicit_time_scheme or ("tr_bdf2" if morris and not acoustic else "theta")
         values.update(
-            implicit_time_scheme=scheme,
+            implicit_time_scheme=time_scheme,
             implicit_theta=num.implicit_theta if num.implicit_theta is not None else (0.5 if morris else 1.0),
             # implicit WCSPH iterates a shear-dependent law once more (its long steps make the lag the
             # largest error); a constant viscosity does not depend on the velocity
             picard_iterations=num.picard_iterations or (2 if acoustic and not constant else 1),
-            implicit_wall_passes=num.implicit_wall_passes or (2 if scheme == "tr_bdf2" else 1),
+            implicit_wall_passes=num.implicit_wall_passes or (2 if time_scheme == "tr_bdf2" else 1),
         )
     else:
         values.update(implicit_time_scheme=None, implicit_theta=None, picard_iterations=None,

@@ -17,7 +17,7 @@ from sphflow import run_status
 from sphflow.version import __version__
 from sphflow.derived import Derived, derive
 from sphflow.fields import CARRIED, CARRIED_WITH_HEAT, CARRIED_WITH_IMPLICIT, FLUID, KIND_MEANINGS, OUTPUT_FIELDS, carried, frame_columns
-from sphflow.engine.forces import MORRIS, MORRIS_FULL, VISCOSITY_MEANS, VISCOUS_SCHEMES
+from sphflow.engine.forces import MORRIS, VISCOSITY_MEANS, VISCOUS_SCHEMES
 from sphflow.engine.kernels import morris_stiffness_ratio
 from sphflow.engine.implicit_viscosity import FAILED_RESIDUAL, PICARD_SHORT_STEP
 from sphflow.engine.integrator import evaluate_rates, sort_by_cell
@@ -186,14 +186,10 @@ class Simulation:
         self.grid: Grid = make_grid(s.domain.lo, s.domain.hi, s.periodic_axes(), d.h, s.dim)
         self.gravity = s.body_force()
         num = s.numerics
-        self.scheme = VISCOUS_SCHEMES[num.viscous_scheme]
-        if self.scheme == MORRIS_FULL and s.material.rheology.model == "newtonian":
-            # with constant viscosity div(eta (grad v)^T) = eta grad(div v): zero for the
-            # incompressible flow weak compressibility stands for, so it is not computed
-            self.scheme = MORRIS
+        self.scheme = VISCOUS_SCHEMES[num.viscous_scheme]  # (morris_full reduced for constant viscosity)
         self.physics = _physics(s, d, self.scheme, self.gravity)
         self.controls = _controls(s, d, self.scheme)
-        self.viscous_solver = _viscous_solver(s, d, self.state, self.scheme)
+        self.viscous_solver = _viscous_solver(s, d, self.state)
         self.pressure_solver = _pressure_solver(s, d, self.state)
         self.log = StepLog.start(len(LIMIT_NAMES))
         self._viscous_at_frame = (0, 0)
@@ -409,7 +405,7 @@ def _force_scale(s: Scenario, d: Derived) -> float:
     return max(d.reference_viscosity / s.material.rho0 * d.reference_speed / d.reference_length**2, 1e-300)
 
 
-def _viscous_solver(s: Scenario, d: Derived, st: Particles, scheme: int) -> ViscousSolver | NoViscousSolver:
+def _viscous_solver(s: Scenario, d: Derived, st: Particles) -> ViscousSolver | NoViscousSolver:
     """The implicit viscous step's settings and work arrays (none in explicit runs)."""
     num = s.numerics
     mode = VISCOSITY_SOLVERS[num.viscosity_solver]

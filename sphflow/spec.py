@@ -536,7 +536,7 @@ REMOVED_VALUES = {
 #: the seed paper's own configuration (numerics.preset = "seed"): sextic kernel, the divergence of the
 #: stress tensor, explicit viscous step, WCSPH with the Morris equation of state
 SEED_NUMERICS = {"kernel": "sextic", "viscous_scheme": "stress_tensor", "viscosity_solver": "explicit",
-                 "pressure_solver": "wcsph"}
+                 "pressure": {"solver": "wcsph"}}
 
 
 class _PressureMethod(BaseModel):
@@ -652,11 +652,7 @@ class Numerics(BaseModel):
                 raise SpecError((name,) if name in data else ("pressure", "solver"), f"numerics.{name}: {msg}")
         if data.get("preset") == "seed":
             for name, value in SEED_NUMERICS.items():
-                if name == "pressure_solver":
-                    if "pressure" not in data:
-                        data.setdefault(name, value)
-                else:
-                    data.setdefault(name, value)
+                data.setdefault(name, value)  # (a flat pressure_solver given beside folds over it)
         return _fold_pressure(data)
 
     @property
