@@ -45,6 +45,10 @@ class RunProgress(BaseModel):
     wall_time_s: float = Field(description="Wall time the run has taken so far [s].")
     seconds_left: float | None = Field(description="Estimated wall time to the end [s]; null when unknown or "
                                        "finished.")
+    compiling_s: float | None = Field(None, description="Before the first steps of a run whose worker compiles its "
+                                      "path (the first such run on a cold cache): the expected compile time [s], "
+                                      "from the last measurement (0: none recorded); null otherwise, and while the "
+                                      "worker loads the cached code.")
 
 
 class Run(BaseModel):
@@ -79,6 +83,7 @@ class Run(BaseModel):
                 fraction=min(1.0, r["sim_time"] / r["t_end"]) if r["status"] != run_status.SUCCEEDED else 1.0,
                 sim_time_s=r["sim_time"], t_end_s=r["t_end"], steps=r["steps"], frames=r["frames"],
                 wall_time_s=r["wall_time"], seconds_left=r["eta_s"],
+                compiling_s=r.get("compile_s") if r["status"] == run_status.RUNNING and r["steps"] == 0 else None,
             ),
             failure_reason=r["failure_reason"], cancel_requested=bool(r["cancel_requested"]),
             created=r["created"], started=r["started"], finished=r["finished"], worker=worker,
@@ -148,6 +153,14 @@ class Sweep(BaseModel):
                    runs=[r["id"] for r in sw["runs"]], summary=f"/sweeps/{sw['id']}/summary.nc")
 
 
+class WorkerState(BaseModel):
+    state: Literal["warming", "ready"] = Field(description="warming: loading, or on a cold cache compiling, the "
+                                               "engine before its first run; ready: taking runs.")
+    compiling_s: float | None = Field(description="While warming on a cold cache: the expected compile time [s], "
+                                      "from the last measurement; null while it loads cached code, and when ready.")
+    since: float = Field(description="When the worker entered this state (epoch seconds).")
+
+
 class Health(BaseModel):
     status: Literal["ok"] = Field(description="ok when the service answers.")
     version: str = Field(description="sphflow version.")
@@ -155,3 +168,10 @@ class Health(BaseModel):
     queued: int = Field(description="Runs waiting.")
     running: int = Field(description="Runs in progress.")
     restarts: int = Field(0, description="Times the supervisor of `sphflow serve` restarted the API process.")
+    warm: bool = Field(True, description="Every worker has warmed up (its compiled code loaded, or compiled; "
+                       "`sphflow serve --warmup`): false while one warms up or the service's local workers "
+                       "have not all started yet; true with no local workers.")
+    warmup: str = Field("", description="What the workers are doing before their first run, in words: "
+                        "'warming up (compiling, about N s)' on a cold cache, 'warming up (loading the compiled "
+                        "code)', 'starting'; empty when warm.")
+    workers: list[WorkerState] = Field(default_factory=list, description="The workers' states, oldest first.")

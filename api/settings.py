@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from typing import Literal
+
 from pydantic import BaseModel, Field
 
 ENV_PREFIX = "SPHFLOW_"
@@ -43,6 +45,9 @@ class Settings(BaseModel):
     read_timeout_s: float = Field(10.0, gt=0, description="longest a read waits for a locked trajectory before 503")
     read_threads: int = Field(4, ge=1, le=64, description="threads reading run files at once (more requests wait)")
     poll_interval_s: float = Field(0.2, gt=0, description="how often an idle worker looks for queued runs")
+    warmup: Literal["default", "all", "none"] = Field(
+        "default", description="what a worker loads, or compiles on a cold cache, before its first run "
+        "(sphflow.warmup): the default path (the 2D WCSPH dam break's), all paths (`sphflow compile`'s), or none")
     heartbeat_s: float = Field(1.0, gt=0, description="how often a busy worker records progress")
     stale_after_s: float = Field(30.0, gt=0, description="a running run whose worker is silent this long has failed")
     dask_storage: str | None = Field(None, description="where Dask tasks write trajectories: a folder both the "

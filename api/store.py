@@ -22,7 +22,12 @@ from sphflow.run_status import CANCELLED, FAILED, FINAL, QUEUED, RUNNING
 
 RUN_ID = re.compile(r"^[0-9a-f]{32}$")
 # columns added after the first release: added to an older database on open (nothing is lost)
-_ADDED_COLUMNS = {"est_bytes": "INTEGER NOT NULL DEFAULT 0", "file_problem": "TEXT NOT NULL DEFAULT ''"}
+# (compile_s: while the run's worker compiles its path on a cold cache, the expected seconds, 0 when
+# none is recorded; NULL otherwise: api.worker._Watch.starting)
+_ADDED_COLUMNS = {"est_bytes": "INTEGER NOT NULL DEFAULT 0", "file_problem": "TEXT NOT NULL DEFAULT ''",
+                  "compile_s": "REAL"}
+#: a worker's states in the ``workers`` table: loading or compiling the engine before its first claim, then taking runs
+WARMING, READY = "warming", "ready"
 
 
 class QueueFull(Exception):
@@ -61,6 +66,12 @@ CREATE TABLE IF NOT EXISTS runs (
     file_problem TEXT NOT NULL DEFAULT ''  -- what a read found wrong with the run's file, if anything
 );
 CREATE INDEX IF NOT EXISTS runs_status ON runs (status, seq);
+CREATE TABLE IF NOT EXISTS workers (
+    name TEXT PRIMARY KEY,  -- local:<host>:<pid>
+    state TEXT NOT NULL,  -- warming (loading or compiling the engine before its first claim) or ready
+    compile_s REAL,  -- while warming on a cold cache: the expected compile seconds; NULL when loading cached code
+    since REAL NOT NULL  -- when it entered the state (epoch seconds)
+);
 CREATE TABLE IF NOT EXISTS sweeps (
     id TEXT PRIMARY KEY,
     created REAL NOT NULL,
@@ -245,7 +256,7 @@ class RunStore:
                     db.execute("COMMIT")
                     return None
                 now = time.time()
-                db.execute("UPDATE runs SET status = ?, started = ?, worker = ?, heartbeat = ?, "
+                db.execute("UPDATE runs SET status = ?, started = ?, worker = ?, heartbeat = ?, compile_s = NULL, "
                            "attempts = attempts + 1 WHERE id = ?", (RUNNING, now, worker, now, row["id"]))
                 db.execute("COMMIT")
             except BaseException:
@@ -265,6 +276,11 @@ class RunStore:
                        (sim_time, steps, frames, wall_time, seconds_left, time.time(), run_id, RUNNING))
             row = db.execute("SELECT cancel_requested, status FROM runs WHERE id = ?", (run_id,)).fetchone()
         return bool(row is None or row[0] or row[1] != RUNNING)
+
+    def note_compiling(self, run_id: str, seconds: float) -> None:
+        """The run's worker compiles its path first (a cold cache), for about ``seconds`` (0: unknown)."""
+        with self._connect() as db:
+            db.execute("UPDATE runs SET compile_s = ? WHERE id = ? AND status = ?", (float(seconds), run_id, RUNNING))
 
     def touch(self, run_id: str) -> None:
         """The heartbeat alone: the worker is alive (it may be compiling or writing)."""
@@ -298,7 +314,7 @@ class RunStore:
                            "(the limit is " + str(int(max_attempts)) + " attempts)' "
                            "WHERE id = ? AND status = ? AND attempts >= ?", (FAILED, now, run_id, RUNNING, max_attempts))
             db.execute("UPDATE runs SET status = ?, started = NULL, worker = NULL, heartbeat = NULL, "
-                       "sim_time = 0, steps = 0, frames = 0, wall_time = 0, eta_s = NULL "
+                       "sim_time = 0, steps = 0, frames = 0, wall_time = 0, eta_s = NULL, compile_s = NULL "
                        "WHERE id = ? AND status = ?", (QUEUED, run_id, RUNNING))
         record = self.get(run_id)
         return record["status"] if record else None
@@ -359,6 +375,35 @@ class RunStore:
                 if cur.rowcount:
                     failed.append(row["id"])
         return failed
+
+    # ------------------------------------------------------------ workers
+
+    def set_worker(self, name: str, state: str, compile_s: float | None = None) -> None:
+        """Record a worker's state (:data:`WARMING` or :data:`READY`) and, while it compiles, the expected seconds."""
+        with self._connect() as db:
+            db.execute("INSERT INTO workers (name, state, compile_s, since) VALUES (?, ?, ?, ?) "
+                       "ON CONFLICT (name) DO UPDATE SET state = excluded.state, compile_s = excluded.compile_s, "
+                       "since = excluded.since", (name, state, compile_s, time.time()))
+
+    def remove_worker(self, name: str) -> None:
+        with self._connect() as db:
+            db.execute("DELETE FROM workers WHERE name = ?", (name,))
+
+    def workers(self) -> list[dict]:
+        """The workers' states, oldest first; those of local worker processes gone from this host are
+        dropped (a worker killed hard leaves its row)."""
+        host = socket.gethostname()
+        with self._connect() as db:
+            rows = [dict(r) for r in db.execute("SELECT * FROM workers ORDER BY since")]
+        live = []
+        for row in rows:
+            kind, _, rest = row["name"].partition(":")
+            wh, _, pid = rest.partition(":")
+            if kind == "local" and wh == host and pid.isdigit() and not _pid_alive(int(pid)):
+                self.remove_worker(row["name"])
+                continue
+            live.append(row)
+        return live
 
     # ------------------------------------------------------------ sweeps
 

@@ -1,7 +1,9 @@
 """Worker processes: take run ids from the queue, run them, record progress and outcome.
 
-A worker is a plain process (``sphflow worker``, or started by ``sphflow serve``) that
-loops: claim the oldest queued run, run it with a progress callback that writes the
+A worker is a plain process (``sphflow worker``, or started by ``sphflow serve``) that first
+warms up (loads, or on a cold cache compiles, the engine for the paths ``Settings.warmup``
+names: :func:`sphflow.warmup.warm_up`), its state in the store's ``workers`` table for the
+service's status, then loops: claim the oldest queued run, run it with a progress callback that writes the
 heartbeat and progress to the database about once a second and stops the run when a
 cancel was requested or its wall-time cap is passed, then record the outcome. SIGTERM
 or SIGINT stop it gracefully: a run in progress is put back at the head of the queue
@@ -20,7 +22,7 @@ import time
 
 from api.progress import ProgressPace
 from api.settings import Settings
-from api.store import RunStore, worker_name
+from api.store import READY, WARMING, RunStore, worker_name
 from sphflow.run_status import CANCELLED, FAILED, QUEUED, SUCCEEDED
 
 
@@ -34,6 +36,12 @@ class _Watch:
     def __init__(self, store: RunStore, record: dict, settings: Settings, stopping):
         self.store, self.run_id, self.stopping = store, record["id"], stopping
         self.pace = ProgressPace(min(record["max_wall_time_s"], settings.max_wall_time_s), settings.heartbeat_s)
+
+    def starting(self, expected_s: float | None) -> None:
+        """The runner's word before anything compiles (:class:`sphflow.warmup.CompileWatch`): the run's
+        page says "compiling" only when this worker compiles its path (expected_s not None)."""
+        if expected_s is not None:
+            self.store.note_compiling(self.run_id, expected_s if expected_s == expected_s else 0.0)
 
     def __call__(self, p):
         import sphflow
@@ -109,6 +117,24 @@ def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: 
     return status
 
 
+def warm(store: RunStore, name: str, settings: Settings, stopping=lambda: False) -> None:
+    """Load or compile the engine for ``settings.warmup``'s paths before the first claim: the worker's
+    state is ``warming`` meanwhile (with the expected compile seconds when the cache is cold), then
+    ``ready``. A warm-up that fails is logged and the worker goes on: its first run compiles instead."""
+    store.set_worker(name, WARMING)
+    if settings.warmup != "none":
+        from sphflow import warmup
+
+        names = [warmup.DEFAULT] if settings.warmup == "default" else list(warmup.PATHS)
+        try:
+            plan = warmup.plan(names)
+            store.set_worker(name, WARMING, compile_s=plan.compile_s if any(plan.cold.values()) else None)
+            warmup.warm_up(names, stopping=stopping)
+        except Exception as exc:  # noqa: BLE001 - the runs themselves will compile what is missing
+            print(f"sphflow worker {name}: warm-up failed: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+    store.set_worker(name, READY)
+
+
 def worker_loop(settings: Settings, *, max_runs: int | None = None, idle_exit_s: float | None = None) -> int:
     """Claim and execute runs until stopped (SIGTERM/SIGINT), ``max_runs`` done or idle too long."""
     store = RunStore(settings.runs_dir)
@@ -129,17 +155,21 @@ def worker_loop(settings: Settings, *, max_runs: int | None = None, idle_exit_s:
         return stop["now"]
 
     done = 0
-    idle_since = time.monotonic()
-    while not stopping() and (max_runs is None or done < max_runs):
-        record = store.claim(name)
-        if record is None:
-            if idle_exit_s is not None and time.monotonic() - idle_since > idle_exit_s:
-                break
-            time.sleep(settings.poll_interval_s)
-            continue
-        execute(store, record, settings, stopping=stopping)
-        done += 1
+    try:
+        warm(store, name, settings, stopping)
         idle_since = time.monotonic()
+        while not stopping() and (max_runs is None or done < max_runs):
+            record = store.claim(name)
+            if record is None:
+                if idle_exit_s is not None and time.monotonic() - idle_since > idle_exit_s:
+                    break
+                time.sleep(settings.poll_interval_s)
+                continue
+            execute(store, record, settings, stopping=stopping)
+            done += 1
+            idle_since = time.monotonic()
+    finally:
+        store.remove_worker(name)
     return done
 
 

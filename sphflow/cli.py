@@ -1,7 +1,9 @@
-"""Command line: ``sphflow run``, ``scenes``, ``render``, ``export``, ``serve``, ``worker``
-(also as ``python -m sphflow``).
+"""Command line: ``sphflow run``, ``scenes``, ``compile``, ``render``, ``export``, ``serve``,
+``worker`` (also as ``python -m sphflow``).
 
     sphflow run dam_break -o runs/dam.nc --set dx=0.004 --set kernel=sextic
+    sphflow compile             # fill the compiled cache for every path a run may take
+    sphflow compile --list      # the paths, cached or not, and their expected compile times
     sphflow serve --port 8000 --workers 2   # the run service with its local workers
     sphflow worker --runs-dir runs           # workers alone, beside a running service
     sphflow run my_spec.json --set numerics.cfl=0.05 --set t_end=0.2
@@ -141,12 +143,39 @@ def cmd_scenes(args) -> int:
     return 0
 
 
+def cmd_compile(args) -> int:
+    from sphflow import warmup
+    from sphflow.engine._jit import CACHE_DIR
+
+    names = [n.strip() for n in args.paths.split(",") if n.strip()] if args.paths else list(warmup.PATHS)
+    unknown = [n for n in names if n not in warmup.PATHS]
+    if unknown or not names:
+        print(f"error: unknown path {', '.join(unknown) or '(none given)'}; the paths: {', '.join(warmup.PATHS)}",
+              file=sys.stderr)
+        return 2
+    if args.list:
+        plan = warmup.plan(names)
+        for name in plan.names:
+            print(f"{name:20s} {plan.state(name):30s} {warmup.PATHS[name].what}")
+        return 0
+    print(f"sphflow: compiling {len(names)} path{'s' if len(names) > 1 else ''} into {CACHE_DIR}", file=sys.stderr)
+    t0 = time.perf_counter()
+    results = warmup.warm_up(names, progress=True)
+    compiled = [n for n, r in results.items() if r["compiled"]]
+    print(f"sphflow: {len(results)} path{'s' if len(results) != 1 else ''} in {time.perf_counter() - t0:.1f} s: "
+          f"{len(compiled)} compiled"
+          f"{' (' + ', '.join(compiled) + ')' if compiled else ''}, {len(results) - len(compiled)} cached",
+          file=sys.stderr)
+    return 0
+
+
 def _service_settings(args):
     from api.settings import Settings
 
     return Settings.from_env(runs_dir=args.runs_dir, workers=getattr(args, "workers", None),
                              dask_scheduler=getattr(args, "dask_scheduler", None), token=getattr(args, "token", None),
-                             token_reads=getattr(args, "token_reads", None) or None)
+                             token_reads=getattr(args, "token_reads", None) or None,
+                             warmup=getattr(args, "warmup", None))
 
 
 def cmd_serve(args) -> int:
@@ -222,6 +251,11 @@ def main(argv: list[str] | None = None) -> int:
     p_sc = sub.add_parser("scenes", help="list built-in scenes, or print one's default spec")
     p_sc.add_argument("name", nargs="?")
     p_sc.set_defaults(func=cmd_scenes)
+    p_comp = sub.add_parser("compile", help="compile ahead: fill the compiled cache for every path a run may take")
+    p_comp.add_argument("--paths", help="comma-separated paths (default all; --list names them)")
+    p_comp.add_argument("--list", action="store_true", help="list the paths, cached or not, with their expected "
+                        "compile times, and compile nothing")
+    p_comp.set_defaults(func=cmd_compile)
     p_render = sub.add_parser("render", help="frames, an animation and a diagnostics plot of a trajectory")
     p_render.add_argument("trajectory", metavar="RUN.nc")
     p_render.add_argument("-o", "--output", help="folder for the pictures (default: RUN/ beside the file)")
@@ -247,10 +281,14 @@ def main(argv: list[str] | None = None) -> int:
     p_serve.add_argument("--token-reads", action="store_true",
                          help="require the token on every read too, all but /health and the API docs "
                               "(or SPHFLOW_TOKEN_READS=1)")
+    warmup_help = ("what each worker loads, or compiles on a cold cache, before its first run: the default "
+                   "path, all paths (`sphflow compile`'s) or none (default: default, or SPHFLOW_WARMUP)")
+    p_serve.add_argument("--warmup", choices=("default", "all", "none"), help=warmup_help)
     p_serve.set_defaults(func=cmd_serve)
     p_work = sub.add_parser("worker", help="worker processes alone, taking runs from the queue in --runs-dir")
     p_work.add_argument("--runs-dir", help="run database and files (default runs/, or SPHFLOW_RUNS_DIR)")
     p_work.add_argument("--count", type=int, default=1, help="worker processes to start")
+    p_work.add_argument("--warmup", choices=("default", "all", "none"), help=warmup_help)
     p_work.set_defaults(func=cmd_worker)
     args = parser.parse_args(argv)
     return args.func(args)

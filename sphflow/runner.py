@@ -173,7 +173,7 @@ class Simulation:
     particles), ``grid``, ``neighbours``, ``physics``, ``controls`` and ``log``.
     """
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, *, start: bool = True):
         # Start Numba's thread pool before the first compiled call: the prange loops run
         # inside serial compiled callers, which do not launch it, and a parallel region
         # entered with no pool segfaults (seen with Simulation used directly).
@@ -212,8 +212,16 @@ class Simulation:
         self.output_fields = [f for f in s.output_fields if not OUTPUT_FIELDS[f].heat_only or s.heat is not None]
         self.t = 0.0
         self.steps = 0
+        if start:
+            self.start()
+
+    def start(self) -> None:
+        """The first compiled calls: sort the initial state and evaluate its rates (for ISPH, its
+        start density). ``Simulation(scenario, start=False)`` leaves them to the caller, which may
+        first look at what they will compile (:class:`sphflow.warmup.CompileWatch`)."""
+        s = self.scenario
         self.evaluate(with_gradient=True)
-        if num.pressure_solver == "isph":
+        if s.numerics.pressure_solver == "isph":
             # incompressible: the density starts at rho0 and the pressure the block asked
             # for (hydrostatic or 0) is the solver's warm start (implicit WCSPH keeps WCSPH's
             # density and equation of state)
@@ -252,16 +260,19 @@ class Simulation:
         self.log.largest_neighbours[0] = largest
         return int(largest)
 
+    def step_arguments(self, t_target: float, max_chunk: int, resume: bool = False) -> tuple:
+        """The arguments of :func:`sphflow.engine.stepper.step_until` for a chunk from the current
+        state (their types pick its compiled signature: :mod:`sphflow.warmup` looks it up)."""
+        return (self.state, self.grid, self.neighbours, self.physics, self.controls, self.viscous_solver,
+                self.pressure_solver, self.log, self._carried,
+                self.t, float(t_target), int(max_chunk), int(self.scenario.numerics.max_steps - self.steps),
+                bool(resume))
+
     def advance(self, t_target: float, max_chunk: int) -> tuple[int, int]:
         """Step towards ``t_target`` (at most ``max_chunk`` steps); returns (status, row)."""
         resume = False
         while True:
-            t, steps, status, row = step_until(
-                self.state, self.grid, self.neighbours, self.physics, self.controls, self.viscous_solver,
-                self.pressure_solver, self.log, self._carried,
-                self.t, float(t_target), int(max_chunk), int(self.scenario.numerics.max_steps - self.steps),
-                resume,
-            )
+            t, steps, status, row = step_until(*self.step_arguments(t_target, max_chunk, resume))
             self.t = t
             self.steps += steps
             max_chunk -= steps
@@ -506,27 +517,49 @@ def _frame_times(t_end: float, interval: float) -> list[float]:
     return times
 
 
-def _progress_bar(t_end: float):
-    from tqdm import tqdm
+class _ProgressBar:
+    """The terminal progress bar of ``progress=True``: "starting", then, once the run knows what
+    it compiles (:meth:`starting`), "compiling (first run only, about N s)" with N the recorded
+    figure for the run's path (:mod:`sphflow.warmup`) or nothing about compiling when the cache
+    holds its code; then the rate and the time left."""
 
-    # the time left is ours (Progress.seconds_left), not tqdm's: tqdm's rate would count
-    # the compilation of the first chunk (an ETA of 1:40:33 at step 20 of a 38 s run)
-    bar = tqdm(total=t_end, unit="s", unit_scale=False, dynamic_ncols=True,
-               bar_format="{l_bar}{bar}| t={n:.4g}/{total:.4g} s [{elapsed}{postfix}]", postfix="compiling")
+    def __init__(self, t_end: float):
+        from tqdm import tqdm
 
-    def update(p: Progress):
+        self.tqdm = tqdm
+        self.compiling = False
+        # the time left is ours (Progress.seconds_left), not tqdm's: tqdm's rate would count
+        # the compilation of the first chunk (an ETA of 1:40:33 at step 20 of a 38 s run)
+        self.bar = tqdm(total=t_end, unit="s", unit_scale=False, dynamic_ncols=True,
+                        bar_format="{l_bar}{bar}| t={n:.4g}/{total:.4g} s [{elapsed}{postfix}]", postfix="starting")
+
+    def starting(self, expected_s: float | None) -> None:
+        """Before the first compiled call: the expected compile seconds, None when nothing compiles."""
+        from sphflow.warmup import compiling_text
+
+        self.compiling = expected_s is not None
+        self.bar.set_postfix_str(compiling_text(expected_s) if self.compiling else "starting")
+
+    def __call__(self, p: Progress) -> None:
+        bar = self.bar
         bar.n = p.time
         left = p.seconds_left
         if math.isfinite(left):
             # tenths below 10 s: a short run's whole remainder is a few seconds
-            shown = f"{left:.1f} s" if left < 10 else tqdm.format_interval(round(left))
+            shown = f"{left:.1f} s" if left < 10 else self.tqdm.format_interval(round(left))
             bar.set_postfix_str(f"{shown} left, {p.steps_per_second:,.0f} steps/s, step {p.steps}", refresh=False)
-        else:
-            bar.set_postfix_str(f"compiled ({p.warm[0]:.1f} s), measuring the rate, step {p.steps}" if p.warm
-                                else "compiling", refresh=False)
+        elif p.warm:
+            bar.set_postfix_str((f"compiled ({p.warm[0]:.1f} s), " if self.compiling else "")
+                                + f"measuring the rate, step {p.steps}", refresh=False)
         bar.refresh()
 
-    return update, bar.close
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _progress_bar(t_end: float):
+    bar = _ProgressBar(t_end)
+    return bar, bar.close
 
 
 def run(
@@ -541,7 +574,10 @@ def run(
     is read back and removed. ``progress`` is ``True`` for a terminal progress bar or a
     callable receiving :class:`Progress` after every chunk of steps (about four times a
     second); it may raise to stop the run, and the frames so far are kept: raising
-    :class:`RunCancelled` marks the file ``cancelled``, anything else ``failed``.
+    :class:`RunCancelled` marks the file ``cancelled``, anything else ``failed``. A callable
+    with a ``starting(expected_s)`` method is told once, before anything compiles, the
+    expected compile seconds of the run's path, or None when the cache holds its code
+    (:class:`sphflow.warmup.CompileWatch`).
 
     Raises :class:`SimulationError` when the run blows up; the file keeps every frame
     written before, with ``status = "failed"`` and the reason in its attributes.
@@ -586,8 +622,17 @@ def _run_to_file(scenario: Scenario, path: Path, progress) -> RunSummary:
 
 
 def _frame_loop(scenario: Scenario, path: Path, progress) -> RunSummary:
+    from sphflow.warmup import CompileWatch
+
     wall0 = time.perf_counter()
-    sim = Simulation(scenario)
+    sim = Simulation(scenario, start=False)
+    # what the run compiles: told to the progress before anything does, its time recorded after
+    with CompileWatch(sim, progress):
+        sim.start()
+        return _frames(scenario, sim, path, progress, wall0)
+
+
+def _frames(scenario: Scenario, sim: Simulation, path: Path, progress, wall0: float) -> RunSummary:
     st = sim.state
     numba.set_num_threads(sim.scenario.numerics.threads)
     attributes = {

@@ -399,4 +399,4 @@ def test_an_older_database_gains_the_new_columns_and_keeps_its_runs(tmp_path):
     store = RunStore(runs)
     record = store.get("a" * 32)
     assert record["name"] == "old" and record["particles"] == 7
-    assert record["est_bytes"] == 0 and record["file_problem"] == ""
+    assert record["est_bytes"] == 0 and record["file_problem"] == "" and record["compile_s"] is None

@@ -64,16 +64,23 @@ def test_python_m_sphflow_is_the_command_line():
     assert bad.returncode == 2 and "dx" in bad.stderr
 
 
-def test_progress_says_compiling_until_the_first_steps(tmp_path):
-    """The bar's first states are "compiling" and then the first chunk's compile time while
-    the rate is measured; a time left appears only after that, from the steps after the
-    first chunk (this run may end before one is shown)."""
+def test_progress_says_what_compiles_until_the_first_steps(tmp_path):
+    """The bar's first states are "starting", then "compiling (first run only, about N s)" when the
+    run's path is not in the compiled cache (sphflow.warmup) and the first chunk's compile time while
+    the rate is measured, or nothing about compiling at all when it is; a time left appears only
+    after that, from the steps after the first chunk (this run may end before one is shown)."""
     nc = tmp_path / "tank.nc"
     out = _cli("run", "hydrostatic", "-o", str(nc), "--set", "depth=0.03", "--set", "width=0.03",
                "--set", "dx=0.005", "--set", "t_end=0.05")
     assert out.returncode == 0, out.stderr
     states = [s.rsplit("[", 1)[-1] for s in out.stderr.replace("\r", "\n").splitlines() if "t=" in s]
     first_left = next((i for i, s in enumerate(states) if " left, " in s), len(states))
-    assert first_left > 1 and "compiling" in states[0] and "compiled (" in states[first_left - 1]
-    assert all("compiling" in s or "compiled (" in s for s in states[:first_left]), states[:first_left + 1]
+    cold = any("compiling (first run only" in s for s in states)
+    assert first_left > 1 and "starting" in states[0] and "measuring the rate" in states[first_left - 1]
+    if cold:
+        assert "compiled (" in states[first_left - 1]
+        words = ("starting", "compiling (first run only", "compiled (")
+        assert all(any(w in s for w in words) for s in states[:first_left]), states[:first_left + 1]
+    else:
+        assert not any("compil" in s for s in states), states[:first_left + 1]
     assert all(" left, " in s for s in states[first_left:]), states

@@ -94,16 +94,19 @@ def dashboard_slash():
 
 
 @router.get("/dashboard/", response_class=HTMLResponse)
-def runs_page(request: Request, store: StoreDep, partial: Partial = False,
+def runs_page(request: Request, store: StoreDep, settings: SettingsDep, partial: Partial = False,
               status: Annotated[typing.Literal[run_status.ALL] | None, Query()] = None,  # type: ignore[valid-type]
               limit: Annotated[int, Query(ge=1, le=500)] = 50,
               offset: Annotated[int, Query(ge=0, le=10**9)] = 0):
+    from api.routes.service import warm_state
+
     rows, total = store.list(status, limit, offset)
     runs = [Run.from_record(r) for r in rows]
-    active = any(r.status in (run_status.QUEUED, run_status.RUNNING) for r in runs)
+    warm, warmup, workers = warm_state(settings, store)
+    active = not warm or any(r.status in (run_status.QUEUED, run_status.RUNNING) for r in runs)
     sweeps = list(dict.fromkeys(r.sweep_id for r in runs if r.sweep_id))
     return _page(request, "runs.html", partial, runs=runs, total=total, limit=limit, offset=offset,
-                 status=status, statuses=run_status.ALL, sweeps=sweeps,
+                 status=status, statuses=run_status.ALL, sweeps=sweeps, warmup=warmup, workers=workers,
                  poll_ms=POLL_ACTIVE_MS if active else POLL_IDLE_MS)
 
 
