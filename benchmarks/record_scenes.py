@@ -2,7 +2,7 @@
 between two code versions (run it with each tree on PYTHONPATH; one thread, so the reductions match):
 
     NUMBA_NUM_THREADS=1 PYTHONPATH=/old/tree python benchmarks/record_scenes.py /tmp/rec/old
-    NUMBA_NUM_THREADS=1 python benchmarks/record_scenes.py /tmp/rec/new
+    NUMBA_NUM_THREADS=1 python benchmarks/record_scenes.py /tmp/rec/new [RUN ...]
     python benchmarks/compare_trajectories.py /tmp/rec/old /tmp/rec/new --ignore-attributes scenario,numerics,numerics_choice
 
 The runs name the methods they take (explicit or implicit viscous step, WCSPH, ISPH, implicit
@@ -44,8 +44,8 @@ RUNS = {
 def main() -> None:
     out = Path(sys.argv[1])
     out.mkdir(parents=True, exist_ok=True)
-    for name, build in RUNS.items():
-        sphflow.run(build(), output=out / f"{name}.nc")
+    for name in sys.argv[2:] or RUNS:
+        sphflow.run(RUNS[name](), output=out / f"{name}.nc")
         print(name, flush=True)
 
 

@@ -33,7 +33,7 @@ from sphflow.numerics import resolve
 from sphflow.spec import Scenario
 from sphflow.engine.state import (
     EXPLICIT, IMPLICIT, VISCOSITY_SOLVERS, AcousticPressureSolver, AcousticViscousSolver, Controls, Grid, Neighbours,
-    NoPressureSolver, NoViscousSolver, Particles, Physics, PressureSolver, StepLog, ViscousSolver,
+    HeatModel, NoHeat, NoPressureSolver, NoViscousSolver, Particles, Physics, PressureSolver, StepLog, ViscousSolver,
 )
 from sphflow.trajectory import TrajectoryWriter, open_run
 
@@ -188,6 +188,7 @@ class Simulation:
         num = s.numerics
         self.scheme = VISCOUS_SCHEMES[num.viscous_scheme]  # (morris_full reduced for constant viscosity)
         self.physics = _physics(s, d, self.scheme, self.gravity)
+        self.heat = _heat(s)
         self.controls = _controls(s, d, self.scheme)
         self.viscous_solver = _viscous_solver(s, d, self.state)
         self.pressure_solver = _pressure_solver(s, d, self.state)
@@ -255,15 +256,17 @@ class Simulation:
         self._allocate_lists(int(1.25 * self.log.largest_neighbours[0]) + 4)
 
     def _evaluate_once(self, with_gradient: bool) -> int:
-        largest = evaluate_rates(self.state, self.grid, self.neighbours, self.physics, with_gradient, 0.0,
-                                 self.viscous_solver.mode != IMPLICIT, self.state.vel)
+        # the Python source of the compiled function: its compiled parts are called from here, so its
+        # own compile (a fourth copy of the pair loops' machine code, 2.5 s) is not needed
+        largest = evaluate_rates.py_func(self.state, self.grid, self.neighbours, self.physics, self.heat, with_gradient,
+                                         0.0, self.viscous_solver.mode != IMPLICIT, self.state.vel)
         self.log.largest_neighbours[0] = largest
         return int(largest)
 
     def step_arguments(self, t_target: float, max_chunk: int, resume: bool = False) -> tuple:
         """The arguments of :func:`sphflow.engine.stepper.step_until` for a chunk from the current
         state (their types pick its compiled signature: :mod:`sphflow.warmup` looks it up)."""
-        return (self.state, self.grid, self.neighbours, self.physics, self.controls, self.viscous_solver,
+        return (self.state, self.grid, self.neighbours, self.physics, self.heat, self.controls, self.viscous_solver,
                 self.pressure_solver, self.log, self._carried,
                 self.t, float(t_target), int(max_chunk), int(self.scenario.numerics.max_steps - self.steps),
                 bool(resume))
@@ -400,11 +403,17 @@ def _physics(s: Scenario, d: Derived, scheme: int, gravity: np.ndarray) -> Physi
         quadratic=num.kernel_correction == "quadratic",
         viscosity_mean=VISCOSITY_MEANS[num.viscosity_mean],
         heat_on=hm is not None,
-        conductivity=float(hm.conductivity) if hm else 0.0,
-        heat_capacity=float(hm.heat_capacity) if hm else 0.0,
-        ambient_temperature=float(hm.ambient_temperature or 0.0) if hm else 0.0,
-        ambient_exchange=float(hm.ambient_exchange) if hm else 0.0,
     )
+
+
+def _heat(s: Scenario) -> HeatModel | NoHeat:
+    """The heat record: its type decides whether the compiled stepper holds the heat step."""
+    hm = s.heat
+    if hm is None:
+        return NoHeat()
+    return HeatModel(conductivity=float(hm.conductivity), heat_capacity=float(hm.heat_capacity),
+                     ambient_temperature=float(hm.ambient_temperature or 0.0),
+                     ambient_exchange=float(hm.ambient_exchange))
 
 
 def _force_scale(s: Scenario, d: Derived) -> float:

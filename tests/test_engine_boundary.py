@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -38,7 +39,9 @@ def test_nothing_compiled_outside_the_engine():
         if ENGINE in path.parents:
             continue
         text = path.read_text()
-        if "sphflow.engine._jit" in text or "numba.njit" in text or "@njit" in text:
+        # a compiling decorator taken from the engine's _jit, or numba's own (reading _jit.CACHE_DIR is fine)
+        if re.search(r"from sphflow\.engine\._jit import .*\b(p?jit|jit_exact|jit_inline)\b", text) \
+                or "numba.njit" in text or "@njit" in text or "@numba.jit" in text:
             compiled.append(path.name)
     assert compiled == []
 

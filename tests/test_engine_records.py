@@ -13,11 +13,14 @@ from sphflow.runner import Simulation
 def test_one_compiled_signature_per_entry_point_in_2d_3d_heat_and_periodic():
     """Every scenario type shares one signature per compiled entry point: a scalar or
     array of another type in a record (an int where a float belongs, a read-only or
-    non-contiguous array) would compile a second copy, and its compile time, unseen.
-    A fresh process, so only what this test runs is counted."""
+    non-contiguous array, a constant typed as a literal) would compile a second copy, and its
+    compile time, unseen. The stepper has two, by design: the heat record's type (NoHeat or
+    HeatModel) keeps the heat step out of isothermal runs. ``evaluate_rates`` is inlined into
+    the step bodies and run from its Python source at a run's start: it is never compiled on its
+    own. A fresh process, so only what this test runs is counted."""
     code = """
 import sphflow
-from sphflow.engine import integrator, stepper
+from sphflow.engine import forces, integrator, stepper
 from sphflow.runner import Simulation
 scenes = [
     sphflow.scenes.dam_break(dx=0.057 / 10),
@@ -28,11 +31,12 @@ scenes = [
 for s in scenes:
     sim = Simulation(s)
     sim.advance(1.0, 3)
-print([len(f.signatures) for f in (stepper.step_until, integrator.evaluate_rates, integrator.sort_by_cell)])
+print([len(f.signatures) for f in (stepper.step_until, integrator.evaluate_rates, integrator.sort_by_cell,
+                                    forces.density_rate_and_gradient, forces.accelerations, forces.heat_rates)])
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
-    assert out.stdout.split("\n")[-2] == "[1, 1, 1]"
+    assert out.stdout.split("\n")[-2] == "[2, 0, 1, 1, 1, 1]"
 
 
 def _rotating(dim: int) -> Simulation:

@@ -34,23 +34,25 @@ import math
 
 import numpy as np
 
-from sphflow.engine._jit import jit, pjit, prange
+from sphflow.engine._jit import jit, jit_inline, pjit, prange
 from sphflow.engine.kernels import kernel_shape
 from sphflow.engine.neighbours import cell_of_point, wrap
 from sphflow.engine.arrays import FLUID, WALL
 
 # Relative pivot size below which the least-squares moment matrix counts as singular.
 _SINGULAR = 1e-8
+# wall rows per parallel chunk of the ghost-velocity fit (each chunk allocates its fit matrices once)
+_CHUNK = 64
 
 
-@jit
+@jit_inline
 def mirror_body_force(gravity, px, py, pz):
     """The body force a wall's hydrostatic mirror holds: not along a periodic axis, where a
     periodic pressure has no mean gradient and the walls' friction carries it (a channel)."""
     return 0.0 if px else gravity[0], 0.0 if py else gravity[1], 0.0 if pz else gravity[2]
 
 
-@jit
+@jit_inline
 def fluid_in_reach(c, fluid_before, run_first, run_last, run_count):
     """Whether any fluid particle lies in the cells around cell ``c``.
 
@@ -63,7 +65,7 @@ def fluid_in_reach(c, fluid_before, run_first, run_last, run_count):
     return False
 
 
-@jit
+@jit_inline
 def _solve_small(a, b, n):
     """Solve ``a[:n, :n] x = b[:n, :]`` in place by Gaussian elimination with partial
     pivoting; returns False when a pivot falls below ``_SINGULAR`` times the largest."""
@@ -191,6 +193,17 @@ def wall_ghost_velocity(ps, grid, nb, phys, v):
     ``T_wall`` put it 0.6 dx inside the wall: the steady conduction slope between two
     walls was 2.8 % short at 40 particles across). Other rows copy ``temp``.
     """
+    n = ps.pos.shape[0]
+    # the rows in chunks, each a call of the serial _ghost_rows: a small parallel loop compiles in a
+    # fraction of the time of one holding the whole fit (and a chunk allocates its matrices once)
+    chunks = (n + _CHUNK - 1) // _CHUNK
+    for c in prange(chunks):
+        _ghost_rows(c * _CHUNK, min(n, (c + 1) * _CHUNK), ps, grid, nb, phys, v)
+
+
+@jit
+def _ghost_rows(first, last, ps, grid, nb, phys, v):
+    """Rows ``first`` to ``last - 1`` of :func:`wall_ghost_velocity`."""
     pos = ps.pos
     vel = ps.vel
     rho = ps.rho
@@ -218,9 +231,13 @@ def wall_ghost_velocity(ps, grid, nb, phys, v):
     kid = phys.kernel_id
     dim = phys.dim
     heat_on = phys.heat_on
-    n = pos.shape[0]
     h2 = h * h
-    for i in prange(n):
+    amat = np.empty((9, 9))
+    rhs = np.empty((9, 3))
+    tmat = np.empty((3, 3))
+    trhs = np.empty((3, 1))  # the temperature's linear fit: its own right-hand side
+    basis = np.empty(9)
+    for i in range(first, last):
         if kind[i] == FLUID:
             vvisc[i, 0] = v[i, 0]
             vvisc[i, 1] = v[i, 1]
@@ -271,12 +288,14 @@ def wall_ghost_velocity(ps, grid, nb, phys, v):
         # fit v - v_wall = P(x - x_s) over the fluid around the mirror point, with P a
         # polynomial without constant term (so P = 0 at the surface point x_s: no slip),
         # then continue it into the wall: v_ghost = v_wall + P(x_w - x_s)
-        amat = np.zeros((9, 9))
-        rhs = np.zeros((9, 3))
+        for a in range(9):
+            for b in range(9):
+                amat[a, b] = 0.0
+            for b in range(3):
+                rhs[a, b] = 0.0
+        for a in range(3):
+            trhs[a, 0] = 0.0
         thermal = heat_on and fixed_temp[i] != 0
-        # the temperature's linear fit: its own right-hand side, allocated only when used
-        trhs = np.zeros((3 if thermal else 0, 1))
-        basis = np.zeros(9)
         nbasis = dim + dim * (dim + 1) // 2
         for k in range(run_count[cm]):
             shx = run_shift[cm, k, 0]
@@ -313,7 +332,9 @@ def wall_ghost_velocity(ps, grid, nb, phys, v):
             # quadratic continuation of a boundary layer thinner than h (hot fluid arriving
             # on a cold wall) overshoots and drove fluid below the wall temperature; the
             # linear one keeps the ghost on the far side of T_wall from the fluid.
-            tmat = amat[:dim, :dim].copy()
+            for a in range(dim):
+                for b in range(dim):
+                    tmat[a, b] = amat[a, b]
             if _solve_small(tmat, trhs, dim):
                 tm = 0.0
                 for a in range(dim):
@@ -335,7 +356,7 @@ def wall_ghost_velocity(ps, grid, nb, phys, v):
         ghost_fitted[i] = 1
 
 
-@jit
+@jit_inline
 def _poly_basis(x, y, z, dim, out):
     """Monomials of degree 1 and 2 without the constant: x, y, (z), x^2, xy, y^2, (xz, yz, z^2)."""
     if dim == 2:

@@ -19,7 +19,7 @@ iterate kept.
 
 from __future__ import annotations
 
-from sphflow.engine._jit import jit
+from sphflow.engine._jit import jit_inline
 
 
 def cg_start(op):
@@ -42,7 +42,7 @@ def cg_direction(op, beta):
     raise NotImplementedError("called from compiled code only")
 
 
-@jit
+@jit_inline
 def conjugate_gradients(op, max_iterations):
     """Preconditioned CG on ``op`` from its current iterate, at most ``max_iterations`` steps;
     returns (iterations, the operator's convergence measure at the end)."""

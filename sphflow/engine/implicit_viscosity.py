@@ -96,7 +96,7 @@ from typing import NamedTuple
 from numba import types
 from numba.extending import overload
 
-from sphflow.engine._jit import jit, pjit, prange
+from sphflow.engine._jit import jit, jit_inline, pjit, prange
 from sphflow.engine.boundary import wall_ghost_velocity
 from sphflow.engine.cg import cg_apply, cg_direction, cg_start, cg_update, conjugate_gradients
 from sphflow.engine.forces import (MORRIS_FULL, corrected_gradient, deformation_intensity, minimum_image,
@@ -106,7 +106,7 @@ from sphflow.engine.rheology import viscosity_at
 from sphflow.engine.state import AcousticViscousSolver, NoViscousSolver
 
 
-@jit
+@jit_inline
 def _row_gradient(i, nbr, nbr_n, pair_w, x, three_d, corrected, kcorr):
     """``(grad x)_i = sum_j (x_j - x_i) (x) w_ij`` over a fluid row's neighbour list, with the
     pair weights ``w_ij = V_j F_ij r_ij`` of :func:`_pair_coefficients` (times ``B_i`` with
@@ -184,7 +184,7 @@ FAILED_RESIDUAL = 1e3
 PICARD_SHORT_STEP = 0.25
 
 
-@jit
+@jit_inline
 def _mirror_ratio(rx, ry, rz, sx, sy, sz):
     """``beta = d_w / d_i`` of a fluid-wall pair (Morris et al. 1997): the wall particle's
     distance to its surface over the fluid particle's (``r = x_i - x_w``, ``s`` the
@@ -561,15 +561,15 @@ def acoustic_divergence(ps, nb, vs, x, walls, div):
             div[j] += s * (ux * pair_w[i, k, 0] + uy * pair_w[i, k, 1] + uz * pair_w[i, k, 2])
 
 
-@pjit
+@jit
 def _add_pressure(p, scale, div):
     """Implicit WCSPH's affine part: ``div_k += scale p_k`` on every row, ``p(t)`` in the units
     of ``D`` (``scale = 1 / (c0^2 dt)``; a wall's is Adami's, :func:`sphflow.engine.boundary.wall_pressure_adami2012`)."""
-    for k in prange(p.shape[0]):
+    for k in range(p.shape[0]):
         div[k] += scale * p[k]
 
 
-@jit
+@jit_inline
 def _apply(ps, nb, phys, vs, x, out, dt):
     """``out = B x = x - dt (theta a_morris + a_nested + a_acoustic)(x)`` on fluid rows
     (homogeneous: ``x`` is zero on wall rows), from the pair coefficients
@@ -579,13 +579,13 @@ def _apply(ps, nb, phys, vs, x, out, dt):
     density change adds, so ``<x, B x>_M`` gains ``dt (c0^2 dt / rho0^2) sum_i m_i D_i^2``."""
     nested = phys.scheme == MORRIS_FULL
     if nested:
-        _transposed_gradient(ps, nb, phys, x, False, vs.tg)
-    sa = acoustic_pressure(ps, nb, phys, vs, x, False)  # the pressure's weight c0^2 dt / rho0^2 (0: none)
-    return _pair_product(ps, nb, phys, vs, x, vs.tg, out, True, -vs.theta_step[0] * dt, -dt, dt * sa, nested,
-                         WALLS_ZERO)
+        _transposed_gradient(ps, nb, phys, x, bool(False), vs.tg)
+    sa = acoustic_pressure(ps, nb, phys, vs, x, bool(False))  # the pressure's weight c0^2 dt / rho0^2 (0: none)
+    return _pair_product(ps, nb, phys, vs, x, vs.tg, out, bool(True), -vs.theta_step[0] * dt, -dt, dt * sa, nested,
+                         int(WALLS_ZERO))
 
 
-@jit
+@jit_inline
 def _affine_acceleration(ps, nb, phys, vs, x, out, theta):
     """``out = theta a_morris(x) + a_nested(x) (+ a_acoustic(x))`` on fluid rows with the walls
     as the step has them: ``x``'s wall rows hold the ghost velocities, the Morris pairs take the
@@ -594,35 +594,35 @@ def _affine_acceleration(ps, nb, phys, vs, x, out, theta):
     at ``x = 0`` on fluid rows the walls' part)."""
     nested = phys.scheme == MORRIS_FULL
     if nested:
-        _transposed_gradient(ps, nb, phys, x, True, vs.tg)
-    sa = acoustic_pressure(ps, nb, phys, vs, x, True)
-    _pair_product(ps, nb, phys, vs, x, vs.tg, out, False, theta, 1.0, -sa, nested, WALLS_MIRROR)
+        _transposed_gradient(ps, nb, phys, x, bool(True), vs.tg)
+    sa = acoustic_pressure(ps, nb, phys, vs, x, bool(True))
+    _pair_product(ps, nb, phys, vs, x, vs.tg, out, bool(False), theta, 1.0, -sa, nested, int(WALLS_MIRROR))
 
 
-@pjit
+@jit
 def _invert_diagonal(kind, dt, diag, mirror, inverse):
     """The Jacobi preconditioner ``1 / (1 + dt (d_i + mirror_i))`` of ``B`` (its Morris
     diagonal; the nested term's 3x3 block with it took 2 % fewer iterations on a J = 1e4
     slump and cost more than it saved) on fluid rows."""
-    for i in prange(diag.shape[0]):
+    for i in range(diag.shape[0]):
         inverse[i] = 1.0 / (1.0 + dt * (diag[i] + mirror[i])) if kind[i] == FLUID else 0.0
 
 
-@pjit
+@jit
 def _add_acoustic_diagonal(kind, shift, inverse):
     """Implicit WCSPH: ``shift`` (the acoustic term's mean diagonal) into the Jacobi preconditioner."""
-    for i in prange(inverse.shape[0]):
+    for i in range(inverse.shape[0]):
         if kind[i] == FLUID:
             inverse[i] = 1.0 / (1.0 / inverse[i] + shift)
 
 
-@pjit
+@jit
 def _step(kind, mass, diag, x, p, r, q, z, alpha):
     """``x += alpha p``, ``r -= alpha q``, ``z = D^-1 r`` on fluid rows; returns
     ``(r . r)_M`` and ``(r . z)_M``."""
     rr = 0.0
     rz = 0.0
-    for i in prange(x.shape[0]):
+    for i in range(x.shape[0]):
         if kind[i] != FLUID:
             continue
         d = diag[i]
@@ -638,10 +638,10 @@ def _step(kind, mass, diag, x, p, r, q, z, alpha):
     return rr, rz
 
 
-@pjit
+@jit
 def _direction(kind, z, beta, p):
     """``p = z + beta p`` on fluid rows (walls stay 0)."""
-    for i in prange(z.shape[0]):
+    for i in range(z.shape[0]):
         if kind[i] == FLUID:
             for a in range(3):
                 p[i, a] = z[i, a] + beta * p[i, a]
@@ -716,7 +716,7 @@ def _viscous_direction(op, beta):
     return direction
 
 
-@jit
+@jit_inline
 def _cg(ps, nb, phys, vs, dt):
     """Jacobi-preconditioned CG in the mass inner product on ``B x = b``, from ``vs.x``
     with its residual in ``vs.r``; returns (iterations, mass-weighted rms residual / dt)."""
@@ -728,7 +728,7 @@ def _cg(ps, nb, phys, vs, dt):
     return it, residual / dt
 
 
-@jit
+@jit_inline
 def _residual(ps, nb, phys, vs, dt):
     """``r = b - B x`` on fluid rows (walls 0), for a restart from ``vs.x``."""
     kind = ps.kind
@@ -784,7 +784,7 @@ def _update_viscosity(ps, grid, nb, phys, x):
     return change
 
 
-@jit
+@jit_inline
 def _walls_rhs(ps, nb, phys, vs, dt):
     """``b = v*' + dt (theta a_morris + a_nested)(0)``: the walls' part, fluid at zero,
     walls at their ghost velocities and pass-A ``T`` (for a restart of the solve)."""
@@ -800,7 +800,7 @@ def _walls_rhs(ps, nb, phys, vs, dt):
             b[i, a] = vs.vstar[i, a] + dt * b[i, a] if kind[i] == FLUID else 0.0
 
 
-@jit
+@jit_inline
 def _extrapolate(ps, vs, dt, step):
     """The first guess in ``vs.x``: ``v(t)`` on fluid rows, moved on by extrapolating the
     velocities at the start of the last solves to ``t + dt``: quadratically through
@@ -870,7 +870,8 @@ def _solve(ps, grid, nb, phys, vs, h, theta, log):
     # the explicit share of the Morris term, at v(t) (vvisc: v(t) on fluid rows, ghost
     # velocities on walls; the nested term's weight is 0 here), kept for the restarts' v*'
     if theta < 1.0:
-        _pair_product(ps, nb, phys, vs, vvisc, tg, a_old, False, 1.0 - theta, 0.0, 0.0, False, WALLS_GIVEN)
+        _pair_product(ps, nb, phys, vs, vvisc, tg, a_old, bool(False), 1.0 - theta, 0.0, 0.0, bool(False),
+                      int(WALLS_GIVEN))
     else:
         a_old[:] = 0.0
     for i in range(n):
@@ -932,7 +933,7 @@ TR_BDF2_GAMMA = 2.0 - math.sqrt(2.0)
 TR_BDF2_W = 1.0 / (TR_BDF2_GAMMA * (2.0 - TR_BDF2_GAMMA))
 
 
-@jit
+@jit_inline
 def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     """The implicit step for the viscous force, after the non-viscous kicks.
 
@@ -1176,7 +1177,7 @@ def _acoustic_viscous_step_for(ps, grid, nb, phys, vs, dt, log, weight, flow_dt)
         vs.acoustic[0] = weight
         vs.picard_step[0] = 1 if dt < vs.picard_short * flow_dt else vs.picard_iterations
         failed = implicit_viscous_step(ps, grid, nb, phys, vs, dt, log)
-        acoustic_divergence(ps, nb, vs, ps.vel, True, vs.divergence)
+        acoustic_divergence(ps, nb, vs, ps.vel, bool(True), vs.divergence)
         rho = ps.rho
         kind = ps.kind
         div = vs.divergence

@@ -50,13 +50,16 @@ from __future__ import annotations
 
 import math
 
+from numba import types
+from numba.extending import overload
 
-from sphflow.engine._jit import jit, pjit, prange
+from sphflow.engine._jit import jit, jit_inline
 from sphflow.engine.boundary import wall_ghost_velocity, wall_pressure_adami2012
 from sphflow.engine.forces import accelerations, density_rate_and_gradient, heat_rates, pressure_morris1997
 from sphflow.engine.implicit_viscosity import viscous_step
 from sphflow.engine.neighbours import bin_particles, counting_sort, wrap
 from sphflow.engine.arrays import FLUID
+from sphflow.engine.state import HeatModel
 from sphflow.engine.status import (DENSITY_LIMIT, LIMIT_COURANT, LIMIT_FORCE, LIMIT_SOUND, LIMIT_THERMAL,
                                    LIMIT_VISCOUS, NON_FINITE, SPEED_LIMIT)
 
@@ -67,43 +70,43 @@ from sphflow.engine.status import (DENSITY_LIMIT, LIMIT_COURANT, LIMIT_FORCE, LI
 _LARGEST = 1.7976931348623157e308
 
 
-@jit
+@jit_inline
 def _finite(x):
     return abs(x) <= _LARGEST
 
 
-@pjit
+@jit
 def kick(vel, acc, kind, dt):
     """``v += dt a`` on fluid rows (the half kicks of kick-drift-kick take dt/2)."""
-    for i in prange(vel.shape[0]):
+    for i in range(vel.shape[0]):
         if kind[i] == FLUID:
             vel[i, 0] += dt * acc[i, 0]
             vel[i, 1] += dt * acc[i, 1]
             vel[i, 2] += dt * acc[i, 2]
 
 
-@pjit
+@jit
 def copy_fluid(src, dst, kind):
     """``dst = src`` on fluid rows."""
-    for i in prange(src.shape[0]):
+    for i in range(src.shape[0]):
         if kind[i] == FLUID:
             dst[i, 0] = src[i, 0]
             dst[i, 1] = src[i, 1]
             dst[i, 2] = src[i, 2]
 
 
-@pjit
+@jit
 def drift_fluid(a, rate, kind, dt):
     """``a += dt da/dt`` on fluid rows (the density; the temperature)."""
-    for i in prange(a.shape[0]):
+    for i in range(a.shape[0]):
         if kind[i] == FLUID:
             a[i] += dt * rate[i]
 
 
-@pjit
+@jit
 def drift(pos, vel, dt, lo, length, periodic):
     """``x += dt v`` for every row, then wrap periodic axes into ``[lo, lo + L)``."""
-    for i in prange(pos.shape[0]):
+    for i in range(pos.shape[0]):
         for a in range(3):
             x = pos[i, a] + dt * vel[i, a]
             if periodic[a]:
@@ -111,12 +114,12 @@ def drift(pos, vel, dt, lo, length, periodic):
             pos[i, a] = x
 
 
-@pjit
+@jit
 def _permute_rows(a, order, tmp):
-    for i in prange(order.size):
+    for i in range(order.size):
         for k in range(a.shape[1]):
             tmp[i, k] = a[order[i], k]
-    for i in prange(order.size):
+    for i in range(order.size):
         for k in range(a.shape[1]):
             a[i, k] = tmp[i, k]
 
@@ -128,7 +131,7 @@ def _permute(a, order, tmp):
     a[:] = tmp
 
 
-@jit
+@jit_inline
 def sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, heat_integers, implicit_vectors,
                  heat_on, implicit_on):
     """Bin, counting-sort and permute the carried arrays into cell order; returns a bad
@@ -175,8 +178,32 @@ def sort_by_cell(grid, nb, pos, kind, vectors, scalars, integers, heat_scalars, 
     return -1
 
 
-@jit
-def evaluate_rates(ps, grid, nb, phys, with_gradient, dt, viscous, fit_velocity):
+def _conduct(heat, ps, grid, nb, dt):
+    heat_rates(ps, grid, nb, heat, dt)
+    if dt > 0.0:
+        drift_fluid(ps.temp, ps.dtemp, ps.kind, dt)
+
+
+def heat_step(heat, ps, grid, nb, dt):
+    """With the heat model (``heat`` a HeatModel) the conduction rates over the lists pass A built,
+    and ``T += dt dT/dt`` when ``dt > 0``; nothing for NoHeat. Compiled callers get only the code of
+    their record's type (an isothermal run compiles no heat code)."""
+    if isinstance(heat, HeatModel):
+        _conduct(heat, ps, grid, nb, dt)
+
+
+@overload(heat_step)
+def _heat_step_for(heat, ps, grid, nb, dt):
+    if isinstance(heat, types.BaseNamedTuple) and heat.instance_class is HeatModel:
+        return _conduct
+
+    def nothing(heat, ps, grid, nb, dt):
+        return None
+    return nothing
+
+
+@jit_inline
+def evaluate_rates(ps, grid, nb, phys, heat, with_gradient, dt, viscous, fit_velocity):
     """Rates at the current (sorted) state: pass A, the density drift by ``dt``, pass B,
     and with heat the temperature step by ``dt``.
 
@@ -197,14 +224,11 @@ def evaluate_rates(ps, grid, nb, phys, with_gradient, dt, viscous, fit_velocity)
     pressure_morris1997(ps.rho, ps.kind, phys.rho0, phys.c0, ps.p)
     wall_pressure_adami2012(ps, grid, nb, phys)
     accelerations(ps, grid, nb, phys, viscous)
-    if phys.heat_on:
-        heat_rates(ps, grid, nb, phys, dt)
-        if dt > 0.0:
-            drift_fluid(ps.temp, ps.dtemp, ps.kind, dt)
+    heat_step(heat, ps, grid, nb, dt)
     return largest
 
 
-@pjit
+@jit
 def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta, pair_corrected, kcorr):
     """Reductions over fluid rows: max speed, max |a|, max eta, max |rho/rho0 - 1|, non-finite count.
 
@@ -223,7 +247,7 @@ def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta, pair_corrected, k
     dmax = 0.0
     bmax = 1.0
     bad = 0
-    for i in prange(pos.shape[0]):
+    for i in range(pos.shape[0]):
         if kind[i] != FLUID:
             if walls_eta:
                 emax = max(emax, eta[i])
@@ -244,7 +268,7 @@ def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta, pair_corrected, k
     return vmax, amax, emax * bmax, dmax, bad
 
 
-@jit
+@jit_inline
 def _largest_row_sum(kcorr, i):
     """``max_a sum_b |B_ab|`` of row ``i``'s correction tensor (xx, yy, zz, xy, xz, yz)."""
     xy = abs(kcorr[i, 3])
@@ -272,7 +296,7 @@ def find_offender(pos, vel, acc, rho, eta, kind, rho0, max_dev, c0):
     return -1, 0
 
 
-@jit
+@jit_inline
 def time_step(vmax, amax, emax, h, c0, rho0, factor, sound, gmin, visc_factor, force_factor, thermal_dt, viscous):
     """The governing limit and its step: ``sound`` (WCSPH) ``factor h / (c0 + |v|max)``, else the
     incompressible solvers' Courant limit ``factor h / |v|max``; the force limit on ``max(|a|max,
@@ -301,7 +325,7 @@ def time_step(vmax, amax, emax, h, c0, rho0, factor, sound, gmin, visc_factor, f
     return dt, limit
 
 
-@jit
+@jit_inline
 def record_step(log, implicit, dt, limit, t, t_target):
     """Log a step's solver and governing limit (counts, the smallest step overall and in the
     frame interval: the limits' step, not the one shortened to land on the frame), shorten it
@@ -323,7 +347,7 @@ def record_step(log, implicit, dt, limit, t, t_target):
     return dt, last
 
 
-@jit
+@jit_inline
 def wcsph_start(ps, grid, nb, phys, sort_args, dt, implicit, implicit_on):
     """The first half of a kick-drift-kick step: ``v += dt/2 a``, ``x += dt v``, the cell sort
     (the velocity at the step's start kept for the implicit viscous step); returns the row of a
@@ -338,8 +362,8 @@ def wcsph_start(ps, grid, nb, phys, sort_args, dt, implicit, implicit_on):
                         sort_args[4], sort_args[5], phys.heat_on, implicit_on)
 
 
-@jit
-def wcsph_body(ps, grid, nb, phys, ctl, vs, log, dt, last, implicit):
+@jit_inline
+def wcsph_body(ps, grid, nb, phys, heat, ctl, vs, log, dt, last, implicit):
     """The rest of a WCSPH step (module docstring): the rates at ``x(t + dt)`` (pass A, density,
     pressure, pass B; the explicit viscous force unless ``implicit``), the second half kick, and
     with ``implicit`` the viscous step by the theta scheme of :mod:`sphflow.engine.implicit_viscosity`
@@ -347,10 +371,8 @@ def wcsph_body(ps, grid, nb, phys, ctl, vs, log, dt, last, implicit):
     neighbour count, whether the viscous solve failed); above the lists' capacity it stops
     before the kick, and the stepper resumes the step here."""
     with_gradient = ctl.gradient_always or last
-    if implicit:
-        largest = evaluate_rates(ps, grid, nb, phys, with_gradient, dt, False, ps.vel_old)
-    else:
-        largest = evaluate_rates(ps, grid, nb, phys, with_gradient, dt, True, ps.vel)
+    fit_velocity = ps.vel_old if implicit else ps.vel
+    largest = evaluate_rates(ps, grid, nb, phys, heat, with_gradient, dt, not implicit, fit_velocity)
     log.largest_neighbours[0] = largest
     if largest > nb.nbr.shape[1]:
         return largest, False

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sphflow.engine._jit import jit
+from sphflow.engine._jit import jit, jit_inline
 
 SEXTIC = 0
 WENDLAND_C2 = 1
@@ -61,7 +61,7 @@ KERNELS: dict[str, Kernel] = {
 }
 
 
-@jit
+@jit_inline
 def kernel_shape(kid, dim, q):
     """``f(q)``, the kernel shape on ``q = r/h`` (zero for ``q >= 1``)."""
     if q >= 1.0:
@@ -82,7 +82,7 @@ def kernel_shape(kid, dim, q):
     return 0.25 * b * b * b
 
 
-@jit
+@jit_inline
 def kernel_gradient_shape(kid, dim, q):
     """``g(q) = f'(q) / q``, finite at ``q = 0`` (zero for ``q >= 1``)."""
     if q >= 1.0:

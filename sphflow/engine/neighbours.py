@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sphflow.engine._jit import jit
+from sphflow.engine._jit import jit, jit_inline
 from sphflow.engine.state import Grid
 
 CELLS_PER_H = 2
@@ -94,7 +94,7 @@ def _run_table(ncell, periodic, length, reach):
     return first, last, shift, count
 
 
-@jit
+@jit_inline
 def _wrap(j, n, periodic, length, reach):
     """Cell index along one axis after wrapping, and the image shift; -1 if off the grid."""
     if j < 0:
@@ -108,13 +108,13 @@ def _wrap(j, n, periodic, length, reach):
     return j, 0.0
 
 
-@jit
+@jit_inline
 def wrap(x, lo, length):
     """A coordinate wrapped into ``[lo, lo + length)`` (a periodic axis)."""
     return lo + (x - lo) % length
 
 
-@jit
+@jit_inline
 def cell_of_point(x, y, z, lo, inv_cell, ncell):
     """Cell index of a point, or -1 off the grid (also for NaN); a point on the upper
     face (within round-off) belongs to the last cell. Wrap periodic axes first."""

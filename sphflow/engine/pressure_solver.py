@@ -84,14 +84,14 @@ from typing import NamedTuple
 from numba import types
 from numba.extending import overload
 
-from sphflow.engine._jit import jit, pjit, prange
+from sphflow.engine._jit import jit, jit_inline, pjit, prange
 from sphflow.engine.cg import cg_apply, cg_direction, cg_start, cg_update, conjugate_gradients
 from sphflow.engine.boundary import mirror_body_force, wall_ghost_velocity, wall_pressure_adami2012
-from sphflow.engine.forces import (accelerations, correction_tensor, density_rate_and_gradient, heat_rates, minimum_image,
+from sphflow.engine.forces import (accelerations, correction_tensor, density_rate_and_gradient, minimum_image,
                                    pressure_morris1997, symmetric_cofactors)
 from sphflow.engine.implicit_viscosity import acoustic_viscous_step, viscous_step
 from sphflow.engine.kernels import kernel_shape
-from sphflow.engine.integrator import (_permute, _permute_rows, copy_fluid, drift, drift_fluid, kick, sort_by_cell,
+from sphflow.engine.integrator import (_permute, _permute_rows, copy_fluid, drift, heat_step, kick, sort_by_cell,
                                       time_step)
 from sphflow.engine.arrays import FLUID
 
@@ -146,7 +146,7 @@ def free_surface(rho_sum, kind, threshold, rho0, rho, p, free):
             free[i] = 0.0
 
 
-@jit
+@jit_inline
 def _mirror_rate(gx, gy, gz, dt, vel, v_start, to_surface, i, j, rx, ry, rz):
     """ISPH's wall condition for fluid ``i`` and wall ``j``: ``p_i - p_w = rho0 q / dt`` with
     ``q = dt g . r_iw + min((v_i(t) - v_w) . n, 0) (n . r_iw)``: the body force (Adami et al.'s
@@ -289,7 +289,7 @@ def gradient_correction(ps, grid, nb, phys, kc):
         kc[i, 5] = byz
 
 
-@jit
+@jit_inline
 def _solve_sym3(axx, ayy, azz, axy, axz, ayz, bx, by, bz):
     """``A^-1 b`` for a symmetric 3x3 ``A`` (:func:`sphflow.engine.forces.symmetric_cofactors`);
     (0, 0, 0, False) when ``A`` is (nearly) singular."""
@@ -514,11 +514,11 @@ def ppe_product(ps, nb, phys, free, stiff, x, out):
         out[i] = scale * mass[i] * s + stiff * mass[i] * xi
 
 
-@pjit
+@jit
 def _residual(b, kx, diag, free, kind, r, z):
     """``r = b - K x``, ``z = r / diag`` on unknown rows (0 elsewhere); returns ``r . z``."""
     rz = 0.0
-    for i in prange(r.shape[0]):
+    for i in range(r.shape[0]):
         if kind[i] == FLUID and free[i] == 0.0 and diag[i] > 0.0:
             ri = b[i] - kx[i]
             r[i] = ri
@@ -530,13 +530,13 @@ def _residual(b, kx, diag, free, kind, r, z):
     return rz
 
 
-@pjit
+@jit
 def _density_error(r, mass, kind, free, scale):
     """The density error the residual leaves, ``|r_i| dt^2 / m_i`` relative to rho0 (``scale`` =
     dt^2): returns its sum and largest value over unknown rows."""
     total = 0.0
     largest = 0.0
-    for i in prange(r.shape[0]):
+    for i in range(r.shape[0]):
         if kind[i] == FLUID and free[i] == 0.0:
             e = abs(r[i]) * scale / mass[i]
             total += e
@@ -544,19 +544,19 @@ def _density_error(r, mass, kind, free, scale):
     return total, largest
 
 
-@pjit
+@jit
 def _dot(a, b):
     s = 0.0
-    for i in prange(a.shape[0]):
+    for i in range(a.shape[0]):
         s += a[i] * b[i]
     return s
 
 
-@pjit
+@jit
 def _cg_update(alpha, d, q, p, r, z, diag):
     """``p += alpha d``, ``r -= alpha q``, ``z = r / diag``; returns ``r . z``."""
     rz = 0.0
-    for i in prange(p.shape[0]):
+    for i in range(p.shape[0]):
         p[i] += alpha * d[i]
         ri = r[i] - alpha * q[i]
         r[i] = ri
@@ -566,47 +566,47 @@ def _cg_update(alpha, d, q, p, r, z, diag):
     return rz
 
 
-@pjit
+@jit
 def _cg_direction(beta, z, d):
-    for i in prange(d.shape[0]):
+    for i in range(d.shape[0]):
         d[i] = z[i] + beta * d[i]
 
 
-@pjit
+@jit
 def _ppe_start(p, kind, free, p_min):
     """The warm start: the previous pressure on unknown rows (not below ``p_min``), 0 on
     free-surface and wall rows."""
-    for i in prange(p.shape[0]):
+    for i in range(p.shape[0]):
         if kind[i] == FLUID and free[i] == 0.0:
             p[i] = max(p[i], p_min)
         else:
             p[i] = 0.0
 
 
-@pjit
+@jit
 def _clamp(p, kind, p_min):
-    for i in prange(p.shape[0]):
+    for i in range(p.shape[0]):
         if kind[i] == FLUID and p[i] < p_min:
             p[i] = p_min
 
 
-@pjit
+@jit
 def _set_surface(p, p_surf, free):
-    for i in prange(p.shape[0]):
+    for i in range(p.shape[0]):
         if free[i] != 0.0:
             p[i] = p_surf[i]
 
 
-@pjit
+@jit
 def _add_compressibility(b, p_old, mass, kind, free, stiff):
     """``b += stiff m_i p_old`` on unknown rows: with ``stiff m_i`` on the diagonal, the
     compressibility term ``stiff m_i (p - p_old)``."""
-    for i in prange(b.shape[0]):
+    for i in range(b.shape[0]):
         if kind[i] == FLUID and free[i] == 0.0:
             b[i] += stiff * mass[i] * p_old[i]
 
 
-@jit
+@jit_inline
 def lagged_gradient(ps, grid, nb, phys, pv, dt):
     """ISPH: ``a^p`` of the pressure in ``ps.p`` (the previous step's) into ``pv.ap``, with the
     kernel correction ``pv.kc`` and the free surface's interpolated pressures (also written
@@ -617,7 +617,7 @@ def lagged_gradient(ps, grid, nb, phys, pv, dt):
     pressure_acceleration(ps, grid, nb, phys, ps.p, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
 
 
-@jit
+@jit_inline
 def tolerance_share(dt, courant, h, vmax, gmag):
     """ISPH: the share ``dt / dt_C`` (at most 1) of the Courant step ``dt_C = courant h / max(|v|max,
     sqrt(g h))`` a step of ``dt`` is; the density tolerances are per Courant step. The density
@@ -658,7 +658,7 @@ def _is_poisson_operator(op) -> bool:
     return isinstance(op, types.BaseNamedTuple) and op.instance_class is PoissonOperator
 
 
-@jit
+@jit_inline
 def _poisson_converged(op):
     total, largest = _density_error(op.r, op.ps.mass, op.ps.kind, op.free, op.scale)
     error = total * op.inv_count
@@ -713,7 +713,7 @@ def _poisson_direction(op, beta):
     return direction
 
 
-@jit
+@jit_inline
 def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
     """ISPH projection (module docstring): solve ``K p = b`` by Jacobi-preconditioned conjugate
     gradients from the previous pressure, until the average density error the residual leaves
@@ -758,22 +758,22 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
     return it, error
 
 
-@pjit
+@jit
 def _zero_pressure(p, keep):
     """``keep = p`` and ``p = 0`` (the non-pressure pass B)."""
-    for i in prange(p.shape[0]):
+    for i in range(p.shape[0]):
         keep[i] = p[i]
         p[i] = 0.0
 
 
-@pjit
+@jit
 def _restore_pressure(p, keep, kind):
     """The previous pressure back on fluid rows (the warm start and the lagged gradient)."""
-    for i in prange(p.shape[0]):
+    for i in range(p.shape[0]):
         p[i] = keep[i] if kind[i] == FLUID else 0.0
 
 
-@jit
+@jit_inline
 def _pass_a(ps, grid, nb, phys, ctl, log, last):
     """The incompressible steps' pass A at ``x(t), v(t)``: the walls' ghost velocities, the
     neighbour lists, ``|D|`` and ``eta``; returns the largest neighbour count (logged)."""
@@ -783,16 +783,8 @@ def _pass_a(ps, grid, nb, phys, ctl, log, last):
     return largest
 
 
-@jit
-def _heat_step(ps, grid, nb, phys, dt):
-    """With the heat model, ``T += dt dT/dt`` over the lists pass A built."""
-    if phys.heat_on:
-        heat_rates(ps, grid, nb, phys, dt)
-        drift_fluid(ps.temp, ps.dtemp, ps.kind, dt)
-
-
-@jit
-def isph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, gmag, fluid_count):
+@jit_inline
+def isph_body(ps, grid, nb, phys, heat, ctl, vs, pv, log, dt, last, implicit, vmax, gmag, fluid_count):
     """One ISPH step from ``x(t), v(t)`` to ``v(t + dt)`` (the drift is the stepper's): pass A,
     the free surface, heat, the non-pressure forces, the implicit viscous step on the velocity
     predicted with the previous pressure (an incremental splitting: on ``v(t) + dt g`` alone it
@@ -809,7 +801,7 @@ def isph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, gm
     # the free surface by the kernel sum; the sum also measures compression
     summation_density(ps, grid, nb, phys, pv.kernel_sigma, pv.rho_sum)
     free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, phys.rho0, ps.rho, ps.p, pv.free)
-    _heat_step(ps, grid, nb, phys, dt)
+    heat_step(heat, ps, grid, nb, dt)
     # non-pressure forces (the pressure zeroed for pass B, the previous one kept aside)
     _zero_pressure(ps.p, pv.p_new)
     accelerations(ps, grid, nb, phys, not implicit)
@@ -837,8 +829,8 @@ def isph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, gm
     return largest, failed
 
 
-@jit
-def implicit_wcsph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, vmax, amax, gmag):
+@jit_inline
+def implicit_wcsph_body(ps, grid, nb, phys, heat, ctl, vs, pv, log, dt, last, vmax, amax, gmag):
     """One implicit WCSPH step (module docstring): pass A at ``x(t), v(t)``, pass B without
     pressure, then the viscous and acoustic solve with the whole pressure
     ``p(t) + c0^2 dt D(v(t + dt))`` (backward Euler). ``ps.p`` holds ``p(t)`` on fluid rows (the
@@ -852,9 +844,9 @@ def implicit_wcsph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, vmax, am
     largest = _pass_a(ps, grid, nb, phys, ctl, log, last)
     if largest > nb.nbr.shape[1]:
         return largest, False
-    _heat_step(ps, grid, nb, phys, dt)
+    heat_step(heat, ps, grid, nb, dt)
     _zero_pressure(ps.p, pv.p_new)
-    accelerations(ps, grid, nb, phys, False)
+    accelerations(ps, grid, nb, phys, bool(False))
     _restore_pressure(ps.p, pv.p_new, kind)
     wall_pressure_adami2012(ps, grid, nb, phys)  # the walls' p(t), from the fluid's
     copy_fluid(vel, ps.vel_old, kind)
@@ -871,7 +863,7 @@ def implicit_wcsph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, vmax, am
     return largest, failed
 
 
-@jit
+@jit_inline
 def incompressible_end(ps, grid, nb, phys, sort_args, dt, implicit_on):
     """The drift ``x(t + dt) = x(t) + dt v(t + dt)`` and the cell sort, the previous pressure
     (the warm start) and the non-pressure acceleration carried with it; returns the row of a

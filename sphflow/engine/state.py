@@ -141,6 +141,16 @@ class Physics(NamedTuple):
     pair_corrected: bool  # ... and in the viscous pair terms (kernel_correction 'full')
     quadratic: bool  # the velocity gradient of a quadratic fit (kernel_correction 'quadratic', 2D)
     heat_on: bool  # the heat model; False skips every heat computation
+
+
+class NoHeat(NamedTuple):
+    """The heat record of an isothermal run: its type keeps the heat step out of the compiled
+    stepper (:func:`sphflow.engine.integrator.heat_step`)."""
+
+
+class HeatModel(NamedTuple):
+    """The heat record of a run with the heat model: the conduction and exchange constants."""
+
     conductivity: float  # k [W/(m K)]
     heat_capacity: float  # c_p [J/(kg K)]
     ambient_temperature: float  # [K]

@@ -81,24 +81,24 @@ def _step_start_for(pv, ps, grid, nb, phys, sort_args, dt, implicit, implicit_on
     return nothing
 
 
-def step_body(pv, ps, grid, nb, phys, ctl, vs, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
+def step_body(pv, ps, grid, nb, phys, heat, ctl, vs, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
     """The rates and solves of a step: (largest neighbour count, whether a viscous solve failed)."""
     raise NotImplementedError("called from compiled code only")
 
 
 @overload(step_body)
-def _step_body_for(pv, ps, grid, nb, phys, ctl, vs, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
+def _step_body_for(pv, ps, grid, nb, phys, heat, ctl, vs, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
     if _is(pv, NoPressureSolver):
-        def wcsph(pv, ps, grid, nb, phys, ctl, vs, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
-            return wcsph_body(ps, grid, nb, phys, ctl, vs, log, dt, last, implicit)
+        def wcsph(pv, ps, grid, nb, phys, heat, ctl, vs, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
+            return wcsph_body(ps, grid, nb, phys, heat, ctl, vs, log, dt, last, implicit)
         return wcsph
     if _is(pv, PressureSolver):
-        def isph(pv, ps, grid, nb, phys, ctl, vs, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
-            return isph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, implicit, vmax, gmag, fluid_count)
+        def isph(pv, ps, grid, nb, phys, heat, ctl, vs, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
+            return isph_body(ps, grid, nb, phys, heat, ctl, vs, pv, log, dt, last, implicit, vmax, gmag, fluid_count)
         return isph
 
-    def acoustic(pv, ps, grid, nb, phys, ctl, vs, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
-        return implicit_wcsph_body(ps, grid, nb, phys, ctl, vs, pv, log, dt, last, vmax, amax, gmag)
+    def acoustic(pv, ps, grid, nb, phys, heat, ctl, vs, log, dt, last, implicit, vmax, amax, gmag, fluid_count):
+        return implicit_wcsph_body(ps, grid, nb, phys, heat, ctl, vs, pv, log, dt, last, vmax, amax, gmag)
     return acoustic
 
 
@@ -129,12 +129,13 @@ def _outside(pos, row):
 
 
 @jit
-def step_until(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t, t_target, max_chunk, steps_left, resume):
+def step_until(ps, grid, nb, phys, heat, ctl, vs, pv, log, sort_args, t, t_target, max_chunk, steps_left, resume):
     """Step from ``t`` until ``t_target``, ``max_chunk`` steps, ``steps_left`` or a failure; returns
     ``(t, steps, status, row)`` (``row`` the offending row on failure, else -1).
 
     Expects the state sorted by cell with its rates evaluated (``ps.acc``); ``sort_args`` are the
-    six carried-array tuples of :func:`sphflow.engine.integrator.sort_by_cell`; ``vs`` the viscous
+    six carried-array tuples of :func:`sphflow.engine.integrator.sort_by_cell`; ``heat`` the heat record
+    (NoHeat or HeatModel); ``vs`` the viscous
     record (NoViscousSolver or ViscousSolver), ``pv`` the pressure record (module docstring).
     ``log`` records the step, its limit, the smallest step and the solvers' work. On
     ``NEIGHBOUR_CAPACITY`` the step stops in its body; calling again with ``resume`` redoes the body.
@@ -174,8 +175,8 @@ def step_until(ps, grid, nb, phys, ctl, vs, pv, log, sort_args, t, t_target, max
             row = step_start(pv, ps, grid, nb, phys, sort_args, dt, implicit, implicit_on)
             if row >= 0:
                 return t, steps, _outside(pos, row), row
-        largest, failed = step_body(pv, ps, grid, nb, phys, ctl, vs, log, dt, last, implicit, vmax, amax, gmag,
-                                    fluid_count)
+        largest, failed = step_body(pv, ps, grid, nb, phys, heat, ctl, vs, log, dt, last, implicit, vmax, amax,
+                                    gmag, fluid_count)
         if largest > nb.nbr.shape[1]:
             return t, steps, NEIGHBOUR_CAPACITY, -1
         row = step_end(pv, ps, grid, nb, phys, sort_args, dt, implicit_on)
