@@ -119,6 +119,7 @@ def test_cancel_running_run_stops_within_seconds_and_keeps_frames(tmp_path):
         service.stop()
 
 
+@pytest.mark.extended
 def test_restart_after_a_worker_dies_loses_nothing(tmp_path):
     runs = tmp_path / "runs"
     first = Service(runs)
@@ -145,6 +146,7 @@ def test_restart_after_a_worker_dies_loses_nothing(tmp_path):
         second.stop()
 
 
+@pytest.mark.extended
 def test_worker_alone_and_graceful_stop_requeues(tmp_path):
     """`sphflow worker` beside a service without workers; SIGTERM puts its run back in the queue."""
     runs = tmp_path / "runs"
@@ -172,6 +174,7 @@ def test_worker_alone_and_graceful_stop_requeues(tmp_path):
         service.stop()
 
 
+@pytest.mark.extended
 def test_twenty_concurrent_submissions_none_lost(tmp_path):
     service = Service(tmp_path / "runs", workers=2, threads_per_worker=1)
     try:
@@ -279,6 +282,7 @@ def finished_run(runs) -> str:
     return record["id"]
 
 
+@pytest.mark.extended
 def test_concurrent_reads_do_not_crash_the_service(tmp_path):
     """Eight threads reading frames, diagnostics, previews and the trajectory at once: before the
     NetCDF lock this crashed the service (exit -11) within the first few requests."""
@@ -302,6 +306,7 @@ def test_concurrent_reads_do_not_crash_the_service(tmp_path):
         service.stop()
 
 
+@pytest.mark.extended
 def test_queue_cap_holds_under_bursts(tmp_path):
     """30 submissions at once against a cap of 5, three times: exactly 5 queued each time."""
     import threading
@@ -330,6 +335,7 @@ def test_queue_cap_holds_under_bursts(tmp_path):
         service.stop()
 
 
+@pytest.mark.extended
 def test_a_crashed_api_process_is_restarted_and_its_workers_keep_their_runs(tmp_path):
     service = Service(tmp_path / "runs")
     try:
@@ -363,6 +369,7 @@ def test_a_crashed_api_process_is_restarted_and_its_workers_keep_their_runs(tmp_
         service.stop()
 
 
+@pytest.mark.extended
 def test_supervisor_respawns_a_dead_worker_and_the_reaper_marks_the_file(tmp_path):
     service = Service(tmp_path / "runs")
     try:
@@ -382,6 +389,7 @@ def test_supervisor_respawns_a_dead_worker_and_the_reaper_marks_the_file(tmp_pat
         service.stop()
 
 
+@pytest.mark.extended
 def test_two_fuzz_clients_at_once(tmp_path):
     """A cheap version of tools/fuzz_service.py: two schemathesis clients and two readers at once."""
     out = subprocess.run([sys.executable, "tools/fuzz_service.py", "--clients", "2", "--seconds", "15",
@@ -408,6 +416,7 @@ def test_fuzz_clients_for_five_minutes(tmp_path, clients):
     assert summary["supervisor_alive_at_end"], summary
 
 
+@pytest.mark.extended
 def test_dask_storage_url_and_a_dying_dask_worker(tmp_path):
     """Trajectories go through the storage the client names (an fsspec URL here), never as one
     object; a Dask worker killed under a run fails that run, and the next run still goes."""

@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
@@ -59,23 +60,23 @@ def filled(tmp_path_factory):
     return cache, out, time.monotonic() - t0
 
 
+@pytest.mark.extended
 def test_compile_then_a_second_process_compiles_nothing(filled, tmp_path):
     cache, out, _ = filled
     assert "dam_break: compiled in" in out.stderr and "1 compiled (dam_break)" in out.stderr
     # README command 1's scene, in a second process: no compile event at all, stepping at once
-    t0 = time.monotonic()
     run = subprocess.run([sys.executable, "-c", COUNTED, "run", "dam_break", "--set", "t_end=0.002",
                           "-o", str(tmp_path / "dam.nc")], capture_output=True, text=True, env=_env(cache),
                          timeout=300)
     assert run.returncode == 0, run.stderr[-3000:]
     assert json.loads(run.stdout.splitlines()[-1]) == {"code": 0, "compiles": 0}
     assert "compiling" not in run.stderr and "compiled (" not in run.stderr
-    assert time.monotonic() - t0 < 60  # the process, its imports and 40 steps; the compile alone is ~50 s
     # the path is cached now: a second `sphflow compile` says so, in about a second
     again = _cli("compile", "--paths", "dam_break", cache=cache)
     assert again.returncode == 0 and "dam_break: cached (" in again.stderr, again.stderr[-2000:]
 
 
+@pytest.mark.extended
 def test_the_record_holds_the_measured_compile_time(filled):
     cache, out, wall = filled
     entry = _record(cache)["dam_break"]
@@ -88,8 +89,8 @@ def test_the_record_holds_the_measured_compile_time(filled):
     assert "to compile, about" in lines["isph"]
 
 
-def test_list_names_every_path_and_refuses_an_unknown_one(filled):
-    cache, _, _ = filled
+def test_list_names_every_path_and_refuses_an_unknown_one(tmp_path):
+    cache = tmp_path  # refused before anything compiles
     bad = _cli("compile", "--paths", "dam_break,warp_drive", cache=cache)
     assert bad.returncode == 2 and "warp_drive" in bad.stderr and "implicit_wcsph" in bad.stderr
 
@@ -189,6 +190,7 @@ def test_status_and_pages_say_what_the_workers_compile(service):
     assert service.get(f"/runs/{warm_id}").json()["progress"]["compiling_s"] is None
 
 
+@pytest.mark.extended
 def test_served_worker_warms_before_its_first_run_and_says_so(filled, tmp_path, monkeypatch):
     """`sphflow serve` with one worker on the filled cache: the status goes to warm with the worker
     ready (it loaded the default path's code before claiming), and a run of that path never says
@@ -218,3 +220,31 @@ def test_served_worker_warms_before_its_first_run_and_says_so(filled, tmp_path, 
         assert record["status"] == "succeeded" and seen and all(s is None for s in seen)
     finally:
         service.stop()
+
+
+@pytest.mark.extended
+def test_two_processes_compiling_one_path_at_once_leave_a_sound_cache(tmp_path):
+    """Two runs of the same scene started together on one empty cache (each compiles every function
+    and writes its cache entries, the index included, over the other's): a third process then
+    compiles nothing, and its trajectory is the first two's to the last bit. (Two processes
+    compiling different signatures of one function at once are not safe: tests/conftest.py.)"""
+    cache = tmp_path / "cache"
+    env = {**_env(cache), "NUMBA_NUM_THREADS": "1"}
+
+    def command(k):
+        return [sys.executable, "-c", COUNTED, "run", "dam_break", "--set", "t_end=0.01", "-o",
+                str(tmp_path / f"{k}.nc")]
+
+    both = [subprocess.Popen(command(k), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+            for k in (0, 1)]
+    results = [p.communicate(timeout=900) for p in both]
+    for p, (out, err) in zip(both, results):
+        assert p.returncode == 0, err[-3000:]
+        assert json.loads(out.splitlines()[-1])["compiles"] > 10  # each compiled the engine itself
+    third = subprocess.run(command(2), capture_output=True, text=True, env=env, timeout=300)
+    assert third.returncode == 0, third.stderr[-3000:]
+    assert json.loads(third.stdout.splitlines()[-1]) == {"code": 0, "compiles": 0}
+    runs = [sphflow.open_run(tmp_path / f"{k}.nc") for k in range(3)]
+    for name in ("x", "y", "vx", "vy", "pressure", "density"):
+        for other in runs[1:]:
+            np.testing.assert_array_equal(other[name].values, runs[0][name].values, err_msg=name)

@@ -930,10 +930,10 @@ def heat_rates(ps, grid, nb, heat, dt):
         dtemp[i] = rate
 
 
-@jit
+@pjit
 def pressure_morris1997(rho, kind, rho0, c0, p):
     """Morris et al. (1997) equation of state ``p = c^2 (rho - rho0)`` for fluid rows."""
     c2 = c0 * c0
-    for i in range(rho.shape[0]):
+    for i in prange(rho.shape[0]):
         if kind[i] == FLUID:
             p[i] = c2 * (rho[i] - rho0)

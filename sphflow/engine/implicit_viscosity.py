@@ -561,11 +561,11 @@ def acoustic_divergence(ps, nb, vs, x, walls, div):
             div[j] += s * (ux * pair_w[i, k, 0] + uy * pair_w[i, k, 1] + uz * pair_w[i, k, 2])
 
 
-@jit
+@pjit
 def _add_pressure(p, scale, div):
     """Implicit WCSPH's affine part: ``div_k += scale p_k`` on every row, ``p(t)`` in the units
     of ``D`` (``scale = 1 / (c0^2 dt)``; a wall's is Adami's, :func:`sphflow.engine.boundary.wall_pressure_adami2012`)."""
-    for k in range(p.shape[0]):
+    for k in prange(p.shape[0]):
         div[k] += scale * p[k]
 
 
@@ -599,30 +599,30 @@ def _affine_acceleration(ps, nb, phys, vs, x, out, theta):
     _pair_product(ps, nb, phys, vs, x, vs.tg, out, bool(False), theta, 1.0, -sa, nested, int(WALLS_MIRROR))
 
 
-@jit
+@pjit
 def _invert_diagonal(kind, dt, diag, mirror, inverse):
     """The Jacobi preconditioner ``1 / (1 + dt (d_i + mirror_i))`` of ``B`` (its Morris
     diagonal; the nested term's 3x3 block with it took 2 % fewer iterations on a J = 1e4
     slump and cost more than it saved) on fluid rows."""
-    for i in range(diag.shape[0]):
+    for i in prange(diag.shape[0]):
         inverse[i] = 1.0 / (1.0 + dt * (diag[i] + mirror[i])) if kind[i] == FLUID else 0.0
 
 
-@jit
+@pjit
 def _add_acoustic_diagonal(kind, shift, inverse):
     """Implicit WCSPH: ``shift`` (the acoustic term's mean diagonal) into the Jacobi preconditioner."""
-    for i in range(inverse.shape[0]):
+    for i in prange(inverse.shape[0]):
         if kind[i] == FLUID:
             inverse[i] = 1.0 / (1.0 / inverse[i] + shift)
 
 
-@jit
+@pjit
 def _step(kind, mass, diag, x, p, r, q, z, alpha):
     """``x += alpha p``, ``r -= alpha q``, ``z = D^-1 r`` on fluid rows; returns
     ``(r . r)_M`` and ``(r . z)_M``."""
     rr = 0.0
     rz = 0.0
-    for i in range(x.shape[0]):
+    for i in prange(x.shape[0]):
         if kind[i] != FLUID:
             continue
         d = diag[i]
@@ -638,10 +638,10 @@ def _step(kind, mass, diag, x, p, r, q, z, alpha):
     return rr, rz
 
 
-@jit
+@pjit
 def _direction(kind, z, beta, p):
     """``p = z + beta p`` on fluid rows (walls stay 0)."""
-    for i in range(z.shape[0]):
+    for i in prange(z.shape[0]):
         if kind[i] == FLUID:
             for a in range(3):
                 p[i, a] = z[i, a] + beta * p[i, a]

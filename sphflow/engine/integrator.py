@@ -53,7 +53,7 @@ import math
 from numba import types
 from numba.extending import overload
 
-from sphflow.engine._jit import jit, jit_inline
+from sphflow.engine._jit import jit, jit_inline, pjit, prange
 from sphflow.engine.boundary import wall_ghost_velocity, wall_pressure_adami2012
 from sphflow.engine.forces import accelerations, density_rate_and_gradient, heat_rates, pressure_morris1997
 from sphflow.engine.implicit_viscosity import viscous_step
@@ -75,38 +75,38 @@ def _finite(x):
     return abs(x) <= _LARGEST
 
 
-@jit
+@pjit
 def kick(vel, acc, kind, dt):
     """``v += dt a`` on fluid rows (the half kicks of kick-drift-kick take dt/2)."""
-    for i in range(vel.shape[0]):
+    for i in prange(vel.shape[0]):
         if kind[i] == FLUID:
             vel[i, 0] += dt * acc[i, 0]
             vel[i, 1] += dt * acc[i, 1]
             vel[i, 2] += dt * acc[i, 2]
 
 
-@jit
+@pjit
 def copy_fluid(src, dst, kind):
     """``dst = src`` on fluid rows."""
-    for i in range(src.shape[0]):
+    for i in prange(src.shape[0]):
         if kind[i] == FLUID:
             dst[i, 0] = src[i, 0]
             dst[i, 1] = src[i, 1]
             dst[i, 2] = src[i, 2]
 
 
-@jit
+@pjit
 def drift_fluid(a, rate, kind, dt):
     """``a += dt da/dt`` on fluid rows (the density; the temperature)."""
-    for i in range(a.shape[0]):
+    for i in prange(a.shape[0]):
         if kind[i] == FLUID:
             a[i] += dt * rate[i]
 
 
-@jit
+@pjit
 def drift(pos, vel, dt, lo, length, periodic):
     """``x += dt v`` for every row, then wrap periodic axes into ``[lo, lo + L)``."""
-    for i in range(pos.shape[0]):
+    for i in prange(pos.shape[0]):
         for a in range(3):
             x = pos[i, a] + dt * vel[i, a]
             if periodic[a]:
@@ -114,12 +114,12 @@ def drift(pos, vel, dt, lo, length, periodic):
             pos[i, a] = x
 
 
-@jit
+@pjit
 def _permute_rows(a, order, tmp):
-    for i in range(order.size):
+    for i in prange(order.size):
         for k in range(a.shape[1]):
             tmp[i, k] = a[order[i], k]
-    for i in range(order.size):
+    for i in prange(order.size):
         for k in range(a.shape[1]):
             a[i, k] = tmp[i, k]
 
@@ -228,7 +228,7 @@ def evaluate_rates(ps, grid, nb, phys, heat, with_gradient, dt, viscous, fit_vel
     return largest
 
 
-@jit
+@pjit
 def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta, pair_corrected, kcorr):
     """Reductions over fluid rows: max speed, max |a|, max eta, max |rho/rho0 - 1|, non-finite count.
 
@@ -247,7 +247,7 @@ def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta, pair_corrected, k
     dmax = 0.0
     bmax = 1.0
     bad = 0
-    for i in range(pos.shape[0]):
+    for i in prange(pos.shape[0]):
         if kind[i] != FLUID:
             if walls_eta:
                 emax = max(emax, eta[i])

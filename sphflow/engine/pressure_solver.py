@@ -514,11 +514,11 @@ def ppe_product(ps, nb, phys, free, stiff, x, out):
         out[i] = scale * mass[i] * s + stiff * mass[i] * xi
 
 
-@jit
+@pjit
 def _residual(b, kx, diag, free, kind, r, z):
     """``r = b - K x``, ``z = r / diag`` on unknown rows (0 elsewhere); returns ``r . z``."""
     rz = 0.0
-    for i in range(r.shape[0]):
+    for i in prange(r.shape[0]):
         if kind[i] == FLUID and free[i] == 0.0 and diag[i] > 0.0:
             ri = b[i] - kx[i]
             r[i] = ri
@@ -530,13 +530,13 @@ def _residual(b, kx, diag, free, kind, r, z):
     return rz
 
 
-@jit
+@pjit
 def _density_error(r, mass, kind, free, scale):
     """The density error the residual leaves, ``|r_i| dt^2 / m_i`` relative to rho0 (``scale`` =
     dt^2): returns its sum and largest value over unknown rows."""
     total = 0.0
     largest = 0.0
-    for i in range(r.shape[0]):
+    for i in prange(r.shape[0]):
         if kind[i] == FLUID and free[i] == 0.0:
             e = abs(r[i]) * scale / mass[i]
             total += e
@@ -544,19 +544,19 @@ def _density_error(r, mass, kind, free, scale):
     return total, largest
 
 
-@jit
+@pjit
 def _dot(a, b):
     s = 0.0
-    for i in range(a.shape[0]):
+    for i in prange(a.shape[0]):
         s += a[i] * b[i]
     return s
 
 
-@jit
+@pjit
 def _cg_update(alpha, d, q, p, r, z, diag):
     """``p += alpha d``, ``r -= alpha q``, ``z = r / diag``; returns ``r . z``."""
     rz = 0.0
-    for i in range(p.shape[0]):
+    for i in prange(p.shape[0]):
         p[i] += alpha * d[i]
         ri = r[i] - alpha * q[i]
         r[i] = ri
@@ -566,42 +566,42 @@ def _cg_update(alpha, d, q, p, r, z, diag):
     return rz
 
 
-@jit
+@pjit
 def _cg_direction(beta, z, d):
-    for i in range(d.shape[0]):
+    for i in prange(d.shape[0]):
         d[i] = z[i] + beta * d[i]
 
 
-@jit
+@pjit
 def _ppe_start(p, kind, free, p_min):
     """The warm start: the previous pressure on unknown rows (not below ``p_min``), 0 on
     free-surface and wall rows."""
-    for i in range(p.shape[0]):
+    for i in prange(p.shape[0]):
         if kind[i] == FLUID and free[i] == 0.0:
             p[i] = max(p[i], p_min)
         else:
             p[i] = 0.0
 
 
-@jit
+@pjit
 def _clamp(p, kind, p_min):
-    for i in range(p.shape[0]):
+    for i in prange(p.shape[0]):
         if kind[i] == FLUID and p[i] < p_min:
             p[i] = p_min
 
 
-@jit
+@pjit
 def _set_surface(p, p_surf, free):
-    for i in range(p.shape[0]):
+    for i in prange(p.shape[0]):
         if free[i] != 0.0:
             p[i] = p_surf[i]
 
 
-@jit
+@pjit
 def _add_compressibility(b, p_old, mass, kind, free, stiff):
     """``b += stiff m_i p_old`` on unknown rows: with ``stiff m_i`` on the diagonal, the
     compressibility term ``stiff m_i (p - p_old)``."""
-    for i in range(b.shape[0]):
+    for i in prange(b.shape[0]):
         if kind[i] == FLUID and free[i] == 0.0:
             b[i] += stiff * mass[i] * p_old[i]
 
@@ -758,18 +758,18 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
     return it, error
 
 
-@jit
+@pjit
 def _zero_pressure(p, keep):
     """``keep = p`` and ``p = 0`` (the non-pressure pass B)."""
-    for i in range(p.shape[0]):
+    for i in prange(p.shape[0]):
         keep[i] = p[i]
         p[i] = 0.0
 
 
-@jit
+@pjit
 def _restore_pressure(p, keep, kind):
     """The previous pressure back on fluid rows (the warm start and the lagged gradient)."""
-    for i in range(p.shape[0]):
+    for i in prange(p.shape[0]):
         p[i] = keep[i] if kind[i] == FLUID else 0.0
 
 
