@@ -72,10 +72,10 @@ pjit = numba.njit(cache=True, nogil=True, parallel=True, fastmath=_FASTMATH)
 # jit_exact: no fastmath at all, for code whose round-off is part of its contract
 # (the viscosity laws: the two Mendes-Dutra forms must agree to round-off).
 jit_exact = numba.njit(cache=True, nogil=True)
-# jit_inline: a serial step of the orchestration (a step body, a solver's outer loop), inlined
-# into its compiled caller's IR. Numba links every callee's code into its caller and compiles the
-# caller's whole module again, so each level of calls between step_until and the pair loops
-# compiled them all once more (docs/compile.md); inlined, they are compiled once, in step_until.
+# jit_inline: the serial orchestration (a step body, a solver's outer loop), inlined into the
+# compiled caller's IR. Numba links every callee's code into its caller and compiles the caller's
+# whole module again, so each level of calls between step_until and the pair loops compiled them
+# all once more (docs/compile.md). (Not for the pair loops' helpers: inlined so, 7 % slower steps.)
 jit_inline = numba.njit(cache=True, nogil=True, fastmath=_FASTMATH, inline="always")
 
 prange = numba.prange

@@ -45,14 +45,14 @@ _SINGULAR = 1e-8
 _CHUNK = 64
 
 
-@jit_inline
+@jit
 def mirror_body_force(gravity, px, py, pz):
     """The body force a wall's hydrostatic mirror holds: not along a periodic axis, where a
     periodic pressure has no mean gradient and the walls' friction carries it (a channel)."""
     return 0.0 if px else gravity[0], 0.0 if py else gravity[1], 0.0 if pz else gravity[2]
 
 
-@jit_inline
+@jit
 def fluid_in_reach(c, fluid_before, run_first, run_last, run_count):
     """Whether any fluid particle lies in the cells around cell ``c``.
 
@@ -65,7 +65,7 @@ def fluid_in_reach(c, fluid_before, run_first, run_last, run_count):
     return False
 
 
-@jit_inline
+@jit
 def _solve_small(a, b, n):
     """Solve ``a[:n, :n] x = b[:n, :]`` in place by Gaussian elimination with partial
     pivoting; returns False when a pivot falls below ``_SINGULAR`` times the largest."""
@@ -356,7 +356,7 @@ def _ghost_rows(first, last, ps, grid, nb, phys, v):
         ghost_fitted[i] = 1
 
 
-@jit_inline
+@jit
 def _poly_basis(x, y, z, dim, out):
     """Monomials of degree 1 and 2 without the constant: x, y, (z), x^2, xy, y^2, (xz, yz, z^2)."""
     if dim == 2:

@@ -276,7 +276,7 @@ _CORRECTED = 0.4
 _PLAIN = 0.2
 
 
-@jit_inline
+@jit
 def set_identity(kcorr, i):
     """Row ``i`` of the correction tensors to the identity (the plain kernel)."""
     kcorr[i, 0] = 1.0
@@ -287,7 +287,7 @@ def set_identity(kcorr, i):
     kcorr[i, 5] = 0.0
 
 
-@jit_inline
+@jit
 def correction_tensor(mxx, myy, mzz, mxy, mxz, myz, dim):
     """Bonet & Lok (1999) kernel-gradient correction ``B = M^-1`` of the moment
     ``M = -sum_j V_j F_ij r_ij (x) r_ij`` (the identity for a complete kernel sum; the
@@ -318,7 +318,7 @@ def correction_tensor(mxx, myy, mzz, mxy, mxz, myz, dim):
     return w * ixx + v, w * iyy + v, w * izz + v, w * ixy, w * ixz, w * iyz
 
 
-@jit_inline
+@jit
 def symmetric_cofactors(axx, ayy, azz, axy, axz, ayz):
     """The cofactors of a symmetric 3x3 matrix, (xx, yy, zz, xy, xz, yz), and its determinant:
     ``A^-1 = C / det`` (the engine's one 3x3 inverse)."""
@@ -331,7 +331,7 @@ def symmetric_cofactors(axx, ayy, azz, axy, axz, ayz):
     return cxx, cyy, czz, cxy, cxz, cyz, axx * cxx + axy * cxy + axz * cxz
 
 
-@jit_inline
+@jit
 def _symmetric_inverse(axx, ayy, azz, axy, axz, ayz):
     """The inverse of a symmetric 3x3 matrix, as (xx, yy, zz, xy, xz, yz)."""
     cxx, cyy, czz, cxy, cxz, cyz, det = symmetric_cofactors(axx, ayy, azz, axy, axz, ayz)
@@ -339,7 +339,7 @@ def _symmetric_inverse(axx, ayy, azz, axy, axz, ayz):
     return cxx * inv_det, cyy * inv_det, czz * inv_det, cxy * inv_det, cxz * inv_det, cyz * inv_det
 
 
-@jit_inline
+@jit
 def _smallest_eigenvalue(axx, ayy, azz, axy, axz, ayz):
     """The smallest eigenvalue of a symmetric 3x3 matrix (the trigonometric closed form,
     Smith 1961)."""
@@ -357,7 +357,7 @@ def _smallest_eigenvalue(axx, ayy, azz, axy, axz, ayz):
     return q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
 
 
-@jit_inline
+@jit
 def corrected_gradient(gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz, kcorr, i):
     """``G B_i`` for a gradient summed with the plain kernel (``g_ab = d v_a / d x_b``;
     ``B`` symmetric, so replacing ``grad W`` by ``B grad W`` multiplies on the right)."""
@@ -380,7 +380,7 @@ _QUADRATIC = 1e-3
 _LINEAR = 5e-4
 
 
-@jit_inline
+@jit
 def quadratic_row_gradient(i, gxx, gxy, gyx, gyy, pos, vel, mass, rho, nbr, nbr_f, nbr_n, periodic, length, kcorr,
                            h2):
     """:func:`quadratic_gradient` of the velocity ``vel`` at fluid row ``i``, its moments summed
@@ -436,7 +436,7 @@ def quadratic_row_gradient(i, gxx, gxy, gyx, gyy, pos, vel, mass, rho, nbr, nbr_
                               (rxxxx, rxxxy, rxxyy, rxyyy, ryyyy), (suxx, suxy, suyy), (svxx, svxy, svyy), h2)
 
 
-@jit_inline
+@jit
 def quadratic_gradient(gxx, gxy, gyx, gyy, kcorr, i, mxx, myy, mxy, q, r, su, sv, h2):
     """The 2D velocity gradient of a quadratic weighted least-squares fit (exact for
     quadratic fields), from the linear fit's ``G B_i`` (:func:`corrected_gradient`).
@@ -491,7 +491,7 @@ def quadratic_gradient(gxx, gxy, gyx, gyy, kcorr, i, mxx, myy, mxy, q, r, su, sv
     return ux, uy, vx, vy
 
 
-@jit_inline
+@jit
 def _curvature_corrected(gx, gy, s, a, k, ci, w):
     """One velocity component of :func:`quadratic_gradient`: ``H = w C^-1 (S - A^T g1)``,
     then ``g = g1 - K H``; ``a`` and ``k`` the rows of ``A`` and ``K`` (x then y), ``ci`` the
@@ -505,7 +505,7 @@ def _curvature_corrected(gx, gy, s, a, k, ci, w):
     return gx - (k[0] * h0 + k[1] * h1 + k[2] * h2), gy - (k[3] * h0 + k[4] * h1 + k[5] * h2)
 
 
-@jit_inline
+@jit
 def correction_times(kcorr, i, rx, ry, rz):
     """``B_i r`` (the identity's rows give ``r``: walls, and fluid rows without the correction)."""
     return (kcorr[i, 0] * rx + kcorr[i, 3] * ry + kcorr[i, 4] * rz,
@@ -513,7 +513,7 @@ def correction_times(kcorr, i, rx, ry, rz):
             kcorr[i, 4] * rx + kcorr[i, 5] * ry + kcorr[i, 2] * rz)
 
 
-@jit_inline
+@jit
 def pair_correction(kcorr, i, j, fluid_j, rx, ry, rz):
     """The corrected pair direction ``g = (B_i + B_j)/2 r_ij`` (so ``F_ij g`` replaces
     ``grad_i W_ij`` with a factor symmetric in ``i, j``: momentum stays conserved and the
@@ -551,7 +551,7 @@ _RATIO_HI = 2.0
 _PREDICTED_MIN = 0.1
 
 
-@jit_inline
+@jit
 def pair_viscosity(mean, eta_i, eta_j):
     """The pair viscosity of the Morris term as twice a mean of ``eta_i`` and ``eta_j``:
     the sum ``eta_i + eta_j`` (Morris et al. 1997), ``4 eta_i eta_j / (eta_i + eta_j)``
@@ -567,7 +567,7 @@ def pair_viscosity(mean, eta_i, eta_j):
     return eta_i + eta_j
 
 
-@jit_inline
+@jit
 def pair_shear_rate_viscosity(law, law_params, thermal, temperature, stress_t, shear_rate, eta, i, j, rx, ry, rz,
                               dux, duy, duz):
     """Twice the law's viscosity at the pair's shear rate (``viscosity_mean = pair_shear_rate``).
@@ -615,7 +615,7 @@ def pair_shear_rate_viscosity(law, law_params, thermal, temperature, stress_t, s
     return 2.0 * viscosity_at(law, law_params, thermal, temperature, g)
 
 
-@jit_inline
+@jit
 def deformation_intensity(gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz):
     """``|D| = sqrt(tr(D D) / 2)`` with ``D = grad v + grad v^T`` (``g_ab = d v_a / d x_b``)."""
     dxx = 2.0 * gxx
@@ -627,7 +627,7 @@ def deformation_intensity(gxx, gxy, gxz, gyx, gyy, gyz, gzx, gzy, gzz):
     return math.sqrt(0.5 * (dxx * dxx + dyy * dyy + dzz * dzz) + dxy * dxy + dxz * dxz + dyz * dyz)
 
 
-@jit_inline
+@jit
 def minimum_image(rx, ry, rz, px, py, pz, lx, ly, lz):
     """The separation wrapped to its nearest periodic image on the periodic axes (each at
     least 3 h long, so for neighbours the image is unique)."""

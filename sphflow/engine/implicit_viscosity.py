@@ -106,7 +106,7 @@ from sphflow.engine.rheology import viscosity_at
 from sphflow.engine.state import AcousticViscousSolver, NoViscousSolver
 
 
-@jit_inline
+@jit
 def _row_gradient(i, nbr, nbr_n, pair_w, x, three_d, corrected, kcorr):
     """``(grad x)_i = sum_j (x_j - x_i) (x) w_ij`` over a fluid row's neighbour list, with the
     pair weights ``w_ij = V_j F_ij r_ij`` of :func:`_pair_coefficients` (times ``B_i`` with
@@ -184,7 +184,7 @@ FAILED_RESIDUAL = 1e3
 PICARD_SHORT_STEP = 0.25
 
 
-@jit_inline
+@jit
 def _mirror_ratio(rx, ry, rz, sx, sy, sz):
     """``beta = d_w / d_i`` of a fluid-wall pair (Morris et al. 1997): the wall particle's
     distance to its surface over the fluid particle's (``r = x_i - x_w``, ``s`` the

@@ -70,7 +70,7 @@ from sphflow.engine.status import (DENSITY_LIMIT, LIMIT_COURANT, LIMIT_FORCE, LI
 _LARGEST = 1.7976931348623157e308
 
 
-@jit_inline
+@jit
 def _finite(x):
     return abs(x) <= _LARGEST
 
@@ -268,7 +268,7 @@ def scan_fluid(pos, vel, acc, rho, eta, kind, rho0, walls_eta, pair_corrected, k
     return vmax, amax, emax * bmax, dmax, bad
 
 
-@jit_inline
+@jit
 def _largest_row_sum(kcorr, i):
     """``max_a sum_b |B_ab|`` of row ``i``'s correction tensor (xx, yy, zz, xy, xz, yz)."""
     xy = abs(kcorr[i, 3])
@@ -296,7 +296,7 @@ def find_offender(pos, vel, acc, rho, eta, kind, rho0, max_dev, c0):
     return -1, 0
 
 
-@jit_inline
+@jit
 def time_step(vmax, amax, emax, h, c0, rho0, factor, sound, gmin, visc_factor, force_factor, thermal_dt, viscous):
     """The governing limit and its step: ``sound`` (WCSPH) ``factor h / (c0 + |v|max)``, else the
     incompressible solvers' Courant limit ``factor h / |v|max``; the force limit on ``max(|a|max,

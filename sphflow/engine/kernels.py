@@ -61,7 +61,7 @@ KERNELS: dict[str, Kernel] = {
 }
 
 
-@jit_inline
+@jit
 def kernel_shape(kid, dim, q):
     """``f(q)``, the kernel shape on ``q = r/h`` (zero for ``q >= 1``)."""
     if q >= 1.0:
@@ -82,7 +82,7 @@ def kernel_shape(kid, dim, q):
     return 0.25 * b * b * b
 
 
-@jit_inline
+@jit
 def kernel_gradient_shape(kid, dim, q):
     """``g(q) = f'(q) / q``, finite at ``q = 0`` (zero for ``q >= 1``)."""
     if q >= 1.0:

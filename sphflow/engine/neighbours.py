@@ -94,7 +94,7 @@ def _run_table(ncell, periodic, length, reach):
     return first, last, shift, count
 
 
-@jit_inline
+@jit
 def _wrap(j, n, periodic, length, reach):
     """Cell index along one axis after wrapping, and the image shift; -1 if off the grid."""
     if j < 0:
@@ -108,13 +108,13 @@ def _wrap(j, n, periodic, length, reach):
     return j, 0.0
 
 
-@jit_inline
+@jit
 def wrap(x, lo, length):
     """A coordinate wrapped into ``[lo, lo + length)`` (a periodic axis)."""
     return lo + (x - lo) % length
 
 
-@jit_inline
+@jit
 def cell_of_point(x, y, z, lo, inv_cell, ncell):
     """Cell index of a point, or -1 off the grid (also for NaN); a point on the upper
     face (within round-off) belongs to the last cell. Wrap periodic axes first."""

@@ -146,7 +146,7 @@ def free_surface(rho_sum, kind, threshold, rho0, rho, p, free):
             free[i] = 0.0
 
 
-@jit_inline
+@jit
 def _mirror_rate(gx, gy, gz, dt, vel, v_start, to_surface, i, j, rx, ry, rz):
     """ISPH's wall condition for fluid ``i`` and wall ``j``: ``p_i - p_w = rho0 q / dt`` with
     ``q = dt g . r_iw + min((v_i(t) - v_w) . n, 0) (n . r_iw)``: the body force (Adami et al.'s
@@ -289,7 +289,7 @@ def gradient_correction(ps, grid, nb, phys, kc):
         kc[i, 5] = byz
 
 
-@jit_inline
+@jit
 def _solve_sym3(axx, ayy, azz, axy, axz, ayz, bx, by, bz):
     """``A^-1 b`` for a symmetric 3x3 ``A`` (:func:`sphflow.engine.forces.symmetric_cofactors`);
     (0, 0, 0, False) when ``A`` is (nearly) singular."""
