@@ -345,11 +345,21 @@ class Case:
 _CACHE: dict[str, Case] = {}
 
 
+def _case(name: str) -> Case:
+    if name not in _CACHE:
+        _CACHE[name] = Case(name)
+    return _CACHE[name]
+
+
 @pytest.fixture(params=list(CASES), scope="module")
 def case(request) -> Case:
-    if request.param not in _CACHE:
-        _CACHE[request.param] = Case(request.param)
-    return _CACHE[request.param]
+    return _case(request.param)
+
+
+@pytest.fixture(params=[name for name, spec in CASES.items() if spec[4]], scope="module")
+def heat_case(request) -> Case:
+    """The cases with the heat model."""
+    return _case(request.param)
 
 
 def assert_close(engine, reference, what, rows=None):
@@ -769,10 +779,10 @@ def test_accelerations(case):
             assert reference_nested_share(case, out["eta"]).min() < 0.99
 
 
-def test_heat_rates(case):
+def test_heat_rates(heat_case):
     """Conduction over fluid and fixed-temperature walls (ghost temperatures) and the ambient exchange."""
-    if not case.heat_on:
-        pytest.skip("isothermal case")
+    case = heat_case
+    assert case.heat_on
     out = case.out
     rho = np.where(case.fluid, case.rho_in, out["rho"])
     dtemp = reference_heat(case, rho, out["tghost"])
