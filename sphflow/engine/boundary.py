@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from sphflow.engine._jit import jit, jit_inline, pjit, prange
+from sphflow.engine._jit import jit, pjit, prange
 from sphflow.engine.kernels import kernel_shape
 from sphflow.engine.neighbours import cell_of_point, wrap
 from sphflow.engine.arrays import FLUID, WALL
@@ -194,8 +194,8 @@ def wall_ghost_velocity(ps, grid, nb, phys, v):
     walls was 2.8 % short at 40 particles across). Other rows copy ``temp``.
     """
     n = ps.pos.shape[0]
-    # the rows in chunks, each a call of the serial _ghost_rows: a small parallel loop compiles in a
-    # fraction of the time of one holding the whole fit (and a chunk allocates its matrices once)
+    # the rows in chunks, each a call of the serial _ghost_rows, which allocates its fit matrices
+    # once per chunk (np.zeros inside the parallel loop allocated four arrays per wall row per step)
     chunks = (n + _CHUNK - 1) // _CHUNK
     for c in prange(chunks):
         _ghost_rows(c * _CHUNK, min(n, (c + 1) * _CHUNK), ps, grid, nb, phys, v)

@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 
 
-from sphflow.engine._jit import jit, jit_inline, pjit, prange
+from sphflow.engine._jit import jit, pjit, prange
 from sphflow.engine.boundary import fluid_in_reach
 from sphflow.engine.kernels import kernel_gradient_shape
 from sphflow.engine.arrays import FLUID

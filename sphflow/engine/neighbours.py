@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sphflow.engine._jit import jit, jit_inline
+from sphflow.engine._jit import jit
 from sphflow.engine.state import Grid
 
 CELLS_PER_H = 2
