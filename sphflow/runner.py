@@ -29,7 +29,7 @@ from sphflow.engine.stepper import step_until
 from sphflow.engine.neighbours import make_grid
 from sphflow.particles import build_particles
 from sphflow.engine.rheology import thermal_parameters
-from sphflow.numerics import resolve
+from sphflow.numerics import largest_viscosity, resolve
 from sphflow.spec import Scenario
 from sphflow.engine.state import (
     EXPLICIT, IMPLICIT, VISCOSITY_SOLVERS, AcousticPressureSolver, AcousticViscousSolver, Controls, Grid, Neighbours,
@@ -138,6 +138,7 @@ class RunSummary:
     pressure_solves: int = 0  # incompressible pressure solves (one a step)
     pressure_iterations: int = 0  # their Jacobi iterations, all together
     pressure_error: float = 0.0  # largest average density error reached by a solve
+    compression: float = 0.0  # ISPH: the largest compression of the summation density after a step
     frames: int = 0
     status: str = run_status.RUNNING
     failure_reason: str = ""
@@ -160,6 +161,7 @@ class RunSummary:
             "pressure_iterations": self.pressure_iterations,
             "pressure_iterations_per_step": self.pressure_iterations / max(self.pressure_solves, 1),
             "pressure_density_error_max": self.pressure_error,
+            "compression_max": self.compression,
         }
         for name, count in self.limit_counts.items():
             out[f"steps_limited_by_{name}"] = count
@@ -340,7 +342,11 @@ class Simulation:
         err = float(self.log.pressure_error[0])
         self.log.pressure_error[0] = 0.0
         self._pressure_error_max = max(getattr(self, "_pressure_error_max", 0.0), err)
-        return {"pressure_iterations": di / ds if ds else 0.0, "density_error": err}
+        largest, mean = (float(c) for c in self.log.compression)
+        self.log.compression[:] = 0.0
+        self._compression_max = max(getattr(self, "_compression_max", 0.0), largest)
+        return {"pressure_iterations": di / ds if ds else 0.0, "density_error": err, "compression_max": largest,
+                "compression_mean": mean}
 
     def _governing_limit(self) -> int:
         since = self.log.limit_counts - self._counts_at_frame
@@ -425,6 +431,13 @@ def _force_scale(s: Scenario, d: Derived) -> float:
     return max(d.reference_viscosity / s.material.rho0 * d.reference_speed / d.reference_length**2, 1e-300)
 
 
+def _first_implicit_step(s: Scenario, d: Derived) -> float:
+    """The implicit step's first time-error limit [s]: the explicit viscous limit at the law's largest
+    viscosity (the first step has no error estimate; the controller grows the steps from it)."""
+    eta = largest_viscosity(s, d)
+    return s.numerics.viscous_dt_factor * d.h**2 * s.material.rho0 / eta if eta > 0.0 else math.inf
+
+
 def _viscous_solver(s: Scenario, d: Derived, st: Particles) -> ViscousSolver | NoViscousSolver:
     """The implicit viscous step's settings and work arrays (none in explicit runs)."""
     num = s.numerics
@@ -443,18 +456,25 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles) -> ViscousSolver | N
                     # a second solve only at steps the flow sets (not at a much shorter thermal step)
                     "picard_short": PICARD_SHORT_STEP,
                     "picard_step": np.array([picard], np.int64)}
+    tr_bdf2 = num.implicit_time_scheme == "tr_bdf2"
+    # the theta scheme's steps under the time-error control (TR-BDF2 has none; a tolerance of 1 turns it off)
+    controlled = not tr_bdf2 and num.implicit_time_tolerance < 1.0
     return record(
-        mode=mode, tr_bdf2=num.implicit_time_scheme == "tr_bdf2",
+        mode=mode, tr_bdf2=tr_bdf2,
         theta=float(num.implicit_theta),
         stiffness_ratio=morris_stiffness_ratio(num.kernel, s.dim, num.h_over_dx),
         tolerance=float(num.implicit_tolerance),
         force_scale=_force_scale(s, d), fluid_mass=float(st.mass[fluid].sum()),
         max_iterations=int(num.implicit_max_iterations), picard_iterations=picard,
         picard_tolerance=float(num.picard_tolerance), wall_passes=int(num.implicit_wall_passes),
+        time_tolerance=float(num.implicit_time_tolerance) if controlled else math.inf,
+        velocity_scale=float(d.reference_speed),
         **{name: np.zeros((rows, 3)) for name in ("x", "r", "z", "p", "q", "b", "c", "vstar", "a_old", "guess")},
         tg=np.zeros((rows, 9)), diag=np.zeros(rows), morris_diag=np.zeros(rows), mirror=np.zeros(rows),
         nested_sum=np.zeros((rows, 3)), theta_step=np.ones(1),
-        previous=np.array([-10.0, 0.0, -10.0, 0.0]), **acoustic,
+        previous=np.array([-10.0, 0.0, -10.0, 0.0]), v_in=np.zeros((rows, 3)),
+        error_dt=np.array([_first_implicit_step(s, d) if controlled else math.inf]),
+        **acoustic,
     )
 
 
@@ -726,6 +746,7 @@ def _frames(scenario: Scenario, sim: Simulation, path: Path, progress, wall0: fl
         summary.pressure_solves = int(sim.log.pressure_solves[0])
         summary.pressure_iterations = int(sim.log.pressure_iterations[0])
         summary.pressure_error = max(getattr(sim, "_pressure_error_max", 0.0), float(sim.log.pressure_error[0]))
+        summary.compression = max(getattr(sim, "_compression_max", 0.0), float(sim.log.compression[0]))
         summary.smallest_dt_limit = LIMIT_NAMES[int(sim.log.smallest_limit[0])] if sim.log.smallest_limit[0] >= 0 else ""
         summary.frames = writer.frames_written
         writer.finish(summary.as_attributes())

@@ -700,6 +700,10 @@ class Numerics(BaseModel):
     implicit_tolerance: float = Field(
         default=1e-5, gt=0.0, le=1e-1, description="Implicit viscous step: CG residual (rms acceleration) over the force scale [-], (0, 0.1].",
     )
+    implicit_time_tolerance: float = Field(
+        default=1e-5, gt=0.0, le=1.0,
+        description="Implicit theta step: local time error per step, rms over the fluid, over the reference speed [-], (0, 1], 1: off; default from the channel start-ups (docs/numerics.md).",
+    )
     implicit_max_iterations: int = Field(
         default=2000, ge=1, le=100_000, description="Implicit viscous step: conjugate-gradient iterations per solve [-], 1 to 1e5."
     )

@@ -17,7 +17,7 @@ Schema (``featureType = "trajectory"``):
   (incompressible pressure solver: Jacobi iterations per step and the largest average
   density error reached since the previous frame; 0 for WCSPH), ``dt_limit`` (the time-step
   limit that governed most steps since the previous frame; ``flag_meanings`` "none sound
-  viscous force thermal courant"), ``dt_min`` [s] and ``dt_min_limit`` (the smallest step
+  viscous force thermal courant time_error"), ``dt_min`` [s] and ``dt_min_limit`` (the smallest step
   the limits set since the previous frame, and which limit set it), ``dt_mean`` [s] (the
   frame interval over the steps taken in it); ``dt`` is the last step, the one shortened to
   land on the frame time;
@@ -59,7 +59,8 @@ from sphflow.engine.status import LIMIT_NAMES
 CONVENTIONS = "CF-1.10"
 # per-frame scalars every frame dict carries besides the particle variables
 FRAME_SCALARS = ("time", "step", "dt", "kinetic_energy", "max_speed", "dt_limit", "dt_min", "dt_min_limit",
-                 "dt_mean", "viscous_iterations", "viscous_residual", "pressure_iterations", "density_error")
+                 "dt_mean", "viscous_iterations", "viscous_residual", "pressure_iterations", "density_error",
+                 "compression_max", "compression_mean")
 
 # one lock for every netCDF4 / HDF5 call in this process (re-entrant: a reader may call another)
 NC_LOCK = threading.RLock()
@@ -161,6 +162,12 @@ class TrajectoryWriter:
                     ("density_error", "f8",
                      "largest average density error mean(max(rho - rho0, 0)) / rho0 reached by the incompressible "
                      "pressure solves since the previous frame (0: WCSPH)", "1"),
+                    ("compression_max", "f8",
+                     "largest compression max(rho_sum / rho_lattice - 1, 0) of the summation density after a step "
+                     "since the previous frame (ISPH; 0: the other solvers)", "1"),
+                    ("compression_mean", "f8",
+                     "largest mean over the fluid of that compression after a step since the previous frame "
+                     "(ISPH; 0: the other solvers)", "1"),
                 ):
                     v = nc.createVariable(name, dtype, ("time",))
                     v.setncatts({"long_name": long_name, "units": units})

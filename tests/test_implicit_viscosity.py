@@ -59,7 +59,8 @@ def _couette_runs(wall_velocity, across, t_end, runs, **kw):
     return errs
 
 
-THETA_ONE_PASS = {"implicit_time_scheme": "theta", "implicit_wall_passes": 1}
+# the theta scheme with one wall pass and without its time-error control: the steps the sound limit sets
+THETA_ONE_PASS = {"implicit_time_scheme": "theta", "implicit_wall_passes": 1, "implicit_time_tolerance": 1.0}
 
 
 def test_couette_start_up_at_every_frame():

@@ -168,3 +168,38 @@ def test_isph_pressure_clamp_keeps_tension_out():
         assert np.all(np.abs(rel) < 0.20)
     assert runs[True] >= 0.0
     assert runs[False] < -1000.0 * 9.81 * 2 * a
+
+
+def test_isph_reports_the_compression_its_steps_leave():
+    """The compression a step leaves, ``max(rho_sum / rho_lattice - 1, 0)`` of the summation
+    density at the positions after its drift (largest and mean over the fluid, as SPlisHSPlasH's
+    DFSPH measures its own), recomputed here with a k-d tree: the engine's record after the next
+    step's start equals it to round-off, step by step through the a/10 dam break's collapse."""
+    from scipy.spatial import cKDTree
+
+    from sphflow.engine.arrays import FLUID
+    from sphflow.engine.kernels import kernel_value
+    from sphflow.runner import Simulation
+
+    a = 0.05715
+    s = sphflow.scenes.dam_break(column_width=a, dx=a / 10, t_end=1.0, output_interval=1.0, pressure_solver="isph")
+    sim = Simulation(s)
+    lattice, h = sim.pressure_solver.lattice_density, sim.physics.h
+    seen = 0.0
+    for _ in range(40):
+        sim.advance(s.t_end, 1)
+        st = sim.state
+        pos = st.pos[:, :2]
+        pairs = cKDTree(pos).query_pairs(h, output_type="ndarray")
+        w = kernel_value(s.numerics.kernel, 2, np.linalg.norm(pos[pairs[:, 0]] - pos[pairs[:, 1]], axis=1), h)
+        rho = st.mass * kernel_value(s.numerics.kernel, 2, np.zeros(1), h)[0]
+        np.add.at(rho, pairs[:, 0], st.mass[pairs[:, 1]] * w)
+        np.add.at(rho, pairs[:, 1], st.mass[pairs[:, 0]] * w)
+        c = np.maximum(rho[st.kind == FLUID] / lattice - 1.0, 0.0)
+        sim.log.compression[:] = 0.0
+        steps = sim.steps
+        sim.advance(s.t_end, 1)
+        assert sim.steps == steps + 1
+        np.testing.assert_allclose(sim.log.compression, [c.max(), c.mean()], rtol=1e-9, atol=1e-15)
+        seen = max(seen, c.max())
+    assert seen > 0.0  # the collapse compresses the column's foot

@@ -64,7 +64,7 @@ def test_per_frame_step_records(tmp_nc):
     s = _tiny_tank(output_interval=0.004)
     ds = sphflow.run(s, output=tmp_nc)
     assert np.isnan(ds.dt_min.values[0]) and np.isnan(ds.dt_mean.values[0]) and ds.dt_min_limit.values[0] == -1
-    assert ds.dt_min_limit.attrs["flag_meanings"] == "none sound viscous force thermal courant"
+    assert ds.dt_min_limit.attrs["flag_meanings"] == "none sound viscous force thermal courant time_error"
     sound = s.numerics.cfl * ds.attrs["derived_h"] / ds.attrs["derived_sound_speed"]
     np.testing.assert_allclose(ds.dt_min.values[1:], sound, rtol=0.01)
     assert np.all(ds.dt_min_limit.values[1:] == 0) and np.all(ds.dt_limit.values[1:] == 0)

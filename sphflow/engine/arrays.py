@@ -54,6 +54,9 @@ PARTICLE_ARRAYS: tuple[ParticleArray, ...] = (
     ParticleArray("vel_prev2", 3, "f8", "m s-1",
                   "velocity at the start of the step before the previous one (the same)",
                   CARRIED_WITH_IMPLICIT),
+    ParticleArray("visc_acc", 3, "f8", "m s-2",
+                  "the last implicit step's viscous acceleration (v(t + dt) - v*) / dt (its time-error estimate)",
+                  CARRIED_WITH_IMPLICIT),
     # rates and derived per-particle quantities, recomputed every step
     ParticleArray("acc", 3, "f8", "m s-2", "dv/dt"),
     ParticleArray("drho", 0, "f8", "kg m-3 s-1", "drho/dt"),

@@ -104,6 +104,7 @@ from sphflow.engine.forces import (MORRIS_FULL, corrected_gradient, deformation_
 from sphflow.engine.arrays import FLUID
 from sphflow.engine.rheology import viscosity_at
 from sphflow.engine.state import AcousticViscousSolver, NoViscousSolver
+from sphflow.engine.status import LIMIT_TIME_ERROR
 
 
 @jit
@@ -933,6 +934,76 @@ TR_BDF2_GAMMA = 2.0 - math.sqrt(2.0)
 TR_BDF2_W = 1.0 / (TR_BDF2_GAMMA * (2.0 - TR_BDF2_GAMMA))
 
 
+# the time-error controller (:func:`_control_time_error`): the next step from this one's estimate
+ERROR_SAFETY = 0.9
+ERROR_SHRINK = 0.2  # the next step at least this share of the step taken
+ERROR_GROWTH = 2.0  # and at most this factor over the last step the estimate allowed
+
+
+@pjit
+def _viscous_acceleration_change(kind, mass, vel, v_in, visc_acc, inv_dt, valid):
+    """``a_i = (v_i(t + dt) - v*_i) / dt`` into ``visc_acc`` on fluid rows; returns
+    ``sum_i m_i |a_i - a_i(last step)|^2`` (0 unless ``valid``: the last step solved too)."""
+    s = 0.0
+    for i in prange(kind.shape[0]):
+        if kind[i] != FLUID:
+            continue
+        d = 0.0
+        for a in range(3):
+            an = (vel[i, a] - v_in[i, a]) * inv_dt
+            da = an - visc_acc[i, a]
+            d += da * da
+            visc_acc[i, a] = an
+        if valid:
+            s += mass[i] * d
+    return s
+
+
+@jit_inline
+def _control_time_error(ps, vs, dt):
+    """Backward Euler's local time error and the next step it allows (``vs.error_dt``).
+
+    The step's viscous acceleration is ``a(t + dt) = (v(t + dt) - v*) / dt``; its local error
+    is ``dt^2 / 2 da/dt``, estimated from the last step's ``a(t)`` as ``e_i = dt / 2 |a_i(t + dt)
+    - a_i(t)|`` (the difference of two consecutive implicit accelerations, not of ``a`` at
+    ``v(t)``: a stiff mode the step damps leaves no trace in it). Its mass-weighted rms over
+    the fluid, over ``time_tolerance * velocity_scale``, is ``err``; the next step is
+    ``dt * ERROR_SAFETY / sqrt(err)`` (``e ~ dt^2``), between ``ERROR_SHRINK dt`` and
+    ``ERROR_GROWTH`` times the last one. A step is never redone: the estimate sets the next, and
+    the first step, which has no estimate, is the one ``vs.error_dt`` starts with (the runner's:
+    the explicit viscous limit), from which the steps grow."""
+    previous = vs.previous
+    valid = previous[2] == previous[0] - 1.0
+    s = _viscous_acceleration_change(ps.kind, ps.mass, ps.vel, vs.v_in, ps.visc_acc, 1.0 / dt, valid)
+    if not valid:
+        return
+    error = 0.5 * dt * math.sqrt(s / vs.fluid_mass) / (vs.time_tolerance * vs.velocity_scale)
+    step = math.inf
+    if error > 0.0:
+        step = dt * max(ERROR_SHRINK, ERROR_SAFETY / math.sqrt(error))
+    vs.error_dt[0] = min(step, ERROR_GROWTH * vs.error_dt[0])
+
+
+def time_error_limit(vs, dt, limit):
+    """``(dt, limit)`` shortened to the step the implicit theta scheme's time-error estimate allows
+    (:func:`_control_time_error`, limit ``time_error``); unchanged for an explicit run."""
+    raise NotImplementedError("called from compiled code only")
+
+
+@overload(time_error_limit)
+def _time_error_limit_for(vs, dt, limit):
+    if isinstance(vs, types.BaseNamedTuple) and vs.instance_class is NoViscousSolver:
+        def unchanged(vs, dt, limit):
+            return dt, limit
+        return unchanged
+
+    def limited(vs, dt, limit):
+        if vs.error_dt[0] < dt:
+            return vs.error_dt[0], LIMIT_TIME_ERROR
+        return dt, limit
+    return limited
+
+
 @jit_inline
 def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     """The implicit step for the viscous force, after the non-viscous kicks.
@@ -960,6 +1031,10 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
     x = vs.x
     guess = vs.guess
     n = vel.shape[0]
+    v_in = vs.v_in
+    for i in range(n):
+        for a in range(3):
+            v_in[i, a] = vel[i, a]
     largest_diagonal = _pair_coefficients(ps, grid, nb, phys, vs)
     _extrapolate(ps, vs, dt, float(log.limit_counts.sum()))
     if not vs.tr_bdf2:
@@ -975,6 +1050,7 @@ def implicit_viscous_step(ps, grid, nb, phys, vs, dt, log):
             theta = max(theta, (stiffness - 1.0 - RINGING) / (stiffness * (1.0 + RINGING)))
         failed = _solve(ps, grid, nb, phys, vs, dt, theta, log)
         log.viscous_solves[0] += 1
+        _control_time_error(ps, vs, dt)
         return failed
     h = 0.5 * TR_BDF2_GAMMA * dt
     s = h / dt

@@ -132,6 +132,20 @@ def summation_density(ps, grid, nb, phys, sigma, rho_sum):
 
 
 @pjit
+def _compression(rho_sum, kind, inv_lattice):
+    """The compression the summation density shows, ``max(rho_sum_i / rho_lattice - 1, 0)`` over
+    fluid rows: (largest, sum)."""
+    largest = 0.0
+    total = 0.0
+    for i in prange(rho_sum.shape[0]):
+        if kind[i] == FLUID:
+            c = max(rho_sum[i] * inv_lattice - 1.0, 0.0)
+            largest = max(largest, c)
+            total += c
+    return largest, total
+
+
+@pjit
 def free_surface(rho_sum, kind, threshold, rho0, rho, p, free):
     """Flag the free surface, ``rho_sum < threshold`` (the kernel sum short of the lattice's):
     those rows take ``p = 0`` and ``rho = rho0`` (ISPH's Dirichlet condition, Shao & Lo 2003);
@@ -800,6 +814,11 @@ def isph_body(ps, grid, nb, phys, heat, ctl, vs, pv, log, dt, last, implicit, vm
         return largest, False
     # the free surface by the kernel sum; the sum also measures compression
     summation_density(ps, grid, nb, phys, pv.kernel_sigma, pv.rho_sum)
+    # the compression the last step left (the step's result: the positions after its drift), as
+    # SPlisHSPlasH's DFSPH measures its own: the largest and the mean over the fluid
+    largest_c, total_c = _compression(pv.rho_sum, kind, 1.0 / pv.lattice_density)
+    log.compression[0] = max(log.compression[0], largest_c)
+    log.compression[1] = max(log.compression[1], total_c / max(fluid_count, 1))
     free_surface(pv.rho_sum, kind, pv.free_surface * pv.lattice_density, phys.rho0, ps.rho, ps.p, pv.free)
     heat_step(heat, ps, grid, nb, dt)
     # non-pressure forces (the pressure zeroed for pass B, the previous one kept aside)

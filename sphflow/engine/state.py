@@ -187,6 +187,9 @@ class StepLog(NamedTuple):
     pressure_solves: np.ndarray  # (1,) int64 pressure solves so far (incompressible solver)
     pressure_iterations: np.ndarray  # (1,) int64 their conjugate-gradient iterations, all together
     pressure_error: np.ndarray  # (1,) largest average density error reached (reset per frame)
+    # (2,) ISPH: the largest and the mean max(rho_sum / rho_lattice - 1, 0) of the summation density after a
+    # step, the largest of each over the steps since the last frame (reset per frame)
+    compression: np.ndarray
 
     @classmethod
     def start(cls, limits: int) -> "StepLog":
@@ -194,7 +197,7 @@ class StepLog(NamedTuple):
                    np.array([-1], np.int64), np.zeros(1, np.bool_),
                    np.zeros(1, np.bool_), np.zeros(1, np.int64), np.zeros(limits, np.int64),
                    np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1),
-                   np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1))
+                   np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1), np.zeros(2))
 
 
 # viscosity solvers (ViscousSolver.mode)
@@ -225,6 +228,8 @@ class ViscousSolver(NamedTuple):
     picard_iterations: int  # solves per step with eta(|D|) updated in between (1: lagged)
     picard_tolerance: float  # stop the Picard loop when eta changes by less than this, relatively
     wall_passes: int  # solves per step with the ghost velocities refitted in between
+    time_tolerance: float  # the local time error a step may leave: rms over the fluid, relative to velocity_scale
+    velocity_scale: float  # [m/s] the flow's reference speed U
     x: np.ndarray  # (n, 3) the iterate [m/s]
     r: np.ndarray  # (n, 3) residual
     z: np.ndarray  # (n, 3) preconditioned residual
@@ -242,6 +247,8 @@ class ViscousSolver(NamedTuple):
     nested_sum: np.ndarray  # (n, 3) sum_j of the nested divergence's pair vectors
     theta_step: np.ndarray  # (1,) the theta of this step
     previous: np.ndarray  # (4,) the last solve's step number (the limit counts' sum) and dt, the one before's
+    v_in: np.ndarray  # (n, 3) the velocity entering the step (v*)
+    error_dt: np.ndarray  # (1,) the step the time-error estimate allows next [s] (inf: none)
 
 
 # implicit WCSPH's viscous-solver record: ViscousSolver's fields and the acoustic term's. A type

@@ -18,4 +18,5 @@ LIMIT_VISCOUS = 1
 LIMIT_FORCE = 2
 LIMIT_THERMAL = 3
 LIMIT_COURANT = 4  # the incompressible pressure solver's dt <= courant h / |v|max (sphflow.engine.pressure_solver)
-LIMIT_NAMES = ("sound", "viscous", "force", "thermal", "courant")
+LIMIT_TIME_ERROR = 5  # the implicit step's local time-error estimate (sphflow.engine.implicit_viscosity.time_error_limit)
+LIMIT_NAMES = ("sound", "viscous", "force", "thermal", "courant", "time_error")
