@@ -70,17 +70,77 @@ def scenario_from_request(body: SceneRequest | Scenario, loc: list) -> tuple[Sce
     default = type(body.numerics).model_fields["max_steps"].default if isinstance(body, Scenario) else None
     if isinstance(body, Scenario):
         return body, body.numerics.max_steps != default
+    for key, value in body.overrides.items():
+        where = non_finite(value)
+        if where is not None:
+            raise LimitError(422, [*loc, "overrides", key, *where], f"{_number_words(value, where)} is no number: "
+                             "give a finite value", "value_error")
     try:
         s = from_scene(body.scene, dict(body.overrides))
     except ValidationError as err:
+        culprit = _culprit(body, err)
+        if culprit is not None:
+            first = err.errors()[0]["msg"]
+            raise LimitError(422, [*loc, "overrides", culprit], f"with {culprit} = {body.overrides[culprit]!r} "
+                             f"the {body.scene} scene cannot be built: {first}", "value_error") from err
         raise LimitError(422, [], "", "") from err
     except OverrideError as err:
-        raise LimitError(422, [*loc, "overrides", err.key], err.reason, "value_error") from err
+        raise LimitError(422, [*loc, "overrides", err.key], _unknown_key(body.scene, err), "value_error") from err
     except Exception as err:  # noqa: BLE001 - a scene refusing its arguments (e.g. an overflow) is a 422
-        raise LimitError(422, [*loc, "overrides"], f"{type(err).__name__}: {str(err).strip(chr(39))}",
-                         "value_error") from err
+        culprit = _culprit(body, err)
+        raise LimitError(422, [*loc, "overrides", *([culprit] if culprit else [])],
+                         f"{type(err).__name__}: {str(err).strip(chr(39))}", "value_error") from err
     asked = any(k in ("max_steps", "numerics.max_steps") for k in body.overrides)
     return s, asked
+
+
+def non_finite(value, where=()) -> tuple | None:
+    """Where in a JSON value a NaN or an infinity sits (() for the value itself), None if nowhere."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return tuple(where)
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for k, v in items:
+        found = non_finite(v, (*where, k))
+        if found is not None:
+            return found
+    return None
+
+
+def _number_words(value, where: tuple) -> str:
+    """NaN, Infinity or -Infinity, as JSON text spells them."""
+    for k in where:
+        value = value[k]
+    return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+
+
+def _culprit(body: SceneRequest, err: Exception) -> str | None:
+    """The override a scene's refusal comes from, when its message names no key the request wrote:
+    the one without which the scene builds (overrides are dropped one at a time)."""
+    written = set(body.overrides)
+    if isinstance(err, ValidationError):
+        named = [".".join(str(p) for p in e["loc"]) for e in err.errors()]
+        if all(n and any(n == k or n.startswith(k + ".") for k in written) for n in named):
+            return None
+    for key in body.overrides:
+        rest = {k: v for k, v in body.overrides.items() if k != key}
+        try:
+            from_scene(body.scene, rest)
+        except Exception:  # noqa: BLE001 - still refused: not this key alone
+            continue
+        return key
+    return None
+
+
+def _unknown_key(scene: str, err: OverrideError) -> str:
+    """An unknown scene keyword's refusal: the close names, not every name."""
+    import difflib
+
+    from sphflow.overrides import scene_keywords
+
+    close = difflib.get_close_matches(err.key, sorted(scene_keywords(scene)), n=3, cutoff=0.6)
+    hint = f"did you mean {' or '.join(close)}? " if close else ""
+    return (f"not a parameter of the {scene} scene; {hint}GET /scenes lists its parameters, and dotted keys "
+            "(numerics.cfl) set any spec path")
 
 
 def _output_loc(body, loc: list) -> list:
@@ -96,7 +156,7 @@ def scenario_within_limits(settings: Settings, body, loc: list) -> Scenario:
         s, asked_steps = scenario_from_request(body, loc)
     except LimitError as err:
         cause = err.__cause__
-        if isinstance(cause, ValidationError):
+        if isinstance(cause, ValidationError) and not err.loc:  # no culprit named: pydantic's own errors
             raise RequestInvalid(validation_detail(cause, [*loc, "overrides"])) from cause
         raise
     if s.numerics.max_steps > settings.max_steps:
@@ -188,6 +248,11 @@ def admit_sweep(settings: Settings, body: SweepRequest) -> list[tuple[Scenario, 
 
     The point count, then every point's scenario and the sum of their particle bounds are
     checked before any point's particles are built (building is what takes time)."""
+    for key, values in body.grid.items():
+        for i, v in enumerate(values):
+            if isinstance(v, float) and not math.isfinite(v):
+                raise LimitError(422, ["body", "grid", key, i], f"{_number_words(v, ())} is no number: give a finite value",
+                                 "value_error")
     count = math.prod(len(v) for v in body.grid.values())  # before building any point
     if count > settings.max_sweep_points:
         raise LimitError(422, ["body", "grid"], f"{count:,} points; this service takes at most "

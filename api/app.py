@@ -17,7 +17,9 @@ import os
 from fastapi import FastAPI
 
 import sphflow
+from api import openapi
 from api.auth import TokenGate
+from api.body_limit import BodyLimit
 from api.errors import install_handlers
 from api.lifecycle import lifespan
 from api.routes import dashboard, results, runs, service, sweeps
@@ -34,15 +36,15 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
         description="Submit viscoplastic SPH simulations, follow their progress and fetch their results. "
                     "Runs are queued in SQLite and executed by worker processes or a Dask cluster.",
         lifespan=lifespan(settings, store, start_workers=start_workers),
-        # Starlette counts the body as it streams in (chunked uploads too) and answers 413
-        max_body_size=settings.max_request_bytes,
     )
     app.state.settings = settings
     app.state.store = store
     install_handlers(app)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)  # inside the gate: 401 before 413
     app.add_middleware(TokenGate, settings=settings)  # the token before the body (api.auth)
     for group in (service, runs, results, sweeps, dashboard):
         app.include_router(group.router)
+    openapi.install(app, settings)
     return app
 
 

@@ -73,11 +73,31 @@ async def on_service_error(request: Request, err: ServiceError):
     return JSONResponse({"detail": err.msg, "code": err.code}, err.status, headers=err.headers)
 
 
+#: the tags of the run request's union (api.models.RunRequest): pydantic puts them in the error's
+#: location, where the request wrote no such key
+_TAGS = ("scene", "scenario")
+
+
+def untagged(loc: list) -> list:
+    """The location as the request wrote it: without the union's tag after ``body`` or ``body.base``."""
+    at = 2 if loc[:2] == ["body", "base"] else 1
+    if len(loc) > at and loc[0] == "body" and loc[at] in _TAGS:
+        return [*loc[:at], *loc[at + 1:]]
+    return loc
+
+
+def malformed_json(msg: str) -> JSONResponse:
+    return JSONResponse({"detail": f"the body is not valid JSON: {msg}", "code": "request.json"}, 400)
+
+
 async def on_request_invalid(request: Request, err: RequestValidationError):
     # FastAPI's own answer echoes the input, which fails to encode when it holds NaN (a 500)
     detail = []
     for e in err.errors():
-        item = {"type": e["type"], "loc": _loc(e), "msg": e["msg"]}
+        if e["type"] == "json_invalid":
+            at = e["loc"][-1] if e["loc"] else "?"
+            return malformed_json(f"{(e.get('ctx') or {}).get('error', 'decode error')} at position {at}")
+        item = {"type": e["type"], "loc": untagged(_loc(e)), "msg": e["msg"]}
         if "input" in e:
             item["input"] = _jsonable(e["input"])
         detail.append(item)
@@ -93,8 +113,18 @@ def _flat(routes):
             yield route
 
 
+#: FastAPI's words for a body it could not decode (not UTF-8, say)
+_PARSE_ERROR = "There was an error parsing the body"
+
+
 async def on_http_error(request: Request, err: StarletteHTTPException):
     headers = dict(err.headers or {})
+    if err.status_code == 400 and err.detail == _PARSE_ERROR:
+        return malformed_json("it cannot be decoded (JSON is UTF-8 text)")
+    if err.status_code == 413:
+        from api.body_limit import too_large
+
+        return too_large(request.app.state.settings.max_request_bytes)
     if err.status_code == 405:
         # Starlette names the methods of the first route matching the path only
         methods = set()

@@ -251,7 +251,7 @@ def test_token_is_checked_before_the_body(tmp_path):
         r = service.post("/sweeps", json={"base": TINY, "grid": {"dx": [0.002]}})
         assert r.status_code == 401
         assert service.post("/sweeps", json={"base": TINY, "grid": {"dx": [0.002]}}, headers=AUTH).status_code == 202
-        assert service.post("/runs", content=b"{", headers={**AUTH, "content-type": "application/json"}).status_code == 422
+        assert service.post("/runs", content=b"{", headers={**AUTH, "content-type": "application/json"}).status_code == 400
 
 
 def test_writes_only_mode_hides_the_worker_from_callers_without_the_token(tmp_path):
@@ -301,14 +301,14 @@ def test_nan_is_refused_naming_the_field_never_a_500(service):
     spec["gravity"] = [float("nan"), 0.0]
     r = service.post("/runs", content=json.dumps(spec), headers={"content-type": "application/json"})
     assert r.status_code == 422, r.text
-    assert r.json()["detail"][0]["loc"] == ["body", "scenario", "gravity"] and r.json()["detail"][0]["input"]
+    assert r.json()["detail"][0]["loc"] == ["body", "gravity"] and r.json()["detail"][0]["input"]
     spec["gravity"] = [0.0, -9.81, 0.0]
     r = service.post("/runs", json=spec)
-    assert r.json()["detail"][0]["loc"] == ["body", "scenario", "gravity"]
+    assert r.json()["detail"][0]["loc"] == ["body", "gravity"]
     spec["gravity"] = None
     spec["t_end"] = "0.01"
     r = service.post("/runs", json=spec)
-    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "scenario", "t_end"]
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "t_end"]
 
 
 def test_405_names_every_method_of_the_path(service):

@@ -57,14 +57,14 @@ _CANCEL_RESPONSES = {404: {"description": "no such run"}, 409: {"description": "
 
 
 @router.post("/runs/{run_id}/cancel", status_code=202, response_model=Run, dependencies=Writes,
-             responses=_CANCEL_RESPONSES)
+             responses=_CANCEL_RESPONSES, summary="Cancel a run")
 def cancel_post(run_id: RunId, store: StoreDep):
     """Cancel: a queued run never starts; a running run stops within seconds and keeps its frames."""
     return cancel(store, run_id)
 
 
 @router.delete("/runs/{run_id}", status_code=202, response_model=Run, dependencies=Writes,
-               responses=_CANCEL_RESPONSES)
+               responses=_CANCEL_RESPONSES, summary="Cancel a run (as POST /runs/{id}/cancel)")
 def cancel_delete(run_id: RunId, store: StoreDep):
-    """The same as POST /runs/{id}/cancel (the record and files are kept)."""
+    """Cancels the run, as POST /runs/{id}/cancel does; it does not delete its record or its files."""
     return cancel(store, run_id)
