@@ -26,17 +26,14 @@ log = logging.getLogger("sphflow.api")
 
 def reap(settings: Settings, store: RunStore, **kw) -> list[str]:
     """Fail the runs of dead or silent workers (``RunStore.reap``) and mark their files failed."""
-    from sphflow.run_status import FAILED
-    from sphflow.trajectory import mark_outcome
+    from api.worker import settle
 
     failed = store.reap(stale_after_s=settings.stale_after_s, **kw)
     for run_id in failed:
-        path = store.trajectory(run_id)
-        if path.is_file():
-            try:
-                mark_outcome(path, FAILED, store.get(run_id)["failure_reason"], timeout=settings.read_timeout_s)
-            except Exception:  # noqa: BLE001 - the record has the outcome; a broken file keeps its old status
-                log.exception("could not mark the file of reaped run %s failed", run_id)
+        try:  # the file's status, reason and frame count those of the record
+            settle(store, run_id, timeout=settings.read_timeout_s)
+        except Exception:  # noqa: BLE001 - the record has the outcome; a broken or locked file keeps its own
+            log.exception("could not mark the file of reaped run %s failed", run_id)
     return failed
 
 

@@ -297,6 +297,13 @@ class RunStore:
                        f"{', ' + sets if sets else ''} WHERE id = ? AND status = ?",
                        (status, time.time(), reason, *counters.values(), run_id, RUNNING))
 
+    def settle(self, run_id: str, *, frames: int, sim_time: float, steps: int) -> None:
+        """The counters of an ended run made those of its file (the reaper ended it while its writer
+        was gone or stalled, so the file holds frames no progress record counted)."""
+        with self._connect() as db:
+            db.execute(f"UPDATE runs SET frames = ?, sim_time = ?, steps = ? WHERE id = ? AND status IN "
+                       f"({', '.join('?' * len(FINAL))})", (frames, sim_time, steps, run_id, *FINAL))
+
     def requeue(self, run_id: str, max_attempts: int | None = None) -> str | None:
         """Put a run whose worker was asked to stop back at the head of the queue.
 

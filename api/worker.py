@@ -84,6 +84,30 @@ def run_counters(path) -> dict:
     return {"steps": int(out["attrs"]["steps"]), "frames": out["frames"], "sim_time": out["time"]}
 
 
+def file_counters(path, timeout: float | None = None) -> dict:
+    """Frames, simulated time and steps of the last frame in a trajectory (of a run that may have
+    ended without its writer's last word); only the per-frame scalars are read."""
+    import netCDF4
+
+    from sphflow.trajectory import file_lock
+
+    with file_lock(path, exclusive=False, timeout=timeout), netCDF4.Dataset(path, "r") as nc:
+        frames = len(nc.dimensions["time"])
+        last = (float(nc["time"][frames - 1]), int(nc["step"][frames - 1])) if frames else (0.0, 0)
+    return {"frames": frames, "sim_time": last[0], "steps": last[1]}
+
+
+def settle(store: RunStore, run_id: str, timeout: float | None = None) -> None:
+    """Make the file of an ended run say what its record says: status, reason and frame counters."""
+    from sphflow.trajectory import mark_outcome
+
+    record, path = store.get(run_id), store.trajectory(run_id)
+    if record is None or not path.is_file():
+        return
+    mark_outcome(path, record["status"], record["failure_reason"], timeout=timeout)
+    store.settle(run_id, **file_counters(path, timeout))
+
+
 def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: False) -> str:
     """Run one claimed run to its end; returns its final status."""
     run_id = record["id"]
@@ -114,6 +138,15 @@ def execute(store: RunStore, record: dict, settings: Settings, stopping=lambda: 
         except Exception:  # noqa: BLE001 - a broken file must not lose the outcome
             pass
     store.finish(run_id, status, reason=reason, **counters)
+    now = store.get(run_id)
+    if now is not None and now["status"] != status:
+        # the reaper ended it while this worker was stalled: the record's outcome stands, and the
+        # file, which this worker has just marked with its own, is made to agree with it
+        try:
+            settle(store, run_id)
+        except Exception as exc:  # noqa: BLE001 - the record keeps the outcome
+            print(f"sphflow worker: could not settle the file of run {run_id}: {exc}", file=sys.stderr, flush=True)
+        return now["status"]
     return status
 
 
