@@ -14,6 +14,7 @@ give up after ``timeout`` seconds. A missing or broken file is answered with a
 from __future__ import annotations
 
 import contextlib
+import stat
 import threading
 from pathlib import Path
 
@@ -57,9 +58,46 @@ def run_file(store: RunStore, run_id: str) -> tuple[dict, Path]:
     return record, path
 
 
+def signature(path: Path) -> str:
+    """The file as it is now (kind, inode, size, mtime): a problem found in it stands until this changes."""
+    try:
+        st = path.stat()
+    except OSError:
+        return "absent"
+    return f"{stat.S_IFMT(st.st_mode)}:{st.st_ino}:{st.st_size}:{st.st_mtime_ns}"
+
+
 def _problem(store: RunStore, run_id: str, status: int, code: str, msg: str):
-    store.note_file_problem(run_id, f"{code}: {msg}")
+    store.note_file_problem(run_id, f"{code}: {msg}", signature(store.trajectory(run_id)))
     raise ServiceError(status, code, msg)
+
+
+def recheck(store: RunStore, run_id: str, timeout: float) -> None:
+    """Recompute the record's ``file_problem`` when the file changed since it was last found (an ended
+    run's, or any run's with a problem): the file's presence, kind and header are checked again."""
+    record = store.get(run_id)
+    if record is None or (record["status"] not in run_status.FINAL and not record["file_problem"]):
+        return
+    path = store.trajectory(run_id)
+    now = signature(path)
+    if now == record.get("file_sig", ""):
+        return
+    store.note_file_problem(run_id, "", now)
+    try:
+        _, path = run_file(store, run_id)
+        with reading(store, run_id, path):
+            _check_layout(layout(path, timeout))
+    except ServiceError as err:
+        if err.code == "trajectory.busy":  # no answer now: look again next time
+            store.note_file_problem(run_id, "", "")
+    except HTTPException:  # no file and none expected (a run that ended before its first frame)
+        pass
+
+
+def _check_layout(lay: Layout) -> None:
+    missing = sorted(TRAJECTORY_VARIABLES - {v.name for v in lay.variables})
+    if missing:
+        raise KeyError(f"no variable {', '.join(missing)}")
 
 
 @contextlib.contextmanager
@@ -73,6 +111,8 @@ def reading(store: RunStore, run_id: str, path: Path):
     except (OSError, KeyError, ValueError, IndexError, TypeError, RuntimeError, AttributeError) as err:
         # no server path and no traceback in the answer: the kind of failure and its message
         reason = f"{type(err).__name__}: {err}".replace(str(path), path.name)
+        if "HDF error" in reason:  # what netCDF-C says of a chunk whose checksum fails (every variable has one)
+            reason += ": a chunk is damaged (its Fletcher-32 checksum or the structure around it fails)"
         _problem(store, run_id, 500, "trajectory.unreadable",
                  f"the trajectory file of run {run_id} cannot be read: it is not NetCDF, truncated, or lacks the "
                  f"variables of a trajectory ({reason})")
@@ -148,11 +188,50 @@ def preview_png(store: RunStore, run_id: str, field: str, index: int, timeout: f
 
 
 def download(store: RunStore, run_id: str, timeout: float) -> tuple[Path, Layout]:
-    """What a download of the run's trajectory holds (the frames written so far), checked readable."""
-    _, path = run_file(store, run_id)
+    """What a download of the run's trajectory holds (the frames written so far), checked readable and
+    its checksums verified (:func:`verify`) before the answer starts."""
+    record, path = run_file(store, run_id)
     with reading(store, run_id, path):
         lay = layout(path, timeout)
-        missing = sorted(TRAJECTORY_VARIABLES - {v.name for v in lay.variables})
-        if missing:
-            raise KeyError(f"no variable {', '.join(missing)}")
+        _check_layout(lay)
+        verify(path, timeout, growing=record["status"] not in run_status.FINAL)
         return path, lay
+
+
+#: path -> (the file's signature when verified, its inode, frames verified); a process-wide cache
+_VERIFIED: dict[str, tuple[str, int, int]] = {}
+_VERIFIED_LOCK = threading.Lock()
+
+
+def verify(path: Path, timeout: float, growing: bool = False) -> None:
+    """Read every chunk of the file once, so HDF5 checks its checksum; raises on a damaged one.
+
+    A file unchanged since it was verified is not read again; a running run's file (``growing``,
+    frames only appended) has only its new frames read. The lock is taken per batch of frames."""
+    import netCDF4
+
+    from sphflow.netcdf_stream import BATCH_BYTES
+    from sphflow.trajectory import file_lock
+
+    key, sig = str(path), signature(path)
+    inode = path.stat().st_ino
+    with _VERIFIED_LOCK:
+        seen = _VERIFIED.get(key)
+    if seen is not None and seen[0] == sig:
+        return
+    start = seen[2] if seen is not None and growing and seen[1] == inode else 0
+    with file_lock(path, exclusive=False, timeout=timeout), netCDF4.Dataset(path, "r") as nc:
+        frames = len(nc.dimensions["time"])
+        per_frame = [v for v in nc.variables if nc[v].dimensions[:1] == ("time",)]
+        if start == 0:
+            for v in nc.variables:
+                if v not in per_frame:
+                    nc[v][...]
+        width = sum(int(np.prod(nc[v].shape[1:], dtype=np.int64)) * nc[v].dtype.itemsize for v in per_frame)
+    step = max(1, BATCH_BYTES // max(width, 1))
+    for k in range(start, frames, step):
+        with file_lock(path, exclusive=False, timeout=timeout), netCDF4.Dataset(path, "r") as nc:
+            for v in per_frame:
+                nc[v][k:k + step]
+    with _VERIFIED_LOCK:
+        _VERIFIED[key] = (sig, inode, frames)

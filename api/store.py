@@ -23,9 +23,10 @@ from sphflow.run_status import CANCELLED, FAILED, FINAL, QUEUED, RUNNING
 RUN_ID = re.compile(r"^[0-9a-f]{32}$")
 # columns added after the first release: added to an older database on open (nothing is lost)
 # (compile_s: while the run's worker compiles its path on a cold cache, the expected seconds, 0 when
-# none is recorded; NULL otherwise: api.worker._Watch.starting)
+# none is recorded; NULL otherwise: api.worker._Watch.starting; file_sig: the file's inode, size and
+# mtime when file_problem was last found: api.results.recheck)
 _ADDED_COLUMNS = {"est_bytes": "INTEGER NOT NULL DEFAULT 0", "file_problem": "TEXT NOT NULL DEFAULT ''",
-                  "compile_s": "REAL"}
+                  "compile_s": "REAL", "file_sig": "TEXT NOT NULL DEFAULT ''"}
 #: a worker's states in the ``workers`` table: loading or compiling the engine before its first claim, then taking runs
 WARMING, READY = "warming", "ready"
 
@@ -220,10 +221,11 @@ class RunStore:
             return db.execute("SELECT COALESCE(SUM(est_bytes), 0) FROM runs WHERE status IN (?, ?)",
                               (QUEUED, RUNNING)).fetchone()[0]
 
-    def note_file_problem(self, run_id: str, problem: str) -> None:
-        """Record what a read found wrong with the run's file (shown in its record)."""
+    def note_file_problem(self, run_id: str, problem: str, signature: str) -> None:
+        """Record what a read found wrong with the run's file ("" nothing), and the file it found it in."""
         with self._connect() as db:
-            db.execute("UPDATE runs SET file_problem = ? WHERE id = ? AND file_problem != ?", (problem, run_id, problem))
+            db.execute("UPDATE runs SET file_problem = ?, file_sig = ? WHERE id = ? AND (file_problem != ? OR "
+                       "file_sig != ?)", (problem, signature, run_id, problem, signature))
 
     def get(self, run_id: str) -> dict | None:
         if not RUN_ID.match(run_id):

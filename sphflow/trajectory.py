@@ -27,6 +27,9 @@ Schema (``featureType = "trajectory"``):
   ``scenario`` (the full spec as JSON), ``status`` (running, succeeded, failed, cancelled),
   ``failure_reason``, step counts per time-step limit and the derived parameters.
 
+Every variable carries HDF5's Fletcher-32 checksum (``fletcher32``): a read of a damaged chunk
+raises instead of returning wrong numbers.
+
 Frames are appended in batches, each under an exclusive lock on ``<file>.lock`` and
 with the file closed in between, so the file is valid after every batch: a crash keeps
 what was written, and a reader (holding a shared lock while it reads) can open the file
@@ -127,23 +130,23 @@ class TrajectoryWriter:
             with netCDF4.Dataset(self.path, "w", format="NETCDF4") as nc:
                 nc.createDimension("time", None)
                 nc.createDimension("particle", n)
-                t = nc.createVariable("time", "f8", ("time",))
+                t = nc.createVariable("time", "f8", ("time",), fletcher32=True)
                 t.setncatts({"units": "s", "standard_name": "time", "long_name": "simulated time", "axis": "T"})
-                pid = nc.createVariable("particle", "i8", ("particle",))
+                pid = nc.createVariable("particle", "i8", ("particle",), fletcher32=True)
                 pid.setncatts({"cf_role": "trajectory_id", "long_name": "particle id"})
                 pid[:] = np.arange(n)
-                k = nc.createVariable("kind", "i1", ("particle",))
+                k = nc.createVariable("kind", "i1", ("particle",), fletcher32=True)
                 k.setncatts({
                     "long_name": "particle kind",
                     "flag_values": np.array(sorted(KIND_MEANINGS), dtype="i1"),
                     "flag_meanings": " ".join(KIND_MEANINGS[v] for v in sorted(KIND_MEANINGS)),
                 })
                 k[:] = kind.astype("i1")
-                m = nc.createVariable("mass", "f8", ("particle",))
+                m = nc.createVariable("mass", "f8", ("particle",), fletcher32=True)
                 m.setncatts({"long_name": "particle mass" + (" per unit depth" if dim == 2 else ""), "units": unit_mass})
                 m[:] = mass
                 for name, (long_name, units) in self.variables.items():
-                    v = nc.createVariable(name, precision, ("time", "particle"), chunksizes=(1, n))
+                    v = nc.createVariable(name, precision, ("time", "particle"), chunksizes=(1, n), fletcher32=True)
                     v.setncatts({"long_name": long_name, "units": units})
                 for name, dtype, long_name, units in (
                     ("step", "i8", "time steps taken", "1"),
@@ -162,13 +165,13 @@ class TrajectoryWriter:
                      "largest average density error mean(max(rho - rho0, 0)) / rho0 reached by the incompressible "
                      "pressure solves since the previous frame (0: WCSPH)", "1"),
                 ):
-                    v = nc.createVariable(name, dtype, ("time",))
+                    v = nc.createVariable(name, dtype, ("time",), fletcher32=True)
                     v.setncatts({"long_name": long_name, "units": units})
                 for name, long_name in (
                     ("dt_limit", "time-step limit that governed most steps since the previous frame"),
                     ("dt_min_limit", "time-step limit that set dt_min"),
                 ):
-                    v = nc.createVariable(name, "i1", ("time",))
+                    v = nc.createVariable(name, "i1", ("time",), fletcher32=True)
                     v.setncatts({
                         "long_name": long_name,
                         "flag_values": np.arange(-1, len(LIMIT_NAMES), dtype="i1"),

@@ -113,6 +113,8 @@ def runs_page(request: Request, store: StoreDep, settings: SettingsDep, partial:
 @router.get("/dashboard/runs/{run_id}", response_class=HTMLResponse)
 def run_page(request: Request, run_id: RunId, store: StoreDep, partial: Partial = False,
              field: ColourBy = "speed"):
+    record_or_404(store, run_id)
+    results.recheck(store, run_id, request.app.state.settings.read_timeout_s)
     run = Run.from_record(record_or_404(store, run_id), with_spec=True)
     has_file = store.trajectory(run_id).exists()
     return _page(request, "run.html", partial, run=run, has_file=has_file, field=field,

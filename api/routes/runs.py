@@ -5,6 +5,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Body, HTTPException, Query, Request, Response
 
 from api.admission import submit_run
+from api.results import recheck
 from api.deps import Reads, RunId, SettingsDep, StoreDep, Writes, record_or_404, trusted
 from api.models import Run, RunList, RunRequest
 from api.store import RunStore
@@ -39,8 +40,10 @@ def list_runs(store: StoreDep, request: Request,
 
 
 @router.get("/runs/{run_id}", response_model=Run, dependencies=Reads, responses={404: {"description": "no such run"}})
-def get_run(run_id: RunId, store: StoreDep, request: Request):
+def get_run(run_id: RunId, store: StoreDep, settings: SettingsDep, request: Request):
     """Status, progress, failure reason, timestamps, the spec, and what is wrong with its file, if anything."""
+    record_or_404(store, run_id)
+    recheck(store, run_id, settings.read_timeout_s)  # file_problem follows the file
     return Run.from_record(record_or_404(store, run_id), with_spec=True, show_worker=trusted(request))
 
 
