@@ -22,7 +22,7 @@ from api.auth import TokenGate
 from api.body_limit import BodyLimit
 from api.errors import install_handlers
 from api.lifecycle import lifespan
-from api.routes import dashboard, results, runs, service, sweeps
+from api.routes import dashboard, results, runs, service, signin, sweeps
 from api.settings import Settings
 from api.store import RunStore
 
@@ -42,7 +42,7 @@ def create_app(settings: Settings | None = None, *, start_workers: bool = True) 
     install_handlers(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)  # inside the gate: 401 before 413
     app.add_middleware(TokenGate, settings=settings)  # the token before the body (api.auth)
-    for group in (service, runs, results, sweeps, dashboard):
+    for group in (service, runs, results, sweeps, dashboard, signin):
         app.include_router(group.router)
     openapi.install(app, settings)
     return app

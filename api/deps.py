@@ -10,7 +10,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from api.auth import token_valid
+from api.auth import authorized
 from api.settings import Settings
 from api.store import RunStore
 
@@ -33,24 +33,24 @@ bearer = HTTPBearer(auto_error=False, description="Required on state-changing re
                     "and on every read but /health with --token-reads.")
 
 
-def _check(settings: Settings, credentials: HTTPAuthorizationCredentials | None) -> None:
+def _check(settings: Settings, request: Request) -> None:
     # api.auth.TokenGate answers first; this repeats the check where the route declares it
-    if not token_valid(settings, None if credentials is None else f"Bearer {credentials.credentials}"):
+    if not authorized(settings, request.method, {k.lower(): v for k, v in request.headers.items()}):
         raise HTTPException(401, "a valid bearer token is required for this request",
                             headers={"WWW-Authenticate": "Bearer"})
 
 
-async def require_token(settings: SettingsDep,
+async def require_token(settings: SettingsDep, request: Request,
                         credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]):
-    """401 unless the request carries the service's bearer token (when one is set)."""
-    _check(settings, credentials)
+    """401 unless the request carries the service's token (header, or the sign-in cookie), when one is set."""
+    _check(settings, request)
 
 
-async def require_read_token(settings: SettingsDep,
+async def require_read_token(settings: SettingsDep, request: Request,
                              credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]):
     """With ``token_reads``: 401 unless the request carries the token."""
     if settings.token_reads:
-        _check(settings, credentials)
+        _check(settings, request)
 
 
 Writes = [Depends(require_token)]  # the dependencies of every state-changing endpoint
@@ -59,7 +59,7 @@ Reads = [Depends(require_read_token)]  # those of every read but /health
 
 def trusted(request: Request) -> bool:
     """Whether the caller may see the service's inner details (worker host:pid): no token set, or it has it."""
-    return token_valid(request.app.state.settings, request.headers.get("authorization"))
+    return authorized(request.app.state.settings, "GET", {k.lower(): v for k, v in request.headers.items()})
 
 
 def record_or_404(store: RunStore, run_id: str) -> dict:
