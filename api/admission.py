@@ -85,7 +85,8 @@ def scenario_from_request(body: SceneRequest | Scenario, loc: list) -> tuple[Sce
                              f"the {body.scene} scene cannot be built: {first}", "value_error") from err
         raise LimitError(422, [], "", "") from err
     except OverrideError as err:
-        raise LimitError(422, [*loc, "overrides", err.key], _unknown_key(body.scene, err), "value_error") from err
+        reason = _unknown_key(body.scene, err) if err.reason.startswith("not a parameter") else err.reason
+        raise LimitError(422, [*loc, "overrides", err.key], reason, "value_error") from err
     except Exception as err:  # noqa: BLE001 - a scene refusing its arguments (e.g. an overflow) is a 422
         culprit = _culprit(body, err)
         raise LimitError(422, [*loc, "overrides", *([culprit] if culprit else [])],

@@ -70,6 +70,9 @@ async def on_invalid(request: Request, err: RequestInvalid):
 
 
 async def on_service_error(request: Request, err: ServiceError):
+    page = _page(request, err.status, f"{err.msg} ({err.code})", err.headers)
+    if page is not None:
+        return page
     return JSONResponse({"detail": err.msg, "code": err.code}, err.status, headers=err.headers)
 
 
@@ -90,7 +93,18 @@ def malformed_json(msg: str) -> JSONResponse:
     return JSONResponse({"detail": f"the body is not valid JSON: {msg}", "code": "request.json"}, 400)
 
 
+def _page(request: Request, status: int, message: str, headers: dict | None = None):
+    """A dashboard page's error as HTML (api.routes.dashboard), or None for the JSON API."""
+    from api.routes.dashboard import error_page, wants_page
+
+    return error_page(request, status, message, headers) if wants_page(request) else None
+
+
 async def on_request_invalid(request: Request, err: RequestValidationError):
+    page = _page(request, 422, "; ".join(f"{'.'.join(str(p) for p in untagged(_loc(e))[1:])}: {e['msg']}"
+                                        for e in err.errors()))
+    if page is not None:
+        return page
     # FastAPI's own answer echoes the input, which fails to encode when it holds NaN (a 500)
     detail = []
     for e in err.errors():
@@ -125,6 +139,9 @@ async def on_http_error(request: Request, err: StarletteHTTPException):
         from api.body_limit import too_large
 
         return too_large(request.app.state.settings.max_request_bytes)
+    page = _page(request, err.status_code, str(err.detail), headers)
+    if page is not None:
+        return page
     if err.status_code == 405:
         # Starlette names the methods of the first route matching the path only
         methods = set()

@@ -111,12 +111,23 @@ class Frame(BaseModel):
 
 
 class Diagnostics(BaseModel):
+    start: int = Field(0, description="Index of the first frame in these lists (the since asked for).")
+    frames: int = Field(0, description="Frames in the file now.")
+    dim: int = Field(2, description="Spatial dimension of the run.")
+    variables: list[str] = Field(default_factory=list, description="Per-particle variables the file holds.")
     time: list[float] = Field(description="Frame times [s].")
     step: list[int] = Field(description="Steps taken at each frame.")
     dt: list[float] = Field(description="Last time step before each frame [s].")
     dt_limit: list[str] = Field(description="Time-step limit that governed most steps since the previous frame.")
+    dt_min_limit: list[str] = Field(default_factory=list, description="Limit that set dt_min.")
     kinetic_energy: list[float] = Field(description="Kinetic energy of the fluid [J, J/m in 2D].")
     max_speed: list[float] = Field(description="Largest fluid speed [m/s].")
+    dt_min: list[float] | None = Field(None, description="Smallest time step the limits set since the previous frame [s].")
+    dt_mean: list[float] | None = Field(None, description="Mean time step since the previous frame [s].")
+    viscous_iterations: list[float] | None = Field(None, description="CG iterations per implicit viscous step.")
+    viscous_residual: list[float] | None = Field(None, description="Largest implicit viscous residual (relative).")
+    pressure_iterations: list[float] | None = Field(None, description="Iterations per incompressible pressure solve.")
+    density_error: list[float] | None = Field(None, description="Largest average density error of the pressure solves.")
     steps_limited_by: dict[str, int] = Field(description="Steps each limit governed over the whole run so far.")
 
 
@@ -151,6 +162,21 @@ class Sweep(BaseModel):
             counts[r["status"]] = counts.get(r["status"], 0) + 1
         return cls(id=sw["id"], points=sw["points"], grid=sw["grid"], status_counts=counts,
                    runs=[r["id"] for r in sw["runs"]], summary=f"/sweeps/{sw['id']}/summary.nc")
+
+
+class SweepPoint(BaseModel):
+    index: int = Field(description="Point index in grid order.")
+    values: dict[str, GridValue] = Field(description="The swept parameters' values at this point.")
+    run: str = Field(description="The point's run id.")
+    status: RunStatus = Field(description="The run's status.")
+    metrics: dict[str, float | None] = Field(description="Summary metrics of the run; null where not known yet.")
+
+
+class SweepMetrics(BaseModel):
+    id: str = Field(description="Sweep id.")
+    grid: dict[str, list[GridValue]] = Field(description="The swept parameters and their values.")
+    metrics: dict[str, str] = Field(description="Metric name -> its meaning and unit.")
+    points: list[SweepPoint] = Field(description="One entry per grid point.")
 
 
 class WorkerState(BaseModel):

@@ -151,22 +151,38 @@ def _frame(ds, index: int, variables: list[str] | None) -> dict:
     }
 
 
-def diagnostics(store: RunStore, run_id: str, timeout: float) -> dict:
-    """The per-frame scalars (only those are read)."""
+def diagnostics(store: RunStore, run_id: str, timeout: float, since: int = 0) -> dict:
+    """The per-frame scalars from frame ``since`` on (only those are read), and what the file holds."""
     _, path = run_file(store, run_id)
     with reading(store, run_id, path), read_run(path, timeout) as ds:
-        return _diagnostics(ds)
+        return _diagnostics(ds, since)
 
 
-def _diagnostics(ds) -> dict:
+#: per-frame scalars served besides time, step, dt and the limits (those the file has)
+SERIES = ("kinetic_energy", "max_speed", "dt_min", "dt_mean", "viscous_iterations", "viscous_residual",
+          "pressure_iterations", "density_error")
+
+
+def _diagnostics(ds, since: int = 0) -> dict:
     names = ["none", *LIMIT_NAMES]
-    limit = ds.dt_limit.values.astype(int) if "dt_limit" in ds else np.full(ds.sizes["time"], -1)
-    return {
-        "time": ds.time.values.tolist(), "step": ds.step.values.astype(int).tolist(), "dt": ds.dt.values.tolist(),
-        "dt_limit": [names[i + 1] for i in limit],
-        "kinetic_energy": ds.kinetic_energy.values.tolist(), "max_speed": ds.max_speed.values.tolist(),
+    count = ds.sizes["time"]
+    part = ds.isel(time=slice(min(max(since, 0), count), None))
+
+    def limits(v: str) -> list[str]:
+        if v not in part:
+            return ["none"] * part.sizes["time"]
+        return [names[i + 1] for i in part[v].values.astype(int)]
+
+    out = {
+        "start": count - part.sizes["time"], "frames": count, "dim": 3 if "z" in ds else 2,
+        "variables": [v for v in ds.data_vars if ds[v].dims == ("time", "particle")],
+        "time": part.time.values.tolist(), "step": part.step.values.astype(int).tolist(), "dt": part.dt.values.tolist(),
+        "dt_limit": limits("dt_limit"), "dt_min_limit": limits("dt_min_limit"),
         "steps_limited_by": {n: int(ds.attrs.get(f"steps_limited_by_{n}", 0)) for n in LIMIT_NAMES},
     }
+    for v in SERIES:
+        out[v] = part[v].values.astype(float).tolist() if v in part else None
+    return out
 
 
 def preview_png(store: RunStore, run_id: str, field: str, index: int, timeout: float) -> bytes:

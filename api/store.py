@@ -234,13 +234,40 @@ class RunStore:
             row = db.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
         return dict(row) if row else None
 
-    def list(self, status: str | None = None, limit: int = 50, offset: int = 0) -> tuple[list[dict], int]:
-        where, args = ("WHERE status = ?", [status]) if status else ("", [])
+    def list(self, status: str | None = None, limit: int = 50, offset: int = 0, *, name: str | None = None,
+             text: str | None = None) -> tuple[list[dict], int]:
+        """Runs newest first; ``name`` the scenario's name, ``text`` a part of the id, name or spec."""
+        clauses, args = [], []
+        if status:
+            clauses.append("status = ?")
+            args.append(status)
+        if name:
+            clauses.append("name = ?")
+            args.append(name)
+        if text:
+            clauses.append("(instr(id, ?) OR instr(lower(name), ?) OR instr(lower(spec), ?))")
+            args += [text.lower()] * 3
+        where = f"WHERE {' AND '.join(clauses)}" if clauses else ""
         with self._connect() as db:
             total = db.execute(f"SELECT COUNT(*) FROM runs {where}", args).fetchone()[0]
             rows = db.execute(f"SELECT * FROM runs {where} ORDER BY seq DESC LIMIT ? OFFSET ?",
                               [*args, limit, offset]).fetchall()
         return [dict(r) for r in rows], total
+
+    def names(self) -> list[str]:
+        """The scenario names of the runs, for a filter."""
+        with self._connect() as db:
+            return [r[0] for r in db.execute("SELECT DISTINCT name FROM runs ORDER BY name")]
+
+    def get_many(self, run_ids: list[str]) -> list[dict]:
+        """The records of these runs, in the order given (unknown ids left out)."""
+        found = {}
+        ids = [i for i in run_ids if RUN_ID.match(i)]
+        if ids:
+            with self._connect() as db:
+                rows = db.execute(f"SELECT * FROM runs WHERE id IN ({', '.join('?' * len(ids))})", ids).fetchall()
+            found = {r["id"]: dict(r) for r in rows}
+        return [found[i] for i in ids if i in found]
 
     def count(self, status: str) -> int:
         with self._connect() as db:

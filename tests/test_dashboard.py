@@ -30,7 +30,9 @@ from sphflow import scenes as scene_module
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 CHROMIUM = os.environ.get("SPHFLOW_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+# WebGL from SwiftShader (software), for the 3D point view; without it the page draws on a 2D canvas
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                 "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 TINY = {"scene": "hydrostatic", "overrides": {"depth": 0.02, "width": 0.02, "dx": 0.002, "t_end": 0.01}}
 
@@ -60,7 +62,7 @@ def test_pages_render_runs_and_escape_names(service):
     page = service.get(f"/dashboard/runs/{run_id}")
     assert page.status_code == 200 and "waiting for a worker" in page.text
     assert "<script>alert" not in page.text and "&lt;script&gt;alert(1)&lt;/script&gt;" in page.text
-    assert "No frames yet" in page.text and "diagnostics.png" not in page.text
+    assert "The frames appear here as the run writes them" in page.text and "diagnostics.png" not in page.text
     assert service.get(f"/dashboard/runs/{run_id}/diagnostics.png").status_code == 404
 
     run_queued(service)
@@ -69,17 +71,28 @@ def test_pages_render_runs_and_escape_names(service):
     assert listing.text.lstrip().startswith('<div data-poll="5000">') and "<html" not in listing.text
     row = re.search(rf'<tr id="run-{run_id}".*?</tr>', listing.text, re.S).group(0)
     assert "succeeded" in row and 'data-fraction="1.0000"' in row and "100 %" in row
-    done = service.get(f"/dashboard/runs/{run_id}", params={"field": "pressure"}).text
+    done = service.get(f"/dashboard/runs/{run_id}").text
     assert 'data-poll="0"' in done and "Cancel run" not in done  # a finished run is not refreshed
-    assert re.search(rf"/runs/{run_id}/preview.png\?field=pressure&amp;frames=\d+", done)
+    assert f'id="pictures" data-run="{run_id}" data-dim="2"' in done
     for link in ("trajectory.nc", "diagnostics", "frames/-1"):
         assert f'href="/runs/{run_id}/{link}"' in done
     png = service.get(f"/dashboard/runs/{run_id}/diagnostics.png")
     assert png.status_code == 200 and png.content[:8] == b"\x89PNG\r\n\x1a\n"
-    assert service.get(f"/dashboard/runs/{run_id}", params={"field": "nope"}).status_code == 422
-    assert service.get("/dashboard/runs/0123456789abcdef0123456789abcdef").status_code == 404
+    # what the page draws from: the diagnostics (only the frames after since) and the fields written
+    full = service.get(f"/runs/{run_id}/diagnostics").json()
+    part = service.get(f"/runs/{run_id}/diagnostics", params={"since": full["frames"] - 2}).json()
+    assert part["start"] == full["frames"] - 2 and part["time"] == full["time"][-2:] and part["frames"] == full["frames"]
+    assert "temperature" not in full["variables"] and {"x", "y", "vx", "vy", "pressure"} <= set(full["variables"])
+    missing = service.get("/dashboard/runs/0123456789abcdef0123456789abcdef")
+    assert missing.status_code == 404 and missing.headers["content-type"].startswith("text/html")
+    assert "Not found" in missing.text and "no run 0123456789abcdef0123456789abcdef" in missing.text
+    bad = service.get("/dashboard/?limit=0")
+    assert bad.status_code == 422 and "text/html" in bad.headers["content-type"] and "limit" in bad.text
+    assert service.get("/runs/0123456789abcdef0123456789abcdef").headers["content-type"] == "application/json"
     assert service.get("/dashboard/static/dashboard.js").headers["content-type"].startswith("text/javascript")
+    assert service.get("/dashboard/static/vendor/uPlot.iife.min.js").status_code == 200
     assert service.get("/dashboard/static/..%2Fapp.py").status_code == 404
+    assert service.get("/dashboard/static/vendor/..%2F..%2Fapp.py").status_code == 404
     # the pages stay out of the OpenAPI document (the JSON API is the programs' interface)
     assert not [p for p in service.get("/openapi.json").json()["paths"] if p.startswith("/dashboard")]
 
@@ -284,25 +297,29 @@ def test_submit_from_the_form_watch_progress_open_the_finished_run(page, live_se
     assert listed[-1] == ("succeeded", 1.0) and any(s != "succeeded" for s, _ in listed), listed
     listing.close()
 
-    # the finished run's page: its pictures drawn, its downloads served
+    # the finished run's page: its frame and plots drawn, its downloads served
     page.reload()
-    for img in ("#preview", "#diagnostics"):
-        page.wait_for_function("sel => { const i = document.querySelector(sel); "
-                               "return i && i.complete && i.naturalWidth > 300; }", arg=img)
+    page.wait_for_function(SHOWN_BOTH)
+    assert page.get_attribute("#preview", "data-frame") == "15"  # the last frame, t = 1.5
     text = page.inner_text("#live")
     record = live_service.get(f"/runs/{run_id}").json()
     assert record["progress"]["frames"] == 16  # t = 0, 0.1, ..., 1.5
     assert "100 %" in text and f"{record['progress']['steps']} steps" in text and "16 frames" in text
+    # the field menu offers what this isothermal Newtonian run wrote, and only that
+    offered = page.eval_on_selector_all("#field option", "os => os.map(o => o.textContent)")
+    assert offered[0] == "speed" and "pressure" in offered and "temperature" not in offered and "yielded" not in offered
     href = page.get_attribute("#download-trajectory", "href")
     nc = page.request.get(href)
     assert nc.ok and nc.headers["content-type"] == "application/x-netcdf" and nc.body()[:4] == b"CDF\x05"  # streamed as CDF-5 (api.routes.results)
     path = shot(page, "dashboard-run.png")
     assert path.stat().st_size > 20_000
-    # another colour field: the preview is redrawn by it
+    # another colour field: the frame is redrawn by it; the scrubber goes back to frame 3
     page.select_option("#field", "pressure")
-    page.wait_for_url("**field=pressure")
-    page.wait_for_function("() => { const i = document.getElementById('preview'); "
-                           "return i && i.complete && i.naturalWidth > 300 && i.src.includes('field=pressure'); }")
+    page.wait_for_function("() => document.getElementById('preview').dataset.field === 'pressure'")
+    page.fill("#frame", "3")
+    page.dispatch_event("#frame", "input")
+    page.wait_for_function("() => document.getElementById('preview').dataset.frame === '3'")
+    assert "frame 3 of 15" in page.inner_text("#frame-label")
 
 
 def test_sweep_page_follows_its_points(page, live_service):
@@ -310,7 +327,7 @@ def test_sweep_page_follows_its_points(page, live_service):
     sweep = live_service.post("/sweeps", json=body).json()
     page.goto(f"/dashboard/sweeps/{sweep['id']}")
     page.locator("#sweep-counts").filter(has_text="2 succeeded").wait_for(timeout=180_000)
-    rows = page.locator("tbody tr")
+    rows = page.locator("#sweep-points tbody tr")
     assert rows.count() == 2
     assert [rows.nth(i).locator("td").nth(1).inner_text() for i in range(2)] == ["0.002", "0.004"]
     summary = page.request.get(page.get_attribute("#download-summary", "href"))
@@ -331,3 +348,129 @@ def test_cancel_button_stops_a_running_run(page, live_service):
     record = live_service.get(f"/runs/{run_id}").json()
     assert record["status"] == "cancelled" and record["progress"]["sim_time_s"] < 200.0
     assert page.locator("button.cancel").count() == 0  # a run that has ended offers no cancel
+
+
+SHOWN_BOTH = """() => ['preview', 'diagnostics'].every(id => {
+  const e = document.getElementById(id); return e && e.dataset.drawn === 'true'; })"""
+SAMPLER = """() => {
+  const shown = sel => { const e = document.querySelector(sel);
+                         if (!e) return false;
+                         if (e.tagName === 'IMG') return e.complete && e.naturalWidth > 0;
+                         return e.dataset.drawn === 'true'; };
+  window.__samples = [];
+  window.__sampler = setInterval(() => {
+    const s = document.getElementById('run-status');
+    window.__samples.push([s ? s.textContent.trim() : '', shown('#preview') && shown('#diagnostics')]);
+  }, 25);
+}"""
+
+
+def test_live_pictures_appear_while_the_run_goes(page, live_service):
+    """Issue 36, item 1: while a run goes, both pictures are drawn, and once drawn never go blank
+    again (a new frame replaces the picture only once it is ready); sampled every 25 ms in the page."""
+    # 5-15 s of stepping on one thread: several batches of frames while the page watches
+    body = {"scene": "hydrostatic", "overrides": {**TINY["overrides"], "t_end": 6.0, "output_interval": 0.05,
+                                                  "name": "live-pictures"}}
+    run_id = live_service.post("/runs", json=body).json()["id"]
+    page.goto(f"/dashboard/runs/{run_id}")
+    page.evaluate(SAMPLER)
+    page.locator("#run-status").filter(has_text=re.compile("succeeded|failed|cancelled")).wait_for(timeout=240_000)
+    samples = page.evaluate("() => { clearInterval(window.__sampler); return window.__samples; }")
+    running = [both for status, both in samples if status == "running"]
+    assert len(running) > 40, f"the run was seen running for {len(running)} samples only"
+    assert any(running), f"while it ran ({len(running)} samples), the pictures were never both drawn"
+    first = running.index(True)
+    blank = running[first:].count(False)
+    record = live_service.get(f"/runs/{run_id}").json()
+    assert blank == 0, (f"drawn pictures went blank in {blank} of {len(running) - first} samples while it ran "
+                        f"({record['progress']['wall_time_s']:.1f} s, {record['progress']['frames']} frames)")
+    page.wait_for_function("() => document.getElementById('preview').dataset.drawn === 'true' || "
+                           "document.getElementById('preview').complete")
+    shot(page, "dashboard-run-finished-live.png")
+
+
+def _finished(live_service, body) -> str:
+    run_id = live_service.post("/runs", json=body).json()["id"]
+    deadline = time.monotonic() + 240
+    while live_service.get(f"/runs/{run_id}").json()["status"] in ("queued", "running"):
+        assert time.monotonic() < deadline, "the run did not end within 240 s"
+        time.sleep(0.2)
+    assert live_service.get(f"/runs/{run_id}").json()["status"] == "succeeded"
+    return run_id
+
+
+def test_scrubber_and_turning_point_view_of_a_3d_run(page, live_service):
+    body = {"scene": "hydrostatic", "overrides": {**TINY["overrides"], "dim": 3, "dx": 0.004, "t_end": 0.05,
+                                                  "output_interval": 0.005, "name": "3d-view"}}
+    run_id = _finished(live_service, body)
+    page.goto(f"/dashboard/runs/{run_id}")
+    page.wait_for_function(SHOWN_BOTH)
+    assert page.get_attribute("#pictures", "data-dim") == "3"
+    frames = live_service.get(f"/runs/{run_id}").json()["progress"]["frames"]
+    assert page.get_attribute("#preview", "data-frame") == str(frames - 1)
+    webgl = page.get_attribute("#preview", "data-webgl")
+    before = page.locator("#preview canvas").screenshot()
+    box = page.locator("#preview canvas").bounding_box()
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] / 2 + 120, box["y"] + box["height"] / 2 + 40, steps=8)
+    page.mouse.up()
+    assert page.locator("#preview canvas").screenshot() != before, "dragging did not turn the view"
+    # the scrubber: frame 2, then play to the end
+    page.fill("#frame", "2")
+    page.dispatch_event("#frame", "input")
+    page.wait_for_function("() => document.getElementById('preview').dataset.frame === '2'")
+    page.select_option("#field", "density")
+    page.wait_for_function("() => document.getElementById('preview').dataset.field === 'density'")
+    shot(page, "dashboard-3d-scrubber.png")
+    page.click("#play")
+    page.wait_for_function(f"() => document.getElementById('preview').dataset.frame === '{frames - 1}'")
+    assert webgl in ("true", "false")
+    (ARTIFACTS / "dashboard-3d-webgl.txt").write_text(f"webgl={webgl}\n")
+
+
+def test_runs_list_settings_filters_and_comparison(page, live_service):
+    a = _finished(live_service, {"scene": "hydrostatic", "overrides": {**TINY["overrides"], "name": "cmp-a"}})
+    b = _finished(live_service, {"scene": "hydrostatic", "overrides": {**TINY["overrides"], "dx": 0.004,
+                                                                       "name": "cmp-b"}})
+    page.goto("/dashboard/?q=cmp-")
+    rows = page.locator("table.runs tbody tr")
+    assert rows.count() == 2
+    headers = page.eval_on_selector_all("table.runs th.setting", "hs => hs.map(h => h.textContent.trim())")
+    assert "dx" in headers, headers
+    dx = headers.index("dx")
+    values = [rows.nth(i).locator("td.setting").nth(dx).inner_text() for i in range(2)]
+    assert values == ["0.004", "0.002"], values  # newest first
+    page.select_option("#filter-status", "failed")
+    page.click("#filter button[type=submit]")
+    page.wait_for_url("**status=failed**")
+    assert page.locator("table.runs tbody tr").count() == 0
+    page.goto("/dashboard/?q=cmp-")
+    assert page.is_disabled("#compare")
+    for run_id in (a, b):
+        page.check(f"#run-{run_id} input[type=checkbox]")
+    assert not page.is_disabled("#compare")
+    page.click("#compare")
+    page.wait_for_url("**/dashboard/compare?**")
+    page.wait_for_function("() => document.getElementById('compare-plots').dataset.drawn === 'true'")
+    table = page.inner_text("#spec-difference")
+    assert "dx" in table and "0.002" in table and "0.004" in table
+    shot(page, "dashboard-compare.png")
+
+
+def test_sweep_from_the_form_and_its_metric_plot(page, live_service):
+    page.goto("/dashboard/submit")
+    for key, value in {"depth": "0.02", "width": "0.02", "t_end": "0.02"}.items():
+        page.fill(f"#o-{key}", value)
+    page.fill("#grid", "dx = 0.002, 0.003, 0.004\nrho0 = 1000, 1200")
+    assert "6 runs" in page.inner_text("#grid-count")
+    page.click("#submit")
+    page.wait_for_url(re.compile(r".*/dashboard/sweeps/[0-9a-f]{32}$"))
+    page.locator("#sweep-counts").filter(has_text="6 succeeded").wait_for(timeout=240_000)
+    page.wait_for_function("() => document.getElementById('sweep-chart').dataset.drawn === 'true' && "
+                           "document.getElementById('sweep-note').textContent.startsWith('6 of 6')", timeout=60_000)
+    page.select_option("#sweep-metric", "steps")
+    page.wait_for_function("() => document.querySelector('#sweep-chart .u-title').textContent === 'steps over dx'")
+    legend = page.inner_text("#sweep-chart")
+    assert "rho0 = 1000" in legend and "rho0 = 1200" in legend
+    shot(page, "dashboard-sweep-plot.png")

@@ -1,15 +1,15 @@
 """The dashboard: HTML pages over the run store, for people (``/dashboard/``).
 
-    /dashboard/                 the runs, newest first, with status and live progress
-    /dashboard/runs/{id}        one run: progress, preview, diagnostics plot, downloads, spec
-    /dashboard/sweeps/{id}      one sweep: its grid points, their runs and progress, the summary
-    /dashboard/submit           a form for a built-in scene with overrides
+    /dashboard/                 the runs: filters, the settings that differ as columns, live progress
+    /dashboard/runs/{id}        one run: progress, the frame view with its scrubber, the diagnostics plots
+    /dashboard/compare?ids=..   two or more runs side by side: diagnostics on one plot, the spec difference
+    /dashboard/sweeps/{id}      one sweep: a summary metric over the swept parameters, its points
+    /dashboard/submit           a form for a built-in scene (one run, or a sweep over a grid)
 
 Pages are Jinja2 templates (``api/templates``) rendered from the same records as the JSON
-endpoints; a little JavaScript (``api/static/dashboard.js``) refreshes the live part of a
-page from ``?partial=1`` while something is going, and posts the form to ``POST /runs``,
-showing a 422's messages next to the fields they name. Nothing here is in the OpenAPI
-document: the JSON API stays the interface for programs.
+endpoints; the scripts in ``api/static`` refresh the live part of a page from ``?partial=1``,
+draw the plots and frames in the browser from the JSON API (uPlot and regl, vendored in
+``api/static/vendor``), and post the form. Nothing here is in the OpenAPI document.
 """
 
 from __future__ import annotations
@@ -20,29 +20,35 @@ import json
 import math
 import typing
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
 from fastapi.templating import Jinja2Templates
 
-from api import reads, results
+from api import reads, results, settings_table
+from api.auth import COOKIE, cookie_token
 from api.deps import RunId, SettingsDep, StoreDep, SweepId, record_or_404, sweep_or_404
+from api.form_fields import scene_fields  # noqa: F401 - the form's fields (tests import them from here)
 from api.models import Run
 from sphflow import run_status
 from sphflow import scenes as scene_module
 
 HERE = Path(__file__).resolve().parent.parent
 templates = Jinja2Templates(directory=HERE / "templates")
-#: the dashboard's own files, served by name from api/static (nothing else is reachable there)
-STATIC = {"dashboard.js": "text/javascript", "dashboard.css": "text/css"}
+#: the dashboard's own files and the vendored libraries, served by name (nothing else is reachable there)
+STATIC = {"dashboard.js": "text/javascript", "dashboard.css": "text/css", "plots.js": "text/javascript",
+          "frames.js": "text/javascript", "run.js": "text/javascript",
+          "vendor/uPlot.iife.min.js": "text/javascript", "vendor/uPlot.min.css": "text/css",
+          "vendor/regl.min.js": "text/javascript"}
 
 router = APIRouter(include_in_schema=False)
 
-#: the keywords every scene takes besides its own (sphflow.scenes._scenario)
-COMMON_KEYWORDS = ("name", "t_end", "output_interval")
 #: how often the browser refreshes a live part [ms]: while runs go, and while nothing does
 POLL_ACTIVE_MS, POLL_IDLE_MS = 1000, 5000
+#: settings shown as columns of the runs list (the comparison shows them all)
+SETTING_COLUMNS = 6
+MAX_COMPARED = 10
 
 
 def _clock(epoch: float | None) -> str:
@@ -63,12 +69,34 @@ templates.env.filters["clock"] = _clock
 templates.env.filters["duration"] = _duration
 
 
-def _page(request: Request, name: str, partial: bool, **context) -> HTMLResponse:
+def _signed_in(request: Request) -> bool:
+    return cookie_token(request.headers.get("cookie")) is not None
+
+
+def _page(request: Request, name: str, partial: bool, status_code: int = 200, **context) -> HTMLResponse:
     """The whole page, or with ``partial`` only its live part (the template's ``live.html`` twin)."""
     context.setdefault("poll_ms", POLL_ACTIVE_MS)
+    context.setdefault("has_token", request.app.state.settings.token is not None)
+    context.setdefault("signed_in", _signed_in(request))
     if partial:
         name = name.replace(".html", "_live.html")
-    return templates.TemplateResponse(request, name, context, headers={"Cache-Control": "no-store"})
+    return templates.TemplateResponse(request, name, context, status_code=status_code,
+                                      headers={"Cache-Control": "no-store"})
+
+
+def error_page(request: Request, status: int, message: str, headers: dict | None = None) -> HTMLResponse:
+    """An error of a dashboard page, as a page (api.errors sends dashboard paths here)."""
+    response = _page(request, "error.html", False, status_code=status, status=status, message=message)
+    for k, v in (headers or {}).items():
+        response.headers[k] = v
+    return response
+
+
+def wants_page(request: Request) -> bool:
+    """Whether an error answers a dashboard page (HTML), not one of its pictures or files."""
+    path = request.url.path
+    return path.startswith("/dashboard") and not path.startswith("/dashboard/static/") \
+        and not path.endswith(".png") and request.query_params.get("partial") is None
 
 
 Partial = Annotated[bool, Query(description="Only the live part of the page.")]
@@ -76,11 +104,12 @@ ColourBy = Annotated[typing.Literal[results.PREVIEW_FIELDS],  # type: ignore[val
                      Query(description="Colour the preview by this field.")]
 
 
-@router.get("/dashboard/static/{name}", response_class=FileResponse)
+@router.get("/dashboard/static/{name:path}", response_class=FileResponse)
 def static_file(name: str):
     if name not in STATIC:
         raise HTTPException(404, f"no file {name}")
-    return FileResponse(HERE / "static" / name, media_type=STATIC[name], headers={"Cache-Control": "no-cache"})
+    cache = "public, max-age=86400" if name.startswith("vendor/") else "no-cache"  # vendored: pinned versions
+    return FileResponse(HERE / "static" / name, media_type=STATIC[name], headers={"Cache-Control": cache})
 
 
 @router.get("/", response_class=RedirectResponse)
@@ -96,30 +125,49 @@ def dashboard_slash():
 @router.get("/dashboard/", response_class=HTMLResponse)
 def runs_page(request: Request, store: StoreDep, settings: SettingsDep, partial: Partial = False,
               status: Annotated[typing.Literal[run_status.ALL] | None, Query()] = None,  # type: ignore[valid-type]
-              limit: Annotated[int, Query(ge=1, le=500)] = 50,
+              scene: Annotated[str | None, Query(max_length=200)] = None,
+              q: Annotated[str | None, Query(max_length=200)] = None,
+              limit: Annotated[int, Query(ge=1, le=1000)] = 50,
               offset: Annotated[int, Query(ge=0, le=10**9)] = 0):
     from api.routes.service import warm_state
 
-    rows, total = store.list(status, limit, offset)
+    rows, total = store.list(status or None, limit, offset, name=scene or None, text=(q or "").strip() or None)
     runs = [Run.from_record(r) for r in rows]
+    columns, flat, more = settings_table.table([json.loads(r["spec"]) for r in rows], SETTING_COLUMNS)
     warm, warmup, workers = warm_state(settings, store)
     active = not warm or any(r.status in (run_status.QUEUED, run_status.RUNNING) for r in runs)
     sweeps = list(dict.fromkeys(r.sweep_id for r in runs if r.sweep_id))
+    query = {k: v for k, v in (("status", status), ("scene", scene), ("q", q)) if v}
     return _page(request, "runs.html", partial, runs=runs, total=total, limit=limit, offset=offset,
-                 status=status, statuses=run_status.ALL, sweeps=sweeps, warmup=warmup, workers=workers,
-                 poll_ms=POLL_ACTIVE_MS if active else POLL_IDLE_MS)
+                 status=status, scene=scene or "", q=q or "", statuses=run_status.ALL, names=store.names(),
+                 columns=columns, settings=flat, more_columns=more, sweeps=sweeps, warmup=warmup, workers=workers,
+                 query=query, poll_ms=(POLL_ACTIVE_MS if len(runs) <= 200 else POLL_IDLE_MS) if active
+                 else POLL_IDLE_MS)
 
 
 @router.get("/dashboard/runs/{run_id}", response_class=HTMLResponse)
-def run_page(request: Request, run_id: RunId, store: StoreDep, partial: Partial = False,
-             field: ColourBy = "speed"):
+def run_page(request: Request, run_id: RunId, store: StoreDep, partial: Partial = False):
     record_or_404(store, run_id)
     results.recheck(store, run_id, request.app.state.settings.read_timeout_s)
     run = Run.from_record(record_or_404(store, run_id), with_spec=True)
     has_file = store.trajectory(run_id).exists()
-    return _page(request, "run.html", partial, run=run, has_file=has_file, field=field,
-                 fields=results.PREVIEW_FIELDS, live=run.status not in run_status.FINAL,
-                 spec_json=json.dumps(run.spec, indent=2))
+    return _page(request, "run.html", partial, run=run, has_file=has_file, dim=int(run.spec.get("dim", 2)),
+                 live=run.status not in run_status.FINAL, spec_json=json.dumps(run.spec, indent=2))
+
+
+@router.get("/dashboard/compare", response_class=HTMLResponse)
+def compare_page(request: Request, store: StoreDep,
+                 ids: Annotated[list[str], Query(max_length=MAX_COMPARED)] = []):  # noqa: B006 - FastAPI's way
+    wanted = list(dict.fromkeys(i for part in ids for i in part.split(",") if i))
+    records = store.get_many(wanted)
+    unknown = [i for i in wanted if i not in {r["id"] for r in records}]
+    if unknown:
+        raise HTTPException(404, f"no run {', '.join(unknown)}")
+    if len(records) < 2:
+        raise HTTPException(422, "choose two or more runs to compare (the boxes in the runs list)")
+    runs = [Run.from_record(r) for r in records]
+    keys, flat, _ = settings_table.table([json.loads(r["spec"]) for r in records])
+    return _page(request, "compare.html", False, runs=runs, keys=keys, settings=flat)
 
 
 def _diagnostics_png(store, run_id: str, timeout: float) -> bytes:
@@ -172,57 +220,6 @@ def sweep_page(request: Request, sweep_id: SweepId, store: StoreDep, partial: Pa
                  base_json=json.dumps(sw["base"], indent=2))
 
 
-def _kind(annotation: Any) -> tuple[str, list]:
-    """How a scene keyword is entered: number, integer, bool, string, choice (with options) or json."""
-    args = [a for a in typing.get_args(annotation) if a is not type(None)]
-    origin = typing.get_origin(annotation)
-    if origin is typing.Annotated:
-        return _kind(args[0])
-    if origin is typing.Literal:
-        return "choice", list(args)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)) and len(args) == 1:
-        return _kind(args[0])
-    if annotation is bool:
-        return "bool", [True, False]
-    if annotation is int:
-        return "integer", []
-    if annotation is float:
-        return "number", []
-    if annotation is str:
-        return "string", []
-    return "json", []
-
-
-def scene_fields(name: str) -> list[dict]:
-    """The form fields of a scene: its keywords, then the common ones it does not name itself."""
-    fn = scene_module.SCENES[name]
-    raw = inspect.unwrap(fn)
-    hints = typing.get_type_hints(raw, include_extras=True)
-    fields = []
-    for p in inspect.signature(raw).parameters.values():
-        if p.kind is inspect.Parameter.VAR_KEYWORD:
-            continue
-        kind, options = _kind(hints.get(p.name, Any))
-        fields.append({"key": p.name, "kind": kind, "options": [json.dumps(o) for o in options],
-                       "default": _shown(p.default, kind)})
-    for key in COMMON_KEYWORDS:
-        if key not in {f["key"] for f in fields}:
-            kind = "string" if key == "name" else "number"
-            fields.append({"key": key, "kind": kind, "options": [], "default": _shown(name if key == "name" else None,
-                                                                                     kind)})
-    return fields
-
-
-def _shown(default: Any, kind: str) -> str:
-    """A keyword's default as the form shows it (greyed in the empty field)."""
-    if default is None:
-        return JSON_EXAMPLE if kind == "json" else "scene's choice"
-    return default if isinstance(default, str) and kind == "string" else json.dumps(default)
-
-
-JSON_EXAMPLE = 'scene\'s choice; JSON, e.g. {"model": "bingham", "tau0": 10, "plastic_viscosity": 0.1}'
-
-
 @router.get("/dashboard/submit", response_class=HTMLResponse)
 def submit_page(request: Request, settings: SettingsDep,
                 scene: Annotated[str, Query(max_length=100)] = "hydrostatic"):
@@ -231,4 +228,8 @@ def submit_page(request: Request, settings: SettingsDep,
     doc = inspect.getdoc(scene_module.SCENES[scene]) or ""
     return _page(request, "submit.html", False, scene=scene, scenes=list(scene_module.SCENES),
                  description=doc.split("\n\n")[0].replace("\n", " "), fields=scene_fields(scene),
-                 needs_token=settings.token is not None, max_wall_time_s=settings.max_wall_time_s)
+                 needs_token=settings.token is not None and not _signed_in(request),
+                 max_wall_time_s=settings.max_wall_time_s, max_sweep_points=settings.max_sweep_points)
+
+
+__all__ = ["router", "templates", "error_page", "wants_page", "COOKIE", "scene_fields"]

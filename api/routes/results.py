@@ -49,10 +49,12 @@ async def get_frame(run_id: RunId, store: StoreDep, request: Request,
 
 
 @router.get("/runs/{run_id}/diagnostics", response_model=Diagnostics, responses=_FILE_ERRORS)
-async def get_diagnostics(run_id: RunId, store: StoreDep, request: Request):
-    """Time series per frame: kinetic energy, largest speed, time step and the limit that set it."""
+async def get_diagnostics(run_id: RunId, store: StoreDep, request: Request,
+                          since: Annotated[int, Query(ge=0, le=10**7, description="First frame to send (the "
+                                                      "frames before it the caller has).")] = 0):
+    """Per-frame series: energy, largest speed, time steps and their limits, solver iterations."""
     return await reads.off_thread(request, results.diagnostics, store, run_id,
-                                  request.app.state.settings.read_timeout_s)
+                                  request.app.state.settings.read_timeout_s, since)
 
 
 @router.get("/runs/{run_id}/preview.png", response_class=Response,
