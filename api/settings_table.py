@@ -5,6 +5,7 @@ The runs list shows the first few as columns; the comparison page shows them all
 
 from __future__ import annotations
 
+import functools
 import json
 
 #: keys never shown as settings (the name has its own column)
@@ -44,9 +45,16 @@ def differing(flat: list[dict[str, str]]) -> list[str]:
     return sorted(out, key=lambda k: (k.count("."), k))
 
 
-def table(specs: list[dict], columns: int | None = None) -> tuple[list[str], list[dict[str, str]], int]:
-    """(the differing keys shown, each run's flattened spec, how many more differ than are shown)."""
-    flat = [flatten(s) for s in specs]
+@functools.lru_cache(maxsize=4096)
+def flat_spec(spec_json: str) -> dict[str, str]:
+    """A stored spec (JSON text, never changed once stored) flattened, kept for the next page."""
+    return flatten(json.loads(spec_json))
+
+
+def table(specs: list[str], columns: int | None = None) -> tuple[list[str], list[dict[str, str]], int]:
+    """(the differing keys shown, each run's flattened spec, how many more differ than are shown),
+    from the specs as stored (JSON text)."""
+    flat = [flat_spec(s) for s in specs]
     keys = differing(flat)
     shown = keys if columns is None else keys[:columns]
     return shown, flat, len(keys) - len(shown)

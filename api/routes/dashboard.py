@@ -133,7 +133,7 @@ def runs_page(request: Request, store: StoreDep, settings: SettingsDep, partial:
 
     rows, total = store.list(status or None, limit, offset, name=scene or None, text=(q or "").strip() or None)
     runs = [Run.from_record(r) for r in rows]
-    columns, flat, more = settings_table.table([json.loads(r["spec"]) for r in rows], SETTING_COLUMNS)
+    columns, flat, more = settings_table.table([r["spec"] for r in rows], SETTING_COLUMNS)
     warm, warmup, workers = warm_state(settings, store)
     active = not warm or any(r.status in (run_status.QUEUED, run_status.RUNNING) for r in runs)
     sweeps = list(dict.fromkeys(r.sweep_id for r in runs if r.sweep_id))
@@ -166,7 +166,7 @@ def compare_page(request: Request, store: StoreDep,
     if len(records) < 2:
         raise HTTPException(422, "choose two or more runs to compare (the boxes in the runs list)")
     runs = [Run.from_record(r) for r in records]
-    keys, flat, _ = settings_table.table([json.loads(r["spec"]) for r in records])
+    keys, flat, _ = settings_table.table([r["spec"] for r in records])
     return _page(request, "compare.html", False, runs=runs, keys=keys, settings=flat)
 
 

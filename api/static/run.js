@@ -51,12 +51,13 @@
     async function frame(k, field) {
       const key = k + "|" + field;
       if (cache.has(key)) return cache.get(key);
-      if (kind === null) {
-        const meta = await sphflow.getJSON("/runs/" + run + "/frames/0?variables=kind");
-        kind = meta.variables.kind;
+      const first = kind === null;  // the particles' kinds come once, with the first frame
+      const f = await sphflow.getJSON("/runs/" + run + "/frames/" + k + "?variables=" +
+                                      [...needed(field), ...(first ? ["kind"] : [])].join(","));
+      if (first) {
+        kind = f.variables.kind;
         dx = Number((JSON.parse(document.querySelector("pre.spec").textContent) || {}).dx) || 0;
       }
-      const f = await sphflow.getJSON("/runs/" + run + "/frames/" + k + "?variables=" + needed(field).join(","));
       const v = f.variables, n = kind.length;
       let t;
       if (field === "speed") {
