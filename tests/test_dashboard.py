@@ -474,3 +474,42 @@ def test_sweep_from_the_form_and_its_metric_plot(page, live_service):
     legend = page.inner_text("#sweep-chart")
     assert "rho0 = 1000" in legend and "rho0 = 1200" in legend
     shot(page, "dashboard-sweep-plot.png")
+
+
+def test_sign_in_from_the_browser_under_token_reads(browser, tmp_path):
+    """--token-reads: the pages send a person to the sign-in form; the cookie it sets opens them."""
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "sphflow.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
+                             "--runs-dir", str(tmp_path / "runs"), "--workers", "0", "--token", "s3cret",
+                             "--token-reads"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if httpx.get(url + "/health", timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            assert time.monotonic() < deadline and proc.poll() is None, "the service did not answer within 60 s"
+            time.sleep(0.2)
+        context = browser.new_context(base_url=url)
+        tab = context.new_page()
+        tab.goto("/dashboard/submit")
+        assert "/dashboard/signin?next=" in tab.url
+        tab.fill("#signin-token", "wrong")
+        tab.click("#signin")
+        assert "not the token of this service" in tab.inner_text("#signin-error")
+        tab.fill("#signin-token", "s3cret")
+        tab.click("#signin")
+        tab.wait_for_url("**/dashboard/submit")
+        assert tab.locator("#submit-form").count() == 1 and tab.locator("#token").count() == 0  # signed in
+        cookie = next(c for c in context.cookies() if c["name"] == "sphflow_token")
+        assert cookie["httpOnly"] and cookie["sameSite"] == "Strict"
+        assert tab.evaluate("() => document.cookie") == ""  # no script reads it
+        assert tab.request.get("/runs").status == 200  # the JSON reads too
+        shot(tab, "dashboard-signed-in.png")
+        context.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(60)
