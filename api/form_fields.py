@@ -76,15 +76,20 @@ def unit(key: str) -> str:
 
 
 @functools.cache
-def _default_spec(name: str, dim: int | None = None) -> dict:
+def _default_spec(name: str) -> dict:
     """The scene's default spec with the numerics resolved (what a run uses)."""
     from sphflow.numerics import resolve
 
-    fn = scene_module.SCENES[name]
-    s = fn() if dim is None else fn(dim=dim)
+    s = scene_module.SCENES[name]()
     resolved = json.loads(resolve(s)[0].model_dump_json())
     resolved["output_interval"] = s.frame_interval()
     return resolved
+
+
+@functools.cache
+def _gravity_3d(name: str) -> list[float]:
+    """The scene's gravity in 3D (its spec as built, not resolved: resolving can build particles)."""
+    return list(scene_module.SCENES[name](dim=3).gravity)
 
 
 def _rule(name: str, key: str) -> str | None:
@@ -142,5 +147,5 @@ def scene_fields(name: str) -> list[dict]:
     fields.append({"key": "gravity", "kind": "vector", "options": [], "unit": "m/s2", "example": "",
                    "default": json.dumps(spec["gravity"]),
                    "components": [_shown(v, "number") for v in spec["gravity"]],
-                   "components_3d": [_shown(v, "number") for v in _default_spec(name, 3)["gravity"]]})
+                   "components_3d": [_shown(v, "number") for v in _gravity_3d(name)]})
     return fields

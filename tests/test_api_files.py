@@ -1,7 +1,8 @@
 """The record and the file agree, and a damaged file is never served as data (issue 36, items 2 and 3).
 
 The corruption checks run in-process (the worker's ``execute`` in the test process); the stall
-and kill sequences run a real worker process under the app's own supervisor (reaper included).
+and kill sequences run a real worker process under the app's own supervisor (reaper included),
+in the extended tier with the service's other crash checks.
 """
 
 import os
@@ -138,6 +139,7 @@ def _after_the_worker_ends_it(client, run_id: str) -> None:
     _wait("the next run claimed", lambda: client.get(f"/runs/{nxt}").json()["status"] != "queued")
 
 
+@pytest.mark.extended
 def test_a_stalled_worker_leaves_record_and_file_agreeing(supervised):
     run_id = supervised.post("/runs", json=LONG).json()["id"]
     running = _wait("running with frames", lambda: (r := supervised.get(f"/runs/{run_id}").json())["status"] ==
@@ -156,6 +158,7 @@ def test_a_stalled_worker_leaves_record_and_file_agreeing(supervised):
     assert outcome["frames"] == record["progress"]["frames"]
 
 
+@pytest.mark.extended
 def test_a_killed_worker_leaves_record_and_file_agreeing(supervised):
     run_id = supervised.post("/runs", json=LONG).json()["id"]
     path = supervised.store.trajectory(run_id)
