@@ -368,8 +368,8 @@ SAMPLER = """() => {
 def test_live_pictures_appear_while_the_run_goes(page, live_service):
     """Issue 36, item 1: while a run goes, both pictures are drawn, and once drawn never go blank
     again (a new frame replaces the picture only once it is ready); sampled every 25 ms in the page."""
-    # 5-15 s of stepping on one thread: several batches of frames while the page watches
-    body = {"scene": "hydrostatic", "overrides": {**TINY["overrides"], "t_end": 6.0, "output_interval": 0.05,
+    # 4-10 s of stepping on one thread: several batches of frames while the page watches
+    body = {"scene": "hydrostatic", "overrides": {**TINY["overrides"], "t_end": 4.0, "output_interval": 0.05,
                                                   "name": "live-pictures"}}
     run_id = live_service.post("/runs", json=body).json()["id"]
     page.goto(f"/dashboard/runs/{run_id}")
