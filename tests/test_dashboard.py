@@ -374,6 +374,15 @@ def test_live_pictures_appear_while_the_run_goes(page, live_service):
     run_id = live_service.post("/runs", json=body).json()["id"]
     page.goto(f"/dashboard/runs/{run_id}")
     page.evaluate(SAMPLER)
+    page.wait_for_function("() => { const s = document.getElementById('run-status'); "
+                           "return s && s.textContent.trim() !== 'queued'; }", timeout=240_000)
+    if page.inner_text("#run-status") == "running":  # mid-run, both drawn: the picture of the page people watch
+        try:
+            page.wait_for_function(f"() => document.getElementById('run-status').textContent.trim() !== 'running' "
+                                   f"|| ({SHOWN_BOTH})()", timeout=60_000)
+        finally:
+            if page.inner_text("#run-status") == "running":
+                shot(page, "dashboard-run-live.png")
     page.locator("#run-status").filter(has_text=re.compile("succeeded|failed|cancelled")).wait_for(timeout=240_000)
     samples = page.evaluate("() => { clearInterval(window.__sampler); return window.__samples; }")
     running = [both for status, both in samples if status == "running"]
