@@ -103,13 +103,19 @@ def runs_page(browser, runs: int, repeat: int) -> dict:
                 page.goto(url + "/dashboard/?limit=1000", wait_until="load")
                 loads.append(page.evaluate("() => performance.getEntriesByType('navigation')[0].loadEventEnd") / 1000)
             rows = page.locator("table.runs tbody tr").count()
+            default = []  # the page as it opens: the newest 50 of them
+            for _ in range(repeat):
+                page.goto(url + "/dashboard/", wait_until="load")
+                default.append(page.evaluate("() => performance.getEntriesByType('navigation')[0].loadEventEnd") / 1000)
             columns = page.eval_on_selector_all("table.runs th.setting", "hs => hs.map(h => h.textContent.trim())")
             page.close()
         finally:
             stop(proc)
     return {"runs": runs, "rows_shown": rows, "setting_columns": columns, "html_bytes": size,
             "server_s": {"median": statistics.median(server), "max": max(server)},
-            "browser_load_s": {"median": statistics.median(loads), "max": max(loads)}}
+            "browser_load_s": {"median": statistics.median(loads), "max": max(loads)},
+            "default_page_50_rows_browser_load_s": {"median": statistics.median(default), "max": max(default)},
+            "load_average": os.getloadavg()[0]}
 
 
 def running_page(browser, watch_s: float) -> dict:
@@ -142,7 +148,7 @@ def running_page(browser, watch_s: float) -> dict:
             stop(proc)
     diag = [(u, n) for u, n in fetched if "/diagnostics" in u]
     frames = [u.split("?")[0] for u, _ in fetched if "/frames/" in u]
-    return {"first_frame_drawn_s": first_frame, "diagnostics_plotted_s": first_plot, "watched_s": watch_s,
+    return {"load_average": os.getloadavg()[0], "first_frame_drawn_s": first_frame, "diagnostics_plotted_s": first_plot, "watched_s": watch_s,
             "frames_in_plot_at_end": frames_shown, "diagnostics_requests": len(diag),
             "diagnostics_bytes_first": diag[0][1] if diag else 0,
             "diagnostics_bytes_later_median": statistics.median([n for _, n in diag[1:]]) if len(diag) > 1 else 0,
