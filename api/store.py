@@ -23,9 +23,10 @@ from sphflow.run_status import CANCELLED, FAILED, FINAL, QUEUED, RUNNING
 RUN_ID = re.compile(r"^[0-9a-f]{32}$")
 # columns added after the first release: added to an older database on open (nothing is lost)
 # (compile_s: while the run's worker compiles its path on a cold cache, the expected seconds, 0 when
-# none is recorded; NULL otherwise: api.worker._Watch.starting)
+# none is recorded; NULL otherwise: api.worker._Watch.starting; file_sig: the file's inode, size and
+# mtime when file_problem was last found: api.results.recheck)
 _ADDED_COLUMNS = {"est_bytes": "INTEGER NOT NULL DEFAULT 0", "file_problem": "TEXT NOT NULL DEFAULT ''",
-                  "compile_s": "REAL"}
+                  "compile_s": "REAL", "file_sig": "TEXT NOT NULL DEFAULT ''"}
 #: a worker's states in the ``workers`` table: loading or compiling the engine before its first claim, then taking runs
 WARMING, READY = "warming", "ready"
 
@@ -220,10 +221,11 @@ class RunStore:
             return db.execute("SELECT COALESCE(SUM(est_bytes), 0) FROM runs WHERE status IN (?, ?)",
                               (QUEUED, RUNNING)).fetchone()[0]
 
-    def note_file_problem(self, run_id: str, problem: str) -> None:
-        """Record what a read found wrong with the run's file (shown in its record)."""
+    def note_file_problem(self, run_id: str, problem: str, signature: str) -> None:
+        """Record what a read found wrong with the run's file ("" nothing), and the file it found it in."""
         with self._connect() as db:
-            db.execute("UPDATE runs SET file_problem = ? WHERE id = ? AND file_problem != ?", (problem, run_id, problem))
+            db.execute("UPDATE runs SET file_problem = ?, file_sig = ? WHERE id = ? AND (file_problem != ? OR "
+                       "file_sig != ?)", (problem, signature, run_id, problem, signature))
 
     def get(self, run_id: str) -> dict | None:
         if not RUN_ID.match(run_id):
@@ -232,13 +234,40 @@ class RunStore:
             row = db.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
         return dict(row) if row else None
 
-    def list(self, status: str | None = None, limit: int = 50, offset: int = 0) -> tuple[list[dict], int]:
-        where, args = ("WHERE status = ?", [status]) if status else ("", [])
+    def list(self, status: str | None = None, limit: int = 50, offset: int = 0, *, name: str | None = None,
+             text: str | None = None) -> tuple[list[dict], int]:
+        """Runs newest first; ``name`` the scenario's name, ``text`` a part of the id, name or spec."""
+        clauses, args = [], []
+        if status:
+            clauses.append("status = ?")
+            args.append(status)
+        if name:
+            clauses.append("name = ?")
+            args.append(name)
+        if text:
+            clauses.append("(instr(id, ?) OR instr(lower(name), ?) OR instr(lower(spec), ?))")
+            args += [text.lower()] * 3
+        where = f"WHERE {' AND '.join(clauses)}" if clauses else ""
         with self._connect() as db:
             total = db.execute(f"SELECT COUNT(*) FROM runs {where}", args).fetchone()[0]
             rows = db.execute(f"SELECT * FROM runs {where} ORDER BY seq DESC LIMIT ? OFFSET ?",
                               [*args, limit, offset]).fetchall()
         return [dict(r) for r in rows], total
+
+    def names(self) -> list[str]:
+        """The scenario names of the runs, for a filter."""
+        with self._connect() as db:
+            return [r[0] for r in db.execute("SELECT DISTINCT name FROM runs ORDER BY name")]
+
+    def get_many(self, run_ids: list[str]) -> list[dict]:
+        """The records of these runs, in the order given (unknown ids left out)."""
+        found = {}
+        ids = [i for i in run_ids if RUN_ID.match(i)]
+        if ids:
+            with self._connect() as db:
+                rows = db.execute(f"SELECT * FROM runs WHERE id IN ({', '.join('?' * len(ids))})", ids).fetchall()
+            found = {r["id"]: dict(r) for r in rows}
+        return [found[i] for i in ids if i in found]
 
     def count(self, status: str) -> int:
         with self._connect() as db:
@@ -296,6 +325,13 @@ class RunStore:
             db.execute(f"UPDATE runs SET status = ?, finished = ?, failure_reason = ?, eta_s = NULL"
                        f"{', ' + sets if sets else ''} WHERE id = ? AND status = ?",
                        (status, time.time(), reason, *counters.values(), run_id, RUNNING))
+
+    def settle(self, run_id: str, *, frames: int, sim_time: float, steps: int) -> None:
+        """The counters of an ended run made those of its file (the reaper ended it while its writer
+        was gone or stalled, so the file holds frames no progress record counted)."""
+        with self._connect() as db:
+            db.execute(f"UPDATE runs SET frames = ?, sim_time = ?, steps = ? WHERE id = ? AND status IN "
+                       f"({', '.join('?' * len(FINAL))})", (frames, sim_time, steps, run_id, *FINAL))
 
     def requeue(self, run_id: str, max_attempts: int | None = None) -> str | None:
         """Put a run whose worker was asked to stop back at the head of the queue.

@@ -5,6 +5,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Body, HTTPException, Query, Request, Response
 
 from api.admission import submit_run
+from api.results import recheck
 from api.deps import Reads, RunId, SettingsDep, StoreDep, Writes, record_or_404, trusted
 from api.models import Run, RunList, RunRequest
 from api.store import RunStore
@@ -39,8 +40,10 @@ def list_runs(store: StoreDep, request: Request,
 
 
 @router.get("/runs/{run_id}", response_model=Run, dependencies=Reads, responses={404: {"description": "no such run"}})
-def get_run(run_id: RunId, store: StoreDep, request: Request):
+def get_run(run_id: RunId, store: StoreDep, settings: SettingsDep, request: Request):
     """Status, progress, failure reason, timestamps, the spec, and what is wrong with its file, if anything."""
+    record_or_404(store, run_id)
+    recheck(store, run_id, settings.read_timeout_s)  # file_problem follows the file
     return Run.from_record(record_or_404(store, run_id), with_spec=True, show_worker=trusted(request))
 
 
@@ -57,14 +60,14 @@ _CANCEL_RESPONSES = {404: {"description": "no such run"}, 409: {"description": "
 
 
 @router.post("/runs/{run_id}/cancel", status_code=202, response_model=Run, dependencies=Writes,
-             responses=_CANCEL_RESPONSES)
+             responses=_CANCEL_RESPONSES, summary="Cancel a run")
 def cancel_post(run_id: RunId, store: StoreDep):
     """Cancel: a queued run never starts; a running run stops within seconds and keeps its frames."""
     return cancel(store, run_id)
 
 
 @router.delete("/runs/{run_id}", status_code=202, response_model=Run, dependencies=Writes,
-               responses=_CANCEL_RESPONSES)
+               responses=_CANCEL_RESPONSES, summary="Cancel a run (as POST /runs/{id}/cancel)")
 def cancel_delete(run_id: RunId, store: StoreDep):
-    """The same as POST /runs/{id}/cancel (the record and files are kept)."""
+    """Cancels the run, as POST /runs/{id}/cancel does; it does not delete its record or its files."""
     return cancel(store, run_id)
