@@ -751,7 +751,7 @@ class Numerics(BaseModel):
         default=0.0, ge=0.0, le=1.0, description="Molteni & Colagrossi (2009) delta-SPH density diffusion [-], [0, 1]; 0 switches it off.",
     )
     thermal_dt_factor: float = Field(
-        default=0.02, gt=0.0, le=0.25, description="Heat conduction limit factor [-], (0, 0.25]: dt <= factor h^2 rho0 c_p / k.",
+        default=0.02, gt=0.0, le=0.25, description="Heat conduction limit factor [-], (0, 0.25]: dt <= factor h^2 rho0 c_p / k, at most the kernel's lattice bound.",
     )
     max_density_deviation: float = Field(
         default=0.3, gt=0.0, le=1.0, description="Stop the run when |rho/rho0 - 1| exceeds this [-], (0, 1]."
@@ -865,6 +865,16 @@ class Scenario(BaseModel):
                     f"stability bound {bound:.4f} for the {num.kernel} kernel at h/dx = {num.h_over_dx:g} in {d}D "
                     f"({scheme} scheme; from the largest eigenvalue of the viscous operator on the lattice): the run "
                     "would end in noise. Lower it, or take viscosity_solver = 'implicit' (no viscous limit)"
+                )
+        if self.heat is not None:
+            # Brookshaw's conduction operator is the Morris viscous term's, with k / c_p for eta
+            bound = explicit_viscous_bound(num.kernel, d, num.h_over_dx, "morris")
+            if num.thermal_dt_factor > bound:
+                raise SpecError(
+                    ("numerics", "thermal_dt_factor"), f"numerics.thermal_dt_factor = {num.thermal_dt_factor:g} is above "
+                    f"the explicit conduction step's stability bound {bound:.4f} for the {num.kernel} kernel at h/dx = "
+                    f"{num.h_over_dx:g} in {d}D (from the largest eigenvalue of the conduction operator on the "
+                    "lattice): the temperatures would oscillate. Lower it"
                 )
         if num.viscosity_solver == "implicit" and num.viscosity_mean == "pair_shear_rate":
             raise SpecError(("numerics", "viscosity_mean"), "numerics.viscosity_mean = 'pair_shear_rate' depends on the "

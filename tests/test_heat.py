@@ -25,6 +25,7 @@ import math
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 from scipy.optimize import brentq
 from scipy.special import erf, j0, j1
 
@@ -191,3 +192,19 @@ def test_thermal_law_needs_the_heat_model_and_a_matching_rheology():
     with pytest.raises(ValueError, match="walls\\[0\\].temperature"):
         _at_rest(domain={"lo": [0, -1], "hi": [1, 1]}, fluid=[{"lo": [0, 0], "hi": [0.5, 0.5]}], dx=0.05, t_end=0.1,
                  walls=[{"lo": [0, -1], "hi": [1, 0], "temperature": 300.0}])
+
+
+def test_unstable_thermal_factor_is_refused_with_its_bound():
+    """Brookshaw's conduction operator is the Morris viscous term's with k / c_p for eta, so
+    forward Euler on it is stable up to the same lattice bound (Wendland C2, h = 3 dx: 0.0767 in
+    2D, 0.0727 in 3D; the default 0.02 is 0.26 of it): above it the spec refuses the run, naming
+    the field and the bound; without the heat model the factor is not read."""
+    from sphflow.engine.kernels import explicit_viscous_bound
+
+    bound = explicit_viscous_bound("wendland_c2", 2, 3.0, "morris")
+    assert bound == pytest.approx(0.0767, abs=1e-4)
+    assert explicit_viscous_bound("wendland_c2", 3, 3.0, "morris") == pytest.approx(0.0727, abs=1e-4)
+    with pytest.raises(ValidationError, match=r"numerics.thermal_dt_factor = 0.08 is above .* bound 0.0767"):
+        sphflow.scenes.melting(dx=0.01, thermal_dt_factor=0.08)
+    sphflow.scenes.melting(dx=0.01, thermal_dt_factor=0.076)
+    sphflow.scenes.melting(dx=0.01, heat=False, thermal_dt_factor=0.08)
