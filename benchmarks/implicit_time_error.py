@@ -19,8 +19,6 @@ Results: results/implicit_time_error.md.
 from __future__ import annotations
 
 import argparse
-import hashlib
-import json
 import time
 from pathlib import Path
 
@@ -53,19 +51,18 @@ def timed(s: sphflow.Scenario) -> tuple[object, float]:
 
 
 def reference(j: float, t_end: float) -> tuple[np.ndarray, float, int]:
-    """The explicit run's profiles, wall time and steps (cached by the scenario's JSON)."""
+    """The explicit run's profiles, wall time and steps, cached by J and t_end (J = 1e4 takes 7.5 M
+    steps, 30 min): delete the file after a change to the scene or the explicit step. The file keeps
+    the scenario it ran."""
     s = channel(j, t_end, viscosity_solver="explicit")
-    spec = s.model_dump(mode="json")
-    spec["numerics"].pop("implicit_time_tolerance")  # not read by an explicit run
-    key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:12]
-    path = RESULTS / "implicit" / f"startup_J{j:g}_{key}.npz"
+    path = RESULTS / "implicit" / f"startup_J{j:g}_t{t_end:g}.npz"
     if path.exists():
         z = np.load(path)
         return z["u"], float(z["wall"]), int(z["steps"])
     ds, wall = timed(s)
     u = profiles(ds)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, u=u, wall=wall, steps=int(ds.attrs["steps"]))
+    np.savez(path, u=u, wall=wall, steps=int(ds.attrs["steps"]), scenario=ds.attrs["scenario"])
     return u, wall, int(ds.attrs["steps"])
 
 
@@ -89,7 +86,7 @@ def main() -> None:
     ap.add_argument("--j", type=float, nargs="*", default=[100.0, 1000.0])
     ap.add_argument("--t-end", type=float, default=0.1)
     args = ap.parse_args()
-    default = sphflow.spec.Numerics.model_fields["implicit_time_tolerance"].default
+    from sphflow.numerics import TIME_TOLERANCE as default
     for solver in ("explicit", "implicit"):  # warm-up: no timing below counts compilation
         sphflow.run(channel(10.0, 1e-3, viscosity_solver=solver))
     rows = [r for j in args.j for r in compare(j, args.t_end, default)]

@@ -16,8 +16,15 @@ One invocation, one thread each, one code at a time, each in its own subprocess:
 * sphflow WCSPH (the seed's method and the reference; Mach 0.1);
 * SPlisHSPlasH 2.19 (pysplishsplash, ``benchmarks/peers/.venv``: ``bash
   benchmarks/peers/setup.sh`` or ``pip install pysplishsplash`` there), ``simulationMethod`` 4
-  (DFSPH) with its own defaults for the solver and the time step (CFL), volume-map walls
-  (the scene of benchmarks/peers/run_peers.py, whose WCSPH settings are dropped).
+  (DFSPH) with its own defaults for the solver and the time step (CFL): the density tolerance
+  ``maxError`` 0.01 % (its average compression after the step) and the divergence tolerance
+  ``maxErrorV`` 0.1 %; and again at ``maxError`` 0.1 % for reference; volume-map walls (the scene
+  of benchmarks/peers/run_peers.py, whose WCSPH settings are dropped).
+
+Beside each incompressible solver's residual (``density_error``), ISPH's rows give the
+compression its steps actually left (``compression_max``, ``compression_mean``: the summation
+density's largest and mean ``max(rho / rho_lattice - 1, 0)`` over the fluid after a step, the
+largest over the run), the measure DFSPH's ``maxError`` bounds on its own average.
 
 The scene is the peers' 2D dam break: a 1 m x 2 m water column (Martin & Moyce's n^2 = 2,
 whose front the package tabulates) at the left wall of a tank 4 m long, spacing ``dx``,
@@ -75,6 +82,7 @@ out = dict(steps=int(ds.attrs["steps"]), wall_s=wall, fluid=int(f.sum()), t=ds.t
            front=ds.x.values[:, f].max(axis=1).tolist(),
            iterations_per_step=float(ds.attrs["pressure_iterations_per_step"]),
            density_error_max=float(ds.attrs["pressure_density_error_max"]),
+           compression_max=float(ds.compression_max.values.max()), compression_mean=float(ds.compression_mean.values.max()),
            viscous_iterations_per_step=float(ds.attrs.get("implicit_viscous_iterations_per_step", 0.0)))
 print("RESULT " + json.dumps(out))
 """
@@ -92,13 +100,18 @@ def run_sphflow(dx: float, tf: float, solver: str, label: str = "", **numerics) 
                         fluid=r["fluid"], front_mean=mean, front_max=worst,
                         iterations=(r["viscous_iterations_per_step"] if solver == "implicit_wcsph"
                                     else r["iterations_per_step"] if solver != "wcsph" else None),
-                        density_error=r["density_error_max"] if solver != "wcsph" else None)
+                        density_error=r["density_error_max"] if solver != "wcsph" else None,
+                        compression_max=r["compression_max"] if solver == "isph" else None,
+                        compression_mean=r["compression_mean"] if solver == "isph" else None)
     return dict(code=f"sphflow {solver.upper()}{label}",
                 status="failed: " + (res.stderr.strip().splitlines() or ["?"])[-1][:160])
 
 
-def run_splash(dx: float, tf: float, work: Path) -> dict:
+def run_splash(dx: float, tf: float, work: Path, max_error: float | None = None) -> dict:
+    """SPlisHSPlasH DFSPH at its defaults, or with the density tolerance ``max_error`` [%]."""
     import re
+
+    code = "SPlisHSPlasH DFSPH" + (" (defaults: maxError 0.01 %)" if max_error is None else f" (maxError {max_error:g} %)")
 
     work.mkdir(parents=True, exist_ok=True)
     r = dx / 2
@@ -108,6 +121,7 @@ def run_splash(dx: float, tf: float, work: Path) -> dict:
             "sim2D": True, "particleRadius": r, "simulationMethod": 4, "gravitation": [0, -G, 0],
             "stopAt": tf, "boundaryHandlingMethod": 2, "enablePartioExport": False, "enableVTKExport": True,
             "dataExportFPS": 100, "particleAttributes": "velocity",
+            **({} if max_error is None else {"maxError": max_error}),
         },
         "Materials": [{"id": "Fluid", "density0": 1000, "viscosityMethod": 1, "viscosity": 1e-6}],
         "RigidBodies": [{
@@ -131,12 +145,12 @@ def run_splash(dx: float, tf: float, work: Path) -> dict:
     avg = re.search(r"Average time: SimStep: ([\d.eE+-]+) ms", text)
     nf = re.search(r"Number of fluid particles: (\d+)", text)
     if res.returncode != 0 or not (tot and avg):
-        return dict(code="SPlisHSPlasH DFSPH", status=f"failed rc={res.returncode}")
+        return dict(code=code, status=f"failed rc={res.returncode}")
     frames = sorted((out / "vtk").glob("ParticleData_Fluid_*.vtk"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
     front = np.array([vtk_points(p)[:, 0].max() for p in frames])
     t = np.arange(len(frames)) / 100.0
     mean, worst = martin_moyce_errors(t[t <= tf + 1e-9], front[t <= tf + 1e-9])
-    return dict(code="SPlisHSPlasH DFSPH", status="ok", steps=int(round(float(tot.group(1)) / float(avg.group(1)))),
+    return dict(code=code, status="ok", steps=int(round(float(tot.group(1)) / float(avg.group(1)))),
                 wall_s=float(tot.group(1)) / 1000, fluid=int(nf.group(1)) if nf else None,
                 front_mean=mean, front_max=worst, iterations=None, density_error=None)
 
@@ -159,15 +173,16 @@ def main() -> None:
                         viscosity_solver="implicit"),
             run_sphflow(args.dx, args.tf, "implicit_wcsph", " (Mach 0.05)", viscosity_solver="implicit", mach=0.05),
             run_sphflow(args.dx, args.tf, "implicit_wcsph", fast_label, **fast),
-            run_splash(args.dx, args.tf, Path("/tmp/psolve_splash_run"))]
+            run_splash(args.dx, args.tf, Path("/tmp/psolve_splash_run")),
+            run_splash(args.dx, args.tf, Path("/tmp/psolve_splash_run"), max_error=0.1)]
     if not args.skip_wcsph:
         rows.append(run_sphflow(args.dx, args.tf, "wcsph"))
-    ref = next((r for r in rows if r["code"] == "SPlisHSPlasH DFSPH" and r["status"] == "ok"), None)
+    ref = next((r for r in rows if r["code"].startswith("SPlisHSPlasH DFSPH (defaults") and r["status"] == "ok"), None)
     for r in rows:
         if ref and r["status"] == "ok":
             r["wall_vs_splash"] = r["wall_s"] / ref["wall_s"]
     keys = ["code", "status", "fluid", "steps", "wall_s", "wall_vs_splash", "front_mean", "front_max", "iterations",
-            "density_error"]
+            "density_error", "compression_max", "compression_mean"]
     # the machine's speed drifts by 10-20 % over minutes: the closest pair again, back to back
     pairs = []
     for _ in range(args.repeats):
@@ -189,7 +204,9 @@ def main() -> None:
              "an in-process warm-up (no compilation), SPlisHSPlasH's SimStep total. front: |Z/Z_MM - 1| against "
              "Martin & Moyce (1952), n^2 = 2, at their times up to t. iterations: CG (ISPH, implicit WCSPH's viscous "
              "and acoustic solve) iterations per step; "
-             "density_error: the largest average density error a step's solve ended with. What the figures "
+             "density_error: the largest average density error a step's solve ended with; compression_max / "
+             "compression_mean (ISPH): the summation density's largest and mean compression over the fluid after a "
+             "step, the largest over the run (DFSPH's solver holds its mean below maxError each step). What the figures "
              "mean for the issue, robustness, the tank at rest and the slump: pressure_solver_notes.md.", "",
              "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     lines += ["| " + " | ".join(fmt(r.get(k)) for k in keys) + " |" for r in rows]

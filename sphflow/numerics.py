@@ -42,6 +42,10 @@ IMPLICIT_CROSSOVER = 20.0
 #: with 1 and 2 threads: 260 particles 0.72 M and 0.51 M, 460: 0.91 M and 0.81 M, 860: 1.00 M and
 #: 1.15 M, 1,598: 1.21 M and 1.47 M): waking the pool costs more than the work it shares
 SERIAL_BELOW = 600
+#: the implicit theta step's time-error tolerance: every channel start-up within 2 % of the explicit run at
+#: every frame (J = 1e2 / 1e3: 1.4 / 1.6 %); off (1) under ISPH, whose viscoplastic result moves away from
+#: WCSPH's at shorter steps (docs/numerics.md)
+TIME_TOLERANCE = 1e-5
 
 
 @dataclass(frozen=True)
@@ -84,13 +88,46 @@ def stiffness(s: Scenario, d: Derived, pressure_solver: str) -> float:
     g = float(np.linalg.norm(s.body_force()))
     if g > 0.0:
         others.append(num.force_dt_factor * math.sqrt(d.h / g))
-    if s.heat is not None:
-        others.append(num.thermal_dt_factor * d.h**2 / s.heat.diffusivity(s.material.rho0))
+    if _heat_solver(s, d, pressure_solver) == "explicit":
+        others.append(thermal_limit(s, d))
     eta = largest_viscosity(s, d)
     if eta <= 0.0:
         return 0.0
     viscous = num.viscous_dt_factor * d.h**2 * s.material.rho0 / eta
     return min(others) / viscous
+
+
+def thermal_limit(s: Scenario, d: Derived) -> float:
+    """The explicit conduction limit [s]: ``thermal_dt_factor h^2 / kappa``, and with the ambient exchange
+    a quarter of its relaxation time at the surface (inf without heat)."""
+    hm = s.heat
+    if hm is None:
+        return math.inf
+    dt = s.numerics.thermal_dt_factor * d.h**2 / hm.diffusivity(s.material.rho0)
+    if hm.ambient_exchange > 0.0:
+        # the exchange relaxes a surface particle at 2 h_a |grad c| / (rho c_p), with |grad c| below
+        # 2 / h: forward Euler is stable (and smooth) below a quarter of that
+        dt = min(dt, 0.25 * s.material.rho0 * hm.heat_capacity * d.h / (4.0 * hm.ambient_exchange))
+    return dt
+
+
+def _heat_solver(s: Scenario, d: Derived, pressure_solver: str) -> str | None:
+    """The conduction step: the one named, else implicit with an incompressible pressure solver where
+    the explicit thermal limit is shorter than the flow's limits (heat would set the step), else
+    explicit (WCSPH: its sound step is short; docs/numerics.md); None without heat."""
+    if s.heat is None:
+        return None
+    num = s.numerics
+    if num.heat_solver in ("explicit", "implicit"):
+        return num.heat_solver
+    if pressure_solver == "wcsph":
+        return "explicit"
+    method = num.pressure if num.pressure.solver == pressure_solver else PRESSURE_METHODS[pressure_solver]()
+    others = [method.courant * d.h / d.reference_speed]
+    g = float(np.linalg.norm(s.body_force()))
+    if g > 0.0:
+        others.append(num.force_dt_factor * math.sqrt(d.h / g))
+    return "implicit" if thermal_limit(s, d) < min(others) else "explicit"
 
 
 def choose(s: Scenario, d: Derived) -> Choice:
@@ -152,10 +189,13 @@ def resolve(s: Scenario, particles: int | None = None) -> tuple[Scenario, Choice
             # largest error); a constant viscosity does not depend on the velocity
             picard_iterations=num.picard_iterations or (2 if acoustic and not constant else 1),
             implicit_wall_passes=num.implicit_wall_passes or (2 if time_scheme == "tr_bdf2" else 1),
+            implicit_time_tolerance=num.implicit_time_tolerance or (
+                1.0 if choice.pressure_solver == "isph" or time_scheme == "tr_bdf2" else TIME_TOLERANCE),
         )
     else:
         values.update(implicit_time_scheme=None, implicit_theta=None, picard_iterations=None,
-                      implicit_wall_passes=None)
+                      implicit_wall_passes=None, implicit_time_tolerance=None)
+    values["heat_solver"] = _heat_solver(s, d, choice.pressure_solver)
     if particles is None:
         from sphflow.particles import build_particles
 

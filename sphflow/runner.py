@@ -29,11 +29,11 @@ from sphflow.engine.stepper import step_until
 from sphflow.engine.neighbours import make_grid
 from sphflow.particles import build_particles
 from sphflow.engine.rheology import thermal_parameters
-from sphflow.numerics import largest_viscosity, resolve
+from sphflow.numerics import largest_viscosity, resolve, thermal_limit
 from sphflow.spec import Scenario
 from sphflow.engine.state import (
     EXPLICIT, IMPLICIT, VISCOSITY_SOLVERS, AcousticPressureSolver, AcousticViscousSolver, Controls, Grid, Neighbours,
-    HeatModel, NoHeat, NoPressureSolver, NoViscousSolver, Particles, Physics, PressureSolver, StepLog, ViscousSolver,
+    HeatModel, ImplicitHeatModel, NoHeat, NoPressureSolver, NoViscousSolver, Particles, Physics, PressureSolver, StepLog, ViscousSolver,
 )
 from sphflow.trajectory import TrajectoryWriter, open_run
 
@@ -139,6 +139,8 @@ class RunSummary:
     pressure_iterations: int = 0  # their Jacobi iterations, all together
     pressure_error: float = 0.0  # largest average density error reached by a solve
     compression: float = 0.0  # ISPH: the largest compression of the summation density after a step
+    heat_solves: int = 0  # implicit conduction solves
+    heat_iterations: int = 0  # their conjugate-gradient iterations, all together
     frames: int = 0
     status: str = run_status.RUNNING
     failure_reason: str = ""
@@ -162,6 +164,8 @@ class RunSummary:
             "pressure_iterations_per_step": self.pressure_iterations / max(self.pressure_solves, 1),
             "pressure_density_error_max": self.pressure_error,
             "compression_max": self.compression,
+            "implicit_heat_solves": self.heat_solves,
+            "implicit_heat_iterations_per_step": self.heat_iterations / max(self.heat_solves, 1),
         }
         for name, count in self.limit_counts.items():
             out[f"steps_limited_by_{name}"] = count
@@ -190,7 +194,7 @@ class Simulation:
         num = s.numerics
         self.scheme = VISCOUS_SCHEMES[num.viscous_scheme]  # (morris_full reduced for constant viscosity)
         self.physics = _physics(s, d, self.scheme, self.gravity)
-        self.heat = _heat(s)
+        self.heat = _heat(s, self.state.n)
         self.controls = _controls(s, d, self.scheme)
         self.viscous_solver = _viscous_solver(s, d, self.state)
         self.pressure_solver = _pressure_solver(s, d, self.state)
@@ -412,14 +416,34 @@ def _physics(s: Scenario, d: Derived, scheme: int, gravity: np.ndarray) -> Physi
     )
 
 
-def _heat(s: Scenario) -> HeatModel | NoHeat:
-    """The heat record: its type decides whether the compiled stepper holds the heat step."""
+def _heat(s: Scenario, n: int) -> HeatModel | ImplicitHeatModel | NoHeat:
+    """The heat record: its type decides whether the compiled stepper holds the heat step, and which."""
     hm = s.heat
     if hm is None:
         return NoHeat()
-    return HeatModel(conductivity=float(hm.conductivity), heat_capacity=float(hm.heat_capacity),
+    constants = dict(conductivity=float(hm.conductivity), heat_capacity=float(hm.heat_capacity),
                      ambient_temperature=float(hm.ambient_temperature or 0.0),
                      ambient_exchange=float(hm.ambient_exchange))
+    if s.numerics.heat_solver == "explicit":
+        return HeatModel(**constants)
+    temps = [hm.initial_temperature] + [b.temperature for b in [*s.fluid, *s.walls] if b.temperature is not None]
+    if hm.ambient_temperature is not None and hm.ambient_exchange > 0.0:
+        temps.append(hm.ambient_temperature)
+    span = max(max(temps) - min(temps), 1.0)  # the scene's temperature range [K]
+    return ImplicitHeatModel(
+        **constants, tolerance=HEAT_TOLERANCE * span,
+        max_iterations=HEAT_MAX_ITERATIONS,
+        **{name: np.zeros(n) for name in ("x", "b", "own", "diag", "r", "z", "d", "q")},
+        counts=np.zeros(2, np.int64), residual=np.zeros(1),
+        time_tolerance=HEAT_TIME_TOLERANCE * span, error_dt=np.array([thermal_limit(s, derive(s))]))
+
+
+# implicit conduction's CG: stop at an rms Jacobi-scaled residual of this share of the scene's
+# temperature range; and at most this many iterations a solve
+HEAT_TOLERANCE = 1e-6
+HEAT_MAX_ITERATIONS = 2000
+# its time-error control: the rms local error a step may leave, as a share of that range
+HEAT_TIME_TOLERANCE = 1e-4
 
 
 def _force_scale(s: Scenario, d: Derived) -> float:
@@ -513,15 +537,9 @@ def _pressure_solver(s: Scenario, d: Derived, st: Particles):
 
 
 def _controls(s: Scenario, d: Derived, scheme: int) -> Controls:
-    num, hm = s.numerics, s.heat
-    thermal_dt = math.inf
-    if hm is not None:
-        thermal_dt = num.thermal_dt_factor * d.h**2 / hm.diffusivity(s.material.rho0)
-        if hm.ambient_exchange > 0.0:
-            # the exchange relaxes a surface particle at 2 h_a |grad c| / (rho c_p), with
-            # |grad c| below 2/h: forward Euler is stable (and smooth) below a quarter of that
-            rho_cp = s.material.rho0 * hm.heat_capacity
-            thermal_dt = min(thermal_dt, 0.25 * rho_cp * d.h / (4.0 * hm.ambient_exchange))
+    num = s.numerics
+    # implicit conduction has no thermal limit
+    thermal_dt = thermal_limit(s, d) if num.heat_solver == "explicit" else math.inf
     return Controls(
         cfl=float(num.cfl), visc_factor=float(num.viscous_dt_factor), force_factor=float(num.force_dt_factor),
         thermal_dt=float(thermal_dt), max_dev=float(num.max_density_deviation),
@@ -747,6 +765,8 @@ def _frames(scenario: Scenario, sim: Simulation, path: Path, progress, wall0: fl
         summary.pressure_iterations = int(sim.log.pressure_iterations[0])
         summary.pressure_error = max(getattr(sim, "_pressure_error_max", 0.0), float(sim.log.pressure_error[0]))
         summary.compression = max(getattr(sim, "_compression_max", 0.0), float(sim.log.compression[0]))
+        if isinstance(sim.heat, ImplicitHeatModel):
+            summary.heat_solves, summary.heat_iterations = (int(c) for c in sim.heat.counts)
         summary.smallest_dt_limit = LIMIT_NAMES[int(sim.log.smallest_limit[0])] if sim.log.smallest_limit[0] >= 0 else ""
         summary.frames = writer.frames_written
         writer.finish(summary.as_attributes())

@@ -700,9 +700,9 @@ class Numerics(BaseModel):
     implicit_tolerance: float = Field(
         default=1e-5, gt=0.0, le=1e-1, description="Implicit viscous step: CG residual (rms acceleration) over the force scale [-], (0, 0.1].",
     )
-    implicit_time_tolerance: float = Field(
-        default=1e-5, gt=0.0, le=1.0,
-        description="Implicit theta step: local time error per step, rms over the fluid, over the reference speed [-], (0, 1], 1: off; default from the channel start-ups (docs/numerics.md).",
+    implicit_time_tolerance: float | None = Field(
+        default=None, gt=0.0, le=1.0,
+        description="Implicit theta step: local time error per step, rms over the fluid, over the reference speed [-], (0, 1], 1: off; default 1e-5, off with isph (docs/numerics.md).",
     )
     implicit_max_iterations: int = Field(
         default=2000, ge=1, le=100_000, description="Implicit viscous step: conjugate-gradient iterations per solve [-], 1 to 1e5."
@@ -749,6 +749,9 @@ class Numerics(BaseModel):
     )
     density_diffusion: float = Field(
         default=0.0, ge=0.0, le=1.0, description="Molteni & Colagrossi (2009) delta-SPH density diffusion [-], [0, 1]; 0 switches it off.",
+    )
+    heat_solver: Literal["auto", "explicit", "implicit"] | None = Field(
+        default="auto", description="Conduction step: explicit (thermal limit), implicit (backward Euler by CG), or auto (implicit with isph / implicit_wcsph where heat would set the step).",
     )
     thermal_dt_factor: float = Field(
         default=0.02, gt=0.0, le=0.25, description="Heat conduction limit factor [-], (0, 0.25]: dt <= factor h^2 rho0 c_p / k, at most the kernel's lattice bound.",
@@ -866,7 +869,7 @@ class Scenario(BaseModel):
                     f"({scheme} scheme; from the largest eigenvalue of the viscous operator on the lattice): the run "
                     "would end in noise. Lower it, or take viscosity_solver = 'implicit' (no viscous limit)"
                 )
-        if self.heat is not None:
+        if self.heat is not None and num.heat_solver != "implicit":
             # Brookshaw's conduction operator is the Morris viscous term's, with k / c_p for eta
             bound = explicit_viscous_bound(num.kernel, d, num.h_over_dx, "morris")
             if num.thermal_dt_factor > bound:

@@ -39,11 +39,11 @@ K_COND, CP, RHO = 1.0, 1.0, 1000.0  # diffusivity 1e-3 m2/s: a short, cheap run
 ALPHA = K_COND / (RHO * CP)
 
 
-def _at_rest(**fields) -> Scenario:
+def _at_rest(heat_solver: str = "auto", **fields) -> Scenario:
     base = dict(
         dim=2, gravity=[0.0, 0.0],
         material={"rho0": RHO, "rheology": {"model": "newtonian", "viscosity": 1e-3}},
-        numerics={"reference_speed": 0.01, "reference_length": 0.1},
+        numerics={"reference_speed": 0.01, "reference_length": 0.1, "heat_solver": heat_solver},
     )
     return Scenario(**{**base, **fields})
 
@@ -53,12 +53,18 @@ def _fluid_frame(ds, frame=-1):
     return {name: ds[name].values[frame, f] for name in ("x", "y", "temperature")}
 
 
-def test_temperature_step_follows_erfc():
+@pytest.mark.parametrize("heat_solver", ["explicit", "implicit"])
+def test_temperature_step_follows_erfc(heat_solver):
+    """A temperature step in a periodic column at rest against erfc: explicit conduction at its
+    thermal limit (280 steps) within 0.3 K of the 100 K step (measured 0.10 K); backward Euler
+    under its time-error control (116 steps, 104 of them set by it) within 0.4 K (measured 0.28 K:
+    first order in time; at the sound step, 40 steps, 0.35 K)."""
     length, n = 0.1, 50
     dx = length / n
     width = 18 * dx
     t_end = 0.02 * length**2 / ALPHA  # diffusion length 2 sqrt(alpha t) = 0.28 of the period
     s = _at_rest(
+        heat_solver,
         domain={"lo": [0, 0], "hi": [width, length], "periodic": [True, True]},
         fluid=[{"lo": [0, 0], "hi": [width, length / 2], "temperature": 300.0, "hydrostatic": False},
                {"lo": [0, length / 2], "hi": [width, length], "temperature": 400.0, "hydrostatic": False}],
@@ -72,18 +78,25 @@ def test_temperature_step_follows_erfc():
     exact = np.full_like(fr["y"], 300.0)
     for m in range(-3, 4):  # the steps up at L/2 and down at L, with their periodic images
         exact += 50.0 * (erf((fr["y"] - length / 2 - m * length) / spread) - erf((fr["y"] - length - m * length) / spread))
-    assert np.abs(fr["temperature"] - exact).max() < 0.3
-    # conduction between equal masses conserves the mean temperature to round-off
-    assert fr["temperature"].mean() == pytest.approx(350.0, abs=1e-9)
-    assert ds.attrs["steps_limited_by_thermal"] > 0
+    assert np.abs(fr["temperature"] - exact).max() < (0.3 if heat_solver == "explicit" else 0.4)
+    # conduction between equal masses conserves the mean temperature to round-off (the implicit
+    # system's symmetric operator too, to its CG tolerance)
+    assert fr["temperature"].mean() == pytest.approx(350.0, abs=1e-9 if heat_solver == "explicit" else 1e-6)
+    if heat_solver == "explicit":
+        assert ds.attrs["steps_limited_by_thermal"] > 0
+    else:
+        assert ds.attrs["steps_limited_by_thermal"] == 0 and ds.attrs["steps"] * 2 < 280
+        assert ds.attrs["implicit_heat_solves"] == ds.attrs["steps"]
     assert ds.temperature.attrs["units"] == "K"
 
 
-def test_steady_linear_profile_between_hot_and_cold_walls():
+@pytest.mark.parametrize("heat_solver", ["explicit", "implicit"])
+def test_steady_linear_profile_between_hot_and_cold_walls(heat_solver):
     length, n = 0.1, 20
     dx = length / n
     t = 3 * dx
     s = _at_rest(
+        heat_solver,
         domain={"lo": [0, -t], "hi": [10 * dx, length + t], "periodic": [True, False]},
         fluid=[{"lo": [0, 0], "hi": [10 * dx, length], "hydrostatic": False}],
         walls=[{"lo": [0, -t], "hi": [10 * dx, 0], "temperature": 400.0},
@@ -97,7 +110,8 @@ def test_steady_linear_profile_between_hot_and_cold_walls():
     assert np.abs(fr["temperature"] - exact).max() < 0.05
 
 
-def test_ambient_exchange_cools_at_the_first_mode_rate():
+@pytest.mark.parametrize("heat_solver", ["explicit", "implicit"])
+def test_ambient_exchange_cools_at_the_first_mode_rate(heat_solver):
     diameter, n = 0.1, 20
     radius, dx = diameter / 2, diameter / n
     k, h_a = 500.0, 5000.0  # Biot number h R / k = 0.5
@@ -110,6 +124,7 @@ def test_ambient_exchange_cools_at_the_first_mode_rate():
     assert lumped == pytest.approx(1.1299 * rate, rel=1e-3)
     t_end = 1.0 / rate
     s = _at_rest(
+        heat_solver,
         domain={"lo": [-diameter, -diameter], "hi": [2 * diameter, 2 * diameter]},
         fluid=[{"lo": [0, 0], "hi": [diameter, diameter], "shape": "ellipsoid", "hydrostatic": False}],
         heat={"conductivity": k, "heat_capacity": CP, "initial_temperature": 400.0,
@@ -208,3 +223,17 @@ def test_unstable_thermal_factor_is_refused_with_its_bound():
         sphflow.scenes.melting(dx=0.01, thermal_dt_factor=0.08)
     sphflow.scenes.melting(dx=0.01, thermal_dt_factor=0.076)
     sphflow.scenes.melting(dx=0.01, heat=False, thermal_dt_factor=0.08)
+
+
+def test_heat_solver_auto_takes_the_implicit_step_where_heat_sets_the_step():
+    """Auto: implicit conduction with an incompressible pressure solver whose Courant step the thermal
+    limit would cut (the 2D melting with ISPH: 1,800 thermal-limited steps explicit, 432 implicit, the
+    mean temperature within 1.1 K at every frame: docs/numerics.md); explicit with WCSPH; none
+    without heat. The resolved value is what the run records."""
+    from sphflow.numerics import resolve
+
+    assert resolve(sphflow.scenes.melting(dx=0.01, pressure_solver="isph"))[0].numerics.heat_solver == "implicit"
+    assert resolve(sphflow.scenes.melting(dx=0.01))[0].numerics.heat_solver == "explicit"
+    assert resolve(sphflow.scenes.melting(dx=0.01, heat=False))[0].numerics.heat_solver is None
+    named = sphflow.scenes.melting(dx=0.01, pressure_solver="isph", heat_solver="explicit")
+    assert resolve(named)[0].numerics.heat_solver == "explicit"

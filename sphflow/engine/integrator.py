@@ -59,7 +59,8 @@ from sphflow.engine.forces import accelerations, density_rate_and_gradient, heat
 from sphflow.engine.implicit_viscosity import viscous_step
 from sphflow.engine.neighbours import bin_particles, counting_sort, wrap
 from sphflow.engine.arrays import FLUID
-from sphflow.engine.state import HeatModel
+from sphflow.engine.implicit_heat import implicit_conduct
+from sphflow.engine.state import HeatModel, ImplicitHeatModel
 from sphflow.engine.status import (DENSITY_LIMIT, LIMIT_COURANT, LIMIT_FORCE, LIMIT_SOUND, LIMIT_THERMAL,
                                    LIMIT_VISCOUS, NON_FINITE, SPEED_LIMIT)
 
@@ -186,7 +187,8 @@ def _conduct(heat, ps, grid, nb, dt):
 
 def heat_step(heat, ps, grid, nb, dt):
     """With the heat model (``heat`` a HeatModel) the conduction rates over the lists pass A built,
-    and ``T += dt dT/dt`` when ``dt > 0``; nothing for NoHeat. Compiled callers get only the code of
+    and ``T += dt dT/dt`` when ``dt > 0``; backward Euler for an ImplicitHeatModel
+    (:func:`sphflow.engine.implicit_heat.implicit_conduct`); nothing for NoHeat. Compiled callers get only the code of
     their record's type (an isothermal run compiles no heat code)."""
     if isinstance(heat, HeatModel):
         _conduct(heat, ps, grid, nb, dt)
@@ -196,6 +198,8 @@ def heat_step(heat, ps, grid, nb, dt):
 def _heat_step_for(heat, ps, grid, nb, dt):
     if isinstance(heat, types.BaseNamedTuple) and heat.instance_class is HeatModel:
         return _conduct
+    if isinstance(heat, types.BaseNamedTuple) and heat.instance_class is ImplicitHeatModel:
+        return implicit_conduct
 
     def nothing(heat, ps, grid, nb, dt):
         return None

@@ -157,6 +157,27 @@ class HeatModel(NamedTuple):
     ambient_exchange: float  # h_a [W/(m2 K)] at the free surface; 0: none
 
 
+# the heat record of implicit conduction (sphflow.engine.implicit_heat): HeatModel's constants, the
+# solve's settings and work arrays; a type of its own, so that explicit runs compile none of it
+ImplicitHeatModel = NamedTuple("ImplicitHeatModel", [
+    *HeatModel.__annotations__.items(),
+    ("tolerance", float),  # rms of the Jacobi-scaled residual to stop at [K]
+    ("max_iterations", int),  # conjugate-gradient iterations per solve
+    ("x", np.ndarray),  # (n,) the iterate [K]
+    ("b", np.ndarray),  # (n,) right-hand side
+    ("own", np.ndarray),  # (n,) the diagonal's part coupled to no unknown
+    ("diag", np.ndarray),  # (n,) Jacobi diagonal
+    ("r", np.ndarray),
+    ("z", np.ndarray),
+    ("d", np.ndarray),
+    ("q", np.ndarray),
+    ("counts", np.ndarray),  # (2,) int64 solves and their iterations so far
+    ("residual", np.ndarray),  # (1,) largest rms residual reached [K] (reset per frame)
+    ("time_tolerance", float),  # the local time error a step may leave: rms over the fluid [K]
+    ("error_dt", np.ndarray),  # (1,) the step the time-error estimate allows next [s]
+])
+
+
 class Controls(NamedTuple):
     """Time-step limits and checks of the stepper (:mod:`sphflow.engine.integrator`)."""
 

@@ -35,6 +35,7 @@ from numba.extending import overload
 from sphflow.engine._jit import jit
 from sphflow.engine.arrays import FLUID
 from sphflow.engine.integrator import _finite, find_offender, record_step, scan_fluid, time_step, wcsph_body, wcsph_start
+from sphflow.engine.implicit_heat import heat_error_limit
 from sphflow.engine.implicit_viscosity import time_error_limit
 from sphflow.engine.pressure_solver import implicit_wcsph_body, incompressible_end, isph_body
 from sphflow.engine.state import IMPLICIT, NoPressureSolver, PressureSolver
@@ -173,6 +174,7 @@ def step_until(ps, grid, nb, phys, heat, ctl, vs, pv, log, sort_args, t, t_targe
             implicit = implicit_on
             dt, limit = step_limit(pv, phys, ctl, vmax, amax, emax, gmag, implicit)
             dt, limit = time_error_limit(vs, dt, limit)
+            dt, limit = heat_error_limit(heat, dt, limit)
             dt, last = record_step(log, implicit, dt, limit, t, t_target)
             row = step_start(pv, ps, grid, nb, phys, sort_args, dt, implicit, implicit_on)
             if row >= 0:
