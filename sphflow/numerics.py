@@ -46,6 +46,10 @@ SERIAL_BELOW = 600
 #: every frame (J = 1e2 / 1e3: 1.4 / 1.6 %); off (1) under ISPH, whose viscoplastic result moves away from
 #: WCSPH's at shorter steps (docs/numerics.md)
 TIME_TOLERANCE = 1e-5
+#: implicit WCSPH's, whose estimate holds the acoustic term too: the 1 m x 2 m dam break in 1,524 steps
+#: (5,228 at 1e-5, 600 off) with its front as near Martin & Moyce as without the control, the J = 1e3
+#: slump's deposit within 0.5 % of WCSPH's (1 % off)
+ACOUSTIC_TIME_TOLERANCE = 1e-4
 
 
 @dataclass(frozen=True)
@@ -190,7 +194,8 @@ def resolve(s: Scenario, particles: int | None = None) -> tuple[Scenario, Choice
             picard_iterations=num.picard_iterations or (2 if acoustic and not constant else 1),
             implicit_wall_passes=num.implicit_wall_passes or (2 if time_scheme == "tr_bdf2" else 1),
             implicit_time_tolerance=num.implicit_time_tolerance or (
-                1.0 if choice.pressure_solver == "isph" or time_scheme == "tr_bdf2" else TIME_TOLERANCE),
+                1.0 if choice.pressure_solver == "isph" or time_scheme == "tr_bdf2"
+                else ACOUSTIC_TIME_TOLERANCE if acoustic else TIME_TOLERANCE),
         )
     else:
         values.update(implicit_time_scheme=None, implicit_theta=None, picard_iterations=None,

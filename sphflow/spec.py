@@ -702,7 +702,7 @@ class Numerics(BaseModel):
     )
     implicit_time_tolerance: float | None = Field(
         default=None, gt=0.0, le=1.0,
-        description="Implicit theta step: local time error per step, rms over the fluid, over the reference speed [-], (0, 1], 1: off; default 1e-5, off with isph (docs/numerics.md).",
+        description="Implicit theta step: local time error per step, rms over the fluid, over the reference speed [-], (0, 1], 1: off; default 1e-5, 1e-4 with implicit_wcsph, off with isph (docs/numerics.md).",
     )
     implicit_max_iterations: int = Field(
         default=2000, ge=1, le=100_000, description="Implicit viscous step: conjugate-gradient iterations per solve [-], 1 to 1e5."

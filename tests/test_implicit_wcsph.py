@@ -90,9 +90,9 @@ def test_tank_at_rest_as_accurate_as_wcsph_at_a_force_step():
     explicit = tank()
     assert hydrostatic_error(implicit, h) <= hydrostatic_error(explicit, h)
     assert float(implicit.max_speed.max()) < 0.01 * math.sqrt(9.81 * h)
-    # under the default time-error control: 156 steps against WCSPH's 1,986 (66 without the control,
-    # for the same pressure error, 0.78 % against 0.79 %)
-    assert implicit.attrs["steps"] * 10 < explicit.attrs["steps"]
+    # under the default time-error control (1e-4 for implicit WCSPH): 68 steps against WCSPH's 1,986
+    # (66 without the control; 156 at 1e-5, the same pressure error)
+    assert implicit.attrs["steps"] * 15 < explicit.attrs["steps"]
     # the pressure is WCSPH's equation of state of the density the step carries
     f = fluid_mask(implicit)
     c0 = derive(implicit.sph.scenario).sound_speed
@@ -103,8 +103,9 @@ def test_tank_at_rest_as_accurate_as_wcsph_at_a_force_step():
 
 def test_stiff_slump_deposit_near_the_wcsph_run():
     """Mendes-Dutra J = 1e3 (tests/conftest.py's column) at H/dx 20, t = 0.6 s, both with the
-    implicit viscous step. Under the default time-error control implicit WCSPH took 1,009 steps
-    against WCSPH's 2,869, half-width -0.53 % (without the control 64 steps and -1.21 %)."""
+    implicit viscous step. Under the default time-error control (1e-4) implicit WCSPH took 205 steps
+    against WCSPH's 2,869, half-width -0.74 % (without the control 64 steps and -1.21 %; at 1e-5
+    1,009 and -0.53 %)."""
     h = 0.1
     gamma = math.sqrt(9.81 / h)
     tau0 = 0.1 * 1000.0 * 9.81 * h
@@ -123,7 +124,7 @@ def test_stiff_slump_deposit_near_the_wcsph_run():
     off = implicit / wcsph - 1
     assert np.all(np.abs(off[[0, 2, 3]]) < 0.01), off
     assert abs(off[1]) < 0.015, off
-    assert steps * 2 < steps_w
+    assert steps * 10 < steps_w
 
 
 def test_spec_refuses_implicit_wcsph_without_the_implicit_viscous_step():
