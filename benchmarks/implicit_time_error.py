@@ -92,7 +92,9 @@ def main() -> None:
     rows = [r for j in args.j for r in compare(j, args.t_end, default)]
     lines = ["# Implicit time-error control: Mendes-Dutra channel start-ups, 20 across", "",
              f"t_end = {args.t_end} s; diff = largest |u - u_explicit| over the frames / the explicit largest speed "
-             "of that frame; one thread as set by the caller.", "",
+             "of that frame; one thread as set by the caller. The explicit rows' wall times are from the run that "
+             "filled the cache (another invocation, another load: the speed-ups are indicative; the step counts "
+             "are exact).", "",
              "| J | run | time tolerance | wall [s] | speed-up | steps | diff | steps by limit |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
