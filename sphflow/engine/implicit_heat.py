@@ -30,7 +30,7 @@ from sphflow.engine._jit import pjit, prange
 from sphflow.engine.arrays import FLUID
 from sphflow.engine.cg import cg_apply, cg_direction, cg_start, cg_update, conjugate_gradients
 from sphflow.engine.forces import minimum_image
-from sphflow.engine.implicit_viscosity import ERROR_GROWTH, ERROR_SAFETY, ERROR_SHRINK
+from sphflow.engine.implicit_viscosity import controlled_step
 from sphflow.engine.state import ImplicitHeatModel
 from sphflow.engine.status import LIMIT_TIME_ERROR
 
@@ -290,11 +290,8 @@ def implicit_conduct(heat, ps, grid, nb, dt):
     valid = heat.counts[0] > 1  # a solve before this one (every step of such a run solves once)
     s, count = _rate_change(kind, temp, x, ps.temp_rate, 1.0 / dt, valid)
     if valid:
-        err = 0.5 * dt * math.sqrt(s / max(count, 1)) / heat.time_tolerance
-        allowed = math.inf
-        if err > 0.0:
-            allowed = dt * max(ERROR_SHRINK, ERROR_SAFETY / math.sqrt(err))
-        heat.error_dt[0] = min(allowed, ERROR_GROWTH * heat.error_dt[0])
+        error = 0.5 * dt * math.sqrt(s / max(count, 1)) / heat.time_tolerance
+        heat.error_dt[0] = controlled_step(dt, error, heat.error_dt[0])
     for i in range(kind.shape[0]):
         if kind[i] == FLUID:
             temp[i] = x[i]

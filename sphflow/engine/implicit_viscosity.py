@@ -940,6 +940,17 @@ ERROR_SHRINK = 0.2  # the next step at least this share of the step taken
 ERROR_GROWTH = 2.0  # and at most this factor over the last step the estimate allowed
 
 
+@jit
+def controlled_step(dt, error, last):
+    """The next step after one of ``dt`` that left ``error`` times the tolerance (backward Euler: the
+    error goes as dt^2): ``dt * ERROR_SAFETY / sqrt(error)``, at least ``ERROR_SHRINK dt``, at most
+    ``ERROR_GROWTH`` times the ``last`` step allowed; unbounded (but for that) at no error."""
+    step = math.inf
+    if error > 0.0:
+        step = dt * max(ERROR_SHRINK, ERROR_SAFETY / math.sqrt(error))
+    return min(step, ERROR_GROWTH * last)
+
+
 @pjit
 def _viscous_acceleration_change(kind, mass, vel, v_in, visc_acc, inv_dt, valid):
     """``a_i = (v_i(t + dt) - v*_i) / dt`` into ``visc_acc`` on fluid rows; returns
@@ -978,10 +989,7 @@ def _control_time_error(ps, vs, dt):
     if not valid:
         return
     error = 0.5 * dt * math.sqrt(s / vs.fluid_mass) / (vs.time_tolerance * vs.velocity_scale)
-    step = math.inf
-    if error > 0.0:
-        step = dt * max(ERROR_SHRINK, ERROR_SAFETY / math.sqrt(error))
-    vs.error_dt[0] = min(step, ERROR_GROWTH * vs.error_dt[0])
+    vs.error_dt[0] = controlled_step(dt, error, vs.error_dt[0])
 
 
 def time_error_limit(vs, dt, limit):
