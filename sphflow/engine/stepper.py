@@ -4,7 +4,8 @@ Every run steps through :func:`step_until`. A step is four parts, each an overlo
 the type of ``pv`` when the caller compiles (as :func:`sphflow.engine.implicit_viscosity.viscous_step`
 is by the viscous record's), so a run compiles only its own method::
 
-    dt, limit = step_limit(pv, ...)      the governing time-step limit
+    dt, limit = step_limit(pv, ...)      the governing time-step limit (then the implicit steps'
+                                         time-error limits: time_error_limit(vs), heat_error_limit(heat))
     row = step_start(pv, ...)            before the rates; skipped when a step is resumed
     largest, failed = step_body(pv, ...) the rates and solves; stops at a full neighbour list
     row = step_end(pv, ...)              after them
@@ -137,7 +138,7 @@ def step_until(ps, grid, nb, phys, heat, ctl, vs, pv, log, sort_args, t, t_targe
 
     Expects the state sorted by cell with its rates evaluated (``ps.acc``); ``sort_args`` are the
     six carried-array tuples of :func:`sphflow.engine.integrator.sort_by_cell`; ``heat`` the heat record
-    (NoHeat or HeatModel); ``vs`` the viscous
+    (NoHeat, HeatModel or ImplicitHeatModel); ``vs`` the viscous
     record (NoViscousSolver or ViscousSolver), ``pv`` the pressure record (module docstring).
     ``log`` records the step, its limit, the smallest step and the solvers' work. On
     ``NEIGHBOUR_CAPACITY`` the step stops in its body; calling again with ``resume`` redoes the body.
