@@ -66,39 +66,56 @@ class Choice:
                 f"pressure_solver = {self.pressure_solver} ({self.pressure_reason})")
 
 
+def scene_temperatures(s: Scenario) -> list[float]:
+    """The temperatures a run starts from or is held at [K]: the initial one, the blocks' and walls', the
+    ambient where it exchanges heat; empty without the heat model."""
+    if s.heat is None:
+        return []
+    temps = [s.heat.initial_temperature] + [b.temperature for b in [*s.fluid, *s.walls] if b.temperature is not None]
+    if s.heat.ambient_temperature is not None and s.heat.ambient_exchange > 0.0:
+        temps.append(s.heat.ambient_temperature)
+    return temps
+
+
 def largest_viscosity(s: Scenario, d: Derived) -> float:
     """The law's largest viscosity over the run's temperatures, at rest and at the flow's shear rate [Pa s]."""
     thermal = thermal_parameters(s.material)
-    temps = [0.0]
-    if s.heat is not None:
-        temps = [s.heat.initial_temperature] + [b.temperature for b in [*s.fluid, *s.walls] if b.temperature]
-        if s.heat.ambient_temperature is not None and s.heat.ambient_exchange > 0.0:
-            temps.append(s.heat.ambient_temperature)
+    temps = scene_temperatures(s) or [0.0]
     params = np.array(d.law_parameters, dtype=np.float64)
     rates = (0.0, d.reference_speed / d.reference_length)
     return max(float(viscosity_at(d.law_id, params, thermal, float(t), g)) for t in temps for g in rates)
 
 
-def stiffness(s: Scenario, d: Derived, pressure_solver: str) -> float:
-    """The run's other limits over its explicit viscous limit (how many explicit viscous steps one
-    step of the other limits would take; the rule's measure)."""
+def _flow_limits(s: Scenario, d: Derived, pressure_solver: str) -> list[float]:
+    """The steps the flow allows at the reference speed [s]: WCSPH's sound limit or the incompressible
+    solvers' Courant limit (the given one, or the solver's default), and the force limit on the body force."""
     num = s.numerics
     speed = d.reference_speed
     if pressure_solver == "wcsph":
-        others = [num.cfl * d.h / (d.sound_speed + speed)]
-    else:  # the incompressible solvers' Courant limit (the given one, or the solver's default)
+        limits = [num.cfl * d.h / (d.sound_speed + speed)]
+    else:
         method = num.pressure if num.pressure.solver == pressure_solver else PRESSURE_METHODS[pressure_solver]()
-        others = [method.courant * d.h / speed]
+        limits = [method.courant * d.h / speed]
     g = float(np.linalg.norm(s.body_force()))
     if g > 0.0:
-        others.append(num.force_dt_factor * math.sqrt(d.h / g))
+        limits.append(num.force_dt_factor * math.sqrt(d.h / g))
+    return limits
+
+
+def explicit_viscous_limit(s: Scenario, d: Derived) -> float:
+    """The explicit viscous limit ``viscous_dt_factor h^2 rho0 / eta_max`` at the law's largest
+    viscosity (:func:`largest_viscosity`) [s]; inf for an inviscid law."""
+    eta = largest_viscosity(s, d)
+    return s.numerics.viscous_dt_factor * d.h**2 * s.material.rho0 / eta if eta > 0.0 else math.inf
+
+
+def stiffness(s: Scenario, d: Derived, pressure_solver: str) -> float:
+    """The run's other limits over its explicit viscous limit (how many explicit viscous steps one
+    step of the other limits would take; the rule's measure)."""
+    others = _flow_limits(s, d, pressure_solver)
     if _heat_solver(s, d, pressure_solver) == "explicit":
         others.append(thermal_limit(s, d))
-    eta = largest_viscosity(s, d)
-    if eta <= 0.0:
-        return 0.0
-    viscous = num.viscous_dt_factor * d.h**2 * s.material.rho0 / eta
-    return min(others) / viscous
+    return min(others) / explicit_viscous_limit(s, d)
 
 
 def thermal_limit(s: Scenario, d: Derived) -> float:
@@ -126,12 +143,7 @@ def _heat_solver(s: Scenario, d: Derived, pressure_solver: str) -> str | None:
         return num.heat_solver
     if pressure_solver == "wcsph":
         return "explicit"
-    method = num.pressure if num.pressure.solver == pressure_solver else PRESSURE_METHODS[pressure_solver]()
-    others = [method.courant * d.h / d.reference_speed]
-    g = float(np.linalg.norm(s.body_force()))
-    if g > 0.0:
-        others.append(num.force_dt_factor * math.sqrt(d.h / g))
-    return "implicit" if thermal_limit(s, d) < min(others) else "explicit"
+    return "implicit" if thermal_limit(s, d) < min(_flow_limits(s, d, pressure_solver)) else "explicit"
 
 
 def choose(s: Scenario, d: Derived) -> Choice:

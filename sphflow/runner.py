@@ -29,7 +29,7 @@ from sphflow.engine.stepper import step_until
 from sphflow.engine.neighbours import make_grid
 from sphflow.particles import build_particles
 from sphflow.engine.rheology import thermal_parameters
-from sphflow.numerics import largest_viscosity, resolve, thermal_limit
+from sphflow.numerics import explicit_viscous_limit, resolve, scene_temperatures, thermal_limit
 from sphflow.spec import Scenario
 from sphflow.engine.state import (
     EXPLICIT, IMPLICIT, VISCOSITY_SOLVERS, AcousticPressureSolver, AcousticViscousSolver, Controls, Grid, Neighbours,
@@ -194,7 +194,7 @@ class Simulation:
         num = s.numerics
         self.scheme = VISCOUS_SCHEMES[num.viscous_scheme]  # (morris_full reduced for constant viscosity)
         self.physics = _physics(s, d, self.scheme, self.gravity)
-        self.heat = _heat(s, self.state.n)
+        self.heat = _heat(s, d, self.state.n)
         self.controls = _controls(s, d, self.scheme)
         self.viscous_solver = _viscous_solver(s, d, self.state)
         self.pressure_solver = _pressure_solver(s, d, self.state)
@@ -416,7 +416,7 @@ def _physics(s: Scenario, d: Derived, scheme: int, gravity: np.ndarray) -> Physi
     )
 
 
-def _heat(s: Scenario, n: int) -> HeatModel | ImplicitHeatModel | NoHeat:
+def _heat(s: Scenario, d: Derived, n: int) -> HeatModel | ImplicitHeatModel | NoHeat:
     """The heat record: its type decides whether the compiled stepper holds the heat step, and which."""
     hm = s.heat
     if hm is None:
@@ -426,16 +426,14 @@ def _heat(s: Scenario, n: int) -> HeatModel | ImplicitHeatModel | NoHeat:
                      ambient_exchange=float(hm.ambient_exchange))
     if s.numerics.heat_solver == "explicit":
         return HeatModel(**constants)
-    temps = [hm.initial_temperature] + [b.temperature for b in [*s.fluid, *s.walls] if b.temperature is not None]
-    if hm.ambient_temperature is not None and hm.ambient_exchange > 0.0:
-        temps.append(hm.ambient_temperature)
+    temps = scene_temperatures(s)
     span = max(max(temps) - min(temps), 1.0)  # the scene's temperature range [K]
     return ImplicitHeatModel(
         **constants, tolerance=HEAT_TOLERANCE * span,
         max_iterations=HEAT_MAX_ITERATIONS,
         **{name: np.zeros(n) for name in ("x", "b", "own", "diag", "r", "z", "d", "q")},
         counts=np.zeros(2, np.int64), residual=np.zeros(1),
-        time_tolerance=HEAT_TIME_TOLERANCE * span, error_dt=np.array([thermal_limit(s, derive(s))]))
+        time_tolerance=HEAT_TIME_TOLERANCE * span, error_dt=np.array([thermal_limit(s, d)]))
 
 
 # implicit conduction's CG: stop at an rms Jacobi-scaled residual of this share of the scene's
@@ -453,13 +451,6 @@ def _force_scale(s: Scenario, d: Derived) -> float:
     if g > 0.0:
         return g
     return max(d.reference_viscosity / s.material.rho0 * d.reference_speed / d.reference_length**2, 1e-300)
-
-
-def _first_implicit_step(s: Scenario, d: Derived) -> float:
-    """The implicit step's first time-error limit [s]: the explicit viscous limit at the law's largest
-    viscosity (the first step has no error estimate; the controller grows the steps from it)."""
-    eta = largest_viscosity(s, d)
-    return s.numerics.viscous_dt_factor * d.h**2 * s.material.rho0 / eta if eta > 0.0 else math.inf
 
 
 def _viscous_solver(s: Scenario, d: Derived, st: Particles) -> ViscousSolver | NoViscousSolver:
@@ -497,7 +488,8 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles) -> ViscousSolver | N
         tg=np.zeros((rows, 9)), diag=np.zeros(rows), morris_diag=np.zeros(rows), mirror=np.zeros(rows),
         nested_sum=np.zeros((rows, 3)), theta_step=np.ones(1),
         previous=np.array([-10.0, 0.0, -10.0, 0.0]), v_in=np.zeros((rows, 3)),
-        error_dt=np.array([_first_implicit_step(s, d) if controlled else math.inf]),
+        # the first step has no error estimate: it is the explicit one, and the controller grows the steps
+        error_dt=np.array([explicit_viscous_limit(s, d) if controlled else math.inf]),
         **acoustic,
     )
 
