@@ -43,6 +43,11 @@ def test_dam_break_front_isph():
     # every step's solve reached the tolerance (the warm start may already meet it)
     assert ds.density_error.values.max() <= s.numerics.pressure.tolerance
     assert ds.attrs["pressure_solves"] == ds.attrs["steps"]
+    # the projection does no work where the kernel is complete (the sum-form gradient there): a dam
+    # break only loses mechanical energy, as WCSPH's (test_accessor::test_energy, the same bound);
+    # measured at most +0.00 %; +4.7 % with the corrected difference form everywhere (the surge)
+    mechanical = ds.sph.energy().mechanical.values
+    assert np.all(mechanical <= mechanical[0] * (1 + 2e-3)), mechanical.max() / mechanical[0] - 1
     # the step is the flow's (the Courant limit, or the force limit on the total acceleration
     # where the pressure stops a wall impact: measured 195 and 31 of 226 steps), never the sound
     # speed's, and on average far above WCSPH's sound limit

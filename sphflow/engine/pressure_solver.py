@@ -17,16 +17,23 @@ velocity predicted with the previous pressure, then the projection)::
           + 2 m_i / (rho0 dt) sum_w m_w F_iw q_iw                                  walls (Neumann mirror)
           - 2 m_i / rho0^2 sum_{j free} m_j F_ij p_s,j                             free surface (Dirichlet)
           + 2 m_i / rho0 (sum_j m_j F_ij r_ij) . a^p_i(p(t - dt))                  first moment, lagged
-    a^p_i = -B_i sum_j (m_j / rho0^2) (p_j - p_i) F_ij r_ij,   v(t + dt) = v* + dt a^p
+    a^p_i = -B_i sum_j (m_j / rho0^2) (p_j - p_i + s_i) F_ij r_ij,   v(t + dt) = v* + dt a^p
+    s_i = 0 in the free surface's band (a free-surface row or one with a free-surface neighbour), else 2 p_i
 
 The walls' mirror ``p_i - p_w = rho0 q_iw / dt``, ``q = dt g . r_iw + min((v_i - v_w) . n, 0) (n . r_iw)``
 (:func:`_mirror_rate`; ``g`` without its components along periodic axes): hydrostatic at rest,
 and the normal approach stopped. ``p_s``, the
 free-surface particles' pressure, puts ``p = 0`` half a spacing beyond them along the
-gradient of a least-squares fit to their interior neighbours (:func:`surface_pressure`). The
+gradient of a least-squares fit to their interior neighbours (:func:`surface_pressure`), from
+the previous pressure, once a step: the same value in the solve and in the projection. The
 first-moment term makes ``K`` exact for a linear pressure where the kernel is cut by the free
 surface (the compact Laplacian is not), with the gradient of the previous pressure; ``B_i``
-is Bonet & Lok's correction (the gradient of a linear field exact there too). Together:
+is Bonet & Lok's correction (the gradient of a linear field exact there too). Away from
+the free surface the gradient takes the sum form (``s_i = 2 p_i``; ``B_i`` there is the
+lattice's near-identity), the adjoint of the divergence in ``b``: the projection does no work
+there. With the corrected difference form everywhere the 1 m x 2 m dam break gained 3.8 % of
+its mechanical energy by 0.7 s and the a/10 dam break 4.7 %; with the sum form everywhere the
+tank at rest did not stay at rest (the sum form is not exact where the kernel is cut). Together:
 a hydrostatic pressure solves the discrete system exactly, and a tank at rest stays at rest
 to round-off (tests/test_pressure_solver.py). ``k_i`` is an artificial compressibility on
 the change of pressure (the scene's sound speed ``c0``): positive definite ``K`` also for
@@ -189,11 +196,12 @@ def _mirror_rate(gx, gy, gz, dt, vel, v_start, to_surface, i, j, rx, ry, rz):
 
 
 @pjit
-def pressure_acceleration(ps, grid, nb, phys, p, v_start, kc, inv_dt, ap):
-    """``a^p`` of fluid rows from the pressures ``p``; 0 on walls: the difference form
-    ``-B_i sum_j V_j (p_j - p_i) grad W_ij / rho0`` (exact for a linear pressure on a full
-    lattice, up to its moment; the sum form pushes a row whose kernel is cut by the free surface
-    outward), the walls by the projection's Neumann mirror unclamped (:func:`_mirror_rate`,
+def pressure_acceleration(ps, grid, nb, phys, p, v_start, kc, inv_dt, free, ap):
+    """``a^p`` of fluid rows from the pressures ``p``; 0 on walls. In the free surface's band
+    (``free`` rows and their neighbours) the difference form ``-B_i sum_j V_j (p_j - p_i) grad W_ij
+    / rho0`` (exact for a linear pressure where the kernel is cut; the sum form pushes such a row
+    outward); elsewhere the sum form ``-B_i sum_j V_j (p_i + p_j) grad W_ij / rho0``, the adjoint
+    of the divergence (no work), the walls by the projection's Neumann mirror unclamped (:func:`_mirror_rate`,
     ``v_start`` the velocity at the start of the step; its hydrostatic continuation above the
     surface has the right slope), with Bonet & Lok's correction ``B_i`` (``kc``): the gradient of a
     linear pressure exact also where the kernel is cut (the free surface's top rows, corners)."""
@@ -227,6 +235,14 @@ def pressure_acceleration(ps, grid, nb, phys, p, v_start, kc, inv_dt, ap):
         ax = 0.0
         ay = 0.0
         az = 0.0
+        band = free[i] != 0.0
+        for k in range(nbr_n[i]):
+            j = nbr[i, k]
+            if kind[j] == FLUID and free[j] != 0.0:
+                band = True
+        # sum form (the divergence's adjoint: no work) where the kernel is complete; the corrected
+        # difference form (exact for a linear pressure) in the free surface's band
+        shift = 0.0 if band else 2.0 * pi
         for k in range(nbr_n[i]):
             j = nbr[i, k]
             rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
@@ -236,7 +252,7 @@ def pressure_acceleration(ps, grid, nb, phys, p, v_start, kc, inv_dt, ap):
             else:
                 dp = -rho0 * inv_dt * _mirror_rate(mgx, mgy, mgz, 1.0 / inv_dt, vel, v_start, to_surface,
                                                   i, j, rx, ry, rz)
-            c = -mass[j] * dp * inv_rho0_2 * nbr_f[i, k]
+            c = -mass[j] * (dp + shift) * inv_rho0_2 * nbr_f[i, k]
             ax += c * rx
             ay += c * ry
             az += c * rz
@@ -628,7 +644,7 @@ def lagged_gradient(ps, grid, nb, phys, pv, dt):
     gradient_correction(ps, grid, nb, phys, pv.kc)
     surface_pressure(ps, grid, nb, phys, pv.free, ps.p, 0.5 * pv.spacing, pv.p_new)
     _set_surface(ps.p, pv.p_new, pv.free)
-    pressure_acceleration(ps, grid, nb, phys, ps.p, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
+    pressure_acceleration(ps, grid, nb, phys, ps.p, pv.v_start, pv.kc, 1.0 / dt, pv.free, pv.ap)
 
 
 @jit_inline
@@ -752,7 +768,6 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
     stiff = 1.0 / (phys.rho0 * phys.c0 * phys.c0 * dt * dt)
     ppe_diagonal(ps, nb, phys, free, stiff, diag)
     lagged_gradient(ps, grid, nb, phys, pv, dt)
-    depth = 0.5 * pv.spacing
     # the compression is taken out at most at the rate relax per acoustic time h / c0: as a share
     # per step it was an integral gain of relax / dt on the pressure (through the compressibility
     # term), and at steps far below h / c0 the pressure rang and threw particles out
@@ -766,9 +781,8 @@ def project(ps, grid, nb, phys, pv, dt, fluid_count, share):
                          share * pv.tolerance, share * pv.max_error)
     it, error = conjugate_gradients(op, pv.max_iterations)
     _clamp(p, kind, pv.p_min)
-    surface_pressure(ps, grid, nb, phys, free, p, depth, pv.p_new)
     _set_surface(p, pv.p_new, free)
-    pressure_acceleration(ps, grid, nb, phys, p, pv.v_start, pv.kc, 1.0 / dt, pv.ap)
+    pressure_acceleration(ps, grid, nb, phys, p, pv.v_start, pv.kc, 1.0 / dt, free, pv.ap)
     return it, error
 
 
