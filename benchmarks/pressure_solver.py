@@ -169,6 +169,7 @@ def main() -> None:
     fast = {"viscosity_solver": "implicit", "mach": 0.05, "h_over_dx": 2.0, "courant": 0.15, "implicit_tolerance": 1e-3}
     fast_label = " (Mach 0.05, h = 2 dx, Courant 0.15, tolerance 1e-3)"
     rows = [run_sphflow(args.dx, args.tf, "isph"),
+            run_sphflow(args.dx, args.tf, "isph", " (tolerance 1e-4: DFSPH's maxError)", pressure_tolerance=1e-4),
             run_sphflow(args.dx, args.tf, "implicit_wcsph", " (with the implicit viscous step)",
                         viscosity_solver="implicit"),
             run_sphflow(args.dx, args.tf, "implicit_wcsph", " (Mach 0.05)", viscosity_solver="implicit", mach=0.05),
