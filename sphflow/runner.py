@@ -203,9 +203,9 @@ class Simulation:
         self._pressure_at_frame = (0, 0)
         self._counts_at_frame = self.log.limit_counts.copy()
         self._interval_start = (0.0, 0)  # (time, steps) at the previous frame
-        # neighbour lists: start at 1.5 times the lattice count within h, grow on demand
-        lattice = (math.pi if s.dim == 2 else 4.0 * math.pi / 3.0) * num.h_over_dx**s.dim
-        self.neighbours = Neighbours.allocate(self.state.n, self.grid.ncells, int(1.5 * lattice) + 8,
+        # neighbour lists: sized from the count the first pass A measures (Simulation.evaluate), grown on demand
+        # (a start at 1.5 times the lattice count held 1.45 times the 3D dam break's largest)
+        self.neighbours = Neighbours.allocate(self.state.n, self.grid.ncells, 0,
                                               pair_terms=self.viscous_solver.mode != EXPLICIT)
         st = self.state
         # the arrays the cell sort carries, grouped by shape and type (sphflow.fields)

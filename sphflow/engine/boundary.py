@@ -53,14 +53,15 @@ def mirror_body_force(gravity, px, py, pz):
 
 
 @jit
-def fluid_in_reach(c, fluid_before, run_first, run_last, run_count):
+def fluid_in_reach(c, fluid_before, run_pattern, run_first, run_last, run_count):
     """Whether any fluid particle lies in the cells around cell ``c``.
 
     ``fluid_before[c]`` counts the fluid rows in cells before ``c`` (from the sort), so
     each run is checked in O(1); wall particles far from the fluid skip their work.
     """
-    for k in range(run_count[c]):
-        if fluid_before[run_last[c, k] + 1] > fluid_before[run_first[c, k]]:
+    q = run_pattern[c]
+    for k in range(run_count[q]):
+        if fluid_before[c + run_last[q, k] + 1] > fluid_before[c + run_first[q, k]]:
             return True
     return False
 
@@ -119,6 +120,7 @@ def wall_pressure_adami2012(ps, grid, nb, phys):
     cell_of = nb.cell_of
     cell_start = nb.cell_start
     fluid_before = nb.fluid_before
+    run_pattern = grid.run_pattern
     run_first = grid.run_first
     run_last = grid.run_last
     run_shift = grid.run_shift
@@ -139,7 +141,7 @@ def wall_pressure_adami2012(ps, grid, nb, phys):
         p[i] = 0.0
         rho[i] = rho0
         c = cell_of[i]
-        if not fluid_in_reach(c, fluid_before, run_first, run_last, run_count):
+        if not fluid_in_reach(c, fluid_before, run_pattern, run_first, run_last, run_count):
             continue
         xi = pos[i, 0]
         yi = pos[i, 1]
@@ -150,11 +152,12 @@ def wall_pressure_adami2012(ps, grid, nb, phys):
         sry = 0.0
         srz = 0.0
         stw = 0.0
-        for k in range(run_count[c]):
-            shx = run_shift[c, k, 0]
-            shy = run_shift[c, k, 1]
-            shz = run_shift[c, k, 2]
-            for j in range(cell_start[run_first[c, k]], cell_start[run_last[c, k] + 1]):
+        q = run_pattern[c]
+        for k in range(run_count[q]):
+            shx = run_shift[q, k, 0]
+            shy = run_shift[q, k, 1]
+            shz = run_shift[q, k, 2]
+            for j in range(cell_start[c + run_first[q, k]], cell_start[c + run_last[q, k] + 1]):
                 if kind[j] != FLUID:
                     continue
                 rx = xi - pos[j, 0] - shx
@@ -218,6 +221,7 @@ def _ghost_rows(first, last, ps, grid, nb, phys, v):
     cell_of = nb.cell_of
     cell_start = nb.cell_start
     fluid_before = nb.fluid_before
+    run_pattern = grid.run_pattern
     run_first = grid.run_first
     run_last = grid.run_last
     run_shift = grid.run_shift
@@ -249,7 +253,7 @@ def _ghost_rows(first, last, ps, grid, nb, phys, v):
         if heat_on:
             tghost[i] = temp[i]
         ghost_fitted[i] = 0
-        if kind[i] != WALL or not fluid_in_reach(cell_of[i], fluid_before, run_first, run_last, run_count):
+        if kind[i] != WALL or not fluid_in_reach(cell_of[i], fluid_before, run_pattern, run_first, run_last, run_count):
             continue
         xi = pos[i, 0]
         yi = pos[i, 1]
@@ -297,11 +301,12 @@ def _ghost_rows(first, last, ps, grid, nb, phys, v):
             trhs[a, 0] = 0.0
         thermal = heat_on and fixed_temp[i] != 0
         nbasis = dim + dim * (dim + 1) // 2
-        for k in range(run_count[cm]):
-            shx = run_shift[cm, k, 0]
-            shy = run_shift[cm, k, 1]
-            shz = run_shift[cm, k, 2]
-            for j in range(cell_start[run_first[cm, k]], cell_start[run_last[cm, k] + 1]):
+        q = run_pattern[cm]
+        for k in range(run_count[q]):
+            shx = run_shift[q, k, 0]
+            shy = run_shift[q, k, 1]
+            shz = run_shift[q, k, 2]
+            for j in range(cell_start[cm + run_first[q, k]], cell_start[cm + run_last[q, k] + 1]):
                 if kind[j] != FLUID:
                     continue
                 xj = pos[j, 0] + shx

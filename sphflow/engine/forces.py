@@ -93,6 +93,7 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
     nbr = nb.nbr
     nbr_f = nb.nbr_f
     nbr_n = nb.nbr_n
+    run_pattern = grid.run_pattern
     run_first = grid.run_first
     run_last = grid.run_last
     run_shift = grid.run_shift
@@ -124,10 +125,10 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
         if not gradient:
             eta[i] = eta_rest if isothermal else viscosity_at(law, law_params, thermal, temp[i], 0.0)
             if not fluid_i:
-                if not isothermal and not fluid_in_reach(cell_of[i], fluid_before, run_first, run_last, run_count):
+                if not isothermal and not fluid_in_reach(cell_of[i], fluid_before, run_pattern, run_first, run_last, run_count):
                     eta[i] = 0.0  # out of every pair; kept out of the largest viscosity
                 continue
-        elif not fluid_i and not fluid_in_reach(cell_of[i], fluid_before, run_first, run_last, run_count):
+        elif not fluid_i and not fluid_in_reach(cell_of[i], fluid_before, run_pattern, run_first, run_last, run_count):
             drho[i] = 0.0
             eta[i] = 0.0
             shear_rate[i] = 0.0
@@ -167,11 +168,12 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
         count = 0
         near_fluid = fluid_i  # a wall row: whether any fluid particle lies within h
         c = cell_of[i]
-        for k in range(run_count[c]):
-            shx = run_shift[c, k, 0]
-            shy = run_shift[c, k, 1]
-            shz = run_shift[c, k, 2]
-            for j in range(cell_start[run_first[c, k]], cell_start[run_last[c, k] + 1]):
+        q = run_pattern[c]
+        for k in range(run_count[q]):
+            shx = run_shift[q, k, 0]
+            shy = run_shift[q, k, 1]
+            shz = run_shift[q, k, 2]
+            for j in range(cell_start[c + run_first[q, k]], cell_start[c + run_last[q, k] + 1]):
                 rx = xi - pos[j, 0] - shx
                 ry = yi - pos[j, 1] - shy
                 rz = zi - pos[j, 2] - shz

@@ -39,27 +39,59 @@ def make_grid(lo, hi, periodic, h: float, dim: int, cells_per_h: int = CELLS_PER
     if np.any(per3 & (ncell < 2 * cells_per_h + 1)):
         raise ValueError("a periodic axis needs at least three kernel radii (three cells of size h)")
     inv_cell = ncell / length
-    first, last, shift, count = _run_table(ncell, per3, length, cells_per_h)
-    return Grid(lo3, length, ncell, inv_cell, per3, first, last, shift, count)
+    pattern, first, last, shift, count = _run_table(ncell, per3, length, cells_per_h)
+    return Grid(lo3, length, ncell, inv_cell, per3, pattern, first, last, shift, count)
+
+
+def _axis_classes(n: int, reach: int) -> tuple[np.ndarray, np.ndarray]:
+    """Along one axis of ``n`` cells: the class of every cell (cells of one class see their
+    neighbour cells at the same offsets, wrapped or cut the same way) and one cell of each class.
+
+    The ``reach`` cells at either end are a class each, the interior one class; an axis of
+    fewer than ``2 reach + 1`` cells has a class per cell.
+    """
+    if n < 2 * reach + 1:
+        return np.arange(n, dtype=np.int64), np.arange(n, dtype=np.int64)
+    cls = np.full(n, reach, np.int64)
+    cls[:reach] = np.arange(reach)
+    cls[n - reach:] = reach + 1 + np.arange(reach)
+    rep = np.concatenate([np.arange(reach), [reach], n - reach + np.arange(reach)]).astype(np.int64)
+    return cls, rep
+
+
+def _run_table(ncell, periodic, length, reach):
+    """The runs of cells within ``reach`` of every cell (merged along x) and their image shift,
+    one table per pattern of cells (``pattern[c]``; first and last relative to the cell).
+
+    A cell's runs depend only on where it lies along each axis (at an end, or inside), so
+    3D has at most 125 patterns: the table of every cell (1000 bytes each in 3D, 2.1 KB per
+    particle of a 1e6-particle dam break) becomes 8 bytes per cell.
+    """
+    (clx, repx), (cly, repy), (clz, repz) = (_axis_classes(int(v), reach) for v in ncell)
+    pattern = (clx[None, None, :] + repx.size * (cly[None, :, None] + repy.size * clz[:, None, None])).ravel()
+    first, last, shift, count = _pattern_runs(ncell, periodic, length, reach, repx, repy, repz)
+    return pattern.astype(np.int64), first, last, shift, count
 
 
 @jit
-def _run_table(ncell, periodic, length, reach):
-    """For every cell, the runs of cells within ``reach`` (merged along x) and their image shift."""
+def _pattern_runs(ncell, periodic, length, reach, repx, repy, repz):
+    """The runs of one cell of each pattern, relative to that cell."""
     nx, ny, nz = ncell[0], ncell[1], ncell[2]
     width = 2 * reach + 1
     # one x-merged run per row of cells in reach (width rows in 2D, width^2 in 3D), two
     # where a periodic x-axis splits a row: sized so, the table is 10x smaller in 2D
     # than a 3D-sized periodic one (it was 92 % of the memory of a 97k-particle dam break)
     max_runs = (2 if periodic[0] else 1) * width * (width if nz > 1 else 1)
-    ncells = nx * ny * nz
-    first = np.zeros((ncells, max_runs), np.int64)
-    last = np.zeros((ncells, max_runs), np.int64)
-    shift = np.zeros((ncells, max_runs, 3))
-    count = np.zeros(ncells, np.int64)
-    for cz in range(nz):
-        for cy in range(ny):
-            for cx in range(nx):
+    npat = repx.size * repy.size * repz.size
+    first = np.zeros((npat, max_runs), np.int64)
+    last = np.zeros((npat, max_runs), np.int64)
+    shift = np.zeros((npat, max_runs, 3))
+    count = np.zeros(npat, np.int64)
+    for pz in range(repz.size):
+        for py in range(repy.size):
+            for px in range(repx.size):
+                q = px + repx.size * (py + repy.size * pz)
+                cx, cy, cz = repx[px], repy[py], repz[pz]
                 c = cx + nx * (cy + ny * cz)
                 k = 0
                 for dz in range(-reach, reach + 1):
@@ -75,22 +107,22 @@ def _run_table(ncell, periodic, length, reach):
                             jx, sx = _wrap(cx + dxc, nx, periodic[0], length[0], reach)
                             if jx < 0:
                                 continue
-                            cell = jx + nx * (jy + ny * jz)
+                            cell = jx + nx * (jy + ny * jz) - c
                             if (
                                 open_run
-                                and cell == last[c, k - 1] + 1
-                                and shift[c, k - 1, 0] == sx
+                                and cell == last[q, k - 1] + 1
+                                and shift[q, k - 1, 0] == sx
                             ):
-                                last[c, k - 1] = cell
+                                last[q, k - 1] = cell
                             else:
-                                first[c, k] = cell
-                                last[c, k] = cell
-                                shift[c, k, 0] = sx
-                                shift[c, k, 1] = sy
-                                shift[c, k, 2] = sz
+                                first[q, k] = cell
+                                last[q, k] = cell
+                                shift[q, k, 0] = sx
+                                shift[q, k, 1] = sy
+                                shift[q, k, 2] = sz
                                 k += 1
                                 open_run = True
-                count[c] = k
+                count[q] = k
     return first, last, shift, count
 
 
@@ -157,7 +189,7 @@ def counting_sort(cell_of, ncells, cell_start, order):
 
 
 @jit
-def neighbour_pairs(pos, h, cell_of, cell_start, run_first, run_last, run_shift, run_count):
+def neighbour_pairs(pos, h, cell_of, cell_start, run_pattern, run_first, run_last, run_shift, run_count):
     """All pairs ``(i, j)``, ``i != j``, closer than ``h``, as two arrays (rows of sorted state).
 
     Used by tests (against brute force) and analysis; the engine's pair loops walk the
@@ -173,11 +205,12 @@ def neighbour_pairs(pos, h, cell_of, cell_start, run_first, run_last, run_shift,
             cnt = 0
         for i in range(n):
             c = cell_of[i]
-            for k in range(run_count[c]):
-                sx = run_shift[c, k, 0]
-                sy = run_shift[c, k, 1]
-                sz = run_shift[c, k, 2]
-                for j in range(cell_start[run_first[c, k]], cell_start[run_last[c, k] + 1]):
+            q = run_pattern[c]
+            for k in range(run_count[q]):
+                sx = run_shift[q, k, 0]
+                sy = run_shift[q, k, 1]
+                sz = run_shift[q, k, 2]
+                for j in range(cell_start[c + run_first[q, k]], cell_start[c + run_last[q, k] + 1]):
                     rx = pos[i, 0] - pos[j, 0] - sx
                     ry = pos[i, 1] - pos[j, 1] - sy
                     rz = pos[i, 2] - pos[j, 2] - sz
@@ -203,7 +236,7 @@ def find_pairs(pos: np.ndarray, grid: Grid, h: float) -> set[tuple[int, int]]:
     sorted_pos = pos[order]
     sorted_cell = cell_of[order]
     pi, pj = neighbour_pairs(
-        sorted_pos, h, sorted_cell, cell_start, grid.run_first, grid.run_last, grid.run_shift, grid.run_count
+        sorted_pos, h, sorted_cell, cell_start, grid.run_pattern, grid.run_first, grid.run_last, grid.run_shift, grid.run_count
     )
     return set(zip(order[pi].tolist(), order[pj].tolist()))
 

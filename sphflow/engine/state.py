@@ -67,10 +67,11 @@ class Grid(NamedTuple):
     ncell: np.ndarray  # (3,) int64 cells per axis
     inv_cell: np.ndarray  # (3,) 1 / cell size [1/m]
     periodic: np.ndarray  # (3,) bool
-    run_first: np.ndarray  # (ncells, max_runs) int64 first cell of the run
-    run_last: np.ndarray  # (ncells, max_runs) int64 last cell of the run
-    run_shift: np.ndarray  # (ncells, max_runs, 3) image shift [m]
-    run_count: np.ndarray  # (ncells,) int64
+    run_pattern: np.ndarray  # (ncells,) int64 the cell's pattern q: where it lies along each axis (end or inside)
+    run_first: np.ndarray  # (patterns, max_runs) int64 first cell of the run, relative to the cell (c + run_first[q, k])
+    run_last: np.ndarray  # (patterns, max_runs) int64 last cell of the run, relative to the cell
+    run_shift: np.ndarray  # (patterns, max_runs, 3) image shift [m]
+    run_count: np.ndarray  # (patterns,) int64
 
     @property
     def ncells(self) -> int:
