@@ -40,12 +40,13 @@ def output_bounds(s: Scenario, particles: int) -> tuple[float, float]:
     """Upper bounds on a run's frames and on its trajectory's size [bytes].
 
     Frames: one per ``output_interval`` up to ``t_end``, the initial one and a last one;
-    bytes per frame: 8 per particle and per-frame variable (the positions and the output
-    fields), 8 per scalar, and HDF5's index of the frame's chunks (measured at 40-50 bytes
+    bytes per frame: 8 (4 with float32 output) per particle and per-frame variable (the positions and
+    the output fields; compression not counted), 8 per scalar, and HDF5's index of the frame's chunks (measured at 40-50 bytes
     per chunk; 64 counted); then the file's own structure. A run that stops early writes less."""
     frames = math.floor(s.t_end / s.frame_interval()) + 2.0
     variables = len(frame_variables(s.dim, s.output_fields))
-    per_frame = 8.0 * particles * variables + (8.0 + CHUNK_INDEX_BYTES) * len(FRAME_SCALARS) \
+    value_bytes = 4.0 if s.output_precision == "float32" else 8.0
+    per_frame = value_bytes * particles * variables + (8.0 + CHUNK_INDEX_BYTES) * len(FRAME_SCALARS) \
         + CHUNK_INDEX_BYTES * variables
     return frames, frames * per_frame + 16.0 * particles + FILE_OVERHEAD_BYTES
 

@@ -54,6 +54,7 @@ class RunCancelled(Exception):
     """Raised by a progress callback to stop a run on request; the file says ``cancelled``."""
 
 
+OUTPUT_PRECISIONS = {"float64": "f8", "float32": "f4"}  # Scenario.output_precision: the type on disk
 RATE_SPAN = 1.0  # [s] of steps after the first chunk before a rate is given
 
 
@@ -688,7 +689,8 @@ def _frames(scenario: Scenario, sim: Simulation, path: Path, progress, wall0: fl
     }
     writer = TrajectoryWriter(path, dim=scenario.dim, fields=sim.output_fields,
                               kind=sim.state.by_id("kind"), mass=sim.state.by_id("mass"),
-                              attributes=attributes)
+                              attributes=attributes, precision=OUTPUT_PRECISIONS[scenario.output_precision],
+                              compression=scenario.output_compression)
     summary = RunSummary()
     pending = [sim.frame()]
     moved = False

@@ -21,7 +21,7 @@ from sphflow.analytic import channel_profile
 from sphflow.spec import FLAT_PRESSURE_KEYS, FluidBlock, Newtonian, Numerics, Rheology, Scenario, WallBlock, plain_python
 
 _NUMERICS_FIELDS = set(Numerics.model_fields) | set(FLAT_PRESSURE_KEYS)  # the flat pressure keys: a shorthand
-_COMMON = {"t_end", "output_interval", "output_fields", "name"}
+_COMMON = {"t_end", "output_interval", "output_fields", "output_precision", "output_compression", "name"}
 
 SCENES: dict[str, Callable[..., Scenario]] = {}
 
@@ -72,7 +72,7 @@ def _vec(dim: int, **axes: float) -> list[float]:
 
 def _scenario(name: str, dim: int, common: dict, numerics: dict, **fields) -> Scenario:
     out = dict(name=common.get("name", name), dim=dim, numerics=Numerics(**numerics), **fields)
-    for k in ("t_end", "output_interval", "output_fields", "stop_speed"):
+    for k in ("t_end", "output_interval", "output_fields", "output_precision", "output_compression", "stop_speed"):
         if k in common:
             out[k] = common[k]
     return Scenario(**out)

@@ -809,6 +809,16 @@ class Scenario(BaseModel):
         default_factory=lambda: list(FIELDS),
         description="Per-frame fields to write besides positions: " + ", ".join(FIELDS) + ".",
     )
+    output_precision: Literal["float64", "float32"] = Field(
+        default="float64",
+        description="Floating-point type of the per-frame fields on disk [-]: float64, or float32 (half the bytes, "
+        "about 7 significant digits).",
+    )
+    output_compression: int = Field(
+        default=0, ge=0, le=9,
+        description="zlib level of the per-frame fields on disk [-], 0 (none) to 9, with the byte shuffle; "
+        "one chunk per frame.",
+    )
     stop_speed: float | None = Field(
         default=None, gt=0.0, le=1e4,
         description="End the run at the first frame where the largest fluid speed is below this [m/s], (0, 1e4], "

@@ -117,7 +117,7 @@ class TrajectoryWriter:
     """Creates the file, appends frames in batches, and records the run's outcome."""
 
     def __init__(self, path, *, dim: int, fields: list[str], kind: np.ndarray, mass: np.ndarray,
-                 attributes: dict, precision: str = "f8"):
+                 attributes: dict, precision: str = "f8", compression: int = 0):
         self.path = Path(path)
         self.dim = dim
         self.variables = frame_variables(dim, fields)
@@ -147,7 +147,8 @@ class TrajectoryWriter:
                 m.setncatts({"long_name": "particle mass" + (" per unit depth" if dim == 2 else ""), "units": unit_mass})
                 m[:] = mass
                 for name, (long_name, units) in self.variables.items():
-                    v = nc.createVariable(name, precision, ("time", "particle"), chunksizes=(1, n), fletcher32=True)
+                    v = nc.createVariable(name, precision, ("time", "particle"), chunksizes=(1, n), fletcher32=True,
+                                          zlib=compression > 0, complevel=max(compression, 1), shuffle=compression > 0)
                     v.setncatts({"long_name": long_name, "units": units})
                 for name, dtype, long_name, units in (
                     ("step", "i8", "time steps taken", "1"),

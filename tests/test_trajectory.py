@@ -82,6 +82,28 @@ def test_output_fields_select_variables(tmp_nc):
     assert not {"vx", "density", "viscosity", "shear_rate"} & set(ds.data_vars)
 
 
+def test_float32_compressed_frames_hold_the_float64_values_rounded(tmp_path):
+    """output_precision float32 and output_compression: the same run, its per-frame fields stored as the
+    float64 run's values rounded to float32 (the run itself unchanged), chunked by frame, zlib with shuffle."""
+    full = sphflow.run(_tiny_tank(), output=tmp_path / "f8.nc")
+    small = sphflow.run(_tiny_tank(output_precision="float32", output_compression=4), output=tmp_path / "f4.nc")
+    assert small.x.dtype == np.float32 and small.time.dtype == np.float64
+    for name in ("x", "y", "vx", "vy", "pressure", "density"):
+        assert np.array_equal(small[name].values, full[name].values.astype(np.float32)), name
+    with netCDF4.Dataset(tmp_path / "f4.nc") as nc:
+        filters = nc["x"].filters()
+        assert filters["zlib"] and filters["shuffle"] and filters["complevel"] == 4
+        assert nc["x"].chunking() == [1, nc.dimensions["particle"].size]
+    assert (tmp_path / "f4.nc").stat().st_size < 0.75 * (tmp_path / "f8.nc").stat().st_size
+
+
+def test_output_precision_is_checked():
+    with pytest.raises(ValueError, match="output_precision"):
+        _tiny_tank(output_precision="float16")
+    with pytest.raises(ValueError, match="output_compression"):
+        _tiny_tank(output_compression=10)
+
+
 def test_failed_run_keeps_frames_and_says_why(tmp_nc):
     """Water thrown upwards out of an open tank: the run stops when it leaves the domain,
     naming the particle, the step and the limit, and the frames before stay readable."""
