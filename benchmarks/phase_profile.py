@@ -5,8 +5,8 @@
     python benchmarks/phase_profile.py --point 300000 3 2 10    # one point (particles, dim, threads, steps)
 
 Every point runs in its own process. It builds the dam break of ``benchmarks/scaling.py``, takes a
-few compiled steps (``step_until``) to load and warm the code, then takes ``steps`` steps
-through the same compiled phases called one at a time from Python, in the order of
+few compiled steps (``step_until``) to load and warm the code, then, three times over, takes
+``steps`` steps with the compiled stepper and ``steps`` through the same compiled phases called one at a time from Python, in the order of
 :func:`sphflow.engine.integrator.wcsph_start` and ``wcsph_body``, timing each:
 
     cell sort        kick, drift, bin, counting sort and the permutation of the carried arrays
@@ -21,7 +21,8 @@ The neighbour lists are built inside pass A (one pass finds the pairs and sums o
 they have no time of their own. The dam break's defaults take no solver (explicit viscous step,
 WCSPH): the solver-iteration phase is 0 there. The phases' sum is checked against the same steps
 taken by the compiled stepper (``stepper``): the per-step Python work of the driven loop is the
-difference. Writes ``benchmarks/results/phase_profile.md`` (and ``.csv``).
+difference. Each figure is the smallest of the three (the machine is shared); ``other jobs' cores``
+is the most the rest of the machine kept busy meanwhile. Writes ``benchmarks/results/phase_profile.md`` (and ``.csv``).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ import time
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
+REPEATS = 3
 PHASES = ("cell sort", "wall ghost fit", "wall pressure", "pass A", "pass B", "update", "frame output")
 
 
@@ -46,7 +48,7 @@ def run_point(particles: int, dim: int, threads: int, steps: int) -> dict:
     import numpy as np
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from scaling import dam_break_for
+    from scaling import OtherLoad, dam_break_for
 
     from sphflow.engine.boundary import wall_ghost_velocity, wall_pressure_adami2012
     from sphflow.engine.forces import accelerations, density_rate_and_gradient, pressure_morris1997
@@ -60,15 +62,6 @@ def run_point(particles: int, dim: int, threads: int, steps: int) -> dict:
     sim = Simulation(s)
     assert sim.scenario.numerics.pressure_solver == "wcsph" and sim.viscous_solver.mode == 0, sim.choice.line()
     sim.advance(1.0, 3)  # load and warm the compiled stepper
-    # the compiled stepper over the same number of steps
-    t0 = time.perf_counter()
-    done = 0
-    while done < steps:
-        before = sim.steps
-        sim.advance(1.0, steps - done)
-        done += sim.steps - before
-    stepper = (time.perf_counter() - t0) / steps
-
     ps, grid, phys, ctl = sim.state, sim.grid, sim.physics, sim.controls
     sa = sim._carried
     heat_on = bool(phys.heat_on)
@@ -107,10 +100,28 @@ def run_point(particles: int, dim: int, threads: int, steps: int) -> dict:
 
     dt = float(sim.log.dt[0])
     step(dt, bool(ctl.gradient_always))  # compiles sort_by_cell alone (inlined in the stepper)
-    for k in times:
-        times[k] = 0.0
-    for _ in range(steps):
-        step(dt, bool(ctl.gradient_always))
+    # a shared machine's speed wanders: the stepper and the driven steps alternate, REPEATS times,
+    # and each figure is its smallest
+    best = dict.fromkeys(PHASES, float("inf"))
+    stepper = float("inf")
+    cores = []
+    for _ in range(REPEATS):
+        with OtherLoad() as load:
+            t0 = time.perf_counter()
+            done = 0
+            while done < steps:
+                before = sim.steps
+                sim.advance(1.0, steps - done)
+                done += sim.steps - before
+            stepper = min(stepper, (time.perf_counter() - t0) / steps)
+            dt = float(sim.log.dt[0])
+            for k in times:
+                times[k] = 0.0
+            for _ in range(steps):
+                step(dt, bool(ctl.gradient_always))
+            for k in times:
+                best[k] = min(best[k], times[k] / steps)
+        cores.append(load.cores)
     with tempfile.TemporaryDirectory() as tmp:
         writer = TrajectoryWriter(Path(tmp) / "t.nc", dim=dim, fields=sim.output_fields, kind=ps.by_id("kind"),
                                   mass=ps.by_id("mass"), attributes={})
@@ -121,12 +132,13 @@ def run_point(particles: int, dim: int, threads: int, steps: int) -> dict:
             writer.append([sim.frame()])
         frame_s = (time.perf_counter() - t) / frames
         frame_bytes = os.path.getsize(Path(tmp) / "t.nc") / (frames + 1)
-    per_step = {k: v / steps for k, v in times.items()}
+    per_step = dict(best)
     per_step["frame output"] = frame_s
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     return {"dim": dim, "particles": int(ps.n), "fluid": int(np.sum(ps.kind == 0)), "threads": threads, "steps": steps,
             "stepper_s": stepper, **{f"{k}_s": v for k, v in per_step.items()},
-            "frame_bytes": frame_bytes, "neighbours": int(sim.log.largest_neighbours[0]), "peak_rss_bytes": rss}
+            "frame_bytes": frame_bytes, "neighbours": int(sim.log.largest_neighbours[0]), "peak_rss_bytes": rss,
+            "other_cores": max(cores)}
 
 
 def main() -> None:
@@ -161,8 +173,8 @@ def write_report(rows: list[dict], name: str) -> None:
     lines = [f"# Phase profile of a WCSPH dam-break step ({rows[0]['dim']}D; benchmarks/phase_profile.py)", "",
              "Milliseconds per step (frame output: per frame); in brackets the 2-thread speed-up of the phase.", "",
              "| particles (fluid) | threads | " + " | ".join(PHASES) + " | sum of step phases | compiled stepper |"
-             " neighbours | MB per frame |",
-             "|---" * (len(PHASES) + 6) + "|"]
+             " neighbours | MB per frame | other jobs' cores |",
+             "|---" * (len(PHASES) + 7) + "|"]
     for r in rows:
         base = one[(r["dim"], r["particles"])]
         cells = []
@@ -174,7 +186,7 @@ def write_report(rows: list[dict], name: str) -> None:
         tot = f"{total * 1e3:,.1f}" + ("" if r["threads"] == 1 else f" ({btotal / total:.2f}x)")
         st = f"{r['stepper_s'] * 1e3:,.1f}" + ("" if r["threads"] == 1 else f" ({base['stepper_s'] / r['stepper_s']:.2f}x)")
         lines.append(f"| {r['particles']:,} ({r['fluid']:,}) | {r['threads']} | " + " | ".join(cells)
-                     + f" | {tot} | {st} | {r['neighbours']} | {r['frame_bytes'] / 1e6:.1f} |")
+                     + f" | {tot} | {st} | {r['neighbours']} | {r['frame_bytes'] / 1e6:.1f} | {r['other_cores']:.2f} |")
     lines.append("")
     (RESULTS / f"{name}.md").write_text("\n".join(lines))
     print("\n".join(lines))

@@ -55,6 +55,10 @@ class RunCancelled(Exception):
 
 
 OUTPUT_PRECISIONS = {"float64": "f8", "float32": "f4"}  # Scenario.output_precision: the type on disk
+# neighbour lists: sized at the start to this times the largest count measured (plus 4), grown to LIST_GROWTH
+# times the count that overflowed them
+LIST_START_MARGIN = 1.1
+LIST_GROWTH = 1.25
 RATE_SPAN = 1.0  # [s] of steps after the first chunk before a rate is given
 
 
@@ -254,15 +258,17 @@ class Simulation:
         if row >= 0:
             raise ValueError(f"particle {self.state.pid[row]} lies outside the domain")
         while self._evaluate_once(with_gradient) > self.neighbours.capacity:
-            self._grow_lists()
+            # sized first from the count measured (the lists are most of a 3D run's memory), then with room to grow
+            self._grow_lists(LIST_START_MARGIN if self.neighbours.capacity == 0 else LIST_GROWTH)
 
     def _allocate_lists(self, capacity: int):
         self.neighbours = self.neighbours.with_capacity(capacity)
 
-    def _grow_lists(self):
-        self._allocate_lists(int(1.25 * self.log.largest_neighbours[0]) + 4)
+    def _grow_lists(self, margin: float = LIST_GROWTH):
+        self._allocate_lists(int(margin * self.log.largest_neighbours[0]) + 4)
 
     def _evaluate_once(self, with_gradient: bool) -> int:
+        self.neighbours.threads[0] = numba.get_num_threads()
         # the Python source of the compiled function: its compiled parts are called from here, so its
         # own compile (a fourth copy of the pair loops' machine code, 2.5 s) is not needed
         largest = evaluate_rates.py_func(self.state, self.grid, self.neighbours, self.physics, self.heat, with_gradient,
@@ -281,6 +287,7 @@ class Simulation:
     def advance(self, t_target: float, max_chunk: int) -> tuple[int, int]:
         """Step towards ``t_target`` (at most ``max_chunk`` steps); returns (status, row)."""
         resume = False
+        self.neighbours.threads[0] = numba.get_num_threads()  # the pair loops' share of rows per thread
         while True:
             t, steps, status, row = step_until(*self.step_arguments(t_target, max_chunk, resume))
             self.t = t

@@ -204,7 +204,8 @@ class TrajectoryWriter:
                 for key in FRAME_SCALARS:
                     nc[key][k0:k1] = np.array([f[key] for f in frames])
                 for name in self.variables:
-                    nc[name][k0:k1, :] = np.stack([f[name] for f in frames])
+                    for k, f in enumerate(frames, start=k0):  # frame by frame: no stacked copy of the batch
+                        nc[name][k, :] = f[name]
         self.frames_written = k1
 
     def finish(self, attributes: dict) -> None:

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from sphflow.engine.neighbours import brute_force_pairs, find_pairs, make_grid
+from sphflow.engine.neighbours import (BALANCE_BLOCK, balanced_row, balanced_span, brute_force_pairs, find_pairs,
+                                       make_grid)
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -31,3 +32,19 @@ def test_cell_list_matches_brute_force(dim, periodic):
 def test_periodic_axis_needs_three_cells():
     with pytest.raises(ValueError, match="three kernel radii"):
         make_grid([0.0, 0.0], [0.2, 1.0], [True, False], 0.1, 2)
+
+
+@pytest.mark.parametrize("n", [1, 127, 128, 129, 1000, 30_444])
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_balanced_order_visits_every_row_once(n, threads):
+    """The parallel loops' balanced order: every row once, blocks dealt round to the threads
+    (each thread's share of the iterations spans the whole row range), rows in order on one thread."""
+    span = balanced_span(n, threads)
+    rows = np.array([balanced_row(t, span, threads) for t in range(threads * span)])
+    assert np.array_equal(np.sort(rows[rows < n]), np.arange(n))
+    if threads == 1:
+        assert np.array_equal(rows[:n], np.arange(n))
+    elif n >= 4 * threads * BALANCE_BLOCK:
+        for k in range(threads):  # thread k's iterations reach into the last quarter of the rows
+            own = rows[k * span:(k + 1) * span]
+            assert own[own < n].max() > 0.75 * n

@@ -730,7 +730,10 @@ def test_density_rate_and_gradient(case):
     assert_close(out["shear_rate"], shear, "|D|", read)
     assert_close(out["eta"], eta, "eta")
     assert_close(out["stress"], stress, "S = eta D")
-    assert_close(out["stress_t"], stress_t, "eta (grad v)^T")
+    if case.scheme == VISCOUS_SCHEMES["morris_full"] or case.viscosity_mean == "pair_shear_rate":
+        assert_close(out["stress_t"], stress_t, "eta (grad v)^T")
+    else:  # no reader: the array is not written (its memory never touched)
+        assert not out["stress_t"].any()
     if case.rheology == "mendes_dutra":  # a spread of viscosities: the law is exercised
         e = eta[case.fluid]
         assert e.max() > 1.5 * e.min()

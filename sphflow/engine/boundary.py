@@ -36,13 +36,11 @@ import numpy as np
 
 from sphflow.engine._jit import jit, pjit, prange
 from sphflow.engine.kernels import kernel_shape
-from sphflow.engine.neighbours import cell_of_point, wrap
+from sphflow.engine.neighbours import BALANCE_BLOCK, balanced_row, balanced_span, cell_of_point, wrap
 from sphflow.engine.arrays import FLUID, WALL
 
 # Relative pivot size below which the least-squares moment matrix counts as singular.
 _SINGULAR = 1e-8
-# wall rows per parallel chunk of the ghost-velocity fit (each chunk allocates its fit matrices once)
-_CHUNK = 64
 
 
 @jit
@@ -135,7 +133,12 @@ def wall_pressure_adami2012(ps, grid, nb, phys):
     n = pos.shape[0]
     h2 = h * h
     inv_c2 = 1.0 / (c0 * c0)
-    for i in prange(n):
+    threads = nb.threads[0]
+    span = balanced_span(n, threads)
+    for t in prange(threads * span):  # the rows in the balanced order (sphflow.engine.neighbours)
+        i = balanced_row(t, span, threads)
+        if i >= n:
+            continue
         if kind[i] != WALL:
             continue
         p[i] = 0.0
@@ -197,11 +200,15 @@ def wall_ghost_velocity(ps, grid, nb, phys, v):
     walls was 2.8 % short at 40 particles across). Other rows copy ``temp``.
     """
     n = ps.pos.shape[0]
-    # the rows in chunks, each a call of the serial _ghost_rows, which allocates its fit matrices
-    # once per chunk (np.zeros inside the parallel loop allocated four arrays per wall row per step)
-    chunks = (n + _CHUNK - 1) // _CHUNK
-    for c in prange(chunks):
-        _ghost_rows(c * _CHUNK, min(n, (c + 1) * _CHUNK), ps, grid, nb, phys, v)
+    # the rows in blocks, each a call of the serial _ghost_rows, which allocates its fit matrices
+    # once per block (np.zeros inside the parallel loop allocated four arrays per wall row per step),
+    # the blocks in the balanced order (sphflow.engine.neighbours.balanced_row)
+    threads = nb.threads[0]
+    span = balanced_span(n, threads)
+    for b in prange(threads * (span // BALANCE_BLOCK)):
+        first = balanced_row(b * BALANCE_BLOCK, span, threads)
+        if first < n:
+            _ghost_rows(first, min(n, first + BALANCE_BLOCK), ps, grid, nb, phys, v)
 
 
 @jit

@@ -38,10 +38,10 @@ from __future__ import annotations
 
 import math
 
-
 from sphflow.engine._jit import jit, pjit, prange
 from sphflow.engine.boundary import fluid_in_reach
 from sphflow.engine.kernels import kernel_gradient_shape
+from sphflow.engine.neighbours import balanced_row, balanced_span
 from sphflow.engine.arrays import FLUID
 from sphflow.engine.rheology import ISOTHERMAL, viscosity_at
 
@@ -67,7 +67,7 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
     Fluid rows store their neighbours ``j`` and ``F_ij`` in ``nbr``/``nbr_f`` (``nbr_n``
     counts them, also beyond the capacity) for pass B. With ``gradient``, every row gets
     ``|D|``, ``eta(|D|)``, ``S = eta D``, ``T = eta (grad v)^T`` (row-major, for the
-    ``morris_full`` scheme) and the vorticity (walls from their ghost velocities, skipped with zeros where
+    ``morris_full`` scheme and the pair shear rate's mean, the only readers; unwritten otherwise) and the vorticity (walls from their ghost velocities, skipped with zeros where
     no fluid is in reach of their cell, and ``eta = 0`` where none is within ``h``: no
     pair reads them, and the largest viscosity must not count them); without, ``eta`` is
     the law at zero shear (constant-viscosity runs between frames).
@@ -109,6 +109,8 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
     diffusion = phys.diffusion
     corrected = phys.corrected
     quadratic = phys.quadratic and gradient  # 2D only (sphflow.spec)
+    # T = eta (grad v)^T only where pass B reads it (72 bytes a particle left untouched otherwise)
+    transposed = phys.scheme == MORRIS_FULL or phys.viscosity_mean == MEAN_PAIR_SHEAR_RATE
     n = pos.shape[0]
     h2 = h * h
     inv_h = 1.0 / h
@@ -117,7 +119,12 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
     isothermal = thermal[0] == ISOTHERMAL
     eta_rest = viscosity_at(law, law_params, thermal, 0.0, 0.0) if isothermal else 0.0
     largest = 0
-    for i in prange(n):
+    threads = nb.threads[0]
+    span = balanced_span(n, threads)
+    for t in prange(threads * span):  # the rows in the balanced order (sphflow.engine.neighbours)
+        i = balanced_row(t, span, threads)
+        if i >= n:
+            continue
         fluid_i = kind[i] == FLUID
         nbr_n[i] = 0
         if corrected and not fluid_i:
@@ -135,8 +142,9 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
             vorticity[i] = 0.0
             for a in range(6):  # loops, not slice assignments: numba turns those into nested parfors
                 stress[i, a] = 0.0
-            for a in range(9):
-                stress_t[i, a] = 0.0
+            if transposed:
+                for a in range(9):
+                    stress_t[i, a] = 0.0
             continue
         xi = pos[i, 0]
         yi = pos[i, 1]
@@ -258,15 +266,16 @@ def density_rate_and_gradient(ps, grid, nb, phys, gradient):
             stress[i, 3] = e * dxy
             stress[i, 4] = e * dxz
             stress[i, 5] = e * dyz
-            stress_t[i, 0] = e * gxx
-            stress_t[i, 1] = e * gyx
-            stress_t[i, 2] = e * gzx
-            stress_t[i, 3] = e * gxy
-            stress_t[i, 4] = e * gyy
-            stress_t[i, 5] = e * gzy
-            stress_t[i, 6] = e * gxz
-            stress_t[i, 7] = e * gyz
-            stress_t[i, 8] = e * gzz
+            if transposed:
+                stress_t[i, 0] = e * gxx
+                stress_t[i, 1] = e * gyx
+                stress_t[i, 2] = e * gzx
+                stress_t[i, 3] = e * gxy
+                stress_t[i, 4] = e * gyy
+                stress_t[i, 5] = e * gzy
+                stress_t[i, 6] = e * gxz
+                stress_t[i, 7] = e * gyz
+                stress_t[i, 8] = e * gzz
     return largest
 
 
@@ -735,7 +744,12 @@ def accelerations(ps, grid, nb, phys, viscous):
     lz = length[2]
     # the nested term's viscosity (also the implicit step's, which runs after this pass)
     nested_viscosity_share(ps, nb, phys)
-    for i in prange(n):
+    threads = nb.threads[0]
+    span = balanced_span(n, threads)
+    for t in prange(threads * span):  # the rows in the balanced order (sphflow.engine.neighbours)
+        i = balanced_row(t, span, threads)
+        if i >= n:
+            continue
         if kind[i] != FLUID:
             acc[i, 0] = 0.0
             acc[i, 1] = 0.0

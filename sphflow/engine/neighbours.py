@@ -251,3 +251,33 @@ def brute_force_pairs(pos: np.ndarray, h: float, lo, length, periodic) -> set[tu
     r2 = np.einsum("ijk,ijk->ij", d, d)
     i, j = np.nonzero(r2 < h * h)
     return {(a, b) for a, b in zip(i.tolist(), j.tolist()) if a != b}
+
+
+# Rows per block of the balanced parallel order (balanced_row).
+BALANCE_BLOCK = 128
+
+
+@jit
+def balanced_span(n, threads):
+    """Iterations per thread of a parallel loop over ``n`` rows in the balanced order: a whole
+    number of blocks, ``threads * span >= n`` (the loop skips rows at or past ``n``)."""
+    per = threads * BALANCE_BLOCK
+    return ((n + per - 1) // per) * BALANCE_BLOCK
+
+
+@jit
+def balanced_row(t, span, threads):
+    """The row of iteration ``t`` of ``prange(threads * span)``: the blocks of ``BALANCE_BLOCK``
+    rows dealt round to the threads.
+
+    Numba's parallel loops split their iterations into one contiguous range per thread, and
+    the rows are sorted by cell: in a dam break one half of the rows (the floor, the column)
+    held 72 % of the fluid, so the other thread waited. Iteration ``t`` of thread ``k = t // span``
+    takes block ``m threads + k`` instead, so every thread gets rows from the whole domain, in
+    blocks that keep the cell order's locality; one thread gives the rows in order. The rows
+    are independent (each writes only its own), so the order changes no result.
+    """
+    k = t // span
+    u = t - k * span
+    m = u // BALANCE_BLOCK
+    return (m * threads + k) * BALANCE_BLOCK + (u - m * BALANCE_BLOCK)

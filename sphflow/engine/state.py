@@ -91,6 +91,7 @@ class Neighbours(NamedTuple):
     scratch_vec: np.ndarray  # (n, 3) sort scratch
     scratch_f: np.ndarray  # (n,) sort scratch
     scratch_i: np.ndarray  # (n,) int64 sort scratch
+    threads: np.ndarray  # (1,) int64 the threads the pair loops deal their row blocks to (neighbours.balanced_row)
     # the implicit viscous operator's pair coefficients (sphflow.engine.implicit_viscosity._pair_coefficients);
     # no rows in explicit runs
     pair_c: np.ndarray  # (n, capacity) Morris coefficient m_j eta_ij |F_ij| s_ij / (rho_i rho_j)
@@ -110,6 +111,7 @@ class Neighbours(NamedTuple):
             cell_of=np.zeros(n, np.int64), cell_start=np.zeros(ncells + 1, np.int64),
             fluid_before=np.zeros(ncells + 1, np.int64), order=np.zeros(n, np.int64), nbr_n=np.zeros(n, np.int64),
             scratch_vec=np.zeros((n, 3)), scratch_f=np.zeros(n), scratch_i=np.zeros(n, np.int64),
+            threads=np.ones(1, np.int64),
             **cls._lists(n, capacity, n if pair_terms else 0),
         )
 
