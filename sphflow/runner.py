@@ -316,8 +316,11 @@ class Simulation:
             **self._pressure_stats(),
         }
         order = np.argsort(st.pid)
+        # float32 output: the columns rounded here, so a pending frame holds half the bytes (the values on disk
+        # are the same: netCDF rounds float64 to float32 as numpy does)
+        single = self.scenario.output_precision == "float32"
         for name, values in frame_columns(st, self, self.scenario.dim, self.output_fields).items():
-            frame[name] = values[order]
+            frame[name] = values[order].astype(np.float32) if single else values[order]
         return frame
 
     def _viscous_stats(self) -> dict:
