@@ -16,7 +16,7 @@ The peak resident set over the particles (all counted, the fixed part included) 
 the figure a run of that size needs. The parent process finds each size's ``dx`` once and
 hands it to the points, so a point builds its particles once (as a run does).
 Compile time: the tiny scene with an empty cache folder (cold) and again (warm).
-Writes ``benchmarks/results/scaling.csv`` and ``scaling.md`` (``--compare``: ``scaling_compare.md``).
+Writes ``benchmarks/results/scaling.csv`` and ``scaling.md`` (``--compare``: ``scaling_compare_<dim>d.md``).
 """
 
 from __future__ import annotations
@@ -207,8 +207,8 @@ def compare(old_tree: str, dim: int, sizes: list[int], steps: list[int]) -> None
                      f"| {r['peak_rss_bytes'] / r['particles'] / 1e3:.2f} KB | {r.get('neighbour_capacity', '')} "
                      f"| {r['other_cores']:.2f} |")
     lines.append("")
-    (RESULTS / "scaling_compare.md").write_text("\n".join(lines))
-    with (RESULTS / "scaling_compare.csv").open("w", newline="") as fh:
+    (RESULTS / f"scaling_compare_{dim}d.md").write_text("\n".join(lines))
+    with (RESULTS / f"scaling_compare_{dim}d.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=sorted({k for r in rows for k in r}))
         w.writeheader()
         w.writerows(rows)
