@@ -36,14 +36,14 @@ OVERRIDES = {"dim": 3, "column_width": A, "dx": DX, "t_end": 0.05, "output_inter
 
 
 def _rss_of_workers() -> dict[int, int]:
-    """Peak resident set (VmHWM, bytes) of every ``sphflow worker`` process now alive."""
+    """Peak resident set (VmHWM, bytes) of every worker process now alive (``sphflow worker``, ``-m api.worker``)."""
     out = {}
     for pid in os.listdir("/proc"):
         if not pid.isdigit():
             continue
         try:
             cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-            if "sphflow" not in cmd or " worker" not in cmd:
+            if "api.worker" not in cmd and not ("sphflow" in cmd and " worker" in cmd):
                 continue
             for line in Path(f"/proc/{pid}/status").read_text().splitlines():
                 if line.startswith("VmHWM:"):

@@ -705,7 +705,9 @@ def _frames(scenario: Scenario, sim: Simulation, path: Path, progress, wall0: fl
     pending = [sim.frame()]
     moved = False
     last_flush = time.perf_counter()
-    chunk = 20
+    # the first compiled call: 20 steps, fewer for large runs (a step of a 3D million-particle run takes seconds,
+    # and the first progress comes after this chunk); about 250,000 particle-steps, then a quarter second each
+    chunk = max(1, min(20, 250_000 // max(st.n, 1)))
     warm = window = None  # (wall, time, steps) when the first chunk, the one that compiles, returned
     try:
         for t_frame in _frame_times(scenario.t_end, scenario.frame_interval()):
