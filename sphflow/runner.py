@@ -54,6 +54,11 @@ class RunCancelled(Exception):
     """Raised by a progress callback to stop a run on request; the file says ``cancelled``."""
 
 
+OUTPUT_PRECISIONS = {"float64": "f8", "float32": "f4"}  # Scenario.output_precision: the type on disk
+# neighbour lists: sized at the start to this times the largest count measured (plus 4), grown to LIST_GROWTH
+# times the count that overflowed them
+LIST_START_MARGIN = 1.1
+LIST_GROWTH = 1.25
 RATE_SPAN = 1.0  # [s] of steps after the first chunk before a rate is given
 
 
@@ -203,9 +208,9 @@ class Simulation:
         self._pressure_at_frame = (0, 0)
         self._counts_at_frame = self.log.limit_counts.copy()
         self._interval_start = (0.0, 0)  # (time, steps) at the previous frame
-        # neighbour lists: start at 1.5 times the lattice count within h, grow on demand
-        lattice = (math.pi if s.dim == 2 else 4.0 * math.pi / 3.0) * num.h_over_dx**s.dim
-        self.neighbours = Neighbours.allocate(self.state.n, self.grid.ncells, int(1.5 * lattice) + 8,
+        # neighbour lists: sized from the count the first pass A measures (Simulation.evaluate), grown on demand
+        # (a start at 1.5 times the lattice count held 1.45 times the 3D dam break's largest)
+        self.neighbours = Neighbours.allocate(self.state.n, self.grid.ncells, 0,
                                               pair_terms=self.viscous_solver.mode != EXPLICIT)
         st = self.state
         # the arrays the cell sort carries, grouped by shape and type (sphflow.fields)
@@ -253,15 +258,17 @@ class Simulation:
         if row >= 0:
             raise ValueError(f"particle {self.state.pid[row]} lies outside the domain")
         while self._evaluate_once(with_gradient) > self.neighbours.capacity:
-            self._grow_lists()
+            # sized first from the count measured (the lists are most of a 3D run's memory), then with room to grow
+            self._grow_lists(LIST_START_MARGIN if self.neighbours.capacity == 0 else LIST_GROWTH)
 
     def _allocate_lists(self, capacity: int):
         self.neighbours = self.neighbours.with_capacity(capacity)
 
-    def _grow_lists(self):
-        self._allocate_lists(int(1.25 * self.log.largest_neighbours[0]) + 4)
+    def _grow_lists(self, margin: float = LIST_GROWTH):
+        self._allocate_lists(int(margin * self.log.largest_neighbours[0]) + 4)
 
     def _evaluate_once(self, with_gradient: bool) -> int:
+        self.neighbours.threads[0] = numba.get_num_threads()
         # the Python source of the compiled function: its compiled parts are called from here, so its
         # own compile (a fourth copy of the pair loops' machine code, 2.5 s) is not needed
         largest = evaluate_rates.py_func(self.state, self.grid, self.neighbours, self.physics, self.heat, with_gradient,
@@ -280,6 +287,7 @@ class Simulation:
     def advance(self, t_target: float, max_chunk: int) -> tuple[int, int]:
         """Step towards ``t_target`` (at most ``max_chunk`` steps); returns (status, row)."""
         resume = False
+        self.neighbours.threads[0] = numba.get_num_threads()  # the pair loops' share of rows per thread
         while True:
             t, steps, status, row = step_until(*self.step_arguments(t_target, max_chunk, resume))
             self.t = t
@@ -308,8 +316,11 @@ class Simulation:
             **self._pressure_stats(),
         }
         order = np.argsort(st.pid)
+        # float32 output: the columns rounded here, so a pending frame holds half the bytes (the values on disk
+        # are the same: netCDF rounds float64 to float32 as numpy does)
+        single = self.scenario.output_precision == "float32"
         for name, values in frame_columns(st, self, self.scenario.dim, self.output_fields).items():
-            frame[name] = values[order]
+            frame[name] = values[order].astype(np.float32) if single else values[order]
         return frame
 
     def _viscous_stats(self) -> dict:
@@ -688,12 +699,15 @@ def _frames(scenario: Scenario, sim: Simulation, path: Path, progress, wall0: fl
     }
     writer = TrajectoryWriter(path, dim=scenario.dim, fields=sim.output_fields,
                               kind=sim.state.by_id("kind"), mass=sim.state.by_id("mass"),
-                              attributes=attributes)
+                              attributes=attributes, precision=OUTPUT_PRECISIONS[scenario.output_precision],
+                              compression=scenario.output_compression)
     summary = RunSummary()
     pending = [sim.frame()]
     moved = False
     last_flush = time.perf_counter()
-    chunk = 20
+    # the first compiled call: 20 steps, fewer for large runs (a step of a 3D million-particle run takes seconds,
+    # and the first progress comes after this chunk); about 250,000 particle-steps, then a quarter second each
+    chunk = max(1, min(20, 250_000 // max(st.n, 1)))
     warm = window = None  # (wall, time, steps) when the first chunk, the one that compiles, returned
     try:
         for t_frame in _frame_times(scenario.t_end, scenario.frame_interval()):
