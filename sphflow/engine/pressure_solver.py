@@ -235,27 +235,34 @@ def pressure_acceleration(ps, grid, nb, phys, p, v_start, kc, inv_dt, free, ap):
         ax = 0.0
         ay = 0.0
         az = 0.0
+        # the difference form's sum and the kernel gradient's (-sum_j V_j grad W_ij / rho0): the sum
+        # form (the divergence's adjoint: no work) adds 2 p_i times the latter where the kernel is
+        # complete; in the free surface's band the corrected difference form (exact for a linear pressure)
         band = free[i] != 0.0
-        for k in range(nbr_n[i]):
-            j = nbr[i, k]
-            if kind[j] == FLUID and free[j] != 0.0:
-                band = True
-        # sum form (the divergence's adjoint: no work) where the kernel is complete; the corrected
-        # difference form (exact for a linear pressure) in the free surface's band
-        shift = 0.0 if band else 2.0 * pi
+        wx = 0.0
+        wy = 0.0
+        wz = 0.0
         for k in range(nbr_n[i]):
             j = nbr[i, k]
             rx, ry, rz = minimum_image(pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
                                        px, py, pz, lx, ly, lz)
             if kind[j] == FLUID:
                 dp = p[j] - pi
+                band = band or free[j] != 0.0
             else:
                 dp = -rho0 * inv_dt * _mirror_rate(mgx, mgy, mgz, 1.0 / inv_dt, vel, v_start, to_surface,
                                                   i, j, rx, ry, rz)
-            c = -mass[j] * (dp + shift) * inv_rho0_2 * nbr_f[i, k]
-            ax += c * rx
-            ay += c * ry
-            az += c * rz
+            c = -mass[j] * inv_rho0_2 * nbr_f[i, k]
+            ax += c * dp * rx
+            ay += c * dp * ry
+            az += c * dp * rz
+            wx += c * rx
+            wy += c * ry
+            wz += c * rz
+        if not band:
+            ax += 2.0 * pi * wx
+            ay += 2.0 * pi * wy
+            az += 2.0 * pi * wz
         ap[i, 0] = kc[i, 0] * ax + kc[i, 3] * ay + kc[i, 4] * az
         ap[i, 1] = kc[i, 3] * ax + kc[i, 1] * ay + kc[i, 5] * az
         ap[i, 2] = kc[i, 4] * ax + kc[i, 5] * ay + kc[i, 2] * az
