@@ -11,20 +11,11 @@ import re
 import shutil
 from pathlib import Path
 
-# Each pytest-xdist worker compiles into a cache folder of its own, set before sphflow (and its
-# numba cache folder) is imported: numba rewrites a function's whole cache index from what it read
-# before compiling, so two processes compiling different signatures of one function at once can
-# leave an entry naming the other's code (docs/compile.md). A second run finds each worker's cache warm.
-if os.environ.get("PYTEST_XDIST_WORKER"):
-    _base = Path(os.environ.get("NUMBA_CACHE_DIR") or Path(__file__).resolve().parents[1] / "sphflow" / "engine"
-                 / "__pycache__")
-    os.environ["NUMBA_CACHE_DIR"] = str(_base / f"xdist-{os.environ['PYTEST_XDIST_WORKER']}")
+import pytest
 
-import pytest  # noqa: E402
-
-import sphflow  # noqa: E402
-from sphflow.fields import fluid_mask  # noqa: E402
-from sphflow.validation import relative_l2  # noqa: E402,F401 - re-exported for the tests
+import sphflow
+from sphflow.fields import fluid_mask
+from sphflow.validation import relative_l2  # noqa: F401 - re-exported for the tests
 
 
 def fluid_rows(ds):

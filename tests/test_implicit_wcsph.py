@@ -144,7 +144,8 @@ def _trajectory(s):
     return np.concatenate([ds.x.values[-1], ds.y.values[-1], ds.vx.values[-1], ds.vy.values[-1]]), limits
 
 
-@pytest.mark.parametrize("case", ["thermal", "flow"])
+# "thermal" compiles implicit WCSPH with implicit heat, a path of its own: in the second tier
+@pytest.mark.parametrize("case", [pytest.param("thermal", marks=pytest.mark.extended), "flow"])
 def test_default_picard_iterates_only_at_the_steps_the_flow_sets(case):
     """The Picard loop of implicit WCSPH with a shear-dependent law (2 solves a step by default):
     one solve a step where the heat model's thermal limit sets a step far below the flow's (the

@@ -223,17 +223,19 @@ def test_served_worker_warms_before_its_first_run_and_says_so(filled, tmp_path, 
 
 
 @pytest.mark.extended
-def test_two_processes_compiling_one_path_at_once_leave_a_sound_cache(tmp_path):
-    """Two runs of the same scene started together on one empty cache (each compiles every function
-    and writes its cache entries, the index included, over the other's): a third process then
-    compiles nothing, and its trajectory is the first two's to the last bit. (Two processes
-    compiling different signatures of one function at once are not safe: tests/conftest.py.)"""
+def test_two_processes_compiling_at_once_leave_a_sound_cache(tmp_path):
+    """Two runs started together on one empty cache, one WCSPH and one ISPH: each compiles the
+    functions they share (the same entries, written over each other) and its own signature of
+    step_until at the same time (two entries of one index: numba alone leaves that to a race,
+    sphflow.engine._jit._save_locked). Then one more process per path compiles nothing, and its
+    trajectory is the first one's of that path to the last bit."""
     cache = tmp_path / "cache"
     env = {**_env(cache), "NUMBA_NUM_THREADS": "1"}
+    paths = ({}, {"pressure_solver": "isph"})
 
     def command(k):
-        return [sys.executable, "-c", COUNTED, "run", "dam_break", "--set", "t_end=0.01", "-o",
-                str(tmp_path / f"{k}.nc")]
+        sets = [a for key, v in {"t_end": 0.01, **paths[k % 2]}.items() for a in ("--set", f"{key}={v}")]
+        return [sys.executable, "-c", COUNTED, "run", "dam_break", *sets, "-o", str(tmp_path / f"{k}.nc")]
 
     both = [subprocess.Popen(command(k), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
             for k in (0, 1)]
@@ -241,10 +243,12 @@ def test_two_processes_compiling_one_path_at_once_leave_a_sound_cache(tmp_path):
     for p, (out, err) in zip(both, results):
         assert p.returncode == 0, err[-3000:]
         assert json.loads(out.splitlines()[-1])["compiles"] > 10  # each compiled the engine itself
-    third = subprocess.run(command(2), capture_output=True, text=True, env=env, timeout=300)
-    assert third.returncode == 0, third.stderr[-3000:]
-    assert json.loads(third.stdout.splitlines()[-1]) == {"code": 0, "compiles": 0}
-    runs = [sphflow.open_run(tmp_path / f"{k}.nc") for k in range(3)]
+    for k in (2, 3):
+        again = subprocess.run(command(k), capture_output=True, text=True, env=env, timeout=300)
+        assert again.returncode == 0, again.stderr[-3000:]
+        assert json.loads(again.stdout.splitlines()[-1]) == {"code": 0, "compiles": 0}
+    runs = [sphflow.open_run(tmp_path / f"{k}.nc") for k in range(4)]
+    assert runs[0].attrs["numerics_choice"] != runs[1].attrs["numerics_choice"]
     for name in ("x", "y", "vx", "vy", "pressure", "density"):
-        for other in runs[1:]:
-            np.testing.assert_array_equal(other[name].values, runs[0][name].values, err_msg=name)
+        for k in (0, 1):
+            np.testing.assert_array_equal(runs[k + 2][name].values, runs[k][name].values, err_msg=name)

@@ -14,18 +14,26 @@ new viscosity laws ran as Newtonian until the cache was cleared). So the cache l
 a folder named by a hash of every source file of this package, ``sphflow/engine``, which
 imports nothing from above it (tests/test_engine_boundary.py): an edit to any engine
 file starts a fresh cache, while edits to the spec, the scenes, the command line, the
-service or their docs keep it. It sits under ``NUMBA_CACHE_DIR`` when that is set, else
+service or their docs keep it. Processes may share it (the test run's two workers, the
+service's): each cache entry is saved under a lock (:func:`_save_locked`). It sits under ``NUMBA_CACHE_DIR`` when that is set, else
 in ``sphflow/engine/__pycache__``; of the other cache folders there, the two used last
 are kept (a developer switching between branches) and older ones are removed. (Numba's
 setting is process-wide: other code that caches after ``import sphflow`` caches there too.)
 """
 
 import hashlib
+import itertools
 import os
 import shutil
 from pathlib import Path
 
 import numba
+from numba.core import caching
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: numba's own save, one compiling process at a time
+    fcntl = None
 
 _PACKAGE = Path(__file__).resolve().parent
 _KEEP_OTHERS = 2  # stale cache folders kept besides the current one
@@ -54,6 +62,31 @@ def _prune_stale(base: Path, current: Path) -> None:
     for stale in others[_KEEP_OTHERS:]:
         shutil.rmtree(stale, ignore_errors=True)  # another process may be removing it too
 
+
+def _save_locked(self, key, data):
+    """numba's ``IndexDataCacheFile.save``, safe for processes sharing one cache: the index is read,
+    extended and written under an exclusive lock on the function's own lock file (numba reads it,
+    picks the first free data file name and writes it back whole, so two processes compiling
+    different signatures of one function at once could each drop the other's entry or take the same
+    file name: an entry naming the other's code), and the code is written before the index names it."""
+    with open(self._index_path + ".lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            overloads = self._load_index()
+            name = overloads.get(key)
+            if name is None:
+                taken = set(overloads.values())
+                name = next(n for n in map(self._data_name, itertools.count(1)) if n not in taken)
+            self._save_data(name, data)
+            if overloads.get(key) != name:
+                overloads[key] = name
+                self._save_index(overloads)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+if fcntl is not None:
+    caching.IndexDataCacheFile.save = _save_locked
 
 _base = Path(os.environ.get("NUMBA_CACHE_DIR") or _PACKAGE / "__pycache__")
 CACHE_DIR = _base / f"numba-{source_hash()}"

@@ -726,7 +726,6 @@ def accelerations(ps, grid, nb, phys, viscous):
     law = phys.law_id
     law_params = phys.law_params
     thermal = phys.thermal
-    to_surface = ps.to_surface
     gravity = phys.gravity
     scheme = phys.scheme
     alpha = phys.alpha
