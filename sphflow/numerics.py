@@ -40,10 +40,10 @@ from sphflow.spec import PRESSURE_METHODS, Scenario
 #: implicit step is taken: the J = 1e4 slump (110) 22x faster, its deposit 0.6 % apart; below 20 every
 #: validated slump and spread keeps its explicit figures (Pashias at H/dx 20: 16, spread: 2-9; docs/numerics.md)
 IMPLICIT_CROSSOVER = 20.0
-#: below this many particles one thread is faster than two (measured on the 2-core kind, particle-steps/s
-#: with 1 and 2 threads: 260 particles 0.72 M and 0.51 M, 460: 0.91 M and 0.81 M, 860: 1.00 M and
-#: 1.15 M, 1,598: 1.21 M and 1.47 M): waking the pool costs more than the work it shares
-SERIAL_BELOW = 600
+#: below this many particles one thread is faster than two: waking the pool costs more than the work it
+#: shares (2-core kind, 2026-12-24, two-thread over one-thread rate, two runs: 2D 1,941 0.51-0.77, 3,960
+#: 0.78-0.82, 5,886 1.10-1.51; 3D 2,868 0.93, 6,152 1.06-1.49; docs/benchmarks/scaling.md)
+SERIAL_BELOW = 5000
 #: the implicit theta step's time-error tolerance: every channel start-up within 2 % of the explicit run at
 #: every frame (J = 1e2 / 1e3: 1.4 / 1.6 %); off (1) under ISPH, whose viscoplastic result moves away from
 #: WCSPH's at shorter steps (docs/numerics.md)

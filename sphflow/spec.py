@@ -761,7 +761,7 @@ class Numerics(BaseModel):
     )
     max_steps: int = Field(default=50_000_000, ge=1, le=10**10, description="Step budget [-], 1 to 1e10; the run fails clearly when exhausted.")
     threads: int | None = Field(
-        default=None, ge=1, le=1024, description="Numba threads [-], 1 to 1024; default all cores, or 1 below 600 particles.",
+        default=None, ge=1, le=1024, description="Numba threads [-], 1 to 1024; default all cores, or 1 below 5,000 particles.",
     )
 
     @field_validator("kernel")

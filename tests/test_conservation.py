@@ -24,7 +24,7 @@ from sphflow.runner import Simulation
 from sphflow.fields import FLUID
 
 L = 0.05  # box side [m]
-N = 20  # particles across: 400 in all (below the 600 where runs go serial, so threads are set explicitly)
+N = 20  # particles across: 400 in all (below the 5,000 where runs go serial, so threads are set explicitly)
 RHEOLOGY = {"model": "mendes_dutra", "tau0": 0.5, "K": 0.05, "n": 0.5, "eta0": 50.0}  # yields at ~10 1/s
 
 
