@@ -15,10 +15,11 @@ a folder named by a hash of every source file of this package, ``sphflow/engine`
 imports nothing from above it (tests/test_engine_boundary.py): an edit to any engine
 file starts a fresh cache, while edits to the spec, the scenes, the command line, the
 service or their docs keep it. Processes may share it (the test run's two workers, the
-service's): each cache entry is saved under a lock (:func:`_save_locked`). It sits under ``NUMBA_CACHE_DIR`` when that is set, else
-in ``sphflow/engine/__pycache__``; of the other cache folders there, the two used last
-are kept (a developer switching between branches) and older ones are removed. (Numba's
-setting is process-wide: other code that caches after ``import sphflow`` caches there too.)
+service's): each cache entry is saved under a lock (:func:`_save_locked`). It sits under
+``NUMBA_CACHE_DIR`` when that is set, else in ``sphflow/engine/__pycache__``; of the other
+cache folders there, the two used last are kept (a developer switching between branches)
+and older ones are removed. (Numba's setting is process-wide: other code that caches after
+``import sphflow`` caches there too.)
 """
 
 import hashlib
