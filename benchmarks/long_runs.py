@@ -15,9 +15,9 @@ particle speed every 0.1 s. One thread, one invocation. Writes ``benchmarks/resu
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
 from pathlib import Path
-
 
 import sphflow
 
@@ -35,19 +35,18 @@ CASES = {
 
 def run_row(build, settings) -> dict:
     s = build(**settings)
-    out = Path("/tmp") / f"long_runs_{abs(hash(str(settings)))}.nc"
-    t0 = time.perf_counter()
-    try:
-        sphflow.run(s, out)
-        ended = "reached t_end"
-    except sphflow.SimulationError as e:
-        ended = str(e)
-    wall = time.perf_counter() - t0
-    import xarray as xr
-
-    ds = xr.load_dataset(out)
-    return {"settings": settings, "ended": ended, "wall": wall, "t_last": float(ds.time.values[-1]),
-            "speeds": ds.max_speed.values}
+    with tempfile.TemporaryDirectory(prefix="long_runs-") as tmp:
+        out = Path(tmp) / "run.nc"
+        t0 = time.perf_counter()
+        try:
+            sphflow.run(s, out)
+            ended = "reached t_end"
+        except sphflow.SimulationError as e:  # the file keeps every frame written before
+            ended = str(e)
+        wall = time.perf_counter() - t0
+        with sphflow.open_run(out) as ds:
+            return {"settings": settings, "ended": ended, "wall": wall, "t_last": float(ds.time.values[-1]),
+                    "speeds": ds.max_speed.values}
 
 
 def main() -> None:

@@ -12,10 +12,10 @@ The automatic rule (the table that justifies it: ``docs/numerics.md``):
   ISPH and implicit WCSPH are 1.6-6x faster with their fronts as near Martin & Moyce. ISPH's surge
   gained mechanical energy (+4.7 % in the a/10 dam break) until its gradient took the sum form away
   from the free surface; it now passes the dam-break notebook's checks, but a tank at rest grows
-  a mode from round-off under it and loses a particle at t = 1.57 s (docs/stability.md). Implicit WCSPH holds the
-  column's top on the back wall (0.108 m at t = 0.243 s where WCSPH's has fallen to 0.056 m); in
-  confined flows they save no step, and a yield-stress deposit moves with their long steps
-  (implicit WCSPH's J = 1e4 slump 1.0 % lower).
+  a mode from round-off under it and loses a particle at t = 1.57 s (docs/stability.md).
+  Implicit WCSPH holds the column's top on the back wall (0.108 m at t = 0.243 s where WCSPH's
+  has fallen to 0.056 m); in confined flows they save no step, and a yield-stress deposit moves
+  with their long steps (implicit WCSPH's J = 1e4 slump 1.0 % lower).
 * viscous step: ``implicit`` for a shear- or temperature-dependent law whose explicit viscous
   limit would be at least :data:`IMPLICIT_CROSSOVER` times shorter than every other limit of
   the run (its largest viscosity over its temperatures, at rest and at the flow's shear rate:
