@@ -48,7 +48,7 @@ import sphflow
 from sphflow import validation
 from sphflow.analysis import melt_progress
 from sphflow.engine.kernels import kernel_gradient, kernel_value
-from sphflow.fields import fluid_mask
+from sphflow.fields import FLUID, fluid_mask
 from sphflow.runner import Simulation
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -169,7 +169,7 @@ CASES = {
 
 def neighbours_per_particle(scenario) -> float:
     sim = Simulation(scenario, start=False)
-    pos, fluid = sim.state.pos, sim.state.kind == 0
+    pos, fluid = sim.state.pos, sim.state.kind == FLUID
     h = sim.derived.h
     lo, hi = np.asarray(scenario.domain.lo), np.asarray(scenario.domain.hi)
     # a periodic axis wraps at the domain's span; the others get a box too large to wrap
