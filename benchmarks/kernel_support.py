@@ -26,7 +26,8 @@ and runs after a short run of the same case has loaded the compiled code, so ``w
 compilation. ``neighbours`` is the mean count of particles within h of a fluid particle at the start
 (itself excluded). All runs of one invocation are compared; the machine is shared, so the
 ``other jobs' cores`` column says how busy the rest of it was. Writes
-``benchmarks/results/kernel_support.md`` (and ``.csv``).
+``benchmarks/results/kernel_support.md`` (and ``.csv``; a run of some cases or points:
+``kernel_support_subset``).
 """
 
 from __future__ import annotations
@@ -217,12 +218,12 @@ def measure(case: str, kernel: str, h: float) -> dict:
     return row
 
 
-def write(rows: list[dict], header: str, points) -> None:
+def write(rows: list[dict], header: str, points, stem: str = "kernel_support") -> None:
     RESULTS.mkdir(exist_ok=True)
     keys: list[str] = []
     for r in rows:
         keys += [k for k in r if k not in keys]
-    with open(RESULTS / "kernel_support.csv", "w", newline="") as fh:
+    with open(RESULTS / f"{stem}.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, keys)
         w.writeheader()
         w.writerows(rows)
@@ -242,7 +243,7 @@ def write(rows: list[dict], header: str, points) -> None:
             ratio = f"{r['wall [s]'] / base['wall [s]']:.2f}" if base else ""
             lines.append("| " + " | ".join(cells + [ratio]) + " |")
         lines.append("")
-    (RESULTS / "kernel_support.md").write_text("\n".join(lines))
+    (RESULTS / f"{stem}.md").write_text("\n".join(lines))
 
 
 def _number(text: str):
@@ -268,6 +269,8 @@ def main() -> None:
             rows = [{k: _number(v) for k, v in r.items() if v != ""} for r in csv.DictReader(fh)]
         write(rows, header, points)
         return
+    # a run of some cases or points writes beside the full table, never over it
+    stem = "kernel_support" if (args.cases, points) == (list(CASES), list(POINTS)) else "kernel_support_subset"
     rows = []
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     for case in args.cases:
@@ -276,7 +279,7 @@ def main() -> None:
             row = measure(case, kernel, h)
             rows.append(row)
             print(row, flush=True)
-            write(rows, f"# Kernel support in 3D (`benchmarks/kernel_support.py`, {started}, one thread)", points)
+            write(rows, f"# Kernel support in 3D (`benchmarks/kernel_support.py`, {started}, one thread)", points, stem)
 
 
 if __name__ == "__main__":
