@@ -7,6 +7,8 @@
 * :func:`channel_profile`: steady body-force-driven channel flow of any monotone
   stress law ``tau(g) = eta(g) g``: the stress is ``rho F |y - W/2|`` across the channel,
   so the shear rate follows by inverting ``tau`` and the velocity by integrating it.
+* :func:`periodic_temperature_step`: conduction from a temperature step in a column
+  periodic along it (erf, with the periodic images).
 * :func:`martin_moyce_front`, :func:`martin_moyce_height`: dam-break tables of Martin
   & Moyce (1952), shipped in ``sphflow/data``.
 """
@@ -50,6 +52,24 @@ def couette_startup(y, t, width: float, wall_velocity: float, nu: float, terms: 
             -(n**2) * np.pi**2 * nu * t / width**2
         )
     return u
+
+
+def periodic_temperature_step(z, t, period: float, diffusivity: float, low: float, high: float,
+                              images: int = 3) -> np.ndarray:
+    """``T(z, t)`` in a column periodic along ``z`` with period ``L``, ``low`` on ``[0, L/2)`` and
+    ``high`` on ``[L/2, L)`` at ``t = 0``: the step up at ``L/2`` and down at ``L``, each with its
+    ``images`` periodic images either side::
+
+        T = low + (high - low) / 2 sum_m [erf((z - L/2 - m L) / s) - erf((z - L - m L) / s)],  s = 2 sqrt(alpha t)
+    """
+    from scipy.special import erf  # scipy comes with the test extras, not the base install
+
+    z = np.asarray(z, dtype=np.float64)
+    spread = 2.0 * math.sqrt(diffusivity * t)
+    temp = np.full_like(z, low)
+    for m in range(-images, images + 1):
+        temp += 0.5 * (high - low) * (erf((z - period / 2 - m * period) / spread) - erf((z - period - m * period) / spread))
+    return temp
 
 
 def shear_rate_for_stress(tau, model: str, params) -> np.ndarray:

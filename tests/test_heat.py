@@ -27,9 +27,10 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 from scipy.optimize import brentq
-from scipy.special import erf, j0, j1
+from scipy.special import j0, j1
 
 import sphflow
+from sphflow.analytic import periodic_temperature_step
 from sphflow.engine.rheology import plateau_viscosity, thermal_parameters, viscosity_at, LAWS
 from sphflow.runner import Simulation
 from sphflow.spec import Material, Scenario
@@ -73,11 +74,7 @@ def test_temperature_step_follows_erfc(heat_solver):
     )
     ds = sphflow.run(s)
     fr = _fluid_frame(ds)
-    t = float(ds.time[-1])
-    spread = 2.0 * math.sqrt(ALPHA * t)
-    exact = np.full_like(fr["y"], 300.0)
-    for m in range(-3, 4):  # the steps up at L/2 and down at L, with their periodic images
-        exact += 50.0 * (erf((fr["y"] - length / 2 - m * length) / spread) - erf((fr["y"] - length - m * length) / spread))
+    exact = periodic_temperature_step(fr["y"], float(ds.time[-1]), length, ALPHA, 300.0, 400.0)
     assert np.abs(fr["temperature"] - exact).max() < (0.3 if heat_solver == "explicit" else 0.4)
     # conduction between equal masses conserves the mean temperature to round-off (the implicit
     # system's symmetric operator too, to its CG tolerance)
