@@ -43,14 +43,15 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.special import erf
 
 import sphflow
 from sphflow import validation
 from sphflow.analysis import melt_progress
+from sphflow.analytic import periodic_temperature_step
+from sphflow.derived import derive
 from sphflow.engine.kernels import kernel_gradient, kernel_value
 from sphflow.fields import FLUID, fluid_mask
-from sphflow.runner import Simulation
+from sphflow.particles import build_particles
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scaling import OtherLoad  # noqa: E402
@@ -136,10 +137,7 @@ def conduction(num, short):
     def measure(ds):
         f = fluid_mask(ds)
         z, temp = ds.z.values[-1, f], ds.temperature.values[-1, f]
-        spread = 2.0 * math.sqrt(alpha * float(ds.time[-1]))
-        exact = np.full_like(z, 300.0)
-        for m in range(-3, 4):  # the step up at L/2 and down at L, with their periodic images
-            exact += 50.0 * (erf((z - length / 2 - m * length) / spread) - erf((z - length - m * length) / spread))
+        exact = periodic_temperature_step(z, float(ds.time[-1]), length, alpha, 300.0, 400.0)
         return {"max T error [K]": float(np.abs(temp - exact).max())}
     return s, measure, {"max T error [K]": 0.3}
 
@@ -169,9 +167,9 @@ CASES = {
 
 
 def neighbours_per_particle(scenario) -> float:
-    sim = Simulation(scenario, start=False)
-    pos, fluid = sim.state.pos, sim.state.kind == FLUID
-    h = sim.derived.h
+    derived = derive(scenario)
+    particles = build_particles(scenario, derived)
+    pos, fluid, h = particles.pos, particles.kind == FLUID, derived.h
     lo, hi = np.asarray(scenario.domain.lo), np.asarray(scenario.domain.hi)
     # a periodic axis wraps at the domain's span; the others get a box too large to wrap
     box = np.where(np.asarray(scenario.domain.periodic or [False] * scenario.dim), hi - lo, 10.0 * (hi - lo))
