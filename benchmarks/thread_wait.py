@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import os
 import signal
 import statistics
@@ -31,16 +30,15 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
+sys.path.insert(0, str(HERE))
+from scaling import _subprocess as scaling_point  # noqa: E402  (scaling.py --point in its own process)
 SPINS = ("0", "100000")  # 0: passive, sphflow's setting before; 1e5: about 0.1 ms
 POINTS = ((2, 30_000, 300), (3, 30_000, 100))  # dim, particles, steps
 
 
 def point(dim: int, particles: int, steps: int, threads: int, spin: str) -> dict:
-    env = {k: v for k, v in os.environ.items() if k != "GOMP_SPINCOUNT"}
-    env.update(OMP_WAIT_POLICY="PASSIVE", GOMP_SPINCOUNT=spin)
-    out = subprocess.run([sys.executable, str(HERE / "scaling.py"), "--point", str(particles), str(dim), str(threads),
-                          str(steps)], capture_output=True, text=True, env=env, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return scaling_point([str(v) for v in ("--point", particles, dim, threads, steps)],
+                         {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": spin})
 
 
 def main() -> None:
