@@ -15,17 +15,16 @@ import xarray as xr
 
 from sphflow import run_status
 from sphflow.version import __version__
+from sphflow.build import Build, build_for
 from sphflow.derived import Derived, derive
 from sphflow.fields import CARRIED, CARRIED_WITH_HEAT, CARRIED_WITH_IMPLICIT, FLUID, KIND_MEANINGS, OUTPUT_FIELDS, carried, frame_columns
 from sphflow.engine.forces import MORRIS, VISCOSITY_MEANS, VISCOUS_SCHEMES
 from sphflow.engine.kernels import morris_stiffness_ratio
 from sphflow.engine.implicit_viscosity import FAILED_RESIDUAL, PICARD_SHORT_STEP
-from sphflow.engine.integrator import evaluate_rates, sort_by_cell
 from sphflow.engine.status import (
     CHUNK_DONE, DENSITY_LIMIT, LEFT_DOMAIN, LIMIT_NAMES, NEIGHBOUR_CAPACITY, NON_FINITE,
     REACHED_TARGET, SPEED_LIMIT, STEP_BUDGET, VISCOUS_SOLVE,
 )
-from sphflow.engine.stepper import step_until
 from sphflow.engine.neighbours import make_grid
 from sphflow.particles import build_particles
 from sphflow.engine.rheology import thermal_parameters
@@ -192,6 +191,8 @@ class Simulation:
         self.state: Particles = build_particles(scenario, derive(scenario))
         # every default and automatic choice, made once (sphflow.numerics): the run steps the resolved spec
         self.scenario, self.choice = resolve(scenario, particles=self.state.n)
+        # the compiled build its thread count takes: serial on one thread (sphflow.build)
+        self.build: Build = build_for(self.scenario.numerics.threads)
         self.derived: Derived = derive(self.scenario)
         s, d = self.scenario, self.derived
         self.grid: Grid = make_grid(s.domain.lo, s.domain.hi, s.periodic_axes(), d.h, s.dim)
@@ -253,7 +254,7 @@ class Simulation:
         """Sort the current state by cell and evaluate its rates (walls, pass A, pressure,
         pass B; no density or temperature drift). For tests and analysis that set the
         state by hand."""
-        row = sort_by_cell(self.grid, self.neighbours, self.state.pos, self.state.kind, *self._carried,
+        row = self.build.sort_by_cell(self.grid, self.neighbours, self.state.pos, self.state.kind, *self._carried,
                            self.physics.heat_on, self.viscous_solver.mode != EXPLICIT)
         if row >= 0:
             raise ValueError(f"particle {self.state.pid[row]} lies outside the domain")
@@ -268,13 +269,17 @@ class Simulation:
         self._allocate_lists(int(margin * self.log.largest_neighbours[0]) + 4)
 
     def _evaluate_once(self, with_gradient: bool) -> int:
-        self.neighbours.threads[0] = numba.get_num_threads()
+        self.neighbours.threads[0] = self._row_threads()
         # the Python source of the compiled function: its compiled parts are called from here, so its
         # own compile (a fourth copy of the pair loops' machine code, 2.5 s) is not needed
-        largest = evaluate_rates.py_func(self.state, self.grid, self.neighbours, self.physics, self.heat, with_gradient,
+        largest = self.build.evaluate_rates.py_func(self.state, self.grid, self.neighbours, self.physics, self.heat, with_gradient,
                                          0.0, self.viscous_solver.mode != IMPLICIT, self.state.vel)
         self.log.largest_neighbours[0] = largest
         return int(largest)
+
+    def _row_threads(self) -> int:
+        """The threads the pair loops share their rows out to (one in the serial build)."""
+        return numba.get_num_threads() if self.build.name == "parallel" else 1
 
     def step_arguments(self, t_target: float, max_chunk: int, resume: bool = False) -> tuple:
         """The arguments of :func:`sphflow.engine.stepper.step_until` for a chunk from the current
@@ -287,9 +292,9 @@ class Simulation:
     def advance(self, t_target: float, max_chunk: int) -> tuple[int, int]:
         """Step towards ``t_target`` (at most ``max_chunk`` steps); returns (status, row)."""
         resume = False
-        self.neighbours.threads[0] = numba.get_num_threads()  # the pair loops' share of rows per thread
+        self.neighbours.threads[0] = self._row_threads()
         while True:
-            t, steps, status, row = step_until(*self.step_arguments(t_target, max_chunk, resume))
+            t, steps, status, row = self.build.step_until(*self.step_arguments(t_target, max_chunk, resume))
             self.t = t
             self.steps += steps
             max_chunk -= steps
@@ -695,6 +700,7 @@ def _frames(scenario: Scenario, sim: Simulation, path: Path, progress, wall0: fl
         "particles_fluid": int(np.sum(st.kind == FLUID)),
         "particles_wall": int(np.sum(st.kind != FLUID)),
         "threads": numba.get_num_threads(),
+        "build": sim.build.name,  # the compiled build the thread count took (sphflow.build)
         **sim.derived.as_attributes(),
     }
     writer = TrajectoryWriter(path, dim=scenario.dim, fields=sim.output_fields,

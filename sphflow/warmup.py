@@ -2,8 +2,9 @@
 
 Numba compiles the engine once per *path*: the types of the records a run steps with pick the
 compiled signatures (the viscous record: explicit, implicit, implicit WCSPH's; the pressure
-record: WCSPH, ISPH, implicit WCSPH), and the code lands in the on-disk cache
-(:data:`sphflow.engine._jit.CACHE_DIR`, one folder per engine source). :data:`PATHS` names one
+record: WCSPH, ISPH, implicit WCSPH), the thread count the build (serial on one thread, parallel
+on more: :mod:`sphflow.build`), and the code lands in the on-disk cache
+(:data:`sphflow.engine._jit.CACHE_DIR`, one folder per engine source, the serial build's inside it). :data:`PATHS` names one
 tiny scene per path a user may take; warming a path runs that scene a few steps through the
 runner, in process, so it compiles exactly what a run of that kind compiles (`sphflow compile`,
 and the service's workers before their first run: :func:`warm_up`).
@@ -37,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numba
 from numba.core import event
 
 from sphflow.engine import _jit
@@ -51,53 +53,64 @@ MEASURED_ABOVE_S = 0.5
 @dataclass(frozen=True)
 class WarmPath:
     """One compiled path: a tiny built-in scene that takes it, and what a run must resolve to
-    (dimension, viscous step, pressure solver, heat) to take it."""
+    (dimension, viscous step, pressure solver, heat, compiled build) to take it."""
 
     name: str
     what: str
     scene: str
     overrides: dict[str, Any]
-    key: tuple[int, str, str, bool]
+    key: tuple[int, str, str, bool, str]
 
     def scenario(self):
         from sphflow.overrides import from_scene
 
-        # a few steps and two frames: the compile, and the first frame's output, are what count
-        return from_scene(self.scene, {"t_end": 0.002, "output_interval": 0.002, **self.overrides})
+        # a few steps and two frames: the compile, and the first frame's output, are what count;
+        # the thread count picks the build (sphflow.build): one for the serial, every core for the parallel
+        threads = 1 if self.key[4] == "serial" else numba.config.NUMBA_NUM_THREADS
+        return from_scene(self.scene, {"t_end": 0.002, "output_interval": 0.002, "numerics.threads": threads,
+                                       **self.overrides})
 
 
 _A = 0.05715  # the dam break's column width (Martin & Moyce's a)
 _STIFF = {"model": "mendes_dutra", "J": 1e4, "n": 0.5, "tau0": 98.1, "K": 10.0}
+#: (name, what, scene, overrides, (dimension, viscous step, pressure solver, heat)) of each path's serial build
+_KINDS = (
+    ("dam_break", "2D WCSPH dam break, explicit viscosity (the default path)",
+     "dam_break", {"dx": _A / 4}, (2, "explicit", "wcsph", False)),
+    ("implicit_viscosity", "the implicit viscous step (a stiff Mendes-Dutra slump, J = 1e4)",
+     "slump", {"dx": 0.02, "rheology": _STIFF}, (2, "implicit", "wcsph", False)),
+    ("isph", "ISPH (numerics.pressure = {\"solver\": \"isph\"})",
+     "dam_break", {"dx": _A / 4, "numerics.pressure": {"solver": "isph"}}, (2, "explicit", "isph", False)),
+    ("implicit_wcsph", "implicit WCSPH (numerics.pressure = {\"solver\": \"implicit_wcsph\"})",
+     "dam_break", {"dx": _A / 4, "numerics.pressure": {"solver": "implicit_wcsph"}},
+     (2, "implicit", "implicit_wcsph", False)),
+    ("heat", "heat: the 2D melting object", "melting", {"dx": 0.02}, (2, "explicit", "wcsph", True)),
+    ("dam_break_3d", "3D WCSPH dam break", "dam_break", {"dx": _A / 4, "dim": 3}, (3, "explicit", "wcsph", False)),
+    ("melting_3d", "3D heat: the melting box", "melting", {"dx": 0.025, "dim": 3}, (3, "explicit", "wcsph", True)),
+)
+#: every path a run may take: each kind in the serial build (runs on one thread: every run below 5,000
+#: particles by default) and, on a machine with more than one core, in the parallel build (``NAME_parallel``)
 PATHS: dict[str, WarmPath] = {p.name: p for p in (
-    WarmPath("dam_break", "2D WCSPH dam break, explicit viscosity (the default path)",
-             "dam_break", {"dx": _A / 4}, (2, "explicit", "wcsph", False)),
-    WarmPath("implicit_viscosity", "the implicit viscous step (a stiff Mendes-Dutra slump, J = 1e4)",
-             "slump", {"dx": 0.02, "rheology": _STIFF}, (2, "implicit", "wcsph", False)),
-    WarmPath("isph", "ISPH (numerics.pressure = {\"solver\": \"isph\"})",
-             "dam_break", {"dx": _A / 4, "numerics.pressure": {"solver": "isph"}}, (2, "explicit", "isph", False)),
-    WarmPath("implicit_wcsph", "implicit WCSPH (numerics.pressure = {\"solver\": \"implicit_wcsph\"})",
-             "dam_break", {"dx": _A / 4, "numerics.pressure": {"solver": "implicit_wcsph"}},
-             (2, "implicit", "implicit_wcsph", False)),
-    WarmPath("heat", "heat: the 2D melting object", "melting", {"dx": 0.02}, (2, "explicit", "wcsph", True)),
-    WarmPath("dam_break_3d", "3D WCSPH dam break", "dam_break", {"dx": _A / 4, "dim": 3},
-             (3, "explicit", "wcsph", False)),
-    WarmPath("melting_3d", "3D heat: the melting box", "melting", {"dx": 0.025, "dim": 3},
-             (3, "explicit", "wcsph", True)),
+    *(WarmPath(name, what + ", serial build", scene, overrides, (*key, "serial"))
+      for name, what, scene, overrides, key in _KINDS),
+    *(WarmPath(f"{name}_parallel", what + ", parallel build", scene, overrides, (*key, "parallel"))
+      for name, what, scene, overrides, key in _KINDS if numba.config.NUMBA_NUM_THREADS > 1),
 )}
 DEFAULT = "dam_break"
 
 
-def path_key(scenario) -> tuple[int, str, str, bool]:
-    """(dimension, viscous step, pressure solver, heat) of a *resolved* scenario."""
+def path_key(scenario) -> tuple[int, str, str, bool, str]:
+    """(dimension, viscous step, pressure solver, heat, build) of a *resolved* scenario."""
     num = scenario.numerics
-    return scenario.dim, num.viscosity_solver, num.pressure.solver, scenario.heat is not None
+    build = "serial" if num.threads == 1 else "parallel"
+    return scenario.dim, num.viscosity_solver, num.pressure.solver, scenario.heat is not None, build
 
 
 def path_for(scenario) -> str:
-    """The path a *resolved* scenario takes: the one with its dimension, viscous step, pressure
-    solver and heat, else the nearest (the pressure solver weighs most, then the viscous step)."""
+    """The path a *resolved* scenario takes: the one with its build, dimension, viscous step, pressure
+    solver and heat, else the nearest in its build (the pressure solver weighs most, then the viscous step)."""
     key = path_key(scenario)
-    weights = (1, 4, 8, 2)
+    weights = (1, 4, 8, 2, 16)
     return max(PATHS.values(), key=lambda p: sum(w for w, a, b in zip(weights, p.key, key) if a == b)).name
 
 
@@ -179,8 +192,7 @@ def _signature(sim) -> tuple | None:
 def _cache_state(sim, sig: tuple | None = None) -> tuple[bool, bool]:
     """(cold, fresh) for a Simulation not yet started: whether ``step_until`` has neither loaded nor
     cached code for the signature its records give it, and whether it has none for any signature."""
-    from sphflow.engine.stepper import step_until
-
+    step_until = sim.build.step_until
     try:
         sig = sig or _signature(sim)
         if sig in step_until.overloads:
@@ -283,21 +295,22 @@ def plan(names: list[str] | None = None) -> Plan:
     if unknown:
         raise KeyError(f"unknown path {', '.join(unknown)}; the paths: {', '.join(PATHS)}")
     out = Plan(names)
-    fresh_now = None
-    compiled_before: dict = {}  # the signatures an earlier path of the plan compiles, and that path
+    fresh_now: dict[str, bool] = {}  # by build: whether its cache folder holds nothing yet
+    compiled_before: dict = {}  # the (build, signature)s an earlier path of the plan compiles, and that path
     for name in names:
+        build = PATHS[name].key[4]
         sim = Simulation(PATHS[name].scenario(), start=False)
         sig = _signature(sim)
         cold, fresh = _cache_state(sim, sig)
-        fresh_now = fresh if fresh_now is None else fresh_now and fresh
-        if cold and sig is not None and sig in compiled_before:
+        fresh_now[build] = fresh_now.get(build, fresh) and fresh
+        if cold and sig is not None and (build, sig) in compiled_before:
             # paths that share their compiled code (2D and 3D today) compile it once
-            cold, out.shares[name] = False, compiled_before[sig]
+            cold, out.shares[name] = False, compiled_before[build, sig]
         out.cold[name] = cold
-        out.expected[name] = (expected_seconds(name, fresh_now) or 0.0) if cold else 1.0
+        out.expected[name] = (expected_seconds(name, fresh_now[build]) or 0.0) if cold else 1.0
         if cold:
-            fresh_now = False  # its code is there for the next one
-            compiled_before[sig] = name
+            fresh_now[build] = False  # its code is there for the next one
+            compiled_before[build, sig] = name
     return out
 
 

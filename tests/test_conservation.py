@@ -11,7 +11,9 @@ below any real imbalance (a pressure term that is not antisymmetric moves it by 
 
 Each particle's rates are sums in a fixed neighbour order, whatever the thread count;
 the only cross-thread reductions are maxima (the time-step limits), which are exact.
-So one and two threads must give the same trajectory to round-off (measured: bitwise).
+So one and two threads must give the same trajectory to round-off. One thread runs the
+serial build, two the parallel one (sphflow.build): the same source, compiled without and
+with parallel loops, which LLVM optimises apart (round-off, not bitwise).
 """
 
 import numba

@@ -19,8 +19,8 @@ def test_one_compiled_signature_per_entry_point_in_2d_3d_heat_and_periodic():
     the step bodies and run from its Python source at a run's start: it is never compiled on its
     own. A fresh process, so only what this test runs is counted."""
     code = """
+import sys
 import sphflow
-from sphflow.engine import forces, integrator, stepper
 from sphflow.runner import Simulation
 scenes = [
     sphflow.scenes.dam_break(dx=0.057 / 10),
@@ -31,7 +31,9 @@ scenes = [
 for s in scenes:
     sim = Simulation(s)
     sim.advance(1.0, 3)
-print([len(f.signatures) for f in (stepper.step_until, integrator.evaluate_rates, integrator.sort_by_cell,
+assert sim.build.name == "serial"  # small runs: one thread, the serial build (sphflow.build)
+forces = sys.modules[sim.build.stepper.__package__ + ".forces"]
+print([len(f.signatures) for f in (sim.build.step_until, sim.build.evaluate_rates, sim.build.sort_by_cell,
                                     forces.density_rate_and_gradient, forces.accelerations, forces.heat_rates)])
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900)

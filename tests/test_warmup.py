@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 
+import numba
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
@@ -24,7 +25,7 @@ from api.store import READY, WARMING
 from sphflow import warmup
 from sphflow.engine._jit import source_hash
 from sphflow.numerics import resolve
-from sphflow.runner import Progress, _ProgressBar
+from sphflow.runner import Progress, Simulation, _ProgressBar
 
 # a run in a second process, counting numba's compile events around the whole command line
 COUNTED = """
@@ -98,13 +99,17 @@ def test_list_names_every_path_and_refuses_an_unknown_one(tmp_path):
 def test_each_path_scene_takes_its_path_and_runs_find_theirs():
     for name, path in warmup.PATHS.items():
         s, _ = resolve(path.scenario())
-        assert (s.dim, s.numerics.viscosity_solver, s.numerics.pressure.solver, s.heat is not None) == path.key, name
+        assert warmup.path_key(s) == path.key, name
         assert warmup.path_for(s) == name
+        assert Simulation(s, start=False).build.name == path.key[4], name  # the build the path names
     scenes = sphflow.scenes
     assert warmup.path_for(resolve(scenes.dam_break())[0]) == "dam_break"
     assert warmup.path_for(resolve(scenes.melting())[0]) == "heat"
-    assert warmup.path_for(resolve(scenes.hydrostatic(dim=3))[0]) == "dam_break_3d"
+    assert warmup.path_for(resolve(scenes.hydrostatic(dim=3, dx=0.04))[0]) == "dam_break_3d"
     assert warmup.path_for(resolve(scenes.dam_break(pressure_solver="isph"))[0]) == "isph"
+    if numba.config.NUMBA_NUM_THREADS > 1:  # a run on more than one thread takes the parallel build
+        big = resolve(scenes.dam_break(dim=3, dx=0.057 / 10))[0]
+        assert big.numerics.threads > 1 and warmup.path_for(big) == "dam_break_3d_parallel"
 
 
 def _stderr_until(proc, text: str, timeout: float) -> str:

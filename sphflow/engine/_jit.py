@@ -86,23 +86,32 @@ def _save_locked(self, key, data):
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
+#: the package name of the serial build: these same files imported a second time (sphflow.build)
+SERIAL_PACKAGE = "sphflow.engine_serial"
+#: whether this copy of the engine is the serial build: ``pjit`` then compiles without ``parallel``
+SERIAL = __package__ == SERIAL_PACKAGE
+
 if fcntl is not None:
     caching.IndexDataCacheFile.save = _save_locked
 
 _base = Path(os.environ.get("NUMBA_CACHE_DIR") or _PACKAGE / "__pycache__")
-CACHE_DIR = _base / f"numba-{source_hash()}"
-numba.config.CACHE_DIR = str(CACHE_DIR)
+#: this engine source's cache folder (the parallel build's; the serial build's is its ``serial`` folder)
+ENGINE_CACHE_DIR = _base / f"numba-{source_hash()}"
+CACHE_DIR = ENGINE_CACHE_DIR / "serial" if SERIAL else ENGINE_CACHE_DIR
+numba.config.CACHE_DIR = str(CACHE_DIR)  # (sphflow.build puts the parallel one back after this import)
 try:  # mark it used now, for the pruning of the others
     CACHE_DIR.mkdir(parents=True, exist_ok=True)
-    os.utime(CACHE_DIR)
+    os.utime(ENGINE_CACHE_DIR)
 except OSError:
     pass
-_prune_stale(_base, CACHE_DIR)
+if not SERIAL:
+    _prune_stale(_base, CACHE_DIR)
 
 _FASTMATH = {"contract", "reassoc", "arcp", "nsz"}
 
 jit = numba.njit(cache=True, nogil=True, fastmath=_FASTMATH)
-pjit = numba.njit(cache=True, nogil=True, parallel=True, fastmath=_FASTMATH)
+# the prange loops: parallel, except in the serial build (where prange is range)
+pjit = numba.njit(cache=True, nogil=True, parallel=not SERIAL, fastmath=_FASTMATH)
 # jit_exact: no fastmath at all, for code whose round-off is part of its contract
 # (the viscosity laws: the two Mendes-Dutra forms must agree to round-off).
 jit_exact = numba.njit(cache=True, nogil=True)

@@ -34,10 +34,10 @@ import math
 
 import numpy as np
 
-from sphflow.engine._jit import jit, pjit, prange
-from sphflow.engine.kernels import kernel_shape
-from sphflow.engine.neighbours import BALANCE_BLOCK, balanced_row, balanced_span, cell_of_point, wrap
-from sphflow.engine.arrays import FLUID, WALL
+from ._jit import jit, pjit, prange
+from .kernels import kernel_shape
+from .neighbours import BALANCE_BLOCK, balanced_row, balanced_span, cell_of_point, wrap
+from .arrays import FLUID, WALL
 
 # Relative pivot size below which the least-squares moment matrix counts as singular.
 _SINGULAR = 1e-8

@@ -19,7 +19,7 @@ iterate kept.
 
 from __future__ import annotations
 
-from sphflow.engine._jit import jit_inline
+from ._jit import jit_inline
 
 
 def cg_start(op):

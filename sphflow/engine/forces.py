@@ -38,12 +38,12 @@ from __future__ import annotations
 
 import math
 
-from sphflow.engine._jit import jit, pjit, prange
-from sphflow.engine.boundary import fluid_in_reach
-from sphflow.engine.kernels import kernel_gradient_shape
-from sphflow.engine.neighbours import balanced_row, balanced_span
-from sphflow.engine.arrays import FLUID
-from sphflow.engine.rheology import ISOTHERMAL, viscosity_at
+from ._jit import jit, pjit, prange
+from .boundary import fluid_in_reach
+from .kernels import kernel_gradient_shape
+from .neighbours import balanced_row, balanced_span
+from .arrays import FLUID
+from .rheology import ISOTHERMAL, viscosity_at
 
 # viscous schemes
 STRESS_TENSOR = 0  # the seed's divergence of S = eta D

@@ -26,13 +26,13 @@ from typing import NamedTuple
 from numba import types
 from numba.extending import overload
 
-from sphflow.engine._jit import pjit, prange
-from sphflow.engine.arrays import FLUID
-from sphflow.engine.cg import cg_apply, cg_direction, cg_start, cg_update, conjugate_gradients
-from sphflow.engine.forces import minimum_image
-from sphflow.engine.implicit_viscosity import controlled_step
-from sphflow.engine.state import ImplicitHeatModel
-from sphflow.engine.status import LIMIT_TIME_ERROR
+from ._jit import pjit, prange
+from .arrays import FLUID
+from .cg import cg_apply, cg_direction, cg_start, cg_update, conjugate_gradients
+from .forces import minimum_image
+from .implicit_viscosity import controlled_step
+from .state import ImplicitHeatModel
+from .status import LIMIT_TIME_ERROR
 
 
 @pjit

@@ -96,15 +96,15 @@ from typing import NamedTuple
 from numba import types
 from numba.extending import overload
 
-from sphflow.engine._jit import jit, jit_inline, pjit, prange
-from sphflow.engine.boundary import wall_ghost_velocity
-from sphflow.engine.cg import cg_apply, cg_direction, cg_start, cg_update, conjugate_gradients
-from sphflow.engine.forces import (MORRIS_FULL, corrected_gradient, deformation_intensity, minimum_image,
+from ._jit import jit, jit_inline, pjit, prange
+from .boundary import wall_ghost_velocity
+from .cg import cg_apply, cg_direction, cg_start, cg_update, conjugate_gradients
+from .forces import (MORRIS_FULL, corrected_gradient, deformation_intensity, minimum_image,
                             nested_viscosity_share, pair_correction, pair_viscosity, quadratic_row_gradient)
-from sphflow.engine.arrays import FLUID
-from sphflow.engine.rheology import viscosity_at
-from sphflow.engine.state import AcousticViscousSolver, NoViscousSolver
-from sphflow.engine.status import LIMIT_TIME_ERROR
+from .arrays import FLUID
+from .rheology import viscosity_at
+from .state import AcousticViscousSolver, NoViscousSolver
+from .status import LIMIT_TIME_ERROR
 
 
 @jit

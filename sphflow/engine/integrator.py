@@ -53,15 +53,15 @@ import math
 from numba import types
 from numba.extending import overload
 
-from sphflow.engine._jit import jit, jit_inline, pjit, prange
-from sphflow.engine.boundary import wall_ghost_velocity, wall_pressure_adami2012
-from sphflow.engine.forces import accelerations, density_rate_and_gradient, heat_rates, pressure_morris1997
-from sphflow.engine.implicit_viscosity import viscous_step
-from sphflow.engine.neighbours import bin_particles, counting_sort, wrap
-from sphflow.engine.arrays import FLUID
-from sphflow.engine.implicit_heat import implicit_conduct
-from sphflow.engine.state import HeatModel, ImplicitHeatModel
-from sphflow.engine.status import (DENSITY_LIMIT, LIMIT_COURANT, LIMIT_FORCE, LIMIT_SOUND, LIMIT_THERMAL,
+from ._jit import jit, jit_inline, pjit, prange
+from .boundary import wall_ghost_velocity, wall_pressure_adami2012
+from .forces import accelerations, density_rate_and_gradient, heat_rates, pressure_morris1997
+from .implicit_viscosity import viscous_step
+from .neighbours import bin_particles, counting_sort, wrap
+from .arrays import FLUID
+from .implicit_heat import implicit_conduct
+from .state import HeatModel, ImplicitHeatModel
+from .status import (DENSITY_LIMIT, LIMIT_COURANT, LIMIT_FORCE, LIMIT_SOUND, LIMIT_THERMAL,
                                    LIMIT_VISCOUS, NON_FINITE, SPEED_LIMIT)
 
 # Non-finite test that survives the engine's fastmath flags: with "reassoc" and "nsz"

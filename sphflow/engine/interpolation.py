@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sphflow.engine._jit import jit
-from sphflow.engine.kernels import KERNELS, kernel_shape
+from ._jit import jit
+from .kernels import KERNELS, kernel_shape
 
 
 def shepard(points: np.ndarray, positions: np.ndarray, values: np.ndarray, volumes: np.ndarray, h: float,

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sphflow.engine._jit import jit
+from ._jit import jit
 
 SEXTIC = 0
 WENDLAND_C2 = 1

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sphflow.engine._jit import jit
-from sphflow.engine.state import Grid
+from ._jit import jit
+from .state import Grid
 
 CELLS_PER_H = 2
 

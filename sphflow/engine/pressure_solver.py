@@ -91,16 +91,16 @@ from typing import NamedTuple
 from numba import types
 from numba.extending import overload
 
-from sphflow.engine._jit import jit, jit_inline, pjit, prange
-from sphflow.engine.cg import cg_apply, cg_direction, cg_start, cg_update, conjugate_gradients
-from sphflow.engine.boundary import mirror_body_force, wall_ghost_velocity, wall_pressure_adami2012
-from sphflow.engine.forces import (accelerations, correction_tensor, density_rate_and_gradient, minimum_image,
+from ._jit import jit, jit_inline, pjit, prange
+from .cg import cg_apply, cg_direction, cg_start, cg_update, conjugate_gradients
+from .boundary import mirror_body_force, wall_ghost_velocity, wall_pressure_adami2012
+from .forces import (accelerations, correction_tensor, density_rate_and_gradient, minimum_image,
                                    pressure_morris1997, symmetric_cofactors)
-from sphflow.engine.implicit_viscosity import acoustic_viscous_step, viscous_step
-from sphflow.engine.kernels import kernel_shape
-from sphflow.engine.integrator import (_permute, _permute_rows, copy_fluid, drift, heat_step, kick, sort_by_cell,
+from .implicit_viscosity import acoustic_viscous_step, viscous_step
+from .kernels import kernel_shape
+from .integrator import (_permute, _permute_rows, copy_fluid, drift, heat_step, kick, sort_by_cell,
                                       time_step)
-from sphflow.engine.arrays import FLUID
+from .arrays import FLUID
 
 
 @pjit

@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sphflow.engine._jit import jit_exact
+from ._jit import jit_exact
 
 NEWTONIAN = 0
 MENDES_DUTRA = 1

@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sphflow.engine.arrays import PARTICLE_ARRAYS, allocate_arrays
+from .arrays import PARTICLE_ARRAYS, allocate_arrays
 
 _ParticlesBase = NamedTuple("_ParticlesBase", [(a.name, np.ndarray) for a in PARTICLE_ARRAYS])
 

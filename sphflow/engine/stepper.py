@@ -33,14 +33,14 @@ import math
 from numba import types
 from numba.extending import overload
 
-from sphflow.engine._jit import jit
-from sphflow.engine.arrays import FLUID
-from sphflow.engine.integrator import _finite, find_offender, record_step, scan_fluid, time_step, wcsph_body, wcsph_start
-from sphflow.engine.implicit_heat import heat_error_limit
-from sphflow.engine.implicit_viscosity import time_error_limit
-from sphflow.engine.pressure_solver import implicit_wcsph_body, incompressible_end, isph_body
-from sphflow.engine.state import IMPLICIT, NoPressureSolver, PressureSolver
-from sphflow.engine.status import (CHUNK_DONE, LEFT_DOMAIN, NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET,
+from ._jit import jit
+from .arrays import FLUID
+from .integrator import _finite, find_offender, record_step, scan_fluid, time_step, wcsph_body, wcsph_start
+from .implicit_heat import heat_error_limit
+from .implicit_viscosity import time_error_limit
+from .pressure_solver import implicit_wcsph_body, incompressible_end, isph_body
+from .state import IMPLICIT, NoPressureSolver, PressureSolver
+from .status import (CHUNK_DONE, LEFT_DOMAIN, NEIGHBOUR_CAPACITY, NON_FINITE, REACHED_TARGET,
                                    STEP_BUDGET, VISCOUS_SOLVE)
 
 
