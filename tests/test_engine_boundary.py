@@ -33,6 +33,40 @@ def test_engine_imports_nothing_above_it():
     assert {k: v for k, v in outside.items() if v} == {}
 
 
+def test_the_engine_imports_itself_relatively_so_the_serial_build_is_whole():
+    """The serial build imports the engine's files again as another package (sphflow.build): an
+    absolute ``sphflow.engine`` import inside would hand it a parallel module. In a fresh process:
+    every compiled function of the serial build is its own, compiled without parallel loops, and
+    caches in the serial folder; the parallel build's are parallel; numba's folder is put back."""
+    absolute = {p.name: [m for m in _imports(p) if m.startswith("sphflow")] for p in ENGINE.glob("*.py")}
+    assert {k: v for k, v in absolute.items() if v} == {}
+    code = """
+import sys, numba
+from numba.core.registry import CPUDispatcher
+import sphflow.engine._jit as jit
+from sphflow.build import build_for
+before = numba.config.CACHE_DIR
+serial, parallel = build_for(1), build_for(2)
+assert numba.config.CACHE_DIR == before == str(jit.CACHE_DIR)
+for package, flag in (("sphflow.engine_serial", False), ("sphflow.engine", True)):
+    modules = {k: m for k, m in sys.modules.items() if k.startswith(package + ".")}
+    for key, module in modules.items():
+        for name, f in vars(module).items():
+            if isinstance(f, CPUDispatcher) and f.py_func.__module__ == key:
+                assert f.py_func.__globals__ is vars(module), name
+                if f.targetoptions.get("parallel") is not None:
+                    assert bool(f.targetoptions["parallel"]) == flag, (key, name)
+                cache = f._cache._cache_path
+                assert cache.startswith(str(jit.CACHE_DIR / "serial") if not flag else before), (key, name, cache)
+                assert flag or "/serial/" in cache + "/", (key, name, cache)
+    print(package, len(modules))
+print(serial.name, parallel.name, serial.stepper.__name__, parallel.stepper.__name__)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.split("\n")[-2] == "serial parallel sphflow.engine_serial.stepper sphflow.engine.stepper"
+
+
 def test_nothing_compiled_outside_the_engine():
     compiled = []
     for path in PACKAGE.rglob("*.py"):
