@@ -30,7 +30,6 @@ from pathlib import Path
 import numpy as np
 
 import sphflow
-from sphflow.engine import implicit_viscosity as iv
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from dense import implicit_operator  # noqa: E402 - the tests' dense copy of the operator
@@ -88,6 +87,7 @@ def main() -> None:
              "| case | rows | c0 dt / h | row | mean (kept) | viscous | none | block |", "|---|---|---|---|---|---|---|---|"]
     for name, scene, t_mid, step, factors in cases():
         sim = Simulation(scene)
+        iv = sim.build.module("implicit_viscosity")  # the build the run steps with
         sim.advance(t_mid, 100000)
         st, vs, phys = sim.state, sim.viscous_solver, sim.physics
         dim = phys.dim

@@ -49,6 +49,10 @@ class Build:
     def evaluate_rates(self):
         return self.integrator.evaluate_rates
 
+    def module(self, name: str) -> ModuleType:
+        """This build's copy of the engine module ``name`` (for calling its functions directly)."""
+        return importlib.import_module(f"{self.stepper.__package__}.{name}")
+
 
 def _serial_package() -> ModuleType:
     """``sphflow.engine_serial``: the engine's files imported again, with ``_jit.SERIAL`` true."""

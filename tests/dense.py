@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from sphflow.engine import implicit_viscosity as iv
 from sphflow.fields import FLUID
 
 
@@ -13,6 +12,7 @@ def implicit_operator(sim, dt: float, dim: int = 2) -> np.ndarray:
     """``M B`` of :func:`sphflow.engine.implicit_viscosity._apply` at step ``dt`` (its pair coefficients
     as they stand) over the fluid rows' first ``dim`` velocity components, row by row in the
     order (row, component): symmetric exactly when ``B`` is in the mass inner product."""
+    iv = sim.build.module("implicit_viscosity")
     st = sim.state
     fluid = np.flatnonzero(st.kind == FLUID)
     columns = []

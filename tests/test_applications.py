@@ -96,7 +96,9 @@ def test_melting_object_melts_spreads_and_the_heat_switch_matters():
 
 @pytest.mark.parametrize("shape", ["box", "cylinder", "sphere"])
 def test_melting_scene_shapes_in_3d(shape):
-    s = scenes.melting(shape=shape, dim=3, dx=0.0125, t_end=0.002)
+    # one thread: the serial build (the box's 5,156 particles would take the parallel one, whose heat
+    # path tests/test_build.py checks in the second tier)
+    s = scenes.melting(shape=shape, dim=3, dx=0.0125, t_end=0.002, threads=1)
     st = build_particles(s, derive(s))
     fluid = st.kind == FLUID
     volume = {"box": 0.1**3, "cylinder": math.pi * 0.05**2 * 0.1, "sphere": 4 / 3 * math.pi * 0.05**3}[shape]
@@ -109,7 +111,8 @@ def test_melting_a_users_mesh(tmp_path):
     trimesh = pytest.importorskip("trimesh")
     path = tmp_path / "torus.stl"
     trimesh.creation.torus(major_radius=1.0, minor_radius=0.4).export(path)
-    s = scenes.melting(shape="mesh", mesh=str(path), dim=3, size=0.1, height=0.04, dx=0.005, t_end=0.002)
+    s = scenes.melting(shape="mesh", mesh=str(path), dim=3, size=0.1, height=0.04, dx=0.005, t_end=0.002,
+                       threads=1)  # the serial build, as in test_melting_scene_shapes_in_3d
     st = build_particles(s, derive(s))
     pts = st.pos[st.kind == FLUID]
     # scaled to fit 0.1 across: the torus's hole (radius 0.6/1.4 of the half-size) is empty

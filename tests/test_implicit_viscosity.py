@@ -10,7 +10,6 @@ import pytest
 from pydantic import ValidationError
 
 import sphflow
-from sphflow.engine import implicit_viscosity as iv
 from sphflow.fields import FLUID, fluid_mask
 from sphflow.runner import Simulation
 from sphflow.validation import couette_error, poiseuille_error
@@ -241,6 +240,7 @@ def test_operator_is_symmetric_and_positive_in_the_mass_inner_product(scene, cor
         s = sphflow.scenes.poiseuille(width=WIDTH, dx=WIDTH / 8, body_force=FORCE, rheology=law, dim=3, t_end=1.0,
                                       viscosity_solver="implicit")
     sim = Simulation(s)
+    iv = sim.build.module("implicit_viscosity")  # the build the run steps with
     st = sim.state
     rng = np.random.default_rng(3)
     st.vel[st.kind == FLUID] += rng.normal(scale=0.01, size=((st.kind == FLUID).sum(), 3))
@@ -272,6 +272,7 @@ def test_picard_update_takes_the_quadratic_fit():
     law = {"model": "mendes_dutra", "J": 100.0, "n": 0.5, "tau0": 50.0, "K": 5.0}
     s = sphflow.scenes.slump(dx=0.01, rheology=law, viscosity_solver="implicit", kernel_correction="quadratic")
     sim = Simulation(s)
+    iv = sim.build.module("implicit_viscosity")  # the build the run steps with
     st = sim.state
     fluid = st.kind == FLUID
     rng = np.random.default_rng(5)
@@ -297,16 +298,15 @@ def test_stiff_particle_among_soft_ones_keeps_the_operator_positive():
     of 921: the implicit step's conjugate gradients broke down this way and a J = 1e4 slump
     at H/dx 20 blew up, and that choice was removed); capped by the pair viscosities it
     dissipates (smallest 0.30)."""
-    from sphflow.engine.forces import nested_viscosity_share
-
     law = {"model": "mendes_dutra", "J": 100.0, "n": 0.5, "tau0": 50.0, "K": 5.0}
     s = sphflow.scenes.slump(dx=0.02, rheology=law, viscosity_solver="implicit")
     sim = Simulation(s)
+    iv = sim.build.module("implicit_viscosity")  # the build the run steps with
     st = sim.state
     fluid = np.flatnonzero(st.kind == FLUID)
     st.eta[fluid] = 1.0
     st.eta[fluid[np.argmin(np.hypot(st.pos[fluid, 0], st.pos[fluid, 1] - 0.05))]] = 1e4
-    nested_viscosity_share(st, sim.neighbours, sim.physics)
+    sim.build.module("forces").nested_viscosity_share(st, sim.neighbours, sim.physics)
     sim.viscous_solver.theta_step[0] = 1.0
     iv._pair_coefficients(st, sim.grid, sim.neighbours, sim.physics, sim.viscous_solver)
     k = dense_operator(sim, 1.0)

@@ -21,7 +21,6 @@ from pydantic import ValidationError
 
 import sphflow
 from sphflow.numerics import resolve
-from sphflow.engine import implicit_viscosity as iv
 from sphflow.derived import derive
 from sphflow.fields import FLUID, fluid_mask
 from sphflow.runner import Simulation
@@ -42,6 +41,7 @@ def test_acoustic_operator_is_the_mass_weighted_grad_div():
     h = 0.05
     s = sphflow.scenes.hydrostatic(depth=h, width=h, dx=h / 6, t_end=0.1, **IMPLICIT)
     sim = Simulation(s)
+    iv = sim.build.module("implicit_viscosity")  # the build the run steps with
     st, nb, vs, phys = sim.state, sim.neighbours, sim.viscous_solver, sim.physics
     fluid = np.flatnonzero(st.kind == FLUID)
     dt = 1e-3
@@ -181,6 +181,7 @@ def test_morris_term_explicit_only_where_the_step_is_far_from_stiff(viscosity):
     s = sphflow.scenes.hydrostatic(depth=h, width=h, dx=h / 6, t_end=0.1,
                                    rheology={"model": "newtonian", "viscosity": viscosity}, **IMPLICIT)
     sim = Simulation(s)
+    iv = sim.build.module("implicit_viscosity")  # the build the run steps with
     sim.advance(1.0, 1)
     vs = sim.viscous_solver
     theta = vs.theta_step[0]

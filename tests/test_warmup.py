@@ -257,3 +257,13 @@ def test_two_processes_compiling_at_once_leave_a_sound_cache(tmp_path):
     for name in ("x", "y", "vx", "vy", "pressure", "density"):
         for k in (0, 1):
             np.testing.assert_array_equal(runs[k + 2][name].values, runs[k][name].values, err_msg=name)
+
+
+def test_the_shipped_record_has_a_figure_for_every_2d_path_in_both_builds():
+    """The progress bar's "about N s" on a machine that has measured nothing yet comes from the
+    record shipped with sphflow: every 2D path has one (the 3D paths load the 2D code)."""
+    shipped = json.loads(warmup.SHIPPED.read_text())["paths"]
+    for name, path in warmup.PATHS.items():
+        if path.key[0] == 2:
+            figures = shipped.get(name, {})
+            assert any(isinstance(figures.get(k), float) and figures[k] > 0 for k in ("alone", "after_others")), name
