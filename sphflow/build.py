@@ -5,8 +5,9 @@ nothing from the parallel build, and its parallel loops cost a third of the comp
 (docs/compile.md). It runs the serial build: the same source files of :mod:`sphflow.engine`
 imported a second time, as the package ``sphflow.engine_serial``, whose ``_jit`` compiles the
 ``pjit`` functions without ``parallel`` and caches them in a folder of its own (numba's cache does
-not tell the two apart: numba issue 6845). The plain modules (the records, the array table, the
-status codes) are shared, so both builds take the same records and give the same results.
+not tell the two apart: numba issue 6845). The modules without parallel loops (the records, the
+array table, the status codes; the kernels, the viscosity laws, the cell grid, the CG loop) are one
+copy for both: the builds take the same records, and those helpers compile once.
 """
 
 from __future__ import annotations
@@ -23,8 +24,8 @@ import numba
 import sphflow.engine as parallel_engine
 from sphflow.engine import _jit
 
-#: modules without compiled code: one copy serves both builds
-SHARED = ("arrays", "state", "status")
+#: modules without parallel loops: one copy serves both builds
+SHARED = ("arrays", "state", "status", "kernels", "rheology", "neighbours", "cg")
 BUILDS = ("serial", "parallel")
 _lock = threading.Lock()
 
