@@ -6,8 +6,10 @@ nothing from the parallel build, and its parallel loops cost a third of the comp
 imported a second time, as the package ``sphflow.engine_serial``, whose ``_jit`` compiles the
 ``pjit`` functions without ``parallel`` and caches them in a folder of its own (numba's cache does
 not tell the two apart: numba issue 6845). The modules without parallel loops (the records, the
-array table, the status codes; the kernels, the viscosity laws, the cell grid, the CG loop) are one
-copy for both: the builds take the same records, and those helpers compile once.
+array table, the status codes; the kernels, the viscosity laws, the cell grid) are one copy for
+both: the builds take the same records, and those helpers compile once. The CG loop is not: each
+solver module overloads its hooks for its own records, and one copy of them would let the serial
+build's solvers take the parallel build's hooks.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import sphflow.engine as parallel_engine
 from sphflow.engine import _jit
 
 #: modules without parallel loops: one copy serves both builds
-SHARED = ("arrays", "state", "status", "kernels", "rheology", "neighbours", "cg")
+SHARED = ("arrays", "state", "status", "kernels", "rheology", "neighbours")
 BUILDS = ("serial", "parallel")
 _lock = threading.Lock()
 
