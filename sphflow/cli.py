@@ -97,7 +97,8 @@ def cmd_run(args) -> int:
         print(f"sphflow: run failed: {err.reason}\nframes written so far are kept in {output}", file=sys.stderr)
         return 1
     a = ds.attrs
-    print(f"sphflow: numerics {a['numerics_choice']}; resolved: {a['numerics']}", file=sys.stderr)
+    print(f"sphflow: numerics {a['numerics_choice']}; {a['threads']} thread(s), the {a['build']} build; "
+          f"resolved: {a['numerics']}", file=sys.stderr)
     print(
         f"sphflow: {a['status']}: {ds.sizes['particle']} particles, {a['steps']} steps, {a['frames']} frames, "
         f"{a['wall_time_s']:.1f} s wall ({ds.sizes['particle'] * a['steps'] / max(a['wall_time_s'], 1e-9):,.0f} "

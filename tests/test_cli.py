@@ -33,6 +33,7 @@ def test_run_scene_with_overrides(tmp_path):
     s = sphflow.Scenario.model_validate_json(ds.attrs["scenario"])
     assert s.numerics.cfl == 0.05 and s.t_end == 0.01 and s.dx == 0.005
     assert "particle-steps/s" in out.stderr
+    assert "1 thread(s), the serial build" in out.stderr  # a small run: one thread, the serial build
 
 
 def test_run_spec_file(tmp_path):
