@@ -28,7 +28,6 @@ from sphflow.engine import _jit
 
 #: modules without parallel loops: one copy serves both builds
 SHARED = ("arrays", "state", "status", "kernels", "rheology", "neighbours")
-BUILDS = ("serial", "parallel")
 _lock = threading.Lock()
 
 
