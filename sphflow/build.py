@@ -88,9 +88,5 @@ def _serial_package() -> ModuleType:
 def build_for(threads: int) -> Build:
     """The build a run on ``threads`` threads steps with: serial on one, parallel on more."""
     with _lock:  # the service's workers may start runs from threads at once
-        if threads > 1:
-            package, name = parallel_engine, "parallel"
-            importlib.import_module("sphflow.engine.stepper")
-        else:
-            package, name = _serial_package(), "serial"
-    return Build(name, sys.modules[f"{package.__name__}.stepper"], sys.modules[f"{package.__name__}.integrator"])
+        package, name = (parallel_engine, "parallel") if threads > 1 else (_serial_package(), "serial")
+        return Build(name, *(importlib.import_module(f"{package.__name__}.{m}") for m in ("stepper", "integrator")))

@@ -17,6 +17,7 @@ import pytest
 
 import sphflow
 from sphflow import scenes
+from sphflow.overrides import with_paths
 
 FIELDS = ("x", "y", "vx", "vy", "density", "pressure", "viscosity")
 
@@ -24,8 +25,7 @@ FIELDS = ("x", "y", "vx", "vy", "density", "pressure", "viscosity")
 def _both(scenario: sphflow.Scenario):
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("Numba has a single thread here")
-    one = sphflow.run(scenario.model_copy(update={"numerics": scenario.numerics.model_copy(update={"threads": 1})}))
-    two = sphflow.run(scenario.model_copy(update={"numerics": scenario.numerics.model_copy(update={"threads": 2})}))
+    one, two = (sphflow.run(with_paths(scenario, {"numerics.threads": k})) for k in (1, 2))
     assert (one.attrs["build"], two.attrs["build"]) == ("serial", "parallel")
     assert one.attrs["steps"] == two.attrs["steps"] > 50
     return one, two
