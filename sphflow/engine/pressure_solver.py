@@ -654,6 +654,19 @@ def lagged_gradient(ps, grid, nb, phys, pv, dt):
     pressure_acceleration(ps, grid, nb, phys, ps.p, pv.v_start, pv.kc, 1.0 / dt, pv.free, pv.ap)
 
 
+@pjit
+def advect_pressure(p, vel, ap, kind, free, rho0_dt, p_min):
+    """ISPH: the solved pressure carried to where the drift takes each unknown row,
+    ``p_i += dt v_i(t + dt) . grad p = -rho0 dt v_i . a^p_i``: the next step's warm start (and the
+    frame's pressure) at ``x(t + dt)``. Kept on the particle instead, a particle moved up by
+    ``delta`` keeps ``rho0 g delta`` too much pressure, which the solve's density tolerance does not
+    see (it makes no iteration at rest), and a tank at rest grew a mode from round-off at 0.5
+    sqrt(g / dx) (docs/stability.md). Not below ``p_min`` (the clamp)."""
+    for i in prange(p.shape[0]):
+        if kind[i] == FLUID and free[i] == 0.0:
+            p[i] = max(p[i] - rho0_dt * (vel[i, 0] * ap[i, 0] + vel[i, 1] * ap[i, 1] + vel[i, 2] * ap[i, 2]), p_min)
+
+
 @jit_inline
 def tolerance_share(dt, courant, h, vmax, gmag):
     """ISPH: the share ``dt / dt_C`` (at most 1) of the Courant step ``dt_C = courant h / max(|v|max,
@@ -862,6 +875,7 @@ def isph_body(ps, grid, nb, phys, heat, ctl, vs, pv, log, dt, last, implicit, vm
     log.pressure_iterations[0] += iterations
     log.pressure_error[0] = max(log.pressure_error[0], err)
     kick(vel, pv.ap, kind, dt)
+    advect_pressure(ps.p, vel, pv.ap, kind, pv.free, phys.rho0 * dt, pv.p_min)
     # the force limit on the total acceleration: an impact's pressure too (without, a dam-break
     # surge hitting the far wall ran away: the pressure that stops the approach in one step
     # grows as the step shrinks with the speed it causes)
