@@ -6,7 +6,8 @@ tolerance and why; in short:
   in test_flows.py, for the same reason (an instantaneous, nearly inviscid release runs ahead
   of the gate-released experiment while the surge forms); every solve within its tolerance and
   the step the flow's (at least 5x WCSPH's sound step).
-* ISPH tanks at rest (2D water and damped, 3D): exact to round-off, so bounds 1e6 times it.
+* ISPH tanks at rest (2D water and damped, 3D; the small tank for 2 s): exact to round-off, so
+  bounds 1e6 times it (the 2 s tank's speed 700 times).
 * ISPH channels: the start-up series at every frame within 10 % of WCSPH's error + 2e-5.
 * ISPH with the implicit viscous step on a cold J_solid = 1e4 object: under 1 % height loss
   in 0.5 s (issue 12's solid that stays solid), creeping at 1 / eta0.
@@ -77,6 +78,21 @@ def test_hydrostatic_tank_isph_stays_at_rest(viscosity):
     f = fluid_rows(ds)
     drift = np.hypot(ds.x.values[-1, f] - ds.x.values[0, f], ds.y.values[-1, f] - ds.y.values[0, f])
     assert drift.max() < 1e-6 * dx
+
+
+def test_isph_tank_stays_at_rest_for_seconds():
+    """The service tests' 10 x 10 tank (0.02 m, dx = 0.002) to 2 s, 20 times its 0.1 s
+    frames: before the warm start was carried with the drift (advect_pressure), a mode grew
+    from round-off 10-70x every 0.1 s and a particle left the domain at t = 1.57 s; now the
+    largest speed is at most 1.5e-12 m/s throughout (benchmarks/results/long_runs.md). The
+    bound, 1e-9 m/s, is about 700 times that and 1e6 times below WCSPH's acoustic 2-11 mm/s."""
+    depth = 0.02
+    s = sphflow.scenes.hydrostatic(depth=depth, width=0.02, dx=0.002, t_end=2.0, output_interval=0.1,
+                                   pressure_solver="isph")
+    ds = sphflow.run(s)
+    assert float(ds.time.values[-1]) == pytest.approx(2.0)
+    assert ds.max_speed.values.max() < 1e-9
+    assert hydrostatic_error(ds, depth) < 1e-8
 
 
 def test_hydrostatic_tank_isph_3d_stays_at_rest():
