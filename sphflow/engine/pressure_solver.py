@@ -12,7 +12,7 @@ velocity predicted with the previous pressure, then the projection)::
     free surface: m sum_j W_ij below free_surface_density of the full lattice's  -> p = p_s
     K p = b,   (K p)_i = sum_{j fluid} w_ij (p_i - p_j) + k_i (p_i - p_i(t - dt)),
                w_ij = -2 m_i m_j F_ij / rho0^2,  k_i = m_i / (rho0 c0^2 dt^2)
-    b_i = m_i / (rho0 dt^2) [gamma max(rho_sum_i rho0 / rho_lattice - rho0, 0)
+    b_i = m_i / (rho0 dt^2) [gamma (rho_sum_i rho0 / rho_lattice - rho0)   (in the band: max(., 0))
                              + dt sum_{j fluid} m_j F_ij (v*_i - v*_j) . r_ij]      divergence, compression
           + 2 m_i / (rho0 dt) sum_w m_w F_iw q_iw                                  walls (Neumann mirror)
           - 2 m_i / rho0^2 sum_{j free} m_j F_ij p_s,j                             free surface (Dirichlet)
@@ -38,8 +38,12 @@ a hydrostatic pressure solves the discrete system exactly, and a tank at rest st
 to round-off (tests/test_pressure_solver.py). ``k_i`` is an artificial compressibility on
 the change of pressure (the scene's sound speed ``c0``): positive definite ``K`` also for
 fluid with no free surface (channels), and robustness. ``gamma``
-(``compression_relaxation``, 0.1) takes out a share of the measured compression (the kernel
-sum above the lattice's, which is short at a free surface, hence only its excess) per step,
+(``compression_relaxation``, 0.1) takes out a share of the measured density error (the kernel
+sum against the lattice's) per step: both signs off the free surface's band, only the excess
+in it (where the sum is short by the kernel's truncation). With the excess alone the fluid
+expanded: in the dam_break scene at t = 0.24 s 24 % of the fluid had its sum within 3 % of the
+lattice's (WCSPH 84 %) and the column at the back wall stood 27-31 % above Martin & Moyce's
+at the last point (docs/stability.md; now 70 % and 8.6 %). The share is
 scaled down by ``dt c0 / h`` at steps shorter than the acoustic time (a rate, not a share per
 step: at a twelfth of a slump's force step the share per step rang); at 1 and 0.3 dam breaks
 failed. The density tolerances are per Courant step (:func:`tolerance_share`). The pressure
@@ -501,6 +505,7 @@ def ppe_source(ps, grid, nb, phys, free, p_surf, ap, v_start, rho_sum, to_rho0, 
         div = 0.0
         wall = 0.0
         dirichlet = 0.0
+        band = False
         m1x = 0.0
         m1y = 0.0
         m1z = 0.0
@@ -516,12 +521,18 @@ def ppe_source(ps, grid, nb, phys, free, p_surf, ap, v_start, rho_sum, to_rho0, 
                 div += mf * ((vel[i, 0] - vel[j, 0]) * rx + (vel[i, 1] - vel[j, 1]) * ry + (vel[i, 2] - vel[j, 2]) * rz)
                 if free[j] != 0.0:
                     dirichlet += mf * p_surf[j]
+                    band = True
             else:
                 wall += mf * _mirror_rate(mgx, mgy, mgz, dt, vel, v_start, to_surface, i, j, rx, ry, rz)
         # the first-moment term: sum_j w_ij (x_j - x_i) . grad p with the lagged gradient
         # -rho0 a^p (zero where the kernel is complete, walls counted by their mirror)
         first = 2.0 * mass[i] / rho0 * (m1x * ap[i, 0] + m1y * ap[i, 1] + m1z * ap[i, 2])
-        b[i] = (mass[i] / (rho0 * dt * dt) * (relax * max(rho_sum[i] * to_rho0 - rho0, 0.0) + dt * div) + 2.0 * mass[i] / (rho0 * dt) * wall
+        # the density error taken out: both signs off the free surface's band, only compression in it
+        # (where the kernel sum is short of the lattice's by truncation, not by expansion)
+        error = rho_sum[i] * to_rho0 - rho0
+        if band:
+            error = max(error, 0.0)
+        b[i] = (mass[i] / (rho0 * dt * dt) * (relax * error + dt * div) + 2.0 * mass[i] / (rho0 * dt) * wall
                 - 2.0 * mass[i] / (rho0 * rho0) * dirichlet + first)
 
 
