@@ -5,6 +5,7 @@
 
 * ``tank``: the service tests' 10 x 10 particle water tank (0.02 m, dx = 0.002) at rest, to 2 s;
   ISPH also at the solver tolerance 1e-10 (does a tighter solve hold it?).
+* ``tank_fine``: the same tank at dx = 0.001 (20 x 20), to 3 s.
 * ``dam_break``: the dam_break scene (Martin & Moyce, a = 0.05715 m) to 1 s (the scene ends at
   0.243 s).
 
@@ -28,6 +29,9 @@ CASES = {
                                                      output_interval=0.1, threads=1, **kw),
              [{"pressure_solver": "wcsph"}, {"pressure_solver": "isph"},
               {"pressure_solver": "isph", "pressure_tolerance": 1e-10, "pressure_max_error": 1e-9}]),
+    "tank_fine": (lambda **kw: sphflow.scenes.hydrostatic(depth=0.02, width=0.02, dx=0.001, t_end=3.0,
+                                                          output_interval=0.1, threads=1, **kw),
+                  [{"pressure_solver": "wcsph"}, {"pressure_solver": "isph"}]),
     "dam_break": (lambda **kw: sphflow.scenes.dam_break(t_end=1.0, output_interval=0.1, threads=1, **kw),
                   [{"pressure_solver": "wcsph"}, {"pressure_solver": "isph"}]),
 }

@@ -11,9 +11,9 @@ The automatic rule (the table that justifies it: ``docs/numerics.md``):
 * pressure: ``wcsph`` for every kind of flow today. On a 2D free surface of constant viscosity
   ISPH and implicit WCSPH are 1.6-6x faster with their fronts as near Martin & Moyce. ISPH's surge
   gained mechanical energy (+4.7 % in the a/10 dam break) until its gradient took the sum form away
-  from the free surface; it now passes the dam-break notebook's checks, and since its warm start
-  is carried with the drift a tank at rest stays at rest (docs/stability.md), but the dam_break
-  scene run on to 1 s leaves the domain's top at t = 0.36 s (WCSPH stops at 0.65 s).
+  from the free surface; it passes the dam-break notebook's checks, and since its warm start is
+  carried with the drift the 10 x 10 tank stays at rest, but the same tank at dx = 0.001 reaches
+  0.23 m/s by itself at t = 2.8 s (docs/stability.md).
   Implicit WCSPH holds the column's top on the back wall (0.108 m at t = 0.243 s where WCSPH's
   has fallen to 0.056 m); in confined flows they save no step, and a yield-stress deposit moves
   with their long steps (implicit WCSPH's J = 1e4 slump 1.0 % lower).
