@@ -59,6 +59,46 @@ def test_dam_break_front_isph():
     assert s.t_end / ds.attrs["steps"] > 5 * sound_dt
 
 
+def _kernel_sums(ds, k, h, kernel="wendland_c2"):
+    """Every particle's kernel sum sum_j W_ij (itself included) at frame ``k``."""
+    from scipy.spatial import cKDTree
+
+    from sphflow.engine.kernels import kernel_value
+
+    pos = np.c_[ds.x.values[k], ds.y.values[k]]
+    pairs = cKDTree(pos).query_pairs(h, output_type="ndarray")
+    w = kernel_value(kernel, 2, np.linalg.norm(pos[pairs[:, 0]] - pos[pairs[:, 1]], axis=1), h)
+    total = np.full(len(pos), float(kernel_value(kernel, 2, np.zeros(1), h)[0]))
+    np.add.at(total, pairs[:, 0], w)
+    np.add.at(total, pairs[:, 1], w)
+    return total
+
+
+def test_isph_dam_break_keeps_its_volume_and_its_column():
+    """The dam_break scene (a/20, the dam-break notebook's run) with ISPH. The projection takes the
+    density error out in both signs off the free surface: at the scene's end (t = 0.243 s) 68 % of
+    the fluid has its kernel sum within 3 % of the start's lattice (WCSPH: 84 % at 0.24 s), where
+    with the excess alone the fluid expanded and 33 % did; bound 60 %. The column at the back wall, as the
+    notebook measures it, within the notebook's 20 % of Martin & Moyce: measured 10.1 % at most
+    (WCSPH 15.4 %); 27-31 % at the last point with the excess alone (docs/stability.md)."""
+    from sphflow.analytic import martin_moyce_height
+
+    a, g = 0.05715, 9.81
+    s = sphflow.scenes.dam_break(column_width=a, output_interval=0.01, pressure_solver="isph")
+    ds = sphflow.run(s)
+    f = fluid_rows(ds)
+    h = ds.attrs["derived_h"]
+    lattice = np.median(_kernel_sums(ds, 0, h)[f])
+    share = np.mean(np.abs(_kernel_sums(ds, -1, h)[f] / lattice - 1.0) < 0.03)
+    assert share > 0.60, share
+    tau = ds.time.values * np.sqrt(g / a)
+    column = (ds.sph.height(within=(0.0, s.dx)).values + 0.5 * s.dx) / (2 * a)
+    ref = martin_moyce_height()
+    ref = ref[ref[:, 0] <= tau[-1]]
+    err = np.interp(ref[:, 0], tau, column) / ref[:, 1] - 1.0
+    assert np.abs(err).max() < 0.20, np.round(100 * err, 1)
+
+
 @pytest.mark.parametrize("viscosity", [1e-3, 100.0])
 def test_hydrostatic_tank_isph_stays_at_rest(viscosity):
     """The hydrostatic pressure is the discrete solution of the projection (walls' mirror, the
