@@ -576,7 +576,7 @@ class ISPHPressure(_PressureMethod):
     )
     clamp: bool = Field(default=True, description="Clamp the pressure at 0 (no tension) [-].")
     compression_relaxation: float = Field(
-        default=0.1, gt=0.0, le=1.0, description="Share of the measured compression taken out per step [-], (0, 1].",
+        default=0.1, gt=0.0, le=1.0, description="Share of the measured density error taken out per step [-], (0, 1]; near the free surface its excess only.",
     )
 
 
