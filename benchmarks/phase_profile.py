@@ -53,11 +53,12 @@ def run_point(particles: int, dim: int, threads: int, steps: int) -> dict:
     from sphflow.engine.boundary import wall_ghost_velocity, wall_pressure_adami2012
     from sphflow.engine.forces import accelerations, density_rate_and_gradient, pressure_morris1997
     from sphflow.engine.integrator import drift, drift_fluid, kick, scan_fluid, sort_by_cell
+    from sphflow.overrides import with_paths
     from sphflow.runner import Simulation
     from sphflow.trajectory import TrajectoryWriter
 
     s, _ = dam_break_for(particles, dim)
-    s = s.model_copy(update={"numerics": s.numerics.model_copy(update={"threads": threads})})
+    s = with_paths(s, {"numerics.threads": threads})
     numba.set_num_threads(threads)
     sim = Simulation(s)
     assert sim.scenario.numerics.pressure_solver == "wcsph" and sim.viscous_solver.mode == 0, sim.choice.line()

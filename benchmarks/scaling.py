@@ -98,10 +98,11 @@ def _count(s) -> int:
 def run_point(particles: int, dim: int, threads: int, steps: int, dx: float | None = None) -> dict:
     import numba
 
+    from sphflow.overrides import with_paths
     from sphflow.runner import Simulation
 
     s, n = dam_break_for(particles, dim, dx)
-    s = s.model_copy(update={"numerics": s.numerics.model_copy(update={"threads": threads})})
+    s = with_paths(s, {"numerics.threads": threads})
     numba.set_num_threads(threads)
     sim = Simulation(s)
     sim.advance(1.0, 3)  # compile / load and warm
