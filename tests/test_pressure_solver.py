@@ -59,19 +59,19 @@ def test_dam_break_front_isph():
     assert s.t_end / ds.attrs["steps"] > 5 * sound_dt
 
 
-def _kernel_sums(ds, k, h, kernel="wendland_c2"):
-    """Every particle's kernel sum sum_j W_ij (itself included) at frame ``k``."""
+def _kernel_sums(pos, mass, h, kernel):
+    """Every particle's summation density ``m_i W(0) + sum_j m_j W_ij`` (2D ``pos``), by a k-d tree:
+    the engine's own sum recomputed outside it."""
     from scipy.spatial import cKDTree
 
     from sphflow.engine.kernels import kernel_value
 
-    pos = np.c_[ds.x.values[k], ds.y.values[k]]
     pairs = cKDTree(pos).query_pairs(h, output_type="ndarray")
     w = kernel_value(kernel, 2, np.linalg.norm(pos[pairs[:, 0]] - pos[pairs[:, 1]], axis=1), h)
-    total = np.full(len(pos), float(kernel_value(kernel, 2, np.zeros(1), h)[0]))
-    np.add.at(total, pairs[:, 0], w)
-    np.add.at(total, pairs[:, 1], w)
-    return total
+    rho = mass * kernel_value(kernel, 2, np.zeros(1), h)[0]
+    np.add.at(rho, pairs[:, 0], mass[pairs[:, 1]] * w)
+    np.add.at(rho, pairs[:, 1], mass[pairs[:, 0]] * w)
+    return rho
 
 
 def test_isph_dam_break_keeps_its_volume_and_its_column():
@@ -88,8 +88,13 @@ def test_isph_dam_break_keeps_its_volume_and_its_column():
     ds = sphflow.run(s)
     f = fluid_rows(ds)
     h = ds.attrs["derived_h"]
-    lattice = np.median(_kernel_sums(ds, 0, h)[f])
-    share = np.mean(np.abs(_kernel_sums(ds, -1, h)[f] / lattice - 1.0) < 0.03)
+    ones = np.ones(ds.sizes["particle"])  # one lattice: fluid and wall particles have the same mass
+
+    def sums(k):
+        return _kernel_sums(np.c_[ds.x.values[k], ds.y.values[k]], ones, h, s.numerics.kernel)[f]
+
+    lattice = np.median(sums(0))
+    share = np.mean(np.abs(sums(-1) / lattice - 1.0) < 0.03)
     assert share > 0.60, share
     tau = ds.time.values * np.sqrt(g / a)
     column = (ds.sph.height(within=(0.0, s.dx)).values + 0.5 * s.dx) / (2 * a)
@@ -236,10 +241,7 @@ def test_isph_reports_the_compression_its_steps_leave():
     density at the positions after its drift (largest and mean over the fluid, as SPlisHSPlasH's
     DFSPH measures its own), recomputed here with a k-d tree: the engine's record after the next
     step's start equals it to round-off, step by step through the a/10 dam break's collapse."""
-    from scipy.spatial import cKDTree
-
     from sphflow.engine.arrays import FLUID
-    from sphflow.engine.kernels import kernel_value
     from sphflow.runner import Simulation
 
     a = 0.05715
@@ -250,12 +252,7 @@ def test_isph_reports_the_compression_its_steps_leave():
     for _ in range(40):
         sim.advance(s.t_end, 1)
         st = sim.state
-        pos = st.pos[:, :2]
-        pairs = cKDTree(pos).query_pairs(h, output_type="ndarray")
-        w = kernel_value(s.numerics.kernel, 2, np.linalg.norm(pos[pairs[:, 0]] - pos[pairs[:, 1]], axis=1), h)
-        rho = st.mass * kernel_value(s.numerics.kernel, 2, np.zeros(1), h)[0]
-        np.add.at(rho, pairs[:, 0], st.mass[pairs[:, 1]] * w)
-        np.add.at(rho, pairs[:, 1], st.mass[pairs[:, 0]] * w)
+        rho = _kernel_sums(st.pos[:, :2], st.mass, h, s.numerics.kernel)
         c = np.maximum(rho[st.kind == FLUID] / lattice - 1.0, 0.0)
         sim.log.compression[:] = 0.0
         steps = sim.steps
