@@ -483,10 +483,10 @@ def _viscous_solver(s: Scenario, d: Derived, st: Particles) -> ViscousSolver | N
     if num.pressure_solver == "implicit_wcsph":
         record = AcousticViscousSolver
         acoustic = {"acoustic": np.zeros(2), "acoustic_sum": np.zeros((rows, 3)), "wall_pairs": np.zeros(rows, np.int64),
-                    "acoustic_diag": np.zeros(rows), "divergence": np.zeros(rows),
+                    "acoustic_diag": np.zeros(rows), "divergence": np.zeros(rows), "wall_rate": np.zeros(rows),
                     # a second solve only at steps the flow sets (not at a much shorter thermal step)
                     "picard_short": PICARD_SHORT_STEP,
-                    "picard_step": np.array([picard], np.int64)}
+                    "picard_step": np.array([picard], np.int64), "wall_implicit": np.ones(rows)}
     tr_bdf2 = num.implicit_time_scheme == "tr_bdf2"
     # the theta scheme's steps under the time-error control (TR-BDF2 has none; a tolerance of 1 turns it off)
     controlled = not tr_bdf2 and num.implicit_time_tolerance < 1.0

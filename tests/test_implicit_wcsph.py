@@ -20,11 +20,12 @@ import pytest
 from pydantic import ValidationError
 
 import sphflow
+from sphflow.analytic import martin_moyce_height
 from sphflow.numerics import resolve
 from sphflow.derived import derive
 from sphflow.fields import FLUID, fluid_mask
 from sphflow.runner import Simulation
-from sphflow.validation import hydrostatic_error
+from sphflow.validation import dam_break_front_errors, hydrostatic_error
 
 from conftest import dense_operator, stiff_slump
 
@@ -35,7 +36,7 @@ def test_acoustic_operator_is_the_mass_weighted_grad_div():
     """``<x, B x>_M`` gains ``dt w sum_k m_k D_k(x)^2`` (``w = c0^2 dt / rho0^2``, ``k`` over fluid
     and wall rows): the product's acoustic part equals ``dt w D^T M D`` with ``D`` built here from
     the neighbour lists (WCSPH's continuity rate of the fluid rows, and of the wall rows from their
-    fluid neighbours), so it is symmetric and positive semi-definite, and its Jacobi diagonal
+    fluid neighbours' motion along the wall's normal), so it is symmetric and positive semi-definite, and its Jacobi diagonal
     (averaged over the components) is the one whose mean over the fluid rows the preconditioner
     uses."""
     h = 0.05
@@ -66,8 +67,9 @@ def test_acoustic_operator_is_the_mass_weighted_grad_div():
             d[row[i], 2 * row[i]:2 * row[i] + 2] += g
             if st.kind[j] == FLUID:
                 d[row[i], 2 * row[j]:2 * row[j] + 2] -= g
-            else:  # the wall's own rate, D_w = sum_i m_i (x_i - x_w) . grad_i W_iw
-                d[wall_row[j], 2 * row[i]:2 * row[i] + 2] += st.mass[i] / st.mass[j] * g
+            else:  # the wall's own rate along its normal, D_w = sum_i m_i ((x_i - x_w) . n) (n . grad_i W_iw)
+                n = st.to_surface[j, :2] / np.linalg.norm(st.to_surface[j])
+                d[wall_row[j], 2 * row[i]:2 * row[i] + 2] += st.mass[i] / st.mass[j] * (g @ n) * n
     assert np.abs(d[len(fluid):]).max() > 0.0  # the walls take part
     masses = np.concatenate([st.mass[fluid], st.mass[walls]])
     expected = dt * weight * d.T @ np.diag(masses) @ d
@@ -194,3 +196,24 @@ def test_morris_term_explicit_only_where_the_step_is_far_from_stiff(viscosity):
     else:
         assert theta >= 0.5
         assert np.abs(viscous).max() > 0.0
+
+
+def test_dam_break_column_falls_along_the_back_wall():
+    """The dam-break notebook's checks (examples/dam_break.ipynb) with implicit WCSPH: the front and
+    the column height at the back wall within 20 % of Martin & Moyce at every tabulated time (the
+    scene at a/20; WCSPH 13.1 / 15.4 %). Before a wall's own pressure change took only the motion
+    along its normal, the walls below a particle sliding down the back wall rose in pressure until it
+    stopped, and the column's top stayed there: 158 % at tau = 3.06. No mechanical energy gained."""
+    a, g = 0.05715, 9.81
+    scenario = sphflow.scenes.dam_break(column_width=a, output_interval=0.01, pressure_solver="implicit_wcsph")
+    ds = sphflow.run(scenario)
+    front, _ = dam_break_front_errors(ds, a)
+    tau = ds.time.values * math.sqrt(g / a)
+    height = (ds.sph.height(within=(0.0, scenario.dx)).values + 0.5 * scenario.dx) / (2 * a)
+    reference = martin_moyce_height()
+    reference = reference[reference[:, 0] <= tau[-1]]
+    height_error = np.interp(reference[:, 0], tau, height) / reference[:, 1] - 1
+    assert np.abs(front).max() < 0.20
+    assert np.abs(height_error).max() < 0.20
+    e = ds.sph.energy().mechanical.values
+    assert np.all(e <= e[0] * 1.002)

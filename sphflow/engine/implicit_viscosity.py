@@ -78,13 +78,20 @@ equation of state and continuity density, with ``w = c0^2 dt / rho0^2``::
 
     a_acoustic(v) = -w G D(v),   <y, -dt a_acoustic(x)>_M = dt w sum_k m_k D_k(y) D_k(x)
     D_i(v) = sum_j m_j (v_i - v_j) . grad_i W_ij          fluid row i (fluid and wall j, v_w = u_w)
-    D_w(v) = sum_i m_i (v_i - u_w) . grad_i W_iw          wall row w (its fluid neighbours i)
+    D_w(v) = sum_i m_i ((v_i - u_w) . n_w) (n_w . grad_i W_iw)
+                                                          wall row w (its fluid neighbours i; n_w
+                                                          the unit normal of its wall surface)
     (G q)_i = sum_j m_j (q_i + q_j) grad_i W_ij
 
 (a grad-div term: symmetric, positive semi-definite; ``k`` runs over fluid and wall rows, so a
 wall's pressure is Adami's ``p_w(t)`` plus its own change ``c0^2 dt D_w``, and ``D_i`` is WCSPH's
 continuity rate); its affine part carries ``p(t)`` of both, its Jacobi diagonal joins the
-preconditioner's. The theta
+preconditioner's. A wall's change takes only the motion along its normal (fluid sliding past a
+wall does not compress it), and only where the fluid's predicted motion keeps the wall's pressure
+above zero (:func:`_implicit_walls`; fluid leaving a wall is not held back): the other walls,
+and those with no surface in reach, keep Adami's ``p_w(t)`` for the step. With the whole
+``(v_i - u_w) . grad W`` on every wall the dam break's column stayed on its back wall
+(docs/benchmarks/pressure_solvers.md). The theta
 scheme only (backward Euler for the acoustic term over the whole step).
 """
 
@@ -303,6 +310,19 @@ def _pair_coefficients(ps, grid, nb, phys, vs):
     return largest
 
 
+@jit
+def wall_normal(to_surface, w):
+    """The unit normal of wall row ``w``'s surface (along its offset to the nearest surface point);
+    zeros where no surface is in reach."""
+    x = to_surface[w, 0]
+    y = to_surface[w, 1]
+    z = to_surface[w, 2]
+    norm = math.sqrt(x * x + y * y + z * z)
+    if norm == 0.0:
+        return 0.0, 0.0, 0.0
+    return x / norm, y / norm, z / norm
+
+
 @pjit
 def _acoustic_coefficients(ps, grid, nb, phys, vs):
     """Implicit WCSPH, per fluid row, once per solve: ``vs.acoustic_sum`` ``sum_j m_j grad_i W_ij``
@@ -314,6 +334,7 @@ def _acoustic_coefficients(ps, grid, nb, phys, vs):
     pos = ps.pos
     mass = ps.mass
     kind = ps.kind
+    to_surface = ps.to_surface
     nbr = nb.nbr
     nbr_f = nb.nbr_f
     nbr_n = nb.nbr_n
@@ -346,9 +367,15 @@ def _acoustic_coefficients(ps, grid, nb, phys, vs):
                 ax += wm * rx
                 ay += wm * ry
                 az += wm * rz
-                # D_j's dependence on x_i (m_i grad_j W_ji), weighted by m_j, per m_i
-                aq += mass[i] / mass[j] * wm * wm * (rx * rx + ry * ry + rz * rz)
-                walls += kind[j] != FLUID
+                # D_j's dependence on x_i (m_i grad_j W_ji; a wall's along its normal), weighted by
+                # m_j, per m_i
+                if kind[j] == FLUID:
+                    aq += mass[i] / mass[j] * wm * wm * (rx * rx + ry * ry + rz * rz)
+                else:
+                    nx, ny, nz = wall_normal(to_surface, j)
+                    rn = rx * nx + ry * ny + rz * nz
+                    aq += vs.wall_implicit[j] * mass[i] / mass[j] * wm * wm * rn * rn
+                    walls += 1
         acoustic_sum[i, 0] = ax
         acoustic_sum[i, 1] = ay
         acoustic_sum[i, 2] = az
@@ -428,6 +455,7 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, sa, nested, walls
     mirror = vs.mirror
     nested_sum = vs.nested_sum
     rho = ps.rho
+    to_surface = ps.to_surface
     pair_w = nb.pair_w
     xo = 1.0 if add_x else 0.0
     three_d = phys.dim == 3  # in 2D the z parts are zero: half the multiply-adds
@@ -454,10 +482,16 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, sa, nested, walls
                     ax += c * x[j, 0]
                     ay += c * x[j, 1]
                     az += c * x[j, 2]
-                q = acoustic_pair(vs, rho, j)
+                q, qn = acoustic_pair(vs, rho, j)
                 px += q * pair_w[i, k, 0]
                 py += q * pair_w[i, k, 1]
                 pz += q * pair_w[i, k, 2]
+                if qn != 0.0:  # a wall's own change, along its normal
+                    nx, ny, nz = wall_normal(to_surface, j)
+                    qn *= nx * pair_w[i, k, 0] + ny * pair_w[i, k, 1] + nz * pair_w[i, k, 2]
+                    px += qn * nx
+                    py += qn * ny
+                    pz += qn * nz
                 if nested:
                     gx = pair_g[i, k, 0]
                     gy = pair_g[i, k, 1]
@@ -472,9 +506,14 @@ def _pair_product(ps, nb, phys, vs, x, tg, out, add_x, sm, sn, sa, nested, walls
                     c = pair_c[i, k]
                     ax += c * x[j, 0]
                     ay += c * x[j, 1]
-                q = acoustic_pair(vs, rho, j)
+                q, qn = acoustic_pair(vs, rho, j)
                 px += q * pair_w[i, k, 0]
                 py += q * pair_w[i, k, 1]
+                if qn != 0.0:
+                    nx, ny, _ = wall_normal(to_surface, j)
+                    qn *= nx * pair_w[i, k, 0] + ny * pair_w[i, k, 1]
+                    px += qn * nx
+                    py += qn * ny
                 if nested:
                     gx = pair_g[i, k, 0]
                     gy = pair_g[i, k, 1]
@@ -514,21 +553,24 @@ def acoustic_divergence(ps, nb, vs, x, walls, div):
     affine part; 0 in the homogeneous one, where ``x`` is 0 on wall rows)::
 
         D_i(x) = sum_j m_j (x_i - x_j) . grad_i W_ij       (fluid row i: fluid and wall j)
-        D_w(x) = sum_i m_i (x_i - x_w) . grad_i W_iw       (wall row w: its fluid neighbours i)
+        D_w(x) = sum_i m_i ((x_i - x_w) . n_w) (n_w . grad_i W_iw)
+                                                           (wall row w: its fluid neighbours i,
+                                                            along its normal, :func:`wall_normal`)
 
-    A wall row's rate is scattered from the fluid rows' lists (walls keep none), serially over
-    the rows with wall neighbours."""
+    ``D_i`` into ``div`` (0 on wall rows), ``D_w`` into ``vs.wall_rate``, only on the walls whose
+    change is solved (``vs.wall_implicit``, :func:`_implicit_walls`; 0 on the others), scattered
+    from the fluid rows' lists (:func:`_wall_divergence`)."""
     kind = ps.kind
-    mass = ps.mass
     rho = ps.rho
     vel = ps.vel
     nbr = nb.nbr
     nbr_n = nb.nbr_n
     pair_w = nb.pair_w
     asum = vs.acoustic_sum
-    wall_pairs = vs.wall_pairs
     n = kind.shape[0]
+    wall_rate = vs.wall_rate
     for i in prange(n):
+        wall_rate[i] = 0.0
         if kind[i] != FLUID:
             div[i] = 0.0
             continue
@@ -544,12 +586,29 @@ def acoustic_divergence(ps, nb, vs, x, walls, div):
                 j = nbr[i, k]
                 d -= rho[j] * (x[j, 0] * pair_w[i, k, 0] + x[j, 1] * pair_w[i, k, 1] + x[j, 2] * pair_w[i, k, 2])
         div[i] = d
-    for i in range(n):
-        if wall_pairs[i] == 0:
+    _wall_divergence(ps, nb, vs, x, walls, bool(False), bool(True), wall_rate)
+
+
+@jit
+def _wall_divergence(ps, nb, vs, x, walls, every_row, masked, rate):
+    """The wall rows' ``D_w(x)`` of :func:`acoustic_divergence`, added into ``rate`` (0 there):
+    scattered from the fluid rows' lists (walls keep none), from every fluid row or (not
+    ``every_row``) those :func:`_acoustic_coefficients` found with wall neighbours, and (``masked``)
+    only into the walls whose change is solved (``vs.wall_implicit``)."""
+    kind = ps.kind
+    mass = ps.mass
+    rho = ps.rho
+    vel = ps.vel
+    to_surface = ps.to_surface
+    nbr = nb.nbr
+    nbr_n = nb.nbr_n
+    pair_w = nb.pair_w
+    for i in range(kind.shape[0]):
+        if kind[i] != FLUID or not (every_row or vs.wall_pairs[i] > 0):
             continue
         for k in range(nbr_n[i]):
             j = nbr[i, k]
-            if kind[j] == FLUID:
+            if kind[j] == FLUID or (masked and vs.wall_implicit[j] == 0.0):
                 continue
             s = mass[i] * rho[j] / mass[j]  # m_i grad_i W_ij = (m_i / V_j) V_j F_ij r_ij
             ux = x[i, 0]
@@ -559,7 +618,25 @@ def acoustic_divergence(ps, nb, vs, x, walls, div):
                 ux -= vel[j, 0]
                 uy -= vel[j, 1]
                 uz -= vel[j, 2]
-            div[j] += s * (ux * pair_w[i, k, 0] + uy * pair_w[i, k, 1] + uz * pair_w[i, k, 2])
+            nx, ny, nz = wall_normal(to_surface, j)
+            rate[j] += s * (ux * nx + uy * ny + uz * nz) * (nx * pair_w[i, k, 0] + ny * pair_w[i, k, 1]
+                                                            + nz * pair_w[i, k, 2])
+
+
+@jit
+def _implicit_walls(ps, nb, vs, c2dt):
+    """Implicit WCSPH: the walls whose pressure change is solved (``vs.wall_implicit`` 1) and those
+    that keep Adami's ``p_w(t)`` (0): where the fluid's predicted velocity ``v*`` would take the wall
+    into tension, ``p_w(t) + c0^2 dt D_w(v*) <= 0`` (``c2dt = c0^2 dt``; fluid leaving a wall is not
+    held back). ``vs.wall_rate`` is the scratch (the solve sets it again)."""
+    kind = ps.kind
+    rate = vs.wall_rate
+    for w in range(kind.shape[0]):
+        rate[w] = 0.0
+    _wall_divergence(ps, nb, vs, ps.vel, bool(True), bool(True), bool(False), rate)
+    for w in range(kind.shape[0]):
+        if kind[w] != FLUID:
+            vs.wall_implicit[w] = 1.0 if ps.p[w] + c2dt * rate[w] > 0.0 else 0.0
 
 
 @pjit
@@ -1176,8 +1253,10 @@ def _acoustic_row_for(vs, i):
 
 
 def acoustic_pair(vs, rho, j):
-    """Implicit WCSPH: the neighbour's weight ``rho_j q_j`` in ``(G q)_i`` (times ``V_j F_ij r_ij``,
-    ``nb.pair_w``: ``m_j q_j grad_i W_ij``); 0 for the other records."""
+    """Implicit WCSPH: the neighbour's weights in ``(G q)_i``, ``(rho_j q_j, rho_j q_w)``: the first
+    times ``V_j F_ij r_ij`` (``nb.pair_w``) is ``m_j q_j grad_i W_ij``, the second a wall's own
+    change (``vs.wall_rate``; 0 on fluid rows), taken along the wall's normal only (the adjoint of its
+    ``D_w``); zeros for the other records."""
     raise NotImplementedError("called from compiled code only")
 
 
@@ -1185,11 +1264,11 @@ def acoustic_pair(vs, rho, j):
 def _acoustic_pair_for(vs, rho, j):
     if not _is_acoustic(vs):
         def nothing(vs, rho, j):
-            return 0.0
+            return 0.0, 0.0
         return nothing
 
     def pair(vs, rho, j):
-        return rho[j] * vs.divergence[j]
+        return rho[j] * vs.divergence[j], rho[j] * vs.wall_rate[j]
     return pair
 
 
@@ -1260,6 +1339,7 @@ def _acoustic_viscous_step_for(ps, grid, nb, phys, vs, dt, log, weight, flow_dt)
     def solve(ps, grid, nb, phys, vs, dt, log, weight, flow_dt):
         vs.acoustic[0] = weight
         vs.picard_step[0] = 1 if dt < vs.picard_short * flow_dt else vs.picard_iterations
+        _implicit_walls(ps, nb, vs, weight * phys.rho0 * phys.rho0)
         failed = implicit_viscous_step(ps, grid, nb, phys, vs, dt, log)
         acoustic_divergence(ps, nb, vs, ps.vel, bool(True), vs.divergence)
         rho = ps.rho

@@ -284,11 +284,13 @@ AcousticViscousSolver = NamedTuple("AcousticViscousSolver", [
     ("wall_pairs", np.ndarray),  # (n,) int64 wall neighbours of each fluid row
     ("acoustic_sum", np.ndarray),  # (n, 3) sum_j m_j grad W_ij (fluid and wall neighbours)
     ("acoustic_diag", np.ndarray),  # (n,) the acoustic term's diagonal (per c0^2 dt^2 / rho0^2)
-    ("divergence", np.ndarray),  # (n,) the density rate of the iterate
+    ("divergence", np.ndarray),  # (n,) the density rate of the iterate (fluid rows; walls: their p(t) part)
+    ("wall_rate", np.ndarray),  # (n,) the walls' own rate D_w of the iterate, along their normals
     # a step shorter than this share of the flow's (Courant and force limits) solves once
     # (0: always picard_iterations)
     ("picard_short", float),
     ("picard_step", np.ndarray),  # (1,) int64 this step's Picard solves
+    ("wall_implicit", np.ndarray),  # (n,) 1 on wall rows whose pressure change is solved, 0 where it keeps p_w(t)
 ])
 
 
