@@ -28,12 +28,13 @@ CASES = {
     "tank": (lambda **kw: sphflow.scenes.hydrostatic(depth=0.02, width=0.02, dx=0.002, t_end=2.0,
                                                      output_interval=0.1, threads=1, **kw),
              [{"pressure_solver": "wcsph"}, {"pressure_solver": "isph"},
-              {"pressure_solver": "isph", "pressure_tolerance": 1e-10, "pressure_max_error": 1e-9}]),
+              {"pressure_solver": "isph", "pressure_tolerance": 1e-10, "pressure_max_error": 1e-9},
+              {"pressure_solver": "implicit_wcsph"}]),
     "tank_fine": (lambda **kw: sphflow.scenes.hydrostatic(depth=0.02, width=0.02, dx=0.001, t_end=3.0,
                                                           output_interval=0.1, threads=1, **kw),
-                  [{"pressure_solver": "wcsph"}, {"pressure_solver": "isph"}]),
+                  [{"pressure_solver": "wcsph"}, {"pressure_solver": "isph"}, {"pressure_solver": "implicit_wcsph"}]),
     "dam_break": (lambda **kw: sphflow.scenes.dam_break(t_end=1.0, output_interval=0.1, threads=1, **kw),
-                  [{"pressure_solver": "wcsph"}, {"pressure_solver": "isph"}]),
+                  [{"pressure_solver": "wcsph"}, {"pressure_solver": "isph"}, {"pressure_solver": "implicit_wcsph"}]),
 }
 
 

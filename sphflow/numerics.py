@@ -8,15 +8,12 @@ recorded numerics reproduces it bit for bit.
 
 The automatic rule (the table that justifies it: ``docs/numerics.md``):
 
-* pressure: ``wcsph`` for every kind of flow today. On a 2D free surface of constant viscosity
-  ISPH and implicit WCSPH are 1.6-6x faster with their fronts as near Martin & Moyce. ISPH's surge
-  gained mechanical energy (+4.7 % in the a/10 dam break) until its gradient took the sum form away
-  from the free surface; it passes the dam-break notebook's checks, and since its warm start is
-  carried with the drift the 10 x 10 tank stays at rest, but the same tank at dx = 0.001 reaches
-  0.23 m/s by itself at t = 2.8 s (docs/stability.md).
-  Implicit WCSPH holds the column's top on the back wall (0.108 m at t = 0.243 s where WCSPH's
-  has fallen to 0.056 m); in confined flows they save no step, and a yield-stress deposit moves
-  with their long steps (implicit WCSPH's J = 1e4 slump 1.0 % lower).
+* pressure: ``implicit_wcsph`` for a 2D free-surface flow of constant viscosity without heat from
+  :data:`SERIAL_BELOW` particles (the dam breaks: far fewer steps at the front and column of WCSPH
+  or nearer Martin & Moyce, no energy gained, the tank at rest; below that size a run is seconds
+  and the implicit path's own compile would outweigh it); ``wcsph`` otherwise. ISPH is faster still
+  on the dam break but its 20 x 20 tank does not stay at rest (docs/stability.md); in confined flows
+  the incompressible solvers save no step, and a yield-stress deposit moves with their long steps.
 * viscous step: ``implicit`` for a shear- or temperature-dependent law whose explicit viscous
   limit would be at least :data:`IMPLICIT_CROSSOVER` times shorter than every other limit of
   the run (its largest viscosity over its temperatures, at rest and at the flow's shear rate:
@@ -49,10 +46,12 @@ SERIAL_BELOW = 5000
 #: every frame (J = 1e2 / 1e3: 1.4 / 1.6 %); off (1) under ISPH, whose viscoplastic result moves away from
 #: WCSPH's at shorter steps (docs/numerics.md)
 TIME_TOLERANCE = 1e-5
-#: implicit WCSPH's, whose estimate holds the acoustic term too: the 1 m x 2 m dam break in 1,524 steps
-#: (5,228 at 1e-5, 600 off) with its front as near Martin & Moyce as without the control, the J = 1e3
-#: slump's deposit within 0.5 % of WCSPH's (1 % off)
+#: implicit WCSPH's for a shear- or temperature-dependent law, whose estimate holds the acoustic term
+#: too: the J = 1e3 slump's deposit within 0.5 % of WCSPH's (1 % off). Off for a constant viscosity:
+#: the dam_break scene's front and column as near Martin & Moyce without it in 6x fewer steps (docs/numerics.md)
 ACOUSTIC_TIME_TOLERANCE = 1e-4
+#: a fluid filling less than this share of the domain less its walls has a free surface
+FILLED = 0.95
 
 
 @dataclass(frozen=True)
@@ -149,14 +148,40 @@ def _heat_solver(s: Scenario, d: Derived, pressure_solver: str) -> str | None:
     return "implicit" if thermal_limit(s, d) < min(_flow_limits(s, d, pressure_solver)) else "explicit"
 
 
-def choose(s: Scenario, d: Derived) -> Choice:
-    """The two methods for ``s``: the user's where named, else the automatic rule."""
+def _box_volume(block, dim: int) -> float:
+    return float(np.prod([hi - lo for lo, hi in zip(block.lo[:dim], block.hi[:dim])]))
+
+
+def has_free_surface(s: Scenario) -> bool:
+    """Whether the fluid leaves part of the domain empty (a channel between walls fills it)."""
+    room = _box_volume(s.domain, s.dim) - sum(_box_volume(w, s.dim) for w in s.walls)
+    return sum(_box_volume(b, s.dim) for b in s.fluid) < FILLED * room
+
+
+def _automatic_pressure(s: Scenario, particles: int) -> tuple[str, str]:
+    """Implicit WCSPH for a 2D free-surface flow of constant viscosity without heat from
+    :data:`SERIAL_BELOW` particles (the dam breaks of docs/numerics.md); WCSPH otherwise."""
+    num = s.numerics
+    if s.material.rheology.model != "newtonian" or s.material.thermal is not None or s.heat is not None:
+        return "wcsph", "auto: WCSPH (a shear- or temperature-dependent law, or heat)"
+    if s.dim != 2:
+        return "wcsph", "auto: WCSPH (3D)"
+    if not has_free_surface(s):
+        return "wcsph", "auto: WCSPH (no free surface)"
+    if num.viscosity_solver == "explicit" or num.viscous_scheme == "stress_tensor" or num.viscosity_mean == "pair_shear_rate":
+        return "wcsph", "auto: WCSPH (the explicit viscous step asked for)"
+    if particles < SERIAL_BELOW:
+        return "wcsph", f"auto: WCSPH ({particles:,} particles, below {SERIAL_BELOW:,}: a short run)"
+    return "implicit_wcsph", f"auto: implicit WCSPH (2D free surface, constant viscosity, {particles:,} particles)"
+
+
+def choose(s: Scenario, d: Derived, particles: int) -> Choice:
+    """The two methods for ``s`` of ``particles`` particles: the user's where named, else the automatic rule."""
     num = s.numerics
     law = s.material.rheology.model
     pressure, why_p = num.pressure_solver, "set"
     if pressure == "auto":
-        # the one pressure solver every validation case holds today (module docstring)
-        pressure, why_p = "wcsph", "auto: the validated solver for every kind of flow"
+        pressure, why_p = _automatic_pressure(s, particles)
     viscous, why_v = num.viscosity_solver, "set"
     if pressure == "implicit_wcsph" and viscous == "auto":
         viscous, why_v = "implicit", "auto: implicit_wcsph solves inside the implicit viscous step"
@@ -186,7 +211,11 @@ def resolve(s: Scenario, particles: int | None = None) -> tuple[Scenario, Choice
     count) sets the default thread count (counted from the blocks when not given)."""
     d = derive(s)
     num = s.numerics
-    choice = choose(s, d)
+    if particles is None:
+        from sphflow.particles import build_particles
+
+        particles = build_particles(s, d).n
+    choice = choose(s, d, particles)
     constant = s.material.rheology.model == "newtonian"
     # with a constant viscosity div(eta (grad v)^T) = eta grad(div v): zero for the incompressible flow
     # weak compressibility stands for, so morris_full is the Morris term alone
@@ -210,15 +239,12 @@ def resolve(s: Scenario, particles: int | None = None) -> tuple[Scenario, Choice
             implicit_wall_passes=num.implicit_wall_passes or (2 if time_scheme == "tr_bdf2" else 1),
             implicit_time_tolerance=num.implicit_time_tolerance or (
                 1.0 if choice.pressure_solver == "isph" or time_scheme == "tr_bdf2"
+                or (acoustic and constant and s.material.thermal is None)
                 else ACOUSTIC_TIME_TOLERANCE if acoustic else TIME_TOLERANCE),
         )
     else:
         values.update(implicit_time_scheme=None, implicit_theta=None, picard_iterations=None,
                       implicit_wall_passes=None, implicit_time_tolerance=None)
     values["heat_solver"] = _heat_solver(s, d, choice.pressure_solver)
-    if particles is None:
-        from sphflow.particles import build_particles
-
-        particles = build_particles(s, d).n
     values["threads"] = _threads(s, particles)
     return s.model_copy(update={"numerics": num.model_copy(update=values)}), choice

@@ -24,14 +24,31 @@ from conftest import fluid_rows, stiff_slump
 
 
 def test_automatic_pressure_solver():
-    """WCSPH for every kind of flow today: ISPH's dam-break surge gains energy, implicit WCSPH's
-    column sticks to the back wall (docs/numerics.md)."""
+    """Implicit WCSPH for a 2D free-surface flow of constant viscosity without heat from 5,000
+    particles (a large dam break or tank); WCSPH for the small built-in scenes, 3D, confined flows,
+    a yield-stress law, heat, or where the explicit viscous step is asked for (docs/numerics.md).
+    The reason is recorded."""
     from sphflow.numerics import resolve
 
     assert sphflow.scenes.dam_break().numerics.pressure_solver == "auto"
     for scene in (sphflow.scenes.dam_break(), sphflow.scenes.hydrostatic(), sphflow.scenes.poiseuille(),
                   sphflow.scenes.slump(), sphflow.scenes.dam_break(dim=3)):
         assert resolve(scene)[0].numerics.pressure_solver == "wcsph", scene.name
+    large = {"column_width": 1.5, "column_height": 1.5, "tank_length": 4.0, "dx": 0.02}
+    resolved, choice = resolve(sphflow.scenes.dam_break(**large))
+    assert resolved.numerics.pressure_solver == "implicit_wcsph"
+    assert resolved.numerics.viscosity_solver == "implicit"
+    assert resolved.numerics.implicit_time_tolerance == 1.0  # constant viscosity: no time-error control
+    assert "7,143 particles" in choice.pressure_reason
+    assert resolve(sphflow.scenes.hydrostatic(depth=0.2, width=0.4, dx=0.002))[0].numerics.pressure_solver \
+        == "implicit_wcsph"
+    for other, why in ((sphflow.scenes.dam_break(**large, viscosity_solver="explicit"), "explicit viscous"),
+                       (sphflow.scenes.dam_break(**large, viscous_scheme="stress_tensor"), "explicit viscous"),
+                       (sphflow.scenes.dam_break(**large, dim=3, depth=0.2), "3D"),
+                       (sphflow.scenes.poiseuille(dx=0.0005), "no free surface"),
+                       (sphflow.scenes.slump(dx=0.002), "shear- or temperature-dependent")):
+        resolved, choice = resolve(other)
+        assert resolved.numerics.pressure_solver == "wcsph" and why in choice.pressure_reason, other.name
 
 
 def test_dam_break_front_isph():
