@@ -51,3 +51,16 @@ def test_melting_with_heat_is_the_same_in_both_builds():
     path, which no run of the default tier takes."""
     one, two = _both(scenes.melting(dim=3, dx=0.025, t_end=0.05, output_interval=0.025))
     _assert_same(one, two, (*FIELDS, "z", "vz", "temperature"), 1e-6)
+
+
+@pytest.mark.extended
+def test_implicit_wcsph_dam_break_is_the_same_in_both_builds():
+    """Implicit WCSPH (its acoustic solve, the walls' normal change and their tension rule): the
+    parallel path the automatic choice takes for a 2D free surface from 5,000 particles. The builds'
+    round-off passes through every conjugate-gradient solve (they stopped at the same iterations:
+    1,689 in 77 steps); measured 1.2e-8 of the largest pressure, 2e-9 of the largest speed, so the
+    bound is 1e-6 (a dropped or raced term would be 1e-3 or more)."""
+    one, two = _both(scenes.dam_break(column_width=0.03, dx=0.003, t_end=0.1, output_interval=0.02,
+                                      pressure_solver="implicit_wcsph"))
+    assert one.attrs["implicit_viscous_iterations"] == two.attrs["implicit_viscous_iterations"]
+    _assert_same(one, two, FIELDS, 1e-6)
