@@ -9,7 +9,7 @@ recorded numerics reproduces it bit for bit.
 The automatic rule (the table that justifies it: ``docs/numerics.md``):
 
 * pressure: ``implicit_wcsph`` for a 2D free-surface flow of constant viscosity without heat from
-  :data:`SERIAL_BELOW` particles (the dam breaks: far fewer steps at the front and column of WCSPH
+  :data:`IMPLICIT_WCSPH_FROM` particles (the dam breaks: far fewer steps at the front and column of WCSPH
   or nearer Martin & Moyce, no energy gained, the tank at rest; below that size a run is seconds
   and the implicit path's own compile would outweigh it); ``wcsph`` otherwise. ISPH is faster still
   on the dam break but its 20 x 20 tank does not stay at rest (docs/stability.md); in confined flows
@@ -52,6 +52,9 @@ TIME_TOLERANCE = 1e-5
 ACOUSTIC_TIME_TOLERANCE = 1e-4
 #: a fluid filling less than this share of the domain less its walls has a free surface
 FILLED = 0.95
+#: the automatic choice takes implicit WCSPH from this many particles: below, a run is seconds and the
+#: implicit path's own cold compile (about 18 s more than WCSPH's) outweighs the steps it saves (docs/numerics.md)
+IMPLICIT_WCSPH_FROM = 5000
 
 
 @dataclass(frozen=True)
@@ -160,7 +163,7 @@ def has_free_surface(s: Scenario) -> bool:
 
 def _automatic_pressure(s: Scenario, particles: int) -> tuple[str, str]:
     """Implicit WCSPH for a 2D free-surface flow of constant viscosity without heat from
-    :data:`SERIAL_BELOW` particles (the dam breaks of docs/numerics.md); WCSPH otherwise."""
+    :data:`IMPLICIT_WCSPH_FROM` particles (the dam breaks of docs/numerics.md); WCSPH otherwise."""
     num = s.numerics
     if s.material.rheology.model != "newtonian" or s.material.thermal is not None or s.heat is not None:
         return "wcsph", "auto: WCSPH (a shear- or temperature-dependent law, or heat)"
@@ -170,8 +173,8 @@ def _automatic_pressure(s: Scenario, particles: int) -> tuple[str, str]:
         return "wcsph", "auto: WCSPH (no free surface)"
     if num.viscosity_solver == "explicit" or num.viscous_scheme == "stress_tensor" or num.viscosity_mean == "pair_shear_rate":
         return "wcsph", "auto: WCSPH (the explicit viscous step asked for)"
-    if particles < SERIAL_BELOW:
-        return "wcsph", f"auto: WCSPH ({particles:,} particles, below {SERIAL_BELOW:,}: a short run)"
+    if particles < IMPLICIT_WCSPH_FROM:
+        return "wcsph", f"auto: WCSPH ({particles:,} particles, below {IMPLICIT_WCSPH_FROM:,}: a short run)"
     return "implicit_wcsph", f"auto: implicit WCSPH (2D free surface, constant viscosity, {particles:,} particles)"
 
 
