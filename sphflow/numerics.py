@@ -10,8 +10,8 @@ The automatic rule (the table that justifies it: ``docs/numerics.md``):
 
 * pressure: ``implicit_wcsph`` for a 2D free-surface flow of constant viscosity without heat from
   :data:`IMPLICIT_WCSPH_FROM` particles (the dam breaks: far fewer steps at the front and column of WCSPH
-  or nearer Martin & Moyce, no energy gained, the tank at rest; below that size a run is seconds
-  and the implicit path's own compile would outweigh it); ``wcsph`` otherwise. ISPH is faster still
+  or nearer Martin & Moyce, no energy gained, the tank at rest; below that size a first run's extra
+  compile outweighs the steps saved); ``wcsph`` otherwise. ISPH is faster still
   on the dam break but its 20 x 20 tank does not stay at rest (docs/stability.md); in confined flows
   the incompressible solvers save no step, and a yield-stress deposit moves with their long steps.
 * viscous step: ``implicit`` for a shear- or temperature-dependent law whose explicit viscous
@@ -52,8 +52,8 @@ TIME_TOLERANCE = 1e-5
 ACOUSTIC_TIME_TOLERANCE = 1e-4
 #: a fluid filling less than this share of the domain less its walls has a free surface
 FILLED = 0.95
-#: the automatic choice takes implicit WCSPH from this many particles: below, a run is seconds and the
-#: implicit path's own cold compile (about 18 s more than WCSPH's) outweighs the steps it saves (docs/numerics.md)
+#: the automatic choice takes implicit WCSPH from this many particles: below, a first run's extra cold
+#: compile (about 18 s) outweighs the steps it saves (warm, implicit WCSPH is faster there too: docs/numerics.md)
 IMPLICIT_WCSPH_FROM = 5000
 
 
