@@ -161,17 +161,27 @@ def has_free_surface(s: Scenario) -> bool:
     return sum(_box_volume(b, s.dim) for b in s.fluid) < FILLED * room
 
 
+def constant_viscosity(s: Scenario) -> bool:
+    """Whether the material's viscosity depends on neither the shear rate nor the temperature."""
+    return s.material.rheology.model == "newtonian" and s.material.thermal is None
+
+
+def _explicit_scheme(num) -> bool:
+    """Whether the viscous scheme needs the explicit viscous step (the implicit one takes morris / morris_full)."""
+    return num.viscous_scheme == "stress_tensor" or num.viscosity_mean == "pair_shear_rate"
+
+
 def _automatic_pressure(s: Scenario, particles: int) -> tuple[str, str]:
     """Implicit WCSPH for a 2D free-surface flow of constant viscosity without heat from
     :data:`IMPLICIT_WCSPH_FROM` particles (the dam breaks of docs/numerics.md); WCSPH otherwise."""
     num = s.numerics
-    if s.material.rheology.model != "newtonian" or s.material.thermal is not None or s.heat is not None:
+    if not constant_viscosity(s) or s.heat is not None:
         return "wcsph", "auto: WCSPH (a shear- or temperature-dependent law, or heat)"
     if s.dim != 2:
         return "wcsph", "auto: WCSPH (3D)"
     if not has_free_surface(s):
         return "wcsph", "auto: WCSPH (no free surface)"
-    if num.viscosity_solver == "explicit" or num.viscous_scheme == "stress_tensor" or num.viscosity_mean == "pair_shear_rate":
+    if num.viscosity_solver == "explicit" or _explicit_scheme(num):
         return "wcsph", "auto: WCSPH (the explicit viscous step asked for)"
     if particles < IMPLICIT_WCSPH_FROM:
         return "wcsph", f"auto: WCSPH ({particles:,} particles, below {IMPLICIT_WCSPH_FROM:,}: a short run)"
@@ -181,7 +191,6 @@ def _automatic_pressure(s: Scenario, particles: int) -> tuple[str, str]:
 def choose(s: Scenario, d: Derived, particles: int) -> Choice:
     """The two methods for ``s`` of ``particles`` particles: the user's where named, else the automatic rule."""
     num = s.numerics
-    law = s.material.rheology.model
     pressure, why_p = num.pressure_solver, "set"
     if pressure == "auto":
         pressure, why_p = _automatic_pressure(s, particles)
@@ -190,9 +199,9 @@ def choose(s: Scenario, d: Derived, particles: int) -> Choice:
         viscous, why_v = "implicit", "auto: implicit_wcsph solves inside the implicit viscous step"
     elif viscous == "auto":
         ratio = stiffness(s, d, pressure)
-        if num.viscous_scheme == "stress_tensor" or num.viscosity_mean == "pair_shear_rate":
+        if _explicit_scheme(num):
             viscous, why_v = "explicit", f"auto: {num.viscous_scheme} / {num.viscosity_mean} need the explicit step"
-        elif law == "newtonian" and s.material.thermal is None:
+        elif constant_viscosity(s):
             viscous, why_v = "explicit", "auto: constant viscosity, whose limit is the flow's own diffusion time"
         elif ratio >= IMPLICIT_CROSSOVER:
             viscous, why_v = "implicit", f"auto: the explicit viscous limit {ratio:.3g}x shorter than the others"
@@ -242,7 +251,7 @@ def resolve(s: Scenario, particles: int | None = None) -> tuple[Scenario, Choice
             implicit_wall_passes=num.implicit_wall_passes or (2 if time_scheme == "tr_bdf2" else 1),
             implicit_time_tolerance=num.implicit_time_tolerance or (
                 1.0 if choice.pressure_solver == "isph" or time_scheme == "tr_bdf2"
-                or (acoustic and constant and s.material.thermal is None)
+                or (acoustic and constant_viscosity(s))
                 else ACOUSTIC_TIME_TOLERANCE if acoustic else TIME_TOLERANCE),
         )
     else:

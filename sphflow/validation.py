@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 
-from sphflow.analytic import channel_profile, couette_startup, martin_moyce_front, poiseuille_startup
+from sphflow.analytic import (channel_profile, couette_startup, martin_moyce_front, martin_moyce_height,
+                              poiseuille_startup)
 
 
 def relative_l2(u, u_ref) -> float:
@@ -60,6 +61,16 @@ def dam_break_front_errors(ds, a: float, gravity: float = 9.81) -> tuple[np.ndar
     ref = martin_moyce_front()
     inside = ref[:, 0] <= t_star[-1]
     return np.interp(ref[inside, 0], t_star, front) / ref[inside, 1] - 1.0, ref[inside, 0]
+
+
+def dam_break_height_errors(ds, a: float, dx: float, gravity: float = 9.81) -> tuple[np.ndarray, np.ndarray]:
+    """Relative error of the column height at the back wall (the highest fluid within ``dx`` of it,
+    plus half a spacing) at Martin & Moyce's (1952) tabulated times ``tau = t sqrt(g / a)``, and those times."""
+    tau = ds.time.values * math.sqrt(gravity / a)
+    height = (ds.sph.height(within=(0.0, dx)).values + 0.5 * dx) / (2 * a)
+    ref = martin_moyce_height()
+    inside = ref[:, 0] <= tau[-1]
+    return np.interp(ref[inside, 0], tau, height) / ref[inside, 1] - 1.0, ref[inside, 0]
 
 
 def pashias_slump(t_star: float) -> float:

@@ -20,12 +20,11 @@ import pytest
 from pydantic import ValidationError
 
 import sphflow
-from sphflow.analytic import martin_moyce_height
 from sphflow.numerics import resolve
 from sphflow.derived import derive
 from sphflow.fields import FLUID, fluid_mask
 from sphflow.runner import Simulation
-from sphflow.validation import dam_break_front_errors, hydrostatic_error
+from sphflow.validation import dam_break_front_errors, dam_break_height_errors, hydrostatic_error
 
 from conftest import dense_operator, stiff_slump
 
@@ -204,15 +203,11 @@ def test_dam_break_column_falls_along_the_back_wall():
     scene at a/20; WCSPH 13.1 / 15.4 %). Before a wall's own pressure change took only the motion
     along its normal, the walls below a particle sliding down the back wall rose in pressure until it
     stopped, and the column's top stayed there: 158 % at tau = 3.06. No mechanical energy gained."""
-    a, g = 0.05715, 9.81
+    a = 0.05715
     scenario = sphflow.scenes.dam_break(column_width=a, output_interval=0.01, pressure_solver="implicit_wcsph")
     ds = sphflow.run(scenario)
     front, _ = dam_break_front_errors(ds, a)
-    tau = ds.time.values * math.sqrt(g / a)
-    height = (ds.sph.height(within=(0.0, scenario.dx)).values + 0.5 * scenario.dx) / (2 * a)
-    reference = martin_moyce_height()
-    reference = reference[reference[:, 0] <= tau[-1]]
-    height_error = np.interp(reference[:, 0], tau, height) / reference[:, 1] - 1
+    height_error, _ = dam_break_height_errors(ds, a, scenario.dx)
     assert np.abs(front).max() < 0.20
     assert np.abs(height_error).max() < 0.20
     e = ds.sph.energy().mechanical.values

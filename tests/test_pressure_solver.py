@@ -18,7 +18,8 @@ import pytest
 
 import sphflow
 from sphflow.analytic import martin_moyce_front
-from sphflow.validation import couette_error, dam_break_front_errors, hydrostatic_error, poiseuille_error
+from sphflow.validation import (couette_error, dam_break_front_errors, dam_break_height_errors, hydrostatic_error,
+                                poiseuille_error)
 
 from conftest import fluid_rows, stiff_slump
 
@@ -98,9 +99,7 @@ def test_isph_dam_break_keeps_its_volume_and_its_column():
     with the excess alone the fluid expanded and 33 % did; bound 60 %. The column at the back wall, as the
     notebook measures it, within the notebook's 20 % of Martin & Moyce: measured 10.1 % at most
     (WCSPH 15.4 %); 27-31 % at the last point with the excess alone (docs/stability.md)."""
-    from sphflow.analytic import martin_moyce_height
-
-    a, g = 0.05715, 9.81
+    a = 0.05715
     s = sphflow.scenes.dam_break(column_width=a, output_interval=0.01, pressure_solver="isph")
     ds = sphflow.run(s)
     f = fluid_rows(ds)
@@ -113,11 +112,7 @@ def test_isph_dam_break_keeps_its_volume_and_its_column():
     lattice = np.median(sums(0))
     share = np.mean(np.abs(sums(-1) / lattice - 1.0) < 0.03)
     assert share > 0.60, share
-    tau = ds.time.values * np.sqrt(g / a)
-    column = (ds.sph.height(within=(0.0, s.dx)).values + 0.5 * s.dx) / (2 * a)
-    ref = martin_moyce_height()
-    ref = ref[ref[:, 0] <= tau[-1]]
-    err = np.interp(ref[:, 0], tau, column) / ref[:, 1] - 1.0
+    err, _ = dam_break_height_errors(ds, a, s.dx)
     assert np.abs(err).max() < 0.20, np.round(100 * err, 1)
 
 
