@@ -180,7 +180,7 @@ def test_lava_flow_cools_and_stiffens():
 
 
 def test_debris_flow_in_3d_builds_a_flume():
-    s = scenes.debris_flow(dim=3, dx=0.025, slope_length=0.4, floor_length=0.4, t_end=0.01)
+    s = scenes.debris_flow(dim=3, dx=0.025, slope_length=0.4, floor_length=0.4, t_end=0.01, threads=1)
     st = build_particles(s, derive(s))
     assert len(s.walls) == 8  # slope, back, floor, end and two side walls on slope and floor
     fluid = st.pos[st.kind == FLUID]

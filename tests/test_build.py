@@ -9,6 +9,9 @@ is worth at the edge: the 3D melting was 7e-15 off for 20 steps, then 7e-10 afte
 step 39 and 2.4e-9 after 96 (the parallel build alone gives the same bits on one and two threads),
 so its bound is 1e-6. A build that dropped or doubled a term, or raced two rows, would be off by
 1e-3 or more. (The periodic box of tests/test_conservation.py checks the same without walls.)
+
+The second tier (``-m extended``): these are the only tests that compile the parallel build, about
+55 s a path on a cold cache, which the default tier leaves out (docs/compile.md, "The test run").
 """
 
 import numba
@@ -18,6 +21,8 @@ import pytest
 import sphflow
 from sphflow import scenes
 from sphflow.overrides import with_paths
+
+pytestmark = pytest.mark.extended
 
 FIELDS = ("x", "y", "vx", "vy", "density", "pressure", "viscosity")
 
@@ -45,7 +50,6 @@ def test_dam_break_with_walls_is_the_same_in_both_builds():
     _assert_same(one, two, FIELDS, 1e-9)
 
 
-@pytest.mark.extended
 def test_melting_with_heat_is_the_same_in_both_builds():
     """Heat (conduction, the heated floor, a temperature-dependent law) in 3D: the parallel heat
     path, which no run of the default tier takes."""
@@ -53,7 +57,6 @@ def test_melting_with_heat_is_the_same_in_both_builds():
     _assert_same(one, two, (*FIELDS, "z", "vz", "temperature"), 1e-6)
 
 
-@pytest.mark.extended
 def test_implicit_wcsph_dam_break_is_the_same_in_both_builds():
     """Implicit WCSPH (its acoustic solve, the walls' normal change and their tension rule): the
     parallel path the automatic choice takes for a 2D free surface from 5,000 particles. The builds'

@@ -81,6 +81,7 @@ def test_linear_momentum_conserved_in_a_periodic_box(consistency):
     assert st.eta.max() > 10 * st.eta.min()
 
 
+@pytest.mark.extended  # the parallel build's compile: the second tier (tests/test_build.py)
 def test_one_and_two_threads_give_the_same_trajectory():
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("Numba has a single thread here")

@@ -49,7 +49,7 @@ def _rotating(dim: int) -> Simulation:
         domain={"lo": [-0.01] * dim, "hi": [0.03] * dim},
         material={"rheology": {"model": "newtonian", "viscosity": 1e-3}},
         fluid=[{"lo": lo, "hi": hi, "hydrostatic": False}],
-        numerics={"reference_speed": 0.01},
+        numerics={"reference_speed": 0.01, "threads": 1},  # 8,000 particles in 3D: the serial build all the same
     )
     sim = Simulation(s)
     st = sim.state

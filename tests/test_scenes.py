@@ -1,4 +1,7 @@
-"""Smoke tier: every scene builds, in 2D and 3D, and runs a few steps without failing."""
+"""Smoke tier: every scene builds, in 2D and 3D, and runs a few steps without failing.
+
+On one thread, so on the serial build: the 3D scenes' 5,000-plus particles would otherwise take
+the parallel build, whose compile (about 55 s) is checked in the second tier (tests/test_build.py)."""
 
 import numpy as np
 import pytest
@@ -21,7 +24,7 @@ SMALL = {
 @pytest.mark.parametrize("name", sorted(SCENES))
 def test_scene_runs_a_few_steps(name, dim):
     t_end = 1e-4 if name in ("poiseuille", "couette") else 2e-3
-    s = SCENES[name](dim=dim, t_end=t_end, **SMALL[name])
+    s = SCENES[name](dim=dim, t_end=t_end, threads=1, **SMALL[name])
     ds = sphflow.run(s)
     assert ds.attrs["status"] == "succeeded"
     assert ds.attrs["steps"] >= 1
