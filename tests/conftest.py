@@ -74,21 +74,3 @@ def _record_trajectories(monkeypatch, request):
 
     monkeypatch.setattr(runner, "_frame_loop", recording)
     yield
-
-
-# Files whose tests compile the same engine path run on one pytest-xdist worker (``--dist
-# loadgroup``; every other file is a group of its own, as with loadfile): on a cold cache two
-# workers taking one path at once would each compile it (docs/compile.md, "The test run").
-SAME_PATH = {
-    "test_implicit_viscosity.py": "implicit_viscous_step",
-    "test_consistency.py": "implicit_viscous_step",
-    "test_numerics.py": "implicit_viscous_step",
-    "test_heat.py": "heat",
-    "test_reference_passes.py": "heat",
-    "test_applications.py": "heat",
-}
-
-
-def pytest_collection_modifyitems(config, items):
-    for item in items:
-        item.add_marker(pytest.mark.xdist_group(SAME_PATH.get(item.path.name, item.path.name)))
