@@ -116,7 +116,8 @@ def test_isph_dam_break_keeps_its_volume_and_its_column():
     assert np.abs(err).max() < 0.20, np.round(100 * err, 1)
 
 
-@pytest.mark.parametrize("viscosity", [1e-3, 100.0])
+# eta = 100 Pa s takes ISPH with the implicit viscous step, a path of its own: the second tier
+@pytest.mark.parametrize("viscosity", [1e-3, pytest.param(100.0, marks=pytest.mark.extended)])
 def test_hydrostatic_tank_isph_stays_at_rest(viscosity):
     """The hydrostatic pressure is the discrete solution of the projection (walls' mirror, the
     free surface half a spacing out, the first-moment term), so a tank at rest stays at rest
@@ -187,6 +188,7 @@ def _top(ds):
     return ds.y.values[:, f].max(axis=1)
 
 
+@pytest.mark.extended  # ISPH with the implicit viscous step: a path no default test takes
 def test_cold_solid_isph_only_creeps_at_its_plateau_viscosity():
     """Issue 12's solid that stays solid: the melting scene's object without heat at
     J_solid = 1e4 (plateau viscosity 1e4 Pa s, below its yield stress everywhere) with both
@@ -210,6 +212,7 @@ def test_cold_solid_isph_only_creeps_at_its_plateau_viscosity():
     assert creep[1e5] > 0.0 and 5.0 < creep[1e4] / creep[1e5] < 20.0, creep
 
 
+@pytest.mark.extended  # ISPH with the implicit viscous step: a path no default test takes
 def test_isph_pressure_follows_a_viscous_column_at_short_steps():
     """A stiff viscoplastic column (issue 14's J = 1e3 Mendes-Dutra slump, H/dx = 10) released
     at a twelfth of its default force step (force_dt_factor 0.01): its sides are free, so the
