@@ -143,15 +143,25 @@ def _records() -> list[dict]:
 
 def expected_seconds(path: str, fresh: bool) -> float | None:
     """The last measured compile time of ``path`` [s]: on a fresh cache (``alone``) or beside
-    another path's code (``after_others``); the other figure where that one was never measured."""
-    kinds = ("alone", "after_others") if fresh else ("after_others", "alone")
+    another path's code (``after_others``). A fresh cache whose path was measured only beside others
+    compiles the code every path shares first: that figure plus its build's default path alone."""
     records = _records()
-    for kind in kinds:
+
+    def figure(name: str, kind: str) -> float | None:
         for rec in records:
-            value = rec.get(path, {}).get(kind)
+            value = rec.get(name, {}).get(kind)
             if isinstance(value, (int, float)) and math.isfinite(value) and value > 0:
                 return float(value)
-    return None
+        return None
+
+    alone, after = figure(path, "alone"), figure(path, "after_others")
+    if not fresh:
+        return after if after is not None else alone
+    if alone is not None or after is None or path not in PATHS:
+        return alone if alone is not None else after
+    base = DEFAULT if PATHS[path].key[4] == "serial" else f"{DEFAULT}_parallel"
+    shared = figure(base, "alone") if base != path else None
+    return after + shared if shared is not None else after
 
 
 def record(path: str, seconds: float, fresh: bool) -> None:

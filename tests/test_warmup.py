@@ -274,3 +274,21 @@ def test_the_shipped_record_has_a_figure_for_every_2d_path_in_both_builds():
         if path.key[0] == 2:
             figures = shipped.get(name, {})
             assert any(isinstance(figures.get(k), float) and figures[k] > 0 for k in ("alone", "after_others")), name
+
+
+def test_a_fresh_cache_expects_the_shared_code_too(monkeypatch):
+    """A path measured only beside the default path's code (the shipped record's implicit_wcsph,
+    48.1 s) compiles on a fresh cache the pair loops every path shares as well: measured 86.7 and
+    93.5 s alone (2026-12-25) against 48.1 + 30.4. So its fresh figure is its own plus the default
+    path's alone, in its build; a figure measured alone comes first."""
+    record = {"dam_break": {"alone": 30.0}, "dam_break_parallel": {"alone": 50.0},
+              "implicit_wcsph": {"after_others": 48.0}, "heat_parallel": {"after_others": 11.0}}
+    monkeypatch.setattr(warmup, "_records", lambda: [record])
+    assert warmup.expected_seconds("implicit_wcsph", fresh=True) == 78.0
+    assert warmup.expected_seconds("implicit_wcsph", fresh=False) == 48.0
+    assert warmup.expected_seconds("dam_break", fresh=True) == warmup.expected_seconds("dam_break", fresh=False) == 30.0
+    if "heat_parallel" in warmup.PATHS:
+        assert warmup.expected_seconds("heat_parallel", fresh=True) == 61.0
+    record["implicit_wcsph"]["alone"] = 88.0
+    assert warmup.expected_seconds("implicit_wcsph", fresh=True) == 88.0
+    assert warmup.expected_seconds("isph", fresh=True) is None
