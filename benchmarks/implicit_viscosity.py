@@ -5,6 +5,7 @@
     python benchmarks/implicit_viscosity.py --melting [T_END]  # the 3D melting run at J_solid = 1e4 (long)
     python benchmarks/implicit_viscosity.py --melting --pressure isph  # the same with the ISPH pressure (10 min)
     python benchmarks/implicit_viscosity.py --melting --pressure implicit_wcsph  # implicit WCSPH (no explicit run)
+    python benchmarks/implicit_viscosity.py --defaults  # J = 10, 1e4, 1e6 at the defaults, wall against J = 10
 
 The stability sweep's slump (a square Mendes-Dutra column, tau0 = 0.1 rho g H, n = 0.5,
 run until it stops or 0.6 s), side by side in one process after a warm-up that compiles
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 import time
 from pathlib import Path
@@ -31,12 +33,14 @@ H, G, RHO0 = 0.1, 9.81, 1000.0
 SOLVERS = (("explicit", 0.02), ("explicit", 0.04), ("implicit", 0.04))
 
 
-def slump(j: float, per_height: int, solver: str, factor: float, t_end: float = 0.6) -> sphflow.Scenario:
+def slump(j: float, per_height: int, solver: str | None, factor: float | None, t_end: float = 0.6) -> sphflow.Scenario:
+    """The stability sweep's slump at jump number ``j``; ``solver`` / ``factor`` None: the defaults."""
     gamma = math.sqrt(G / H)
     tau0 = 0.1 * RHO0 * G * H
     law = {"model": "mendes_dutra", "J": j, "n": 0.5, "shear_rate_scale": gamma, "viscosity_scale": tau0 / gamma}
+    chosen = {k: v for k, v in (("viscosity_solver", solver), ("viscous_dt_factor", factor)) if v is not None}
     return sphflow.scenes.slump(column_width=H, column_height=H, dx=H / per_height, rheology=law, t_end=t_end,
-                                output_interval=0.02, viscosity_solver=solver, viscous_dt_factor=factor)
+                                output_interval=0.02, **chosen)
 
 
 def measure(s: sphflow.Scenario) -> dict:
@@ -47,6 +51,8 @@ def measure(s: sphflow.Scenario) -> dict:
     x, y = ds.x.values[-1, f], ds.y.values[-1, f]
     a = ds.attrs
     return dict(wall_s=wall, steps=int(a["steps"]), sim_time_s=float(ds.time.values[-1]),
+                viscosity_solver=json.loads(a["numerics"])["viscosity_solver"],
+                pressure_solver=json.loads(a["numerics"])["pressure"]["solver"],
                 iterations_per_step=float(a["implicit_viscous_iterations_per_step"]),
                 height=float(y.max()), half_width=float(0.5 * (x.max() - x.min())),
                 particles=int(ds.sizes["particle"]), status=a["status"])
@@ -64,6 +70,35 @@ def slumps(per_height: int) -> list[dict]:
             rows.append(row)
             print(" ".join(f"{k}={v:.5g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
     return rows
+
+
+DEFAULTS_J = (10.0, 1e4, 1e6)
+
+
+def defaults_by_j(per_height: int, rounds: int = 2) -> None:
+    """The same slump at J = 10, 1e4 and 1e6 with every numerics value at its default (the
+    automatic choices), ``rounds`` rounds with the J values alternating, after a warm-up that
+    compiles every path they take; the wall time of each J over J = 10's, round by round."""
+    for j in DEFAULTS_J:
+        sphflow.run(slump(j, 10, None, None, t_end=0.02))
+    rows = []
+    for k in range(rounds):
+        for j in DEFAULTS_J if k % 2 == 0 else DEFAULTS_J[::-1]:
+            row = dict(round=k + 1, J=j, per_height=per_height, **measure(slump(j, per_height, None, None)))
+            rows.append(row)
+            print(" ".join(f"{k}={v:.5g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
+    lines = [f"# The slump at its defaults, J = 10 to 1e6 (H/dx = {per_height}, one thread)", "",
+             "`python benchmarks/implicit_viscosity.py --defaults`: the rounds alternate the order of J.", "",
+             "| round | J | viscosity solver | pressure solver | steps | CG it./step | wall [s] | wall / J = 10's "
+             "| height [m] | half-width [m] | status |", "|" + "---|" * 11]
+    for r in rows:
+        ref = next(q for q in rows if q["round"] == r["round"] and q["J"] == DEFAULTS_J[0])
+        lines.append(f"| {r['round']} | {r['J']:g} | {r['viscosity_solver']} | {r['pressure_solver']} | {r['steps']:,} "
+                     f"| {r['iterations_per_step']:.1f} | {r['wall_s']:.2f} | {r['wall_s'] / ref['wall_s']:.2f} "
+                     f"| {r['height']:.5f} | {r['half_width']:.5f} | {r['status']} |")
+    out = RESULTS / f"slump_defaults_by_j_{per_height}.md"
+    out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
 
 
 def report(rows: list[dict], path: Path) -> None:
@@ -146,11 +181,16 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="H/dx = 10")
     ap.add_argument("--melting", type=float, nargs="?", const=0.5, default=None, metavar="T_END",
                     help="the 3D melting run instead, to T_END (default 0.5 s)")
+    ap.add_argument("--defaults", action="store_true",
+                    help="the slump at its defaults at J = 10, 1e4 and 1e6 (wall time against J = 10's)")
     ap.add_argument("--pressure", choices=("wcsph", "isph", "implicit_wcsph"), default="wcsph",
                     help="the melting run's pressure solver (default wcsph)")
     args = ap.parse_args()
     results = RESULTS / "quick" if args.quick else RESULTS
     results.mkdir(parents=True, exist_ok=True)
+    if args.defaults:
+        defaults_by_j(10 if args.quick else 20)
+        return
     if args.melting is not None:
         melting(results / "implicit_melting", args.melting, args.pressure)
         return
