@@ -1,6 +1,7 @@
 """Preconditioners for implicit WCSPH's solve, on dense copies of the engine's operator.
 
     .venv/bin/python benchmarks/implicit_preconditioner.py   # about 5 min, two threads
+    .venv/bin/python benchmarks/implicit_preconditioner.py --coarse  # the viscous coarse level, about 1 min
 
 The operator ``B`` of :mod:`sphflow.engine.implicit_viscosity` (the viscous terms and, with
 ``pressure_solver = "implicit_wcsph"``, the grad-div term ``dt w D^T M D``) is built column by
@@ -54,8 +55,10 @@ def cases():
 
 
 def pcg(b_mat, rhs, preconditioner, tol=1e-6, limit=5000):
-    """PCG iterations to ``tol``; ``preconditioner`` a diagonal (a vector) or per-row blocks."""
-    if preconditioner.ndim == 1:
+    """PCG iterations to ``tol``; ``preconditioner`` a diagonal (a vector), per-row blocks or a function."""
+    if callable(preconditioner):
+        apply_p = preconditioner
+    elif preconditioner.ndim == 1:
         def apply_p(r):
             return preconditioner * r
     else:
@@ -79,6 +82,54 @@ def pcg(b_mat, rhs, preconditioner, tol=1e-6, limit=5000):
         p = z + rz_new / rz * p
         rz = rz_new
     return limit
+
+
+def coarse_cases():
+    """The 2D melting's cold solid (J_solid = 1e4) at ISPH's step, mid-run (5 ms), 20 and 40 across."""
+    for across in (20, 40):
+        yield f"2D melting, J_solid 1e4, {across} across (ISPH's step)", sphflow.scenes.melting(
+            J_solid=1e4, dx=0.1 / across, t_end=0.5, viscosity_solver="implicit", pressure_solver="isph", threads=1)
+
+
+def coarse_main() -> None:
+    """Jacobi against Jacobi plus the stiff rows' coarse level (sphflow.engine.coarse), the engine's
+    own aggregates and coarse inverse applied to the dense ``M B``."""
+    lines = ["# The implicit viscous step's coarse level: PCG iterations on dense operators", "",
+             "`benchmarks/implicit_preconditioner.py --coarse`: to 1e-6 of a random right-hand side's norm.", "",
+             "| case | fluid rows | stiff rows | aggregates | largest h (d + mirror) | Jacobi | Jacobi + coarse |",
+             "|---|---|---|---|---|---|---|"]
+    for name, scene in coarse_cases():
+        sim = Simulation(scene)
+        iv, coarse = sim.build.module("implicit_viscosity"), sim.build.module("coarse")
+        sim.advance(0.005, 100000)
+        st, vs, nb = sim.state, sim.viscous_solver, sim.neighbours
+        dt = float(sim.log.dt[0])
+        h = float(vs.theta_step[0]) * dt
+        iv._pair_coefficients(st, sim.grid, nb, sim.physics, vs)
+        iv._invert_diagonal(st.kind, h, vs.morris_diag, vs.mirror, vs.diag)
+        labels = np.empty(st.n, np.int64)
+        inverse = coarse.coarse_space(st.kind, st.mass, nb.cell_of, sim.grid.ncell, nb.nbr, nb.nbr_n,
+                                      nb.pair_c, vs.morris_diag, vs.mirror, h, labels)
+        fluid = np.flatnonzero(st.kind == FLUID)
+        b_mat = implicit_operator(sim, dt, 2)
+        b_mat = 0.5 * (b_mat + b_mat.T)
+        rhs = b_mat @ np.random.default_rng(0).standard_normal(b_mat.shape[0])
+        mass = np.repeat(st.mass[fluid], 2)
+        jacobi = np.repeat(vs.diag[fluid], 2) / mass
+
+        def two_level(r):
+            res = np.zeros((st.n, 3))
+            res[fluid, :2] = (r / mass).reshape(-1, 2)
+            z = vs.diag[:, None] * res
+            coarse.coarse_correct(st.mass, labels, inverse, res, z)
+            return z[fluid, :2].ravel()
+
+        stiffness = h * (vs.morris_diag[fluid] + vs.mirror[fluid])
+        row = (f"| {name} | {len(fluid)} | {int((labels >= 0).sum())} | {inverse.shape[0]} | {stiffness.max():.0f} | "
+               f"{pcg(b_mat, rhs, jacobi)} | {pcg(b_mat, rhs, two_level)} |")
+        print(row, flush=True)
+        lines.append(row)
+    (OUT.parent / "implicit_coarse_level.md").write_text("\n".join(lines) + "\n")
 
 
 def main() -> None:
@@ -116,4 +167,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    coarse_main() if "--coarse" in sys.argv[1:] else main()

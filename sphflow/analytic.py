@@ -62,7 +62,7 @@ def periodic_temperature_step(z, t, period: float, diffusivity: float, low: floa
 
         T = low + (high - low) / 2 sum_m [erf((z - L/2 - m L) / s) - erf((z - L - m L) / s)],  s = 2 sqrt(alpha t)
     """
-    from scipy.special import erf  # scipy comes with the test extras, not the base install
+    from scipy.special import erf
 
     z = np.asarray(z, dtype=np.float64)
     spread = 2.0 * math.sqrt(diffusivity * t)

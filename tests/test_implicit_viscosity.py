@@ -353,3 +353,72 @@ def test_explicit_bound_is_sharp():
         ref = poiseuille_startup(sim.state.pos[fluid, 1], sim.t, WIDTH, FORCE, NU)
         errs.append(float(np.sqrt(np.sum((sim.state.vel[fluid, 0] - ref) ** 2) / np.sum(ref**2))))
     assert errs[0] < 0.005 and errs[1] > 1.0, errs
+
+
+def _pcg_iterations(a, rhs, precondition, tol=1e-6, limit=2000):
+    """Preconditioned CG on the symmetric ``a`` from zero to ``tol`` of the right-hand side's norm."""
+    x = np.zeros_like(rhs)
+    r = rhs.copy()
+    z = precondition(r)
+    p = z.copy()
+    rz = r @ z
+    for it in range(1, limit):
+        q = a @ p
+        alpha = rz / (p @ q)
+        x += alpha * p
+        r -= alpha * q
+        if np.linalg.norm(r) < tol * np.linalg.norm(rhs):
+            return it
+        z = precondition(r)
+        rz, rz_old = r @ z, rz
+        p = z + rz / rz_old * p
+    return limit
+
+
+def test_coarse_level_halves_the_iterations_of_a_stiff_solid():
+    """The stiff rows' coarse level (sphflow.engine.coarse) on a J = 1e4 column at rest, 20
+    across, at ISPH's step of the 2D melting (1.6e-4 s: the Morris diagonal 30-130 times the
+    mass): every row is stiff, one aggregate per neighbour cell (the block :func:`coarse_space`
+    takes at this size), and ``M P`` symmetric positive
+    definite; PCG on the dense ``M B`` (the nested term in it, which the coarse matrix leaves
+    out) from a random right-hand side to 1e-6 takes at most half the iterations of the Jacobi
+    preconditioner alone (measured 18 against 58; 23 against 45 on the melting's mid-run state,
+    docs/benchmarks/implicit_viscosity.md). A soft column (J = 0, 1e-4 of the viscosity) has no
+    stiff row: no coarse level."""
+    iterations = {}
+    for j in (1e4, 0.0):
+        s = sphflow.scenes.melting(heat=False, J_solid=j, viscosity_solver="implicit", t_end=0.1)
+        sim = Simulation(s)
+        iv, coarse = sim.build.module("implicit_viscosity"), sim.build.module("coarse")
+        st, nb, vs = sim.state, sim.neighbours, sim.viscous_solver
+        dt = 1.6e-4
+        vs.theta_step[0] = 1.0
+        iv._pair_coefficients(st, sim.grid, nb, sim.physics, vs)
+        iv._invert_diagonal(st.kind, dt, vs.morris_diag, vs.mirror, vs.diag)
+        labels = np.empty(st.n, np.int64)
+        inverse = coarse.coarse_space(st.kind, st.mass, nb.cell_of, sim.grid.ncell, nb.nbr, nb.nbr_n,
+                                      nb.pair_c, vs.morris_diag, vs.mirror, dt, labels)
+        fluid = np.flatnonzero(st.kind == FLUID)
+        if j == 0.0:
+            assert inverse.shape == (0, 0) and (labels == -1).all()
+            continue
+        cells = nb.cell_of[fluid]
+        assert (labels[fluid] >= 0).all() and inverse.shape[0] == len(np.unique(cells))
+        assert all(len(np.unique(labels[fluid][cells == c])) == 1 for c in np.unique(cells))
+        assert np.abs(inverse - inverse.T).max() < 1e-12 * np.abs(inverse).max()
+        assert np.linalg.eigvalsh(inverse)[0] > 0.0
+        a = dense_operator(sim, dt) + np.diag(np.repeat(st.mass[fluid], 2))  # M B
+        rhs = a @ np.random.default_rng(0).standard_normal(a.shape[0])
+
+        def jacobi(r):
+            return np.repeat(vs.diag[fluid] / st.mass[fluid], 2) * r
+
+        def two_level(r):
+            res = np.zeros((st.n, 3))
+            res[fluid, :2] = (r / np.repeat(st.mass[fluid], 2)).reshape(-1, 2)  # M^-1 r: the engine's residual
+            z = vs.diag[:, None] * res
+            coarse.coarse_correct(st.mass, labels, inverse, res, z)
+            return z[fluid, :2].ravel()
+
+        iterations = {"jacobi": _pcg_iterations(a, rhs, jacobi), "two_level": _pcg_iterations(a, rhs, two_level)}
+    assert iterations["two_level"] <= 0.5 * iterations["jacobi"], iterations

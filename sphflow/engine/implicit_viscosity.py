@@ -51,7 +51,9 @@ product: the Morris pair coefficient is symmetric in ``i, j``, and the symmetric
 divergence ``(T_i + T_j)`` is minus the adjoint of the difference gradient, so the nested
 term is ``-sum_i V_i eta_i tr(G_i(w) G_i(v))``. Conjugate gradients therefore run in the
 ``M`` inner product on ``B v = v - dt (theta a_morris + a_nested)_lin(v)``, Jacobi-
-preconditioned with the Morris diagonal (the walls' mirror in it), warm-started from the
+preconditioned with the Morris diagonal (the walls' mirror in it) plus a coarse level on the stiff
+rows (:mod:`sphflow.engine.coarse`: an exact solve on piecewise-constant velocities over each
+block of neighbour cells' stiff rows; not with implicit WCSPH's acoustic term), warm-started from the
 velocities at the start of the last three steps extrapolated to the end of this one
 (:func:`_extrapolate`: a quarter of the iterations of ``v(t)`` on a stiff slump). The
 operator's pair coefficients are computed once per solve (:func:`_pair_coefficients`),
@@ -100,12 +102,14 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numpy as np
 from numba import types
 from numba.extending import overload
 
 from ._jit import jit, jit_inline, pjit, prange
 from .boundary import wall_ghost_velocity
 from .cg import cg_apply, cg_direction, cg_start, cg_update, conjugate_gradients
+from .coarse import coarse_correct, coarse_space
 from .forces import (MORRIS_FULL, corrected_gradient, deformation_intensity, minimum_image,
                             nested_viscosity_share, pair_correction, pair_viscosity, quadratic_row_gradient)
 from .arrays import FLUID
@@ -730,7 +734,9 @@ def _direction(kind, z, beta, p):
 
 class ViscousOperator(NamedTuple):
     """The implicit viscous step's system ``B x = b`` for :func:`sphflow.engine.cg.conjugate_gradients`:
-    Jacobi-preconditioned in the mass inner product, stopped at a mass-weighted rms residual of ``target``."""
+    Jacobi-preconditioned in the mass inner product with the stiff rows' coarse level
+    (:mod:`sphflow.engine.coarse`: ``labels``, ``coarse`` = ``E^-1``, empty without one), stopped at
+    a mass-weighted rms residual of ``target``."""
 
     ps: object
     nb: object
@@ -738,6 +744,8 @@ class ViscousOperator(NamedTuple):
     vs: object
     dt: float
     target: float
+    labels: object
+    coarse: object
 
 
 def _is_viscous_operator(op) -> bool:
@@ -753,6 +761,7 @@ def _viscous_start(op):
         vs = op.vs
         kind = op.ps.kind
         rr, rz = _step(kind, op.ps.mass, vs.diag, vs.x, vs.p, vs.r, vs.q, vs.z, 0.0)
+        rz += coarse_correct(op.ps.mass, op.labels, op.coarse, vs.r, vs.z)
         residual = math.sqrt(rr / vs.fluid_mass)
         done = not residual > op.target
         if not done:
@@ -779,6 +788,7 @@ def _viscous_update(op, alpha):
     def update(op, alpha):
         vs = op.vs
         rr, rz = _step(op.ps.kind, op.ps.mass, vs.diag, vs.x, vs.p, vs.r, vs.q, vs.z, alpha)
+        rz += coarse_correct(op.ps.mass, op.labels, op.coarse, vs.r, vs.z)
         residual = math.sqrt(rr / vs.fluid_mass)
         return rz, residual <= op.target, residual
     return update
@@ -795,14 +805,19 @@ def _viscous_direction(op, beta):
 
 
 @jit_inline
-def _cg(ps, nb, phys, vs, dt):
-    """Jacobi-preconditioned CG in the mass inner product on ``B x = b``, from ``vs.x``
-    with its residual in ``vs.r``; returns (iterations, mass-weighted rms residual / dt)."""
+def _cg(ps, grid, nb, phys, vs, dt):
+    """CG in the mass inner product on ``B x = b``, from ``vs.x`` with its residual in ``vs.r``,
+    Jacobi-preconditioned with the stiff rows' coarse level (:func:`coarse_level`); returns
+    (iterations, mass-weighted rms residual / dt)."""
     kind = ps.kind
     target = vs.tolerance * vs.force_scale * dt
-    _invert_diagonal(kind, vs.theta_step[0] * dt, vs.morris_diag, vs.mirror, vs.diag)
+    h = vs.theta_step[0] * dt
+    _invert_diagonal(kind, h, vs.morris_diag, vs.mirror, vs.diag)
     acoustic_preconditioner(kind, dt, vs, vs.diag)
-    it, residual = conjugate_gradients(ViscousOperator(ps, nb, phys, vs, dt, target), vs.max_iterations)
+    labels = np.empty(kind.shape[0], np.int64)
+    coarse = coarse_level(ps, grid, nb, vs, h, labels)
+    it, residual = conjugate_gradients(ViscousOperator(ps, nb, phys, vs, dt, target, labels, coarse),
+                                       vs.max_iterations)
     return it, residual / dt
 
 
@@ -970,7 +985,7 @@ def _solve(ps, grid, nb, phys, vs, h, theta, log):
             if restart:
                 _walls_rhs(ps, nb, phys, vs, h)
                 _residual(ps, nb, phys, vs, h)
-            iterations, residual = _cg(ps, nb, phys, vs, h)
+            iterations, residual = _cg(ps, grid, nb, phys, vs, h)
             restart = True
             log.viscous_iterations[0] += iterations
             log.viscous_residual[0] = max(log.viscous_residual[0], residual / vs.force_scale)
@@ -1297,6 +1312,26 @@ def _acoustic_preconditioner_for(kind, dt, vs, inverse):
     def add(kind, dt, vs, inverse):
         _add_acoustic_diagonal(kind, dt * vs.acoustic[0] * vs.acoustic[1], inverse)
     return add
+
+
+def coarse_level(ps, grid, nb, vs, h, labels):
+    """The stiff rows' coarse level (:func:`sphflow.engine.coarse.coarse_space`: ``E^-1``, its
+    aggregates into ``labels``); none (an empty ``E^-1``) for implicit WCSPH's record, whose
+    grad-div term the coarse matrix leaves out."""
+    raise NotImplementedError("called from compiled code only")
+
+
+@overload(coarse_level)
+def _coarse_level_for(ps, grid, nb, vs, h, labels):
+    if _is_acoustic(vs):
+        def none(ps, grid, nb, vs, h, labels):
+            return np.zeros((0, 0))
+        return none
+
+    def build(ps, grid, nb, vs, h, labels):
+        return coarse_space(ps.kind, ps.mass, nb.cell_of, grid.ncell, nb.nbr, nb.nbr_n, nb.pair_c,
+                            vs.morris_diag, vs.mirror, h, labels)
+    return build
 
 
 def picard_solves(vs):
