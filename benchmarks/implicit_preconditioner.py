@@ -33,7 +33,7 @@ import numpy as np
 import sphflow
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from dense import implicit_operator  # noqa: E402 - the tests' dense copy of the operator
+from dense import implicit_operator, pcg_iterations as pcg, viscous_preconditioners  # noqa: E402 - the tests' dense copies
 from sphflow.fields import FLUID
 from sphflow.runner import Simulation
 
@@ -54,36 +54,6 @@ def cases():
         dim=3, shape="cylinder", dx=0.0125, plate_length=0.2, J_solid=1e4, t_end=0.5, **IMPLICIT), 0.003, "run", (1.0, 3.0)
 
 
-def pcg(b_mat, rhs, preconditioner, tol=1e-6, limit=5000):
-    """PCG iterations to ``tol``; ``preconditioner`` a diagonal (a vector), per-row blocks or a function."""
-    if callable(preconditioner):
-        apply_p = preconditioner
-    elif preconditioner.ndim == 1:
-        def apply_p(r):
-            return preconditioner * r
-    else:
-        def apply_p(r):
-            return np.einsum("kab,kb->ka", preconditioner, r.reshape(len(preconditioner), -1)).ravel()
-    x = np.zeros_like(rhs)
-    r = rhs.copy()
-    z = apply_p(r)
-    p = z.copy()
-    rz = r @ z
-    stop = tol * np.linalg.norm(r)
-    for it in range(1, limit):
-        q = b_mat @ p
-        alpha = rz / (p @ q)
-        x += alpha * p
-        r -= alpha * q
-        if np.linalg.norm(r) < stop:
-            return it
-        z = apply_p(r)
-        rz_new = r @ z
-        p = z + rz_new / rz * p
-        rz = rz_new
-    return limit
-
-
 def coarse_cases():
     """The 2D melting's cold solid (J_solid = 1e4) at ISPH's step, mid-run (5 ms), 20 and 40 across."""
     for across in (20, 40):
@@ -100,30 +70,17 @@ def coarse_main() -> None:
              "|---|---|---|---|---|---|---|"]
     for name, scene in coarse_cases():
         sim = Simulation(scene)
-        iv, coarse = sim.build.module("implicit_viscosity"), sim.build.module("coarse")
+        iv = sim.build.module("implicit_viscosity")
         sim.advance(0.005, 100000)
         st, vs, nb = sim.state, sim.viscous_solver, sim.neighbours
         dt = float(sim.log.dt[0])
         h = float(vs.theta_step[0]) * dt
         iv._pair_coefficients(st, sim.grid, nb, sim.physics, vs)
-        iv._invert_diagonal(st.kind, h, vs.morris_diag, vs.mirror, vs.diag)
-        labels = np.empty(st.n, np.int64)
-        inverse = coarse.coarse_space(st.kind, st.mass, nb.cell_of, sim.grid.ncell, nb.nbr, nb.nbr_n,
-                                      nb.pair_c, vs.morris_diag, vs.mirror, h, labels)
+        jacobi, two_level, labels, inverse = viscous_preconditioners(sim, h)
         fluid = np.flatnonzero(st.kind == FLUID)
         b_mat = implicit_operator(sim, dt, 2)
         b_mat = 0.5 * (b_mat + b_mat.T)
         rhs = b_mat @ np.random.default_rng(0).standard_normal(b_mat.shape[0])
-        mass = np.repeat(st.mass[fluid], 2)
-        jacobi = np.repeat(vs.diag[fluid], 2) / mass
-
-        def two_level(r):
-            res = np.zeros((st.n, 3))
-            res[fluid, :2] = (r / mass).reshape(-1, 2)
-            z = vs.diag[:, None] * res
-            coarse.coarse_correct(st.mass, labels, inverse, res, z)
-            return z[fluid, :2].ravel()
-
         stiffness = h * (vs.morris_diag[fluid] + vs.mirror[fluid])
         row = (f"| {name} | {len(fluid)} | {int((labels >= 0).sum())} | {inverse.shape[0]} | {stiffness.max():.0f} | "
                f"{pcg(b_mat, rhs, jacobi)} | {pcg(b_mat, rhs, two_level)} |")

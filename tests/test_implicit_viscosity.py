@@ -15,6 +15,7 @@ from sphflow.runner import Simulation
 from sphflow.validation import couette_error, poiseuille_error
 
 from conftest import dense_operator, stiff_slump
+from dense import pcg_iterations, viscous_preconditioners
 
 WIDTH, NU, FORCE = 1e-3, 1e-6, 1e-4
 
@@ -355,26 +356,6 @@ def test_explicit_bound_is_sharp():
     assert errs[0] < 0.005 and errs[1] > 1.0, errs
 
 
-def _pcg_iterations(a, rhs, precondition, tol=1e-6, limit=2000):
-    """Preconditioned CG on the symmetric ``a`` from zero to ``tol`` of the right-hand side's norm."""
-    x = np.zeros_like(rhs)
-    r = rhs.copy()
-    z = precondition(r)
-    p = z.copy()
-    rz = r @ z
-    for it in range(1, limit):
-        q = a @ p
-        alpha = rz / (p @ q)
-        x += alpha * p
-        r -= alpha * q
-        if np.linalg.norm(r) < tol * np.linalg.norm(rhs):
-            return it
-        z = precondition(r)
-        rz, rz_old = r @ z, rz
-        p = z + rz / rz_old * p
-    return limit
-
-
 def test_coarse_level_halves_the_iterations_of_a_stiff_solid():
     """The stiff rows' coarse level (sphflow.engine.coarse) on a J = 1e4 column at rest, 20
     across, at ISPH's step of the 2D melting (1.6e-4 s: the Morris diagonal 30-130 times the
@@ -389,15 +370,12 @@ def test_coarse_level_halves_the_iterations_of_a_stiff_solid():
     for j in (1e4, 0.0):
         s = sphflow.scenes.melting(heat=False, J_solid=j, viscosity_solver="implicit", t_end=0.1)
         sim = Simulation(s)
-        iv, coarse = sim.build.module("implicit_viscosity"), sim.build.module("coarse")
+        iv = sim.build.module("implicit_viscosity")
         st, nb, vs = sim.state, sim.neighbours, sim.viscous_solver
         dt = 1.6e-4
         vs.theta_step[0] = 1.0
         iv._pair_coefficients(st, sim.grid, nb, sim.physics, vs)
-        iv._invert_diagonal(st.kind, dt, vs.morris_diag, vs.mirror, vs.diag)
-        labels = np.empty(st.n, np.int64)
-        inverse = coarse.coarse_space(st.kind, st.mass, nb.cell_of, sim.grid.ncell, nb.nbr, nb.nbr_n,
-                                      nb.pair_c, vs.morris_diag, vs.mirror, dt, labels)
+        jacobi, two_level, labels, inverse = viscous_preconditioners(sim, dt)
         fluid = np.flatnonzero(st.kind == FLUID)
         if j == 0.0:
             assert inverse.shape == (0, 0) and (labels == -1).all()
@@ -409,16 +387,5 @@ def test_coarse_level_halves_the_iterations_of_a_stiff_solid():
         assert np.linalg.eigvalsh(inverse)[0] > 0.0
         a = dense_operator(sim, dt) + np.diag(np.repeat(st.mass[fluid], 2))  # M B
         rhs = a @ np.random.default_rng(0).standard_normal(a.shape[0])
-
-        def jacobi(r):
-            return np.repeat(vs.diag[fluid] / st.mass[fluid], 2) * r
-
-        def two_level(r):
-            res = np.zeros((st.n, 3))
-            res[fluid, :2] = (r / np.repeat(st.mass[fluid], 2)).reshape(-1, 2)  # M^-1 r: the engine's residual
-            z = vs.diag[:, None] * res
-            coarse.coarse_correct(st.mass, labels, inverse, res, z)
-            return z[fluid, :2].ravel()
-
-        iterations = {"jacobi": _pcg_iterations(a, rhs, jacobi), "two_level": _pcg_iterations(a, rhs, two_level)}
+        iterations = {"jacobi": pcg_iterations(a, rhs, jacobi), "two_level": pcg_iterations(a, rhs, two_level)}
     assert iterations["two_level"] <= 0.5 * iterations["jacobi"], iterations
