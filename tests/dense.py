@@ -60,14 +60,14 @@ def pcg_iterations(b_mat, rhs, preconditioner, tol=1e-6, limit=5000) -> int:
 def viscous_preconditioners(sim, h: float):
     """The implicit viscous step's Jacobi preconditioner and Jacobi plus the stiff rows' coarse level
     (:mod:`sphflow.engine.coarse`, the engine's own aggregates and ``E^-1``) at the Morris weight
-    ``h = theta dt`` (the pair coefficients set before), as functions of a residual of the 2D dense
+    ``h = theta dt`` (the pair coefficients set before; no acoustic term), as functions of a residual of the 2D dense
     ``M B`` (:func:`implicit_operator`); and the coarse level's ``labels`` and ``E^-1``."""
     iv, coarse = sim.build.module("implicit_viscosity"), sim.build.module("coarse")
     st, nb, vs = sim.state, sim.neighbours, sim.viscous_solver
     iv._invert_diagonal(st.kind, h, vs.morris_diag, vs.mirror, vs.diag)
     labels = np.empty(st.n, np.int64)
     inverse = coarse.coarse_space(st.kind, st.mass, nb.cell_of, sim.grid.ncell, nb.nbr, nb.nbr_n, nb.pair_c,
-                                  vs.morris_diag, vs.mirror, h, labels)
+                                  vs.morris_diag, vs.mirror, h, 0.0, labels)
     fluid = np.flatnonzero(st.kind == FLUID)
     mass = np.repeat(st.mass[fluid], 2)
 

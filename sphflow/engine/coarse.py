@@ -16,7 +16,10 @@ positive definite; the nested term is left out of it, which the dense checks fou
 iterations), so ``M P`` is symmetric positive definite and CG keeps its mass inner product. On dense
 copies of mid-run operators (2D melting, J_solid = 1e4, ISPH's steps; PCG to 1e-6 of a random
 right-hand side) it took 45 -> 23 iterations at 20 across and 79 -> 25 at 40 (docs/benchmarks/implicit_viscosity.md).
-Not for implicit WCSPH: its grad-div term is not in ``E``.
+With implicit WCSPH the grad-div term is in ``E`` only by its mean diagonal, and a row counts as
+stiff only where its viscous diagonal outweighs that too: on a J = 1e3 slump at c0 dt / h = 0.8-1.7,
+where the acoustic term dominates, the coarse level with the Morris ``E`` took more iterations (108 ->
+116, 185 -> 205), so the rule leaves it off there; on the 2D melting's cold solid it took 47 -> 17.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ MAX_AGGREGATES = 2000
 
 
 @jit
-def _aggregates(kind, cell_of, ncell, diag, mirror, h, block, labels):
+def _aggregates(kind, cell_of, ncell, diag, mirror, h, shift, block, labels):
     """``labels``: each stiff fluid row's block of ``block`` neighbour cells per axis, numbered
     from 0 in row order (-1 off them); returns their count."""
     bx = (ncell[0] + block - 1) // block
@@ -45,7 +48,7 @@ def _aggregates(kind, cell_of, ncell, diag, mirror, h, block, labels):
     k = 0
     for i in range(kind.shape[0]):
         labels[i] = -1
-        if kind[i] == FLUID and h * (diag[i] + mirror[i]) > STIFF_ROW:
+        if kind[i] == FLUID and h * (diag[i] + mirror[i]) > STIFF_ROW * (1.0 + shift):
             c = cell_of[i]
             cx = c % ncell[0]
             cy = (c // ncell[0]) % ncell[1]
@@ -59,22 +62,25 @@ def _aggregates(kind, cell_of, ncell, diag, mirror, h, block, labels):
 
 
 @jit
-def coarse_space(kind, mass, cell_of, ncell, nbr, nbr_n, pair_c, diag, mirror, h, labels):
+def coarse_space(kind, mass, cell_of, ncell, nbr, nbr_n, pair_c, diag, mirror, h, shift, labels):
     """The aggregates (``labels``: the row's aggregate, -1 off them), the stiff rows of each block of
     ``b`` neighbour cells per axis, ``b`` the smallest (from 1) whose count ``k`` has
     ``k^3 <= PAIRS_WEIGHT pairs`` and ``k <= MAX_AGGREGATES`` (the 2D melting at 20 across: single
     cells, about 2 rows; the README's 3D one: 2 x 2 x 2 cells, about 22); and ``E^-1``, (k, k);
-    k = 0 (no coarse level) where no row is stiff."""
+    k = 0 (no coarse level) where no row is stiff. ``shift``: implicit WCSPH's acoustic term by its
+    mean diagonal, as in its Jacobi preconditioner (0 for the others): a row is stiff where its viscous
+    diagonal outweighs the mass and that shift together, ``h (d_i + mirror_i) > STIFF_ROW (1 + shift)``,
+    and ``E`` takes the shift on its diagonal."""
     pairs = 0
     for i in range(kind.shape[0]):
         if kind[i] == FLUID:
             pairs += nbr_n[i]
     largest = min((PAIRS_WEIGHT * pairs) ** (1.0 / 3.0), float(MAX_AGGREGATES))
     block = 1
-    k = _aggregates(kind, cell_of, ncell, diag, mirror, h, block, labels)
+    k = _aggregates(kind, cell_of, ncell, diag, mirror, h, shift, block, labels)
     while k > largest:
         block += 1
-        k = _aggregates(kind, cell_of, ncell, diag, mirror, h, block, labels)
+        k = _aggregates(kind, cell_of, ncell, diag, mirror, h, shift, block, labels)
     if k == 0:
         return np.zeros((0, 0))
     e = np.zeros((k, k))
@@ -83,7 +89,7 @@ def coarse_space(kind, mass, cell_of, ncell, nbr, nbr_n, pair_c, diag, mirror, h
         if a < 0:
             continue
         m = mass[i]
-        e[a, a] += m * (1.0 + h * (diag[i] + mirror[i]))
+        e[a, a] += m * (1.0 + shift + h * (diag[i] + mirror[i]))
         for n in range(nbr_n[i]):
             b = labels[nbr[i, n]]
             if b >= 0:

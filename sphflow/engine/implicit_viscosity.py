@@ -53,7 +53,7 @@ term is ``-sum_i V_i eta_i tr(G_i(w) G_i(v))``. Conjugate gradients therefore ru
 ``M`` inner product on ``B v = v - dt (theta a_morris + a_nested)_lin(v)``, Jacobi-
 preconditioned with the Morris diagonal (the walls' mirror in it) plus a coarse level on the stiff
 rows (:mod:`sphflow.engine.coarse`: an exact solve on piecewise-constant velocities over each
-block of neighbour cells' stiff rows; not with implicit WCSPH's acoustic term), warm-started from the
+block of neighbour cells' stiff rows), warm-started from the
 velocities at the start of the last three steps extrapolated to the end of this one
 (:func:`_extrapolate`: a quarter of the iterations of ``v(t)`` on a stiff slump). The
 operator's pair coefficients are computed once per solve (:func:`_pair_coefficients`),
@@ -815,7 +815,7 @@ def _cg(ps, grid, nb, phys, vs, dt):
     _invert_diagonal(kind, h, vs.morris_diag, vs.mirror, vs.diag)
     acoustic_preconditioner(kind, dt, vs, vs.diag)
     labels = np.empty(kind.shape[0], np.int64)
-    coarse = coarse_level(ps, grid, nb, vs, h, labels)
+    coarse = coarse_level(ps, grid, nb, vs, dt, h, labels)
     it, residual = conjugate_gradients(ViscousOperator(ps, nb, phys, vs, dt, target, labels, coarse),
                                        vs.max_iterations)
     return it, residual / dt
@@ -1314,23 +1314,24 @@ def _acoustic_preconditioner_for(kind, dt, vs, inverse):
     return add
 
 
-def coarse_level(ps, grid, nb, vs, h, labels):
+def coarse_level(ps, grid, nb, vs, dt, h, labels):
     """The stiff rows' coarse level (:func:`sphflow.engine.coarse.coarse_space`: ``E^-1``, its
-    aggregates into ``labels``); none (an empty ``E^-1``) for implicit WCSPH's record, whose
-    grad-div term the coarse matrix leaves out."""
+    aggregates into ``labels``), with implicit WCSPH's acoustic term by its mean diagonal (the shift
+    of :func:`acoustic_preconditioner`; 0 for the other records)."""
     raise NotImplementedError("called from compiled code only")
 
 
 @overload(coarse_level)
-def _coarse_level_for(ps, grid, nb, vs, h, labels):
+def _coarse_level_for(ps, grid, nb, vs, dt, h, labels):
     if _is_acoustic(vs):
-        def none(ps, grid, nb, vs, h, labels):
-            return np.zeros((0, 0))
-        return none
+        def shifted(ps, grid, nb, vs, dt, h, labels):
+            return coarse_space(ps.kind, ps.mass, nb.cell_of, grid.ncell, nb.nbr, nb.nbr_n, nb.pair_c,
+                                vs.morris_diag, vs.mirror, h, dt * vs.acoustic[0] * vs.acoustic[1], labels)
+        return shifted
 
-    def build(ps, grid, nb, vs, h, labels):
+    def build(ps, grid, nb, vs, dt, h, labels):
         return coarse_space(ps.kind, ps.mass, nb.cell_of, grid.ncell, nb.nbr, nb.nbr_n, nb.pair_c,
-                            vs.morris_diag, vs.mirror, h, labels)
+                            vs.morris_diag, vs.mirror, h, 0.0, labels)
     return build
 
 
