@@ -15,7 +15,7 @@ Galerkin product of the Morris part of ``M B`` (``M (I + h (D + mirror) - h C)``
 positive definite; the nested term is left out of it, which the dense checks found costs one or two
 iterations), so ``M P`` is symmetric positive definite and CG keeps its mass inner product. On dense
 copies of mid-run operators (2D melting, J_solid = 1e4, ISPH's steps; PCG to 1e-6 of a random
-right-hand side) it took 45 -> 23 iterations at 20 across and 79 -> 25 at 40 (docs/benchmarks/implicit_viscosity.md).
+right-hand side) it took 45 -> 18 iterations at 20 across and 79 -> 25 at 40 (docs/benchmarks/implicit_viscosity.md).
 With implicit WCSPH the grad-div term is in ``E`` only by its mean diagonal, and a row counts as
 stiff only where its viscous diagonal outweighs that too: on a J = 1e3 slump at c0 dt / h = 0.8-1.7,
 where the acoustic term dominates, the coarse level with the Morris ``E`` took more iterations (108 ->
@@ -75,7 +75,7 @@ def coarse_space(kind, mass, cell_of, ncell, nbr, nbr_n, pair_c, diag, mirror, h
     for i in range(kind.shape[0]):
         if kind[i] == FLUID:
             pairs += nbr_n[i]
-    largest = min((PAIRS_WEIGHT * pairs) ** (1.0 / 3.0), float(MAX_AGGREGATES))
+    largest = max(min((PAIRS_WEIGHT * pairs) ** (1.0 / 3.0), float(MAX_AGGREGATES)), 1.0)
     block = 1
     k = _aggregates(kind, cell_of, ncell, diag, mirror, h, shift, block, labels)
     while k > largest:
