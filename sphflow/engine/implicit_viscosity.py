@@ -807,7 +807,8 @@ def _viscous_direction(op, beta):
 @jit_inline
 def _cg(ps, grid, nb, phys, vs, dt):
     """CG in the mass inner product on ``B x = b``, from ``vs.x`` with its residual in ``vs.r``,
-    Jacobi-preconditioned with the stiff rows' coarse level (:func:`coarse_level`); returns
+    Jacobi-preconditioned with the stiff rows' coarse level (:func:`sphflow.engine.coarse.coarse_space`,
+    with implicit WCSPH's acoustic shift); returns
     (iterations, mass-weighted rms residual / dt)."""
     kind = ps.kind
     target = vs.tolerance * vs.force_scale * dt
@@ -815,7 +816,8 @@ def _cg(ps, grid, nb, phys, vs, dt):
     _invert_diagonal(kind, h, vs.morris_diag, vs.mirror, vs.diag)
     acoustic_preconditioner(kind, dt, vs, vs.diag)
     labels = np.empty(kind.shape[0], np.int64)
-    coarse = coarse_level(ps, grid, nb, vs, dt, h, labels)
+    coarse = coarse_space(kind, ps.mass, nb.cell_of, grid.ncell, nb.nbr, nb.nbr_n, nb.pair_c, vs.morris_diag, vs.mirror,
+                          h, acoustic_shift(dt, vs), labels)
     it, residual = conjugate_gradients(ViscousOperator(ps, nb, phys, vs, dt, target, labels, coarse),
                                        vs.max_iterations)
     return it, residual / dt
@@ -1310,29 +1312,27 @@ def _acoustic_preconditioner_for(kind, dt, vs, inverse):
         return nothing
 
     def add(kind, dt, vs, inverse):
-        _add_acoustic_diagonal(kind, dt * vs.acoustic[0] * vs.acoustic[1], inverse)
+        _add_acoustic_diagonal(kind, acoustic_shift(dt, vs), inverse)
     return add
 
 
-def coarse_level(ps, grid, nb, vs, dt, h, labels):
-    """The stiff rows' coarse level (:func:`sphflow.engine.coarse.coarse_space`: ``E^-1``, its
-    aggregates into ``labels``), with implicit WCSPH's acoustic term by its mean diagonal (the shift
-    of :func:`acoustic_preconditioner`; 0 for the other records)."""
+def acoustic_shift(dt, vs):
+    """Implicit WCSPH: the acoustic term's mean diagonal over the fluid rows, ``dt`` times its weight
+    ``c0^2 dt / rho0^2`` (``vs.acoustic[0]``) times the mean (``vs.acoustic[1]``), which its Jacobi
+    preconditioner and the coarse level take; 0 for the other records."""
     raise NotImplementedError("called from compiled code only")
 
 
-@overload(coarse_level)
-def _coarse_level_for(ps, grid, nb, vs, dt, h, labels):
-    if _is_acoustic(vs):
-        def shifted(ps, grid, nb, vs, dt, h, labels):
-            return coarse_space(ps.kind, ps.mass, nb.cell_of, grid.ncell, nb.nbr, nb.nbr_n, nb.pair_c,
-                                vs.morris_diag, vs.mirror, h, dt * vs.acoustic[0] * vs.acoustic[1], labels)
-        return shifted
+@overload(acoustic_shift)
+def _acoustic_shift_for(dt, vs):
+    if not _is_acoustic(vs):
+        def nothing(dt, vs):
+            return 0.0
+        return nothing
 
-    def build(ps, grid, nb, vs, dt, h, labels):
-        return coarse_space(ps.kind, ps.mass, nb.cell_of, grid.ncell, nb.nbr, nb.nbr_n, nb.pair_c,
-                            vs.morris_diag, vs.mirror, h, 0.0, labels)
-    return build
+    def shift(dt, vs):
+        return dt * vs.acoustic[0] * vs.acoustic[1]
+    return shift
 
 
 def picard_solves(vs):
